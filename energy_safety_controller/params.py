@@ -1,0 +1,308 @@
+"""One parameter schema for every node: declarations, validation, YAML and the README table."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+CONTROLLER, SIM, OBSTACLE = "controller_node", "sim_node", "obstacle_node"
+LWR_JOINTS = [f"lwr_joint_{i}" for i in range(1, 8)]
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    type: str            # double | int | bool | string | double_array | string_array
+    default: Any
+    unit: str
+    description: str
+    nodes: tuple
+    range: tuple | None = None    # (min, max) inclusive, per element for arrays
+    choices: tuple | None = None
+    read_only: bool = False
+    length: int | None = None     # fixed array length
+    multiple_of: int | None = None  # array length must be a multiple of this
+
+
+def _p(name, type_, default, unit, description, nodes, **kw):
+    return ParamSpec(name, type_, default, unit, description, tuple(nodes), **kw)
+
+
+C, S, O = (CONTROLLER,), (SIM,), (OBSTACLE,)
+CS = (CONTROLLER, SIM)
+BIG = 1e9
+
+SCHEMA: list[ParamSpec] = [
+    # structure (read-only)
+    _p("robot_description_path", "string", "", "-", "URDF file; empty: the package's urdf/kuka_lwr4.urdf", CS, read_only=True),
+    _p("joint_names", "string_array", LWR_JOINTS, "-", "controlled joints, in command order", CS, read_only=True),
+    _p("base_frame", "string", "lwr_base_link", "-", "robot base frame; obstacle points must be in it", CS, read_only=True),
+    _p("control_frame", "string", "lwr_ee", "-", "frame tracked by the Cartesian task", C, read_only=True),
+    _p("control_period_s", "double", 0.001, "s", "control period δt; also the one-step-ahead horizon", CS, range=(1e-4, 0.01), read_only=True),
+    _p("initial_positions_rad", "double_array", [0.0, 0.6, 0.0, -1.4, 0.0, 1.1, 0.0], "rad", "joint positions at start", S, length=7, range=(-3.2, 3.2), read_only=True),
+    # task (eq. 11, 16)
+    _p("task.kp_position", "double", 400.0, "1/s^2", "Cartesian PD stiffness, position", C, range=(0.0, 1e5)),
+    _p("task.kd_position", "double", 40.0, "1/s", "Cartesian PD damping, position", C, range=(0.0, 1e4)),
+    _p("task.kp_orientation", "double", 400.0, "1/s^2", "Cartesian PD stiffness, orientation", C, range=(0.0, 1e5)),
+    _p("task.kd_orientation", "double", 40.0, "1/s", "Cartesian PD damping, orientation", C, range=(0.0, 1e4)),
+    _p("task.weight_position", "double", 1.0, "s^4/m^2", "Q_t diagonal on the linear acceleration error", C, range=(0.0, 1e6)),
+    _p("task.weight_orientation", "double", 1.0, "s^4/rad^2", "Q_t diagonal on the angular acceleration error", C, range=(0.0, 1e6)),
+    _p("regularization.epsilon", "double", 1e-6, "-", "ε of eq. 16, weight of ‖τ‖²_Qr", C, range=(0.0, 1.0)),
+    _p("regularization.torque_weights", "double_array", [1.0] * 7, "1/(N.m)^2", "Q_r diagonal", C, length=7, range=(0.0, 1e6)),
+    _p("joint_damping.weight", "double", 1e-4, "s^4/rad^2", "weight of the joint damping task q̈ = −K_d q̇ (keeps null-space velocity from building up)", C, range=(0.0, 1e3)),
+    _p("joint_damping.gain", "double", 10.0, "1/s", "K_d of the joint damping task", C, range=(0.0, 1e3)),
+    # safety criterion (eqs. 4-9, 15)
+    _p("safety.enabled", "bool", True, "-", "apply the kinetic-energy constraint (15)", C),
+    _p("safety.indicator", "string", "signed", "-", "signed (eq. 8, exact linear form) or unsigned (eq. 3, sequential linearisation)", C, choices=("signed", "unsigned")),
+    _p("safety.E_safe_J", "double", 0.01, "J", "E_safe: energy allowed at contact (0 forbids contact)", C, range=(0.0, 100.0)),
+    _p("safety.k_N", "double", 0.44, "N", "k: slope of E_limit(d), the equivalent braking force", C, range=(1e-6, 1e4)),
+    _p("safety.d_safe_m", "double", 0.8, "m", "d_safe: inner edge of the working zone", C, range=(0.0, 10.0)),
+    _p("safety.d_max_m", "double", 1.5, "m", "d_max: no constraint beyond this distance", C, range=(0.0, 20.0)),
+    _p("safety.frames", "string_array", ["lwr_ee"], "-", "robot frames whose control points are checked against every obstacle", C, read_only=True),
+    _p("safety.control_points_m", "double_array", [0.0, 0.0, 0.0], "m", "control point of each safety frame, in that frame (3 per frame)", C, multiple_of=3, range=(-2.0, 2.0), read_only=True),
+    # obstacles
+    _p("obstacles.names", "string_array", ["obstacle"], "-", "obstacle names", (CONTROLLER, SIM), read_only=True),
+    _p("obstacles.topics", "string_array", ["obstacle"], "-", "geometry_msgs/PointStamped topic of each obstacle", (CONTROLLER, SIM), read_only=True),
+    _p("obstacles.radii_m", "double_array", [0.05], "m", "sphere radius of each obstacle", (CONTROLLER, SIM), range=(0.0, 5.0)),
+    _p("obstacles.initial_positions_m", "double_array", [], "m", "where each obstacle is before its first message (3 per obstacle; empty: unknown)", (CONTROLLER, SIM), multiple_of=3, range=(-100.0, 100.0), read_only=True),
+    _p("obstacles.timeout_s", "double", 0.5, "s", "an obstacle older than this is reported stale (its last position is kept)", C, range=(0.0, 1e6)),
+    # trajectory
+    _p("trajectory.waypoints_m", "double_array", [0.45, -0.35, 0.35, 0.45, -0.35, 0.2, 0.45, 0.35, 0.35, 0.45, 0.35, 0.2], "m", "pick-and-place waypoints in the base frame (3 per waypoint)", C, multiple_of=3, range=(-2.0, 2.0)),
+    _p("trajectory.orientations_rpy_rad", "double_array", [3.14159265, 0.0, 0.0], "rad", "roll-pitch-yaw of each waypoint (3 per waypoint, or 3 for all)", C, multiple_of=3, range=(-7.0, 7.0)),
+    _p("trajectory.segment_duration_s", "double", 1.0, "s", "duration of each quintic leg", C, range=(0.01, 1000.0)),
+    _p("trajectory.dwell_s", "double", 0.5, "s", "hold time at each waypoint", C, range=(0.0, 1000.0)),
+    _p("trajectory.repeat", "bool", True, "-", "cycle through the waypoints; false: stop at the last", C),
+    # joint limits and solver
+    _p("limits.braking_acceleration_rad_s2", "double_array", [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0], "rad/s^2", "deceleration assumed available to brake before a position limit", C, length=7, range=(0.01, 1e4)),
+    _p("solver.eps_abs", "double", 1e-7, "-", "OSQP absolute tolerance", C, range=(1e-12, 1e-2)),
+    _p("solver.eps_rel", "double", 1e-7, "-", "OSQP relative tolerance", C, range=(1e-12, 1e-2)),
+    _p("solver.max_iter", "int", 4000, "-", "OSQP iteration cap per solve", C, range=(10, 1000000)),
+    _p("solver.polish", "bool", True, "-", "OSQP solution polishing", C),
+    _p("solver.max_linearisations", "int", 20, "-", "cap on linearisation passes (unsigned indicator)", C, range=(1, 1000)),
+    _p("solver.linearisation_tolerance_J", "double", 1e-7, "J", "accepted energy excess of a linearised pass", C, range=(0.0, 1.0)),
+    _p("slack.energy_weight", "double", 1e7, "-", "linear penalty on energy-constraint slack (priority 2 after torque limits)", C, range=(0.0, 1e12)),
+    _p("slack.joint_weight", "double", 1e5, "-", "linear penalty on joint position/velocity slack (priority 3)", C, range=(0.0, 1e12)),
+    # plant
+    _p("sim.mode", "string", "lockstep", "-", "lockstep (deterministic handshake) or realtime (wall clock, zero-order hold)", S, choices=("lockstep", "realtime"), read_only=True),
+    _p("sim.gui", "bool", False, "-", "open the PyBullet GUI", S, read_only=True),
+    _p("sim.command_timeout_s", "double", 0.5, "s", "wall-clock time without a fresh command before the brake engages", S, range=(0.001, 60.0)),
+    _p("sim.brake_damping_N_m_s_rad", "double", 20.0, "N.m.s/rad", "joint damping of the brake (on top of gravity compensation)", S, range=(0.0, 1e4)),
+    _p("sim.contact_stiffness_N_m", "double", 1e4, "N/m", "obstacle contact stiffness", S, range=(1.0, 1e9), read_only=True),
+    _p("sim.contact_damping_N_s_m", "double", 100.0, "N.s/m", "obstacle contact damping", S, range=(0.0, 1e7), read_only=True),
+    _p("sim.publish_contacts", "bool", True, "-", "publish contact forces", S),
+    # obstacle node
+    _p("topic", "string", "obstacle", "-", "PointStamped topic", O, read_only=True),
+    _p("frame_id", "string", "lwr_base_link", "-", "frame of the published point", O),
+    _p("rate_hz", "double", 100.0, "Hz", "publishing rate", O, range=(0.1, 10000.0), read_only=True),
+    _p("motion", "string", "static", "-", "static, oscillate (between start and end) or approach (start to end at speed)", O, choices=("static", "oscillate", "approach")),
+    _p("start_m", "double_array", [0.45, -0.8, 0.3], "m", "position (static) or start of the motion", O, length=3, range=(-100.0, 100.0)),
+    _p("end_m", "double_array", [0.45, 0.0, 0.3], "m", "end of the motion", O, length=3, range=(-100.0, 100.0)),
+    _p("speed_m_s", "double", 0.1, "m/s", "speed along the line", O, range=(0.0, 10.0)),
+    _p("start_delay_s", "double", 0.0, "s", "hold at start this long before moving", O, range=(0.0, 1e6)),
+]
+BY_NAME = {p.name: p for p in SCHEMA}
+
+
+def specs_for(node: str) -> list[ParamSpec]:
+    return [p for p in SCHEMA if node in p.nodes]
+
+
+class ParameterError(ValueError):
+    pass
+
+
+def _check_value(spec: ParamSpec, value) -> Any:
+    """Type/range/length check of one value; returns the normalised value or raises with a reason."""
+    t = spec.type
+    name = spec.name
+
+    def num(v):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ParameterError(f"{name}: expected a number, got {v!r}")
+        v = float(v) if t.startswith("double") else v
+        if t == "int" and not isinstance(v, int):
+            raise ParameterError(f"{name}: expected an integer, got {v!r}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ParameterError(f"{name}: must be finite, got {v!r}")
+        if spec.range and not (spec.range[0] <= v <= spec.range[1]):
+            raise ParameterError(f"{name}: {v} [{spec.unit}] is outside the range "
+                                 f"[{spec.range[0]}, {spec.range[1]}]")
+        return v
+
+    if t in ("double", "int"):
+        return num(value)
+    if t == "bool":
+        if not isinstance(value, bool):
+            raise ParameterError(f"{name}: expected true/false, got {value!r}")
+        return value
+    if t == "string":
+        if not isinstance(value, str):
+            raise ParameterError(f"{name}: expected a string, got {value!r}")
+        if spec.choices and value not in spec.choices:
+            raise ParameterError(f"{name}: '{value}' is not one of {list(spec.choices)}")
+        return value
+    if not isinstance(value, (list, tuple)):
+        raise ParameterError(f"{name}: expected a list, got {value!r}")
+    value = list(value)
+    if spec.length is not None and len(value) != spec.length:
+        raise ParameterError(f"{name}: needs {spec.length} elements, got {len(value)}")
+    if spec.multiple_of and len(value) % spec.multiple_of:
+        raise ParameterError(f"{name}: length {len(value)} is not a multiple of {spec.multiple_of}")
+    if t == "double_array":
+        return [num(v) for v in value]
+    if not all(isinstance(v, str) for v in value):
+        raise ParameterError(f"{name}: expected a list of strings")
+    return value
+
+
+def _cross_check(v: dict) -> None:
+    """Rules that involve several parameters; `v` holds current values plus candidates."""
+    def has(*names):
+        return all(n in v for n in names)
+    if has("safety.d_safe_m", "safety.d_max_m") and not v["safety.d_safe_m"] < v["safety.d_max_m"]:
+        raise ParameterError(f"safety.d_safe_m ({v['safety.d_safe_m']}) must be < safety.d_max_m "
+                             f"({v['safety.d_max_m']})")
+    if has("safety.k_N") and not v["safety.k_N"] > 0:
+        raise ParameterError("safety.k_N must be > 0")
+    if has("obstacles.names", "obstacles.topics", "obstacles.radii_m"):
+        n = len(v["obstacles.names"])
+        if len(v["obstacles.topics"]) != n or len(v["obstacles.radii_m"]) != n:
+            raise ParameterError("obstacles.names, obstacles.topics and obstacles.radii_m need one "
+                                 f"entry per obstacle ({n})")
+        if len(set(v["obstacles.names"])) != n:
+            raise ParameterError("obstacles.names must be unique")
+        init = v.get("obstacles.initial_positions_m", [])
+        if init and len(init) != 3 * n:
+            raise ParameterError(f"obstacles.initial_positions_m needs 3 values per obstacle ({3 * n}) "
+                                 "or none")
+    if has("safety.frames", "safety.control_points_m"):
+        if len(v["safety.control_points_m"]) != 3 * len(v["safety.frames"]):
+            raise ParameterError("safety.control_points_m needs 3 values per entry of safety.frames")
+    if has("trajectory.waypoints_m", "trajectory.orientations_rpy_rad"):
+        nw = len(v["trajectory.waypoints_m"]) // 3
+        no = len(v["trajectory.orientations_rpy_rad"]) // 3
+        if nw < 1:
+            raise ParameterError("trajectory.waypoints_m needs at least one waypoint")
+        if no not in (1, nw):
+            raise ParameterError(f"trajectory.orientations_rpy_rad needs 3 values or 3 per waypoint "
+                                 f"({3 * nw}), got {3 * no}")
+    if has("joint_names", "initial_positions_rad") and len(v["initial_positions_rad"]) != len(v["joint_names"]):
+        raise ParameterError("initial_positions_rad needs one value per joint")
+
+
+class Config:
+    """An immutable, validated snapshot of one node's parameters."""
+
+    def __init__(self, node: str, values: dict | None = None):
+        self.node = node
+        base = {p.name: p.default for p in specs_for(node)}
+        for k, val in (values or {}).items():
+            if k not in base:
+                raise ParameterError(f"{k}: not a parameter of {node}")
+            base[k] = _check_value(BY_NAME[k], val)
+        _cross_check(base)
+        self._v = base
+
+    def __getitem__(self, name):
+        return self._v[name]
+
+    def as_dict(self) -> dict:
+        return dict(self._v)
+
+    def replace(self, updates: dict, allow_read_only: bool = False) -> "Config":
+        """A new Config with `updates` applied; raises ParameterError with the reason."""
+        for k in updates:
+            spec = BY_NAME.get(k)
+            if spec is None or self.node not in spec.nodes:
+                raise ParameterError(f"{k}: not a parameter of {self.node}")
+            if spec.read_only and not allow_read_only:
+                raise ParameterError(f"{k}: read-only (structural); restart the node to change it")
+        merged = dict(self._v)
+        merged.update(updates)
+        return Config(self.node, merged)
+
+
+def flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _ints_to_floats(spec: ParamSpec, value):
+    if spec.type == "double" and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if spec.type == "double_array" and isinstance(value, list):
+        return [float(x) if isinstance(x, int) and not isinstance(x, bool) else x for x in value]
+    return value
+
+
+def load_yaml(paths, node: str) -> dict:
+    """Merge the `node: ros__parameters:` sections of YAML files (later files win)."""
+    values = {}
+    for path in paths:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        for key in (node, f"/{node}", "/**"):
+            section = data.get(key, {})
+            if section:
+                values.update(flatten(section.get("ros__parameters", {})))
+    for k in list(values):
+        if k in BY_NAME:
+            values[k] = _ints_to_floats(BY_NAME[k], values[k])
+    return values
+
+
+def config_from_yaml(paths, node: str, overrides: dict | None = None) -> Config:
+    values = {k: v for k, v in load_yaml(paths, node).items() if k in BY_NAME and node in BY_NAME[k].nodes}
+    values.update(overrides or {})
+    return Config(node, values)
+
+
+def _yaml_value(v):
+    return v
+
+
+def defaults_yaml() -> str:
+    """config/defaults.yaml, generated from the schema (floats keep their decimal point)."""
+    lines = ["# Generated from energy_safety_controller/params.py; every parameter with its default.", ""]
+    for node in (CONTROLLER, SIM, OBSTACLE):
+        lines.append(f"{node}:")
+        lines.append("  ros__parameters:")
+        for p in specs_for(node):
+            lines.append(f"    # {p.description} [{p.unit}]" + (" (read-only)" if p.read_only else ""))
+            lines.append(f"    {p.name}: {_fmt(p)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _fmt(p: ParamSpec, value=None) -> str:
+    v = p.default if value is None else value
+    if p.type == "double":
+        return repr(float(v))
+    if p.type == "double_array":
+        return "[" + ", ".join(repr(float(x)) for x in v) + "]"
+    if p.type == "bool":
+        return "true" if v else "false"
+    if p.type == "string":
+        return f'"{v}"'
+    if p.type == "string_array":
+        return "[" + ", ".join(f'"{x}"' for x in v) + "]"
+    return str(v)
+
+
+def markdown_table() -> str:
+    rows = ["| node | name | type | default | unit | range | read-only | description |",
+            "|---|---|---|---|---|---|---|---|"]
+    for p in SCHEMA:
+        rng = (f"[{p.range[0]:g}, {p.range[1]:g}]" if p.range else
+               (" / ".join(p.choices) if p.choices else ""))
+        rows.append(f"| {', '.join(n.replace('_node', '') for n in p.nodes)} | `{p.name}` | {p.type} | "
+                    f"`{_fmt(p)}` | {p.unit} | {rng} | {'yes' if p.read_only else ''} | {p.description} |")
+    return "\n".join(rows)

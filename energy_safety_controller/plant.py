@@ -1,0 +1,138 @@
+"""PyBullet stand-in for the LWR4 under pure torque control, fixed step, semi-implicit Euler."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+
+@dataclass
+class PlantState:
+    t_s: float
+    q: np.ndarray
+    qd: np.ndarray
+    tau_applied: np.ndarray
+    tau_commanded: np.ndarray
+    contact_force_N: np.ndarray  # summed normal force per obstacle
+
+
+class LWRPlant:
+    def __init__(self, urdf_path: str, joint_names: list[str], dt: float, q0,
+                 gui: bool = False, contact_stiffness: float = 1e4, contact_damping: float = 100.0):
+        self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        c = self.client
+        pb.resetSimulation(physicsClientId=c)
+        pb.setGravity(0, 0, -9.81, physicsClientId=c)
+        pb.setTimeStep(dt, physicsClientId=c)
+        pb.setPhysicsEngineParameter(fixedTimeStep=dt, numSubSteps=0, deterministicOverlappingPairs=1,
+                                     physicsClientId=c)
+        self.dt = dt
+        self.robot = pb.loadURDF(str(urdf_path), useFixedBase=True,
+                                 flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        by_name = {}
+        self.link_index = {pb.getBodyInfo(self.robot, physicsClientId=c)[0].decode(): -1}
+        for i in range(pb.getNumJoints(self.robot, physicsClientId=c)):
+            info = pb.getJointInfo(self.robot, i, physicsClientId=c)
+            by_name[info[1].decode()] = i
+            self.link_index[info[12].decode()] = i
+            pb.changeDynamics(self.robot, i, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                              jointLimitForce=0.0, maxJointVelocity=1e4, physicsClientId=c)
+        pb.changeDynamics(self.robot, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        missing = [n for n in joint_names if n not in by_name]
+        if missing:
+            raise ValueError(f"joints {missing} not in {urdf_path}")
+        self.joints = [by_name[n] for n in joint_names]
+        self.joint_names = list(joint_names)
+        n = len(self.joints)
+        self.torque_limit = np.array([pb.getJointInfo(self.robot, j, physicsClientId=c)[10]
+                                      for j in self.joints])
+        # release the default velocity motors: pure torque control from here on
+        pb.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
+                                     forces=[0.0] * n, physicsClientId=c)
+        for j, qj in zip(self.joints, q0):
+            pb.resetJointState(self.robot, j, float(qj), 0.0, physicsClientId=c)
+        self.contact_stiffness, self.contact_damping = contact_stiffness, contact_damping
+        self.obstacles: dict[str, int] = {}
+        self.t = 0.0
+        self._tau_cmd = np.zeros(n)
+        self._tau = np.zeros(n)
+        self._contacts: dict[str, float] = {}
+
+    # -- obstacles ----------------------------------------------------------------------------------
+    def add_obstacle(self, name: str, radius: float, position) -> None:
+        c = self.client
+        col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=radius, rgbaColor=[0.9, 0.2, 0.2, 0.6],
+                                   physicsClientId=c)
+        body = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
+                                  basePosition=list(map(float, position)), physicsClientId=c)
+        pb.changeDynamics(body, -1, restitution=0.0, contactStiffness=self.contact_stiffness,
+                          contactDamping=self.contact_damping, physicsClientId=c)
+        self.obstacles[name] = body
+        self._contacts[name] = 0.0
+
+    def move_obstacle(self, name: str, position) -> None:
+        pb.resetBasePositionAndOrientation(self.obstacles[name], list(map(float, position)),
+                                           [0, 0, 0, 1], physicsClientId=self.client)
+
+    def obstacle_position(self, name: str) -> np.ndarray:
+        return np.array(pb.getBasePositionAndOrientation(self.obstacles[name],
+                                                         physicsClientId=self.client)[0])
+
+    # -- stepping ---------------------------------------------------------------------------------------
+    def state(self) -> PlantState:
+        js = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
+        return PlantState(self.t, np.array([s[0] for s in js]), np.array([s[1] for s in js]),
+                          self._tau.copy(), self._tau_cmd.copy(), np.array(list(self._contacts.values())))
+
+    def step(self, tau_cmd) -> PlantState:
+        """Apply clip(τ_cmd) for one step; PyBullet ignores URDF effort limits, so we clip here."""
+        tau_cmd = np.asarray(tau_cmd, float)
+        if tau_cmd.shape != (len(self.joints),) or not np.all(np.isfinite(tau_cmd)):
+            raise ValueError(f"torque command must be {len(self.joints)} finite values, got {tau_cmd}")
+        self._tau_cmd = tau_cmd.copy()
+        self._tau = np.clip(tau_cmd, -self.torque_limit, self.torque_limit)
+        pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL,
+                                     forces=self._tau.tolist(), physicsClientId=self.client)
+        pb.stepSimulation(physicsClientId=self.client)
+        self.t += self.dt
+        for name, body in self.obstacles.items():
+            pts = pb.getContactPoints(self.robot, body, physicsClientId=self.client)
+            self._contacts[name] = float(sum(p[9] for p in pts))
+        return self.state()
+
+    # -- plant-side measurements (independent of the controller's Pinocchio model) -----------------------
+    def link_point(self, link: str, offset=(0.0, 0.0, 0.0)):
+        """World position and linear velocity of a point of a link, from PyBullet."""
+        i = self.link_index[link]
+        st = pb.getLinkState(self.robot, i, computeLinkVelocity=1, computeForwardKinematics=1,
+                             physicsClientId=self.client)
+        pos, orn = np.array(st[4]), st[5]
+        R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        r = R @ np.asarray(offset, float)
+        v, w = np.array(st[6]), np.array(st[7])
+        return pos + r, v + np.cross(w, r), R
+
+    def mass_matrix(self, q) -> np.ndarray:
+        return np.array(pb.calculateMassMatrix(self.robot, [float(x) for x in q],
+                                               physicsClientId=self.client))
+
+    def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
+        return np.array(pb.calculateInverseDynamics(self.robot, [float(x) for x in q],
+                                                    [float(x) for x in qd], [float(x) for x in qdd],
+                                                    physicsClientId=self.client))
+
+    def point_jacobian(self, link: str, q, offset=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """Linear Jacobian of a point of a link (offset in link frame), from PyBullet."""
+        n = len(self.joints)
+        zeros = [0.0] * n
+        Jl, _ = pb.calculateJacobian(self.robot, self.link_index[link], list(map(float, offset)),
+                                     [float(x) for x in q], zeros, zeros, physicsClientId=self.client)
+        return np.array(Jl)
+
+    def close(self) -> None:
+        try:
+            pb.disconnect(physicsClientId=self.client)
+        except pb.error:
+            pass

@@ -1,0 +1,101 @@
+"""Repetitive Cartesian pick-and-place: quintic (C²) legs between waypoints, dwell at each."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+
+@dataclass
+class CartesianReference:
+    position: np.ndarray          # X* [m]
+    velocity: np.ndarray          # Ẋ* linear [m/s]
+    acceleration: np.ndarray      # Ẍ* linear [m/s²]
+    rotation: np.ndarray          # R* (world)
+    angular_velocity: np.ndarray  # ω* world [rad/s]
+    angular_acceleration: np.ndarray  # ω̇* world [rad/s²]
+    waypoint: int                 # index of the waypoint the current leg/dwell goes to
+    dwelling: bool                # True while holding at `waypoint`
+    cycle: int                    # completed returns to waypoint 0 (0 before the first)
+
+
+def rpy_to_matrix(rpy) -> np.ndarray:
+    return pin.rpy.rpyToMatrix(*np.asarray(rpy, float))
+
+
+def quintic(tau: float):
+    """s, ds/dτ, d²s/dτ² of 10τ³ − 15τ⁴ + 6τ⁵ on [0, 1] (zero velocity/acceleration at both ends)."""
+    tau = min(max(tau, 0.0), 1.0)
+    s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+    ds = 30 * tau ** 2 * (1 - tau) ** 2
+    dds = 60 * tau * (1 - tau) * (1 - 2 * tau)
+    return s, ds, dds
+
+
+class PickAndPlace:
+    """Starts at the measured pose, goes to waypoint 0, then 0→1→…→N−1(→0 …) with dwells.
+
+    With repeat=False the reference stops at the last waypoint and holds it.
+    """
+
+    def __init__(self, waypoints_m, rotations, segment_duration_s: float, dwell_s: float,
+                 repeat: bool = True):
+        self.waypoints = np.asarray(waypoints_m, float).reshape(-1, 3)
+        self.rotations = [np.asarray(R, float) for R in rotations]
+        if len(self.rotations) != len(self.waypoints):
+            raise ValueError("one orientation per waypoint is required")
+        if segment_duration_s <= 0 or dwell_s < 0:
+            raise ValueError("segment_duration_s must be > 0 and dwell_s >= 0")
+        self.T, self.dwell, self.repeat = float(segment_duration_s), float(dwell_s), repeat
+        self.start_position = None
+        self.start_rotation = None
+        self.t0 = 0.0
+
+    @property
+    def leg_period_s(self) -> float:
+        return self.T + self.dwell
+
+    @property
+    def cycle_period_s(self) -> float:
+        return len(self.waypoints) * self.leg_period_s
+
+    def start(self, position, rotation, t0_s: float) -> None:
+        self.start_position = np.asarray(position, float).copy()
+        self.start_rotation = np.asarray(rotation, float).copy()
+        self.t0 = float(t0_s)
+
+    def _leg(self, k: int):
+        """Endpoints of leg k (leg 0 starts at the initial pose)."""
+        N = len(self.waypoints)
+        to = k % N
+        if k == 0:
+            return self.start_position, self.start_rotation, to
+        frm = (k - 1) % N
+        return self.waypoints[frm], self.rotations[frm], to
+
+    def n_legs(self) -> float:
+        return np.inf if self.repeat else len(self.waypoints)
+
+    def sample(self, t_s: float) -> CartesianReference:
+        if self.start_position is None:
+            raise RuntimeError("PickAndPlace.start() must be called with the initial pose")
+        t = max(0.0, t_s - self.t0)
+        k = int(t // self.leg_period_s)
+        if k >= self.n_legs():
+            k = int(self.n_legs()) - 1
+            tl = self.leg_period_s
+        else:
+            tl = t - k * self.leg_period_s
+        p0, R0, to = self._leg(k)
+        p1, R1 = self.waypoints[to], self.rotations[to]
+        s, ds, dds = quintic(tl / self.T)
+        ds, dds = ds / self.T, dds / self.T ** 2
+        dp = p1 - p0
+        u = pin.log3(R0.T @ R1)  # body-frame rotation vector of the leg
+        R = R0 @ pin.exp3(s * u)
+        w_dir = R0 @ u
+        N = len(self.waypoints)
+        cycle = (k - 1) // N + (1 if (tl >= self.T and to == 0) else 0) if k >= 1 else 0
+        return CartesianReference(p0 + s * dp, ds * dp, dds * dp, R, ds * w_dir, dds * w_dir,
+                                  to, tl >= self.T, max(cycle, 0))
