@@ -66,6 +66,13 @@ class Telemetry:
     orientation_error_rad: float = 0.0
     waypoint: int = 0
     dwelling: bool = False
+    error_saturated: bool = False  # the PD used a saturated error this tick
+
+
+def _saturate(e: np.ndarray, limit: float) -> np.ndarray:
+    """Scale e down to norm `limit`, keeping its direction."""
+    n = float(np.linalg.norm(e))
+    return e if n <= limit else e * (limit / n)
 
 
 def trajectory_from_config(cfg: Config) -> PickAndPlace:
@@ -115,8 +122,7 @@ class SafetyController:
             task=np.array([cfg["task.weight_position"]] * 3 + [cfg["task.weight_orientation"]] * 3),
             epsilon=cfg["regularization.epsilon"],
             torque=np.asarray(cfg["regularization.torque_weights"], float),
-            damping_weight=cfg["joint_damping.weight"], damping_gain=cfg["joint_damping.gain"],
-            joint_slack_weight=cfg["slack.joint_weight"], energy_slack_weight=cfg["slack.energy_weight"])
+            damping_weight=cfg["joint_damping.weight"], damping_gain=cfg["joint_damping.gain"])
         self.limit_params = EnergyLimitParams(cfg["safety.E_safe_J"], cfg["safety.k_N"],
                                               cfg["safety.d_safe_m"], cfg["safety.d_max_m"])
         for ob, r in zip(self.obstacles, cfg["obstacles.radii_m"]):
@@ -159,6 +165,7 @@ class SafetyController:
             self._apply_pending(t, q)
         cfg, robot, dt = self.config, self.robot, self.dt
         tel = Telemetry(t)
+        self.last_telemetry = tel
         # dynamics at the current state
         robot.update(q, qd)
         M = robot.mass_matrix(q)
@@ -173,12 +180,16 @@ class SafetyController:
         twist = fk.jacobian @ qd
         e_p = ref.position - fk.position
         e_o = pin.log3(ref.rotation @ fk.rotation.T)
+        tel.position_error_m = float(np.linalg.norm(e_p))
+        tel.orientation_error_rad = float(np.linalg.norm(e_o))
+        tel.error_saturated = (tel.position_error_m > cfg["task.max_position_error_m"]
+                               or tel.orientation_error_rad > cfg["task.max_orientation_error_rad"])
+        e_p = _saturate(e_p, cfg["task.max_position_error_m"])
+        e_o = _saturate(e_o, cfg["task.max_orientation_error_rad"])
         acc = np.concatenate([
             ref.acceleration + cfg["task.kd_position"] * (ref.velocity - twist[:3]) + cfg["task.kp_position"] * e_p,
             ref.angular_acceleration + cfg["task.kd_orientation"] * (ref.angular_velocity - twist[3:])
             + cfg["task.kp_orientation"] * e_o])
-        tel.position_error_m = float(np.linalg.norm(e_p))
-        tel.orientation_error_rad = float(np.linalg.norm(pin.log3(ref.rotation.T @ fk.rotation)))
         tel.waypoint, tel.dwelling = ref.waypoint, ref.dwelling
         # telemetry of the current state, per pair
         current = []

@@ -1,0 +1,35 @@
+# Set-up: `make demo` (installs into .venv, runs the main job) and `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+OUT ?= results
+
+.PHONY: install demo test test-all bench clean docs
+
+install: $(STAMP)
+
+$(STAMP): requirements.txt setup.py setup.cfg package.xml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -r requirements.txt
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+demo: install
+	$(BIN)/paper_experiments --out $(OUT)/in_process
+
+test: install
+	$(BIN)/python -m pytest -q -m "not slow"
+
+test-all: install
+	$(BIN)/python -m pytest -q
+
+bench: install
+	$(BIN)/python bench/bench_tick.py
+
+docs: install
+	$(BIN)/python -m energy_safety_controller.params --write-docs
+
+clean:
+	rm -rf $(VENV) $(OUT) build install log *.egg-info

@@ -1,0 +1,25 @@
+# collision_constrained: O1 intersects segment 2-3, same parameters as nearby_constrained (paper Fig. 9)
+# Loadable with --ros-args --params-file (on top of defaults.yaml); bringup and paper_experiments read it too.
+bringup:
+  ros__parameters:
+    duration_s: 12.0
+controller_node:
+  ros__parameters:
+    safety:
+      enabled: true
+      E_safe_J: 0.01
+      k_N: 0.44
+      d_safe_m: 0.8
+      d_max_m: 1.5
+    obstacles:
+      radii_m: [0.08]
+      initial_positions_m: [0.5, 0.0, 0.25]
+sim_node:
+  ros__parameters:
+    obstacles:
+      radii_m: [0.08]
+      initial_positions_m: [0.5, 0.0, 0.25]
+obstacle_node:
+  ros__parameters:
+    motion: "static"
+    start_m: [0.5, 0.0, 0.25]

@@ -1,0 +1,21 @@
+# collision_unconstrained: O1 intersects segment 2-3, no energy constraint (paper Fig. 7)
+# Loadable with --ros-args --params-file (on top of defaults.yaml); bringup and paper_experiments read it too.
+bringup:
+  ros__parameters:
+    duration_s: 12.0
+controller_node:
+  ros__parameters:
+    safety:
+      enabled: false
+    obstacles:
+      radii_m: [0.08]
+      initial_positions_m: [0.5, 0.0, 0.25]
+sim_node:
+  ros__parameters:
+    obstacles:
+      radii_m: [0.08]
+      initial_positions_m: [0.5, 0.0, 0.25]
+obstacle_node:
+  ros__parameters:
+    motion: "static"
+    start_m: [0.5, 0.0, 0.25]

@@ -1,0 +1,21 @@
+# free_motion: no energy constraint, obstacle O2 near the path (paper Figs. 5-6)
+# Loadable with --ros-args --params-file (on top of defaults.yaml); bringup and paper_experiments read it too.
+bringup:
+  ros__parameters:
+    duration_s: 39.0
+controller_node:
+  ros__parameters:
+    safety:
+      enabled: false
+    obstacles:
+      radii_m: [0.1]
+      initial_positions_m: [0.6, 1.15, 0.3]
+sim_node:
+  ros__parameters:
+    obstacles:
+      radii_m: [0.1]
+      initial_positions_m: [0.6, 1.15, 0.3]
+obstacle_node:
+  ros__parameters:
+    motion: "static"
+    start_m: [0.6, 1.15, 0.3]

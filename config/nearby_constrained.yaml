@@ -1,0 +1,25 @@
+# nearby_constrained: O2 near the path, E_safe = 0.01 J, k = 0.44 N, d_safe = 0.8 m, d_max = 1.5 m (paper Fig. 8)
+# Loadable with --ros-args --params-file (on top of defaults.yaml); bringup and paper_experiments read it too.
+bringup:
+  ros__parameters:
+    duration_s: 39.0
+controller_node:
+  ros__parameters:
+    safety:
+      enabled: true
+      E_safe_J: 0.01
+      k_N: 0.44
+      d_safe_m: 0.8
+      d_max_m: 1.5
+    obstacles:
+      radii_m: [0.1]
+      initial_positions_m: [0.6, 1.15, 0.3]
+sim_node:
+  ros__parameters:
+    obstacles:
+      radii_m: [0.1]
+      initial_positions_m: [0.6, 1.15, 0.3]
+obstacle_node:
+  ros__parameters:
+    motion: "static"
+    start_m: [0.6, 1.15, 0.3]

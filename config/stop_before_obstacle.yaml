@@ -1,0 +1,28 @@
+# stop_before_obstacle: reference runs along 2-3 once to O1's centre and holds; E_safe = 0 J, d_safe = 0.2 m (paper Fig. 10)
+# Loadable with --ros-args --params-file (on top of defaults.yaml); bringup and paper_experiments read it too.
+bringup:
+  ros__parameters:
+    duration_s: 12.0
+controller_node:
+  ros__parameters:
+    safety:
+      enabled: true
+      E_safe_J: 0.0
+      k_N: 0.44
+      d_safe_m: 0.2
+      d_max_m: 1.5
+    obstacles:
+      radii_m: [0.08]
+      initial_positions_m: [0.5, 0.0, 0.25]
+    trajectory:
+      waypoints_m: [0.5, -0.4, 0.25, 0.5, 0.0, 0.25]
+      repeat: false
+sim_node:
+  ros__parameters:
+    obstacles:
+      radii_m: [0.08]
+      initial_positions_m: [0.5, 0.0, 0.25]
+obstacle_node:
+  ros__parameters:
+    motion: "static"
+    start_m: [0.5, 0.0, 0.25]

@@ -1,0 +1,156 @@
+"""paper_experiments: the five scenarios of Section IV, in process, measured in the plant."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .controller import PACKAGE_DIR
+from .metrics import NEARBY, compute_metrics
+from .params import CONTROLLER, OBSTACLE, SIM, config_from_yaml, load_yaml
+from .plotting import plot_run
+from .safety import EnergyLimitParams
+from .simulation import Scenario, run
+
+SCENARIOS = ["free_motion", "collision_unconstrained", "nearby_constrained",
+             "collision_constrained", "stop_before_obstacle"]
+
+
+def config_dir() -> Path:
+    try:
+        from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
+        d = Path(get_package_share_directory("energy_safety_controller")) / "config"
+        if d.exists():
+            return d
+    except Exception:  # noqa: BLE001 - source tree
+        pass
+    return PACKAGE_DIR.parent / "config"
+
+
+def scenario_files(name: str, cdir: Path | None = None) -> list[Path]:
+    cdir = cdir or config_dir()
+    path = cdir / f"{name}.yaml"
+    if not path.exists():
+        raise FileNotFoundError(f"no scenario '{name}' ({path}); known: {SCENARIOS}")
+    return [path]
+
+
+def load_scenario(name: str, duration_s: float | None = None, cdir: Path | None = None,
+                  extra_files=()) -> Scenario:
+    files = scenario_files(name, cdir) + [Path(f) for f in extra_files]
+    ctrl = config_from_yaml(files, CONTROLLER)
+    sim = config_from_yaml(files, SIM)
+    obstacle = config_from_yaml(files, OBSTACLE)
+    dur = duration_s or float(load_yaml(files, "bringup").get("duration_s", 10.0))
+    return Scenario(name, ctrl, sim, [obstacle], dur)
+
+
+def limit_params(cfg) -> EnergyLimitParams | None:
+    if not cfg["safety.enabled"]:
+        return None
+    return EnergyLimitParams(cfg["safety.E_safe_J"], cfg["safety.k_N"], cfg["safety.d_safe_m"],
+                             cfg["safety.d_max_m"])
+
+
+def evaluate(scn: Scenario, out: dict) -> dict:
+    c = scn.controller
+    rob = out["controller"].robot
+    wps = np.asarray(c["trajectory.waypoints_m"], float).reshape(-1, 3)
+    T, dwell = c["trajectory.segment_duration_s"], c["trajectory.dwell_s"]
+    return compute_metrics(out["log"], limit_params(c), q_lower=rob.position_lower,
+                           q_upper=rob.position_upper, qd_limit=rob.velocity_limit,
+                           tau_limit=rob.torque_limit, waypoints=wps, dwell_s=dwell,
+                           leg_period_s=T + dwell, segment_s=T, repeat=c["trajectory.repeat"],
+                           tick_us=out["tick_us"], unsolved=out["unsolved"])
+
+
+def save_log(path: Path, scn: Scenario, log: dict) -> None:
+    c = scn.controller
+    lp = limit_params(c) or NEARBY
+    np.savez_compressed(path, **log, obstacle_radius=np.asarray(c["obstacles.radii_m"], float),
+                        control_frame=np.array(c["safety.frames"][0]),
+                        energy_constraint=np.array(bool(c["safety.enabled"])),
+                        E_safe=np.array(lp.E_safe_J), k=np.array(lp.k_N),
+                        d_safe=np.array(lp.d_safe_m), d_max=np.array(lp.d_max_m))
+
+
+def figure(path: Path, scn: Scenario, out: dict) -> None:
+    log, rob = out["log"], out["controller"].robot
+    plot_run(path, f"{scn.name} (in-process, plant state)", log["t"], log["distance"][:, 0],
+             log["indicator"][:, 0], log["ee_velocity"], log["qd"], log["tau_cmd"],
+             rob.velocity_limit, rob.torque_limit, limit_params(scn.controller), NEARBY,
+             log["contact_force"][:, 0])
+
+
+PAPER = {  # what Section IV reports, for the table
+    "free_motion": {"max_position_error_m": "5e-3", "max_orientation_error_rad": "2.3e-2",
+                    "limit violations": "0 (Fig. 6)"},
+    "nearby_constrained": {"max_energy_excess_J": "<= 0 (Fig. 8a)", "waypoints_missed": "0 (task done, slower)"},
+    "collision_unconstrained": {"impact_kinetic_energy_J": "large (Fig. 7)"},
+    "collision_constrained": {"impact_kinetic_energy_J": "smaller than Fig. 7 (Fig. 9)"},
+    "stop_before_obstacle": {"final_distance_m": "0.2 (Fig. 10)", "first_contact_time_s": "none"},
+}
+TABLE_KEYS = ["max_position_error_m", "max_orientation_error_rad", "max_limit_ratio",
+              "peak_indicator_over_limit", "max_energy_excess_J", "entry_excess_J",
+              "min_distance_m", "final_distance_m", "final_speed_m_s", "first_contact_time_s",
+              "impact_kinetic_energy_J", "peak_impact_force_N", "cycles_completed",
+              "waypoints_missed", "unsolved_ticks", "tick_p50_us", "tick_p99_us"]
+
+
+def _fmt(v):
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return str(v)
+
+
+def table(metrics: dict, label: str = "ours") -> str:
+    lines = [f"| scenario | metric | paper | {label} |", "|---|---|---|---|"]
+    for name, m in metrics.items():
+        paper = PAPER.get(name, {})
+        for k in TABLE_KEYS:
+            if k in m and (m[k] is not None or k in paper):
+                lines.append(f"| {name} | {k} | {paper.get(k, '')} | {_fmt(m[k])} |")
+        viol = sum(m[k] for k in ("joint_position_violations", "joint_velocity_violations",
+                                  "torque_violations"))
+        lines.append(f"| {name} | limit violations (q, q̇, τ) | {paper.get('limit violations', '')} | {viol} |")
+    return "\n".join(lines)
+
+
+def run_scenarios(names, out_dir: Path, duration_s=None, progress=True, extra_files=()) -> dict:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    metrics = {}
+    for name in names:
+        scn = load_scenario(name, duration_s, extra_files=extra_files)
+        print(f"[paper_experiments] {name}: {scn.duration_s:.1f} s simulated", file=sys.stderr, flush=True)
+        out = run(scn, progress=progress)
+        metrics[name] = evaluate(scn, out)
+        (out_dir / name).mkdir(exist_ok=True)
+        save_log(out_dir / name / "log.npz", scn, out["log"])
+        figure(out_dir / f"{name}.png", scn, out)
+    (out_dir / "metrics.json").write_text(json.dumps({"scenarios": metrics}, indent=2))
+    (out_dir / "table.md").write_text(table(metrics) + "\n")
+    return metrics
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", required=True, type=Path, help="output directory")
+    ap.add_argument("--scenario", action="append", choices=SCENARIOS,
+                    help="scenario to run (repeatable; default: all five)")
+    ap.add_argument("--duration", type=float, default=None, help="override the simulated duration [s]")
+    ap.add_argument("--params", action="append", default=[], help="extra YAML on top of the scenario")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    a = ap.parse_args(argv)
+    metrics = run_scenarios(a.scenario or SCENARIOS, a.out, a.duration, not a.quiet, a.params)
+    print(table(metrics))
+    print(f"\nwrote {a.out}/metrics.json, figures and logs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,231 @@
+"""TorqueQP (OSQP, whitened q̈) against an independent τ-space formulation (clarabel, gurobipy)."""
+import math
+
+import clarabel
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from energy_safety_controller.controller import SafetyController
+from energy_safety_controller.params import Config
+from energy_safety_controller.qp import (EnergyRow, QPProblem, QPWeights, TorqueQP,
+                                         joint_acceleration_bounds)
+from energy_safety_controller.safety import Zone
+
+DT = 1e-3
+N_STATES = 1000
+
+
+def _unit(rng):
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+class _Captured(Exception):
+    pass
+
+
+def random_problems(robot, rng, n_states, indicator):
+    """QPProblems from random states through the controller's own assembly (all zones, both signs)."""
+    out = []
+    while len(out) < n_states:
+        d_safe = rng.uniform(0.1, 0.8)
+        params = {"safety.indicator": indicator,
+                  "safety.E_safe_J": float(rng.choice([0.0, rng.uniform(0, 0.05)])),
+                  "safety.k_N": rng.uniform(0.1, 2.0), "safety.d_safe_m": d_safe,
+                  "safety.d_max_m": d_safe + rng.uniform(0.2, 0.8), "obstacles.radii_m": [0.05]}
+        ctrl = SafetyController(Config("controller_node", params))
+        q = rng.uniform(robot.position_lower * 0.8, robot.position_upper * 0.8)
+        qd = rng.uniform(-0.5, 0.5, 7) * robot.velocity_limit
+        robot.update(q, np.zeros(7))
+        p = robot.frame_kinematics(robot.frame_id("lwr_ee")).position
+        dist = rng.uniform(0.0, params["safety.d_max_m"] + 0.3) + 0.05
+        ctrl.set_obstacle("obstacle", p + dist * _unit(rng), 0.0)
+        box = {}
+
+        def capture(pb, w, box=box):
+            box["pb"], box["w"] = pb, w
+            raise _Captured
+
+        ctrl._apply_pending(0.0, q)
+        ctrl.qp.solve = capture
+        try:
+            ctrl.compute(0.0, q, qd)
+        except _Captured:
+            pass
+        pb = box["pb"]
+        pb.task_acceleration = pb.task_acceleration + rng.normal(0, 5.0, 6)
+        zone = Zone(ctrl.last_telemetry.pairs[0].zone)
+        out.append((pb, box["w"], zone))
+    return out
+
+
+def tau_space_problem(pb: QPProblem, w, indicator):
+    """The QP of eq. 16 s.t. 12-15 in τ, with q̈ = M⁻¹(τ − b), as (P, c, G, h): min ½xᵀPx + cᵀx, Gx ≤ h."""
+    Minv = np.linalg.inv(pb.M)
+    A_task = pb.J @ Minv                                 # Ẍ = A_task τ + h_task
+    h_task = pb.task_bias - A_task @ pb.b
+    Qt = np.diag(w.task)
+    P = A_task.T @ Qt @ A_task + w.epsilon * np.diag(w.torque) + w.damping_weight * Minv.T @ Minv
+    c = (-A_task.T @ Qt @ (pb.task_acceleration - h_task)
+         + w.damping_weight * Minv.T @ (w.damping_gain * pb.qd - Minv @ pb.b))
+    G = [Minv, -Minv, np.eye(7), -np.eye(7)]
+    h = [pb.joint_upper + Minv @ pb.b, -pb.joint_lower - Minv @ pb.b, pb.torque_limit, pb.torque_limit]
+    quad = []
+    for r in pb.energy_rows:
+        if not math.isfinite(r.energy_limit_J):
+            continue
+        gM = r.g @ Minv
+        if indicator == "signed":   # ½ sign(v) m v² ≤ E  ⇔  v ≤ sign(E)√(2|E|/m)  (monotone in v)
+            vmax = math.copysign(math.sqrt(2 * abs(r.energy_limit_J) / r.equivalent_mass_kg), r.energy_limit_J)
+            G.append(gM[None, :]); h.append(np.array([(vmax - r.a) / DT + gM @ pb.b]))
+        else:                       # ½ m (a + δt gᵀq̈)² ≤ E: kept quadratic for the QCQP reference
+            quad.append((r, gM))
+    G, h = np.vstack(G), np.concatenate(h)
+    needed = np.abs(G) @ pb.torque_limit > h  # rows no τ in the torque box can violate are dropped
+    needed[14:28] = True                        # (keep the torque box itself)
+    return P, c, G[needed], h[needed], quad
+
+
+def clarabel_reference(pb, w, indicator="signed"):
+    P, c, G, h, quad = tau_space_problem(pb, w, indicator)
+    h = np.minimum(h, 1e20)
+    cones = [clarabel.NonnegativeConeT(len(h))]
+    A = G
+    b = h
+    for r, gM in quad:  # ‖√(m/2)(a + δt gM(τ − b))‖ ≤ √E as a second-order cone
+        k = math.sqrt(r.equivalent_mass_kg / 2)
+        row0 = np.zeros((1, 7)); rowv = -k * DT * gM[None, :]
+        A = np.vstack([A, row0, rowv])
+        b = np.concatenate([b, [math.sqrt(r.energy_limit_J)], [k * (r.a - DT * gM @ pb.b)]])
+        cones.append(clarabel.SecondOrderConeT(2))
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = s.tol_ktratio = 1e-10
+    sol = clarabel.DefaultSolver(sp.csc_matrix(np.triu(P)), c, sp.csc_matrix(A), b, cones, s).solve()
+    if str(sol.status) in ("PrimalInfeasible", "AlmostPrimalInfeasible"):
+        return None
+    assert str(sol.status) in ("Solved", "AlmostSolved"), sol.status
+    return np.array(sol.x)
+
+
+def gurobi_reference(pb, w):
+    """The unsigned QCQP (eqs. 3, 11, 13, 16) with τ and q̈ both as variables and the quadratic
+    energy constraint kept quadratic, solved by Gurobi (the paper's solver)."""
+    gp = pytest.importorskip("gurobipy")
+    m = gp.Model()
+    m.Params.OutputFlag = 0
+    m.Params.BarQCPConvTol = 1e-10
+    m.Params.BarConvTol = 1e-10
+    tau = m.addMVar(7, lb=-pb.torque_limit, ub=pb.torque_limit)
+    lo = np.maximum(pb.joint_lower, -1e5)  # beyond any torque reach: same feasible set, saner scaling
+    hi = np.minimum(pb.joint_upper, 1e5)
+    qdd = m.addMVar(7, lb=lo, ub=hi)
+    m.addConstr(pb.M @ qdd - tau == -pb.b)                      # eq. 13, equation of motion
+    e = pb.task_acceleration - pb.task_bias - pb.J @ qdd        # eq. 11
+    damp = qdd + w.damping_gain * pb.qd
+    m.setObjective(0.5 * (e @ np.diag(w.task) @ e + w.epsilon * tau @ np.diag(w.torque) @ tau
+                          + w.damping_weight * damp @ damp))
+    for r in pb.energy_rows:
+        if not math.isfinite(r.energy_limit_J):
+            continue
+        v_dt = r.a / DT + r.g @ qdd                              # v/δt, scaled for the barrier
+        if r.energy_limit_J > 0:                                 # ½ m v² ≤ E, v = a + δt gᵀq̈
+            m.addConstr(v_dt * v_dt <= 2 * r.energy_limit_J / (r.equivalent_mass_kg * DT * DT))
+        else:  # {v² ≤ 0} has no interior for the barrier; it is the plane v = 0
+            m.addConstr(v_dt == 0)
+    m.optimize()
+    if m.Status in (gp.GRB.INFEASIBLE, gp.GRB.INF_OR_UNBD):
+        return None
+    if m.Status != gp.GRB.OPTIMAL:
+        return "inconclusive"
+    return np.array(tau.X)
+
+
+def _check_against(problems, reference, indicator, tol_tau=1e-3):
+    qp = TorqueQP(7, 1, DT, indicator=indicator)
+    worst, unsolved, compared, infeasible = 0.0, 0, 0, 0
+    worst_excess = -np.inf
+    for pb, w, _ in problems:
+        res = qp.solve(pb, w)
+        unsolved += not res.solved
+        assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= pb.torque_limit)
+        ref = reference(pb, w)
+        if isinstance(ref, str):  # the reference solver gave no verdict (Gurobi: NUMERIC/SUBOPTIMAL)
+            continue
+        if ref is None:  # the reference finds no τ meeting every constraint
+            infeasible += 1
+            reported = np.max(res.joint_slack) > 0 or np.max(res.energy_slack) > 0
+            box_ok = np.all(res.qdd >= pb.joint_lower - 1e-6) and np.all(res.qdd <= pb.joint_upper + 1e-6)
+            energy_ok = qp.energy_values(pb, res.qdd)[0] <= 1e-6
+            assert reported or (box_ok and energy_ok), "infeasible tick without a reported violation"
+            continue
+        compared += 1
+        worst = max(worst, float(np.max(np.abs(res.tau - ref))))
+        worst_excess = max(worst_excess, float(qp.energy_values(pb, res.qdd)[0]))
+    return dict(worst=worst, unsolved=unsolved, compared=compared, infeasible=infeasible,
+                worst_excess=worst_excess)
+
+
+def test_signed_qp_matches_clarabel_on_1000_random_states(robot, rng):
+    problems = random_problems(robot, rng, N_STATES, "signed")
+    r = _check_against(problems, lambda pb, w: clarabel_reference(pb, w, "signed"), "signed")
+    print(r)
+    assert r["unsolved"] == 0
+    assert r["compared"] >= 0.9 * N_STATES
+    assert r["worst"] < 1e-3, f"max |τ_osqp − τ_clarabel| = {r['worst']:.3e} N·m"
+    assert r["worst_excess"] <= 1e-9
+
+
+def test_unsigned_qp_matches_clarabel_socp_on_1000_random_states(robot, rng):
+    problems = random_problems(robot, rng, N_STATES, "unsigned")
+    r = _check_against(problems, lambda pb, w: clarabel_reference(pb, w, "unsigned"), "unsigned")
+    print(r)
+    assert r["unsolved"] == 0
+    assert r["compared"] >= 0.9 * N_STATES
+    assert r["worst"] < 1e-3, f"max |τ_osqp − τ_clarabel| = {r['worst']:.3e} N·m"
+
+
+def test_unsigned_qp_matches_gurobi_qcqp_side_by_side(robot, rng):
+    """Gurobi (the paper's solver) on the QCQP as is; compared where it reports OPTIMAL."""
+    problems = random_problems(robot, rng, 300, "unsigned")
+    r = _check_against(problems, gurobi_reference, "unsigned")
+    print(r)
+    assert r["unsolved"] == 0
+    assert r["compared"] >= 50, r  # Gurobi's barrier is often SUBOPTIMAL at 1e-10 on this scaling
+    assert r["worst"] < 1e-3, f"max |τ_osqp − τ_gurobi| = {r['worst']:.3e} N·m"
+
+
+def test_random_states_cover_all_zones_and_both_signs(robot, rng):
+    problems = random_problems(robot, rng, 300, "signed")
+    zones = {z for _, _, z in problems}
+    signs = {int(np.sign(pb.energy_rows[0].a)) for pb, _, _ in problems}
+    assert zones >= {Zone.SAFE, Zone.WORKING, Zone.FREE}
+    assert signs == {-1, 1}
+
+
+def test_infeasible_braking_uses_energy_slack_and_brakes_at_the_torque_limit(robot):
+    """Not enough braking torque: finite, within limits, slack reported, braking maximal."""
+    q = np.zeros(7) + 0.3
+    qd = np.zeros(7); qd[0] = 1.8
+    robot.update(q, qd)
+    fk = robot.frame_kinematics(robot.frame_id("lwr_ee"))
+    M, b = robot.mass_matrix(q), robot.nonlinear_effects(q, qd)
+    n = fk.jacobian[:3] @ qd
+    n /= np.linalg.norm(n)
+    g = fk.jacobian[:3].T @ n
+    row = EnergyRow(g, 5.0, 2.0, 0.0)  # approaching at 5 m/s with E_limit = 0: impossible in 1 ms
+    lower, upper = joint_acceleration_bounds(q, qd, DT, robot.position_lower, robot.position_upper,
+                                             robot.velocity_limit, np.full(7, 10.0))
+    pb = QPProblem(M, b, fk.jacobian, fk.bias_acceleration, np.zeros(6), qd, lower, upper,
+                   robot.torque_limit, [row])
+    w = QPWeights(np.ones(6), 1e-6, np.ones(7), 1e-4, 10.0)
+    res = TorqueQP(7, 1, DT).solve(pb, w)
+    assert res.solved and "->" in res.status, res.status
+    assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= robot.torque_limit)
+    assert res.energy_slack[0] > 0
+    # the best the torque box can do along n, less the 1 % sliver the widened row keeps
+    Minv = np.linalg.inv(M)
+    least = -np.abs(g @ Minv) @ robot.torque_limit - g @ Minv @ b
+    achieved = g @ res.qdd
+    assert achieved <= least + 0.011 * abs(least), (achieved, least)
