@@ -36,8 +36,12 @@ class LWRPlant:
             info = pb.getJointInfo(self.robot, i, physicsClientId=c)
             by_name[info[1].decode()] = i
             self.link_index[info[12].decode()] = i
+            # zero damping; release the joint stops (jointLimitForce=0 alone still bounces the
+            # joint back at the URDF limit in 3.2.7, so the stop is also moved out of reach)
             pb.changeDynamics(self.robot, i, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
                               jointLimitForce=0.0, maxJointVelocity=1e4, physicsClientId=c)
+            pb.changeDynamics(self.robot, i, jointLowerLimit=-1e6, jointUpperLimit=1e6,
+                              physicsClientId=c)
         pb.changeDynamics(self.robot, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         missing = [n for n in joint_names if n not in by_name]
         if missing:
@@ -54,7 +58,7 @@ class LWRPlant:
             pb.resetJointState(self.robot, j, float(qj), 0.0, physicsClientId=c)
         self.contact_stiffness, self.contact_damping = contact_stiffness, contact_damping
         self.obstacles: dict[str, int] = {}
-        self.t = 0.0
+        self.steps = 0
         self._tau_cmd = np.zeros(n)
         self._tau = np.zeros(n)
         self._contacts: dict[str, float] = {}
@@ -80,6 +84,11 @@ class LWRPlant:
         return np.array(pb.getBasePositionAndOrientation(self.obstacles[name],
                                                          physicsClientId=self.client)[0])
 
+    @property
+    def t(self) -> float:
+        """Simulated time [s] = steps · δt (no accumulated rounding)."""
+        return self.steps * self.dt
+
     # -- stepping ---------------------------------------------------------------------------------------
     def state(self) -> PlantState:
         js = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
@@ -96,7 +105,7 @@ class LWRPlant:
         pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL,
                                      forces=self._tau.tolist(), physicsClientId=self.client)
         pb.stepSimulation(physicsClientId=self.client)
-        self.t += self.dt
+        self.steps += 1
         for name, body in self.obstacles.items():
             pts = pb.getContactPoints(self.robot, body, physicsClientId=self.client)
             self._contacts[name] = float(sum(p[9] for p in pts))

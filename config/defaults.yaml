@@ -1,0 +1,142 @@
+# Generated from energy_safety_controller/params.py; every parameter with its default.
+
+controller_node:
+  ros__parameters:
+    # URDF file; empty: the package's urdf/kuka_lwr4.urdf [-] (read-only)
+    robot_description_path: ""
+    # controlled joints, in command order [-] (read-only)
+    joint_names: ["lwr_joint_1", "lwr_joint_2", "lwr_joint_3", "lwr_joint_4", "lwr_joint_5", "lwr_joint_6", "lwr_joint_7"]
+    # robot base frame; obstacle points must be in it [-] (read-only)
+    base_frame: "lwr_base_link"
+    # frame tracked by the Cartesian task [-] (read-only)
+    control_frame: "lwr_ee"
+    # control period δt; also the one-step-ahead horizon [s] (read-only)
+    control_period_s: 0.001
+    # Cartesian PD stiffness, position [1/s^2]
+    task.kp_position: 400.0
+    # Cartesian PD damping, position [1/s]
+    task.kd_position: 40.0
+    # Cartesian PD stiffness, orientation [1/s^2]
+    task.kp_orientation: 400.0
+    # Cartesian PD damping, orientation [1/s]
+    task.kd_orientation: 40.0
+    # PD position error saturation (bounds the commanded acceleration and the push when blocked) [m]
+    task.max_position_error_m: 0.05
+    # PD orientation error saturation [rad]
+    task.max_orientation_error_rad: 0.5
+    # Q_t diagonal on the linear acceleration error [s^4/m^2]
+    task.weight_position: 1.0
+    # Q_t diagonal on the angular acceleration error [s^4/rad^2]
+    task.weight_orientation: 1.0
+    # ε of eq. 16, weight of ‖τ‖²_Qr [-]
+    regularization.epsilon: 1.0e-06
+    # Q_r diagonal [1/(N.m)^2]
+    regularization.torque_weights: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    # weight of the joint damping task q̈ = −K_d q̇ (keeps null-space velocity from building up) [s^4/rad^2]
+    joint_damping.weight: 0.0001
+    # K_d of the joint damping task [1/s]
+    joint_damping.gain: 10.0
+    # apply the kinetic-energy constraint (15) [-]
+    safety.enabled: true
+    # signed (eq. 8, exact linear form) or unsigned (eq. 3, sequential linearisation) [-]
+    safety.indicator: "signed"
+    # E_safe: energy allowed at contact (0 forbids contact) [J]
+    safety.E_safe_J: 0.01
+    # k: slope of E_limit(d), the equivalent braking force [N]
+    safety.k_N: 0.44
+    # d_safe: inner edge of the working zone [m]
+    safety.d_safe_m: 0.8
+    # d_max: no constraint beyond this distance [m]
+    safety.d_max_m: 1.5
+    # robot frames whose control points are checked against every obstacle [-] (read-only)
+    safety.frames: ["lwr_ee"]
+    # control point of each safety frame, in that frame (3 per frame) [m] (read-only)
+    safety.control_points_m: [0.0, 0.0, 0.0]
+    # obstacle names [-] (read-only)
+    obstacles.names: ["obstacle"]
+    # geometry_msgs/PointStamped topic of each obstacle [-] (read-only)
+    obstacles.topics: ["obstacle"]
+    # sphere radius of each obstacle [m]
+    obstacles.radii_m: [0.1]
+    # where each obstacle is before its first message (3 per obstacle; empty: unknown) [m] (read-only)
+    obstacles.initial_positions_m: []
+    # an obstacle older than this is reported stale (its last position is kept) [s]
+    obstacles.timeout_s: 0.5
+    # pick-and-place waypoints in the base frame (3 per waypoint) [m]
+    trajectory.waypoints_m: [0.5, -0.4, 0.45, 0.5, -0.4, 0.25, 0.5, 0.4, 0.25, 0.5, 0.4, 0.45]
+    # roll-pitch-yaw of each waypoint (3 per waypoint, or 3 for all) [rad]
+    trajectory.orientations_rpy_rad: [3.141592653589793, 0.0, 3.141592653589793]
+    # duration of each quintic leg [s]
+    trajectory.segment_duration_s: 1.45
+    # hold time at each waypoint [s]
+    trajectory.dwell_s: 1.5
+    # cycle through the waypoints; false: stop at the last [-]
+    trajectory.repeat: true
+    # deceleration assumed available to brake before a position limit [rad/s^2]
+    limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
+    # OSQP absolute tolerance [-]
+    solver.eps_abs: 1.0e-07
+    # OSQP relative tolerance [-]
+    solver.eps_rel: 1.0e-07
+    # OSQP iteration cap per solve [-]
+    solver.max_iter: 20000
+    # OSQP solution polishing [-]
+    solver.polish: true
+    # cap on linearisation passes (unsigned indicator) [-]
+    solver.max_linearisations: 20
+    # accepted energy excess of a linearised pass [J]
+    solver.linearisation_tolerance_J: 1.0e-07
+
+sim_node:
+  ros__parameters:
+    # URDF file; empty: the package's urdf/kuka_lwr4.urdf [-] (read-only)
+    robot_description_path: ""
+    # controlled joints, in command order [-] (read-only)
+    joint_names: ["lwr_joint_1", "lwr_joint_2", "lwr_joint_3", "lwr_joint_4", "lwr_joint_5", "lwr_joint_6", "lwr_joint_7"]
+    # robot base frame; obstacle points must be in it [-] (read-only)
+    base_frame: "lwr_base_link"
+    # control period δt; also the one-step-ahead horizon [s] (read-only)
+    control_period_s: 0.001
+    # joint positions at start [rad] (read-only)
+    initial_positions_rad: [-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0]
+    # obstacle names [-] (read-only)
+    obstacles.names: ["obstacle"]
+    # geometry_msgs/PointStamped topic of each obstacle [-] (read-only)
+    obstacles.topics: ["obstacle"]
+    # sphere radius of each obstacle [m]
+    obstacles.radii_m: [0.1]
+    # where each obstacle is before its first message (3 per obstacle; empty: unknown) [m] (read-only)
+    obstacles.initial_positions_m: []
+    # lockstep (deterministic handshake) or realtime (wall clock, zero-order hold) [-] (read-only)
+    sim.mode: "lockstep"
+    # open the PyBullet GUI [-] (read-only)
+    sim.gui: false
+    # wall-clock time without a fresh command before the brake engages [s]
+    sim.command_timeout_s: 0.5
+    # joint damping of the brake (on top of gravity compensation) [N.m.s/rad]
+    sim.brake_damping_N_m_s_rad: 20.0
+    # obstacle contact stiffness [N/m] (read-only)
+    sim.contact_stiffness_N_m: 50000.0
+    # obstacle contact damping [N.s/m] (read-only)
+    sim.contact_damping_N_s_m: 100.0
+    # publish contact forces [-]
+    sim.publish_contacts: true
+
+obstacle_node:
+  ros__parameters:
+    # PointStamped topic [-] (read-only)
+    topic: "obstacle"
+    # frame of the published point [-]
+    frame_id: "lwr_base_link"
+    # publishing rate [Hz] (read-only)
+    rate_hz: 100.0
+    # static, oscillate (between start and end) or approach (start to end at speed) [-]
+    motion: "static"
+    # position (static) or start of the motion [m]
+    start_m: [0.6, 1.15, 0.3]
+    # end of the motion [m]
+    end_m: [0.6, 0.6, 0.3]
+    # speed along the line [m/s]
+    speed_m_s: 0.1
+    # hold at start this long before moving [s]
+    start_delay_s: 0.0

@@ -1,0 +1,80 @@
+"""The PyBullet plant: pure torque control, semi-implicit Euler, no hidden damping or stops."""
+import numpy as np
+import pybullet as pb
+import pytest
+
+from energy_safety_controller.plant import LWRPlant
+
+from conftest import URDF
+
+Q0 = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
+
+
+@pytest.fixture
+def plant(robot):
+    p = LWRPlant(URDF, robot.joint_names, 1e-3, Q0)
+    yield p
+    p.close()
+
+
+def set_state(plant, q, qd):
+    for j, qj, vj in zip(plant.joints, q, qd):
+        pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
+
+
+def test_step_is_semi_implicit_euler_of_the_model(robot, plant, rng):
+    for _ in range(20):
+        q = rng.uniform(robot.position_lower, robot.position_upper) * 0.8
+        qd = rng.uniform(-1, 1, 7)
+        set_state(plant, q, qd)
+        tau = rng.uniform(-0.5, 0.5, 7) * robot.torque_limit
+        s = plant.step(tau)
+        qdd = np.linalg.solve(robot.mass_matrix(q), tau - robot.nonlinear_effects(q, qd))
+        assert np.allclose(s.qd, qd + 1e-3 * qdd, atol=1e-10)
+        assert np.allclose(s.q, q + 1e-3 * s.qd, atol=1e-12)   # δt·q̇_{k+1}, not δt²/2 of eq. 13
+
+
+def test_no_hidden_damping_or_motors(robot, plant):
+    """With τ = b(q, q̇) the model says q̈ = 0: the plant keeps its joint velocities."""
+    qd0 = np.array([0.3, -0.2, 0.4, 0.1, -0.5, 0.3, 0.6])
+    set_state(plant, Q0, qd0)
+    s = plant.state()
+    for _ in range(200):
+        s = plant.step(robot.nonlinear_effects(s.q, s.qd))
+    assert np.allclose(s.qd, qd0, atol=1e-9)
+
+
+def test_torque_is_clipped_and_both_torques_are_logged(robot, plant):
+    cmd = np.array([500.0, -500, 0, 0, 0, 100, -100])
+    s = plant.step(cmd)
+    assert np.allclose(s.tau_commanded, cmd)
+    assert np.allclose(s.tau_applied, np.clip(cmd, -robot.torque_limit, robot.torque_limit))
+    with pytest.raises(ValueError):
+        plant.step(np.full(7, np.nan))
+
+
+def test_joint_stops_are_released(robot, plant):
+    q = Q0.copy()
+    q[3] = robot.position_upper[3] - 0.01
+    qd = np.zeros(7)
+    qd[3] = 1.0
+    set_state(plant, q, qd)
+    s = plant.state()
+    for _ in range(50):
+        s = plant.step(robot.nonlinear_effects(s.q, s.qd))
+    assert s.q[3] > robot.position_upper[3] + 0.02   # a violation shows instead of being hidden
+
+
+def test_contact_normal_force_is_reported(robot, plant):
+    robot.update(Q0, np.zeros(7))
+    p = robot.frame_kinematics(robot.frame_id("lwr_ee")).position
+    plant.add_obstacle("ball", 0.2, p - np.array([0, 0, 0.2 + 0.03 + 0.002]))  # 2 mm below the tip sphere
+    s = plant.state()
+    forces = []
+    for _ in range(300):  # push down with gravity compensation plus 20 N at the tip
+        robot.update(s.q, s.qd)
+        J = robot.frame_kinematics(robot.frame_id("lwr_ee")).jacobian[:3]
+        s = plant.step(robot.nonlinear_effects(s.q, s.qd) + J.T @ np.array([0, 0, -20.0]))
+        forces.append(s.contact_force_N[0])
+    assert max(forces) > 5.0
+    assert np.median(forces[-20:]) == pytest.approx(20.0, rel=0.2)

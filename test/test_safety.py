@@ -1,0 +1,71 @@
+"""Zones of E_limit(d) (Fig. 3), the signed indicator (eq. 8), pair geometry and obstacle tracks."""
+import math
+
+import numpy as np
+import pytest
+
+from energy_safety_controller.safety import (EnergyLimitParams, ObstacleTrack, Zone, energy_limit,
+                                             max_approach_speed, pair_geometry, signed_indicator,
+                                             unsigned_indicator, zone)
+
+P = EnergyLimitParams(E_safe_J=0.01, k_N=0.44, d_safe_m=0.8, d_max_m=1.5)
+
+
+def test_three_zones():
+    assert zone(0.0, P) is Zone.SAFE and zone(0.8, P) is Zone.SAFE
+    assert zone(0.81, P) is Zone.WORKING and zone(1.5, P) is Zone.WORKING
+    assert zone(1.51, P) is Zone.FREE
+
+
+def test_energy_limit_is_flat_then_linear_then_unbounded():
+    assert energy_limit(0.0, P) == energy_limit(0.5, P) == 0.01
+    assert math.isclose(energy_limit(1.0, P), 0.01 + 0.44 * 0.2)
+    assert math.isclose(energy_limit(0.8 + 1e-9, P), 0.01, abs_tol=1e-9)  # continuous at d_safe
+    assert math.isclose(energy_limit(1.5, P), 0.01 + 0.44 * 0.7)
+    assert energy_limit(1.5 + 1e-9, P) == math.inf                       # the jump at d_max
+    d = np.linspace(0.8, 1.5, 50)
+    E = [energy_limit(x, P) for x in d]
+    assert np.allclose(np.diff(E) / np.diff(d), 0.44)                      # slope k = braking force
+
+
+def test_signed_indicator_is_positive_when_closing_in():
+    assert signed_indicator(2.0, 0.5) == pytest.approx(0.25)
+    assert signed_indicator(2.0, -0.5) == pytest.approx(-0.25)
+    assert unsigned_indicator(2.0, -0.5) == pytest.approx(0.25)
+
+
+def test_max_approach_speed_inverts_the_signed_indicator():
+    for E in (0.0, 0.01, 0.3):
+        v = max_approach_speed(E, 1.7)
+        assert signed_indicator(1.7, v) == pytest.approx(E)
+    assert max_approach_speed(math.inf, 1.0) == math.inf
+
+
+def test_pair_geometry_distance_to_surface_and_relative_speed():
+    g = pair_geometry(np.zeros(3), np.array([1.0, 0, 0]), np.array([2.0, 0, 0]), 0.5, np.array([-0.5, 0, 0]))
+    assert g.distance_m == pytest.approx(1.5)
+    assert np.allclose(g.direction, [1, 0, 0])
+    assert g.approach_speed_m_s == pytest.approx(1.5)   # both closing in
+    g = pair_geometry(np.zeros(3), np.array([0, 1.0, 0]), np.array([2.0, 0, 0]), 0.5, np.zeros(3))
+    assert g.approach_speed_m_s == pytest.approx(0.0)   # tangential motion
+
+
+def test_parameters_are_validated():
+    with pytest.raises(ValueError):
+        EnergyLimitParams(0.01, 0.44, 1.5, 0.8)
+    with pytest.raises(ValueError):
+        EnergyLimitParams(-0.1, 0.44, 0.2, 0.8)
+    with pytest.raises(ValueError):
+        EnergyLimitParams(0.0, 0.0, 0.2, 0.8)
+
+
+def test_obstacle_velocity_is_the_finite_difference_of_stamped_positions():
+    t = ObstacleTrack("human", 0.1)
+    with pytest.raises(RuntimeError):
+        t.predict(0.0)
+    t.update([0, 0, 0], 1.0)
+    t.update([0.1, 0, 0], 1.1)
+    assert np.allclose(t.velocity, [1.0, 0, 0])
+    assert np.allclose(t.predict(1.2), [0.2, 0, 0])
+    t.update([5, 5, 5], 1.05)               # out of order: ignored
+    assert np.allclose(t.position, [0.1, 0, 0])
