@@ -113,8 +113,8 @@ sim_node:
     sim.gui: false
     # wall-clock time without a fresh command before the brake engages [s]
     sim.command_timeout_s: 0.5
-    # joint damping of the brake (on top of gravity compensation) [N.m.s/rad]
-    sim.brake_damping_N_m_s_rad: 20.0
+    # brake: τ = b(q, q̇) − K M(q) q̇, i.e. q̈ = −K q̇ (mass-weighted, stable for K·δt < 2) [1/s]
+    sim.brake_gain_1_s: 10.0
     # obstacle contact stiffness [N/m] (read-only)
     sim.contact_stiffness_N_m: 50000.0
     # obstacle contact damping [N.s/m] (read-only)

@@ -89,7 +89,7 @@ SCHEMA: list[ParamSpec] = [
     _p("sim.mode", "string", "lockstep", "-", "lockstep (deterministic handshake) or realtime (wall clock, zero-order hold)", S, choices=("lockstep", "realtime"), read_only=True),
     _p("sim.gui", "bool", False, "-", "open the PyBullet GUI", S, read_only=True),
     _p("sim.command_timeout_s", "double", 0.5, "s", "wall-clock time without a fresh command before the brake engages", S, range=(0.001, 60.0)),
-    _p("sim.brake_damping_N_m_s_rad", "double", 20.0, "N.m.s/rad", "joint damping of the brake (on top of gravity compensation)", S, range=(0.0, 1e4)),
+    _p("sim.brake_gain_1_s", "double", 10.0, "1/s", "brake: τ = b(q, q̇) − K M(q) q̇, i.e. q̈ = −K q̇ (mass-weighted, stable for K·δt < 2)", S, range=(0.0, 1000.0)),
     _p("sim.contact_stiffness_N_m", "double", 5e4, "N/m", "obstacle contact stiffness", S, range=(1.0, 1e9), read_only=True),
     _p("sim.contact_damping_N_s_m", "double", 100.0, "N.s/m", "obstacle contact damping", S, range=(0.0, 1e7), read_only=True),
     _p("sim.publish_contacts", "bool", True, "-", "publish contact forces", S),

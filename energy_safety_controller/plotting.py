@@ -23,6 +23,8 @@ def plot_run(path, title: str, t, distance, indicator, ee_velocity, qd, tau, qd_
         ax[0].plot(t, E, "--", label=("E_limit(d)" if limit else "E_limit(d), not enforced") + " [J]")
     ax[0].set_ylabel("energy [J]")
     top = np.nanmax(np.abs(indicator)) if len(indicator) else 1.0
+    if lim is not None and np.any(np.isfinite(E)):
+        top = max(top, float(np.nanmax(E)))
     ax[0].set_ylim(min(-0.05 * top, np.nanmin(indicator) * 1.1), 1.2 * top + 1e-3)
     ax[0].legend(loc="upper right")
     ax[0].set_title(title)

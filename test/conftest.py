@@ -6,6 +6,10 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# Every test process gets its own DDS domain and localhost-only discovery (no cross-talk).
+os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 200)
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("PYTHONUNBUFFERED", "1")
 sys.path.insert(0, str(ROOT))
 URDF = ROOT / "urdf" / "kuka_lwr4.urdf"
 

@@ -1,0 +1,107 @@
+"""Read a run back from a rosbag2 bag (rosbags) and measure it in a PyBullet replica of the plant."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from .controller import trajectory_from_config, urdf_path
+from .metrics import pair_energy, rotation_error
+from .params import Config
+from .simulation import PlantProbe, make_plant
+
+
+def read_run(bag: Path) -> dict:
+    """Arrays from the bag: states (deduplicated by stamp), commands, obstacle points, contacts."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    states, cmds, obstacles, contacts, energy = {}, [], [], [], []
+    with AnyReader([Path(bag)], default_typestore=store) as reader:
+        for conn, t_rx, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/joint_states":
+                t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+                states.setdefault(round(t * 1e9), (t, list(msg.name), np.array(msg.position),
+                                                   np.array(msg.velocity), np.array(msg.effort)))
+            elif conn.topic == "/effort_controller/commands":
+                cmds.append(np.array(msg.data))
+            elif conn.msgtype == "geometry_msgs/msg/PointStamped":
+                obstacles.append((conn.topic, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
+                                  np.array([msg.point.x, msg.point.y, msg.point.z])))
+            elif conn.topic == "/sim_node/contact_forces":
+                contacts.append(np.array(msg.data))
+            elif conn.topic == "/controller_node/energy":
+                energy.append(np.array(msg.data))
+    keys = sorted(states)
+    if not keys:
+        raise ValueError(f"{bag}: no /joint_states")
+    t = np.array([states[k][0] for k in keys])
+    return {"t": t, "names": states[keys[0]][1], "q": np.array([states[k][2] for k in keys]),
+            "qd": np.array([states[k][3] for k in keys]), "tau": np.array([states[k][4] for k in keys]),
+            "tau_cmd": np.array(cmds), "obstacles": obstacles,
+            "contact_force": np.array(contacts) if contacts else np.zeros((len(t), 1)),
+            "energy_telemetry": energy}
+
+
+def obstacle_at(run: dict, topic: str, t: float, fallback) -> np.ndarray:
+    """Latest obstacle point on `topic` stamped at or before t."""
+    best = None
+    for top, ts, p in run["obstacles"]:
+        if top.lstrip("/") == topic.lstrip("/") and ts <= t + 1e-12:
+            best = p
+    return np.asarray(fallback if best is None else best, float)
+
+
+def plant_log(run: dict, controller: Config, sim: Config) -> dict:
+    """The in-process log format (state after each step), measured in a PyBullet replica."""
+    plant = make_plant(sim, controller)
+    try:
+        probe = PlantProbe(plant, controller["safety.frames"][0], controller["safety.control_points_m"][:3])
+        task = PlantProbe(plant, controller["control_frame"], [0, 0, 0])
+        names = run["names"]
+        order = [names.index(n) for n in plant.joint_names]
+        q_all, qd_all = run["q"][:, order], run["qd"][:, order]
+        t_all = run["t"]
+        traj = trajectory_from_config(controller)
+        for j, qj in zip(plant.joints, q_all[0]):
+            pb.resetJointState(plant.robot, j, qj, 0.0, physicsClientId=plant.client)
+        p0, _, R0, _, _ = task.measure(q_all[0], np.zeros(len(order)))
+        traj.start(p0, R0, t_all[0])
+        sel = t_all > t_all[0]
+        t, q, qd = t_all[sel], q_all[sel], qd_all[sel]
+        n = len(t)
+        radius = controller["obstacles.radii_m"][0]
+        topic = controller["obstacles.topics"][0]
+        init = controller["obstacles.initial_positions_m"][:3] or [100.0, 0.0, 0.0]
+        dt = controller["control_period_s"]
+        log = {k: np.zeros((n, 3)) for k in ("ee_position", "ee_velocity", "reference_position")}
+        log.update(t=t, q=q, qd=qd, tau=run["tau"][sel][:, order],
+                   distance=np.zeros((n, 1)), indicator=np.zeros((n, 1)),
+                   equivalent_mass=np.zeros((n, 1)), obstacles=np.zeros((n, 1, 3)),
+                   position_error=np.zeros(n), orientation_error=np.zeros(n))
+        cmd = run["tau_cmd"]
+        log["tau_cmd"] = cmd[:n][:, order] if len(cmd) >= n else np.vstack(
+            [cmd, np.repeat(cmd[-1:], n - len(cmd), 0)])[:, order]
+        cf = run["contact_force"]
+        log["contact_force"] = cf[-n:] if len(cf) >= n else np.zeros((n, 1))
+        signed = controller["safety.indicator"] == "signed"
+        for i in range(n):
+            for j, qj, vj in zip(plant.joints, q[i], qd[i]):
+                pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
+            p, v, _, J, M = probe.measure(q[i], qd[i])
+            pe, ve, Re, _, _ = task.measure(q[i], qd[i])
+            c = obstacle_at(run, topic, t[i], init)
+            c_prev = obstacle_at(run, topic, t[i] - dt, c)
+            d, vn, m_eq, S = pair_energy(p, v, J, M, c, radius, (c - c_prev) / dt, signed)
+            ref = traj.sample(t[i])
+            log["ee_position"][i], log["ee_velocity"][i] = pe, ve
+            log["distance"][i, 0], log["indicator"][i, 0], log["equivalent_mass"][i, 0] = d, S, m_eq
+            log["obstacles"][i, 0] = c
+            log["reference_position"][i] = ref.position
+            log["position_error"][i] = np.linalg.norm(ref.position - pe)
+            log["orientation_error"][i] = rotation_error(ref.rotation, Re)
+        return log
+    finally:
+        plant.close()

@@ -1,0 +1,115 @@
+"""bag_recorder: record topics to a rosbag2 bag (MCAP storage) with rosbags, raw CDR as received.
+
+Each connection carries its message definition (from the Jazzy typestore) and the publishers'
+offered QoS profiles, so `ros2 bag info/play` on a full install reads the bag. Topics that appear
+later are picked up by a 0.5 s discovery poll.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+import importlib
+
+_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def get_message(msgtype: str):
+    """'pkg/msg/Name' → the Python message class (rosidl_runtime_py is not on PyPI)."""
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def _duration(d) -> QosTime:
+    ns = d.nanoseconds
+    if ns >= 0x7FFFFFFFFFFFFFFF:  # "infinite"
+        return QosTime(0x7FFFFFFF, 0xFFFFFFFF)
+    return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def to_bag_qos(p) -> Qos:
+    return Qos(QosHistory(int(p.history)), int(p.depth), QosReliability(int(p.reliability)),
+               QosDurability(int(p.durability)), _duration(p.deadline), _duration(p.lifespan),
+               QosLiveliness(int(p.liveliness)), _duration(p.liveliness_lease_duration),
+               bool(p.avoid_ros_namespace_conventions))
+
+
+class Recorder(Node):
+    def __init__(self, output: Path, topics: list[str] | None):
+        super().__init__("bag_recorder")
+        self.wanted = set(topics) if topics else None
+        self.writer = Writer(output, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.open()
+        self.connections = {}
+        self.counts = {}
+        self.create_timer(0.5, self._discover)
+        self._discover()
+
+    def _discover(self):
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.connections or (self.wanted is not None and topic not in self.wanted):
+                continue
+            if topic in ("/rosout", "/parameter_events") and self.wanted is None:
+                continue
+            msgtype = types[0]
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            offered = [to_bag_qos(i.qos_profile) for i in infos]
+            durable = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            qos = QoSProfile(depth=1000,
+                             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE)
+            conn = self.writer.add_connection(topic, msgtype, typestore=_TYPESTORE,
+                                              offered_qos_profiles=offered)
+            self.connections[topic] = conn
+            self.counts[topic] = 0
+            self.create_subscription(get_message(msgtype), topic,
+                                     lambda data, c=conn, t=topic: self._write(c, t, data), qos, raw=True)
+            self.get_logger().info(f"recording {topic} [{msgtype}]")
+
+    def _write(self, conn, topic, data: bytes):
+        self.writer.write(conn, self.get_clock().now().nanoseconds, data)
+        self.counts[topic] += 1
+
+    def close(self):
+        self.writer.close()
+
+
+def main(argv=None):
+    argv = remove_ros_args(sys.argv if argv is None else argv)
+    ap = argparse.ArgumentParser(prog="bag_recorder", description=__doc__)
+    ap.add_argument("--output", "-o", required=True, type=Path, help="bag directory (must not exist)")
+    ap.add_argument("--topics", nargs="*", help="topics to record (default: all but /rosout)")
+    a = ap.parse_args(argv[1:])
+    if a.output.exists():
+        ap.error(f"{a.output} exists; rosbag2 writes a new directory")
+    rclpy.init(args=sys.argv)
+    node = None
+    try:
+        node = Recorder(a.output, a.topics)
+        print(f"bag_recorder: recording to {a.output}", flush=True)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            summary = ", ".join(f"{t}: {n}" for t, n in sorted(node.counts.items()))
+            print(f"bag_recorder: wrote {a.output} ({summary})", flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,109 @@
+"""bringup: what `ros2 launch` would do here — sim, controller, obstacle node(s), optional recorder.
+
+Each node is a separate process. Progress is printed from /clock. At the end (sim time reached,
+or Ctrl-C) the nodes get SIGINT and are waited for; the exit status is non-zero if any node died.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from .experiments import SCENARIOS, config_dir
+from .params import load_yaml
+
+
+def node_cmd(module: str, param_files, extra=()) -> list[str]:
+    cmd = [sys.executable, "-m", f"energy_safety_controller.{module}", "--ros-args"]
+    for f in param_files:
+        cmd += ["--params-file", str(f)]
+    for e in extra:
+        cmd += ["-p", e]
+    return cmd
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="bringup", description=__doc__)
+    ap.add_argument("--scenario", choices=SCENARIOS, help="paper scenario (config/NAME.yaml)")
+    ap.add_argument("--params", action="append", default=[], type=Path, help="extra params file(s)")
+    ap.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    ap.add_argument("--bag", type=Path, help="record a rosbag2 (MCAP) here")
+    ap.add_argument("--realtime", action="store_true", help="sim in real-time mode (default lockstep)")
+    ap.add_argument("--no-obstacle-node", action="store_true", help="obstacles come from your own node")
+    ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
+    a = ap.parse_args(argv)
+    cdir = config_dir()
+    files = [cdir / "defaults.yaml"] + ([cdir / f"{a.scenario}.yaml"] if a.scenario else []) + a.params
+    duration = a.duration or float(load_yaml(files, "bringup").get("duration_s", 10.0))
+    sim_extra = ["sim.mode:=realtime"] if a.realtime else []
+    procs: dict[str, subprocess.Popen] = {}
+    env = dict(os.environ)
+
+    def start(name, cmd):
+        procs[name] = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL)
+        print(f"[bringup] started {name} (pid {procs[name].pid})", flush=True)
+
+    import rclpy
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+
+    rclpy.init(args=["bringup"])
+    node = Node("bringup")
+    sim_t = [0.0]
+    node.create_subscription(Clock, "/clock", lambda m: sim_t.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
+    failed = []
+    interrupted = [False]
+    signal.signal(signal.SIGINT, lambda *_: interrupted.__setitem__(0, True))
+    try:
+        if a.bag:
+            start("bag_recorder", [sys.executable, "-m", "energy_safety_controller.bag_recorder",
+                                   "--output", str(a.bag), "--ros-args", "-p", "use_sim_time:=false"])
+        start("sim_node", node_cmd("sim_node", files, sim_extra))
+        if not a.no_obstacle_node:
+            start("obstacle_node", node_cmd("obstacle_node", files, ["use_sim_time:=true"]))
+        time.sleep(2.0 if a.bag else 0.5)  # recorder subscribed before the first step
+        start("controller_node", node_cmd("controller_node", files, ["use_sim_time:=true"]))
+        wall0 = time.monotonic()
+        last = -1.0
+        while sim_t[0] < duration and not interrupted[0]:
+            rclpy.spin_once(node, timeout_sec=0.1)
+            dead = [n for n, p in procs.items() if p.poll() is not None]
+            if dead:
+                failed += dead
+                print(f"[bringup] node(s) died: {', '.join(f'{n} (exit {procs[n].returncode})' for n in dead)}",
+                      flush=True)
+                break
+            wall = time.monotonic() - wall0
+            if wall - last >= 2.0:
+                last = wall
+                rate = sim_t[0] / wall if wall > 0 else 0.0
+                print(f"[bringup] sim t = {sim_t[0]:6.2f} / {duration:.1f} s   wall {wall:6.1f} s   "
+                      f"({rate:.2f}x real time)", flush=True)
+            if a.timeout and wall > a.timeout:
+                print(f"[bringup] wall-clock timeout {a.timeout} s", flush=True)
+                failed.append("timeout")
+                break
+    finally:
+        order = ["controller_node", "obstacle_node", "sim_node", "bag_recorder"]
+        for name in order:
+            p = procs.get(name)
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    failed.append(f"{name} (killed)")
+        node.destroy_node()
+        rclpy.try_shutdown()
+    status = "interrupted" if interrupted[0] else ("FAILED: " + ", ".join(failed) if failed else "done")
+    print(f"[bringup] {status} at sim t = {sim_t[0]:.2f} s", flush=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,177 @@
+"""controller_node: joint_states + obstacles → energy-safe torque QP → effort commands."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped, PoseStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from visualization_msgs.msg import Marker, MarkerArray
+
+from .controller import SafetyController
+from .params import CONTROLLER
+from .ros_common import OBSTACLE_SUB, RELIABLE, JointOrder, SchemaParameters, stamp_to_s
+
+ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
+                 "energy_limit_J", "zone", "slack_J"]
+SOLVER_FIELDS = ["solved", "iterations", "linearisations", "solve_time_us", "tick_time_us",
+                 "joint_slack_max", "energy_slack_max", "position_error_m", "orientation_error_rad"]
+
+
+def multiarray(rows, labels, row_label) -> Float64MultiArray:
+    m = Float64MultiArray()
+    data = np.asarray(rows, float).reshape(-1, len(labels))
+    m.layout.dim = [MultiArrayDimension(label=row_label, size=data.shape[0], stride=data.size),
+                    MultiArrayDimension(label=",".join(labels), size=len(labels), stride=len(labels))]
+    m.data = data.ravel().tolist()
+    return m
+
+
+class ControllerNode(Node):
+    def __init__(self):
+        super().__init__("controller_node")
+        self.params = SchemaParameters(self, CONTROLLER, self._on_config)
+        cfg = self.params.config
+        self.core = SafetyController(cfg)
+        self.base_frame = cfg["base_frame"]
+        self.joints = JointOrder(cfg["joint_names"])
+        self.last_stamp = -math.inf
+        self.last_tel = None
+        self.ticks = self.unsolved = 0
+        self.last_state_wall = None
+        self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", RELIABLE)
+        self.energy_pub = self.create_publisher(Float64MultiArray, "~/energy", RELIABLE)
+        self.solver_pub = self.create_publisher(Float64MultiArray, "~/solver", RELIABLE)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.marker_pub = self.create_publisher(MarkerArray, "~/markers", 10)
+        self.create_subscription(JointState, "joint_states", self._on_joint_state, RELIABLE)
+        for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
+            self.create_subscription(PointStamped, topic,
+                                     lambda msg, n=name: self._on_obstacle(n, msg), OBSTACLE_SUB)
+        self.create_subscription(PoseStamped, "~/target_pose", self._on_target, 10)
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._publish_diagnostics, clock=wall)
+        self.create_timer(0.1, self._publish_markers, clock=wall)
+        self.get_logger().info(f"controller_node ready: {len(self.core.obstacles)} obstacle(s), "
+                               f"safety {'on' if cfg['safety.enabled'] else 'off'}")
+
+    def _on_config(self, cfg):
+        self.core.request_config(cfg)  # applied atomically at the start of the next tick
+
+    def _on_obstacle(self, name, msg: PointStamped):
+        if msg.header.frame_id != self.base_frame:
+            self.get_logger().error(f"obstacle '{name}': frame '{msg.header.frame_id}' rejected; "
+                                    f"publish points in '{self.base_frame}'", throttle_duration_sec=2.0)
+            return
+        self.core.set_obstacle(name, [msg.point.x, msg.point.y, msg.point.z], stamp_to_s(msg.header.stamp))
+
+    def _on_target(self, msg: PoseStamped):
+        import pinocchio as pin
+        o = msg.pose.orientation
+        R = pin.Quaternion(o.w, o.x, o.y, o.z).normalized().toRotationMatrix()
+        p = msg.pose.position
+        self.core.set_target_pose(np.array([p.x, p.y, p.z]), R)
+
+    def _on_joint_state(self, msg: JointState):
+        t = stamp_to_s(msg.header.stamp)
+        if t <= self.last_stamp:
+            return  # a repeated state (the sim re-announces until the first command): answered once
+        self.last_stamp = t
+        self.last_state_wall = time.monotonic()
+        try:
+            q = self.joints.pick(msg.name, msg.position)
+            qd = self.joints.pick(msg.name, msg.velocity)
+        except (KeyError, IndexError) as e:
+            self.get_logger().error(str(e), throttle_duration_sec=2.0)
+            return
+        t0 = time.perf_counter()
+        tau, tel = self.core.compute(t, q, qd)
+        tick_us = (time.perf_counter() - t0) * 1e6
+        cmd = Float64MultiArray()
+        cmd.data = tau.tolist()
+        self.cmd_pub.publish(cmd)
+        self.ticks += 1
+        self.unsolved += not tel.solved
+        self.last_tel = tel
+        self.energy_pub.publish(multiarray(
+            [[p.distance_m, p.approach_speed_m_s, p.equivalent_mass_kg, p.indicator_J,
+              p.energy_limit_J, p.zone, p.slack] for p in tel.pairs], ENERGY_FIELDS,
+            ";".join(f"{p.frame}/{p.obstacle}" for p in tel.pairs)))
+        self.solver_pub.publish(multiarray(
+            [[float(tel.solved), tel.iterations, tel.linearisations, tel.solve_time_s * 1e6, tick_us,
+              tel.joint_slack_max, tel.energy_slack_max, tel.position_error_m,
+              tel.orientation_error_rad]], SOLVER_FIELDS, tel.status))
+
+    def _publish_diagnostics(self):
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        st = DiagnosticStatus(name="energy_safety_controller: controller", hardware_id="lwr4")
+        tel = self.last_tel
+        if tel is None:
+            st.level, st.message = DiagnosticStatus.WARN, "waiting for joint_states"
+        elif not tel.solved:
+            st.level, st.message = DiagnosticStatus.ERROR, f"QP unsolved: {tel.status}"
+        elif tel.energy_slack_max > 0 or tel.joint_slack_max > 0:
+            st.level, st.message = DiagnosticStatus.WARN, f"constraints relaxed: {tel.status}"
+        else:
+            st.level, st.message = DiagnosticStatus.OK, "tracking; energy constraint met"
+        missing = [o.name for o in self.core.obstacles if o.position is None]
+        if missing and st.level == DiagnosticStatus.OK:
+            st.level, st.message = DiagnosticStatus.WARN, f"no position yet for {missing}"
+        st.values = [KeyValue(key="ticks", value=str(self.ticks)),
+                     KeyValue(key="unsolved_ticks", value=str(self.unsolved))]
+        if tel is not None:
+            st.values += [KeyValue(key="status", value=tel.status)]
+            for p in tel.pairs:
+                st.values += [KeyValue(key=f"{p.frame}/{p.obstacle} distance_m", value=f"{p.distance_m:.4f}"),
+                              KeyValue(key=f"{p.frame}/{p.obstacle} S_J", value=f"{p.indicator_J:.5f}"),
+                              KeyValue(key=f"{p.frame}/{p.obstacle} E_limit_J", value=f"{p.energy_limit_J:.5f}")]
+        arr.status = [st]
+        self.diag_pub.publish(arr)
+
+    def _publish_markers(self):
+        cfg = self.core.config or self.params.config
+        arr = MarkerArray()
+        mid = 0
+        for ob in self.core.obstacles:
+            if ob.position is None:
+                continue
+            for radius, rgba, ns in ((ob.radius_m, (0.9, 0.2, 0.2, 0.8), "obstacle"),
+                                     (ob.radius_m + cfg["safety.d_safe_m"], (0.9, 0.6, 0.1, 0.15), "d_safe"),
+                                     (ob.radius_m + cfg["safety.d_max_m"], (0.2, 0.7, 0.2, 0.08), "d_max")):
+                m = Marker()
+                m.header.frame_id = self.base_frame
+                m.header.stamp = self.get_clock().now().to_msg()
+                m.ns, m.id, m.type, m.action = f"{ob.name}/{ns}", mid, Marker.SPHERE, Marker.ADD
+                m.pose.position.x, m.pose.position.y, m.pose.position.z = map(float, ob.position)
+                m.pose.orientation.w = 1.0
+                m.scale.x = m.scale.y = m.scale.z = 2.0 * radius
+                m.color.r, m.color.g, m.color.b, m.color.a = rgba
+                arr.markers.append(m)
+                mid += 1
+        self.marker_pub.publish(arr)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

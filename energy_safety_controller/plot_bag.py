@@ -1,0 +1,44 @@
+"""plot_bag: the paper's figures from a recorded run (energy vs limit, distance, EE velocity, joints)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .bag_io import plant_log, read_run
+from .dynamics import RobotModel
+from .experiments import config_dir, limit_params
+from .metrics import NEARBY
+from .params import CONTROLLER, SIM, config_from_yaml
+from .plotting import plot_run
+from .controller import urdf_path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="plot_bag", description=__doc__)
+    ap.add_argument("bag", type=Path)
+    ap.add_argument("--out", required=True, type=Path, help="output directory for PNG figures")
+    ap.add_argument("--params", action="append", type=Path, default=[],
+                    help="the params files the run used (default: config/defaults.yaml)")
+    a = ap.parse_args(argv)
+    files = [config_dir() / "defaults.yaml"] + a.params
+    ctrl, sim = config_from_yaml(files, CONTROLLER), config_from_yaml(files, SIM)
+    run = read_run(a.bag)
+    log = plant_log(run, ctrl, sim)
+    robot = RobotModel(urdf_path(ctrl))
+    a.out.mkdir(parents=True, exist_ok=True)
+    name = a.bag.name
+    path = a.out / f"{name}.png"
+    plot_run(path, f"{name} (ROS run, from the bag)", log["t"], log["distance"][:, 0],
+             log["indicator"][:, 0], log["ee_velocity"], log["qd"], log["tau_cmd"],
+             robot.velocity_limit, robot.torque_limit, limit_params(ctrl), NEARBY,
+             log["contact_force"][:, 0])
+    print(f"plot_bag: wrote {path} ({len(log['t'])} states, {log['t'][-1]:.2f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""ROS glue shared by the nodes: schema → declared parameters, message ↔ numpy, QoS."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .params import Config, ParameterError, specs_for
+
+_TYPES = {"double": (ParameterType.PARAMETER_DOUBLE, Parameter.Type.DOUBLE),
+          "int": (ParameterType.PARAMETER_INTEGER, Parameter.Type.INTEGER),
+          "bool": (ParameterType.PARAMETER_BOOL, Parameter.Type.BOOL),
+          "string": (ParameterType.PARAMETER_STRING, Parameter.Type.STRING),
+          "double_array": (ParameterType.PARAMETER_DOUBLE_ARRAY, Parameter.Type.DOUBLE_ARRAY),
+          "string_array": (ParameterType.PARAMETER_STRING_ARRAY, Parameter.Type.STRING_ARRAY)}
+
+# Lockstep: every state and every command must arrive, in order.
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+# Obstacles: latched on the publisher side; subscribers stay VOLATILE so that any publisher matches.
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+OBSTACLE_SUB = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                          history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+
+
+def descriptor(spec) -> ParameterDescriptor:
+    d = ParameterDescriptor(name=spec.name, type=_TYPES[spec.type][0], read_only=spec.read_only,
+                            description=f"{spec.description} [{spec.unit}]")
+    if spec.range and spec.type == "double":
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.range[0]),
+                                                     to_value=float(spec.range[1]), step=0.0)]
+    elif spec.range and spec.type == "int":
+        d.integer_range = [IntegerRange(from_value=int(spec.range[0]), to_value=int(spec.range[1]),
+                                        step=1)]
+    constraints = []
+    if spec.range and spec.type == "double_array":
+        constraints.append(f"each element in [{spec.range[0]}, {spec.range[1]}]")
+    if spec.choices:
+        constraints.append("one of " + ", ".join(spec.choices))
+    if spec.length:
+        constraints.append(f"{spec.length} elements")
+    if spec.multiple_of:
+        constraints.append(f"length a multiple of {spec.multiple_of}")
+    d.additional_constraints = "; ".join(constraints)
+    return d
+
+
+class SchemaParameters:
+    """Declares a node's parameters from the schema and validates every change against it.
+
+    The on-set callback is registered before the declarations, so overrides from
+    --params-file are validated too. A change is checked as current values + candidates
+    (cross-field rules included); on success `on_change(Config)` receives the new snapshot.
+    """
+
+    def __init__(self, node, schema_node: str, on_change=None):
+        self.node, self.schema_node, self.on_change = node, schema_node, on_change
+        self.values = {p.name: p.default for p in specs_for(schema_node)}
+        self._declaring = True
+        node.add_on_set_parameters_callback(self._on_set)
+        for spec in specs_for(schema_node):
+            default = spec.default
+            if isinstance(default, list) and not default:
+                default = _TYPES[spec.type][1]  # typed, unset: rclpy cannot type an empty list
+            node.declare_parameter(spec.name, default, descriptor(spec))
+        self._declaring = False
+        self.config = Config(schema_node, self.values)
+
+    def _on_set(self, params) -> SetParametersResult:
+        names = set(self.values)
+        updates = {}
+        for p in params:
+            if p.name not in names:
+                continue  # e.g. use_sim_time
+            if p.type_ == Parameter.Type.NOT_SET:
+                continue
+            v = p.value
+            updates[p.name] = list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v
+        try:
+            cfg = Config(self.schema_node, {**self.values, **updates})
+        except ParameterError as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        self.values.update(updates)
+        if not self._declaring:
+            self.config = cfg
+            if self.on_change is not None and updates:
+                self.on_change(cfg)
+        return SetParametersResult(successful=True, reason="")
+
+
+def stamp_to_s(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def s_to_stamp(t: float, msg_stamp) -> None:
+    ns = int(round(t * 1e9))
+    msg_stamp.sec, msg_stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+
+
+class JointOrder:
+    """Maps JointState names (any order) to the configured joint order."""
+
+    def __init__(self, joint_names):
+        self.names = list(joint_names)
+        self._key, self._idx = None, None
+
+    def pick(self, msg_names, values) -> np.ndarray:
+        key = tuple(msg_names)
+        if key != self._key:
+            missing = [n for n in self.names if n not in key]
+            if missing:
+                raise KeyError(f"joint_states lacks joints {missing}")
+            self._key, self._idx = key, [key.index(n) for n in self.names]
+        return np.array([values[i] for i in self._idx], float)
+
+
+def finite_or_nan(x: float) -> float:
+    return x if math.isfinite(x) else float("nan")

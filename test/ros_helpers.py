@@ -1,0 +1,54 @@
+"""Separate-process ROS nodes for the system tests, and an in-test listener."""
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.node import Node
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config"
+
+
+def node_process(module, files=(), params=(), log_dir=None):
+    cmd = [sys.executable, "-m", f"energy_safety_controller.{module}", "--ros-args"]
+    for f in files:
+        cmd += ["--params-file", str(f)]
+    for p in params:
+        cmd += ["-p", p]
+    out = open(Path(log_dir) / f"{module}.log", "w") if log_dir else subprocess.DEVNULL
+    return subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
+
+
+def stop(*procs, timeout=10.0):
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def spin_until(node, predicate, timeout, step=0.05):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        rclpy.spin_once(node, timeout_sec=step)
+        if predicate():
+            return True
+    return False
+
+
+class Listener(Node):
+    """Keeps every message of the topics it is given."""
+
+    def __init__(self, topics, qos=None):
+        super().__init__("test_listener")
+        from energy_safety_controller.ros_common import RELIABLE
+        self.msgs = {t: [] for t in topics}
+        for topic, msg_type in topics.items():
+            self.create_subscription(msg_type, topic, lambda m, t=topic: self.msgs[t].append(m), qos or RELIABLE)

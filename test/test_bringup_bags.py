@@ -1,0 +1,109 @@
+"""End to end: bringup with a bag; the bag read back by two independent readers; plot_bag; colcon."""
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from energy_safety_controller.bag_io import plant_log, read_run
+from energy_safety_controller.params import CONTROLLER, SIM, config_from_yaml
+from energy_safety_controller.safety import EnergyLimitParams, energy_limit
+
+from ros_helpers import CONFIG, ROOT
+
+pytestmark = pytest.mark.ros
+SCENARIO_FILES = [CONFIG / "defaults.yaml", CONFIG / "stop_before_obstacle.yaml"]
+
+
+@pytest.fixture(scope="module")
+def stop_bag(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bringup")
+    bag = out / "stop_bag"
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.bringup", "--scenario",
+                        "stop_before_obstacle", "--duration", "5.5", "--bag", str(bag), "--timeout", "240"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    print(r.stdout[-3000:], r.stderr[-3000:])
+    assert r.returncode == 0, r.stdout[-2000:]
+    assert "[bringup] sim t =" in r.stdout  # progress was printed
+    return bag
+
+
+def test_bag_shows_the_energy_limit_held_and_the_arm_rested_at_d_safe(stop_bag):
+    ctrl, sim = config_from_yaml(SCENARIO_FILES, CONTROLLER), config_from_yaml(SCENARIO_FILES, SIM)
+    run = read_run(stop_bag)
+    log = plant_log(run, ctrl, sim)      # from /joint_states and /obstacle, measured in a plant replica
+    assert log["t"][-1] >= 5.4
+    lim = EnergyLimitParams(ctrl["safety.E_safe_J"], ctrl["safety.k_N"], ctrl["safety.d_safe_m"],
+                            ctrl["safety.d_max_m"])
+    d, S = log["distance"][:, 0], log["indicator"][:, 0]
+    E = np.array([energy_limit(x, lim) for x in d])
+    assert np.max(S - E) <= 1e-4
+    assert abs(d[-1] - 0.2) <= 5e-3 and np.min(d) >= 0.199
+    last = log["t"] >= log["t"][-1] - 0.5
+    assert np.max(np.linalg.norm(log["ee_velocity"][last], axis=1)) < 1e-3
+    assert len(run["obstacles"]) > 0    # /obstacle was recorded
+
+
+def test_bag_metadata_is_mcap_with_definitions_and_offered_qos(stop_bag):
+    meta = yaml.safe_load((stop_bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["storage_identifier"] == "mcap"
+    topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    for name in ("/joint_states", "/effort_controller/commands", "/obstacle", "/clock",
+                 "/controller_node/energy"):  # the controller's topics appeared after recording began
+        assert name in topics and topics[name]["message_count"] > 0, name
+        assert topics[name]["topic_metadata"]["offered_qos_profiles"], name
+    assert topics["/obstacle"]["topic_metadata"]["offered_qos_profiles"][0]["durability"] in (1, "transient_local")
+
+
+def test_second_reader_mcap_ros2_support_agrees_with_rosbags(stop_bag):
+    from mcap_ros2.reader import read_ros2_messages
+    mcap_file = next(stop_bag.glob("*.mcap"))
+    positions = [np.array(m.ros_msg.position) for m in read_ros2_messages(str(mcap_file), topics=["/joint_states"])]
+    run = read_run(stop_bag)
+    assert len(positions) >= len(run["t"])
+    last = {tuple(np.round(p, 12)) for p in positions}
+    assert tuple(np.round(run["q"][-1], 12)) in last
+
+
+def test_plot_bag_draws_the_figure(stop_bag, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.plot_bag", str(stop_bag), "--out",
+                        str(tmp_path), "--params", str(CONFIG / "stop_before_obstacle.yaml")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    png = tmp_path / "stop_bag.png"
+    assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20000
+
+
+def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path):
+    colcon = Path(sys.executable).parent / "colcon"
+    if not colcon.exists():
+        pytest.skip("colcon not installed (make install brings it)")
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src / "energy_safety_controller",
+                    ignore=shutil.ignore_patterns(".venv", ".git", "results", "*.egg-info", "build", "install", "log"))
+    r = subprocess.run([str(colcon), "build", "--base-paths", str(src), "--build-base", str(tmp_path / "build"),
+                        "--install-base", str(tmp_path / "install")], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    prefix = tmp_path / "install" / "energy_safety_controller"
+    assert (prefix / "share/ament_index/resource_index/packages/energy_safety_controller").exists()
+    share = prefix / "share/energy_safety_controller"
+    assert (share / "package.xml").exists() and (share / "urdf/kuka_lwr4.urdf").exists()
+    assert {p.name for p in (share / "config").glob("*.yaml")} >= {"defaults.yaml", "stop_before_obstacle.yaml"}
+    exes = {"controller_node", "sim_node", "obstacle_node", "bag_recorder", "plot_bag", "bringup", "paper_experiments"}
+    lib = prefix / "lib/energy_safety_controller"
+    assert {p.name for p in lib.iterdir()} >= exes
+    assert all(os.access(lib / e, os.X_OK) for e in exes)
+    # what `ros2 run energy_safety_controller paper_experiments` runs, from the install space
+    site = next((prefix / "lib").glob("python3*/site-packages"))
+    env = dict(os.environ, PYTHONPATH=str(site), AMENT_PREFIX_PATH=str(prefix))
+    r = subprocess.run([str(lib / "paper_experiments"), "--help"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "--scenario" in r.stdout, r.stderr
+    r = subprocess.run([sys.executable, "-c", "from energy_safety_controller.experiments import config_dir;"
+                        "print(config_dir())"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert r.stdout.strip() == str(share / "config"), r.stdout + r.stderr

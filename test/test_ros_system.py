@@ -1,0 +1,176 @@
+"""The ROS 2 system over real DDS, nodes in separate processes, one isolated domain per test run."""
+import math
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import PointStamped, PoseArray
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from energy_safety_controller.experiments import load_scenario
+from energy_safety_controller.ros_common import LATCHED
+from energy_safety_controller.simulation import run
+
+from ros_helpers import CONFIG, Listener, node_process, spin_until, stop
+
+pytestmark = pytest.mark.ros
+DEFAULTS = CONFIG / "defaults.yaml"
+
+
+@pytest.fixture(scope="module")
+def ros():
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+def _files(scenario):
+    return [DEFAULTS, CONFIG / f"{scenario}.yaml"]
+
+
+def _system(scenario, tmp_path, sim_params=(), ctrl_params=()):
+    files = _files(scenario)
+    sim = node_process("sim_node", files, sim_params, tmp_path)
+    ctrl = node_process("controller_node", files, ["use_sim_time:=true", *ctrl_params], tmp_path)
+    return sim, ctrl
+
+
+def test_lockstep_ros_run_equals_the_in_process_run(ros, tmp_path):
+    duration = 2.2
+    listener = Listener({"/joint_states": JointState})
+    sim, ctrl = _system("nearby_constrained", tmp_path)
+    try:
+        ok = spin_until(listener, lambda: len(listener.msgs["/joint_states"]) > 0 and
+                        listener.msgs["/joint_states"][-1].header.stamp.sec >= duration, 180.0)
+        assert ok, "lockstep run did not reach 2.2 s of sim time"
+    finally:
+        stop(ctrl, sim)
+        listener.destroy_node()
+    ros_q = {}
+    for m in listener.msgs["/joint_states"]:
+        ros_q[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = np.array(m.position)
+    scn = load_scenario("nearby_constrained", duration)
+    log = run(scn, progress=False)["log"]
+    worst, compared = 0.0, 0
+    for t, q in zip(log["t"], log["q"]):
+        key = int(round(t * 1e9))
+        if key in ros_q:
+            worst = max(worst, float(np.max(np.abs(ros_q[key] - q))))
+            compared += 1
+    assert compared >= 2000, compared
+    assert worst <= 1e-9, f"max |q_ros − q_in_process| = {worst:.3e} rad"
+    assert np.max(np.abs(log["q"][-1] - log["q"][0])) > 0.1  # the arm really moved
+
+
+def _param(name, value):
+    v = ParameterValue()
+    if isinstance(value, float):
+        v.type, v.double_value = ParameterType.PARAMETER_DOUBLE, value
+    elif isinstance(value, bool):
+        v.type, v.bool_value = ParameterType.PARAMETER_BOOL, value
+    return ParameterMsg(name=name, value=v)
+
+
+def _call(node, client, request, timeout=20.0):
+    assert client.wait_for_service(timeout_sec=timeout), client.srv_name
+    fut = client.call_async(request)
+    assert spin_until(node, fut.done, timeout)
+    return fut.result()
+
+
+def _energy_limit(msg):
+    fields = msg.layout.dim[1].label.split(",")
+    return msg.data[fields.index("energy_limit_J")]
+
+
+def test_parameters_through_rcl_interfaces_services(ros, tmp_path):
+    node = Listener({"/controller_node/energy": Float64MultiArray})
+    sim, ctrl = _system("stop_before_obstacle", tmp_path)
+    try:
+        energy = node.msgs["/controller_node/energy"]
+        assert spin_until(node, lambda: len(energy) > 50, 60.0)
+        assert _energy_limit(energy[-1]) == pytest.approx(0.0 + 0.44 * 0.0, abs=0.2)  # stop: E_safe = 0
+        set_srv = node.create_client(SetParameters, "/controller_node/set_parameters")
+        atomic = node.create_client(SetParametersAtomically, "/controller_node/set_parameters_atomically")
+        get_srv = node.create_client(GetParameters, "/controller_node/get_parameters")
+        # valid: a large d_safe puts the arm in the safe zone, where E_limit = E_safe
+        r = _call(node, atomic, SetParametersAtomically.Request(parameters=[
+            _param("safety.d_safe_m", 1.0), _param("safety.d_max_m", 2.0), _param("safety.E_safe_J", 0.05)]))
+        assert r.result.successful, r.result.reason
+        n0 = len(energy)
+        assert spin_until(node, lambda: len(energy) > n0 + 20, 30.0)
+        assert _energy_limit(energy[-1]) == pytest.approx(0.05)
+        # invalid: out of range, and a cross-field rule against the current values
+        r = _call(node, set_srv, SetParameters.Request(parameters=[_param("safety.E_safe_J", -1.0)]))
+        assert not r.results[0].successful
+        r = _call(node, set_srv, SetParameters.Request(parameters=[_param("safety.d_safe_m", 3.0)]))
+        assert not r.results[0].successful and "safety.d_max_m" in r.results[0].reason
+        # read-only
+        r = _call(node, set_srv, SetParameters.Request(parameters=[_param("control_period_s", 0.002)]))
+        assert not r.results[0].successful and "read-only" in r.results[0].reason.lower()
+        g = _call(node, get_srv, GetParameters.Request(names=["safety.d_safe_m", "safety.E_safe_J", "control_period_s"]))
+        assert [v.double_value for v in g.values] == [1.0, 0.05, 0.001]  # the running config stayed
+        n0 = len(energy)
+        assert spin_until(node, lambda: len(energy) > n0 + 20, 30.0)
+        assert _energy_limit(energy[-1]) == pytest.approx(0.05)
+    finally:
+        stop(ctrl, sim)
+        node.destroy_node()
+
+
+def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_reacts(ros, tmp_path):
+    node = Listener({"/controller_node/energy": Float64MultiArray, "/sim_node/obstacles": PoseArray})
+    pub = node.create_publisher(PointStamped, "/obstacle", LATCHED)
+    sim, ctrl = _system("stop_before_obstacle", tmp_path)
+    try:
+        energy, bodies = node.msgs["/controller_node/energy"], node.msgs["/sim_node/obstacles"]
+        assert spin_until(node, lambda: len(energy) > 20 and bodies, 60.0)
+        d0 = energy[-1].data[0]
+        target = (0.5, 0.0, 1.5)   # 1.2 m above its configured place
+        msg = PointStamped()
+        msg.header.frame_id = "lwr_base_link"
+        msg.point.x, msg.point.y, msg.point.z = target
+
+        def moved():
+            msg.header.stamp.sec = 10**6  # newer than any sim time here
+            pub.publish(msg)
+            p = bodies[-1].poses[0].position if bodies else None
+            return p is not None and abs(p.z - 1.5) < 1e-9
+        assert spin_until(node, moved, 30.0), "sim body did not follow the obstacle topic"
+        n0 = len(energy)
+        assert spin_until(node, lambda: len(energy) > n0 + 20, 30.0)
+        d1 = energy[-1].data[0]
+        assert d1 > d0 + 0.5   # the controller now measures the new, farther obstacle
+        bad = PointStamped()
+        bad.header.frame_id = "camera_link"
+        bad.point.z = 0.3
+        pub.publish(bad)  # wrong frame: rejected by both
+        spin_until(node, lambda: False, 1.0)
+        assert abs(bodies[-1].poses[0].position.z - 1.5) < 1e-9
+    finally:
+        stop(ctrl, sim)
+        node.destroy_node()
+
+
+def test_watchdog_brakes_the_arm_to_rest_when_the_controller_dies(ros, tmp_path):
+    node = Listener({"/joint_states": JointState, "/sim_node/status": String})
+    sim, ctrl = _system("free_motion", tmp_path, sim_params=["sim.command_timeout_s:=0.2"])
+    try:
+        js = node.msgs["/joint_states"]
+        # until the arm moves fast (leg 0, mid-way)
+        assert spin_until(node, lambda: js and np.max(np.abs(js[-1].velocity)) > 0.3, 120.0)
+        ctrl.kill()
+        ctrl.wait()
+        t_kill = time.monotonic()
+        assert spin_until(node, lambda: any("braking" in m.data for m in node.msgs["/sim_node/status"]), 10.0)
+        spin_until(node, lambda: time.monotonic() - t_kill > 4.0, 6.0)
+        last = js[-1]
+        assert np.max(np.abs(last.velocity)) < 1e-2, last.velocity  # at rest, not fallen
+        assert last.header.stamp.sec >= 2                           # sim time kept running
+    finally:
+        stop(ctrl, sim)
+        node.destroy_node()
