@@ -13,11 +13,11 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt
-	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
 demo: install
-	$(BIN)/paper_experiments --out $(OUT)/in_process
+	$(BIN)/python -m energy_safety_controller.report --out $(OUT)
 
 test: install
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -17,7 +17,7 @@ from .simulation import PlantProbe, make_plant
 def read_run(bag: Path) -> dict:
     """Arrays from the bag: states (deduplicated by stamp), commands, obstacle points, contacts."""
     store = get_typestore(Stores.ROS2_JAZZY)
-    states, cmds, obstacles, contacts, energy = {}, [], [], [], []
+    states, cmds, obstacles, contacts, energy, solver = {}, [], [], [], [], []
     with AnyReader([Path(bag)], default_typestore=store) as reader:
         for conn, t_rx, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
@@ -34,6 +34,9 @@ def read_run(bag: Path) -> dict:
                 contacts.append(np.array(msg.data))
             elif conn.topic == "/controller_node/energy":
                 energy.append(np.array(msg.data))
+            elif conn.topic == "/controller_node/solver":
+                fields = msg.layout.dim[1].label.split(",")
+                solver.append(dict(zip(fields, msg.data)))
     keys = sorted(states)
     if not keys:
         raise ValueError(f"{bag}: no /joint_states")
@@ -42,7 +45,7 @@ def read_run(bag: Path) -> dict:
             "qd": np.array([states[k][3] for k in keys]), "tau": np.array([states[k][4] for k in keys]),
             "tau_cmd": np.array(cmds), "obstacles": obstacles,
             "contact_force": np.array(contacts) if contacts else np.zeros((len(t), 1)),
-            "energy_telemetry": energy}
+            "energy_telemetry": energy, "solver": solver}
 
 
 def obstacle_at(run: dict, topic: str, t: float, fallback) -> np.ndarray:

@@ -123,7 +123,12 @@ def test_parameters_through_rcl_interfaces_services(ros, tmp_path):
 
 
 def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_reacts(ros, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from visualization_msgs.msg import MarkerArray
     node = Listener({"/controller_node/energy": Float64MultiArray, "/sim_node/obstacles": PoseArray})
+    diags, markers = [], []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    node.create_subscription(MarkerArray, "/controller_node/markers", markers.append, 10)
     pub = node.create_publisher(PointStamped, "/obstacle", LATCHED)
     sim, ctrl = _system("stop_before_obstacle", tmp_path)
     try:
@@ -151,6 +156,12 @@ def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_rea
         pub.publish(bad)  # wrong frame: rejected by both
         spin_until(node, lambda: False, 1.0)
         assert abs(bodies[-1].poses[0].position.z - 1.5) < 1e-9
+        # diagnostics at >= 1 Hz, and markers: the obstacle sphere and its d_safe / d_max shells
+        assert spin_until(node, lambda: len(diags) >= 2 and markers, 5.0)
+        assert diags[-1].status[0].level in (DiagnosticStatus.OK, DiagnosticStatus.WARN)
+        ns = {m.ns for m in markers[-1].markers}
+        assert ns == {"obstacle/obstacle", "obstacle/d_safe", "obstacle/d_max"}
+        assert abs(markers[-1].markers[0].pose.position.z - 1.5) < 1e-9
     finally:
         stop(ctrl, sim)
         node.destroy_node()

@@ -1,0 +1,81 @@
+"""make demo: the paper's five scenarios in process and through ROS (bringup + bags), one report."""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from .bag_io import plant_log, read_run
+from .controller import urdf_path
+from .dynamics import RobotModel
+from .experiments import PAPER, SCENARIOS, TABLE_KEYS, _fmt, config_dir, evaluate, load_scenario, run_scenarios
+
+
+def ros_run(name: str, out: Path, duration=None) -> dict:
+    bag = out / f"{name}_bag"
+    cmd = [sys.executable, "-m", "energy_safety_controller.bringup", "--scenario", name, "--bag", str(bag)]
+    if duration:
+        cmd += ["--duration", str(duration)]
+    print(f"[report] ROS run: {' '.join(cmd[2:])}", flush=True)
+    t0 = time.monotonic()
+    r = subprocess.run(cmd)
+    if r.returncode != 0:
+        raise RuntimeError(f"bringup for {name} exited with {r.returncode}")
+    print(f"[report] {name}: bringup done in {time.monotonic() - t0:.0f} s; measuring the bag", flush=True)
+    scn = load_scenario(name, duration)
+    run = read_run(bag)
+    log = plant_log(run, scn.controller, scn.sim)
+    tick = np.array([s["tick_time_us"] for s in run["solver"]]) if run["solver"] else np.zeros(1)
+    unsolved = sum(1 for s in run["solver"] if s["solved"] < 0.5)
+    robot = RobotModel(urdf_path(scn.controller))
+    metrics = evaluate(scn, {"log": log, "controller": SimpleNamespace(robot=robot), "tick_us": tick,
+                             "unsolved": unsolved})
+    subprocess.run([sys.executable, "-m", "energy_safety_controller.plot_bag", str(bag), "--out", str(out),
+                    "--params", str(config_dir() / f"{name}.yaml")], check=True)
+    return metrics
+
+
+def report(in_proc: dict, ros: dict, out: Path) -> str:
+    lines = ["# energy_safety_controller — results against Meguenani et al., IROS 2015", "",
+             "All values are measured in the plant (PyBullet state; for ROS runs, the recorded",
+             "/joint_states replayed into a PyBullet replica), never taken from the controller's prediction.",
+             "", "| scenario | metric | paper | in-process | ROS (lockstep, bag) |", "|---|---|---|---|---|"]
+    for name in SCENARIOS:
+        a, b = in_proc.get(name, {}), ros.get(name, {})
+        paper = PAPER.get(name, {})
+        for k in TABLE_KEYS + ["joint_position_violations", "joint_velocity_violations", "torque_violations"]:
+            if k in a or k in b:
+                lines.append(f"| {name} | {k} | {paper.get(k, '')} | {_fmt(a.get(k))} | {_fmt(b.get(k))} |")
+    lines += ["", "Figures: `in_process/NAME.png` (in-process) and `ros/NAME_bag.png` (from the bag).", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="demo_report", description=__doc__)
+    ap.add_argument("--out", type=Path, default=Path("results"))
+    ap.add_argument("--scenario", action="append", choices=SCENARIOS)
+    ap.add_argument("--duration", type=float, default=None, help="override every scenario's duration [s]")
+    a = ap.parse_args(argv)
+    names = a.scenario or SCENARIOS
+    (a.out / "ros").mkdir(parents=True, exist_ok=True)
+    print("[report] in-process runs", flush=True)
+    in_proc = run_scenarios(names, a.out / "in_process", a.duration)
+    ros = {}
+    for name in names:
+        ros[name] = ros_run(name, a.out / "ros", a.duration)
+    (a.out / "ros" / "metrics.json").write_text(json.dumps({"scenarios": ros}, indent=2))
+    text = report(in_proc, ros, a.out)
+    (a.out / "REPORT.md").write_text(text)
+    print(text)
+    print(f"[report] wrote {a.out / 'REPORT.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
