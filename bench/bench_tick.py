@@ -96,7 +96,7 @@ def main():
         return pb.M @ np.array(sol.x) + pb.b
 
     import daqp
-    from ctypes import c_double, c_int
+    from ctypes import c_int
 
     def daqp_solve(pb, w):
         H, c, A, lo, hi = dense(pb, w)

@@ -8,7 +8,7 @@ import pybullet as pb
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from .controller import trajectory_from_config, urdf_path
+from .controller import trajectory_from_config
 from .metrics import pair_energy, rotation_error
 from .params import Config
 from .simulation import PlantProbe, make_plant
@@ -24,9 +24,9 @@ def read_run(bag: Path) -> dict:
             if conn.topic == "/joint_states":
                 t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
                 states.setdefault(round(t * 1e9), (t, list(msg.name), np.array(msg.position),
-                                                   np.array(msg.velocity), np.array(msg.effort)))
+                                                   np.array(msg.velocity), np.array(msg.effort), t_rx))
             elif conn.topic == "/effort_controller/commands":
-                cmds.append(np.array(msg.data))
+                cmds.append((t_rx, np.array(msg.data)))
             elif conn.msgtype == "geometry_msgs/msg/PointStamped":
                 obstacles.append((conn.topic, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
                                   np.array([msg.point.x, msg.point.y, msg.point.z])))
@@ -41,9 +41,17 @@ def read_run(bag: Path) -> dict:
     if not keys:
         raise ValueError(f"{bag}: no /joint_states")
     t = np.array([states[k][0] for k in keys])
+    # Float64MultiArray has no stamp: command k is the one received after state k (lockstep)
+    rx = np.array([states[k][5] for k in keys])
+    nj = len(states[keys[0]][2])
+    tau_cmd = np.full((len(keys), nj), np.nan)
+    for t_rx, data in cmds:
+        k = int(np.searchsorted(rx, t_rx, side="right")) - 1
+        if k >= 0 and len(data) == nj:
+            tau_cmd[k] = data
     return {"t": t, "names": states[keys[0]][1], "q": np.array([states[k][2] for k in keys]),
             "qd": np.array([states[k][3] for k in keys]), "tau": np.array([states[k][4] for k in keys]),
-            "tau_cmd": np.array(cmds), "obstacles": obstacles,
+            "tau_cmd": tau_cmd, "commands_recorded": len(cmds), "obstacles": obstacles,
             "contact_force": np.array(contacts) if contacts else np.zeros((len(t), 1)),
             "energy_telemetry": energy, "solver": solver}
 
@@ -84,9 +92,7 @@ def plant_log(run: dict, controller: Config, sim: Config) -> dict:
                    distance=np.zeros((n, 1)), indicator=np.zeros((n, 1)),
                    equivalent_mass=np.zeros((n, 1)), obstacles=np.zeros((n, 1, 3)),
                    position_error=np.zeros(n), orientation_error=np.zeros(n))
-        cmd = run["tau_cmd"]
-        log["tau_cmd"] = cmd[:n][:, order] if len(cmd) >= n else np.vstack(
-            [cmd, np.repeat(cmd[-1:], n - len(cmd), 0)])[:, order]
+        log["tau_cmd"] = run["tau_cmd"][np.nonzero(sel)[0] - 1][:, order]  # the command that led there
         cf = run["contact_force"]
         log["contact_force"] = cf[-n:] if len(cf) >= n else np.zeros((n, 1))
         signed = controller["safety.indicator"] == "signed"

@@ -49,37 +49,51 @@ class Recorder(Node):
         self.wanted = set(topics) if topics else None
         self.writer = Writer(output, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
-        self.connections = {}
-        self.counts = {}
-        self.create_timer(0.5, self._discover)
+        self.connections, self.subscribed, self.pending, self.counts = {}, {}, {}, {}
+        self.create_timer(0.2, self._discover)
         self._discover()
 
     def _discover(self):
+        """Subscribe to each wanted topic as soon as it is in the graph, so that the first
+        messages of a publisher that appears later are not lost; the connection (with the
+        publishers' offered QoS) is created when the first publisher is seen."""
         for topic, types in self.get_topic_names_and_types():
-            if topic in self.connections or (self.wanted is not None and topic not in self.wanted):
+            if self.wanted is not None and topic not in self.wanted:
                 continue
-            if topic in ("/rosout", "/parameter_events") and self.wanted is None:
+            if self.wanted is None and topic in ("/rosout", "/parameter_events"):
                 continue
-            msgtype = types[0]
             infos = self.get_publishers_info_by_topic(topic)
-            if not infos:
-                continue
-            offered = [to_bag_qos(i.qos_profile) for i in infos]
-            durable = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
-            qos = QoSProfile(depth=1000,
-                             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE)
-            conn = self.writer.add_connection(topic, msgtype, typestore=_TYPESTORE,
-                                              offered_qos_profiles=offered)
-            self.connections[topic] = conn
-            self.counts[topic] = 0
-            self.create_subscription(get_message(msgtype), topic,
-                                     lambda data, c=conn, t=topic: self._write(c, t, data), qos, raw=True)
-            self.get_logger().info(f"recording {topic} [{msgtype}]")
+            if topic not in self.subscribed:
+                msgtype = types[0]
+                durable = bool(infos) and all(
+                    i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+                best_effort = bool(infos) and any(
+                    i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
+                qos = QoSProfile(depth=1000,
+                                 reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE)
+                self.subscribed[topic] = msgtype
+                self.pending[topic] = []
+                self.create_subscription(get_message(msgtype), topic,
+                                         lambda data, t=topic: self._receive(t, data), qos, raw=True)
+            if topic not in self.connections and infos:
+                offered = [to_bag_qos(i.qos_profile) for i in infos]
+                self.connections[topic] = self.writer.add_connection(
+                    topic, self.subscribed[topic], typestore=_TYPESTORE, offered_qos_profiles=offered)
+                self.counts[topic] = 0
+                for stamp, data in self.pending.pop(topic, []):
+                    self._write(topic, stamp, data)
+                self.get_logger().info(f"recording {topic} [{self.subscribed[topic]}]")
 
-    def _write(self, conn, topic, data: bytes):
-        self.writer.write(conn, self.get_clock().now().nanoseconds, data)
+    def _receive(self, topic, data: bytes):
+        stamp = self.get_clock().now().nanoseconds
+        if topic in self.connections:
+            self._write(topic, stamp, data)
+        else:  # a message before discovery has shown us its publisher: keep it for the connection
+            self.pending[topic].append((stamp, data))
+
+    def _write(self, topic, stamp, data: bytes):
+        self.writer.write(self.connections[topic], stamp, data)
         self.counts[topic] += 1
 
     def close(self):

@@ -11,7 +11,7 @@ import pinocchio as pin
 from .dynamics import RobotModel, equivalent_mass
 from .params import CONTROLLER, Config
 from .qp import EnergyRow, QPProblem, QPWeights, TorqueQP, joint_acceleration_bounds
-from .safety import (EnergyLimitParams, ObstacleTrack, Zone, energy_limit, pair_geometry,
+from .safety import (EnergyLimitParams, ObstacleTrack, energy_limit, pair_geometry,
                      signed_indicator, unsigned_indicator, zone)
 from .trajectory import PickAndPlace, rpy_to_matrix
 

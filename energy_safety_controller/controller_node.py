@@ -5,8 +5,6 @@ import math
 import time
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, PoseStamped
 from rclpy.clock import Clock, ClockType
@@ -17,7 +15,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from .controller import SafetyController
 from .params import CONTROLLER
-from .ros_common import OBSTACLE_SUB, RELIABLE, JointOrder, SchemaParameters, stamp_to_s
+from .ros_common import spin_node, OBSTACLE_SUB, RELIABLE, JointOrder, SchemaParameters, stamp_to_s
 
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
                  "energy_limit_J", "zone", "slack_J"]
@@ -160,17 +158,7 @@ class ControllerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(ControllerNode, args)
 
 
 if __name__ == "__main__":

@@ -40,7 +40,8 @@ def compute_metrics(log: dict, limit: EnergyLimitParams | None, *, q_lower, q_up
     out["joint_position_violations"] = int(np.sum(np.any((q > q_upper + POSITION_TOL) | (q < q_lower - POSITION_TOL), axis=1)))
     out["joint_velocity_violations"] = int(np.sum(np.any(np.abs(qd) > qd_limit + POSITION_TOL, axis=1)))
     out["torque_violations"] = int(np.sum(np.any(np.abs(tau_cmd) > tau_limit + TORQUE_TOL, axis=1)))
-    out["max_limit_ratio"] = float(max(np.max(np.abs(qd) / qd_limit), np.max(np.abs(tau_cmd) / tau_limit)))
+    out["max_limit_ratio"] = float(max(np.max(np.abs(qd) / qd_limit), np.nanmax(np.abs(tau_cmd) / tau_limit)))
+    out["commands_missing"] = int(np.sum(np.any(np.isnan(tau_cmd), axis=1)))  # only from bags
     # energy against the limit, with the entry transients at d_max reported apart
     if limit is not None:
         E = np.array([energy_limit(x, limit) for x in d])

@@ -1,14 +1,12 @@
 """obstacle_node: a stand-in for a tracked person or object, publishing geometry_msgs/PointStamped."""
 from __future__ import annotations
 
-import rclpy
 from geometry_msgs.msg import PointStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from .obstacle_motion import obstacle_position
 from .params import OBSTACLE
-from .ros_common import LATCHED, SchemaParameters
+from .ros_common import spin_node, LATCHED, SchemaParameters
 
 
 class ObstacleNode(Node):
@@ -37,17 +35,7 @@ class ObstacleNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ObstacleNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(ObstacleNode, args)
 
 
 if __name__ == "__main__":

@@ -2,11 +2,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-import numpy as np
 
 from .bag_io import plant_log, read_run
 from .dynamics import RobotModel

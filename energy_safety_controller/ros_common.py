@@ -93,6 +93,25 @@ class SchemaParameters:
         return SetParametersResult(successful=True, reason="")
 
 
+def spin_node(factory, args=None, cleanup=None) -> None:
+    """One node's life: init, spin until Ctrl-C or shutdown, clean up (Jazzy: no context manager)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            if cleanup is not None:
+                cleanup(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
 def stamp_to_s(stamp) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 

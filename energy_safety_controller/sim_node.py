@@ -12,17 +12,15 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Pose, PoseArray, PointStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from .params import CONTROLLER, SIM, Config
-from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, s_to_stamp
+from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, s_to_stamp, spin_node
 from .simulation import make_plant
 
 
@@ -36,11 +34,13 @@ class SimNode(Node):
         self.mode = cfg["sim.mode"]
         self.state = self.plant.state()
         self.command = None            # last command (zero-order hold in real-time mode)
+        self.held_steps = 0            # steps the current command has been applied for
         self.waiting = True            # lockstep: state published, command pending
         self.first_command = False
         self.braking = False
         self.last_cmd_wall = time.monotonic()
-        self.wall0 = None
+        self.brake_start = None        # (wall time, step) when the lockstep brake began
+        self.rt_start = None           # (wall time, step) of the real-time clock
         self.js_pub = self.create_publisher(JointState, "joint_states", RELIABLE)
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", RELIABLE)
         self.contact_pub = self.create_publisher(Float64MultiArray, "~/contact_forces", RELIABLE)
@@ -76,6 +76,7 @@ class SimNode(Node):
                                     throttle_duration_sec=1.0)
             return
         self.command = tau
+        self.held_steps = 0
         self.last_cmd_wall = time.monotonic()
         self.first_command = True
         if self.braking:
@@ -97,31 +98,35 @@ class SimNode(Node):
         if not self.first_command and self.mode == "lockstep":
             return  # nothing to guard yet: the arm has not moved
         if now - self.last_cmd_wall <= self.cfg["sim.command_timeout_s"]:
-            self.wall0 = None
             return
         if not self.braking:
             self.braking = True
-            self.wall0 = (now, self.plant.steps)
+            self.brake_start = (now, self.plant.steps)
             self._status(f"no command for {now - self.last_cmd_wall:.2f} s: braking "
                          "(gravity compensation + joint damping)", error=True)
         if self.mode == "lockstep":  # step in real time under the brake
-            w0, k0 = self.wall0
-            due = k0 + int((now - w0) / self.plant.dt) - self.plant.steps
-            for _ in range(max(0, min(due, 100))):
-                self.state = self.plant.step(self._brake_torque(self.state))
-            if due > 0:
-                self._publish_state()
+            self._step_due(self.brake_start, now)
+
+    def _step_due(self, start, now):
+        """Step as many times as wall time since `start` asks (at most 100 per call), publish once."""
+        w0, k0 = start
+        due = min(k0 + int((now - w0) / self.plant.dt) - self.plant.steps, 100)
+        for _ in range(max(0, due)):
+            brake = self.braking or self.command is None
+            self.state = self.plant.step(self._brake_torque(self.state) if brake else self.command)
+            self.held_steps += not brake
+        if due > 0:
+            if self.mode == "realtime" and self.held_steps > 1:
+                self.get_logger().warn(f"real time: a command was held for {self.held_steps} steps of "
+                                       f"{self.plant.dt * 1e3:.1f} ms; raise control_period_s if this persists",
+                                       throttle_duration_sec=5.0)
+            self._publish_state()
 
     def _realtime_tick(self):
-        if self.wall0 is None and not self.braking:
-            self.wall0 = self.wall0 or (time.monotonic(), self.plant.steps)
-        w0, k0 = self.wall0 or (time.monotonic(), self.plant.steps)
-        due = k0 + int((time.monotonic() - w0) / self.plant.dt) - self.plant.steps
-        for _ in range(max(0, min(due, 100))):
-            tau = self._brake_torque(self.state) if (self.braking or self.command is None) else self.command
-            self.state = self.plant.step(tau)
-        if due > 0:
-            self._publish_state()
+        now = time.monotonic()
+        if self.rt_start is None:
+            self.rt_start = (now, self.plant.steps)
+        self._step_due(self.rt_start, now)
 
     def _announce(self):
         if self.mode == "lockstep" and not self.first_command:
@@ -163,18 +168,7 @@ class SimNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.plant.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(SimNode, args, cleanup=lambda node: node.plant.close())
 
 
 if __name__ == "__main__":

@@ -35,9 +35,12 @@ def stop(*procs, timeout=10.0):
 
 
 def spin_until(node, predicate, timeout, step=0.05):
+    """Spin (draining every ready callback, so that 1 kHz topics keep up) until predicate() holds."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         rclpy.spin_once(node, timeout_sec=step)
+        for _ in range(300):
+            rclpy.spin_once(node, timeout_sec=0.0)
         if predicate():
             return True
     return False

@@ -1,5 +1,4 @@
 """The ROS 2 system over real DDS, nodes in separate processes, one isolated domain per test run."""
-import math
 import time
 
 import numpy as np
@@ -182,6 +181,26 @@ def test_watchdog_brakes_the_arm_to_rest_when_the_controller_dies(ros, tmp_path)
         last = js[-1]
         assert np.max(np.abs(last.velocity)) < 1e-2, last.velocity  # at rest, not fallen
         assert last.header.stamp.sec >= 2                           # sim time kept running
+    finally:
+        stop(ctrl, sim)
+        node.destroy_node()
+
+
+def test_realtime_mode_steps_on_the_wall_clock(ros, tmp_path):
+    node = Listener({"/joint_states": JointState})
+    # real time at 1 kHz is beyond a Python controller's round trip; 4 ms is within it
+    period = ["control_period_s:=0.004"]
+    sim, ctrl = _system("free_motion", tmp_path, sim_params=["sim.mode:=realtime", *period], ctrl_params=period)
+    try:
+        js = node.msgs["/joint_states"]
+        assert spin_until(node, lambda: len(js) > 10, 60.0)
+        t_wall0, t_sim0 = time.monotonic(), js[-1].header.stamp.sec + js[-1].header.stamp.nanosec * 1e-9
+        spin_until(node, lambda: time.monotonic() - t_wall0 > 3.0, 4.0)
+        t_sim1 = js[-1].header.stamp.sec + js[-1].header.stamp.nanosec * 1e-9
+        rate = (t_sim1 - t_sim0) / (time.monotonic() - t_wall0)
+        assert 0.8 < rate < 1.1, rate          # sim time follows the wall clock
+        v = np.max(np.abs(js[-1].velocity))
+        assert np.all(np.isfinite(js[-1].position)) and v < 5.0   # under control (zero-order hold)
     finally:
         stop(ctrl, sim)
         node.destroy_node()

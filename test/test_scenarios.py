@@ -1,6 +1,4 @@
 """The paper's five scenarios in process, shortened, judged on plant-measured metrics (Section IV)."""
-import numpy as np
-import pytest
 
 from energy_safety_controller.experiments import evaluate, load_scenario
 from energy_safety_controller.simulation import run
