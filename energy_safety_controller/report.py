@@ -41,11 +41,65 @@ def ros_run(name: str, out: Path, duration=None) -> dict:
     return metrics
 
 
+ACCEPTANCE = [  # (scenario, metric, rule text, predicate)
+    ("free_motion", "max_position_error_m", "<= 5e-3 (paper)", lambda v: v <= 5e-3),
+    ("free_motion", "max_orientation_error_rad", "<= 2.3e-2 (paper)", lambda v: v <= 2.3e-2),
+    ("free_motion", "max_limit_ratio", ">= 0.95, 0 violations", lambda v: v >= 0.95),
+    ("free_motion", "peak_indicator_over_limit", ">= 3", lambda v: v >= 3),
+    ("nearby_constrained", "max_energy_excess_J", "<= 1e-4", lambda v: v <= 1e-4),
+    ("nearby_constrained", "waypoints_missed", "0, >= 3 cycles", lambda v: v == 0),
+    ("nearby_constrained", "cycles_completed", ">= 3", lambda v: v >= 3),
+    ("collision_unconstrained", "first_contact_time_s", "touches O1", lambda v: v is not None),
+    ("collision_constrained", "first_contact_time_s", "touches O1", lambda v: v is not None),
+    ("collision_unconstrained", "impact_kinetic_energy_J", "S one step before contact", "info"),
+    ("collision_constrained", "impact_kinetic_energy_J", "<= 1/10 of unconstrained", None),
+    ("collision_unconstrained", "peak_impact_force_N", "first 5 ms of contact", "info"),
+    ("collision_constrained", "peak_impact_force_N", "< unconstrained", None),
+    ("stop_before_obstacle", "first_contact_time_s", "none", lambda v: v is None),
+    ("stop_before_obstacle", "final_distance_m", "0.2 ± 5e-3 (paper: 0.2)", lambda v: abs(v - 0.2) <= 5e-3),
+    ("stop_before_obstacle", "min_distance_m", ">= 0.199", lambda v: v >= 0.199),
+    ("stop_before_obstacle", "final_speed_m_s", "< 1e-3", lambda v: v < 1e-3),
+]
+
+
+def _check(m: dict, scenario, key, pred):
+    if scenario not in m:
+        return ""
+    v = m[scenario].get(key)
+    if pred == "info":
+        return ""
+    if pred is None:  # relative rules
+        a, b = m.get("collision_unconstrained", {}), m.get("collision_constrained", {})
+        if key == "impact_kinetic_energy_J":
+            ok = None not in (a.get(key), b.get(key)) and a[key] >= 10 * b[key]
+        else:
+            ok = b.get(key, 1e9) < a.get(key, 0)
+    else:
+        ok = pred(v)
+    return "yes" if ok else "NO"
+
+
+def acceptance_table(in_proc: dict, ros: dict) -> str:
+    lines = ["| scenario | metric | acceptance | in-process | met | ROS (bag) | met |", "|---|---|---|---|---|---|---|"]
+    for scenario, key, rule, pred in ACCEPTANCE:
+        a, b = in_proc.get(scenario, {}), ros.get(scenario, {})
+        lines.append(f"| {scenario} | {key} | {rule} | {_fmt(a.get(key))} | {_check(in_proc, scenario, key, pred)} "
+                     f"| {_fmt(b.get(key))} | {_check(ros, scenario, key, pred)} |")
+    viol = lambda m: sum(m.get(k, 0) for k in ("joint_position_violations", "joint_velocity_violations", "torque_violations"))
+    for scenario in ("free_motion", "nearby_constrained"):
+        lines.append(f"| {scenario} | limit violations | 0 | {viol(in_proc.get(scenario, {}))} | | "
+                     f"{viol(ros.get(scenario, {}))} | |")
+    lines.append(f"| all | unsolved_ticks | 0 | {sum(m.get('unsolved_ticks', 0) for m in in_proc.values())} | | "
+                 f"{sum(m.get('unsolved_ticks', 0) for m in ros.values())} | |")
+    return "\n".join(lines)
+
+
 def report(in_proc: dict, ros: dict, out: Path) -> str:
     lines = ["# energy_safety_controller — results against Meguenani et al., IROS 2015", "",
              "All values are measured in the plant (PyBullet state; for ROS runs, the recorded",
              "/joint_states replayed into a PyBullet replica), never taken from the controller's prediction.",
-             "", "| scenario | metric | paper | in-process | ROS (lockstep, bag) |", "|---|---|---|---|---|"]
+             "", "## Acceptance", "", acceptance_table(in_proc, ros), "",
+             "## All metrics", "", "| scenario | metric | paper | in-process | ROS (lockstep, bag) |", "|---|---|---|---|---|"]
     for name in SCENARIOS:
         a, b = in_proc.get(name, {}), ros.get(name, {})
         paper = PAPER.get(name, {})

@@ -47,11 +47,13 @@ def spin_until(node, predicate, timeout, step=0.05):
 
 
 class Listener(Node):
-    """Keeps every message of the topics it is given."""
+    """Keeps every message of the topics it is given (reliable, KEEP_ALL: none dropped when the
+    test process falls behind a 1 kHz topic)."""
 
     def __init__(self, topics, qos=None):
         super().__init__("test_listener")
-        from energy_safety_controller.ros_common import RELIABLE
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        keep_all = QoSProfile(depth=1, history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
         self.msgs = {t: [] for t in topics}
         for topic, msg_type in topics.items():
-            self.create_subscription(msg_type, topic, lambda m, t=topic: self.msgs[t].append(m), qos or RELIABLE)
+            self.create_subscription(msg_type, topic, lambda m, t=topic: self.msgs[t].append(m), qos or keep_all)
