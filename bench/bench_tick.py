@@ -24,6 +24,7 @@ from energy_safety_controller.simulation import run  # noqa: E402
 
 def capture(duration: float):
     scn = load_scenario("nearby_constrained", duration)
+    tick_us = run(scn, progress=False)["tick_us"]  # clean run: the tick as the controller sees it
     problems = []
     import energy_safety_controller.qp as qpmod
     orig = qpmod.TorqueQP.solve
@@ -34,10 +35,10 @@ def capture(duration: float):
 
     qpmod.TorqueQP.solve = spy
     try:
-        out = run(scn, progress=False)
+        run(scn, progress=False)  # the same run again, capturing each tick's QP
     finally:
         qpmod.TorqueQP.solve = orig
-    return problems, out["tick_us"]
+    return problems, tick_us
 
 
 DT = 1e-3  # control period of the captured scenario [s]

@@ -167,23 +167,16 @@ def _check_against(problems, reference, indicator, tol_tau=1e-3):
                 worst_excess=worst_excess)
 
 
-def test_signed_qp_matches_clarabel_on_1000_random_states(robot, rng):
-    problems = random_problems(robot, rng, N_STATES, "signed")
-    r = _check_against(problems, lambda pb, w: clarabel_reference(pb, w, "signed"), "signed")
+@pytest.mark.parametrize("indicator,excess_tol", [("signed", 1e-9), ("unsigned", 1e-7)])
+def test_qp_matches_clarabel_on_1000_random_states(robot, rng, indicator, excess_tol):
+    """Signed: the same linear-constrained QP. Unsigned: the convex QCQP as a SOCP (eq. 3)."""
+    problems = random_problems(robot, rng, N_STATES, indicator)
+    r = _check_against(problems, lambda pb, w: clarabel_reference(pb, w, indicator), indicator)
     print(r)
     assert r["unsolved"] == 0
     assert r["compared"] >= 0.9 * N_STATES
     assert r["worst"] < 1e-3, f"max |τ_osqp − τ_clarabel| = {r['worst']:.3e} N·m"
-    assert r["worst_excess"] <= 1e-9
-
-
-def test_unsigned_qp_matches_clarabel_socp_on_1000_random_states(robot, rng):
-    problems = random_problems(robot, rng, N_STATES, "unsigned")
-    r = _check_against(problems, lambda pb, w: clarabel_reference(pb, w, "unsigned"), "unsigned")
-    print(r)
-    assert r["unsolved"] == 0
-    assert r["compared"] >= 0.9 * N_STATES
-    assert r["worst"] < 1e-3, f"max |τ_osqp − τ_clarabel| = {r['worst']:.3e} N·m"
+    assert r["worst_excess"] <= excess_tol, r["worst_excess"]
 
 
 def test_unsigned_qp_matches_gurobi_qcqp_side_by_side(robot, rng):
