@@ -107,3 +107,13 @@ def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path):
     r = subprocess.run([sys.executable, "-c", "from energy_safety_controller.experiments import config_dir;"
                         "print(config_dir())"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert r.stdout.strip() == str(share / "config"), r.stdout + r.stderr
+
+
+def test_bringup_exits_non_zero_when_a_node_dies(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("controller_node:\n  ros__parameters:\n    safety:\n      d_safe_m: 2.0\n")  # > d_max
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.bringup", "--scenario", "free_motion",
+                        "--params", str(bad), "--duration", "2", "--timeout", "60"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0
+    assert "controller_node" in r.stdout and "died" in r.stdout

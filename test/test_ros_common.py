@@ -1,0 +1,62 @@
+"""The schema on a real rclpy node: descriptors, validation on declare and set, joint mapping."""
+import numpy as np
+import pytest
+import rclpy
+from rcl_interfaces.msg import ParameterType
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from energy_safety_controller.params import CONTROLLER, specs_for
+from energy_safety_controller.ros_common import JointOrder, SchemaParameters, descriptor
+
+
+@pytest.fixture(scope="module")
+def ros():
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+def test_descriptors_carry_unit_range_and_read_only():
+    by = {s.name: descriptor(s) for s in specs_for(CONTROLLER)}
+    d = by["safety.E_safe_J"]
+    assert d.type == ParameterType.PARAMETER_DOUBLE and "[J]" in d.description
+    assert d.floating_point_range[0].from_value == 0.0 and not d.read_only
+    assert by["control_period_s"].read_only
+    assert by["solver.max_iter"].integer_range[0].from_value == 10
+
+
+def test_changes_are_validated_and_staged(ros):
+    node = Node("schema_test_node")
+    staged = []
+    params = SchemaParameters(node, CONTROLLER, staged.append)
+    try:
+        r = node.set_parameters([Parameter("safety.E_safe_J", value=0.02)])[0]
+        assert r.successful and staged[-1]["safety.E_safe_J"] == 0.02
+        r = node.set_parameters([Parameter("safety.d_safe_m", value=1.6)])[0]
+        assert not r.successful and "safety.d_max_m" in r.reason
+        assert params.config["safety.d_safe_m"] == 0.8 and len(staged) == 1
+        r = node.set_parameters_atomically([Parameter("safety.d_safe_m", value=1.6),
+                                            Parameter("safety.d_max_m", value=2.5)])
+        assert r.successful and staged[-1]["safety.d_max_m"] == 2.5
+        r = node.set_parameters([Parameter("control_period_s", value=0.002)])[0]
+        assert not r.successful
+    finally:
+        node.destroy_node()
+
+
+def test_invalid_override_fails_the_declaration(ros):
+    with pytest.raises(InvalidParameterValueException):
+        node = Node("schema_bad_node", parameter_overrides=[Parameter("safety.E_safe_J", value=-1.0)])
+        try:
+            SchemaParameters(node, CONTROLLER)
+        finally:
+            node.destroy_node()
+
+
+def test_joint_states_are_mapped_by_name_in_any_order():
+    order = JointOrder(["a", "b", "c"])
+    assert np.allclose(order.pick(["c", "a", "b"], [3.0, 1.0, 2.0]), [1, 2, 3])
+    with pytest.raises(KeyError):
+        order.pick(["a", "b"], [1.0, 2.0])
