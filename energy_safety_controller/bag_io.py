@@ -41,14 +41,20 @@ def read_run(bag: Path) -> dict:
     if not keys:
         raise ValueError(f"{bag}: no /joint_states")
     t = np.array([states[k][0] for k in keys])
-    # Float64MultiArray has no stamp: command k is the one received after state k (lockstep)
-    rx = np.array([states[k][5] for k in keys])
+    # Float64MultiArray has no stamp, and receive order across topics is not publication order.
+    # The state after step k carries the applied torque clip(τ_cmd,k) as effort: command k is the
+    # next one in the command stream whose unclipped components equal that effort exactly.
+    effort = [states[k][4] for k in keys]
     nj = len(states[keys[0]][2])
     tau_cmd = np.full((len(keys), nj), np.nan)
-    for t_rx, data in cmds:
-        k = int(np.searchsorted(rx, t_rx, side="right")) - 1
-        if k >= 0 and len(data) == nj:
-            tau_cmd[k] = data
+    ci = 0
+    for k in range(len(keys) - 1):
+        e = effort[k + 1]
+        for j in range(ci, min(ci + 20, len(cmds))):
+            c = cmds[j][1]
+            if len(c) == nj and np.all((c == e) | ((np.abs(c) > np.abs(e)) & (np.sign(c) == np.sign(e)))):
+                tau_cmd[k], ci = c, j + 1
+                break
     return {"t": t, "names": states[keys[0]][1], "q": np.array([states[k][2] for k in keys]),
             "qd": np.array([states[k][3] for k in keys]), "tau": np.array([states[k][4] for k in keys]),
             "tau_cmd": tau_cmd, "commands_recorded": len(cmds), "obstacles": obstacles,

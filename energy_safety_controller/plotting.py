@@ -37,6 +37,8 @@ def plot_run(path, title: str, t, distance, indicator, ee_velocity, qd, tau, qd_
         a2.plot(t, contact_force, color="k", lw=0.8, label="contact force [N]")
         a2.set_ylabel("contact normal force [N]")
     ax[1].set_ylabel("distance [m]")
+    if lim is not None:  # keep both zone edges in view
+        ax[1].set_ylim(min(0.0, float(np.nanmin(distance))), 1.05 * max(lim.d_max_m, float(np.nanmax(distance))))
     ax[1].legend(loc="upper right")
     for i, c in enumerate("xyz"):
         ax[2].plot(t, ee_velocity[:, i], label=f"Ẋ{c}")

@@ -17,17 +17,19 @@ from .dynamics import RobotModel
 from .experiments import PAPER, SCENARIOS, TABLE_KEYS, _fmt, config_dir, evaluate, load_scenario, run_scenarios
 
 
-def ros_run(name: str, out: Path, duration=None) -> dict:
+def ros_run(name: str, out: Path, duration=None, reuse=False) -> dict:
     bag = out / f"{name}_bag"
-    cmd = [sys.executable, "-m", "energy_safety_controller.bringup", "--scenario", name, "--bag", str(bag)]
-    if duration:
-        cmd += ["--duration", str(duration)]
-    print(f"[report] ROS run: {' '.join(cmd[2:])}", flush=True)
-    t0 = time.monotonic()
-    r = subprocess.run(cmd)
-    if r.returncode != 0:
-        raise RuntimeError(f"bringup for {name} exited with {r.returncode}")
-    print(f"[report] {name}: bringup done in {time.monotonic() - t0:.0f} s; measuring the bag", flush=True)
+    if not (reuse and bag.exists()):
+        cmd = [sys.executable, "-m", "energy_safety_controller.bringup", "--scenario", name, "--bag", str(bag)]
+        if duration:
+            cmd += ["--duration", str(duration)]
+        print(f"[report] ROS run: {' '.join(cmd[2:])}", flush=True)
+        t0 = time.monotonic()
+        r = subprocess.run(cmd)
+        if r.returncode != 0:
+            raise RuntimeError(f"bringup for {name} exited with {r.returncode}")
+        print(f"[report] {name}: bringup done in {time.monotonic() - t0:.0f} s", flush=True)
+    print(f"[report] {name}: measuring {bag}", flush=True)
     scn = load_scenario(name, duration)
     run = read_run(bag)
     log = plant_log(run, scn.controller, scn.sim)
@@ -115,14 +117,20 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("results"))
     ap.add_argument("--scenario", action="append", choices=SCENARIOS)
     ap.add_argument("--duration", type=float, default=None, help="override every scenario's duration [s]")
+    ap.add_argument("--reuse", action="store_true",
+                    help="re-measure existing results (in_process/metrics.json, ros/*_bag) instead of running")
     a = ap.parse_args(argv)
     names = a.scenario or SCENARIOS
     (a.out / "ros").mkdir(parents=True, exist_ok=True)
-    print("[report] in-process runs", flush=True)
-    in_proc = run_scenarios(names, a.out / "in_process", a.duration)
+    done = a.out / "in_process" / "metrics.json"
+    if a.reuse and done.exists():
+        in_proc = {k: v for k, v in json.loads(done.read_text())["scenarios"].items() if k in names}
+    else:
+        print("[report] in-process runs", flush=True)
+        in_proc = run_scenarios(names, a.out / "in_process", a.duration)
     ros = {}
     for name in names:
-        ros[name] = ros_run(name, a.out / "ros", a.duration)
+        ros[name] = ros_run(name, a.out / "ros", a.duration, a.reuse)
     (a.out / "ros" / "metrics.json").write_text(json.dumps({"scenarios": ros}, indent=2))
     text = report(in_proc, ros, a.out)
     (a.out / "REPORT.md").write_text(text)
