@@ -265,10 +265,6 @@ def config_from_yaml(paths, node: str, overrides: dict | None = None) -> Config:
     return Config(node, values)
 
 
-def _yaml_value(v):
-    return v
-
-
 def defaults_yaml() -> str:
     """config/defaults.yaml, generated from the schema (floats keep their decimal point)."""
     lines = ["# Generated from energy_safety_controller/params.py; every parameter with its default.", ""]

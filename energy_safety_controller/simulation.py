@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
@@ -23,8 +23,6 @@ class Scenario:
     sim: Config
     obstacles: list[Config]  # one obstacle_node config per obstacle, in controller order
     duration_s: float
-    description: str = ""
-    extra: dict = field(default_factory=dict)
 
 
 def make_plant(sim: Config, controller: Config) -> LWRPlant:
