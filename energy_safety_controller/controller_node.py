@@ -121,8 +121,14 @@ class ControllerNode(Node):
         else:
             st.level, st.message = DiagnosticStatus.OK, "tracking; energy constraint met"
         missing = [o.name for o in self.core.obstacles if o.position is None]
+        timeout = self.params.config["obstacles.timeout_s"]
+        stale = [o.name for o in self.core.obstacles if o.stamp_s is not None and tel is not None
+                 and tel.t_s - o.stamp_s > timeout]
         if missing and st.level == DiagnosticStatus.OK:
             st.level, st.message = DiagnosticStatus.WARN, f"no position yet for {missing}"
+        elif stale and st.level == DiagnosticStatus.OK:
+            st.level, st.message = DiagnosticStatus.WARN, (f"obstacle(s) {stale} older than {timeout} s: "
+                                                           "using the last position")
         st.values = [KeyValue(key="ticks", value=str(self.ticks)),
                      KeyValue(key="unsolved_ticks", value=str(self.unsolved))]
         if tel is not None:
