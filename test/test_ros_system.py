@@ -41,13 +41,19 @@ def _system(scenario, tmp_path, sim_params=(), ctrl_params=()):
 def test_lockstep_ros_run_equals_the_in_process_run(ros, tmp_path):
     duration = 2.2
     listener = Listener({"/joint_states": JointState})
-    sim, ctrl = _system("nearby_constrained", tmp_path)
+    files = _files("nearby_constrained")
+    sim = node_process("sim_node", files, (), tmp_path)
+    ctrl = None
     try:
+        # the sim re-announces state 0 until the first command: once we hear it, we are matched
+        # and will see every step; only then start the controller
+        assert spin_until(listener, lambda: len(listener.msgs["/joint_states"]) > 0, 60.0)
+        ctrl = node_process("controller_node", files, ["use_sim_time:=true"], tmp_path)
         ok = spin_until(listener, lambda: len(listener.msgs["/joint_states"]) > 0 and
                         listener.msgs["/joint_states"][-1].header.stamp.sec >= duration, 180.0)
         assert ok, "lockstep run did not reach 2.2 s of sim time"
     finally:
-        stop(ctrl, sim)
+        stop(*[p for p in (ctrl, sim) if p is not None])
         listener.destroy_node()
     ros_q = {}
     for m in listener.msgs["/joint_states"]:
