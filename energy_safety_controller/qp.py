@@ -26,7 +26,7 @@ _SOLVED = osqp.SolverStatus.OSQP_SOLVED.value
 class EnergyRow:
     """One energy pair, linear in q̈ at the predicted state: v_{k+1} = a + δt·gᵀq̈ along n̂.
 
-    g = J_C(q̂)ᵀ n̂ (1/m·s... per rad/s²), a = n̂ᵀ(J_C(q̂) q̇ − v_obs) [m/s].
+    g = J_C(q̂)ᵀ n̂ [m/rad], a = n̂ᵀ(J_C(q̂) q̇ − v_obs) [m/s].
     """
 
     g: np.ndarray
