@@ -62,7 +62,7 @@ def evaluate(scn: Scenario, out: dict) -> dict:
     T, dwell = c["trajectory.segment_duration_s"], c["trajectory.dwell_s"]
     return compute_metrics(out["log"], limit_params(c), q_lower=rob.position_lower,
                            q_upper=rob.position_upper, qd_limit=rob.velocity_limit,
-                           tau_limit=rob.torque_limit, waypoints=wps, dwell_s=dwell,
+                           tau_limit=rob.torque_limit, waypoints=wps,
                            leg_period_s=T + dwell, segment_s=T, repeat=c["trajectory.repeat"],
                            tick_us=out["tick_us"], unsolved=out["unsolved"])
 

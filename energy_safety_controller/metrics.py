@@ -28,7 +28,7 @@ def pair_energy(point, point_velocity, J_lin, M, centre, radius, obstacle_veloci
 
 
 def compute_metrics(log: dict, limit: EnergyLimitParams | None, *, q_lower, q_upper, qd_limit,
-                    tau_limit, waypoints, dwell_s, leg_period_s, segment_s, repeat: bool,
+                    tau_limit, waypoints, leg_period_s, segment_s, repeat: bool,
                     tick_us, unsolved: int, contact_obstacle: int = 0) -> dict:
     t = log["t"]
     dt = float(t[1] - t[0]) if len(t) > 1 else 1e-3

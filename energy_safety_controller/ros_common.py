@@ -1,7 +1,6 @@
 """ROS glue shared by the nodes: schema → declared parameters, message ↔ numpy, QoS."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -136,7 +135,3 @@ class JointOrder:
                 raise KeyError(f"joint_states lacks joints {missing}")
             self._key, self._idx = key, [key.index(n) for n in self.names]
         return np.array([values[i] for i in self._idx], float)
-
-
-def finite_or_nan(x: float) -> float:
-    return x if math.isfinite(x) else float("nan")
