@@ -56,8 +56,7 @@ def dense(pb, w):
     hi = [pb.joint_upper, pb.torque_limit - pb.b]
     for r in pb.energy_rows:
         if math.isfinite(r.energy_limit_J):
-            vmax = math.copysign(math.sqrt(2 * abs(r.energy_limit_J) / r.equivalent_mass_kg), r.energy_limit_J)
-            A.append(r.g[None, :]); lo.append([-np.inf]); hi.append([(vmax - r.a) / DT])
+            A.append(r.g[None, :]); lo.append([-np.inf]); hi.append([r.upper(DT)])
     return H, c, np.vstack(A), np.concatenate(lo), np.concatenate(hi)
 
 
@@ -78,7 +77,7 @@ def main():
     problems, tick_us = capture(a.duration)
     print(f"captured {len(problems)} QPs from {a.duration} s of nearby_constrained", flush=True)
 
-    qp = TorqueQP(7, 1, 1e-3)
+    qp = TorqueQP(7, len(problems[0][0].energy_rows), 1e-3)
 
     def osqp_ours(pb, w):
         return qp.solve(pb, w).tau

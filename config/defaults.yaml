@@ -60,8 +60,16 @@ controller_node:
     obstacles.radii_m: [0.1]
     # where each obstacle is before its first message (3 per obstacle; empty: unknown) [m] (read-only)
     obstacles.initial_positions_m: []
-    # an obstacle older than this is reported stale (its last position is kept) [s]
+    # extrapolation horizon: an obstacle that can move (max_speed_m_s > 0) and is older than this is stale, held where last seen, and the controller bounds ½vᵀΛv ≤ E_safe at every safety point until fresh data [s]
     obstacles.timeout_s: 0.5
+    # speed bound of each obstacle (0: known static); a jump beyond it is a re-acquisition. Default: the hand/arm approach speed of ISO 13855 (K = 2000 mm/s) [m/s]
+    obstacles.max_speed_m_s: [2.0]
+    # acceleration bound of each obstacle (0: constant velocity); the velocity filter's slew limit and the rows' margins come from it [m/s^2]
+    obstacles.max_acceleration_m_s2: [10.0]
+    # after a re-acquisition (a jump beyond the speed bound, a source restart), ticks stay non-solved until this many consistent samples [-]
+    obstacles.confirm_samples: 2
+    # brake law τ = b(q, q̇) − K M(q) q̇ (q̈ = −K q̇, stable for K·δt < 2): the QP fallback and the sim watchdog [1/s]
+    brake.gain_1_s: 10.0
     # pick-and-place waypoints in the base frame (3 per waypoint) [m]
     trajectory.waypoints_m: [0.5, -0.4, 0.45, 0.5, -0.4, 0.25, 0.5, 0.4, 0.25, 0.5, 0.4, 0.45]
     # roll-pitch-yaw of each waypoint (3 per waypoint, or 3 for all) [rad]
@@ -107,20 +115,22 @@ sim_node:
     obstacles.radii_m: [0.1]
     # where each obstacle is before its first message (3 per obstacle; empty: unknown) [m] (read-only)
     obstacles.initial_positions_m: []
+    # brake law τ = b(q, q̇) − K M(q) q̇ (q̈ = −K q̇, stable for K·δt < 2): the QP fallback and the sim watchdog [1/s]
+    brake.gain_1_s: 10.0
     # lockstep (deterministic handshake) or realtime (wall clock, zero-order hold) [-] (read-only)
     sim.mode: "lockstep"
     # open the PyBullet GUI [-] (read-only)
     sim.gui: false
     # wall-clock time without a fresh command before the brake engages [s]
     sim.command_timeout_s: 0.5
-    # brake: τ = b(q, q̇) − K M(q) q̇, i.e. q̈ = −K q̇ (mass-weighted, stable for K·δt < 2) [1/s]
-    sim.brake_gain_1_s: 10.0
     # obstacle contact stiffness [N/m] (read-only)
     sim.contact_stiffness_N_m: 50000.0
     # obstacle contact damping [N.s/m] (read-only)
     sim.contact_damping_N_s_m: 100.0
     # publish contact forces [-]
     sim.publish_contacts: true
+    # obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm) [-] (read-only)
+    sim.ghost_obstacles: []
 
 obstacle_node:
   ros__parameters:
@@ -140,3 +150,5 @@ obstacle_node:
     speed_m_s: 0.1
     # hold at start this long before moving [s]
     start_delay_s: 0.0
+    # approach: accelerate and brake at this rate (trapezoidal speed); 0: start and stop at once [m/s^2]
+    acceleration_m_s2: 0.0

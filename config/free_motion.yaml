@@ -9,6 +9,9 @@ controller_node:
       enabled: false
     obstacles:
       radii_m: [0.1]
+      # the paper's obstacles are known static: zero speed and acceleration bounds
+      max_speed_m_s: [0.0]
+      max_acceleration_m_s2: [0.0]
       initial_positions_m: [0.6, 1.15, 0.3]
 sim_node:
   ros__parameters:

@@ -13,6 +13,9 @@ controller_node:
       d_max_m: 1.5
     obstacles:
       radii_m: [0.08]
+      # the paper's obstacles are known static: zero speed and acceleration bounds
+      max_speed_m_s: [0.0]
+      max_acceleration_m_s2: [0.0]
       initial_positions_m: [0.5, 0.0, 0.25]
     trajectory:
       waypoints_m: [0.5, -0.4, 0.25, 0.5, 0.0, 0.25]

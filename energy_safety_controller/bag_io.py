@@ -11,7 +11,7 @@ from rosbags.typesys import Stores, get_typestore
 from .controller import trajectory_from_config
 from .metrics import pair_energy, rotation_error
 from .params import Config
-from .simulation import PlantProbe, make_plant
+from .simulation import PlantProbe, make_plant, safety_probes
 
 
 def read_run(bag: Path) -> dict:
@@ -75,7 +75,6 @@ def plant_log(run: dict, controller: Config, sim: Config) -> dict:
     """The in-process log format (state after each step), measured in a PyBullet replica."""
     plant = make_plant(sim, controller)
     try:
-        probe = PlantProbe(plant, controller["safety.frames"][0], controller["safety.control_points_m"][:3])
         task = PlantProbe(plant, controller["control_frame"], [0, 0, 0])
         names = run["names"]
         order = [names.index(n) for n in plant.joint_names]
@@ -89,31 +88,43 @@ def plant_log(run: dict, controller: Config, sim: Config) -> dict:
         sel = t_all > t_all[0]
         t, q, qd = t_all[sel], q_all[sel], qd_all[sel]
         n = len(t)
-        radius = controller["obstacles.radii_m"][0]
-        topic = controller["obstacles.topics"][0]
-        init = controller["obstacles.initial_positions_m"][:3] or [100.0, 0.0, 0.0]
+        radii = controller["obstacles.radii_m"]
+        topics = controller["obstacles.topics"]
+        init = np.asarray(controller["obstacles.initial_positions_m"], float).reshape(-1, 3)
+        no = len(topics)
+        probes = safety_probes(plant, controller)
+        npairs = len(probes) * no
         dt = controller["control_period_s"]
         log = {k: np.zeros((n, 3)) for k in ("ee_position", "ee_velocity", "reference_position")}
         log.update(t=t, q=q, qd=qd, tau=run["tau"][sel][:, order],
-                   distance=np.zeros((n, 1)), indicator=np.zeros((n, 1)),
-                   equivalent_mass=np.zeros((n, 1)), obstacles=np.zeros((n, 1, 3)),
+                   distance=np.zeros((n, npairs)), indicator=np.zeros((n, npairs)),
+                   equivalent_mass=np.zeros((n, npairs)), obstacles=np.zeros((n, no, 3)),
                    position_error=np.zeros(n), orientation_error=np.zeros(n))
+        log["pair_names"] = np.array([f"{f}/{o}" for f in controller["safety.frames"]
+                                      for o in controller["obstacles.names"]])
         log["tau_cmd"] = run["tau_cmd"][np.nonzero(sel)[0] - 1][:, order]  # the command that led there
         cf = run["contact_force"]
-        log["contact_force"] = cf[-n:] if len(cf) >= n else np.zeros((n, 1))
+        log["contact_force"] = cf[-n:] if len(cf) >= n else np.zeros((n, no))
+        outcome = {round(s["t_s"] * 1e9): int(s["outcome"]) for s in run["solver"] if "t_s" in s}
+        if outcome:  # the tick at t − δt led to the state at t; unknown ticks count as fallback
+            log["outcome"] = np.array([outcome.get(round((ti - dt) * 1e9), 2) for ti in t])
         signed = controller["safety.indicator"] == "signed"
         for i in range(n):
             for j, qj, vj in zip(plant.joints, q[i], qd[i]):
                 pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
-            p, v, _, J, M = probe.measure(q[i], qd[i])
             pe, ve, Re, _, _ = task.measure(q[i], qd[i])
-            c = obstacle_at(run, topic, t[i], init)
-            c_prev = obstacle_at(run, topic, t[i] - dt, c)
-            d, vn, m_eq, S = pair_energy(p, v, J, M, c, radius, (c - c_prev) / dt, signed)
+            centres = [obstacle_at(run, topics[j], t[i], init[j] if j < len(init) else [100.0 + 10 * j, 0, 0])
+                       for j in range(no)]
+            vels = [(c - obstacle_at(run, topics[j], t[i] - dt, c)) / dt for j, c in enumerate(centres)]
+            for f, probe in enumerate(probes):
+                p, v, _, J, M = probe.measure(q[i], qd[i])
+                for j in range(no):
+                    d, vn, m_eq, S = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
+                    k = f * no + j
+                    log["distance"][i, k], log["indicator"][i, k], log["equivalent_mass"][i, k] = d, S, m_eq
             ref = traj.sample(t[i])
             log["ee_position"][i], log["ee_velocity"][i] = pe, ve
-            log["distance"][i, 0], log["indicator"][i, 0], log["equivalent_mass"][i, 0] = d, S, m_eq
-            log["obstacles"][i, 0] = c
+            log["obstacles"][i] = centres
             log["reference_position"][i] = ref.position
             log["position_error"][i] = np.linalg.norm(ref.position - pe)
             log["orientation_error"][i] = rotation_error(ref.rotation, Re)

@@ -8,11 +8,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .dynamics import RobotModel, equivalent_mass
+from .dynamics import RobotModel, cartesian_energy, equivalent_mass
 from .params import CONTROLLER, Config
+from .failsafe import Outcome
 from .qp import EnergyRow, QPProblem, QPWeights, TorqueQP, joint_acceleration_bounds
-from .safety import (EnergyLimitParams, ObstacleTrack, energy_limit, pair_geometry,
-                     signed_indicator, unsigned_indicator, zone)
+from .safety import (EnergyLimitParams, cartesian_energy_rows, energy_limit, pair_geometry,
+                     signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
+from .tracks import ObstacleBounds, ObstacleTrack, TrackState
 from .trajectory import PickAndPlace, rpy_to_matrix
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -41,20 +43,23 @@ def urdf_path(config: Config) -> Path:
 class PairTelemetry:
     frame: str
     obstacle: str
-    distance_m: float
+    distance_m: float          # NaN while the obstacle is unseen
     approach_speed_m_s: float
     equivalent_mass_kg: float
     indicator_J: float
     energy_limit_J: float
-    zone: int
-    slack: float
+    zone: int                  # Zone, or -1 while unseen
+    slack: float               # predicted S_{k+1} − E_limit left at the returned τ [J], ≥ 0
+    track: str = "tracking"    # TrackState of the obstacle at this tick
+    speed_margin_m_s: float = 0.0
+    position_margin_m: float = 0.0
 
 
 @dataclass
 class Telemetry:
     t_s: float
     pairs: list[PairTelemetry] = field(default_factory=list)
-    solved: bool = True
+    outcome: Outcome = Outcome.SOLVED
     status: str = ""
     iterations: int = 0
     linearisations: int = 0
@@ -67,6 +72,14 @@ class Telemetry:
     waypoint: int = 0
     dwelling: bool = False
     error_saturated: bool = False  # the PD used a saturated error this tick
+    safety_enabled: bool = True
+    conservative: bool = False     # an obstacle is unseen or stale: ½vᵀΛv ≤ E_safe everywhere
+    cartesian_energy_J: list = field(default_factory=list)  # ½vᵀΛv per safety point, now
+    obstacle_faults: list = field(default_factory=list)     # reasons this tick cannot be SOLVED
+
+    @property
+    def solved(self) -> bool:
+        return self.outcome is Outcome.SOLVED
 
 
 def _saturate(e: np.ndarray, limit: float) -> np.ndarray:
@@ -84,6 +97,11 @@ def trajectory_from_config(cfg: Config) -> PickAndPlace:
                         cfg["trajectory.dwell_s"], cfg["trajectory.repeat"])
 
 
+def obstacle_bounds(cfg: Config) -> list[ObstacleBounds]:
+    return [ObstacleBounds(v, a) for v, a in zip(cfg["obstacles.max_speed_m_s"],
+                                                 cfg["obstacles.max_acceleration_m_s2"])]
+
+
 class SafetyController:
     """Pure-Python core of controller_node (no ROS)."""
 
@@ -96,18 +114,23 @@ class SafetyController:
         frames = config["safety.frames"]
         offsets = np.asarray(config["safety.control_points_m"], float).reshape(-1, 3)
         self.safety_points = [(f, self.robot.frame_id(f), offsets[i]) for i, f in enumerate(frames)]
-        self.obstacles = [ObstacleTrack(n, r) for n, r in
-                          zip(config["obstacles.names"], config["obstacles.radii_m"])]
         init = np.asarray(config["obstacles.initial_positions_m"], float).reshape(-1, 3)
-        for ob, p in zip(self.obstacles, init):
-            ob.update(p, 0.0)
+        self.obstacles = [ObstacleTrack(n, r, b, config["obstacles.timeout_s"],
+                                        init[i] if i < len(init) else None,
+                                        config["obstacles.confirm_samples"])
+                          for i, (n, r, b) in enumerate(zip(config["obstacles.names"],
+                                                            config["obstacles.radii_m"],
+                                                            obstacle_bounds(config)))]
         self.n_pairs = len(self.safety_points) * len(self.obstacles)
+        self.n_rows = self.n_pairs + CONSERVATIVE_ROWS * len(self.safety_points)
+        self.pair_names = [f"{f}/{o.name}" for f, _, _ in self.safety_points for o in self.obstacles]
         self.config = None
         self._pending = config
         self.trajectory: PickAndPlace | None = None
         self._target_override = None
         self._solver_key = None
         self.qp: TorqueQP | None = None
+        self._started = False
 
     # -- configuration ----------------------------------------------------------------------------
     def request_config(self, config: Config) -> None:
@@ -125,14 +148,15 @@ class SafetyController:
             damping_weight=cfg["joint_damping.weight"], damping_gain=cfg["joint_damping.gain"])
         self.limit_params = EnergyLimitParams(cfg["safety.E_safe_J"], cfg["safety.k_N"],
                                               cfg["safety.d_safe_m"], cfg["safety.d_max_m"])
-        for ob, r in zip(self.obstacles, cfg["obstacles.radii_m"]):
-            ob.radius_m = r
+        for ob, r, b in zip(self.obstacles, cfg["obstacles.radii_m"], obstacle_bounds(cfg)):
+            ob.radius_m, ob.bounds, ob.timeout_s = r, b, cfg["obstacles.timeout_s"]
+            ob.confirm_samples = cfg["obstacles.confirm_samples"]
         key = tuple(cfg[k] for k in ("safety.indicator", "solver.eps_abs", "solver.eps_rel",
                                      "solver.max_iter", "solver.polish", "solver.max_linearisations",
                                      "solver.linearisation_tolerance_J"))
         if key != self._solver_key:
             self._solver_key = key
-            self.qp = TorqueQP(self.robot.nv, self.n_pairs, self.dt, indicator=key[0], eps_abs=key[1],
+            self.qp = TorqueQP(self.robot.nv, self.n_rows, self.dt, indicator=key[0], eps_abs=key[1],
                                eps_rel=key[2], max_iter=key[3], polish=key[4],
                                max_linearisations=key[5], linearisation_tolerance_J=key[6])
         traj_keys = [k for k in cfg.as_dict() if k.startswith("trajectory.")]
@@ -143,12 +167,15 @@ class SafetyController:
             self.trajectory.start(fk.position, fk.rotation, t)
 
     # -- inputs -------------------------------------------------------------------------------------
-    def set_obstacle(self, name: str, position, stamp_s: float) -> None:
+    def track(self, name: str) -> ObstacleTrack:
         for ob in self.obstacles:
             if ob.name == name:
-                ob.update(position, stamp_s)
-                return
+                return ob
         raise KeyError(f"unknown obstacle '{name}'; configured: {[o.name for o in self.obstacles]}")
+
+    def set_obstacle(self, name: str, position, stamp_s: float) -> str | None:
+        """Feed one obstacle sample; returns None if taken, else why it was rejected."""
+        return self.track(name).update(position, stamp_s)
 
     def set_target_pose(self, position, rotation) -> None:
         """Hold a user-given pose instead of the pick-and-place (None: back to the trajectory)."""
@@ -159,12 +186,18 @@ class SafetyController:
     def compute(self, t: float, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, Telemetry]:
         q = np.asarray(q, float)
         qd = np.asarray(qd, float)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+        if q.shape != (self.robot.nv,) or qd.shape != (self.robot.nv,):
+            raise ValueError(f"joint state needs {self.robot.nv} positions and velocities")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and math.isfinite(t)):
             raise ValueError("joint state contains NaN or inf")
         if self._pending is not None:
             self._apply_pending(t, q)
+        if not self._started:
+            self._started = True
+            for ob in self.obstacles:
+                ob.start(t)
         cfg, robot, dt = self.config, self.robot, self.dt
-        tel = Telemetry(t)
+        tel = Telemetry(t, safety_enabled=cfg["safety.enabled"])
         self.last_telemetry = tel
         # dynamics at the current state
         robot.update(q, qd)
@@ -201,49 +234,72 @@ class SafetyController:
             np.asarray(cfg["limits.braking_acceleration_rad_s2"], float))
         rows = self._energy_rows(t, q, qd, M, current, tel)
         pb = QPProblem(M, b, fk.jacobian, fk.bias_acceleration, acc, qd, lower, upper,
-                       robot.torque_limit, rows)
+                       robot.torque_limit, rows, cfg["brake.gain_1_s"])
         res = self.qp.solve(pb, self.weights)
-        tel.solved, tel.status = res.solved, res.status
+        tel.outcome, tel.status = res.outcome, res.status
+        if tel.obstacle_faults and res.outcome is Outcome.SOLVED:
+            tel.outcome = Outcome.RELAXED
+            tel.status = f"obstacle input: {'; '.join(tel.obstacle_faults)} (QP {res.status})"
         tel.iterations, tel.linearisations, tel.solve_time_s = res.iterations, res.linearisations, res.solve_time_s
-        tel.joint_slack_max = float(np.nanmax(res.joint_slack)) if res.solved else math.nan
-        tel.energy_slack_max = float(np.max(res.energy_slack, initial=0.0)) if res.solved else math.nan
+        tel.joint_slack_max = float(np.max(res.joint_slack, initial=0.0))
+        tel.energy_slack_max = float(np.max(res.energy_slack, initial=0.0))
         tel.torque_projection_N_m = res.torque_projection_N_m
         for j, pt in enumerate(tel.pairs):
-            pt.slack = float(res.energy_slack[j]) if res.solved else math.nan
+            pt.slack = float(res.energy_slack[j])
+        self.last_result = res
         return res.tau, tel
 
     def _energy_rows(self, t, q, qd, M, current, tel) -> list[EnergyRow]:
-        """Linear energy rows at the predicted state q̂ = q + δt q̇ (also fills pair telemetry)."""
+        """Energy rows at the predicted state q̂ = q + δt q̇ (also fills pair telemetry).
+
+        Each pair row covers every obstacle motion within its speed and acceleration bounds up
+        to k+1: the distance is shrunk by the position margin δp and the approach speed grown
+        by the speed margin δv (tracks.estimate_margins). An unseen or stale obstacle switches
+        on the conservative rows of every safety point instead (safety.cartesian_energy_rows).
+        """
         robot, dt, cfg = self.robot, self.dt, self.config
         enabled = cfg["safety.enabled"]
         indicator = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
+        inactive = EnergyRow(np.zeros(robot.nv), 0.0, 1.0, math.inf, linear=True)
+        now = [ob.estimate(t) for ob in self.obstacles]
+        nxt = [ob.estimate(t + dt) for ob in self.obstacles]
+        for ob, e in zip(self.obstacles, nxt):
+            if e.bounds_broken:
+                tel.obstacle_faults.append(f"'{ob.name}' broke its speed/acceleration bound")
+        tel.conservative = enabled and any(e.state is not TrackState.TRACKING for e in nxt)
         q_hat = q + dt * qd
         if enabled:
             robot.update(q_hat, qd)
             M_hat = robot.mass_matrix(q_hat)
-        rows = []
+        rows, extra = [], []
         for (fname, fid, off), (_, p_now, Jv_now) in zip(self.safety_points, current):
+            tel.cartesian_energy_J.append(cartesian_energy(M, Jv_now, qd))
             if enabled:
                 k_hat = robot.frame_kinematics(fid, off)
-            for ob in self.obstacles:
-                if ob.position is None:
-                    tel.pairs.append(PairTelemetry(fname, ob.name, math.nan, math.nan, math.nan,
-                                                   math.nan, math.nan, -1, 0.0))
-                    rows.append(EnergyRow(np.zeros(robot.nv), 0.0, 1.0, math.inf))
-                    continue
-                g_now = pair_geometry(p_now, Jv_now @ qd, ob.predict(t), ob.radius_m, ob.velocity)
-                m_now = equivalent_mass(M, Jv_now, g_now.direction)
-                tel.pairs.append(PairTelemetry(
-                    fname, ob.name, g_now.distance_m, g_now.approach_speed_m_s, m_now,
-                    indicator(m_now, g_now.approach_speed_m_s),
-                    energy_limit(g_now.distance_m, self.limit_params),
-                    int(zone(g_now.distance_m, self.limit_params)), 0.0))
-                if not enabled:
-                    rows.append(EnergyRow(np.zeros(robot.nv), 0.0, 1.0, math.inf))
-                    continue
                 Jv = k_hat.jacobian[:3]
-                g = pair_geometry(k_hat.position, Jv @ qd, ob.predict(t + dt), ob.radius_m, ob.velocity)
-                E = energy_limit(g.distance_m, self.limit_params)
-                rows.append(EnergyRow(Jv.T @ g.direction, g.approach_speed_m_s,
+                extra += (cartesian_energy_rows(M_hat, Jv, qd, cfg["safety.E_safe_J"])
+                          if tel.conservative else [inactive] * CONSERVATIVE_ROWS)
+            for ob, e_now, e in zip(self.obstacles, now, nxt):
+                if e_now.state is TrackState.UNSEEN:
+                    tel.pairs.append(PairTelemetry(fname, ob.name, math.nan, math.nan, math.nan,
+                                                   math.nan, math.nan, -1, 0.0, e_now.state.value,
+                                                   math.inf, math.inf))
+                else:
+                    g_now = pair_geometry(p_now, Jv_now @ qd, e_now.position, ob.radius_m, e_now.velocity)
+                    m_now = equivalent_mass(M, Jv_now, g_now.direction)
+                    tel.pairs.append(PairTelemetry(
+                        fname, ob.name, g_now.distance_m, g_now.approach_speed_m_s, m_now,
+                        indicator(m_now, g_now.approach_speed_m_s),
+                        energy_limit(g_now.distance_m, self.limit_params),
+                        int(zone(g_now.distance_m, self.limit_params)), 0.0, e_now.state.value,
+                        e.speed_margin_m_s, e.position_margin_m))
+                if not enabled or e.state is not TrackState.TRACKING:
+                    rows.append(inactive)
+                    continue
+                g = pair_geometry(k_hat.position, Jv @ qd, e.position, ob.radius_m, e.velocity)
+                E = energy_limit(g.distance_m - e.position_margin_m, self.limit_params)
+                rows.append(EnergyRow(Jv.T @ g.direction, g.approach_speed_m_s + e.speed_margin_m_s,
                                       equivalent_mass(M_hat, Jv, g.direction), E))
-        return rows
+        if not enabled:
+            extra = [inactive] * (CONSERVATIVE_ROWS * len(self.safety_points))
+        return rows + extra

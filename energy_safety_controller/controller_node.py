@@ -14,12 +14,13 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 
 from .controller import SafetyController
+from .failsafe import StatusWindow
 from .params import CONTROLLER
 from .ros_common import spin_node, OBSTACLE_SUB, RELIABLE, JointOrder, SchemaParameters, stamp_to_s
 
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
                  "energy_limit_J", "zone", "slack_J"]
-SOLVER_FIELDS = ["solved", "iterations", "linearisations", "solve_time_us", "tick_time_us",
+SOLVER_FIELDS = ["t_s", "outcome", "iterations", "linearisations", "solve_time_us", "tick_time_us",
                  "joint_slack_max", "energy_slack_max", "position_error_m", "orientation_error_rad"]
 
 
@@ -42,7 +43,7 @@ class ControllerNode(Node):
         self.joints = JointOrder(cfg["joint_names"])
         self.last_stamp = -math.inf
         self.last_tel = None
-        self.ticks = self.unsolved = 0
+        self.status = StatusWindow()
         self.last_state_wall = None
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", RELIABLE)
         self.energy_pub = self.create_publisher(Float64MultiArray, "~/energy", RELIABLE)
@@ -68,7 +69,9 @@ class ControllerNode(Node):
             self.get_logger().error(f"obstacle '{name}': frame '{msg.header.frame_id}' rejected; "
                                     f"publish points in '{self.base_frame}'", throttle_duration_sec=2.0)
             return
-        self.core.set_obstacle(name, [msg.point.x, msg.point.y, msg.point.z], stamp_to_s(msg.header.stamp))
+        why = self.core.set_obstacle(name, [msg.point.x, msg.point.y, msg.point.z], stamp_to_s(msg.header.stamp))
+        if why is not None:
+            self.get_logger().warn(f"{why} (fail-safe: last valid sample kept)", throttle_duration_sec=2.0)
 
     def _on_target(self, msg: PoseStamped):
         import pinocchio as pin
@@ -95,15 +98,14 @@ class ControllerNode(Node):
         cmd = Float64MultiArray()
         cmd.data = tau.tolist()
         self.cmd_pub.publish(cmd)
-        self.ticks += 1
-        self.unsolved += not tel.solved
+        self.status.add(tel)
         self.last_tel = tel
         self.energy_pub.publish(multiarray(
             [[p.distance_m, p.approach_speed_m_s, p.equivalent_mass_kg, p.indicator_J,
               p.energy_limit_J, p.zone, p.slack] for p in tel.pairs], ENERGY_FIELDS,
             ";".join(f"{p.frame}/{p.obstacle}" for p in tel.pairs)))
         self.solver_pub.publish(multiarray(
-            [[float(tel.solved), tel.iterations, tel.linearisations, tel.solve_time_s * 1e6, tick_us,
+            [[t, float(tel.outcome), tel.iterations, tel.linearisations, tel.solve_time_s * 1e6, tick_us,
               tel.joint_slack_max, tel.energy_slack_max, tel.position_error_m,
               tel.orientation_error_rad]], SOLVER_FIELDS, tel.status))
 
@@ -112,25 +114,17 @@ class ControllerNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         st = DiagnosticStatus(name="energy_safety_controller: controller", hardware_id="lwr4")
         tel = self.last_tel
+        level, message, values = self.status.report()
+        st.level, st.message = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)[level], message
         if tel is None:
             st.level, st.message = DiagnosticStatus.WARN, "waiting for joint_states"
-        elif not tel.solved:
-            st.level, st.message = DiagnosticStatus.ERROR, f"QP unsolved: {tel.status}"
-        elif tel.energy_slack_max > 0 or tel.joint_slack_max > 0:
-            st.level, st.message = DiagnosticStatus.WARN, f"constraints relaxed: {tel.status}"
-        else:
-            st.level, st.message = DiagnosticStatus.OK, "tracking; energy constraint met"
-        missing = [o.name for o in self.core.obstacles if o.position is None]
-        timeout = self.params.config["obstacles.timeout_s"]
-        stale = [o.name for o in self.core.obstacles if o.stamp_s is not None and tel is not None
-                 and tel.t_s - o.stamp_s > timeout]
-        if missing and st.level == DiagnosticStatus.OK:
-            st.level, st.message = DiagnosticStatus.WARN, f"no position yet for {missing}"
-        elif stale and st.level == DiagnosticStatus.OK:
-            st.level, st.message = DiagnosticStatus.WARN, (f"obstacle(s) {stale} older than {timeout} s: "
-                                                           "using the last position")
-        st.values = [KeyValue(key="ticks", value=str(self.ticks)),
-                     KeyValue(key="unsolved_ticks", value=str(self.unsolved))]
+        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        for ob in self.core.obstacles:   # rejections and re-acquisitions since start, per obstacle
+            st.values += [KeyValue(key=f"{ob.name} {k}", value=str(v)) for k, v in ob.counts.items() if v]
+        if tel is not None:
+            stale = [p.obstacle for p in tel.pairs if p.track != "tracking"]
+            if stale:
+                st.values += [KeyValue(key="obstacles_not_tracking", value=", ".join(sorted(set(stale))))]
         if tel is not None:
             st.values += [KeyValue(key="status", value=tel.status)]
             for p in tel.pairs:

@@ -81,10 +81,24 @@ class RobotModel:
         return self.frame_kinematics(frame_id, offset).jacobian[:3] @ qd
 
 
+MAX_MASS_KG = 1e12  # a point that cannot move along a direction presents this mass (not inf)
+
+
 def equivalent_mass(M: np.ndarray, J_linear: np.ndarray, direction: np.ndarray) -> float:
     """m_eq = 1 / (nᵀ J M⁻¹ Jᵀ n): the mass the point presents along unit `direction` (eq. 2) [kg]."""
     Jn = direction @ J_linear
     inv = float(Jn @ np.linalg.solve(M, Jn))
-    if inv <= 1e-12:
-        return np.inf
-    return 1.0 / inv
+    return 1.0 / max(inv, 1.0 / MAX_MASS_KG)
+
+
+def cartesian_inertia_sqrt(M: np.ndarray, J_linear: np.ndarray) -> np.ndarray:
+    """Λ^½ with Λ = (J M⁻¹ Jᵀ)⁻¹, the point's Cartesian inertia [√kg]; singular directions capped."""
+    K = J_linear @ np.linalg.solve(M, J_linear.T)
+    k, U = np.linalg.eigh(0.5 * (K + K.T))
+    return (U / np.sqrt(np.maximum(k, 1.0 / MAX_MASS_KG))) @ U.T
+
+
+def cartesian_energy(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray) -> float:
+    """½ vᵀΛv: the point's kinetic energy toward the worst direction, max over n of ½ m_eq(n)(nᵀv)² [J]."""
+    w = cartesian_inertia_sqrt(M, J_linear) @ (J_linear @ qd)
+    return 0.5 * float(w @ w)

@@ -43,9 +43,21 @@ def load_scenario(name: str, duration_s: float | None = None, cdir: Path | None 
     files = scenario_files(name, cdir) + [Path(f) for f in extra_files]
     ctrl = config_from_yaml(files, CONTROLLER)
     sim = config_from_yaml(files, SIM)
-    obstacle = config_from_yaml(files, OBSTACLE)
     dur = duration_s or float(load_yaml(files, "bringup").get("duration_s", 10.0))
-    return Scenario(name, ctrl, sim, [obstacle], dur)
+    return Scenario(name, ctrl, sim, obstacle_configs(files, ctrl), dur)
+
+
+def obstacle_configs(files, ctrl) -> list:
+    """One obstacle_node config per configured obstacle: the `obstacle_node` section, then (for
+    several obstacles) the section named `obstacle_<name>` on top (the node name bringup gives it)."""
+    names = ctrl["obstacles.names"]
+    out = []
+    for i, (name, topic) in enumerate(zip(names, ctrl["obstacles.topics"])):
+        sections = ["obstacle_node", "/obstacle_node", f"obstacle_{name}"]
+        if len(names) > 1 and i > 0:
+            sections = sections[2:]
+        out.append(config_from_yaml(files, OBSTACLE, {"topic": topic}, sections=sections))
+    return out
 
 
 def limit_params(cfg) -> EnergyLimitParams | None:
@@ -64,14 +76,14 @@ def evaluate(scn: Scenario, out: dict) -> dict:
                            q_upper=rob.position_upper, qd_limit=rob.velocity_limit,
                            tau_limit=rob.torque_limit, waypoints=wps,
                            leg_period_s=T + dwell, segment_s=T, repeat=c["trajectory.repeat"],
-                           tick_us=out["tick_us"], unsolved=out["unsolved"])
+                           tick_us=out["tick_us"], ticks_by_status=out["ticks_by_status"])
 
 
 def save_log(path: Path, scn: Scenario, log: dict) -> None:
     c = scn.controller
     lp = limit_params(c) or NEARBY
     np.savez_compressed(path, **log, obstacle_radius=np.asarray(c["obstacles.radii_m"], float),
-                        control_frame=np.array(c["safety.frames"][0]),
+                        control_frames=np.array(c["safety.frames"]),
                         energy_constraint=np.array(bool(c["safety.enabled"])),
                         E_safe=np.array(lp.E_safe_J), k=np.array(lp.k_N),
                         d_safe=np.array(lp.d_safe_m), d_max=np.array(lp.d_max_m))
@@ -79,10 +91,21 @@ def save_log(path: Path, scn: Scenario, log: dict) -> None:
 
 def figure(path: Path, scn: Scenario, out: dict) -> None:
     log, rob = out["log"], out["controller"].robot
-    plot_run(path, f"{scn.name} (in-process, plant state)", log["t"], log["distance"][:, 0],
-             log["indicator"][:, 0], log["ee_velocity"], log["qd"], log["tau_cmd"],
-             rob.velocity_limit, rob.torque_limit, limit_params(scn.controller), NEARBY,
-             log["contact_force"][:, 0])
+    k = worst_pair(log, limit_params(scn.controller) or NEARBY)
+    plot_run(path, f"{scn.name} (in-process, plant state), pair {log['pair_names'][k]}", log["t"],
+             log["distance"][:, k], log["indicator"][:, k], log["ee_velocity"], log["qd"],
+             log["tau_cmd"], rob.velocity_limit, rob.torque_limit, limit_params(scn.controller),
+             NEARBY, np.max(log["contact_force"], axis=1), log.get("outcome"))
+
+
+def worst_pair(log: dict, limit: EnergyLimitParams) -> int:
+    """The pair with the largest S − E_limit over the run (the closest one if none is near)."""
+    from .metrics import energy_excess_per_pair  # noqa: PLC0415
+    excess, _ = energy_excess_per_pair(log["distance"], log["indicator"], limit)
+    worst = np.max(excess, axis=0)
+    if np.all(np.isinf(worst)):
+        return int(np.argmin(np.nanmin(log["distance"], axis=0)))
+    return int(np.argmax(worst))
 
 
 PAPER = {  # what Section IV reports, for the table
@@ -97,7 +120,8 @@ TABLE_KEYS = ["max_position_error_m", "max_orientation_error_rad", "max_limit_ra
               "peak_indicator_over_limit", "max_energy_excess_J", "entry_excess_J",
               "min_distance_m", "final_distance_m", "final_speed_m_s", "first_contact_time_s",
               "impact_kinetic_energy_J", "peak_impact_force_N", "cycles_completed",
-              "waypoints_missed", "unsolved_ticks", "tick_p50_us", "tick_p99_us"]
+              "waypoints_missed", "ticks_solved", "ticks_relaxed", "ticks_fallback",
+              "tick_p50_us", "tick_p99_us"]
 
 
 def _fmt(v):

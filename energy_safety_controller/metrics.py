@@ -27,13 +27,34 @@ def pair_energy(point, point_velocity, J_lin, M, centre, radius, obstacle_veloci
     return dist - radius, v, m_eq, S
 
 
+def energy_excess_per_pair(d: np.ndarray, S: np.ndarray, limit: EnergyLimitParams):
+    """(excess, transient): S − E_limit(d) per tick and pair (−inf in the free zone), and the
+    entry transients at d_max (ticks from entering the working zone while still in excess)."""
+    E = np.vectorize(lambda x: energy_limit(x, limit))(d)
+    inside = np.vectorize(lambda x: zone(x, limit) != Zone.FREE)(d) & np.isfinite(d)
+    excess = np.where(inside, S - E, -np.inf)
+    transient = np.zeros(d.shape, bool)
+    for i in range(d.shape[0]):
+        prev_inside = inside[i - 1] if i > 0 else np.zeros(d.shape[1], bool)
+        carry = transient[i - 1] if i > 0 else np.zeros(d.shape[1], bool)
+        transient[i] = ((inside[i] & ~prev_inside) | carry) & inside[i] & (excess[i] > 0)
+    return excess, transient
+
+
 def compute_metrics(log: dict, limit: EnergyLimitParams | None, *, q_lower, q_upper, qd_limit,
                     tau_limit, waypoints, leg_period_s, segment_s, repeat: bool,
-                    tick_us, unsolved: int, contact_obstacle: int = 0) -> dict:
+                    tick_us, ticks_by_status: dict, contact_obstacle: int | None = None) -> dict:
+    """Plant-measured metrics over every (frame, obstacle) pair; per-tick scalars use the closest pair."""
     t = log["t"]
     dt = float(t[1] - t[0]) if len(t) > 1 else 1e-3
     q, qd, tau_cmd = log["q"], log["qd"], log["tau_cmd"]
-    d, S, speed = log["distance"][:, 0], log["indicator"][:, 0], np.linalg.norm(log["ee_velocity"], axis=1)
+    D, SS = np.atleast_2d(log["distance"].T).T, np.atleast_2d(log["indicator"].T).T
+    closest = np.argmin(np.where(np.isfinite(D), D, np.inf), axis=1)
+    rows = np.arange(len(t))
+    d, S = D[rows, closest], SS[rows, closest]
+    speed = np.linalg.norm(log["ee_velocity"], axis=1)
+    known = "outcome" in log           # a bag without solver telemetry cannot say which ticks solved
+    solved = np.asarray(log["outcome"]) == 0 if known else np.zeros(len(t), bool)
     out = {}
     out["max_position_error_m"] = float(np.max(log["position_error"]))
     out["max_orientation_error_rad"] = float(np.max(log["orientation_error"]))
@@ -41,31 +62,38 @@ def compute_metrics(log: dict, limit: EnergyLimitParams | None, *, q_lower, q_up
     out["joint_velocity_violations"] = int(np.sum(np.any(np.abs(qd) > qd_limit + POSITION_TOL, axis=1)))
     out["torque_violations"] = int(np.sum(np.any(np.abs(tau_cmd) > tau_limit + TORQUE_TOL, axis=1)))
     out["max_limit_ratio"] = float(max(np.max(np.abs(qd) / qd_limit), np.nanmax(np.abs(tau_cmd) / tau_limit)))
+    out["max_velocity_ratio"] = float(np.max(np.abs(qd) / qd_limit))
     out["commands_missing"] = int(np.sum(np.any(np.isnan(tau_cmd), axis=1)))  # only from bags
-    # energy against the limit, with the entry transients at d_max reported apart
+    # energy against the limit for every pair, with the entry transients at d_max reported apart
     if limit is not None:
-        E = np.array([energy_limit(x, limit) for x in d])
-        inside = np.array([zone(x, limit) != Zone.FREE for x in d])
-        excess = np.where(inside, S - E, -np.inf)
-        transient = np.zeros(len(t), bool)
-        for i in range(len(t)):
-            entered = inside[i] and (i == 0 or not inside[i - 1])
-            if (entered or (i > 0 and transient[i - 1])) and inside[i] and excess[i] > 0:
-                transient[i] = True
+        excess, transient = energy_excess_per_pair(D, SS, limit)
+        judged = np.where(transient, -np.inf, excess)
+        any_t = transient.any(axis=1)
         out["entry_excess_J"] = float(np.max(excess[transient])) if transient.any() else 0.0
-        judged = excess[~transient & inside]
-        out["max_energy_excess_J"] = float(np.max(judged)) if judged.size else 0.0
+        worst = np.max(judged, axis=1)
+        out["max_energy_excess_J"] = float(max(np.max(worst), 0.0)) if worst.size else 0.0
+        out["max_energy_excess_solved_J"] = (None if not known else
+                                             float(max(np.max(worst[solved & ~any_t]), 0.0))
+                                             if np.any(solved & ~any_t) else 0.0)
+        out["ticks_in_excess"] = int(np.sum(worst > 1e-4))
+        out["ticks_in_excess_solved"] = int(np.sum((worst > 1e-4) & solved)) if known else None
+        names = [str(x) for x in log.get("pair_names", [f"pair{k}" for k in range(D.shape[1])])]
+        out["max_energy_excess_per_pair_J"] = {
+            n: float(max(np.max(judged[:, k]), 0.0)) for k, n in enumerate(names)}
     else:
         out["entry_excess_J"] = None
         out["max_energy_excess_J"] = None
+        out["max_energy_excess_solved_J"] = None
     near = d < NEARBY.d_max_m
     ratio = [S[i] / energy_limit(d[i], NEARBY) for i in np.nonzero(near)[0]]
     out["peak_indicator_over_limit"] = float(max(ratio)) if ratio else None
-    out["min_distance_m"] = float(np.min(d))
+    out["min_distance_m"] = float(np.nanmin(d))
     out["final_distance_m"] = float(d[-1])
     last = t >= t[-1] - 0.5
     out["final_speed_m_s"] = float(np.max(speed[last]))
-    force = log["contact_force"][:, contact_obstacle]
+    forces = log["contact_force"] if contact_obstacle is None else log["contact_force"][:, [contact_obstacle]]
+    force = np.max(np.atleast_2d(forces.T).T, axis=1)
+    out["peak_contact_force_N"] = float(np.max(force)) if force.size else 0.0
     touching = np.nonzero(force > 0)[0]
     if touching.size:
         i0 = int(touching[0])
@@ -98,7 +126,9 @@ def compute_metrics(log: dict, limit: EnergyLimitParams | None, *, q_lower, q_up
     out["waypoints_reached"] = reached
     out["waypoints_missed"] = len(missed)
     out["cycles_completed"] = sum(1 for c, v in per_cycle.items() if c >= 0 and len(v) == N and all(v))
-    out["unsolved_ticks"] = int(unsolved)
+    for k in ("solved", "relaxed", "fallback"):
+        out[f"ticks_{k}"] = int(ticks_by_status.get(k, 0))
+    out["unsolved_ticks"] = out["ticks_relaxed"] + out["ticks_fallback"]
     out["tick_p50_us"] = float(np.percentile(tick_us, 50))
     out["tick_p99_us"] = float(np.percentile(tick_us, 99))
     return out

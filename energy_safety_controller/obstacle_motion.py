@@ -1,9 +1,29 @@
-"""Obstacle trajectories shared by obstacle_node and the in-process runs."""
+"""Obstacle trajectories shared by obstacle_node and the in-process runs, and their sampling."""
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from .params import OBSTACLE, Config
+
+
+def _distance_travelled(L: float, v: float, a: float, t: float) -> float:
+    """Path length covered after t on a line of length L: trapezoidal speed (a > 0) or instant."""
+    if a <= 0.0:
+        return min(v * t, L)
+    t_acc = v / a
+    if a * t_acc * t_acc > L:           # triangular profile: never reaches v
+        t_acc = math.sqrt(L / a)
+        v = a * t_acc
+    d_acc = 0.5 * a * t_acc * t_acc
+    t_cruise = (L - 2 * d_acc) / v
+    if t <= t_acc:
+        return 0.5 * a * t * t
+    if t <= t_acc + t_cruise:
+        return d_acc + v * (t - t_acc)
+    tb = min(t - t_acc - t_cruise, t_acc)
+    return min(L, d_acc + v * t_cruise + v * tb - 0.5 * a * tb * tb)
 
 
 def obstacle_position(cfg: Config, t_s: float) -> np.ndarray:
@@ -15,8 +35,14 @@ def obstacle_position(cfg: Config, t_s: float) -> np.ndarray:
     length = float(np.linalg.norm(b - a))
     if cfg["motion"] == "static" or length == 0.0 or cfg["speed_m_s"] == 0.0:
         return a
-    s = cfg["speed_m_s"] * tm / length  # path fraction travelled
     if cfg["motion"] == "approach":
-        return a + min(s, 1.0) * (b - a)
-    phase = s % 2.0  # oscillate: triangle wave a → b → a
+        s = _distance_travelled(length, cfg["speed_m_s"], cfg["acceleration_m_s2"], tm) / length
+        return a + s * (b - a)
+    phase = (cfg["speed_m_s"] * tm / length) % 2.0  # oscillate: triangle wave a → b → a
     return a + (phase if phase <= 1.0 else 2.0 - phase) * (b - a)
+
+
+def latest_sample_time(rate_hz: float, t_s: float, t0_s: float = 0.0) -> float:
+    """Stamp of the newest sample published at or before t_s by a source at rate_hz from t0_s."""
+    k = math.floor((t_s - t0_s) * rate_hz + 1e-9)
+    return t0_s + max(k, 0) / rate_hz

@@ -70,7 +70,11 @@ SCHEMA: list[ParamSpec] = [
     _p("obstacles.topics", "string_array", ["obstacle"], "-", "geometry_msgs/PointStamped topic of each obstacle", (CONTROLLER, SIM), read_only=True),
     _p("obstacles.radii_m", "double_array", [0.1], "m", "sphere radius of each obstacle", (CONTROLLER, SIM), range=(0.0, 5.0)),
     _p("obstacles.initial_positions_m", "double_array", [], "m", "where each obstacle is before its first message (3 per obstacle; empty: unknown)", (CONTROLLER, SIM), multiple_of=3, range=(-100.0, 100.0), read_only=True),
-    _p("obstacles.timeout_s", "double", 0.5, "s", "an obstacle older than this is reported stale (its last position is kept)", C, range=(0.0, 1e6)),
+    _p("obstacles.timeout_s", "double", 0.5, "s", "extrapolation horizon: an obstacle that can move (max_speed_m_s > 0) and is older than this is stale, held where last seen, and the controller bounds ½vᵀΛv ≤ E_safe at every safety point until fresh data", C, range=(0.0, 1e6)),
+    _p("obstacles.max_speed_m_s", "double_array", [2.0], "m/s", "speed bound of each obstacle (0: known static); a jump beyond it is a re-acquisition. Default: the hand/arm approach speed of ISO 13855 (K = 2000 mm/s)", C, range=(0.0, 100.0)),
+    _p("obstacles.max_acceleration_m_s2", "double_array", [10.0], "m/s^2", "acceleration bound of each obstacle (0: constant velocity); the velocity filter's slew limit and the rows' margins come from it", C, range=(0.0, 1e4)),
+    _p("obstacles.confirm_samples", "int", 2, "-", "after a re-acquisition (a jump beyond the speed bound, a source restart), ticks stay non-solved until this many consistent samples", C, range=(0, 1000)),
+    _p("brake.gain_1_s", "double", 10.0, "1/s", "brake law τ = b(q, q̇) − K M(q) q̇ (q̈ = −K q̇, stable for K·δt < 2): the QP fallback and the sim watchdog", CS, range=(0.0, 1000.0)),
     # trajectory
     _p("trajectory.waypoints_m", "double_array", [0.5, -0.4, 0.45, 0.5, -0.4, 0.25, 0.5, 0.4, 0.25, 0.5, 0.4, 0.45], "m", "pick-and-place waypoints in the base frame (3 per waypoint)", C, multiple_of=3, range=(-2.0, 2.0)),
     _p("trajectory.orientations_rpy_rad", "double_array", [3.141592653589793, 0.0, 3.141592653589793], "rad", "roll-pitch-yaw of each waypoint (3 per waypoint, or 3 for all)", C, multiple_of=3, range=(-7.0, 7.0)),
@@ -89,10 +93,10 @@ SCHEMA: list[ParamSpec] = [
     _p("sim.mode", "string", "lockstep", "-", "lockstep (deterministic handshake) or realtime (wall clock, zero-order hold)", S, choices=("lockstep", "realtime"), read_only=True),
     _p("sim.gui", "bool", False, "-", "open the PyBullet GUI", S, read_only=True),
     _p("sim.command_timeout_s", "double", 0.5, "s", "wall-clock time without a fresh command before the brake engages", S, range=(0.001, 60.0)),
-    _p("sim.brake_gain_1_s", "double", 10.0, "1/s", "brake: τ = b(q, q̇) − K M(q) q̇, i.e. q̈ = −K q̇ (mass-weighted, stable for K·δt < 2)", S, range=(0.0, 1000.0)),
     _p("sim.contact_stiffness_N_m", "double", 5e4, "N/m", "obstacle contact stiffness", S, range=(1.0, 1e9), read_only=True),
     _p("sim.contact_damping_N_s_m", "double", 100.0, "N.s/m", "obstacle contact damping", S, range=(0.0, 1e7), read_only=True),
     _p("sim.publish_contacts", "bool", True, "-", "publish contact forces", S),
+    _p("sim.ghost_obstacles", "string_array", [], "-", "obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm)", S, read_only=True),
     # obstacle node
     _p("topic", "string", "obstacle", "-", "PointStamped topic", O, read_only=True),
     _p("frame_id", "string", "lwr_base_link", "-", "frame of the published point", O),
@@ -102,6 +106,7 @@ SCHEMA: list[ParamSpec] = [
     _p("end_m", "double_array", [0.6, 0.6, 0.3], "m", "end of the motion", O, length=3, range=(-100.0, 100.0)),
     _p("speed_m_s", "double", 0.1, "m/s", "speed along the line", O, range=(0.0, 10.0)),
     _p("start_delay_s", "double", 0.0, "s", "hold at start this long before moving", O, range=(0.0, 1e6)),
+    _p("acceleration_m_s2", "double", 0.0, "m/s^2", "approach: accelerate and brake at this rate (trapezoidal speed); 0: start and stop at once", O, range=(0.0, 1e4)),
 ]
 BY_NAME = {p.name: p for p in SCHEMA}
 
@@ -172,6 +177,12 @@ def _cross_check(v: dict) -> None:
         if len(v["obstacles.topics"]) != n or len(v["obstacles.radii_m"]) != n:
             raise ParameterError("obstacles.names, obstacles.topics and obstacles.radii_m need one "
                                  f"entry per obstacle ({n})")
+        for key in ("obstacles.max_speed_m_s", "obstacles.max_acceleration_m_s2"):
+            if key in v and len(v[key]) != n:
+                raise ParameterError(f"{key} needs one entry per obstacle ({n}), got {len(v[key])}")
+        if "sim.ghost_obstacles" in v and not set(v["sim.ghost_obstacles"]) <= set(v["obstacles.names"]):
+            raise ParameterError(f"sim.ghost_obstacles {v['sim.ghost_obstacles']} names obstacles not in "
+                                 f"obstacles.names {v['obstacles.names']}")
         if len(set(v["obstacles.names"])) != n:
             raise ParameterError("obstacles.names must be unique")
         init = v.get("obstacles.initial_positions_m", [])
@@ -244,12 +255,14 @@ def _ints_to_floats(spec: ParamSpec, value):
     return value
 
 
-def load_yaml(paths, node: str) -> dict:
-    """Merge the `node: ros__parameters:` sections of YAML files (later files win)."""
+def load_yaml(paths, node: str, sections=None) -> dict:
+    """Merge the `node: ros__parameters:` sections of YAML files (later files win).
+
+    `sections` replaces the node name as the list of section keys read (in order)."""
     values = {}
     for path in paths:
         data = yaml.safe_load(Path(path).read_text()) or {}
-        for key in (node, f"/{node}", "/**"):
+        for key in ["/**"] + (sections or [node, f"/{node}"]):
             section = data.get(key, {})
             if section:
                 values.update(flatten(section.get("ros__parameters", {})))
@@ -259,8 +272,9 @@ def load_yaml(paths, node: str) -> dict:
     return values
 
 
-def config_from_yaml(paths, node: str, overrides: dict | None = None) -> Config:
-    values = {k: v for k, v in load_yaml(paths, node).items() if k in BY_NAME and node in BY_NAME[k].nodes}
+def config_from_yaml(paths, node: str, overrides: dict | None = None, sections=None) -> Config:
+    values = {k: v for k, v in load_yaml(paths, node, sections).items()
+              if k in BY_NAME and node in BY_NAME[k].nodes}
     values.update(overrides or {})
     return Config(node, values)
 

@@ -64,7 +64,8 @@ class LWRPlant:
         self._contacts: dict[str, float] = {}
 
     # -- obstacles ----------------------------------------------------------------------------------
-    def add_obstacle(self, name: str, radius: float, position) -> None:
+    def add_obstacle(self, name: str, radius: float, position, ghost: bool = False) -> None:
+        """A kinematic sphere; a ghost is seen (and measured) but collides with nothing."""
         c = self.client
         col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=c)
         vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=radius, rgbaColor=[0.9, 0.2, 0.2, 0.6],
@@ -73,10 +74,15 @@ class LWRPlant:
                                   basePosition=list(map(float, position)), physicsClientId=c)
         pb.changeDynamics(body, -1, restitution=0.0, contactStiffness=self.contact_stiffness,
                           contactDamping=self.contact_damping, physicsClientId=c)
+        if ghost:
+            pb.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
         self.obstacles[name] = body
         self._contacts[name] = 0.0
 
     def move_obstacle(self, name: str, position) -> None:
+        position = np.asarray(position, float)
+        if position.shape != (3,) or not np.all(np.isfinite(position)):
+            raise ValueError(f"obstacle '{name}': position must be 3 finite values, got {position}")
         pb.resetBasePositionAndOrientation(self.obstacles[name], list(map(float, position)),
                                            [0, 0, 0, 1], physicsClientId=self.client)
 
@@ -113,15 +119,17 @@ class LWRPlant:
 
     # -- plant-side measurements (independent of the controller's Pinocchio model) -----------------------
     def link_point(self, link: str, offset=(0.0, 0.0, 0.0)):
-        """World position and linear velocity of a point of a link, from PyBullet."""
+        """World position, linear velocity and link rotation of a point of a link (offset in the
+        URDF link frame), from PyBullet. getLinkState's velocity is that of the link's centre of
+        mass, so it is carried to the point: v_p = v_com + ω × (p − p_com)."""
         i = self.link_index[link]
         st = pb.getLinkState(self.robot, i, computeLinkVelocity=1, computeForwardKinematics=1,
                              physicsClientId=self.client)
-        pos, orn = np.array(st[4]), st[5]
+        com, pos, orn = np.array(st[0]), np.array(st[4]), st[5]
         R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        r = R @ np.asarray(offset, float)
+        p = pos + R @ np.asarray(offset, float)
         v, w = np.array(st[6]), np.array(st[7])
-        return pos + r, v + np.cross(w, r), R
+        return p, v + np.cross(w, p - com), R
 
     def mass_matrix(self, q) -> np.ndarray:
         return np.array(pb.calculateMassMatrix(self.robot, [float(x) for x in q],
@@ -133,10 +141,16 @@ class LWRPlant:
                                                     physicsClientId=self.client))
 
     def point_jacobian(self, link: str, q, offset=(0.0, 0.0, 0.0)) -> np.ndarray:
-        """Linear Jacobian of a point of a link (offset in link frame), from PyBullet."""
+        """Linear Jacobian of a point of a link (offset in the URDF link frame), from PyBullet.
+
+        calculateJacobian's localPosition is taken from the link frame's origin but along the
+        axes of the link's inertial frame (found against the model): offset rotated by R_inᵀ."""
+        i = self.link_index[link]
+        R_in = np.array(pb.getMatrixFromQuaternion(
+            pb.getDynamicsInfo(self.robot, i, physicsClientId=self.client)[4])).reshape(3, 3)
         n = len(self.joints)
         zeros = [0.0] * n
-        Jl, _ = pb.calculateJacobian(self.robot, self.link_index[link], list(map(float, offset)),
+        Jl, _ = pb.calculateJacobian(self.robot, i, (R_in.T @ np.asarray(offset, float)).tolist(),
                                      [float(x) for x in q], zeros, zeros, physicsClientId=self.client)
         return np.array(Jl)
 

@@ -5,10 +5,11 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
 
 from .bag_io import plant_log, read_run
 from .dynamics import RobotModel
-from .experiments import config_dir, limit_params
+from .experiments import config_dir, limit_params, worst_pair
 from .metrics import NEARBY
 from .params import CONTROLLER, SIM, config_from_yaml
 from .plotting import plot_run
@@ -30,10 +31,11 @@ def main(argv=None) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     name = a.bag.name
     path = a.out / f"{name}.png"
-    plot_run(path, f"{name} (ROS run, from the bag)", log["t"], log["distance"][:, 0],
-             log["indicator"][:, 0], log["ee_velocity"], log["qd"], log["tau_cmd"],
-             robot.velocity_limit, robot.torque_limit, limit_params(ctrl), NEARBY,
-             log["contact_force"][:, 0])
+    k = worst_pair(log, limit_params(ctrl) or NEARBY)
+    plot_run(path, f"{name} (ROS run, from the bag), pair {log['pair_names'][k]}", log["t"],
+             log["distance"][:, k], log["indicator"][:, k], log["ee_velocity"], log["qd"],
+             log["tau_cmd"], robot.velocity_limit, robot.torque_limit, limit_params(ctrl), NEARBY,
+             np.max(log["contact_force"], axis=1), log.get("outcome"))
     print(f"plot_bag: wrote {path} ({len(log['t'])} states, {log['t'][-1]:.2f} s)")
     return 0
 

@@ -12,8 +12,10 @@ from .safety import EnergyLimitParams, energy_limit  # noqa: E402
 
 def plot_run(path, title: str, t, distance, indicator, ee_velocity, qd, tau, qd_limit, tau_limit,
              limit: EnergyLimitParams | None, shown_limit: EnergyLimitParams | None = None,
-             contact_force=None) -> None:
-    """One PNG with four panels; `limit` is the enforced one, `shown_limit` is drawn if not enforced."""
+             contact_force=None, outcome=None) -> None:
+    """One PNG with four panels; `limit` is the enforced one, `shown_limit` is drawn if not enforced.
+
+    `outcome` (per tick: 0 solved, 1 relaxed, 2 fallback) shades the non-solved ticks."""
     fig, ax = plt.subplots(4, 1, figsize=(10, 12), sharex=True)
     lim = limit or shown_limit
     ax[0].plot(t, indicator, label="S (plant) [J]")
@@ -50,6 +52,16 @@ def plot_run(path, title: str, t, distance, indicator, ee_velocity, qd, tau, qd_
     ax[3].set_ylabel("fraction of limit")
     ax[3].set_xlabel("t [s]")
     ax[3].legend(loc="upper right")
+    if outcome is not None and np.any(np.asarray(outcome) > 0):
+        outcome = np.asarray(outcome)
+        for code, color, name in ((1, "orange", "relaxed"), (2, "red", "fallback")):
+            sel = outcome == code
+            if sel.any():
+                for a in ax:
+                    a.fill_between(t, 0, 1, where=sel, color=color, alpha=0.15,
+                                   transform=a.get_xaxis_transform(), step="mid")
+                ax[0].plot([], [], color=color, alpha=0.4, lw=6, label=f"{name} ticks ({int(sel.sum())})")
+        ax[0].legend(loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)

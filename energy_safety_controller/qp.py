@@ -6,7 +6,8 @@ Cost (halved):  ‖Ẍc − J q̈ − J̇q̇‖²_Qt + ε‖M q̈ + b‖²_Qr + 
 Constraints:    l_joint ≤ q̈ ≤ u_joint            joint position/velocity/braking, one step (12-13)
                 −τmax − b ≤ M q̈ ≤ τmax − b        torque limits, always hard
                 σ (J_C n̂)ᵀ q̈ ≤ u_E               energy constraint per pair, linearised (15)
-Priority when infeasible: torque > energy > joint position/velocity > task (see TorqueQP).
+Priority when infeasible: torque > joint position/velocity > energy > task (see TorqueQP).
+Every answer is verified against this tick's data before it leaves (`verify`).
 """
 from __future__ import annotations
 
@@ -18,22 +19,17 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from .failsafe import Outcome, brake_torque
+from .safety import EnergyRow, max_approach_speed  # noqa: F401 - EnergyRow is part of the QP API
+
 INF = np.inf
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED.value
-
-
-@dataclass
-class EnergyRow:
-    """One energy pair, linear in q̈ at the predicted state: v_{k+1} = a + δt·gᵀq̈ along n̂.
-
-    g = J_C(q̂)ᵀ n̂ [m/rad], a = n̂ᵀ(J_C(q̂) q̇ − v_obs) [m/s].
-    """
-
-    g: np.ndarray
-    a: float
-    equivalent_mass_kg: float
-    energy_limit_J: float  # +inf: inactive (free zone or unknown obstacle)
-    relaxation: float = 0.0  # widening of the row bound [m/s²], set only on infeasible ticks
+# Verification tolerances of a returned τ against this tick's rows (solver round-off, far below
+# what the plant can resolve: the acceptance excess is 1e-4 J).
+VERIFY_ENERGY_J = 1e-6
+VERIFY_JOINT_REL = 1e-6      # of max(1, |bound|) [rad/s²]
+VERIFY_TORQUE_N_M = 1e-9
+ENERGY_BISECTIONS = 8        # cascade stage 3: energy widening found to 1/256 of the torque reach
 
 
 @dataclass
@@ -50,6 +46,7 @@ class QPProblem:
     joint_upper: np.ndarray
     torque_limit: np.ndarray
     energy_rows: list[EnergyRow] = field(default_factory=list)
+    brake_gain_1_s: float = 10.0
 
 
 @dataclass
@@ -64,15 +61,19 @@ class QPWeights:
 @dataclass
 class QPResult:
     tau: np.ndarray
-    qdd: np.ndarray
-    solved: bool
-    status: str
-    iterations: int            # OSQP iterations summed over linearisation passes
+    qdd: np.ndarray            # M⁻¹(τ − b) of the returned τ
+    outcome: Outcome
+    status: str                # what happened, in words
+    iterations: int            # OSQP iterations summed over passes and stages
     linearisations: int
     solve_time_s: float
-    joint_slack: np.ndarray    # violation of the joint box at the solution [rad/s²]
-    energy_slack: np.ndarray   # predicted S_{k+1} − E_limit left at the solution, per pair [J]
+    joint_slack: np.ndarray    # violation of the joint box at the returned τ [rad/s²], ≥ 0
+    energy_slack: np.ndarray   # S_{k+1} − E_limit left at the returned τ, per row [J], ≥ 0
     torque_projection_N_m: float  # |τ − clip(τ)|∞ removed after the solve (numerical)
+
+    @property
+    def solved(self) -> bool:
+        return self.outcome is Outcome.SOLVED
 
 
 def joint_acceleration_bounds(q, qd, dt, q_lower, q_upper, qd_limit, braking_acceleration):
@@ -80,7 +81,9 @@ def joint_acceleration_bounds(q, qd, dt, q_lower, q_upper, qd_limit, braking_acc
 
     Semi-implicit Euler as in the plant: q̇' = q̇ + δt q̈, q' = q + δt q̇'. Braking bound
     (cf. Rubrecht et al. [17]): q' + q̇'²/(2a) ≤ q_max, i.e. with D = q_max − q,
-    q̇' ≤ a(−δt + √(δt² + 2D/a)); mirrored at q_min.
+    q̇' ≤ a(−δt + √(δt² + 2D/a)); mirrored at q_min. Always l ≤ u: a joint beyond a position
+    limit (after a contact, say) gets the brake-back box q̇' ∈ [−q̇_max, 0] (mirrored), which
+    returns it at up to its velocity limit instead of asking for the impossible in one step.
     """
     a = braking_acceleration
     d_up = np.maximum(q_upper - q, 0.0)
@@ -89,7 +92,61 @@ def joint_acceleration_bounds(q, qd, dt, q_lower, q_upper, qd_limit, braking_acc
     v_lo = np.minimum(qd_limit, a * (-dt + np.sqrt(dt * dt + 2.0 * d_lo / a)))
     upper = np.minimum((v_up - qd) / dt, (q_upper - q - dt * qd) / dt ** 2)
     lower = np.maximum((-v_lo - qd) / dt, (q_lower - q - dt * qd) / dt ** 2)
+    conflict = lower > upper
+    if np.any(conflict):
+        beyond_up = q > q_upper
+        v_hi = np.where(beyond_up, 0.0, qd_limit)
+        v_lo_ = np.where(q < q_lower, 0.0, -qd_limit)
+        upper = np.where(conflict, (np.maximum(v_hi, v_lo_) - qd) / dt, upper)
+        lower = np.where(conflict, (np.minimum(v_lo_, v_hi) - qd) / dt, lower)
     return lower, upper
+
+
+def energy_excess(rows: list[EnergyRow], qdd: np.ndarray, dt: float, signed: bool) -> np.ndarray:
+    """(S_{k+1} − E_limit) per row at q̈ [J] (−inf where inactive)."""
+    out = np.full(len(rows), -np.inf)
+    for j, row in enumerate(rows):
+        if not math.isfinite(row.energy_limit_J):
+            continue
+        v = row.a + dt * float(row.g @ qdd)
+        S = 0.5 * row.equivalent_mass_kg * v * v
+        if signed or row.linear:
+            S = math.copysign(S, v)
+        out[j] = S - row.energy_limit_J
+    return out
+
+
+def verify(pb: QPProblem, tau: np.ndarray, dt: float, signed: bool):
+    """(qdd, joint excess, energy excess, torque excess) of τ against this tick's own rows."""
+    qdd = np.linalg.solve(pb.M, tau - pb.b)
+    joint = np.maximum(np.maximum(pb.joint_lower - qdd, qdd - pb.joint_upper), 0.0)
+    energy = np.maximum(energy_excess(pb.energy_rows, qdd, dt, signed), 0.0)
+    torque = float(np.max(np.maximum(np.abs(tau) - pb.torque_limit, 0.0), initial=0.0))
+    return qdd, joint, energy, torque
+
+
+def _meets(pb: QPProblem, joint, energy, torque) -> bool:
+    scale = np.maximum(1.0, np.maximum(np.abs(np.clip(pb.joint_lower, -1e12, 1e12)),
+                                       np.abs(np.clip(pb.joint_upper, -1e12, 1e12))))
+    return (torque <= VERIFY_TORQUE_N_M and np.all(joint <= VERIFY_JOINT_REL * scale)
+            and np.all(energy <= VERIFY_ENERGY_J))
+
+
+def invalid_data(pb: QPProblem) -> str | None:
+    """Why this tick's QP data cannot be handed to a solver (None: it can)."""
+    for name in ("M", "b", "J", "task_bias", "task_acceleration", "qd", "torque_limit"):
+        if not np.all(np.isfinite(getattr(pb, name))):
+            return f"non-finite {name}"
+    if np.any(np.isnan(pb.joint_lower)) or np.any(np.isnan(pb.joint_upper)):
+        return "NaN joint bounds"
+    if np.any(pb.joint_lower > pb.joint_upper):
+        j = int(np.argmax(pb.joint_lower - pb.joint_upper))
+        return f"joint {j + 1}: q̈ lower bound {pb.joint_lower[j]:.4g} > upper {pb.joint_upper[j]:.4g}"
+    for k, r in enumerate(pb.energy_rows):
+        if not (np.all(np.isfinite(r.g)) and math.isfinite(r.a) and math.isfinite(r.relaxation)
+                and r.equivalent_mass_kg > 0 and not math.isnan(r.energy_limit_J)):
+            return f"energy row {k}: non-finite data"
+    return None
 
 
 def relax_to_torque_reach(pb: QPProblem, dt: float) -> QPProblem:
@@ -111,27 +168,28 @@ def relax_to_torque_reach(pb: QPProblem, dt: float) -> QPProblem:
             gM = r.g @ Minv
             span = np.abs(gM) @ pb.torque_limit
             least = -span - gM @ pb.b                             # min of gᵀq̈ over the torque box
-            v_max = math.copysign(math.sqrt(2 * abs(r.energy_limit_J) / r.equivalent_mass_kg),
-                                  r.energy_limit_J)
-            need = (v_max - r.a) / dt
+            need = (r.speed_bound() - r.a) / dt
             r = EnergyRow(r.g, r.a, r.equivalent_mass_kg, r.energy_limit_J,
-                          max(0.0, least + 1e-2 * span + 1e-6 - need))
+                          max(0.0, least + 1e-2 * span + 1e-6 - need), r.linear)
         rows.append(r)
     return QPProblem(pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, lower, upper,
-                     pb.torque_limit, rows)
+                     pb.torque_limit, rows, pb.brake_gain_1_s)
 
 
 class TorqueQP:
-    """The torque QP for n joints and m energy pairs, OSQP set up once and warm-started each tick.
+    """The torque QP for n joints and m energy rows, OSQP set up once and warm-started each tick.
 
-    Infeasible ticks (not enough torque to brake, or to keep q/q̇ within limits) keep the torque
-    limits hard and meet the rest in priority order, energy before joint limits before task:
-      1. the QP with the torque box only gives τ_task (always feasible);
-      2. τ_task is projected, in τ/τmax, onto the torque box ∩ energy rows ∩ joint rows, each
-         row first widened to what the torque box can reach (else the set may be empty);
-      3. if that set is still empty (rows conflict), the joint rows are dropped;
-      4. if even that fails, τ_task (torque box only) is used.
-    The violation left at the result is reported per row (joint_slack, energy_slack).
+    Outcomes (failsafe.Outcome), each verified against this tick's data:
+      SOLVED   the full QP, every row met (`verify`);
+      RELAXED  the rows cannot all be met; torque limits stay hard and the rest is met in
+               priority order, joint limits before energy before task:
+                 1. the QP with the torque box only gives τ_task;
+                 2. τ_task is projected, in τ/τmax, onto the torque box ∩ joint rows ∩ energy
+                    rows, each first widened to what the torque box can reach;
+                 3. if the widened rows still conflict, the energy rows are widened further, by
+                    bisection, to the least widening the joint rows allow (joint limits win);
+      FALLBACK nothing above could be verified (or the data was invalid): the brake law.
+    The violation left at the returned τ is reported per row (joint_slack, energy_slack).
     """
 
     def __init__(self, n: int, m: int, dt: float, indicator: str = "signed",
@@ -139,49 +197,99 @@ class TorqueQP:
                  polish: bool = True, max_linearisations: int = 20,
                  linearisation_tolerance_J: float = 1e-7, torque_margin_N_m: float = 1e-7):
         self.n, self.m, self.dt, self.indicator = n, m, dt, indicator
+        self.signed = indicator == "signed"
         self.formulation = _Formulation(n, m, dt, indicator, eps_abs, eps_rel, max_iter, polish,
                                         max_linearisations, linearisation_tolerance_J,
                                         torque_margin_N_m)
         self.projection = _Projection(n, m, dt, eps_abs, eps_rel, max_iter)
 
     def energy_values(self, pb, qdd):
-        return self.formulation.energy_values(pb, qdd)
+        return energy_excess(pb.energy_rows, qdd, self.dt, self.signed)
 
     def solve(self, pb: QPProblem, w: QPWeights) -> QPResult:
+        if len(pb.energy_rows) != self.m:
+            raise ValueError(f"expected {self.m} energy rows, got {len(pb.energy_rows)}")
+        t0 = time.perf_counter()
+        bad = invalid_data(pb)
+        if bad is not None:
+            return self._fallback(pb, f"invalid QP data ({bad})", 0, 0, t0)
         f = self.formulation
-        res = f.solve(pb, w)
-        if res.solved:
-            return res
+        tau, iters, passes, status = f.solve(pb, w)
+        if tau is not None:
+            qdd, joint, energy, torque = verify(pb, tau, self.dt, self.signed)
+            if _meets(pb, joint, energy, torque):
+                return QPResult(tau, qdd, Outcome.SOLVED, status, iters, passes,
+                                time.perf_counter() - t0, joint, np.zeros(self.m), f.torque_projection)
+            status = f"{status}, not verified (joint {joint.max():.2e}, energy {energy.max(initial=0):.2e} J)"
         free = QPProblem(**{**pb.__dict__, "joint_lower": np.full(self.n, -INF),
                             "joint_upper": np.full(self.n, INF), "energy_rows": [
                                 EnergyRow(r.g, r.a, r.equivalent_mass_kg, math.inf) for r in pb.energy_rows]})
-        task = f.solve(free, w)
-        iters, elapsed = res.iterations + task.iterations, res.solve_time_s + task.solve_time_s
-        if not task.solved:
-            return f.fallback(pb, f"{res.status} -> torque-box QP: {task.status}", iters, 0, elapsed)
+        tau_task, it, p2, st2 = f.solve(free, w)
+        iters += it
+        if tau_task is None:
+            return self._fallback(pb, f"{status} -> torque-box QP: {st2}", iters, passes, t0)
         relaxed = relax_to_torque_reach(pb, self.dt)
-        out, stage = task, "energy and joint rows dropped"
-        for with_joints, name in ((True, "projected onto widened rows"),
-                                  (False, "projected, joint rows dropped")):
-            p = self.projection.solve(relaxed, task.tau, with_joints)
-            iters += p[1]
-            elapsed += p[2]
-            if p[0] is not None:
-                tau = np.clip(p[0], -pb.torque_limit, pb.torque_limit)
-                qdd = np.linalg.solve(pb.M, tau - pb.b)
-                out = QPResult(tau, qdd, True, "", 0, task.linearisations, 0.0, np.zeros(self.n),
-                               np.zeros(self.m), 0.0)
-                stage = name
-                break
-        out.status = f"{res.status} -> {stage}"
-        out.iterations, out.solve_time_s = iters, elapsed
-        out.joint_slack = np.maximum(np.maximum(pb.joint_lower - out.qdd, out.qdd - pb.joint_upper), 0.0)
-        out.energy_slack = np.maximum(f.energy_values(pb, out.qdd), 0.0)
-        return out
+        found = None
+        lo, hi = 0.0, 1.0
+        for k in range(2 + ENERGY_BISECTIONS):
+            alpha = (0.0, 1.0)[k] if k < 2 else 0.5 * (lo + hi)
+            tau, it = self.projection.solve(relaxed, tau_task, alpha)
+            iters += it
+            ok = tau is not None
+            if ok:
+                tau = np.clip(tau, -pb.torque_limit, pb.torque_limit)
+                _, jw, _, tw = verify(relaxed, tau, self.dt, self.signed)
+                ok = _meets(relaxed, jw, np.zeros(0), tw)
+            if ok:
+                found, hi = (tau, alpha), alpha
+                if alpha == 0.0:
+                    break
+            elif k == 1:
+                break               # even without energy rows the joint rows conflict
+            else:
+                lo = alpha
+        if found is not None:
+            tau, alpha = found
+            qdd, joint, energy, _ = verify(pb, tau, self.dt, self.signed)
+            how = ("projected onto widened rows" if alpha == 0.0 else
+                   f"energy rows widened {alpha:.3f} of the way to the torque box (joint limits win)")
+            return QPResult(tau, qdd, Outcome.RELAXED, f"{status} -> {how}", iters, passes,
+                            time.perf_counter() - t0, joint, energy, 0.0)
+        return self._fallback(pb, f"{status} -> projections failed", iters, passes, t0)
+
+    def _fallback(self, pb: QPProblem, status, iters, passes, t0) -> QPResult:
+        """The brake law; the solvers are rebuilt from scratch next tick."""
+        if np.all(np.isfinite(pb.M)) and np.all(np.isfinite(pb.b)) and np.all(np.isfinite(pb.qd)):
+            tau = brake_torque(pb.M, pb.b, pb.qd, pb.brake_gain_1_s, pb.torque_limit)
+            qdd, joint, energy, _ = verify(pb, tau, self.dt, self.signed)
+        else:  # cannot happen for a finite state; kept so that the answer is never NaN
+            tau = np.zeros(self.n)
+            qdd, joint, energy = np.zeros(self.n), np.full(self.n, np.nan), np.full(self.m, np.nan)
+        self.formulation.reset()
+        self.projection.reset()
+        return QPResult(tau, qdd, Outcome.FALLBACK, f"fallback brake: {status}", iters, passes,
+                        time.perf_counter() - t0, joint, energy, 0.0)
+
+
+def _checked_update(solver, **data) -> bool:
+    """OSQP update with its return codes checked (osqp.OSQP.update drops them)."""
+    ext = getattr(solver, "_solver", None)
+    if ext is None:  # another osqp wrapper: trust its own checks
+        solver.update(**data)
+        return True
+    q, l, u = data.get("q"), data.get("l"), data.get("u")
+    big = solver.constant("OSQP_INFTY")
+    l = None if l is None else np.maximum(l, -big)
+    u = None if u is None else np.minimum(u, big)
+    if ext.update_data_vec(q=q, l=l, u=u) != 0:
+        return False
+    if "Ax" in data and ext.update_data_mat(P_x=None, P_i=None, A_x=data["Ax"], A_i=None) != 0:
+        return False
+    return True
 
 
 class _Projection:
-    """min ½‖u − u_task‖² over u = τ/τmax: box |u| ≤ 1, joint rows and signed energy rows.
+    """min ½‖u − u_target‖² over u = τ/τmax: box |u| ≤ 1, joint rows and signed energy rows.
 
     P is the identity and every row is in units of the torque box, so ADMM converges well even
     where the widened rows leave only a corner of the box.
@@ -203,8 +311,13 @@ class _Projection:
                               warm_starting=True, verbose=False)
         self._solver = None
 
-    def solve(self, pb: QPProblem, tau_task, with_joints: bool):
-        t0 = time.perf_counter()
+    def reset(self):
+        self._solver = None
+
+    def solve(self, pb: QPProblem, tau_target, alpha: float):
+        """(τ or None, iterations): τ_target projected onto the torque box, the joint rows and the
+        energy rows, each energy bound moved the fraction `alpha` toward the largest value the
+        torque box can reach (alpha = 1: the energy rows bind nothing)."""
         n = self.n
         S = pb.torque_limit
         Minv = np.linalg.inv(pb.M)
@@ -215,27 +328,28 @@ class _Projection:
         u = np.full(self.nc, INF)
         l[:n], u[:n] = -1.0, 1.0
         l[-1] = u[-1] = 0.0
-        if with_joints:
-            l[n:2 * n] = pb.joint_lower + drift
-            u[n:2 * n] = pb.joint_upper + drift
+        l[n:2 * n] = pb.joint_lower + drift
+        u[n:2 * n] = pb.joint_upper + drift
         for j, r in enumerate(pb.energy_rows):
             gM = r.g @ Minv
             A[2 * n + j, :n] = gM * S
             if math.isfinite(r.energy_limit_J):
-                v_max = math.copysign(math.sqrt(2 * abs(r.energy_limit_J) / r.equivalent_mass_kg),
-                                      r.energy_limit_J)
-                u[2 * n + j] = (v_max - r.a) / self.dt + r.relaxation + gM @ pb.b
-        q = np.append(-np.asarray(tau_task, float) / S, 0.0)
+                top = float(np.abs(gM) @ S) * 1.01 + 1e-6     # above max gᵀq̈ + gM b over the box
+                u[2 * n + j] = (1 - alpha) * (r.upper(self.dt) + gM @ pb.b) + alpha * top
+        q = np.append(-np.asarray(tau_target, float) / S, 0.0)
         Ad = A[self._idx]
+        if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(q)) and np.all(l <= u)):
+            return None, 0
         if self._solver is None:
             self._solver = osqp.OSQP()
             self._solver.setup(sp.identity(n + 1, format="csc"), q,
                                sp.csc_matrix((Ad, self._idx), shape=A.shape), l, u, **self._settings)
-        else:
-            self._solver.update(q=q, Ax=Ad, l=l, u=u)
+        elif not _checked_update(self._solver, q=q, Ax=Ad, l=l, u=u):
+            self._solver = None
+            return None, 0
         res = self._solver.solve(raise_error=False)
         ok = res.info.status_val == _SOLVED and np.all(np.isfinite(res.x))
-        return (res.x[:n] * S if ok else None), res.info.iter, time.perf_counter() - t0
+        return (res.x[:n] * S if ok else None), res.info.iter
 
 
 class _Formulation:
@@ -286,62 +400,48 @@ class _Formulation:
         return H, c
 
     def _energy_row(self, row: EnergyRow, qdd_lin: np.ndarray | None):
-        """(σ, upper bound) of σ gᵀq̈ − s ≤ u for one pair; None if inactive at this iterate."""
+        """(σ, upper bound) of σ gᵀq̈ ≤ u for one row; None if inactive at this iterate."""
         if not math.isfinite(row.energy_limit_J):
             return None
-        dt = self.dt
-        if self.indicator == "signed":
-            v_max = math.copysign(math.sqrt(2 * abs(row.energy_limit_J) / row.equivalent_mass_kg),
-                                  row.energy_limit_J)
-            return 1.0, (v_max - row.a) / dt + row.relaxation
+        if self.indicator == "signed" or row.linear:
+            return 1.0, row.upper(self.dt)
         if qdd_lin is None:
             return None
         # Unsigned S = ½ m v² (eq. 3) is convex in q̈; so is √S = √(m/2)|v|, a norm of an affine
         # map. Linearising √S at the iterate instead of S gives sign(v0)·v ≤ √(2E/m): exact along
         # v, so passes settle in 1-3 instead of halving v per pass when E = 0.
-        v0 = row.a + dt * float(row.g @ qdd_lin)
+        v0 = row.a + self.dt * float(row.g @ qdd_lin)
         if v0 == 0.0:
             return None
         s = 1.0 if v0 > 0 else -1.0
-        v_bound = math.sqrt(2 * max(row.energy_limit_J, 0.0) / row.equivalent_mass_kg)
-        return s, (v_bound - s * row.a) / dt + row.relaxation
+        v_bound = max_approach_speed(max(row.energy_limit_J, 0.0), row.equivalent_mass_kg)
+        return s, (v_bound - s * row.a) / self.dt + row.relaxation
 
-    def energy_values(self, pb: QPProblem, qdd: np.ndarray) -> np.ndarray:
-        """(S_{k+1} − E_limit) per pair at a candidate q̈ [J] (−inf where inactive)."""
-        out = np.full(self.m, -np.inf)
-        for j, row in enumerate(pb.energy_rows):
-            if not math.isfinite(row.energy_limit_J):
-                continue
-            v = row.a + self.dt * float(row.g @ qdd)
-            S = 0.5 * row.equivalent_mass_kg * v * v
-            if self.indicator == "signed":
-                S = math.copysign(S, v)
-            out[j] = S - row.energy_limit_J
-        return out
+    def reset(self):
+        self._solver = None
 
-    def solve(self, pb: QPProblem, w: QPWeights) -> QPResult:
+    def solve(self, pb: QPProblem, w: QPWeights):
+        """(τ or None, iterations, passes, status) of the QP; τ still to be verified by the caller."""
         n, m = self.n, self.m
-        if len(pb.energy_rows) != m:
-            raise ValueError(f"expected {m} energy rows, got {len(pb.energy_rows)}")
-        t0 = time.perf_counter()
+        self.torque_projection = 0.0
         H, c_q = self._cost(pb, w)
         try:
             L = np.linalg.cholesky(H)
         except np.linalg.LinAlgError:
-            return self.fallback(pb, "cost not positive definite", 0, 0, time.perf_counter() - t0)
+            return None, 0, 0, "cost not positive definite"
         T = np.linalg.inv(L).T                 # q̈ = T y
         c = np.append(T.T @ c_q, 0.0)
         Aq = self._Aq
         Aq[self.r_tau:self.r_E] = pb.M
         l = np.full(self.nc, -INF)
         u = np.full(self.nc, INF)
-        l[:n] = np.clip(pb.joint_lower, -INF, INF)
-        u[:n] = np.clip(pb.joint_upper, -INF, INF)
+        l[:n] = pb.joint_lower
+        u[:n] = pb.joint_upper
         tl = pb.torque_limit - self.torque_margin
         l[self.r_tau:self.r_E] = -tl - pb.b
         u[self.r_tau:self.r_E] = tl - pb.b
         l[self.r_z] = u[self.r_z] = 0.0
-        active = [self.indicator == "signed"] * m
+        active = [self.indicator == "signed" or r.linear for r in pb.energy_rows]
 
         def set_energy_rows(qdd_ref):
             for j, row in enumerate(pb.energy_rows):
@@ -351,51 +451,41 @@ class _Formulation:
                 u[r] = INF if lin is None else lin[1]
 
         set_energy_rows(None)
-        iters, passes, status = 0, 0, "unsolved"
+        iters, passes = 0, 0
         qdd = None
         while True:
             passes += 1
             self._A[:, :n] = Aq @ T
             Ad = self._A[self._A_idx]
+            if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(c)) and np.all(l <= u)):
+                self._solver = None
+                return None, iters, passes, "invalid QP data (non-finite or l > u)"
             if self._solver is None:
                 self._solver = osqp.OSQP()
                 self._solver.setup(self._P, c, sp.csc_matrix((Ad, self._A_idx), shape=self._A.shape),
                                    l, u, **self._settings)
-            else:
-                self._solver.update(q=c, Ax=Ad, l=l, u=u)
+            elif not _checked_update(self._solver, q=c, Ax=Ad, l=l, u=u):
+                self._solver = None
+                return None, iters, passes, "OSQP rejected the update"
             res = self._solver.solve(raise_error=False)
             iters += res.info.iter
             status = res.info.status
             if res.info.status_val != _SOLVED or not np.all(np.isfinite(res.x)):
-                qdd = None
-                break
+                return None, iters, passes, f"OSQP: {status}"
             qdd = T @ res.x[:n]
-            if self.indicator == "signed" or passes >= self.max_linearisations:
+            if all(self.indicator == "signed" or r.linear for r in pb.energy_rows) \
+                    or passes >= self.max_linearisations:
                 break
-            redo = [j for j, e in enumerate(self.energy_values(pb, qdd)) if e > self.tol_J]
+            redo = [j for j, e in enumerate(energy_excess(pb.energy_rows, qdd, self.dt, False))
+                    if e > self.tol_J]
             if not redo:
                 break
             for j in redo:
                 active[j] = True
             set_energy_rows(qdd)
-        dt_solve = time.perf_counter() - t0
-        if qdd is None:
-            return QPResult(np.zeros(n), np.zeros(n), False, status, iters, passes, dt_solve,
-                            np.zeros(n), np.zeros(m), 0.0)
         tau_raw = pb.M @ qdd + pb.b
         tau = np.clip(tau_raw, -pb.torque_limit, pb.torque_limit)
-        excess = np.maximum(self.energy_values(pb, qdd), 0.0)
-        if self.indicator == "unsigned" and np.any(excess > self.tol_J):
-            status = f"{status}, linearisation not converged after {passes} passes"
-        else:
-            excess[:] = 0.0
-        return QPResult(tau, qdd, True, status, iters, passes, dt_solve, np.zeros(n), excess,
-                        float(np.max(np.abs(tau_raw - tau))))
-
-    def fallback(self, pb: QPProblem, status, iters, passes, dt_solve) -> QPResult:
-        """No stage solved: gravity/Coriolis compensation plus joint damping, clipped, flagged."""
-        tau = np.clip(pb.b - 10.0 * (pb.M @ pb.qd), -pb.torque_limit, pb.torque_limit)
-        qdd = np.linalg.solve(pb.M, tau - pb.b)
-        self._solver = None  # rebuild from scratch next tick
-        return QPResult(tau, qdd, False, status, iters, passes, dt_solve,
-                        np.full(self.n, np.nan), np.full(self.m, np.nan), 0.0)
+        self.torque_projection = float(np.max(np.abs(tau_raw - tau)))
+        if passes >= self.max_linearisations and self.indicator == "unsigned":
+            status = f"{status}, {passes} linearisation passes"
+        return tau, iters, passes, status

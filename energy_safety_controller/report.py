@@ -14,6 +14,7 @@ import numpy as np
 from .bag_io import plant_log, read_run
 from .controller import urdf_path
 from .dynamics import RobotModel
+from .failsafe import Outcome
 from .experiments import PAPER, SCENARIOS, TABLE_KEYS, _fmt, config_dir, evaluate, load_scenario, run_scenarios
 
 
@@ -34,10 +35,12 @@ def ros_run(name: str, out: Path, duration=None, reuse=False) -> dict:
     run = read_run(bag)
     log = plant_log(run, scn.controller, scn.sim)
     tick = np.array([s["tick_time_us"] for s in run["solver"]]) if run["solver"] else np.zeros(1)
-    unsolved = sum(1 for s in run["solver"] if s["solved"] < 0.5)
+    counts = {k: sum(1 for s in run["solver"] if int(s.get("outcome", 2)) == o.value)
+              for k, o in (("solved", Outcome.SOLVED), ("relaxed", Outcome.RELAXED),
+                           ("fallback", Outcome.FALLBACK))}
     robot = RobotModel(urdf_path(scn.controller))
     metrics = evaluate(scn, {"log": log, "controller": SimpleNamespace(robot=robot), "tick_us": tick,
-                             "unsolved": unsolved})
+                             "ticks_by_status": counts})
     subprocess.run([sys.executable, "-m", "energy_safety_controller.plot_bag", str(bag), "--out", str(out),
                     "--params", str(config_dir() / f"{name}.yaml")], check=True)
     return metrics
@@ -91,8 +94,9 @@ def acceptance_table(in_proc: dict, ros: dict) -> str:
     for scenario in ("free_motion", "nearby_constrained"):
         lines.append(f"| {scenario} | limit violations | 0 | {viol(in_proc.get(scenario, {}))} | | "
                      f"{viol(ros.get(scenario, {}))} | |")
-    lines.append(f"| all | unsolved_ticks | 0 | {sum(m.get('unsolved_ticks', 0) for m in in_proc.values())} | | "
-                 f"{sum(m.get('unsolved_ticks', 0) for m in ros.values())} | |")
+    for key in ("ticks_relaxed", "ticks_fallback"):
+        lines.append(f"| all | {key} | 0 | {sum(m.get(key, 0) for m in in_proc.values())} | | "
+                     f"{sum(m.get(key, 0) for m in ros.values())} | |")
     return "\n".join(lines)
 
 

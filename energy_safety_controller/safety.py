@@ -85,27 +85,50 @@ def pair_geometry(point: np.ndarray, point_velocity: np.ndarray, centre: np.ndar
     return PairGeometry(norm - radius, n, v)
 
 
-class ObstacleTrack:
-    """Last stamped position of one obstacle and its finite-difference velocity."""
+@dataclass
+class EnergyRow:
+    """One energy row, linear in q̈ at the predicted state: v_{k+1} = a + δt·gᵀq̈ along n̂.
 
-    def __init__(self, name: str, radius_m: float):
-        self.name = name
-        self.radius_m = float(radius_m)
-        self.position: np.ndarray | None = None
-        self.velocity = np.zeros(3)
-        self.stamp_s: float | None = None
+    g = J_C(q̂)ᵀ n̂ [m/rad], a = n̂ᵀ(J_C(q̂) q̇ − v_obs) + δv [m/s] (δv: the obstacle's speed margin).
+    `linear` rows are always the exact row v ≤ v_max(E, m), whatever the indicator (the
+    conservative mode's rows, in whitened velocity with m = 1 kg).
+    """
 
-    def update(self, position, stamp_s: float) -> None:
-        position = np.asarray(position, float)
-        if self.stamp_s is not None and stamp_s > self.stamp_s and self.position is not None:
-            self.velocity = (position - self.position) / (stamp_s - self.stamp_s)
-        elif self.stamp_s is not None and stamp_s < self.stamp_s:
-            return  # out-of-order sample
-        self.position = position
-        self.stamp_s = stamp_s
+    g: np.ndarray
+    a: float
+    equivalent_mass_kg: float
+    energy_limit_J: float  # +inf: inactive (free zone or unknown obstacle)
+    relaxation: float = 0.0  # widening of the row bound [m/s²], set only on infeasible ticks
+    linear: bool = False
 
-    def predict(self, t_s: float) -> np.ndarray:
-        """Constant-velocity position at time t_s."""
-        if self.position is None:
-            raise RuntimeError(f"obstacle '{self.name}' has no position yet")
-        return self.position + self.velocity * max(0.0, t_s - self.stamp_s)
+    def speed_bound(self) -> float:
+        return max_approach_speed(self.energy_limit_J, self.equivalent_mass_kg)
+
+    def upper(self, dt: float) -> float:
+        """u of gᵀq̈ ≤ u for the exact (signed) row."""
+        return (self.speed_bound() - self.a) / dt + self.relaxation
+
+
+CONSERVATIVE_ROWS = 6                 # per safety point: |wᵢ| ≤ cᵢ on three axes
+CONSERVATIVE_SHARE = (0.8, 0.1, 0.1)  # cᵢ² / 2E_safe: along the point's motion, then across
+
+
+def cartesian_energy_rows(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray,
+                          E_safe_J: float) -> list[EnergyRow]:
+    """Linear rows that keep ½ vᵀΛv ≤ E_safe at k+1 (an obstacle unseen: every direction counts).
+
+    In whitened velocity w = Λ^½ v the bound is the ball ½‖w‖² ≤ E. The rows are a box inside
+    it, |eᵢᵀw| ≤ cᵢ with Σcᵢ² = 2E, on axes e₁ along the point's current w and e₂, e₃ across it:
+    every τ that meets them meets the ball (an inner approximation, exact along e₁ up to 0.8E).
+    """
+    from .dynamics import cartesian_inertia_sqrt  # noqa: PLC0415 - dynamics imports pinocchio
+    G = cartesian_inertia_sqrt(M, J_linear) @ J_linear     # w = G q̇
+    w0 = G @ qd
+    e1 = w0 / np.linalg.norm(w0) if np.linalg.norm(w0) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    basis = np.linalg.qr(np.column_stack([e1, np.eye(3)]))[0][:, :3].T
+    rows = []
+    for e, share in zip(basis, CONSERVATIVE_SHARE):
+        E = share * E_safe_J   # ½ cᵢ² with m = 1 kg
+        for sign in (1.0, -1.0):
+            rows.append(EnergyRow(sign * (G.T @ e), sign * float(e @ w0), 1.0, E, linear=True))
+    return rows

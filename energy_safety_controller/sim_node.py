@@ -19,6 +19,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
+from .failsafe import brake_torque
 from .params import CONTROLLER, SIM, Config
 from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, s_to_stamp, spin_node
 from .simulation import make_plant
@@ -87,7 +88,8 @@ class SimNode(Node):
 
     def _brake_torque(self, s):
         b = self.plant.inverse_dynamics(s.q, s.qd, np.zeros(self.n))  # gravity + Coriolis, plant model
-        return b - self.cfg["sim.brake_gain_1_s"] * (self.plant.mass_matrix(s.q) @ s.qd)
+        return brake_torque(self.plant.mass_matrix(s.q), b, s.qd, self.cfg["brake.gain_1_s"],
+                            self.plant.torque_limit)
 
     def _step(self, tau):
         self.state = self.plant.step(tau)

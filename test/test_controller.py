@@ -51,3 +51,87 @@ def test_unknown_obstacle_name_is_refused():
     ctrl = SafetyController(Config(CONTROLLER))
     with pytest.raises(KeyError, match="configured"):
         ctrl.set_obstacle("ghost", [0, 0, 0], 0.0)
+
+
+# -- the measured failures of the safety-core issue, as closed-loop regressions -----------------------
+
+def _yaml(tmp_path, text):
+    p = tmp_path / "extra.yaml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("speed", [5.0, 10.0])
+def test_a_fast_obstacle_onto_the_path_leaves_the_plant_bounded_and_the_status_honest(tmp_path, speed):
+    """The issue's repro: nearby_constrained, an obstacle walking onto the path at 5 and 10 m/s."""
+    from energy_safety_controller.experiments import evaluate, load_scenario
+    from energy_safety_controller.simulation import run
+    extra = _yaml(tmp_path, "obstacle_node:\n  ros__parameters: {motion: approach, start_m: [0.6, 1.15, 0.3], "
+                            f"end_m: [0.5, 0.0, 0.35], speed_m_s: {speed}, start_delay_s: 2.5}}\n")
+    scn = load_scenario("nearby_constrained", 5.0, extra_files=[extra])
+    out = run(scn, progress=False)
+    log, rob = out["log"], out["controller"].robot
+    assert np.all(np.isfinite(log["qd"]))
+    assert np.max(np.abs(log["qd"]) / rob.velocity_limit) <= 1.2
+    assert np.max(log["contact_force"]) < 1e3
+    # the scenario declares its obstacle static: every move is a re-acquisition, never `solved`
+    m = evaluate(scn, out)
+    assert out["track_counts"]["obstacle"]["reacquisitions"] > 0
+    assert m["ticks_relaxed"] > 0 and m["ticks_fallback"] == 0
+
+
+def test_a_nan_obstacle_is_rejected_and_the_constraint_stays_on():
+    cfg = Config(CONTROLLER, {"obstacles.initial_positions_m": [0.5, 0.0, 0.25]})
+    ctrl = SafetyController(cfg)
+    q = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
+    ctrl.set_obstacle("obstacle", [0.5, 0.0, 0.25], 0.0)
+    _, tel = ctrl.compute(0.0, q, np.zeros(7))
+    d0 = tel.pairs[0].distance_m
+    why = ctrl.set_obstacle("obstacle", [np.nan, 0.0, 0.25], 0.001)
+    assert why is not None and "non-finite" in why
+    _, tel = ctrl.compute(0.001, q, np.zeros(7))
+    assert tel.pairs[0].distance_m == pytest.approx(d0) and tel.pairs[0].zone == 0
+    assert np.isfinite(tel.pairs[0].energy_limit_J)
+    assert ctrl.track("obstacle").counts["rejected_nonfinite"] == 1
+
+
+def test_a_stale_obstacle_is_not_extrapolated_away_and_the_arm_goes_conservative():
+    ctrl = SafetyController(Config(CONTROLLER))
+    q = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
+    ctrl.set_obstacle("obstacle", [0.5, 0.3, 0.25], 0.0)
+    ctrl.set_obstacle("obstacle", [0.5, 0.31, 0.25], 0.01)       # walking away at 1 m/s
+    _, tel = ctrl.compute(60.0, q, np.zeros(7))
+    assert tel.pairs[0].track == "stale" and tel.conservative
+    assert tel.pairs[0].distance_m < 1.0                         # held where last seen, not 60 m off
+
+
+def test_an_unseen_obstacle_is_not_absent():
+    _, tel = SafetyController(Config(CONTROLLER)).compute(0.0, np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0]),
+                                                          np.zeros(7))
+    assert tel.pairs[0].track == "unseen" and tel.conservative
+
+
+def test_the_conservative_mode_bounds_the_arms_energy_in_every_direction_in_the_plant():
+    """A person the controller cannot see: ½vᵀΛv ≤ E_safe at the tip, measured in PyBullet."""
+    from energy_safety_controller.dynamics import cartesian_energy
+    from energy_safety_controller.failsafe import Outcome
+    from energy_safety_controller.simulation import PlantProbe
+    ctrl = SafetyController(Config(CONTROLLER, {"safety.E_safe_J": 0.01}))
+    plant = make_plant(Config(SIM), ctrl.config)
+    probe = PlantProbe(plant, "lwr_ee", [0, 0, 0])
+    try:
+        s = plant.state()
+        worst, seen, peak = 0.0, 0, 0.0
+        for _ in range(3000):
+            tau, tel = ctrl.compute(s.t_s, s.q, s.qd)
+            s = plant.step(tau)
+            _, _, _, J, M = probe.measure(s.q, s.qd)
+            E = cartesian_energy(M, J, s.qd)
+            peak = max(peak, E)
+            if tel.outcome is Outcome.SOLVED:
+                seen += 1
+                worst = max(worst, E - 0.01)
+        assert seen > 2900 and worst <= 1e-4, (seen, worst)
+        assert peak > 0.005            # it moves, as fast as the bound allows
+    finally:
+        plant.close()

@@ -78,3 +78,26 @@ def test_contact_normal_force_is_reported(robot, plant):
         forces.append(s.contact_force_N[0])
     assert max(forces) > 5.0
     assert np.median(forces[-20:]) == pytest.approx(20.0, rel=0.2)
+
+
+def test_plant_probes_of_every_link_agree_with_the_model_at_random_states(robot, rng):
+    """Point position, velocity and Jacobian of any link point, from PyBullet, vs Pinocchio."""
+    from energy_safety_controller.simulation import PlantProbe
+    plant = LWRPlant(URDF, robot.joint_names, 1e-3, np.zeros(7))
+    try:
+        for _ in range(20):
+            q = rng.uniform(robot.position_lower, robot.position_upper)
+            qd = rng.uniform(-1, 1, 7) * robot.velocity_limit
+            for j, x, v in zip(plant.joints, q, qd):
+                pb.resetJointState(plant.robot, j, x, v, physicsClientId=plant.client)
+            robot.update(q, qd)
+            for link in [f"lwr_link_{i}" for i in range(1, 8)] + ["lwr_ee"]:
+                off = rng.uniform(-0.1, 0.1, 3)
+                p, v, _, J, _ = PlantProbe(plant, link, off).measure(q, qd)
+                k = robot.frame_kinematics(robot.frame_id(link), off)
+                assert np.allclose(p, k.position, atol=1e-7), link
+                assert np.allclose(J, k.jacobian[:3], atol=1e-9), link
+                # PyBullet keeps positions to ~1e-8 m: ω × (p − p_com) carries that into 1e-7 m/s
+                assert np.allclose(v, k.jacobian[:3] @ qd, atol=1e-7), (link, v - k.jacobian[:3] @ qd)
+    finally:
+        plant.close()

@@ -10,6 +10,7 @@ from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.params import Config
 from energy_safety_controller.qp import (EnergyRow, QPProblem, QPWeights, TorqueQP,
                                          joint_acceleration_bounds)
+from energy_safety_controller.failsafe import Outcome
 from energy_safety_controller.safety import Zone
 
 DT = 1e-3
@@ -33,7 +34,8 @@ def random_problems(robot, rng, n_states, indicator):
         params = {"safety.indicator": indicator,
                   "safety.E_safe_J": float(rng.choice([0.0, rng.uniform(0, 0.05)])),
                   "safety.k_N": rng.uniform(0.1, 2.0), "safety.d_safe_m": d_safe,
-                  "safety.d_max_m": d_safe + rng.uniform(0.2, 0.8), "obstacles.radii_m": [0.05]}
+                  "safety.d_max_m": d_safe + rng.uniform(0.2, 0.8), "obstacles.radii_m": [0.05],
+                  "obstacles.max_speed_m_s": [0.0], "obstacles.max_acceleration_m_s2": [0.0]}
         ctrl = SafetyController(Config("controller_node", params))
         q = rng.uniform(robot.position_lower * 0.8, robot.position_upper * 0.8)
         qd = rng.uniform(-0.5, 0.5, 7) * robot.velocity_limit
@@ -143,28 +145,30 @@ def gurobi_reference(pb, w):
 
 
 def _check_against(problems, reference, indicator, tol_tau=1e-3):
-    qp = TorqueQP(7, 1, DT, indicator=indicator)
-    worst, unsolved, compared, infeasible = 0.0, 0, 0, 0
+    qp = TorqueQP(7, len(problems[0][0].energy_rows), DT, indicator=indicator)
+    worst, unsolved, compared, infeasible, mislabelled = 0.0, 0, 0, 0, 0
     worst_excess = -np.inf
     for pb, w, _ in problems:
         res = qp.solve(pb, w)
-        unsolved += not res.solved
+        unsolved += res.outcome is Outcome.FALLBACK
         assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= pb.torque_limit)
         ref = reference(pb, w)
         if isinstance(ref, str):  # the reference solver gave no verdict (Gurobi: NUMERIC/SUBOPTIMAL)
             continue
         if ref is None:  # the reference finds no τ meeting every constraint
             infeasible += 1
+            assert res.outcome is not Outcome.SOLVED, "an infeasible tick reported solved"
             reported = np.max(res.joint_slack) > 0 or np.max(res.energy_slack) > 0
             box_ok = np.all(res.qdd >= pb.joint_lower - 1e-6) and np.all(res.qdd <= pb.joint_upper + 1e-6)
             energy_ok = qp.energy_values(pb, res.qdd)[0] <= 1e-6
             assert reported or (box_ok and energy_ok), "infeasible tick without a reported violation"
             continue
+        mislabelled += res.outcome is not Outcome.SOLVED
         compared += 1
         worst = max(worst, float(np.max(np.abs(res.tau - ref))))
         worst_excess = max(worst_excess, float(qp.energy_values(pb, res.qdd)[0]))
     return dict(worst=worst, unsolved=unsolved, compared=compared, infeasible=infeasible,
-                worst_excess=worst_excess)
+                worst_excess=worst_excess, feasible_not_solved=mislabelled)
 
 
 @pytest.mark.parametrize("indicator,excess_tol", [("signed", 1e-9), ("unsigned", 1e-7)])
@@ -174,6 +178,7 @@ def test_qp_matches_clarabel_on_1000_random_states(robot, rng, indicator, excess
     r = _check_against(problems, lambda pb, w: clarabel_reference(pb, w, indicator), indicator)
     print(r)
     assert r["unsolved"] == 0
+    assert r["feasible_not_solved"] == 0
     assert r["compared"] >= 0.9 * N_STATES
     assert r["worst"] < 1e-3, f"max |τ_osqp − τ_clarabel| = {r['worst']:.3e} N·m"
     assert r["worst_excess"] <= excess_tol, r["worst_excess"]
@@ -214,11 +219,73 @@ def test_infeasible_braking_uses_energy_slack_and_brakes_at_the_torque_limit(rob
                    robot.torque_limit, [row])
     w = QPWeights(np.ones(6), 1e-6, np.ones(7), 1e-4, 10.0)
     res = TorqueQP(7, 1, DT).solve(pb, w)
-    assert res.solved and "->" in res.status, res.status
+    assert res.outcome is Outcome.RELAXED and "->" in res.status, res.status
     assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= robot.torque_limit)
     assert res.energy_slack[0] > 0
-    # the best the torque box can do along n, less the 1 % sliver the widened row keeps
+    assert np.all(res.joint_slack <= 1e-6 * np.maximum(1.0, np.abs(upper)))   # joint limits win
+    # the best the torque box and the joint box together allow along n (an LP), within the
+    # cascade's resolution: the 1 % sliver of the widened row and 2/256 of the bisected range
+    from scipy.optimize import linprog
     Minv = np.linalg.inv(M)
-    least = -np.abs(g @ Minv) @ robot.torque_limit - g @ Minv @ b
+    gM = g @ Minv
+    lp = linprog(gM, A_ub=np.vstack([Minv, -Minv]),
+                 b_ub=np.concatenate([upper + Minv @ b, -lower - Minv @ b]),
+                 bounds=list(zip(-robot.torque_limit, robot.torque_limit)))
+    assert lp.status == 0
+    least = lp.fun - gM @ b
+    span = np.abs(gM) @ robot.torque_limit
     achieved = g @ res.qdd
-    assert achieved <= least + 0.011 * abs(least), (achieved, least)
+    assert achieved <= least + 0.01 * span + 2 * 2.02 * span / 256, (achieved, least, span)
+    # and it is a real brake: far below what the task alone would do
+    free = -np.abs(gM) @ robot.torque_limit - gM @ b
+    assert achieved < 0.5 * least and least >= free - 1e-6
+
+
+def test_states_beyond_the_joint_limits_give_brake_back_bounds(robot, rng):
+    """After a contact the state can be past a limit: l ≤ u always, and the box brings it back."""
+    a = np.full(7, 10.0)
+    for _ in range(500):
+        q = rng.uniform(robot.position_lower - 0.3, robot.position_upper + 0.3)
+        qd = rng.uniform(-3, 3, 7) * robot.velocity_limit
+        lo, up = joint_acceleration_bounds(q, qd, DT, robot.position_lower, robot.position_upper,
+                                           robot.velocity_limit, a)
+        assert np.all(lo <= up)
+        beyond = q > robot.position_upper
+        assert np.all(qd[beyond] + DT * up[beyond] <= 1e-12)          # never further out
+        beyond = q < robot.position_lower
+        assert np.all(qd[beyond] + DT * lo[beyond] >= -1e-12)
+
+
+def _valid_problem(robot):
+    q = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
+    qd = np.full(7, 0.3)
+    robot.update(q, qd)
+    fk = robot.frame_kinematics(robot.frame_id("lwr_ee"))
+    M, b = robot.mass_matrix(q), robot.nonlinear_effects(q, qd)
+    lower, upper = joint_acceleration_bounds(q, qd, DT, robot.position_lower, robot.position_upper,
+                                             robot.velocity_limit, np.full(7, 10.0))
+    row = EnergyRow(fk.jacobian[:3].T @ np.array([1.0, 0, 0]), 0.1, 2.0, 0.05)
+    return QPProblem(M, b, fk.jacobian, fk.bias_acceleration, np.zeros(6), qd, lower, upper,
+                     robot.torque_limit, [row], 10.0), QPWeights(np.ones(6), 1e-6, np.ones(7), 1e-4, 10.0)
+
+
+@pytest.mark.parametrize("fault", ["nan_row", "l_gt_u", "nan_task"])
+def test_invalid_data_gives_the_brake_never_the_previous_answer(robot, fault):
+    from energy_safety_controller.failsafe import brake_torque
+    pb, w = _valid_problem(robot)
+    qp = TorqueQP(7, 1, DT)
+    good = qp.solve(pb, w)
+    assert good.outcome is Outcome.SOLVED
+    if fault == "nan_row":
+        pb.energy_rows[0].a = np.nan
+    elif fault == "l_gt_u":
+        pb.joint_lower = pb.joint_lower.copy()
+        pb.joint_lower[3] = pb.joint_upper[3] + 1.0
+    else:
+        pb.task_acceleration = np.full(6, np.nan)
+    res = qp.solve(pb, w)
+    assert res.outcome is Outcome.FALLBACK and "invalid" in res.status
+    assert np.allclose(res.tau, brake_torque(pb.M, pb.b, pb.qd, 10.0, pb.torque_limit))
+    assert not np.allclose(res.tau, good.tau)
+    pb, w = _valid_problem(robot)
+    assert qp.solve(pb, w).outcome is Outcome.SOLVED         # and it recovers next tick

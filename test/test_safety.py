@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from energy_safety_controller.safety import (EnergyLimitParams, ObstacleTrack, Zone, energy_limit,
+from energy_safety_controller.safety import (EnergyLimitParams, Zone, energy_limit,
                                              max_approach_speed, pair_geometry, signed_indicator,
                                              unsigned_indicator, zone)
 
@@ -57,15 +57,3 @@ def test_parameters_are_validated():
         EnergyLimitParams(-0.1, 0.44, 0.2, 0.8)
     with pytest.raises(ValueError):
         EnergyLimitParams(0.0, 0.0, 0.2, 0.8)
-
-
-def test_obstacle_velocity_is_the_finite_difference_of_stamped_positions():
-    t = ObstacleTrack("human", 0.1)
-    with pytest.raises(RuntimeError):
-        t.predict(0.0)
-    t.update([0, 0, 0], 1.0)
-    t.update([0.1, 0, 0], 1.1)
-    assert np.allclose(t.velocity, [1.0, 0, 0])
-    assert np.allclose(t.predict(1.2), [0.2, 0, 0])
-    t.update([5, 5, 5], 1.05)               # out of order: ignored
-    assert np.allclose(t.position, [0.1, 0, 0])

@@ -52,3 +52,43 @@ def test_stop_before_obstacle_rests_at_d_safe_without_contact():
     assert abs(m["final_distance_m"] - 0.2) <= 5e-3
     assert m["min_distance_m"] >= 0.199
     assert m["unsolved_ticks"] == 0
+
+
+def test_two_frames_and_two_obstacles_are_all_measured_and_judged(tmp_path):
+    """The scenario format drives several obstacles (`obstacle_<name>` sections); every
+    (frame, obstacle) pair is logged, measured in the plant and judged."""
+    import numpy as np
+
+    from energy_safety_controller.obstacle_motion import obstacle_position
+    extra = tmp_path / "two.yaml"
+    extra.write_text("""
+controller_node:
+  ros__parameters:
+    safety: {frames: ["lwr_ee", "lwr_link_4"], control_points_m: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]}
+    obstacles: {names: ["a", "b"], topics: ["a", "b"], radii_m: [0.1, 0.05],
+                max_speed_m_s: [2.0, 2.0], max_acceleration_m_s2: [10.0, 10.0],
+                initial_positions_m: [0.6, 1.15, 0.3, 0.2, -0.9, 0.4]}
+sim_node:
+  ros__parameters:
+    obstacles: {names: ["a", "b"], topics: ["a", "b"], radii_m: [0.1, 0.05],
+                initial_positions_m: [0.6, 1.15, 0.3, 0.2, -0.9, 0.4]}
+    sim: {ghost_obstacles: ["a", "b"]}
+obstacle_node:
+  ros__parameters: {motion: static, start_m: [0.6, 1.15, 0.3]}
+obstacle_b:
+  ros__parameters: {motion: approach, start_m: [0.2, -0.9, 0.4], end_m: [0.5, -0.45, 0.4],
+                    speed_m_s: 0.4, acceleration_m_s2: 2.0, rate_hz: 100.0}
+""")
+    scn = load_scenario("nearby_constrained", 4.0, extra_files=[extra])
+    assert [o["motion"] for o in scn.obstacles] == ["static", "approach"]
+    out = run(scn, progress=False)
+    log = out["log"]
+    assert list(log["pair_names"]) == ["lwr_ee/a", "lwr_ee/b", "lwr_link_4/a", "lwr_link_4/b"]
+    assert log["distance"].shape == (4000, 4) and np.all(np.isfinite(log["distance"]))
+    assert np.allclose(log["obstacles"][-1, 1], obstacle_position(scn.obstacles[1], log["t"][-1]))
+    m = evaluate(scn, out)
+    assert set(m["max_energy_excess_per_pair_J"]) == set(log["pair_names"])
+    assert m["max_energy_excess_solved_J"] <= 1e-4
+    assert m["ticks_solved"] > 0.9 * 4000 and m["ticks_fallback"] == 0
+    # the wrist pair against b is the one that comes close: it is judged, not only pair 0
+    assert np.min(log["distance"][:, 3]) < np.min(log["distance"][:, 0])

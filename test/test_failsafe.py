@@ -1,0 +1,61 @@
+"""The brake law (in the plant) and the diagnostics window."""
+import numpy as np
+import pytest
+
+from energy_safety_controller.controller import Telemetry
+from energy_safety_controller.failsafe import Outcome, StatusWindow, brake_torque
+from energy_safety_controller.plant import LWRPlant
+
+from conftest import URDF
+
+
+def test_the_brake_stops_the_arm_with_decaying_kinetic_energy_in_the_plant(robot, rng):
+    plant = LWRPlant(URDF, robot.joint_names, 1e-3, np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0]))
+    try:
+        import pybullet as pb
+        for j, v in zip(plant.joints, rng.uniform(-0.8, 0.8, 7) * robot.velocity_limit):
+            pb.resetJointState(plant.robot, j, pb.getJointState(plant.robot, j)[0], v)
+        s = plant.state()
+        energies = []
+        for _ in range(1000):
+            M = plant.mass_matrix(s.q)
+            b = plant.inverse_dynamics(s.q, s.qd, np.zeros(7))
+            tau = brake_torque(M, b, s.qd, 10.0, plant.torque_limit)
+            assert np.all(np.isfinite(tau)) and np.any(tau != 0)
+            s = plant.step(tau)
+            energies.append(0.5 * s.qd @ plant.mass_matrix(s.q) @ s.qd)
+        energies = np.array(energies)
+        assert np.all(np.diff(energies) <= 1e-9)              # never gains energy
+        assert energies[-1] < 1e-6 * max(energies[0], 1e-3)    # e^(−2Kt): 2e-9 after 1 s
+        assert np.max(np.abs(s.qd)) < 1e-3
+    finally:
+        plant.close()
+
+
+def _tel(outcome, status="", conservative=False, enabled=True):
+    return Telemetry(0.0, outcome=outcome, status=status, conservative=conservative, safety_enabled=enabled)
+
+
+def test_diagnostics_report_the_worst_tick_since_the_last_report_with_counts():
+    w = StatusWindow()
+    for _ in range(98):
+        w.add(_tel(Outcome.SOLVED))
+    w.add(_tel(Outcome.RELAXED, "projected onto widened rows"))
+    w.add(_tel(Outcome.SOLVED))
+    level, msg, values = w.report()
+    assert level == 1 and "1 of 100 ticks relaxed" in msg and "projected" in msg
+    assert values["ticks_solved"] == "99" and values["ticks_relaxed"] == "1"
+    w.add(_tel(Outcome.SOLVED))
+    level, msg, _ = w.report()                 # a new window: the relaxed tick is not repeated
+    assert level == 0 and "met" in msg
+    w.add(_tel(Outcome.FALLBACK, "fallback brake: invalid QP data"))
+    level, msg, values = w.report()
+    assert level == 2 and values["total_relaxed"] == "1" and values["total_fallback"] == "1"
+
+
+@pytest.mark.parametrize("kw,word", [({"enabled": False}, "OFF"), ({"conservative": True}, "conservative")])
+def test_diagnostics_never_say_met_when_the_constraint_is_off_or_conservative(kw, word):
+    w = StatusWindow()
+    w.add(_tel(Outcome.SOLVED, **kw))
+    level, msg, _ = w.report()
+    assert level == 1 and word in msg and "met" not in msg
