@@ -44,6 +44,7 @@ class ControllerNode(Node):
         self.last_stamp = -math.inf
         self.last_tel = None
         self.status = StatusWindow()
+        self.rejected_states, self.last_rejection, self._reported_rejections = 0, "", 0
         self.last_state_wall = None
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", RELIABLE)
         self.energy_pub = self.create_publisher(Float64MultiArray, "~/energy", RELIABLE)
@@ -86,14 +87,17 @@ class ControllerNode(Node):
             return  # a repeated state (the sim re-announces until the first command): answered once
         self.last_stamp = t
         self.last_state_wall = time.monotonic()
+        t0 = time.perf_counter()
         try:
             q = self.joints.pick(msg.name, msg.position)
             qd = self.joints.pick(msg.name, msg.velocity)
-        except (KeyError, IndexError) as e:
-            self.get_logger().error(str(e), throttle_duration_sec=2.0)
+            tau, tel = self.core.compute(t, q, qd)
+        except (KeyError, IndexError, ValueError) as e:
+            # fail-safe: no command for this state, so the sim's watchdog brakes
+            self.rejected_states += 1
+            self.last_rejection = f"joint_states at t = {t:.3f} s rejected: {e}"
+            self.get_logger().error(self.last_rejection, throttle_duration_sec=2.0)
             return
-        t0 = time.perf_counter()
-        tau, tel = self.core.compute(t, q, qd)
         tick_us = (time.perf_counter() - t0) * 1e6
         cmd = Float64MultiArray()
         cmd.data = tau.tolist()
@@ -118,6 +122,11 @@ class ControllerNode(Node):
         st.level, st.message = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)[level], message
         if tel is None:
             st.level, st.message = DiagnosticStatus.WARN, "waiting for joint_states"
+        if self.rejected_states > self._reported_rejections:
+            st.level = DiagnosticStatus.ERROR
+            st.message = (f"{self.rejected_states - self._reported_rejections} joint_states rejected "
+                          f"(no command sent; the sim's watchdog brakes): {self.last_rejection}")
+            self._reported_rejections = self.rejected_states
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         for ob in self.core.obstacles:   # rejections and re-acquisitions since start, per obstacle
             st.values += [KeyValue(key=f"{ob.name} {k}", value=str(v)) for k, v in ob.counts.items() if v]

@@ -68,7 +68,10 @@ class SimNode(Node):
             self.get_logger().error(f"obstacle '{name}' in frame '{msg.header.frame_id}' ignored; "
                                     f"expected '{self.cfg['base_frame']}'", throttle_duration_sec=2.0)
             return
-        self.plant.move_obstacle(name, [msg.point.x, msg.point.y, msg.point.z])
+        try:
+            self.plant.move_obstacle(name, [msg.point.x, msg.point.y, msg.point.z])
+        except ValueError as e:   # NaN/inf: the body stays where it was
+            self.get_logger().error(f"{e}; body kept at its last valid position", throttle_duration_sec=2.0)
 
     def _on_command(self, msg):
         tau = np.asarray(msg.data, float)
@@ -165,7 +168,11 @@ class SimNode(Node):
         self.bodies_pub.publish(pa)
 
     def _status(self, text, error=False):
-        (self.get_logger().error if error else self.get_logger().info)(text)
+        # one call site per severity: rclpy refuses a call site that logs at two severities
+        if error:
+            self.get_logger().error(text)
+        else:
+            self.get_logger().info(text)
         self.status_pub.publish(String(data=text))
 
 

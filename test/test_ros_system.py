@@ -210,3 +210,82 @@ def test_realtime_mode_steps_on_the_wall_clock(ros, tmp_path):
     finally:
         stop(ctrl, sim)
         node.destroy_node()
+
+
+def test_the_sim_survives_commands_resuming_after_a_watchdog_brake(ros, tmp_path):
+    """SIGSTOP the controller past the command timeout, then SIGCONT: the sim brakes, then resumes."""
+    import signal
+    node = Listener({"/joint_states": JointState, "/sim_node/status": String})
+    sim, ctrl = _system("free_motion", tmp_path, sim_params=["sim.command_timeout_s:=0.2"])
+    try:
+        status = node.msgs["/sim_node/status"]
+        js = node.msgs["/joint_states"]
+        assert spin_until(node, lambda: len(js) > 200, 60.0)
+        ctrl.send_signal(signal.SIGSTOP)
+        assert spin_until(node, lambda: any("braking" in m.data for m in status), 10.0)
+        spin_until(node, lambda: False, 1.0)
+        ctrl.send_signal(signal.SIGCONT)
+        assert spin_until(node, lambda: any("brake released" in m.data for m in status), 20.0)
+        n0 = len(js)
+        assert spin_until(node, lambda: len(js) > n0 + 200, 30.0)   # lockstep steps again
+        assert sim.poll() is None and ctrl.poll() is None
+    finally:
+        if ctrl.poll() is None:
+            ctrl.send_signal(signal.SIGCONT)
+        stop(ctrl, sim)
+        node.destroy_node()
+
+
+def test_bad_joint_states_are_rejected_with_an_error_and_the_controller_lives(ros, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    node = Listener({"/effort_controller/commands": Float64MultiArray})
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    pub = node.create_publisher(JointState, "/joint_states", 10)
+    ctrl = node_process("controller_node", _files("nearby_constrained"), [], tmp_path)
+    cmds = node.msgs["/effort_controller/commands"]
+    names = [f"lwr_joint_{i}" for i in range(1, 8)]
+    q0 = [-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0]
+
+    def state(k, position, name=names):
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = 1 + k // 1000, (k % 1000) * 10**6
+        m.name, m.position, m.velocity = list(name), [float(x) for x in position], [0.0] * len(position)
+        return m
+    try:
+        assert spin_until(node, lambda: (pub.publish(state(0, q0)) or bool(cmds)), 60.0)
+        n0 = len(cmds)
+        for k, msg in enumerate([state(1, [float("nan")] + q0[1:]), state(2, q0[:6], names[:6]),
+                                 state(3, [float("inf")] * 7)], start=1):
+            pub.publish(msg)
+        spin_until(node, lambda: False, 0.5)
+        assert len(cmds) == n0                       # no command for a rejected state
+        assert spin_until(node, lambda: any(d.status[0].level == DiagnosticStatus.ERROR and
+                                            "rejected" in d.status[0].message for d in diags), 5.0)
+        assert spin_until(node, lambda: (pub.publish(state(10, q0)) or len(cmds) > n0), 10.0)
+        assert ctrl.poll() is None
+    finally:
+        stop(ctrl)
+        node.destroy_node()
+
+
+def test_a_nan_obstacle_is_rejected_by_the_sim_and_the_controller(ros, tmp_path):
+    node = Listener({"/sim_node/obstacles": PoseArray, "/controller_node/energy": Float64MultiArray})
+    pub = node.create_publisher(PointStamped, "/obstacle", LATCHED)
+    sim, ctrl = _system("stop_before_obstacle", tmp_path)
+    try:
+        bodies, energy = node.msgs["/sim_node/obstacles"], node.msgs["/controller_node/energy"]
+        assert spin_until(node, lambda: bodies and len(energy) > 20, 60.0)
+        msg = PointStamped()
+        msg.header.frame_id = "lwr_base_link"
+        msg.header.stamp.sec = 10**6
+        msg.point.x, msg.point.y, msg.point.z = float("nan"), 0.0, 0.25
+        pub.publish(msg)
+        n0 = len(energy)
+        assert spin_until(node, lambda: len(energy) > n0 + 50, 30.0)
+        assert sim.poll() is None and ctrl.poll() is None
+        assert np.isfinite(bodies[-1].poses[0].position.x)
+        assert np.all(np.isfinite(energy[-1].data[:6]))       # distance, S, E_limit still finite
+    finally:
+        stop(ctrl, sim)
+        node.destroy_node()
