@@ -110,7 +110,9 @@ class EnergyRow:
 
 
 CONSERVATIVE_ROWS = 6                 # per safety point: |wᵢ| ≤ cᵢ on three axes
-CONSERVATIVE_SHARE = (0.8, 0.1, 0.1)  # cᵢ² / 2E_safe: along the point's motion, then across
+# cᵢ² / 2E_safe: along the point's motion, then across; 2 % is kept back for the one-step
+# prediction's error (J, Λ at q̂ rather than q_{k+1}: measured up to 0.2 % of E_safe in the plant)
+CONSERVATIVE_SHARE = (0.78, 0.1, 0.1)
 
 
 def cartesian_energy_rows(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray,
@@ -118,8 +120,8 @@ def cartesian_energy_rows(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray,
     """Linear rows that keep ½ vᵀΛv ≤ E_safe at k+1 (an obstacle unseen: every direction counts).
 
     In whitened velocity w = Λ^½ v the bound is the ball ½‖w‖² ≤ E. The rows are a box inside
-    it, |eᵢᵀw| ≤ cᵢ with Σcᵢ² = 2E, on axes e₁ along the point's current w and e₂, e₃ across it:
-    every τ that meets them meets the ball (an inner approximation, exact along e₁ up to 0.8E).
+    it, |eᵢᵀw| ≤ cᵢ with Σcᵢ² = 1.96E, on axes e₁ along the point's current w and e₂, e₃ across
+    it: every τ that meets them meets the ball (an inner approximation, exact along e₁ to 0.78E).
     """
     from .dynamics import cartesian_inertia_sqrt  # noqa: PLC0415 - dynamics imports pinocchio
     G = cartesian_inertia_sqrt(M, J_linear) @ J_linear     # w = G q̇
