@@ -123,6 +123,8 @@ sim_node:
     sim.gui: false
     # wall-clock time without a fresh command before the brake engages [s]
     sim.command_timeout_s: 0.5
+    # real time: a command is applied for at most this many steps (a late controller leaves it held), then the brake until a fresh one [-]
+    sim.max_hold_steps: 2
     # obstacle contact stiffness [N/m] (read-only)
     sim.contact_stiffness_N_m: 50000.0
     # obstacle contact damping [N.s/m] (read-only)

@@ -16,7 +16,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from .controller import SafetyController
 from .failsafe import StatusWindow
 from .params import CONTROLLER
-from .ros_common import spin_node, OBSTACLE_SUB, RELIABLE, JointOrder, SchemaParameters, stamp_to_s
+from .ros_common import (OBSTACLE_SUB, RELIABLE, STAMP_LABEL, JointOrder, SchemaParameters, spin_node,
+                         stamp_to_s)
 
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
                  "energy_limit_J", "zone", "slack_J"]
@@ -100,6 +101,8 @@ class ControllerNode(Node):
             return
         tick_us = (time.perf_counter() - t0) * 1e6
         cmd = Float64MultiArray()
+        cmd.layout.dim = [MultiArrayDimension(label=f"{STAMP_LABEL}{msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec}",
+                                              size=len(tau), stride=len(tau))]
         cmd.data = tau.tolist()
         self.cmd_pub.publish(cmd)
         self.status.add(tel)

@@ -135,3 +135,17 @@ class JointOrder:
                 raise KeyError(f"joint_states lacks joints {missing}")
             self._key, self._idx = key, [key.index(n) for n in self.names]
         return np.array([values[i] for i in self._idx], float)
+
+
+STAMP_LABEL = "answers joint_states stamp_ns="
+
+
+def answered_step(msg, dt: float):
+    """The step index whose state a command answers, from its layout label (None: unlabelled)."""
+    for d in msg.layout.dim:
+        if d.label.startswith(STAMP_LABEL):
+            try:
+                return int(round(int(d.label[len(STAMP_LABEL):]) * 1e-9 / dt))
+            except ValueError:
+                return None
+    return None

@@ -1,8 +1,11 @@
 """sim_node: the PyBullet LWR4 plant as a ROS node (lockstep or real-time), with a watchdog brake.
 
 Lockstep handshake: the sim publishes state k (joint_states stamped t_k = k·δt, and /clock) and
-does not step until a command arrives; the first command received after state k is applied for
-step k, then state k+1 is published. Until the first command it re-announces state 0 every
+does not step until the command for state k arrives (the controller labels its command's layout
+with the stamp it answers); it is applied for step k, then state k+1 is published. Commands for
+another state, and second commands, are dropped and counted. With more than one publisher on
+the command topic nobody can tell whose command is whose: commands are refused and the arm
+brakes until one publisher remains. Until the first command it re-announces state 0 every
 0.2 s (the controller answers a given stamp once). Without a fresh command for
 sim.command_timeout_s (wall clock) the sim brakes — gravity compensation plus joint damping, never
 zero torque — and steps in real time, so that sim time does not freeze with a dead controller.
@@ -12,6 +15,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray, PointStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -21,7 +25,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from .failsafe import brake_torque
 from .params import CONTROLLER, SIM, Config
-from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, s_to_stamp, spin_node
+from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, answered_step, s_to_stamp, spin_node
 from .simulation import make_plant
 
 
@@ -35,13 +39,16 @@ class SimNode(Node):
         self.mode = cfg["sim.mode"]
         self.state = self.plant.state()
         self.command = None            # last command (zero-order hold in real-time mode)
-        self.held_steps = 0            # steps the current command has been applied for
+        self.command_step = 0          # the state (step index) the current command answers
         self.waiting = True            # lockstep: state published, command pending
         self.first_command = False
         self.braking = False
         self.last_cmd_wall = time.monotonic()
         self.brake_start = None        # (wall time, step) when the lockstep brake began
         self.rt_start = None           # (wall time, step) of the real-time clock
+        self.command_sources = 1       # publishers on the command topic (graph query at 10 Hz)
+        self.counts = {"steps": 0, "steps_commanded": 0, "steps_held": 0, "steps_braked": 0,
+                       "commands_dropped": 0, "commands_refused": 0}
         self.js_pub = self.create_publisher(JointState, "joint_states", RELIABLE)
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", RELIABLE)
         self.contact_pub = self.create_publisher(Float64MultiArray, "~/contact_forces", RELIABLE)
@@ -55,6 +62,9 @@ class SimNode(Node):
         self.create_timer(0.2, self._announce, clock=wall)
         self.create_timer(0.01, self._watchdog, clock=wall)
         self.create_timer(0.1, self._publish_bodies, clock=wall)
+        self.create_timer(0.1, self._check_command_sources, clock=wall)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(1.0, self._publish_diagnostics, clock=wall)
         if self.mode == "realtime":
             self.create_timer(cfg["control_period_s"], self._realtime_tick, clock=wall)
         self._publish_state()
@@ -79,23 +89,43 @@ class SimNode(Node):
             self.get_logger().error(f"command needs {self.n} finite efforts, got {list(msg.data)}",
                                     throttle_duration_sec=1.0)
             return
-        self.command = tau
-        self.held_steps = 0
+        if self.command_sources > 1:     # whose command is this? nobody can tell: brake
+            self.counts["commands_refused"] += 1
+            return
+        answered = answered_step(msg, self.plant.dt)
+        if answered is None:
+            answered = self.plant.steps            # an unlabelled command answers the newest state
+        if self.mode == "lockstep" and (not self.waiting or answered != self.plant.steps):
+            self.counts["commands_dropped"] += 1   # one command per published state, for that state
+            return
+        self.command, self.command_step = tau, answered
         self.last_cmd_wall = time.monotonic()
         self.first_command = True
         if self.braking:
             self.braking = False
             self._status("command stream back; brake released")
-        if self.mode == "lockstep" and self.waiting:
+        if self.mode == "lockstep":
+            self.waiting = False
             self._step(tau)
+
+    def _check_command_sources(self):
+        n = self.count_publishers("effort_controller/commands")
+        if n > 1 and self.command_sources <= 1:
+            self._status(f"{n} publishers on effort_controller/commands: commands refused, braking "
+                         "until one remains", error=True)
+        elif n <= 1 < self.command_sources:
+            self._status("one command publisher again; commands accepted")
+        self.command_sources = n
 
     def _brake_torque(self, s):
         b = self.plant.inverse_dynamics(s.q, s.qd, np.zeros(self.n))  # gravity + Coriolis, plant model
         return brake_torque(self.plant.mass_matrix(s.q), b, s.qd, self.cfg["brake.gain_1_s"],
                             self.plant.torque_limit)
 
-    def _step(self, tau):
+    def _step(self, tau, kind="steps_commanded"):
         self.state = self.plant.step(tau)
+        self.counts["steps"] += 1
+        self.counts[kind] += 1
         self._publish_state()
 
     def _watchdog(self):
@@ -113,18 +143,24 @@ class SimNode(Node):
             self._step_due(self.brake_start, now)
 
     def _step_due(self, start, now):
-        """Step as many times as wall time since `start` asks (at most 100 per call), publish once."""
+        """Step as many times as wall time since `start` asks (at most 100 per call), publish once.
+
+        Real time: a command is applied for at most sim.max_hold_steps steps (a late controller
+        leaves it held), then the brake until a fresh command arrives."""
         w0, k0 = start
         due = min(k0 + int((now - w0) / self.plant.dt) - self.plant.steps, 100)
         for _ in range(max(0, due)):
-            brake = self.braking or self.command is None
-            self.state = self.plant.step(self._brake_torque(self.state) if brake else self.command)
-            self.held_steps += not brake
+            age = self.plant.steps - self.command_step      # steps since the state it answers
+            usable = (not self.braking and self.command is not None and self.command_sources <= 1
+                      and age < self.cfg["sim.max_hold_steps"])
+            if usable:
+                tau, kind = self.command, ("steps_held" if age else "steps_commanded")
+            else:
+                tau, kind = self._brake_torque(self.state), "steps_braked"
+            self.state = self.plant.step(tau)
+            self.counts["steps"] += 1
+            self.counts[kind] += 1
         if due > 0:
-            if self.mode == "realtime" and self.held_steps > 1:
-                self.get_logger().warn(f"real time: a command was held for {self.held_steps} steps of "
-                                       f"{self.plant.dt * 1e3:.1f} ms; raise control_period_s if this persists",
-                                       throttle_duration_sec=5.0)
             self._publish_state()
 
     def _realtime_tick(self):
@@ -154,6 +190,25 @@ class SimNode(Node):
                                                 stride=len(s.contact_force_N))]
             m.data = s.contact_force_N.tolist()
             self.contact_pub.publish(m)
+
+    def _publish_diagnostics(self):
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        st = DiagnosticStatus(name="energy_safety_controller: sim", hardware_id="lwr4")
+        c = self.counts
+        if self.command_sources > 1:
+            st.level, st.message = DiagnosticStatus.ERROR, (f"{self.command_sources} command publishers: "
+                                                            "commands refused, braking")
+        elif self.braking:
+            st.level, st.message = DiagnosticStatus.ERROR, "no fresh command: braking"
+        elif c["steps_braked"] or c["steps_held"]:
+            st.level, st.message = DiagnosticStatus.WARN, (f"{c['steps_held']} held and {c['steps_braked']} "
+                                                           f"braked of {c['steps']} steps")
+        else:
+            st.level, st.message = DiagnosticStatus.OK, f"{self.mode}: {c['steps']} steps"
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
+        arr.status = [st]
+        self.diag_pub.publish(arr)
 
     def _publish_bodies(self):
         pa = PoseArray()

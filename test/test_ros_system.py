@@ -192,21 +192,77 @@ def test_watchdog_brakes_the_arm_to_rest_when_the_controller_dies(ros, tmp_path)
         node.destroy_node()
 
 
-def test_realtime_mode_steps_on_the_wall_clock(ros, tmp_path):
+VELOCITY_LIMIT = np.array([1.9199, 1.9199, 2.2340, 2.2340, 3.5605, 3.2114, 3.2114])  # URDF [rad/s]
+
+
+def _sim_diag(diags):
+    out = [d.status[0] for d in diags if d.status and d.status[0].name.endswith(": sim")]
+    return out[-1] if out else None
+
+
+@pytest.mark.parametrize("period,hog", [(0.004, False), (0.004, True), (0.001, True)])
+def test_realtime_never_runs_away_late_commands_end_in_the_brake(ros, tmp_path, period, hog):
+    """Real time, with and without a CPU hog on one core: a command is used at most
+    sim.max_hold_steps steps after the state it answers, then the brake; the arm stays within
+    1.2× its velocity limits. (At 1 ms a Python round trip is later than that: it brakes.)"""
+    import subprocess
+    import sys
+    from diagnostic_msgs.msg import DiagnosticArray
     node = Listener({"/joint_states": JointState})
-    # real time at 1 kHz is beyond a Python controller's round trip; 4 ms is within it
-    period = ["control_period_s:=0.004"]
-    sim, ctrl = _system("free_motion", tmp_path, sim_params=["sim.mode:=realtime", *period], ctrl_params=period)
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
+    per = [f"control_period_s:={period}"]
+    sim, ctrl = _system("free_motion", tmp_path, sim_params=["sim.mode:=realtime", *per], ctrl_params=per)
     try:
         js = node.msgs["/joint_states"]
         assert spin_until(node, lambda: len(js) > 10, 60.0)
-        t_wall0, t_sim0 = time.monotonic(), js[-1].header.stamp.sec + js[-1].header.stamp.nanosec * 1e-9
-        spin_until(node, lambda: time.monotonic() - t_wall0 > 3.0, 4.0)
-        t_sim1 = js[-1].header.stamp.sec + js[-1].header.stamp.nanosec * 1e-9
-        rate = (t_sim1 - t_sim0) / (time.monotonic() - t_wall0)
-        assert 0.8 < rate < 1.1, rate          # sim time follows the wall clock
-        v = np.max(np.abs(js[-1].velocity))
-        assert np.all(np.isfinite(js[-1].position)) and v < 5.0   # under control (zero-order hold)
+        spin_until(node, lambda: False, 5.0)
+        qd = np.array([m.velocity for m in js])
+        assert np.all(np.isfinite(qd)) and np.all(np.isfinite([m.position for m in js]))
+        assert np.max(np.abs(qd) / VELOCITY_LIMIT) <= 1.2
+        assert spin_until(node, lambda: _sim_diag(diags) is not None, 5.0)
+        c = {kv.key: int(kv.value) for kv in _sim_diag(diags).values}
+        print(f"real time {period * 1e3:.0f} ms, hog={hog}: {c}")
+        assert c["steps"] == c["steps_commanded"] + c["steps_held"] + c["steps_braked"] > 500
+        if period == 0.004 and not hog:
+            assert c["steps_commanded"] + c["steps_held"] > 0          # the controller drives it
+    finally:
+        if hog_proc is not None:
+            hog_proc.kill()
+            hog_proc.wait()
+        stop(ctrl, sim)
+        node.destroy_node()
+
+
+def test_a_second_command_publisher_cannot_step_the_arm(ros, tmp_path):
+    """Lockstep: a rogue publisher of zero torques: commands are refused, the arm brakes (it
+    does not fall), /diagnostics says why; once it is gone, the controller drives again."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    node = Listener({"/joint_states": JointState, "/sim_node/status": String})
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    sim, ctrl = _system("free_motion", tmp_path, sim_params=["sim.command_timeout_s:=0.2"])
+    try:
+        js = node.msgs["/joint_states"]
+        assert spin_until(node, lambda: len(js) > 500, 60.0)
+        rogue = node.create_publisher(Float64MultiArray, "/effort_controller/commands", 10)
+        zero = Float64MultiArray(data=[0.0] * 7)
+        status = node.msgs["/sim_node/status"]
+        assert spin_until(node, lambda: (rogue.publish(zero) or
+                                         any("publishers on effort_controller/commands" in m.data for m in status)), 10.0)
+        q_ref = np.array(js[-1].position)
+        spin_until(node, lambda: rogue.publish(zero) or False, 2.0)
+        last = js[-1]
+        assert np.max(np.abs(last.velocity)) < 1e-2               # braked to rest ...
+        # ... not fallen: the brake stops within |q̇|/K ≤ 1.9/10 rad; zero torque would sag far more
+        assert np.max(np.abs(np.array(last.position) - q_ref)) < 0.2
+        d = _sim_diag(diags)
+        assert d.level == DiagnosticStatus.ERROR and "publishers" in d.message
+        node.destroy_publisher(rogue)
+        assert spin_until(node, lambda: any("one command publisher again" in m.data for m in status), 10.0)
+        n0 = len(js)
+        assert spin_until(node, lambda: len(js) > n0 + 300, 30.0)   # lockstep driven again
     finally:
         stop(ctrl, sim)
         node.destroy_node()
