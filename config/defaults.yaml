@@ -66,6 +66,8 @@ controller_node:
     obstacles.max_speed_m_s: [2.0]
     # acceleration bound of each obstacle (0: constant velocity); the velocity filter's slew limit and the rows' margins come from it [m/s^2]
     obstacles.max_acceleration_m_s2: [10.0]
+    # an obstacle stamp farther than this from the controller's clock (the newest joint_states stamp) is rejected: a tracker on the wall clock while the system runs on sim time [s]
+    obstacles.max_stamp_offset_s: 1.0
     # after a re-acquisition (a jump beyond the speed bound, a source restart), ticks stay non-solved until this many consistent samples [-]
     obstacles.confirm_samples: 2
     # brake law τ = b(q, q̇) − K M(q) q̇ (q̈ = −K q̇, stable for K·δt < 2): the QP fallback and the sim watchdog [1/s]

@@ -46,6 +46,7 @@ class ControllerNode(Node):
         self.last_tel = None
         self.status = StatusWindow()
         self.rejected_states, self.last_rejection, self._reported_rejections = 0, "", 0
+        self.obstacle_rejections = 0
         self.last_state_wall = None
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", RELIABLE)
         self.energy_pub = self.create_publisher(Float64MultiArray, "~/energy", RELIABLE)
@@ -71,7 +72,15 @@ class ControllerNode(Node):
             self.get_logger().error(f"obstacle '{name}': frame '{msg.header.frame_id}' rejected; "
                                     f"publish points in '{self.base_frame}'", throttle_duration_sec=2.0)
             return
-        why = self.core.set_obstacle(name, [msg.point.x, msg.point.y, msg.point.z], stamp_to_s(msg.header.stamp))
+        stamp = stamp_to_s(msg.header.stamp)
+        now = self.last_stamp if math.isfinite(self.last_stamp) else self.get_clock().now().nanoseconds * 1e-9
+        offset = stamp - now
+        if abs(offset) > self.params.config["obstacles.max_stamp_offset_s"]:
+            self.obstacle_rejections += 1
+            self.get_logger().error(f"obstacle '{name}': stamp is {offset:+.3f} s off the controller clock; "
+                                    "publish with use_sim_time (sample rejected)", throttle_duration_sec=2.0)
+            return
+        why = self.core.set_obstacle(name, [msg.point.x, msg.point.y, msg.point.z], stamp)
         if why is not None:
             self.get_logger().warn(f"{why} (fail-safe: last valid sample kept)", throttle_duration_sec=2.0)
 
@@ -131,6 +140,11 @@ class ControllerNode(Node):
                           f"(no command sent; the sim's watchdog brakes): {self.last_rejection}")
             self._reported_rejections = self.rejected_states
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        if self.obstacle_rejections:
+            st.values.append(KeyValue(key="obstacle samples off the clock", value=str(self.obstacle_rejections)))
+            if st.level == DiagnosticStatus.OK:
+                st.level, st.message = DiagnosticStatus.WARN, (f"{self.obstacle_rejections} obstacle samples "
+                                                               "rejected: stamps off the controller clock")
         for ob in self.core.obstacles:   # rejections and re-acquisitions since start, per obstacle
             st.values += [KeyValue(key=f"{ob.name} {k}", value=str(v)) for k, v in ob.counts.items() if v]
         if tel is not None:

@@ -17,13 +17,14 @@ class ObstacleNode(Node):
         self.pub = self.create_publisher(PointStamped, cfg["topic"], LATCHED)
         self.t0 = None
         self.create_timer(1.0 / cfg["rate_hz"], self._tick)  # node clock: sim time with use_sim_time
-        self._tick()
         self.get_logger().info(f"obstacle_node: {cfg['motion']} on '{cfg['topic']}' at {cfg['rate_hz']} Hz")
 
     def _tick(self):
         cfg = self.params.config
         now = self.get_clock().now()
         t = now.nanoseconds * 1e-9
+        if t == 0.0 and self.get_parameter("use_sim_time").value:
+            return            # no /clock yet: the motion starts on the first sim time, not before
         if self.t0 is None:
             self.t0 = t
         p = obstacle_position(cfg, t - self.t0)

@@ -73,6 +73,7 @@ SCHEMA: list[ParamSpec] = [
     _p("obstacles.timeout_s", "double", 0.5, "s", "extrapolation horizon: an obstacle that can move (max_speed_m_s > 0) and is older than this is stale, held where last seen, and the controller bounds ½vᵀΛv ≤ E_safe at every safety point until fresh data", C, range=(0.0, 1e6)),
     _p("obstacles.max_speed_m_s", "double_array", [2.0], "m/s", "speed bound of each obstacle (0: known static); a jump beyond it is a re-acquisition. Default: the hand/arm approach speed of ISO 13855 (K = 2000 mm/s)", C, range=(0.0, 100.0)),
     _p("obstacles.max_acceleration_m_s2", "double_array", [10.0], "m/s^2", "acceleration bound of each obstacle (0: constant velocity); the velocity filter's slew limit and the rows' margins come from it", C, range=(0.0, 1e4)),
+    _p("obstacles.max_stamp_offset_s", "double", 1.0, "s", "an obstacle stamp farther than this from the controller's clock (the newest joint_states stamp) is rejected: a tracker on the wall clock while the system runs on sim time", C, range=(1e-3, 1e9)),
     _p("obstacles.confirm_samples", "int", 2, "-", "after a re-acquisition (a jump beyond the speed bound, a source restart), ticks stay non-solved until this many consistent samples", C, range=(0, 1000)),
     _p("brake.gain_1_s", "double", 10.0, "1/s", "brake law τ = b(q, q̇) − K M(q) q̇ (q̈ = −K q̇, stable for K·δt < 2): the QP fallback and the sim watchdog", CS, range=(0.0, 1000.0)),
     # trajectory

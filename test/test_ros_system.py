@@ -130,7 +130,9 @@ def test_parameters_through_rcl_interfaces_services(ros, tmp_path):
 def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_reacts(ros, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from visualization_msgs.msg import MarkerArray
-    node = Listener({"/controller_node/energy": Float64MultiArray, "/sim_node/obstacles": PoseArray})
+    from rosgraph_msgs.msg import Clock
+    node = Listener({"/controller_node/energy": Float64MultiArray, "/sim_node/obstacles": PoseArray,
+                     "/clock": Clock})
     diags, markers = [], []
     node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
     node.create_subscription(MarkerArray, "/controller_node/markers", markers.append, 10)
@@ -146,7 +148,7 @@ def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_rea
         msg.point.x, msg.point.y, msg.point.z = target
 
         def moved():
-            msg.header.stamp.sec = 10**6  # newer than any sim time here
+            msg.header.stamp = node.msgs["/clock"][-1].clock   # on the system's (sim) clock
             pub.publish(msg)
             p = bodies[-1].poses[0].position if bodies else None
             return p is not None and abs(p.z - 1.5) < 1e-9
@@ -326,7 +328,9 @@ def test_bad_joint_states_are_rejected_with_an_error_and_the_controller_lives(ro
 
 
 def test_a_nan_obstacle_is_rejected_by_the_sim_and_the_controller(ros, tmp_path):
-    node = Listener({"/sim_node/obstacles": PoseArray, "/controller_node/energy": Float64MultiArray})
+    from rosgraph_msgs.msg import Clock
+    node = Listener({"/sim_node/obstacles": PoseArray, "/controller_node/energy": Float64MultiArray,
+                     "/clock": Clock})
     pub = node.create_publisher(PointStamped, "/obstacle", LATCHED)
     sim, ctrl = _system("stop_before_obstacle", tmp_path)
     try:
@@ -334,7 +338,7 @@ def test_a_nan_obstacle_is_rejected_by_the_sim_and_the_controller(ros, tmp_path)
         assert spin_until(node, lambda: bodies and len(energy) > 20, 60.0)
         msg = PointStamped()
         msg.header.frame_id = "lwr_base_link"
-        msg.header.stamp.sec = 10**6
+        msg.header.stamp = node.msgs["/clock"][-1].clock
         msg.point.x, msg.point.y, msg.point.z = float("nan"), 0.0, 0.25
         pub.publish(msg)
         n0 = len(energy)
@@ -344,4 +348,60 @@ def test_a_nan_obstacle_is_rejected_by_the_sim_and_the_controller(ros, tmp_path)
         assert np.all(np.isfinite(energy[-1].data[:6]))       # distance, S, E_limit still finite
     finally:
         stop(ctrl, sim)
+        node.destroy_node()
+
+
+def test_obstacle_stamps_off_the_controller_clock_are_rejected_with_the_reason(ros, tmp_path):
+    """A tracker stamping with the wall clock while the system runs on sim time."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    node = Listener({"/controller_node/energy": Float64MultiArray})
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    pub = node.create_publisher(PointStamped, "/obstacle", LATCHED)
+    sim, ctrl = _system("stop_before_obstacle", tmp_path)
+    try:
+        energy = node.msgs["/controller_node/energy"]
+        assert spin_until(node, lambda: len(energy) > 20, 60.0)
+        d0 = energy[-1].data[0]
+        msg = PointStamped()
+        msg.header.frame_id = "lwr_base_link"
+        msg.header.stamp = node.get_clock().now().to_msg()          # wall clock: ~1.7e9 s
+        msg.point.x, msg.point.y, msg.point.z = 0.5, 0.0, 1.5
+        pub.publish(msg)
+        assert spin_until(node, lambda: any("off the controller clock" in d.status[0].message
+                                            for d in diags if d.status[0].name.endswith("controller")), 10.0)
+        assert abs(energy[-1].data[0] - d0) < 0.05                  # the sample was not used
+        assert any(d.status[0].level == DiagnosticStatus.WARN for d in diags)
+    finally:
+        stop(ctrl, sim)
+        node.destroy_node()
+
+
+def test_obstacle_node_started_late_waits_for_the_clock_and_does_not_teleport(ros, tmp_path):
+    from rosgraph_msgs.msg import Clock
+    node = Listener({"/obstacle": PointStamped, "/clock": Clock})
+    files = [DEFAULTS, CONFIG / "nearby_constrained.yaml"]
+    sim, ctrl = _system("nearby_constrained", tmp_path)
+    obs = None
+    try:
+        assert spin_until(node, lambda: node.msgs["/clock"] and node.msgs["/clock"][-1].clock.sec >= 1, 60.0)
+        obs = node_process("obstacle_node", files, ["use_sim_time:=true", "motion:=approach",
+                                                    "end_m:=[0.5, 0.0, 0.35]", "speed_m_s:=0.5"], tmp_path)
+        c = node.msgs["/clock"][-1].clock
+        t_launch = c.sec + c.nanosec * 1e-9
+        pts = node.msgs["/obstacle"]
+        assert spin_until(node, lambda: len(pts) > 5, 30.0)
+        # (discovery may hide the first samples:) every sample is where a motion that began at
+        # or after the node's launch can be, on sim time
+        start = np.array([0.6, 1.15, 0.3])
+        for m in pts:
+            ts = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+            assert ts >= t_launch - 1e-9                              # stamped on sim time
+            travelled = np.linalg.norm(np.array([m.point.x, m.point.y, m.point.z]) - start)
+            assert travelled <= 0.5 * (ts - t_launch) + 1e-9, (travelled, ts - t_launch)
+        steps = [np.linalg.norm([b.point.x - a.point.x, b.point.y - a.point.y, b.point.z - a.point.z])
+                 for a, b in zip(pts, pts[1:])]
+        assert max(steps) <= 0.5 * 0.01 + 1e-9                     # never faster than its speed
+    finally:
+        stop(*[p for p in (obs, ctrl, sim) if p is not None])
         node.destroy_node()
