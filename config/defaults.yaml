@@ -48,6 +48,8 @@ controller_node:
     safety.d_safe_m: 0.8
     # d_max: no constraint beyond this distance [m]
     safety.d_max_m: 1.5
+    # allow safety.enabled to be switched off while running (off: such a request is refused) [-] (read-only)
+    safety.allow_runtime_disable: false
     # robot frames whose control points are checked against every obstacle [-] (read-only)
     safety.frames: ["lwr_ee"]
     # control point of each safety frame, in that frame (3 per frame) [m] (read-only)

@@ -15,7 +15,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from .controller import SafetyController
 from .failsafe import StatusWindow
-from .params import CONTROLLER
+from .params import CONTROLLER, runtime_change_refused, safety_loosening
 from .ros_common import (OBSTACLE_SUB, RELIABLE, STAMP_LABEL, JointOrder, SchemaParameters, spin_node,
                          stamp_to_s)
 
@@ -37,8 +37,8 @@ def multiarray(rows, labels, row_label) -> Float64MultiArray:
 class ControllerNode(Node):
     def __init__(self):
         super().__init__("controller_node")
-        self.params = SchemaParameters(self, CONTROLLER, self._on_config)
-        cfg = self.params.config
+        self.params = SchemaParameters(self, CONTROLLER, self._on_config, runtime_change_refused)
+        cfg = self.startup = self.params.config
         self.core = SafetyController(cfg)
         self.base_frame = cfg["base_frame"]
         self.joints = JointOrder(cfg["joint_names"])
@@ -140,6 +140,12 @@ class ControllerNode(Node):
                           f"(no command sent; the sim's watchdog brakes): {self.last_rejection}")
             self._reported_rejections = self.rejected_states
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        loose = safety_loosening(self.startup, self.params.config)
+        if loose:
+            st.values.append(KeyValue(key="safety loosened since start-up", value="; ".join(loose)))
+            if st.level == DiagnosticStatus.OK:
+                st.level = DiagnosticStatus.WARN
+            st.message = f"safety loosened beyond the start-up values ({'; '.join(loose)}); {st.message}"
         if self.obstacle_rejections:
             st.values.append(KeyValue(key="obstacle samples off the clock", value=str(self.obstacle_rejections)))
             if st.level == DiagnosticStatus.OK:

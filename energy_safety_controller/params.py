@@ -63,6 +63,7 @@ SCHEMA: list[ParamSpec] = [
     _p("safety.k_N", "double", 0.44, "N", "k: slope of E_limit(d), the equivalent braking force", C, range=(1e-6, 1e4)),
     _p("safety.d_safe_m", "double", 0.8, "m", "d_safe: inner edge of the working zone", C, range=(0.0, 10.0)),
     _p("safety.d_max_m", "double", 1.5, "m", "d_max: no constraint beyond this distance", C, range=(0.0, 20.0)),
+    _p("safety.allow_runtime_disable", "bool", False, "-", "allow safety.enabled to be switched off while running (off: such a request is refused)", C, read_only=True),
     _p("safety.frames", "string_array", ["lwr_ee"], "-", "robot frames whose control points are checked against every obstacle", C, read_only=True),
     _p("safety.control_points_m", "double_array", [0.0, 0.0, 0.0], "m", "control point of each safety frame, in that frame (3 per frame)", C, multiple_of=3, range=(-2.0, 2.0), read_only=True),
     # obstacles
@@ -204,6 +205,27 @@ def _cross_check(v: dict) -> None:
                                  f"({3 * nw}), got {3 * no}")
     if has("joint_names", "initial_positions_rad") and len(v["initial_positions_rad"]) != len(v["joint_names"]):
         raise ParameterError("initial_positions_rad needs one value per joint")
+
+
+# Safety parameters and the direction in which a change loosens the constraint.
+LOOSER = {"safety.E_safe_J": +1, "safety.k_N": +1, "safety.d_safe_m": -1, "safety.d_max_m": -1}
+
+
+def safety_loosening(startup: "Config", cfg: "Config") -> list[str]:
+    """The safety parameters that are looser now than at start-up, in words (empty: none)."""
+    out = [] if cfg["safety.enabled"] or not startup["safety.enabled"] else ["safety.enabled: true → false"]
+    for name, sign in LOOSER.items():
+        if sign * (cfg[name] - startup[name]) > 0:
+            out.append(f"{name}: {startup[name]:g} → {cfg[name]:g} [{BY_NAME[name].unit}]")
+    return out
+
+
+def runtime_change_refused(current: "Config", new: "Config") -> str | None:
+    """Why a live change is refused beyond the schema's rules (None: allowed)."""
+    if current["safety.enabled"] and not new["safety.enabled"] and not new["safety.allow_runtime_disable"]:
+        return ("safety.enabled: switching the energy constraint off at run time is refused; start the "
+                "node with safety.allow_runtime_disable:=true to allow it")
+    return None
 
 
 class Config:

@@ -57,8 +57,9 @@ class SchemaParameters:
     (cross-field rules included); on success `on_change(Config)` receives the new snapshot.
     """
 
-    def __init__(self, node, schema_node: str, on_change=None):
+    def __init__(self, node, schema_node: str, on_change=None, refuse=None):
         self.node, self.schema_node, self.on_change = node, schema_node, on_change
+        self.refuse = refuse  # refuse(current Config, new Config) -> reason or None, for live changes
         self.values = {p.name: p.default for p in specs_for(schema_node)}
         self._declaring = True
         node.add_on_set_parameters_callback(self._on_set)
@@ -84,6 +85,9 @@ class SchemaParameters:
             cfg = Config(self.schema_node, {**self.values, **updates})
         except ParameterError as e:
             return SetParametersResult(successful=False, reason=str(e))
+        why = None if self._declaring or self.refuse is None else self.refuse(self.config, cfg)
+        if why:
+            return SetParametersResult(successful=False, reason=why)
         self.values.update(updates)
         if not self._declaring:
             self.config = cfg

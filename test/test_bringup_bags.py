@@ -62,11 +62,14 @@ def test_bag_metadata_is_mcap_with_definitions_and_offered_qos(stop_bag):
 def test_second_reader_mcap_ros2_support_agrees_with_rosbags(stop_bag):
     from mcap_ros2.reader import read_ros2_messages
     mcap_file = next(stop_bag.glob("*.mcap"))
-    positions = [np.array(m.ros_msg.position) for m in read_ros2_messages(str(mcap_file), topics=["/joint_states"])]
+    second = {}
+    for m in read_ros2_messages(str(mcap_file), topics=["/joint_states"]):
+        st = m.ros_msg.header.stamp
+        second.setdefault(st.sec * 10**9 + st.nanosec, np.array(m.ros_msg.position))
     run = read_run(stop_bag)
-    assert len(positions) >= len(run["t"])
-    last = {tuple(np.round(p, 12)) for p in positions}
-    assert tuple(np.round(run["q"][-1], 12)) in last
+    assert len(second) == len(run["t"])                 # the same states, deduplicated by stamp
+    for t, q in zip(run["t"], run["q"]):                 # and every one of them equal
+        assert np.array_equal(second[int(round(t * 1e9))], q), t
 
 
 def test_plot_bag_draws_the_figure(stop_bag, tmp_path):

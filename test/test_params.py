@@ -109,3 +109,24 @@ def test_defaults_yaml_round_trips_to_the_defaults():
         c = config_from_yaml([ROOT / "config" / "defaults.yaml"], node)
         assert c.as_dict() == Config(node).as_dict()
         assert set(c.as_dict()) == {p.name for p in specs_for(node)}
+
+
+def test_switching_safety_off_live_is_refused_unless_allowed_at_start_up():
+    from energy_safety_controller.params import runtime_change_refused
+    cfg = Config(CONTROLLER)
+    why = runtime_change_refused(cfg, cfg.replace({"safety.enabled": False}))
+    assert why and "allow_runtime_disable" in why
+    allowed = Config(CONTROLLER, {"safety.allow_runtime_disable": True})
+    assert runtime_change_refused(allowed, allowed.replace({"safety.enabled": False})) is None
+    assert runtime_change_refused(cfg, cfg.replace({"safety.E_safe_J": 0.05})) is None
+
+
+def test_loosening_is_named_in_words_with_units():
+    from energy_safety_controller.params import safety_loosening
+    cfg = Config(CONTROLLER)
+    assert safety_loosening(cfg, cfg) == []
+    loose = safety_loosening(cfg, cfg.replace({"safety.E_safe_J": 0.05, "safety.d_max_m": 1.2,
+                                                "safety.k_N": 0.2}))
+    assert len(loose) == 2 and "E_safe_J: 0.01 → 0.05 [J]" in loose[0] and "d_max_m" in loose[1]
+    allowed = Config(CONTROLLER, {"safety.allow_runtime_disable": True})
+    assert safety_loosening(allowed, allowed.replace({"safety.enabled": False})) == ["safety.enabled: true → false"]

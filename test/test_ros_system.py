@@ -12,6 +12,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from energy_safety_controller.experiments import load_scenario
 from energy_safety_controller.ros_common import LATCHED
+from energy_safety_controller.safety import EnergyLimitParams, energy_limit
 from energy_safety_controller.simulation import run
 
 from ros_helpers import CONFIG, Listener, node_process, spin_until, stop
@@ -92,13 +93,23 @@ def _energy_limit(msg):
     return msg.data[fields.index("energy_limit_J")]
 
 
+def _field(msg, name):
+    return msg.data[msg.layout.dim[1].label.split(",").index(name)]
+
+
 def test_parameters_through_rcl_interfaces_services(ros, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     node = Listener({"/controller_node/energy": Float64MultiArray})
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics",
+                             lambda m: diags.append(m) if m.status[0].name.endswith("controller") else None, 10)
     sim, ctrl = _system("stop_before_obstacle", tmp_path)
     try:
         energy = node.msgs["/controller_node/energy"]
         assert spin_until(node, lambda: len(energy) > 50, 60.0)
-        assert _energy_limit(energy[-1]) == pytest.approx(0.0 + 0.44 * 0.0, abs=0.2)  # stop: E_safe = 0
+        # stop_before_obstacle: E_safe = 0 J, k = 0.44 N, d_safe = 0.2 m, d_max = 1.5 m
+        lim = EnergyLimitParams(0.0, 0.44, 0.2, 1.5)
+        assert _energy_limit(energy[-1]) == pytest.approx(energy_limit(_field(energy[-1], "distance_m"), lim), abs=1e-12)
         set_srv = node.create_client(SetParameters, "/controller_node/set_parameters")
         atomic = node.create_client(SetParametersAtomically, "/controller_node/set_parameters_atomically")
         get_srv = node.create_client(GetParameters, "/controller_node/get_parameters")
@@ -114,6 +125,12 @@ def test_parameters_through_rcl_interfaces_services(ros, tmp_path):
         assert not r.results[0].successful
         r = _call(node, set_srv, SetParameters.Request(parameters=[_param("safety.d_safe_m", 3.0)]))
         assert not r.results[0].successful and "safety.d_max_m" in r.results[0].reason
+        # switching the constraint off live is refused (safety.allow_runtime_disable is false)
+        r = _call(node, set_srv, SetParameters.Request(parameters=[_param("safety.enabled", False)]))
+        assert not r.results[0].successful and "allow_runtime_disable" in r.results[0].reason
+        # loosened beyond the start-up values: /diagnostics says so
+        assert spin_until(node, lambda: any("loosened" in d.status[0].message and
+                                            d.status[0].level == DiagnosticStatus.WARN for d in diags), 5.0)
         # read-only
         r = _call(node, set_srv, SetParameters.Request(parameters=[_param("control_period_s", 0.002)]))
         assert not r.results[0].successful and "read-only" in r.results[0].reason.lower()
@@ -161,11 +178,15 @@ def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_rea
         bad.header.frame_id = "camera_link"
         bad.point.z = 0.3
         pub.publish(bad)  # wrong frame: rejected by both
-        spin_until(node, lambda: False, 1.0)
-        assert abs(bodies[-1].poses[0].position.z - 1.5) < 1e-9
+        n1 = len(energy)
+        spin_until(node, lambda: len(energy) > n1 + 50, 5.0)
+        assert abs(bodies[-1].poses[0].position.z - 1.5) < 1e-9            # the sim rejected it
+        assert abs(energy[-1].data[0] - d1) < 0.05                          # so did the controller
         # diagnostics at >= 1 Hz, and markers: the obstacle sphere and its d_safe / d_max shells
         assert spin_until(node, lambda: len(diags) >= 2 and markers, 5.0)
-        assert diags[-1].status[0].level in (DiagnosticStatus.OK, DiagnosticStatus.WARN)
+        ctrl_diags = [d.status[0] for d in diags if d.status[0].name.endswith("controller")]
+        assert ctrl_diags[-1].level == DiagnosticStatus.OK, ctrl_diags[-1].message   # static, seen, solved
+        assert "energy constraint met" in ctrl_diags[-1].message
         ns = {m.ns for m in markers[-1].markers}
         assert ns == {"obstacle/obstacle", "obstacle/d_safe", "obstacle/d_max"}
         assert abs(markers[-1].markers[0].pose.position.z - 1.5) < 1e-9
