@@ -34,6 +34,9 @@ def multiarray(rows, labels, row_label) -> Float64MultiArray:
     return m
 
 
+RESTART_BACKSTEP_S = 0.5  # joint_states stamps this far back: the sim restarted (not reordering)
+
+
 class ControllerNode(Node):
     def __init__(self):
         super().__init__("controller_node")
@@ -47,6 +50,7 @@ class ControllerNode(Node):
         self.status = StatusWindow()
         self.rejected_states, self.last_rejection, self._reported_rejections = 0, "", 0
         self.obstacle_rejections = 0
+        self.restarts = 0
         self.last_state_wall = None
         self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", RELIABLE)
         self.energy_pub = self.create_publisher(Float64MultiArray, "~/energy", RELIABLE)
@@ -94,7 +98,10 @@ class ControllerNode(Node):
     def _on_joint_state(self, msg: JointState):
         t = stamp_to_s(msg.header.stamp)
         if t <= self.last_stamp:
-            return  # a repeated state (the sim re-announces until the first command): answered once
+            if t < self.last_stamp - RESTART_BACKSTEP_S:
+                self._restart(t)            # the sim restarted: stamps begin again
+            else:
+                return  # a repeated state (the sim re-announces until the first command): answered once
         self.last_stamp = t
         self.last_state_wall = time.monotonic()
         t0 = time.perf_counter()
@@ -125,6 +132,14 @@ class ControllerNode(Node):
               tel.joint_slack_max, tel.energy_slack_max, tel.position_error_m,
               tel.orientation_error_rad]], SOLVER_FIELDS, tel.status))
 
+    def _restart(self, t):
+        """Stamps jumped back: a new plant. Fresh tracks, trajectory and stamp bookkeeping."""
+        self.restarts += 1
+        self.get_logger().warn(f"joint_states stamps went back from {self.last_stamp:.3f} s to {t:.3f} s: "
+                               "the sim restarted; tracks, trajectory and stamps reset")
+        self.core = SafetyController(self.params.config)
+        self.last_stamp = -math.inf
+
     def _publish_diagnostics(self):
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -146,6 +161,8 @@ class ControllerNode(Node):
             if st.level == DiagnosticStatus.OK:
                 st.level = DiagnosticStatus.WARN
             st.message = f"safety loosened beyond the start-up values ({'; '.join(loose)}); {st.message}"
+        if self.restarts:
+            st.values.append(KeyValue(key="sim restarts detected", value=str(self.restarts)))
         if self.obstacle_rejections:
             st.values.append(KeyValue(key="obstacle samples off the clock", value=str(self.obstacle_rejections)))
             if st.level == DiagnosticStatus.OK:

@@ -426,3 +426,29 @@ def test_obstacle_node_started_late_waits_for_the_clock_and_does_not_teleport(ro
     finally:
         stop(*[p for p in (obs, ctrl, sim) if p is not None])
         node.destroy_node()
+
+
+def test_a_restarted_sim_is_detected_and_driven_again(ros, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    node = Listener({"/joint_states": JointState})
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    files = _files("free_motion")
+    sim, ctrl = _system("free_motion", tmp_path)
+    sim2 = None
+    try:
+        js = node.msgs["/joint_states"]
+        assert spin_until(node, lambda: js and js[-1].header.stamp.sec >= 1, 60.0)
+        sim.kill()
+        sim.wait()
+        js.clear()
+        sim2 = node_process("sim_node", files, (), tmp_path)
+        # stamps restart from 0; the controller must answer them, or lockstep never steps
+        assert spin_until(node, lambda: js and js[-1].header.stamp.sec >= 1, 60.0), \
+            "the controller did not drive the restarted sim"
+        assert spin_until(node, lambda: any(kv.key == "sim restarts detected" and kv.value == "1"
+                                            for d in diags for kv in d.status[0].values), 5.0)
+        assert ctrl.poll() is None
+    finally:
+        stop(*[p for p in (ctrl, sim2, sim) if p is not None and p.poll() is None])
+        node.destroy_node()
