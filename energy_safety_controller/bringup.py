@@ -36,6 +36,15 @@ def main(argv=None) -> int:
     ap.add_argument("--no-obstacle-node", action="store_true", help="obstacles come from your own node")
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
     a = ap.parse_args(argv)
+    for f in a.params:
+        if not f.is_file():
+            ap.error(f"--params {f}: no such file")
+    if a.duration is not None and not a.duration > 0:
+        ap.error(f"--duration must be > 0 s, got {a.duration}")
+    if a.timeout is not None and not a.timeout > 0:
+        ap.error(f"--timeout must be > 0 s, got {a.timeout}")
+    if a.bag is not None and a.bag.exists():
+        ap.error(f"--bag {a.bag} exists; rosbag2 writes a new directory")
     cdir = config_dir()
     files = [cdir / "defaults.yaml"] + ([cdir / f"{a.scenario}.yaml"] if a.scenario else []) + a.params
     duration = a.duration or float(load_yaml(files, "bringup").get("duration_s", 10.0))

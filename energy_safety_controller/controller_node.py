@@ -206,9 +206,10 @@ class ControllerNode(Node):
         self.marker_pub.publish(arr)
 
 
-def main(args=None):
-    spin_node(ControllerNode, args)
+def main(args=None) -> int:
+    return spin_node(ControllerNode, args, schema_node=CONTROLLER, doc=__doc__)
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    sys.exit(main())

@@ -35,9 +35,10 @@ class ObstacleNode(Node):
         self.pub.publish(msg)
 
 
-def main(args=None):
-    spin_node(ObstacleNode, args)
+def main(args=None) -> int:
+    return spin_node(ObstacleNode, args, schema_node=OBSTACLE, doc=__doc__)
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    sys.exit(main())

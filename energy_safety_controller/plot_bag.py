@@ -23,6 +23,11 @@ def main(argv=None) -> int:
     ap.add_argument("--params", action="append", type=Path, default=[],
                     help="the params files the run used (default: config/defaults.yaml)")
     a = ap.parse_args(argv)
+    if not a.bag.is_dir():
+        ap.error(f"{a.bag}: no such bag directory")
+    for f in a.params:
+        if not f.is_file():
+            ap.error(f"--params {f}: no such file")
     files = [config_dir() / "defaults.yaml"] + a.params
     ctrl, sim = config_from_yaml(files, CONTROLLER), config_from_yaml(files, SIM)
     run = read_run(a.bag)

@@ -1,6 +1,7 @@
 """ROS glue shared by the nodes: schema → declared parameters, message ↔ numpy, QoS."""
 from __future__ import annotations
 
+from pathlib import Path
 
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -96,10 +97,48 @@ class SchemaParameters:
         return SetParametersResult(successful=True, reason="")
 
 
-def spin_node(factory, args=None, cleanup=None) -> None:
-    """One node's life: init, spin until Ctrl-C or shutdown, clean up (Jazzy: no context manager)."""
+def node_usage(prog: str, doc: str, schema_node: str) -> str:
+    """--help text of a node: what it does, how to run it, its parameters from the schema."""
+    lines = [f"usage: {prog} [--ros-args [--params-file FILE] [-p NAME:=VALUE] ...]", "",
+             doc.strip().splitlines()[0], "", "parameters (name [unit] default: description):"]
+    for spec in specs_for(schema_node):
+        ro = " (read-only)" if spec.read_only else ""
+        lines.append(f"  {spec.name} [{spec.unit}] {spec.default!r}{ro}: {spec.description}")
+    return "\n".join(lines)
+
+
+def check_cli(argv, prog: str, doc: str, schema_node: str):
+    """(exit code or None): --help before --ros-args, and params files that do not exist."""
+    import sys
+    argv = list(sys.argv if argv is None else argv)
+    own = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    if "-h" in own or "--help" in own:
+        print(node_usage(prog, doc, schema_node))
+        return 0
+    for i, a in enumerate(argv[:-1]):
+        if a == "--params-file" and not Path(argv[i + 1]).is_file():
+            print(f"{prog}: error: --params-file {argv[i + 1]}: no such file", file=sys.stderr)
+            return 2
+    if own:
+        print(f"{prog}: error: unexpected arguments {own} (ROS arguments go after --ros-args)", file=sys.stderr)
+        return 2
+    return None
+
+
+def spin_node(factory, args=None, cleanup=None, schema_node=None, doc="") -> int:
+    """One node's life: init, spin until Ctrl-C or shutdown, clean up (Jazzy: no context manager).
+
+    Returns the exit code. Ctrl-C and SIGTERM end it quietly; an rcl error raised while the
+    context is already shutting down (a timer or callback racing the shutdown) is not a fault."""
+    import sys
+
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    prog = Path(sys.argv[0]).stem if sys.argv and sys.argv[0] else "node"
+    if schema_node is not None:
+        code = check_cli(args, prog, doc, schema_node)
+        if code is not None:
+            return code
     rclpy.init(args=args)
     node = None
     try:
@@ -107,12 +146,20 @@ def spin_node(factory, args=None, cleanup=None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as e:  # noqa: BLE001 - report in one line, never a traceback on shutdown
+        if rclpy.ok():
+            print(f"{prog}: error: {type(e).__name__}: {e}", file=sys.stderr)
+            return 1
     finally:
         if node is not None:
-            if cleanup is not None:
-                cleanup(node)
-            node.destroy_node()
+            try:
+                if cleanup is not None:
+                    cleanup(node)
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - already shutting down
+                pass
         rclpy.try_shutdown()
+    return 0
 
 
 def stamp_to_s(stamp) -> float:

@@ -26,7 +26,6 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from .failsafe import brake_torque
 from .params import CONTROLLER, SIM, Config
 from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, answered_step, s_to_stamp, spin_node
-from .simulation import make_plant
 
 
 class SimNode(Node):
@@ -34,6 +33,7 @@ class SimNode(Node):
         super().__init__("sim_node")
         self.params = SchemaParameters(self, SIM, self._on_config)
         cfg = self.cfg = self.params.config
+        from .simulation import make_plant  # noqa: PLC0415 - pybullet prints a banner on import
         self.plant = make_plant(cfg, Config(CONTROLLER))
         self.n = len(self.plant.joints)
         self.mode = cfg["sim.mode"]
@@ -231,9 +231,10 @@ class SimNode(Node):
         self.status_pub.publish(String(data=text))
 
 
-def main(args=None):
-    spin_node(SimNode, args, cleanup=lambda node: node.plant.close())
+def main(args=None) -> int:
+    return spin_node(SimNode, args, cleanup=lambda node: node.plant.close(), schema_node=SIM, doc=__doc__)
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    sys.exit(main())

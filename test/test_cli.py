@@ -1,0 +1,68 @@
+"""Command-line behaviour of every executable: --help, bad arguments in one line, clean Ctrl-C."""
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ros_helpers import CONFIG, ROOT
+
+NODES = ["controller_node", "sim_node", "obstacle_node"]
+
+
+def _run(args, timeout=60):
+    return subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+@pytest.mark.parametrize("node", NODES)
+def test_nodes_print_help_and_exit(node):
+    r = _run([f"energy_safety_controller.{node}", "--help"])
+    assert r.returncode == 0, r.stderr
+    assert "usage:" in r.stdout and "parameters" in r.stdout
+    assert ("rate_hz" if node == "obstacle_node" else "control_period_s") in r.stdout
+    assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("node", NODES)
+def test_a_missing_params_file_is_one_line_and_non_zero(node):
+    r = _run([f"energy_safety_controller.{node}", "--ros-args", "--params-file", "/nonexistent.yaml"])
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "/nonexistent.yaml" in r.stderr
+
+
+@pytest.mark.parametrize("args", [["--params", "/nonexistent.yaml"], ["--duration", "-1"],
+                                  ["--duration", "0"]])
+def test_bringup_refuses_bad_arguments_before_starting_anything(args):
+    r = _run(["energy_safety_controller.bringup", *args])
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "started" not in r.stdout
+    assert "error:" in r.stderr
+
+
+def test_plot_bag_on_a_missing_bag_is_one_line():
+    r = _run(["energy_safety_controller.plot_bag", "/nonexistent_bag", "--out", "/tmp/x"])
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "no such bag" in r.stderr
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("node", ["controller_node", "sim_node"])
+def test_ctrl_c_exits_cleanly_without_a_traceback(node, tmp_path):
+    """SIGINT while running (the sim stepping under commands, the controller with timers)."""
+    files = [CONFIG / "defaults.yaml", CONFIG / "free_motion.yaml"]
+    from ros_helpers import node_process
+    procs = [node_process(n, files, ["use_sim_time:=true"] if n == "controller_node" else [], tmp_path)
+             for n in ("sim_node", "controller_node")]
+    try:
+        time.sleep(6.0)
+        target = procs[0] if node == "sim_node" else procs[1]
+        target.send_signal(signal.SIGINT)
+        assert target.wait(timeout=20) == 0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(timeout=20)
+    log = (tmp_path / f"{node}.log").read_text()
+    assert "Traceback" not in log and "RCLError" not in log, log[-2000:]
