@@ -24,12 +24,12 @@ setup(
     entry_points={
         "console_scripts": [
             "paper_experiments = energy_safety_controller.experiments:main",
-            "controller_node = energy_safety_controller.controller_node:main",
-            "sim_node = energy_safety_controller.sim_node:main",
-            "obstacle_node = energy_safety_controller.obstacle_node:main",
-            "bag_recorder = energy_safety_controller.bag_recorder:main",
+            "controller_node = energy_safety_controller.ros.controller_node:main",
+            "sim_node = energy_safety_controller.ros.sim_node:main",
+            "obstacle_node = energy_safety_controller.ros.obstacle_node:main",
+            "bag_recorder = energy_safety_controller.ros.bag_recorder:main",
             "plot_bag = energy_safety_controller.plot_bag:main",
-            "bringup = energy_safety_controller.bringup:main",
+            "bringup = energy_safety_controller.ros.bringup:main",
         ],
     },
 )

@@ -21,7 +21,7 @@ from .experiments import PAPER, SCENARIOS, TABLE_KEYS, _fmt, config_dir, evaluat
 def ros_run(name: str, out: Path, duration=None, reuse=False) -> dict:
     bag = out / f"{name}_bag"
     if not (reuse and bag.exists()):
-        cmd = [sys.executable, "-m", "energy_safety_controller.bringup", "--scenario", name, "--bag", str(bag)]
+        cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", name, "--bag", str(bag)]
         if duration:
             cmd += ["--duration", str(duration)]
         print(f"[report] ROS run: {' '.join(cmd[2:])}", flush=True)

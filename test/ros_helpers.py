@@ -13,7 +13,7 @@ CONFIG = ROOT / "config"
 
 
 def node_process(module, files=(), params=(), log_dir=None):
-    cmd = [sys.executable, "-m", f"energy_safety_controller.{module}", "--ros-args"]
+    cmd = [sys.executable, "-m", f"energy_safety_controller.ros.{module}", "--ros-args"]
     for f in files:
         cmd += ["--params-file", str(f)]
     for p in params:

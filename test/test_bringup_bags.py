@@ -23,7 +23,7 @@ SCENARIO_FILES = [CONFIG / "defaults.yaml", CONFIG / "stop_before_obstacle.yaml"
 def stop_bag(tmp_path_factory):
     out = tmp_path_factory.mktemp("bringup")
     bag = out / "stop_bag"
-    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.bringup", "--scenario",
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario",
                         "stop_before_obstacle", "--duration", "5.5", "--bag", str(bag), "--timeout", "240"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     print(r.stdout[-3000:], r.stderr[-3000:])
@@ -115,7 +115,7 @@ def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path):
 def test_bringup_exits_non_zero_when_a_node_dies(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("controller_node:\n  ros__parameters:\n    safety:\n      d_safe_m: 2.0\n")  # > d_max
-    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.bringup", "--scenario", "free_motion",
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", "free_motion",
                         "--params", str(bad), "--duration", "2", "--timeout", "60"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode != 0

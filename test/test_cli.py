@@ -18,7 +18,7 @@ def _run(args, timeout=60):
 
 @pytest.mark.parametrize("node", NODES)
 def test_nodes_print_help_and_exit(node):
-    r = _run([f"energy_safety_controller.{node}", "--help"])
+    r = _run([f"energy_safety_controller.ros.{node}", "--help"])
     assert r.returncode == 0, r.stderr
     assert "usage:" in r.stdout and "parameters" in r.stdout
     assert ("rate_hz" if node == "obstacle_node" else "control_period_s") in r.stdout
@@ -27,7 +27,7 @@ def test_nodes_print_help_and_exit(node):
 
 @pytest.mark.parametrize("node", NODES)
 def test_a_missing_params_file_is_one_line_and_non_zero(node):
-    r = _run([f"energy_safety_controller.{node}", "--ros-args", "--params-file", "/nonexistent.yaml"])
+    r = _run([f"energy_safety_controller.ros.{node}", "--ros-args", "--params-file", "/nonexistent.yaml"])
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert "/nonexistent.yaml" in r.stderr
@@ -36,7 +36,7 @@ def test_a_missing_params_file_is_one_line_and_non_zero(node):
 @pytest.mark.parametrize("args", [["--params", "/nonexistent.yaml"], ["--duration", "-1"],
                                   ["--duration", "0"]])
 def test_bringup_refuses_bad_arguments_before_starting_anything(args):
-    r = _run(["energy_safety_controller.bringup", *args])
+    r = _run(["energy_safety_controller.ros.bringup", *args])
     assert r.returncode == 2 and "Traceback" not in r.stderr and "started" not in r.stdout
     assert "error:" in r.stderr
 

@@ -8,7 +8,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from energy_safety_controller.params import CONTROLLER, specs_for
-from energy_safety_controller.ros_common import JointOrder, SchemaParameters, descriptor
+from energy_safety_controller.ros.ros_common import JointOrder, SchemaParameters, descriptor
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from energy_safety_controller.experiments import load_scenario
-from energy_safety_controller.ros_common import LATCHED
+from energy_safety_controller.ros.ros_common import LATCHED
 from energy_safety_controller.safety import EnergyLimitParams, energy_limit
 from energy_safety_controller.simulation import run
 

@@ -23,8 +23,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
-from .failsafe import brake_torque
-from .params import CONTROLLER, SIM, Config
+from ..failsafe import brake_torque
+from ..params import CONTROLLER, SIM, Config
 from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, answered_step, s_to_stamp, spin_node
 
 
@@ -33,7 +33,7 @@ class SimNode(Node):
         super().__init__("sim_node")
         self.params = SchemaParameters(self, SIM, self._on_config)
         cfg = self.cfg = self.params.config
-        from .simulation import make_plant  # noqa: PLC0415 - pybullet prints a banner on import
+        from ..simulation import make_plant  # noqa: PLC0415 - pybullet prints a banner on import
         self.plant = make_plant(cfg, Config(CONTROLLER))
         self.n = len(self.plant.joints)
         self.mode = cfg["sim.mode"]

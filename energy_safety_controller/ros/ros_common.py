@@ -9,7 +9,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .params import Config, ParameterError, specs_for
+from ..params import Config, ParameterError, specs_for
 
 _TYPES = {"double": (ParameterType.PARAMETER_DOUBLE, Parameter.Type.DOUBLE),
           "int": (ParameterType.PARAMETER_INTEGER, Parameter.Type.INTEGER),

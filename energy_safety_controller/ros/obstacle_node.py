@@ -4,8 +4,8 @@ from __future__ import annotations
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 
-from .obstacle_motion import obstacle_position
-from .params import OBSTACLE
+from ..obstacle_motion import obstacle_position
+from ..params import OBSTACLE
 from .ros_common import spin_node, LATCHED, SchemaParameters
 
 

@@ -13,12 +13,12 @@ import sys
 import time
 from pathlib import Path
 
-from .experiments import SCENARIOS, config_dir
-from .params import load_yaml
+from ..experiments import SCENARIOS, config_dir
+from ..params import load_yaml
 
 
 def node_cmd(module: str, param_files, extra=()) -> list[str]:
-    cmd = [sys.executable, "-m", f"energy_safety_controller.{module}", "--ros-args"]
+    cmd = [sys.executable, "-m", f"energy_safety_controller.ros.{module}", "--ros-args"]
     for f in param_files:
         cmd += ["--params-file", str(f)]
     for e in extra:
@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, lambda *_: interrupted.__setitem__(0, True))
     try:
         if a.bag:
-            start("bag_recorder", [sys.executable, "-m", "energy_safety_controller.bag_recorder",
+            start("bag_recorder", [sys.executable, "-m", "energy_safety_controller.ros.bag_recorder",
                                    "--output", str(a.bag), "--ros-args", "-p", "use_sim_time:=false"])
         start("sim_node", node_cmd("sim_node", files, sim_extra))
         if not a.no_obstacle_node:

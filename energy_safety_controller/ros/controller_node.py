@@ -13,9 +13,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .controller import SafetyController
-from .failsafe import StatusWindow
-from .params import CONTROLLER, runtime_change_refused, safety_loosening
+from ..controller import SafetyController
+from ..failsafe import StatusWindow
+from ..params import CONTROLLER, runtime_change_refused, safety_loosening
 from .ros_common import (OBSTACLE_SUB, RELIABLE, STAMP_LABEL, JointOrder, SchemaParameters, spin_node,
                          stamp_to_s)
 

@@ -1,0 +1,1 @@
+"""The ROS 2 side: thin nodes that convert messages and call the core (the only modules importing rclpy)."""
