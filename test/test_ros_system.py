@@ -452,3 +452,32 @@ def test_a_restarted_sim_is_detected_and_driven_again(ros, tmp_path):
     finally:
         stop(*[p for p in (ctrl, sim2, sim) if p is not None and p.poll() is None])
         node.destroy_node()
+
+
+def test_two_publishers_on_one_obstacle_topic_are_reported(ros, tmp_path):
+    """The README's manual run left obstacle_node running beside the user's own tracker."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rosgraph_msgs.msg import Clock
+    node = Listener({"/clock": Clock})
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics",
+                             lambda m: diags.append(m.status[0]) if m.status[0].name.endswith("controller") else None, 10)
+    files = _files("nearby_constrained")
+    sim, ctrl = _system("nearby_constrained", tmp_path)
+    obs = node_process("obstacle_node", files, ["use_sim_time:=true"], tmp_path)
+    mine = node.create_publisher(PointStamped, "/obstacle", 10)
+    try:
+        assert spin_until(node, lambda: node.msgs["/clock"], 60.0)
+        msg = PointStamped()
+        msg.header.frame_id = "lwr_base_link"
+        msg.point.x, msg.point.y, msg.point.z = 0.5, -0.6, 0.3
+
+        def publish_and_check():
+            msg.header.stamp = node.msgs["/clock"][-1].clock
+            mine.publish(msg)
+            return any("2 publishers" in d.message and d.level == DiagnosticStatus.WARN for d in diags)
+        assert spin_until(node, publish_and_check, 20.0)
+        assert any(kv.key == "obstacle reacquisitions" and int(kv.value) > 0 for d in diags for kv in d.values)
+    finally:
+        stop(ctrl, obs, sim)
+        node.destroy_node()

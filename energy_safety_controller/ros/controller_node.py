@@ -65,6 +65,8 @@ class ControllerNode(Node):
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=wall)
         self.create_timer(0.1, self._publish_markers, clock=wall)
+        self.obstacle_sources = {}
+        self.create_timer(0.5, self._check_obstacle_sources, clock=wall)
         self.get_logger().info(f"controller_node ready: {len(self.core.obstacles)} obstacle(s), "
                                f"safety {'on' if cfg['safety.enabled'] else 'off'}")
 
@@ -132,6 +134,15 @@ class ControllerNode(Node):
               tel.joint_slack_max, tel.energy_slack_max, tel.position_error_m,
               tel.orientation_error_rad]], SOLVER_FIELDS, tel.status))
 
+    def _check_obstacle_sources(self):
+        cfg = self.params.config
+        for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
+            n = self.count_publishers(topic)
+            if n > 1 and self.obstacle_sources.get(name, 0) <= 1:
+                self.get_logger().warn(f"obstacle '{name}': {n} publishers on '{topic}'; their samples "
+                                       "are interleaved (jumps become re-acquisitions, never solved)")
+            self.obstacle_sources[name] = n
+
     def _restart(self, t):
         """Stamps jumped back: a new plant. Fresh tracks, trajectory and stamp bookkeeping."""
         self.restarts += 1
@@ -161,6 +172,13 @@ class ControllerNode(Node):
             if st.level == DiagnosticStatus.OK:
                 st.level = DiagnosticStatus.WARN
             st.message = f"safety loosened beyond the start-up values ({'; '.join(loose)}); {st.message}"
+        crowded = {k: v for k, v in self.obstacle_sources.items() if v > 1}
+        if crowded:
+            text = ", ".join(f"'{k}' has {v} publishers" for k, v in crowded.items())
+            st.values.append(KeyValue(key="obstacle topics with several publishers", value=text))
+            if st.level == DiagnosticStatus.OK:
+                st.level = DiagnosticStatus.WARN
+            st.message = f"{text}: samples interleaved; {st.message}"
         if self.restarts:
             st.values.append(KeyValue(key="sim restarts detected", value=str(self.restarts)))
         if self.obstacle_rejections:
