@@ -11,13 +11,14 @@ from rosbags.typesys import Stores, get_typestore
 from .controller import trajectory_from_config
 from .metrics import pair_energy, rotation_error
 from .params import Config
+from .safety import EnergyLimitParams
 from .simulation import PlantProbe, make_plant, safety_probes
 
 
 def read_run(bag: Path) -> dict:
     """Arrays from the bag: states (deduplicated by stamp), commands, obstacle points, contacts."""
     store = get_typestore(Stores.ROS2_JAZZY)
-    states, cmds, obstacles, contacts, energy, solver = {}, [], [], [], [], []
+    states, cmds, obstacles, contacts, energy, solver, params = {}, [], [], [], [], [], []
     with AnyReader([Path(bag)], default_typestore=store) as reader:
         for conn, t_rx, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
@@ -34,6 +35,9 @@ def read_run(bag: Path) -> dict:
                 contacts.append(np.array(msg.data))
             elif conn.topic == "/controller_node/energy":
                 energy.append(np.array(msg.data))
+            elif conn.topic == "/parameter_events" and msg.node.lstrip("/") == "controller_node":
+                changed = {p.name: _parameter_value(p.value) for p in list(msg.new_parameters) + list(msg.changed_parameters)}
+                params.append((msg.stamp.sec + msg.stamp.nanosec * 1e-9, changed))
             elif conn.topic == "/controller_node/solver":
                 fields = msg.layout.dim[1].label.split(",")
                 solver.append(dict(zip(fields, msg.data)))
@@ -59,7 +63,30 @@ def read_run(bag: Path) -> dict:
             "qd": np.array([states[k][3] for k in keys]), "tau": np.array([states[k][4] for k in keys]),
             "tau_cmd": tau_cmd, "commands_recorded": len(cmds), "obstacles": obstacles,
             "contact_force": np.array(contacts) if contacts else np.zeros((len(t), 1)),
-            "energy_telemetry": energy, "solver": solver}
+            "energy_telemetry": energy, "solver": solver, "parameter_events": params}
+
+
+def _parameter_value(v):
+    """rcl_interfaces/ParameterValue → Python (by its type field)."""
+    return {1: lambda: v.bool_value, 2: lambda: v.integer_value, 3: lambda: v.double_value,
+            4: lambda: v.string_value, 7: lambda: list(v.integer_array_value),
+            8: lambda: list(v.double_array_value), 9: lambda: list(v.string_array_value)}.get(
+        v.type, lambda: None)()
+
+
+def limits_in_force(run: dict, startup: Config, t) -> list:
+    """The EnergyLimitParams in force at each time of `t`: start-up values, then each recorded
+    live change of the controller's safety parameters from its stamp on (None: safety off)."""
+    keys = ("safety.E_safe_J", "safety.k_N", "safety.d_safe_m", "safety.d_max_m", "safety.enabled")
+    events = sorted((ts, {k: v for k, v in ch.items() if k in keys}) for ts, ch in run.get("parameter_events", []))
+    values = {k: startup[k] for k in keys}
+    out, i = [], 0
+    for ti in t:
+        while i < len(events) and events[i][0] <= ti:
+            values.update(events[i][1])
+            i += 1
+        out.append(EnergyLimitParams(*(values[k] for k in keys[:4])) if values["safety.enabled"] else None)
+    return out
 
 
 def obstacle_at(run: dict, topic: str, t: float, fallback) -> np.ndarray:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag_io import plant_log, read_run
+from .bag_io import limits_in_force, plant_log, read_run
 from .dynamics import RobotModel
 from .experiments import config_dir, limit_params, worst_pair
 from .metrics import NEARBY
@@ -37,10 +37,12 @@ def main(argv=None) -> int:
     name = a.bag.name
     path = a.out / f"{name}.png"
     k = worst_pair(log, limit_params(ctrl) or NEARBY)
-    plot_run(path, f"{name} (ROS run, from the bag), pair {log['pair_names'][k]}", log["t"],
+    scenario = a.params[-1].stem if a.params else "defaults"
+    plot_run(path, f"{scenario}: ROS run {name}, pair {log['pair_names'][k]}", log["t"],
              log["distance"][:, k], log["indicator"][:, k], log["ee_velocity"], log["qd"],
              log["tau_cmd"], robot.velocity_limit, robot.torque_limit, limit_params(ctrl), NEARBY,
-             np.max(log["contact_force"], axis=1), log.get("outcome"))
+             np.max(log["contact_force"], axis=1), log.get("outcome"),
+             limits_over_time=limits_in_force(run, ctrl, log["t"]))
     print(f"plot_bag: wrote {path} ({len(log['t'])} states, {log['t'][-1]:.2f} s)")
     return 0
 

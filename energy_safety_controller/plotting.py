@@ -12,20 +12,26 @@ from .safety import EnergyLimitParams, energy_limit  # noqa: E402
 
 def plot_run(path, title: str, t, distance, indicator, ee_velocity, qd, tau, qd_limit, tau_limit,
              limit: EnergyLimitParams | None, shown_limit: EnergyLimitParams | None = None,
-             contact_force=None, outcome=None) -> None:
+             contact_force=None, outcome=None, limits_over_time=None) -> None:
     """One PNG with four panels; `limit` is the enforced one, `shown_limit` is drawn if not enforced.
 
-    `outcome` (per tick: 0 solved, 1 relaxed, 2 fallback) shades the non-solved ticks."""
+    `outcome` (per tick: 0 solved, 1 relaxed, 2 fallback) shades the non-solved ticks;
+    `limits_over_time` (one EnergyLimitParams or None per tick) draws E_limit with the values in
+    force at each time (live tuning)."""
     fig, ax = plt.subplots(4, 1, figsize=(10, 12), sharex=True)
     lim = limit or shown_limit
     ax[0].plot(t, indicator, label="S (plant) [J]")
-    if lim is not None:
+    if limits_over_time is not None:
+        E = np.array([energy_limit(d, p) if p is not None else np.inf for d, p in zip(distance, limits_over_time)])
+        E[~np.isfinite(E)] = np.nan
+        ax[0].plot(t, E, "--", label="E_limit(d), values in force [J]")
+    elif lim is not None:
         E = np.array([energy_limit(d, lim) for d in distance])
         E[~np.isfinite(E)] = np.nan
         ax[0].plot(t, E, "--", label=("E_limit(d)" if limit else "E_limit(d), not enforced") + " [J]")
     ax[0].set_ylabel("energy [J]")
     top = np.nanmax(np.abs(indicator)) if len(indicator) else 1.0
-    if lim is not None and np.any(np.isfinite(E)):
+    if (lim is not None or limits_over_time is not None) and np.any(np.isfinite(E)):
         top = max(top, float(np.nanmax(E)))
     ax[0].set_ylim(min(-0.05 * top, np.nanmin(indicator) * 1.1), 1.2 * top + 1e-3)
     ax[0].legend(loc="upper right")

@@ -481,3 +481,40 @@ def test_two_publishers_on_one_obstacle_topic_are_reported(ros, tmp_path):
     finally:
         stop(ctrl, obs, sim)
         node.destroy_node()
+
+
+def test_live_parameter_changes_are_in_the_bag_and_drawn_as_in_force(ros, tmp_path):
+    import subprocess
+    import sys
+    from energy_safety_controller.bag_io import limits_in_force, read_run
+    from energy_safety_controller.params import CONTROLLER, config_from_yaml
+    node = Listener({"/controller_node/energy": Float64MultiArray})
+    bag = tmp_path / "tuned_bag"
+    rec = subprocess.Popen([sys.executable, "-m", "energy_safety_controller.ros.bag_recorder", "--output", str(bag)],
+                           stdin=subprocess.DEVNULL, stdout=open(tmp_path / "rec.log", "w"), stderr=subprocess.STDOUT)
+    time.sleep(2.0)
+    sim, ctrl = _system("stop_before_obstacle", tmp_path)
+    try:
+        energy = node.msgs["/controller_node/energy"]
+        assert spin_until(node, lambda: len(energy) > 300, 60.0)
+        atomic = node.create_client(SetParametersAtomically, "/controller_node/set_parameters_atomically")
+        r = _call(node, atomic, SetParametersAtomically.Request(parameters=[_param("safety.E_safe_J", 0.02)]))
+        assert r.result.successful
+        n0 = len(energy)
+        assert spin_until(node, lambda: len(energy) > n0 + 300, 30.0)
+    finally:
+        stop(ctrl, sim)
+        stop(rec)
+        node.destroy_node()
+    run = read_run(bag)
+    changes = [(ts, ch) for ts, ch in run["parameter_events"] if "safety.E_safe_J" in ch]
+    assert changes and changes[-1][1]["safety.E_safe_J"] == 0.02
+    t_change = changes[-1][0]
+    startup = config_from_yaml(_files("stop_before_obstacle"), CONTROLLER)
+    lims = limits_in_force(run, startup, run["t"])
+    before = [p.E_safe_J for ti, p in zip(run["t"], lims) if ti < t_change]
+    after = [p.E_safe_J for ti, p in zip(run["t"], lims) if ti >= t_change]
+    assert before and after and set(before) == {0.0} and set(after) == {0.02}
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.plot_bag", str(bag), "--out", str(tmp_path),
+                        "--params", str(CONFIG / "stop_before_obstacle.yaml")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr

@@ -60,7 +60,7 @@ class Recorder(Node):
         for topic, types in self.get_topic_names_and_types():
             if self.wanted is not None and topic not in self.wanted:
                 continue
-            if self.wanted is None and topic in ("/rosout", "/parameter_events"):
+            if self.wanted is None and topic == "/rosout":   # parameter events are kept: live tuning
                 continue
             infos = self.get_publishers_info_by_topic(topic)
             if topic not in self.subscribed:
