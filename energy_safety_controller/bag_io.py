@@ -10,6 +10,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from .controller import trajectory_from_config
 from .metrics import pair_energy, rotation_error
+from .obstacle_motion import interpolate_samples
 from .params import Config
 from .safety import EnergyLimitParams
 from .simulation import PlantProbe, make_plant, safety_probes
@@ -89,13 +90,15 @@ def limits_in_force(run: dict, startup: Config, t) -> list:
     return out
 
 
-def obstacle_at(run: dict, topic: str, t: float, fallback) -> np.ndarray:
-    """Latest obstacle point on `topic` stamped at or before t."""
-    best = None
+def obstacle_samples(run: dict, topic: str):
+    """(stamps, positions) of one obstacle topic, sorted by stamp, repeated stamps once."""
+    pts = {}
     for top, ts, p in run["obstacles"]:
-        if top.lstrip("/") == topic.lstrip("/") and ts <= t + 1e-12:
-            best = p
-    return np.asarray(fallback if best is None else best, float)
+        if top.lstrip("/") == topic.lstrip("/"):
+            pts.setdefault(round(ts * 1e9), (ts, p))
+    keys = sorted(pts)
+    return (np.array([pts[k][0] for k in keys]),
+            np.array([pts[k][1] for k in keys]).reshape(-1, 3))
 
 
 def plant_log(run: dict, controller: Config, sim: Config) -> dict:
@@ -136,13 +139,19 @@ def plant_log(run: dict, controller: Config, sim: Config) -> dict:
         if outcome:  # the tick at t − δt led to the state at t; unknown ticks count as fallback
             log["outcome"] = np.array([outcome.get(round((ti - dt) * 1e9), 2) for ti in t])
         signed = controller["safety.indicator"] == "signed"
+        samples = [obstacle_samples(run, topic) for topic in topics]
         for i in range(n):
             for j, qj, vj in zip(plant.joints, q[i], qd[i]):
                 pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
             pe, ve, Re, _, _ = task.measure(q[i], qd[i])
-            centres = [obstacle_at(run, topics[j], t[i], init[j] if j < len(init) else [100.0 + 10 * j, 0, 0])
-                       for j in range(no)]
-            vels = [(c - obstacle_at(run, topics[j], t[i] - dt, c)) / dt for j, c in enumerate(centres)]
+            centres, vels = [], []
+            for j in range(no):
+                if len(samples[j][0]):
+                    c, v = interpolate_samples(samples[j][0], samples[j][1], t[i])
+                else:
+                    c, v = np.asarray(init[j] if j < len(init) else [100.0 + 10 * j, 0, 0], float), np.zeros(3)
+                centres.append(c)
+                vels.append(v)
             for f, probe in enumerate(probes):
                 p, v, _, J, M = probe.measure(q[i], qd[i])
                 for j in range(no):

@@ -46,3 +46,17 @@ def latest_sample_time(rate_hz: float, t_s: float, t0_s: float = 0.0) -> float:
     """Stamp of the newest sample published at or before t_s by a source at rate_hz from t0_s."""
     k = math.floor((t_s - t0_s) * rate_hz + 1e-9)
     return t0_s + max(k, 0) / rate_hz
+
+
+def interpolate_samples(stamps: np.ndarray, positions: np.ndarray, t_s: float):
+    """(position, velocity) at t_s from stamped samples: linear between the two that bracket it,
+    the velocity that segment's slope; held (velocity 0) outside them. The one function the
+    in-process measurement and the bag replay both use, so that both see the same obstacle."""
+    k = int(np.searchsorted(stamps, t_s, side="right"))
+    if k == 0:
+        return positions[0].copy(), np.zeros(3)
+    if k >= len(stamps):
+        return positions[-1].copy(), np.zeros(3)
+    t0, t1 = stamps[k - 1], stamps[k]
+    v = (positions[k] - positions[k - 1]) / (t1 - t0)
+    return positions[k - 1] + v * (t_s - t0), v

@@ -11,7 +11,7 @@ from .controller import SafetyController, urdf_path
 from .dynamics import cartesian_energy
 from .failsafe import Outcome
 from .metrics import pair_energy, rotation_error
-from .obstacle_motion import latest_sample_time, obstacle_position
+from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
 from .plant import LWRPlant
 
@@ -25,6 +25,11 @@ class ObstacleSource:
     def sample(self, t_s: float):
         """(stamp, position) newly published at or before t_s, or None if nothing new."""
         raise NotImplementedError
+
+    def measured(self, t_s: float, dt: float):
+        """(position, velocity) the plant-side measurement judges against: the true motion."""
+        p = self.true_position(t_s)
+        return p, (p - self.true_position(t_s - dt)) / dt
 
 
 class ConfiguredObstacle(ObstacleSource):
@@ -43,6 +48,13 @@ class ConfiguredObstacle(ObstacleSource):
             return None
         self._last = ts
         return ts, self.true_position(ts)
+
+    def measured(self, t_s, dt):
+        """What a bag of this source shows at t_s: its published samples, interpolated
+        (obstacle_motion.interpolate_samples, as the replay does)."""
+        t0 = latest_sample_time(self.cfg["rate_hz"], t_s)
+        stamps = np.array([t0, t0 + 1.0 / self.cfg["rate_hz"]])
+        return interpolate_samples(stamps, np.array([self.true_position(x) for x in stamps]), t_s)
 
 
 @dataclass
@@ -155,8 +167,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
         log["contact_force"][i] = state.contact_force_N
         pe, ve, Re, _, _ = task_probe.measure(state.q, state.qd)
         log["ee_position"][i], log["ee_velocity"][i] = pe, ve
-        centres = [src.true_position(t1) for src in sources]
-        vels = [(c - src.true_position(t1 - dt)) / dt for c, src in zip(centres, sources)]
+        centres, vels = zip(*(src.measured(t1, dt) for src in sources))
         log["obstacles"][i] = centres
         for f, probe in enumerate(probes):
             p, v, _, J, M = probe.measure(state.q, state.qd)

@@ -120,3 +120,40 @@ def test_bringup_exits_non_zero_when_a_node_dies(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode != 0
     assert "controller_node" in r.stdout and "died" in r.stdout
+
+
+def test_a_moving_obstacle_run_through_ros_is_measured_right_from_its_bag(tmp_path):
+    """bringup with obstacle_node in approach mode; the replay interpolates the 100 Hz samples:
+    S stays within E_limit on solved ticks (today's figures showed 12 J where the run kept 0.1 J)."""
+    extra = tmp_path / "moving.yaml"
+    extra.write_text("""
+controller_node:
+  ros__parameters:
+    obstacles: {max_speed_m_s: [2.0], max_acceleration_m_s2: [10.0]}
+sim_node:
+  ros__parameters:
+    sim: {ghost_obstacles: ["obstacle"]}
+obstacle_node:
+  ros__parameters: {motion: approach, start_m: [0.6, 1.15, 0.3], end_m: [0.5, 0.0, 0.35],
+                    speed_m_s: 0.5, acceleration_m_s2: 2.0, start_delay_s: 0.5, rate_hz: 100.0}
+""")
+    bag = tmp_path / "moving_bag"
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario",
+                        "nearby_constrained", "--params", str(extra), "--duration", "3.0", "--bag", str(bag),
+                        "--timeout", "240"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:]
+    files = [CONFIG / "defaults.yaml", CONFIG / "nearby_constrained.yaml", extra]
+    ctrl, sim = config_from_yaml(files, CONTROLLER), config_from_yaml(files, SIM)
+    run = read_run(bag)
+    log = plant_log(run, ctrl, sim)
+    assert len(run["obstacles"]) > 100 and "outcome" in log
+    moved = np.linalg.norm(log["obstacles"][-1, 0] - log["obstacles"][0, 0])
+    assert moved > 0.5                                       # it really approached
+    lim = EnergyLimitParams(ctrl["safety.E_safe_J"], ctrl["safety.k_N"], ctrl["safety.d_safe_m"],
+                            ctrl["safety.d_max_m"])
+    E = np.array([energy_limit(d, lim) for d in log["distance"][:, 0]])
+    solved = log["outcome"] == 0
+    assert solved.sum() > 0.8 * len(solved)
+    excess = (log["indicator"][:, 0] - E)[solved]
+    assert np.max(excess) <= 1e-4, np.max(excess)
+    assert np.max(np.abs(log["indicator"][:, 0])) < 1.0

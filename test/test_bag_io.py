@@ -1,0 +1,51 @@
+"""The bag replay measures what the in-process run measures: same states, same obstacle samples."""
+import numpy as np
+
+from energy_safety_controller.bag_io import plant_log
+from energy_safety_controller.experiments import load_scenario
+from energy_safety_controller.obstacle_motion import interpolate_samples, obstacle_position
+from energy_safety_controller.simulation import run
+
+
+def test_interpolation_is_linear_between_samples_and_held_outside():
+    st = np.array([0.0, 0.01, 0.02])
+    ps = np.array([[0, 0, 0], [0.01, 0, 0], [0.03, 0, 0]], float)
+    p, v = interpolate_samples(st, ps, 0.015)
+    assert np.allclose(p, [0.02, 0, 0]) and np.allclose(v, [2.0, 0, 0])
+    p, v = interpolate_samples(st, ps, 0.5)
+    assert np.allclose(p, [0.03, 0, 0]) and np.allclose(v, 0)
+
+
+def test_the_replay_of_a_moving_obstacle_run_agrees_with_the_in_process_log(tmp_path):
+    """A 0.5 m/s obstacle_node approach published at 100 Hz: the replay's S agrees to 1e-4 J
+    with the in-process log (today's bag figures showed 12 J where the run stayed at 0.1 J)."""
+    extra = tmp_path / "moving.yaml"
+    extra.write_text("""
+controller_node:
+  ros__parameters:
+    obstacles: {max_speed_m_s: [2.0], max_acceleration_m_s2: [10.0]}
+sim_node:
+  ros__parameters:
+    sim: {ghost_obstacles: ["obstacle"]}
+obstacle_node:
+  ros__parameters: {motion: approach, start_m: [0.6, 1.15, 0.3], end_m: [0.5, 0.0, 0.35],
+                    speed_m_s: 0.5, acceleration_m_s2: 2.0, start_delay_s: 0.5, rate_hz: 100.0}
+""")
+    scn = load_scenario("nearby_constrained", 4.0, extra_files=[extra])
+    log = run(scn, progress=False)["log"]
+    q0 = np.asarray(scn.sim["initial_positions_rad"], float)
+    nj = len(q0)
+    cfg = scn.obstacles[0]
+    stamps = np.arange(0.0, 4.0 + 0.02, 1.0 / cfg["rate_hz"])
+    recorded = {"t": np.concatenate([[0.0], log["t"]]), "names": list(scn.sim["joint_names"]),
+                "q": np.vstack([q0, log["q"]]), "qd": np.vstack([np.zeros(nj), log["qd"]]),
+                "tau": np.vstack([np.zeros(nj), log["tau"]]),
+                "tau_cmd": np.vstack([log["tau_cmd"], np.full(nj, np.nan)]),
+                "contact_force": log["contact_force"], "solver": [],
+                "obstacles": [("/obstacle", ts, obstacle_position(cfg, ts)) for ts in stamps]}
+    replay = plant_log(recorded, scn.controller, scn.sim)
+    assert replay["indicator"].shape == log["indicator"].shape
+    moving = np.linalg.norm(np.diff(log["obstacles"][:, 0], axis=0), axis=1) > 0
+    assert moving.sum() > 1000                                  # the obstacle really moves
+    assert np.max(np.abs(replay["indicator"] - log["indicator"])) <= 1e-4
+    assert np.max(np.abs(replay["distance"] - log["distance"])) <= 1e-6
