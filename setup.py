@@ -30,6 +30,7 @@ setup(
             "bag_recorder = energy_safety_controller.ros.bag_recorder:main",
             "plot_bag = energy_safety_controller.plot_bag:main",
             "bringup = energy_safety_controller.ros.bringup:main",
+            "ros2lite = energy_safety_controller.ros.cli:main",
         ],
     },
 )

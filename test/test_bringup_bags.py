@@ -157,3 +157,10 @@ obstacle_node:
     excess = (log["indicator"][:, 0] - E)[solved]
     assert np.max(excess) <= 1e-4, np.max(excess)
     assert np.max(np.abs(log["indicator"][:, 0])) < 1.0
+
+
+def test_ros2lite_bag_info_lists_the_topics(stop_bag):
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.cli", "bag", "info", str(stop_bag)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "/joint_states | sensor_msgs/msg/JointState" in r.stdout and "/parameter_events" in r.stdout

@@ -518,3 +518,37 @@ def test_live_parameter_changes_are_in_the_bag_and_drawn_as_in_force(ros, tmp_pa
     r = subprocess.run([sys.executable, "-m", "energy_safety_controller.plot_bag", str(bag), "--out", str(tmp_path),
                         "--params", str(CONFIG / "stop_before_obstacle.yaml")], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
+
+
+def _lite(*args, timeout=60):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.cli", *args],
+                          capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def test_ros2lite_echoes_topics_and_gets_and_sets_parameters(ros, tmp_path):
+    import yaml
+    sim, ctrl = _system("stop_before_obstacle", tmp_path)
+    try:
+        r = _lite("topic", "echo", "/joint_states", "--once", "--field", "position", "--timeout", "60")
+        assert r.returncode == 0, r.stderr
+        q = yaml.safe_load(r.stdout.split("---")[0])
+        assert len(q) == 7 and all(isinstance(x, float) for x in q)
+        r = _lite("topic", "echo", "/controller_node/solver", "--once", "--field", "layout.dim.1.label")
+        assert r.returncode == 0 and "outcome" in r.stdout
+        r = _lite("topic", "hz", "/clock", "--window", "2")
+        assert r.returncode == 0 and "average rate" in r.stdout
+        r = _lite("param", "get", "controller_node", "safety.d_safe_m")
+        assert r.returncode == 0 and yaml.safe_load(r.stdout) == 0.2
+        r = _lite("param", "set", "controller_node", "safety.d_max_m", "1.2")
+        assert r.returncode == 0 and "successful" in r.stdout
+        assert yaml.safe_load(_lite("param", "get", "controller_node", "safety.d_max_m").stdout) == 1.2
+        r = _lite("param", "set", "controller_node", "safety.d_max_m", "0.1")   # < d_safe: refused
+        assert r.returncode == 1 and "safety.d_safe_m" in r.stderr
+        r = _lite("param", "list", "controller_node")
+        assert "safety.E_safe_J" in r.stdout.split()
+        r = _lite("topic", "echo", "/nonexistent", "--once", "--timeout", "1")
+        assert r.returncode == 1 and "not found" in r.stderr and "Traceback" not in r.stderr
+    finally:
+        stop(ctrl, sim)
