@@ -552,3 +552,100 @@ def test_ros2lite_echoes_topics_and_gets_and_sets_parameters(ros, tmp_path):
         assert r.returncode == 1 and "not found" in r.stderr and "Traceback" not in r.stderr
     finally:
         stop(ctrl, sim)
+
+
+def test_parameter_fuzz_every_invalid_request_is_refused_with_a_reason(ros, tmp_path):
+    """600 random SetParametersAtomically requests (wrong types, out of range, cross-field,
+    read-only, unknown names, switching safety off, mixes): the node answers each as the schema
+    says, refusals carry a reason, the running config is what the accepted ones made it (read
+    back and seen in telemetry), and the loop keeps running."""
+    from energy_safety_controller.params import CONTROLLER, Config, ParameterError, config_from_yaml, runtime_change_refused
+    rng = np.random.default_rng(7)
+    node = Listener({"/controller_node/energy": Float64MultiArray})
+    sim, ctrl = _system("stop_before_obstacle", tmp_path)
+    model = config_from_yaml(_files("stop_before_obstacle"), CONTROLLER)
+    names = ["safety.E_safe_J", "safety.k_N", "safety.d_safe_m", "safety.d_max_m", "task.kp_position",
+             "solver.max_linearisations", "safety.enabled", "safety.indicator", "obstacles.radii_m",
+             "control_period_s", "no.such.parameter"]
+
+    plausible = {"safety.E_safe_J": lambda: float(rng.uniform(0, 0.1)), "safety.k_N": lambda: float(rng.uniform(0.1, 1)),
+                 "safety.d_safe_m": lambda: float(rng.uniform(0, 0.5)), "safety.d_max_m": lambda: float(rng.uniform(0.6, 2)),
+                 "task.kp_position": lambda: float(rng.uniform(100, 1000)),
+                 "solver.max_linearisations": lambda: int(rng.integers(5, 50)), "safety.enabled": lambda: True,
+                 "safety.indicator": lambda: str(rng.choice(["signed", "unsigned"])),
+                 "obstacles.radii_m": lambda: [float(rng.uniform(0.05, 0.2))]}
+
+    def value_for(name):
+        if name in plausible and rng.random() < 0.6:
+            return plausible[name]()
+        kind = rng.integers(6)
+        if kind == 0:
+            return rng.choice([True, False]).item()
+        if kind == 1:
+            return int(rng.integers(-5, 50))
+        if kind == 2:
+            return str(rng.choice(["signed", "unsigned", "fast"]))
+        if kind == 3:
+            return [float(rng.uniform(0, 0.3))] * int(rng.integers(1, 3))
+        return float(rng.choice([rng.uniform(-1, 3), rng.uniform(0, 1e6), 0.0]))
+
+    def msg(name, v):
+        pv = ParameterValue()
+        if isinstance(v, bool):
+            pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, v
+        elif isinstance(v, int):
+            pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, v
+        elif isinstance(v, str):
+            pv.type, pv.string_value = ParameterType.PARAMETER_STRING, v
+        elif isinstance(v, list):
+            pv.type, pv.double_array_value = ParameterType.PARAMETER_DOUBLE_ARRAY, v
+        else:
+            pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, v
+        return ParameterMsg(name=name, value=pv)
+
+    types = {"double": float, "int": int, "bool": bool, "string": str, "double_array": list}
+
+    def expected(updates):
+        from energy_safety_controller.params import BY_NAME
+        for k, v in updates.items():
+            spec = BY_NAME.get(k)
+            if spec is None or spec.read_only or type(v) is not types[spec.type]:
+                return None
+        try:
+            new = model.replace(updates)
+        except ParameterError:
+            return None
+        return None if runtime_change_refused(model, new) else new
+
+    try:
+        energy = node.msgs["/controller_node/energy"]
+        assert spin_until(node, lambda: len(energy) > 20, 60.0)
+        atomic = node.create_client(SetParametersAtomically, "/controller_node/set_parameters_atomically")
+        accepted = refused = 0
+        for _ in range(600):
+            k = int(rng.integers(1, 4))
+            updates = {str(n): value_for(str(n)) for n in rng.choice(names, size=k, replace=False)}
+            want = expected(updates)
+            r = _call(node, atomic, SetParametersAtomically.Request(
+                parameters=[msg(n, v) for n, v in updates.items()]))
+            assert r.result.successful == (want is not None), (updates, r.result.reason)
+            if want is None:
+                assert r.result.reason, updates
+                refused += 1
+            else:
+                model = want
+                accepted += 1
+        print(f"fuzz: {accepted} accepted, {refused} refused")
+        assert accepted >= 30 and refused >= 300
+        get_srv = node.create_client(GetParameters, "/controller_node/get_parameters")
+        numeric = ["safety.E_safe_J", "safety.k_N", "safety.d_safe_m", "safety.d_max_m", "task.kp_position"]
+        g = _call(node, get_srv, GetParameters.Request(names=numeric))
+        assert [v.double_value for v in g.values] == [model[n] for n in numeric]
+        n0 = len(energy)
+        assert spin_until(node, lambda: len(energy) > n0 + 50, 30.0)     # the loop kept running
+        lim = EnergyLimitParams(*(model[n] for n in numeric[:4]))
+        assert _energy_limit(energy[-1]) == pytest.approx(energy_limit(_field(energy[-1], "distance_m"), lim), abs=1e-12)
+        assert sim.poll() is None and ctrl.poll() is None
+    finally:
+        stop(ctrl, sim)
+        node.destroy_node()
