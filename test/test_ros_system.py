@@ -649,3 +649,57 @@ def test_parameter_fuzz_every_invalid_request_is_refused_with_a_reason(ros, tmp_
     finally:
         stop(ctrl, sim)
         node.destroy_node()
+
+
+def _rss_kb(pid):
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def test_an_obstacle_flood_and_duplicated_joint_states_do_not_hurt_the_loop(ros, tmp_path):
+    """30 000 obstacle samples as fast as one Python process sends them (tens of kHz), every
+    joint_states message published twice: nothing crashes, memory stays bounded, every state is
+    answered exactly once (the sim drops no second command), and the newest sample is the one used."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosgraph_msgs.msg import Clock
+    node = Listener({"/controller_node/energy": Float64MultiArray, "/clock": Clock})
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    dup = node.create_publisher(JointState, "/joint_states", 10)
+    def republish(m):
+        if m.header.frame_id != "dup":          # not our own copy coming back
+            m.header.frame_id = "dup"
+            dup.publish(m)
+    node.create_subscription(JointState, "/joint_states", republish, 10)
+    flood = node.create_publisher(PointStamped, "/obstacle", 10)
+    sim, ctrl = _system("stop_before_obstacle", tmp_path)
+    try:
+        energy = node.msgs["/controller_node/energy"]
+        assert spin_until(node, lambda: len(energy) > 50 and node.msgs["/clock"], 60.0)
+        rss0 = _rss_kb(ctrl.pid)
+        msg = PointStamped()
+        msg.header.frame_id = "lwr_base_link"
+        msg.point.x, msg.point.y, msg.point.z = 0.5, 0.0, 0.25      # where the scenario has it
+        t0 = time.monotonic()
+        for k in range(30000):
+            msg.header.stamp = node.msgs["/clock"][-1].clock
+            flood.publish(msg)
+            if k % 20 == 0:
+                rclpy.spin_once(node, timeout_sec=0.0)
+        rate = 30000 / (time.monotonic() - t0)
+        rss1 = _rss_kb(ctrl.pid)
+        msg.point.z = 1.5                                              # the newest sample: far above
+        assert spin_until(node, lambda: (setattr(msg.header, "stamp", node.msgs["/clock"][-1].clock)
+                                         or flood.publish(msg) or energy[-1].data[0] > 0.9), 30.0)
+        print(f"flood: {rate:.0f} samples/s, controller RSS {rss0} -> {rss1} kB")
+        assert rss1 - rss0 < 50_000
+        spin_until(node, lambda: False, 2.0)
+        sim_diag = [d.status[0] for d in diags if d.status[0].name.endswith(": sim")][-1]
+        c = {kv.key: int(kv.value) for kv in sim_diag.values}
+        assert c["commands_dropped"] == 0 and c["steps"] > 500, c      # one answer per state
+        assert sim.poll() is None and ctrl.poll() is None
+    finally:
+        stop(ctrl, sim)
+        node.destroy_node()
