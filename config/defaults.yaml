@@ -24,6 +24,8 @@ controller_node:
     task.max_position_error_m: 0.05
     # PD orientation error saturation [rad]
     task.max_orientation_error_rad: 0.5
+    # taking over an arm already under torque (non-zero joint_states effort at the first tick): ramp from the applied torque over this time (0: off) [s]
+    task.takeover_s: 0.5
     # Q_t diagonal on the linear acceleration error [s^4/m^2]
     task.weight_position: 1.0
     # Q_t diagonal on the angular acceleration error [s^4/rad^2]

@@ -97,6 +97,17 @@ def trajectory_from_config(cfg: Config) -> PickAndPlace:
                         cfg["trajectory.dwell_s"], cfg["trajectory.repeat"])
 
 
+GAP_PERIODS = 1.5       # states farther apart than this many control periods: a gap
+TAKEOVER_DECADES = 8.0  # the continuity weight falls from 1 to 1e-8 (N·m)⁻² over task.takeover_s
+
+
+def takeover_weight(elapsed_s: float, duration_s: float) -> float:
+    """Weight of ‖τ − τ_applied‖² after taking over an arm under torque: log-linear to 0."""
+    if duration_s <= 0.0 or elapsed_s >= duration_s:
+        return 0.0
+    return 10.0 ** (-TAKEOVER_DECADES * max(elapsed_s, 0.0) / duration_s)
+
+
 def obstacle_bounds(cfg: Config) -> list[ObstacleBounds]:
     return [ObstacleBounds(v, a) for v, a in zip(cfg["obstacles.max_speed_m_s"],
                                                  cfg["obstacles.max_acceleration_m_s2"])]
@@ -131,6 +142,9 @@ class SafetyController:
         self._solver_key = None
         self.qp: TorqueQP | None = None
         self._started = False
+        self._takeover_t0 = None
+        self._last_t = None
+        self.paused_s = 0.0   # task time lost to gaps in the state stream (see compute)
 
     # -- configuration ----------------------------------------------------------------------------
     def request_config(self, config: Config) -> None:
@@ -183,19 +197,36 @@ class SafetyController:
                                                                np.asarray(rotation, float))
 
     # -- the tick -------------------------------------------------------------------------------------
-    def compute(self, t: float, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, Telemetry]:
+    def compute(self, t: float, q: np.ndarray, qd: np.ndarray,
+                tau_applied: np.ndarray | None = None) -> tuple[np.ndarray, Telemetry]:
+        """One tick. `tau_applied`: the torque the plant applies now, if known (joint_states
+        effort). If it is non-zero at the first tick, the controller takes over an arm already
+        under torque (a brake, another controller): for task.takeover_s its cost also asks for
+        continuity with the applied torque, with a weight falling from 1 to 1e-8 (N·m)⁻² —
+        no torque step at the handover. The constraints stay hard and verified."""
         q = np.asarray(q, float)
         qd = np.asarray(qd, float)
         if q.shape != (self.robot.nv,) or qd.shape != (self.robot.nv,):
             raise ValueError(f"joint state needs {self.robot.nv} positions and velocities")
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and math.isfinite(t)):
             raise ValueError("joint state contains NaN or inf")
+        # Task time: states should come one period apart. A gap (a stalled or restarted link, a
+        # late real-time sim) pauses the reference instead of letting it run ahead of an arm that
+        # did not follow: the task resumes where it was, with no jump in the PD error.
+        if self._last_t is not None and t - self._last_t > GAP_PERIODS * self.dt:
+            self.paused_s += t - self._last_t - self.dt
+        self._last_t = t
+        t_task = t - self.paused_s
         if self._pending is not None:
-            self._apply_pending(t, q)
+            self._apply_pending(t_task, q)
         if not self._started:
             self._started = True
             for ob in self.obstacles:
                 ob.start(t)
+            if tau_applied is not None and np.all(np.isfinite(tau_applied)) and np.any(tau_applied != 0.0):
+                self._takeover_t0 = t_task
+        continuity = takeover_weight(t_task - self._takeover_t0, self.config["task.takeover_s"]) \
+            if self._takeover_t0 is not None else 0.0
         cfg, robot, dt = self.config, self.robot, self.dt
         tel = Telemetry(t, safety_enabled=cfg["safety.enabled"])
         self.last_telemetry = tel
@@ -204,7 +235,7 @@ class SafetyController:
         M = robot.mass_matrix(q)
         b = robot.nonlinear_effects(q, qd)
         fk = robot.frame_kinematics(self.task_frame)
-        ref = self.trajectory.sample(t)
+        ref = self.trajectory.sample(t_task)
         if self._target_override is not None:
             p_ref, R_ref = self._target_override
             zero = np.zeros(3)
@@ -234,7 +265,8 @@ class SafetyController:
             np.asarray(cfg["limits.braking_acceleration_rad_s2"], float))
         rows = self._energy_rows(t, q, qd, M, current, tel)
         pb = QPProblem(M, b, fk.jacobian, fk.bias_acceleration, acc, qd, lower, upper,
-                       robot.torque_limit, rows, cfg["brake.gain_1_s"])
+                       robot.torque_limit, rows, cfg["brake.gain_1_s"],
+                       None if tau_applied is None else np.asarray(tau_applied, float), continuity)
         res = self.qp.solve(pb, self.weights)
         tel.outcome, tel.status = res.outcome, res.status
         if tel.obstacle_faults and res.outcome is Outcome.SOLVED:

@@ -50,6 +50,7 @@ SCHEMA: list[ParamSpec] = [
     _p("task.kd_orientation", "double", 40.0, "1/s", "Cartesian PD damping, orientation", C, range=(0.0, 1e4)),
     _p("task.max_position_error_m", "double", 0.05, "m", "PD position error saturation (bounds the commanded acceleration and the push when blocked)", C, range=(1e-4, 10.0)),
     _p("task.max_orientation_error_rad", "double", 0.5, "rad", "PD orientation error saturation", C, range=(1e-4, 3.2)),
+    _p("task.takeover_s", "double", 0.5, "s", "taking over an arm already under torque (non-zero joint_states effort at the first tick): ramp from the applied torque over this time (0: off)", C, range=(0.0, 10.0)),
     _p("task.weight_position", "double", 1.0, "s^4/m^2", "Q_t diagonal on the linear acceleration error", C, range=(0.0, 1e6)),
     _p("task.weight_orientation", "double", 1.0, "s^4/rad^2", "Q_t diagonal on the angular acceleration error", C, range=(0.0, 1e6)),
     _p("regularization.epsilon", "double", 1e-6, "-", "ε of eq. 16, weight of ‖τ‖²_Qr", C, range=(0.0, 1.0)),

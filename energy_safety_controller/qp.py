@@ -47,6 +47,8 @@ class QPProblem:
     torque_limit: np.ndarray
     energy_rows: list[EnergyRow] = field(default_factory=list)
     brake_gain_1_s: float = 10.0
+    torque_previous: np.ndarray | None = None   # the torque applied now (takeover continuity)
+    continuity_weight: float = 0.0              # weight of ‖τ − τ_previous‖² [1/(N·m)²]
 
 
 @dataclass
@@ -397,6 +399,11 @@ class _Formulation:
         H = pb.J.T @ QtJ + w.epsilon * (MQr @ pb.M) + w.damping_weight * np.eye(n)
         c = (-QtJ.T @ (pb.task_acceleration - pb.task_bias) + w.epsilon * (MQr @ pb.b)
              + w.damping_weight * w.damping_gain * pb.qd)
+        if pb.continuity_weight > 0.0 and pb.torque_previous is not None:
+            # takeover of an arm already under torque: s‖M q̈ + b − τ_prev‖² (controller.takeover_weight)
+            s = pb.continuity_weight
+            H = H + s * (pb.M @ pb.M)
+            c = c + s * (pb.M @ (pb.b - pb.torque_previous))
         return H, c
 
     def _energy_row(self, row: EnergyRow, qdd_lin: np.ndarray | None):

@@ -177,7 +177,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 d, vn, m_eq, S = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
                 log["distance"][i, k], log["approach_speed"][i, k] = d, vn
                 log["equivalent_mass"][i, k], log["indicator"][i, k] = m_eq, S
-        ref = ctrl.trajectory.sample(t1)
+        ref = ctrl.trajectory.sample(t1 - ctrl.paused_s)
         log["reference_position"][i] = ref.position
         log["position_error"][i] = float(np.linalg.norm(ref.position - pe))
         log["orientation_error"][i] = rotation_error(ref.rotation, Re)

@@ -259,8 +259,8 @@ def test_realtime_never_runs_away_late_commands_end_in_the_brake(ros, tmp_path, 
 
 
 def test_a_second_command_publisher_cannot_step_the_arm(ros, tmp_path):
-    """Lockstep: a rogue publisher of zero torques: commands are refused, the arm brakes (it
-    does not fall), /diagnostics says why; once it is gone, the controller drives again."""
+    """Lockstep: a rogue publisher of (unlabelled) zero torques beside the controller: its
+    commands are refused and never applied, /diagnostics says why, the controller drives on."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     node = Listener({"/joint_states": JointState, "/sim_node/status": String})
     diags = []
@@ -274,18 +274,15 @@ def test_a_second_command_publisher_cannot_step_the_arm(ros, tmp_path):
         status = node.msgs["/sim_node/status"]
         assert spin_until(node, lambda: (rogue.publish(zero) or
                                          any("publishers on effort_controller/commands" in m.data for m in status)), 10.0)
-        q_ref = np.array(js[-1].position)
+        n0 = len(js)
         spin_until(node, lambda: rogue.publish(zero) or False, 2.0)
-        last = js[-1]
-        assert np.max(np.abs(last.velocity)) < 1e-2               # braked to rest ...
-        # ... not fallen: the brake stops within |q̇|/K ≤ 1.9/10 rad; zero torque would sag far more
-        assert np.max(np.abs(np.array(last.position) - q_ref)) < 0.2
+        assert len(js) > n0 + 200                                    # the controller drives on
+        assert not any(np.all(np.array(m.effort) == 0.0) for m in js[n0:])   # no zero torque applied
         d = _sim_diag(diags)
         assert d.level == DiagnosticStatus.ERROR and "publishers" in d.message
+        assert {kv.key: int(kv.value) for kv in d.values}["commands_refused"] > 0
         node.destroy_publisher(rogue)
-        assert spin_until(node, lambda: any("one command publisher again" in m.data for m in status), 10.0)
-        n0 = len(js)
-        assert spin_until(node, lambda: len(js) > n0 + 300, 30.0)   # lockstep driven again
+        assert spin_until(node, lambda: any("one command publisher again" in m.data for m in status), 30.0)
     finally:
         stop(ctrl, sim)
         node.destroy_node()
@@ -702,4 +699,40 @@ def test_an_obstacle_flood_and_duplicated_joint_states_do_not_hurt_the_loop(ros,
         assert sim.poll() is None and ctrl.poll() is None
     finally:
         stop(ctrl, sim)
+        node.destroy_node()
+
+
+TORQUE_LIMIT = np.array([176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])   # URDF [N·m]
+# Documented bound (README faults table). Without the takeover ramp (task.takeover_s) the torque
+# stepped by 0.30-0.51 τmax on one joint at the handover (measured): the QP's first answer (its
+# ε‖τ‖² null-space optimum) differs from the brake's gravity hold.
+RESUME_JUMP_SHARE = 0.05
+
+
+def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(ros, tmp_path):
+    node = Listener({"/joint_states": JointState, "/sim_node/status": String,
+                     "/effort_controller/commands": Float64MultiArray})
+    files = _files("free_motion")
+    sim, ctrl = _system("free_motion", tmp_path, sim_params=["sim.command_timeout_s:=0.2"])
+    ctrl2 = None
+    try:
+        js, status = node.msgs["/joint_states"], node.msgs["/sim_node/status"]
+        assert spin_until(node, lambda: js and np.max(np.abs(js[-1].velocity)) > 0.3, 120.0)
+        ctrl.kill()
+        ctrl.wait()
+        assert spin_until(node, lambda: any("braking" in m.data for m in status), 10.0)
+        spin_until(node, lambda: False, 3.0)                       # at rest under the brake
+        n0 = len(js)
+        ctrl2 = node_process("controller_node", files, ["use_sim_time:=true"], tmp_path)
+        assert spin_until(node, lambda: any("brake released" in m.data for m in status), 60.0)
+        assert spin_until(node, lambda: len(js) > n0 + 3000, 60.0)
+        effort = np.array([m.effort for m in js[n0 - 10:]])
+        steps = np.max(np.abs(np.diff(effort, axis=0)) / TORQUE_LIMIT, axis=1)
+        jump = float(np.max(steps))
+        k = int(np.argmax(steps))
+        print(f"resume: handover torque step {jump:.3f} of τmax (step {k} after the restart)")
+        assert jump <= RESUME_JUMP_SHARE
+        assert np.max(np.abs([m.velocity for m in js[n0:]])) > 0.1  # and it drives the task again
+    finally:
+        stop(*[p for p in (ctrl2, sim) if p is not None])
         node.destroy_node()

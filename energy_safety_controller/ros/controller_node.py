@@ -110,7 +110,8 @@ class ControllerNode(Node):
         try:
             q = self.joints.pick(msg.name, msg.position)
             qd = self.joints.pick(msg.name, msg.velocity)
-            tau, tel = self.core.compute(t, q, qd)
+            effort = self.joints.pick(msg.name, msg.effort) if len(msg.effort) == len(msg.name) else None
+            tau, tel = self.core.compute(t, q, qd, effort)
         except (KeyError, IndexError, ValueError) as e:
             # fail-safe: no command for this state, so the sim's watchdog brakes
             self.rejected_states += 1

@@ -4,8 +4,10 @@ Lockstep handshake: the sim publishes state k (joint_states stamped t_k = k·δt
 does not step until the command for state k arrives (the controller labels its command's layout
 with the stamp it answers); it is applied for step k, then state k+1 is published. Commands for
 another state, and second commands, are dropped and counted. With more than one publisher on
-the command topic nobody can tell whose command is whose: commands are refused and the arm
-brakes until one publisher remains. Until the first command it re-announces state 0 every
+the command topic, unlabelled commands are refused (nobody can tell whose they are) and
+/diagnostics reports ERROR; labelled ones still pair one per state, the first for a state wins. A controller that comes back while the sim brakes (stalled,
+restarted) first answers old states: the sim then holds still (sim.command_timeout_s at most)
+and re-offers its newest state, so that the handover happens in one round trip. Until the first command it re-announces state 0 every
 0.2 s (the controller answers a given stamp once). Without a fresh command for
 sim.command_timeout_s (wall clock) the sim brakes — gravity compensation plus joint damping, never
 zero torque — and steps in real time, so that sim time does not freeze with a dead controller.
@@ -47,6 +49,7 @@ class SimNode(Node):
         self.brake_start = None        # (wall time, step) when the lockstep brake began
         self.rt_start = None           # (wall time, step) of the real-time clock
         self.command_sources = 1       # publishers on the command topic (graph query at 10 Hz)
+        self.resync_until = 0.0        # lockstep brake: hold still until then for a returning controller
         self.counts = {"steps": 0, "steps_commanded": 0, "steps_held": 0, "steps_braked": 0,
                        "commands_dropped": 0, "commands_refused": 0}
         self.js_pub = self.create_publisher(JointState, "joint_states", RELIABLE)
@@ -89,15 +92,19 @@ class SimNode(Node):
             self.get_logger().error(f"command needs {self.n} finite efforts, got {list(msg.data)}",
                                     throttle_duration_sec=1.0)
             return
-        if self.command_sources > 1:     # whose command is this? nobody can tell: brake
-            self.counts["commands_refused"] += 1
-            return
         answered = answered_step(msg, self.plant.dt)
         if answered is None:
+            if self.command_sources > 1:   # whose command is this? nobody can tell: refused
+                self.counts["commands_refused"] += 1
+                return
             answered = self.plant.steps            # an unlabelled command answers the newest state
         if self.mode == "lockstep" and (not self.waiting or answered != self.plant.steps):
             self.counts["commands_dropped"] += 1   # one command per published state, for that state
+            if self.braking:   # a controller is back but behind: hold still and offer it this state
+                self.resync_until = time.monotonic() + self.cfg["sim.command_timeout_s"]
+                self._publish_state()
             return
+        self.resync_until = 0.0
         self.command, self.command_step = tau, answered
         self.last_cmd_wall = time.monotonic()
         self.first_command = True
@@ -111,10 +118,10 @@ class SimNode(Node):
     def _check_command_sources(self):
         n = self.count_publishers("effort_controller/commands")
         if n > 1 and self.command_sources <= 1:
-            self._status(f"{n} publishers on effort_controller/commands: commands refused, braking "
-                         "until one remains", error=True)
+            self._status(f"{n} publishers on effort_controller/commands: unlabelled commands refused, "
+                         "one command per state", error=True)
         elif n <= 1 < self.command_sources:
-            self._status("one command publisher again; commands accepted")
+            self._status("one command publisher again; unlabelled commands accepted")
         self.command_sources = n
 
     def _brake_torque(self, s):
@@ -139,8 +146,10 @@ class SimNode(Node):
             self.brake_start = (now, self.plant.steps)
             self._status(f"no command for {now - self.last_cmd_wall:.2f} s: braking "
                          "(gravity compensation + joint damping)", error=True)
-        if self.mode == "lockstep":  # step in real time under the brake
+        if self.mode == "lockstep" and now >= self.resync_until:  # step in real time under the brake
             self._step_due(self.brake_start, now)
+        elif self.mode == "lockstep":   # resynchronising with a controller: the brake clock waits
+            self.brake_start = (now, self.plant.steps)
 
     def _step_due(self, start, now):
         """Step as many times as wall time since `start` asks (at most 100 per call), publish once.
@@ -198,7 +207,8 @@ class SimNode(Node):
         c = self.counts
         if self.command_sources > 1:
             st.level, st.message = DiagnosticStatus.ERROR, (f"{self.command_sources} command publishers: "
-                                                            "commands refused, braking")
+                                                            "unlabelled commands refused (a dead one stays "
+                                                            "in the graph until its lease expires)")
         elif self.braking:
             st.level, st.message = DiagnosticStatus.ERROR, "no fresh command: braking"
         elif c["steps_braked"] or c["steps_held"]:
