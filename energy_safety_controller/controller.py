@@ -144,6 +144,7 @@ class SafetyController:
         self._started = False
         self._takeover_t0 = None
         self._last_t = None
+        self._last_tau = None
         self.paused_s = 0.0   # task time lost to gaps in the state stream (see compute)
 
     # -- configuration ----------------------------------------------------------------------------
@@ -213,8 +214,15 @@ class SafetyController:
         # Task time: states should come one period apart. A gap (a stalled or restarted link, a
         # late real-time sim) pauses the reference instead of letting it run ahead of an arm that
         # did not follow: the task resumes where it was, with no jump in the PD error.
-        if self._last_t is not None and t - self._last_t > GAP_PERIODS * self.dt:
-            self.paused_s += t - self._last_t - self.dt
+        # The same when the plant shows that our last command was not applied (joint_states
+        # effort ≠ that command: a brake, a dropped command): the arm did not follow it.
+        if self._last_t is not None:
+            not_applied = (tau_applied is not None and self._last_tau is not None
+                           and not np.allclose(tau_applied, self._last_tau, rtol=0.0, atol=1e-9))
+            if not_applied:
+                self.paused_s += t - self._last_t
+            elif t - self._last_t > GAP_PERIODS * self.dt:
+                self.paused_s += t - self._last_t - self.dt
         self._last_t = t
         t_task = t - self.paused_s
         if self._pending is not None:
@@ -279,6 +287,7 @@ class SafetyController:
         for j, pt in enumerate(tel.pairs):
             pt.slack = float(res.energy_slack[j])
         self.last_result = res
+        self._last_tau = res.tau
         return res.tau, tel
 
     def _energy_rows(self, t, q, qd, M, current, tel) -> list[EnergyRow]:

@@ -21,11 +21,22 @@ pytestmark = pytest.mark.ros
 DEFAULTS = CONFIG / "defaults.yaml"
 
 
-@pytest.fixture(scope="module")
+_DOMAINS = iter(range(1000))
+
+
+@pytest.fixture
 def ros():
-    rclpy.init()
+    """A DDS domain of its own for each test (and the node processes it starts): a SIGKILLed
+    node stays in its domain's graph until its lease expires, and must not leak into the next."""
+    import os
+    base = int(os.environ["ROS_DOMAIN_ID"])
+    domain = 1 + (base + 7 * next(_DOMAINS)) % 230
+    old = os.environ["ROS_DOMAIN_ID"]
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    rclpy.init(domain_id=domain)
     yield
     rclpy.try_shutdown()
+    os.environ["ROS_DOMAIN_ID"] = old
 
 
 def _files(scenario):
@@ -157,7 +168,7 @@ def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_rea
     sim, ctrl = _system("stop_before_obstacle", tmp_path)
     try:
         energy, bodies = node.msgs["/controller_node/energy"], node.msgs["/sim_node/obstacles"]
-        assert spin_until(node, lambda: len(energy) > 20 and bodies, 60.0)
+        assert spin_until(node, lambda: len(energy) > 20 and bodies and node.msgs["/clock"], 60.0)
         d0 = energy[-1].data[0]
         target = (0.5, 0.0, 1.5)   # 1.2 m above its configured place
         msg = PointStamped()
@@ -353,7 +364,7 @@ def test_a_nan_obstacle_is_rejected_by_the_sim_and_the_controller(ros, tmp_path)
     sim, ctrl = _system("stop_before_obstacle", tmp_path)
     try:
         bodies, energy = node.msgs["/sim_node/obstacles"], node.msgs["/controller_node/energy"]
-        assert spin_until(node, lambda: bodies and len(energy) > 20, 60.0)
+        assert spin_until(node, lambda: bodies and len(energy) > 20 and node.msgs["/clock"], 60.0)
         msg = PointStamped()
         msg.header.frame_id = "lwr_base_link"
         msg.header.stamp = node.msgs["/clock"][-1].clock
@@ -728,9 +739,12 @@ def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(
         assert spin_until(node, lambda: len(js) > n0 + 3000, 60.0)
         effort = np.array([m.effort for m in js[n0 - 10:]])
         steps = np.max(np.abs(np.diff(effort, axis=0)) / TORQUE_LIMIT, axis=1)
-        jump = float(np.max(steps))
-        k = int(np.argmax(steps))
-        print(f"resume: handover torque step {jump:.3f} of τmax (step {k} after the restart)")
+        k0 = int(np.argmax(steps > 1e-6))            # the brake at rest holds a constant torque
+        assert steps[:k0].max(initial=0.0) <= 1e-6 and k0 > 0
+        window = steps[k0:k0 + 500]                  # the handover and the takeover ramp (0.5 s)
+        jump = float(np.max(window))
+        print(f"resume: handover at step {k0}; largest torque step in the next 0.5 s {jump:.3f} of τmax "
+              f"(first steps {np.round(window[:5], 4).tolist()})")
         assert jump <= RESUME_JUMP_SHARE
         assert np.max(np.abs([m.velocity for m in js[n0:]])) > 0.1  # and it drives the task again
     finally:
