@@ -79,7 +79,8 @@ def limits_in_force(run: dict, startup: Config, t) -> list:
     """The EnergyLimitParams in force at each time of `t`: start-up values, then each recorded
     live change of the controller's safety parameters from its stamp on (None: safety off)."""
     keys = ("safety.E_safe_J", "safety.k_N", "safety.d_safe_m", "safety.d_max_m", "safety.enabled")
-    events = sorted((ts, {k: v for k, v in ch.items() if k in keys}) for ts, ch in run.get("parameter_events", []))
+    events = sorted(((ts, {k: v for k, v in ch.items() if k in keys}) for ts, ch in run.get("parameter_events", [])),
+                    key=lambda e: e[0])   # stable: events with one stamp keep their order
     values = {k: startup[k] for k in keys}
     out, i = [], 0
     for ti in t:
