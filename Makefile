@@ -27,6 +27,7 @@ test-all: install
 
 bench: install
 	$(BIN)/python bench/bench_tick.py
+	$(BIN)/python bench/bench_realtime.py
 
 docs: install
 	$(BIN)/python -m energy_safety_controller.params --write-docs
