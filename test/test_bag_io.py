@@ -1,10 +1,14 @@
 """The bag replay measures what the in-process run measures: same states, same obstacle samples."""
+from pathlib import Path
+
 import numpy as np
 
 from energy_safety_controller.bag_io import plant_log
 from energy_safety_controller.experiments import load_scenario
 from energy_safety_controller.obstacle_motion import interpolate_samples, obstacle_position
 from energy_safety_controller.simulation import run
+
+MOVING = Path(__file__).resolve().parent / "moving_obstacle.yaml"
 
 
 def test_interpolation_is_linear_between_samples_and_held_outside():
@@ -19,18 +23,7 @@ def test_interpolation_is_linear_between_samples_and_held_outside():
 def test_the_replay_of_a_moving_obstacle_run_agrees_with_the_in_process_log(tmp_path):
     """A 0.5 m/s obstacle_node approach published at 100 Hz: the replay's S agrees to 1e-4 J
     with the in-process log (today's bag figures showed 12 J where the run stayed at 0.1 J)."""
-    extra = tmp_path / "moving.yaml"
-    extra.write_text("""
-controller_node:
-  ros__parameters:
-    obstacles: {max_speed_m_s: [2.0], max_acceleration_m_s2: [10.0]}
-sim_node:
-  ros__parameters:
-    sim: {ghost_obstacles: ["obstacle"]}
-obstacle_node:
-  ros__parameters: {motion: approach, start_m: [0.6, 1.15, 0.3], end_m: [0.5, 0.0, 0.35],
-                    speed_m_s: 0.5, acceleration_m_s2: 2.0, start_delay_s: 0.5, rate_hz: 100.0}
-""")
+    extra = MOVING
     scn = load_scenario("nearby_constrained", 4.0, extra_files=[extra])
     log = run(scn, progress=False)["log"]
     q0 = np.asarray(scn.sim["initial_positions_rad"], float)

@@ -15,6 +15,8 @@ from energy_safety_controller.safety import EnergyLimitParams, energy_limit
 
 from ros_helpers import CONFIG, ROOT
 
+MOVING = Path(__file__).resolve().parent / "moving_obstacle.yaml"
+
 pytestmark = pytest.mark.ros
 SCENARIO_FILES = [CONFIG / "defaults.yaml", CONFIG / "stop_before_obstacle.yaml"]
 
@@ -125,18 +127,7 @@ def test_bringup_exits_non_zero_when_a_node_dies(tmp_path):
 def test_a_moving_obstacle_run_through_ros_is_measured_right_from_its_bag(tmp_path):
     """bringup with obstacle_node in approach mode; the replay interpolates the 100 Hz samples:
     S stays within E_limit on solved ticks (today's figures showed 12 J where the run kept 0.1 J)."""
-    extra = tmp_path / "moving.yaml"
-    extra.write_text("""
-controller_node:
-  ros__parameters:
-    obstacles: {max_speed_m_s: [2.0], max_acceleration_m_s2: [10.0]}
-sim_node:
-  ros__parameters:
-    sim: {ghost_obstacles: ["obstacle"]}
-obstacle_node:
-  ros__parameters: {motion: approach, start_m: [0.6, 1.15, 0.3], end_m: [0.5, 0.0, 0.35],
-                    speed_m_s: 0.5, acceleration_m_s2: 2.0, start_delay_s: 0.5, rate_hz: 100.0}
-""")
+    extra = MOVING
     bag = tmp_path / "moving_bag"
     r = subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario",
                         "nearby_constrained", "--params", str(extra), "--duration", "3.0", "--bag", str(bag),
