@@ -66,3 +66,15 @@ def test_ctrl_c_exits_cleanly_without_a_traceback(node, tmp_path):
                 p.wait(timeout=20)
     log = (tmp_path / f"{node}.log").read_text()
     assert "Traceback" not in log and "RCLError" not in log, log[-2000:]
+
+
+@pytest.mark.ros
+def test_bag_recorder_stops_cleanly_on_ctrl_c(tmp_path):
+    bag = tmp_path / "bag"
+    p = subprocess.Popen([sys.executable, "-m", "energy_safety_controller.ros.bag_recorder", "--output", str(bag)],
+                         cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=20)
+    assert p.returncode == 0 and "Traceback" not in err, err
+    assert "wrote" in out and (bag / "metadata.yaml").exists()

@@ -116,6 +116,10 @@ def main(argv=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as e:  # noqa: BLE001 - an rcl error racing the SIGINT shutdown is not a fault
+        if rclpy.ok():
+            print(f"bag_recorder: error: {type(e).__name__}: {e}", file=sys.stderr)
+            return 1
     finally:
         if node is not None:
             node.close()
@@ -123,7 +127,8 @@ def main(argv=None):
             print(f"bag_recorder: wrote {a.output} ({summary})", flush=True)
             node.destroy_node()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
