@@ -194,8 +194,9 @@ def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_rea
         assert abs(bodies[-1].poses[0].position.z - 1.5) < 1e-9            # the sim rejected it
         assert abs(energy[-1].data[0] - d1) < 0.05                          # so did the controller
         # diagnostics at >= 1 Hz, and markers: the obstacle sphere and its d_safe / d_max shells
-        assert spin_until(node, lambda: len(diags) >= 2 and markers, 5.0)
-        ctrl_diags = [d.status[0] for d in diags if d.status[0].name.endswith("controller")]
+        is_ctrl = lambda d: d.status[0].name.endswith("controller")  # noqa: E731 - the sim reports too
+        assert spin_until(node, lambda: sum(map(is_ctrl, diags)) >= 2 and markers, 10.0)
+        ctrl_diags = [d.status[0] for d in diags if is_ctrl(d)]
         assert ctrl_diags[-1].level == DiagnosticStatus.OK, ctrl_diags[-1].message   # static, seen, solved
         assert "energy constraint met" in ctrl_diags[-1].message
         ns = {m.ns for m in markers[-1].markers}
