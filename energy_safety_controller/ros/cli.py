@@ -116,10 +116,14 @@ def topic_hz(a) -> int:
     node.create_subscription(_message_class(msgtype), a.topic, lambda m: stamps.append(time.monotonic()),
                              _qos_for(node, a.topic))
     t0 = time.monotonic()
-    while time.monotonic() - t0 < a.window:
+    while not stamps and time.monotonic() - t0 < a.timeout:   # matching the publisher takes a while
+        rclpy.spin_once(node, timeout_sec=0.05)
+    t0 = time.monotonic()
+    while stamps and time.monotonic() - t0 < a.window:       # the window starts at the first message
         rclpy.spin_once(node, timeout_sec=0.05)
     if len(stamps) < 2:
-        print(f"ros2lite: error: fewer than 2 messages on '{a.topic}' in {a.window} s", file=sys.stderr)
+        print(f"ros2lite: error: fewer than 2 messages on '{a.topic}' within {a.timeout} + {a.window} s",
+              file=sys.stderr)
         return 1
     import numpy as np
     d = np.diff(stamps)
