@@ -139,7 +139,18 @@ def spin_node(factory, args=None, cleanup=None, schema_node=None, doc="") -> int
         code = check_cli(args, prog, doc, schema_node)
         if code is not None:
             return code
-    rclpy.init(args=args)
+    import signal
+
+    from rclpy.signals import SignalHandlerOptions
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    # Python's own handlers: SIGINT/SIGTERM raise KeyboardInterrupt in this thread at once, instead
+    # of rclpy's handler shutting the context down under a running wait set (the RCLError race).
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
     node = None
     try:
         node = factory()
