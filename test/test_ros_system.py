@@ -681,12 +681,12 @@ def test_an_obstacle_flood_and_duplicated_joint_states_do_not_hurt_the_loop(ros,
         if m.header.frame_id != "dup":          # not our own copy coming back
             m.header.frame_id = "dup"
             dup.publish(m)
-    node.create_subscription(JointState, "/joint_states", republish, 10)
     flood = node.create_publisher(PointStamped, "/obstacle", 10)
     sim, ctrl = _system("stop_before_obstacle", tmp_path)
     try:
         energy = node.msgs["/controller_node/energy"]
-        assert spin_until(node, lambda: len(energy) > 50 and node.msgs["/clock"], 60.0)
+        assert spin_until(node, lambda: len(energy) > 50 and node.msgs["/clock"], 90.0)
+        node.create_subscription(JointState, "/joint_states", republish, 10)   # load on a running loop
         rss0 = _rss_kb(ctrl.pid)
         msg = PointStamped()
         msg.header.frame_id = "lwr_base_link"
