@@ -429,7 +429,7 @@ class _Formulation:
 
     def solve(self, pb: QPProblem, w: QPWeights):
         """(τ or None, iterations, passes, status) of the QP; τ still to be verified by the caller."""
-        n, m = self.n, self.m
+        n = self.n
         self.torque_projection = 0.0
         H, c_q = self._cost(pb, w)
         try:

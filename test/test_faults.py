@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 
 from energy_safety_controller.failsafe import Outcome
-from energy_safety_controller.metrics import pair_energy
 from energy_safety_controller.params import CONTROLLER, SIM, Config
 from energy_safety_controller.safety import EnergyLimitParams, Zone, energy_limit, zone
 from energy_safety_controller.simulation import ObstacleSource, Scenario, run

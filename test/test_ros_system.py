@@ -568,7 +568,7 @@ def test_parameter_fuzz_every_invalid_request_is_refused_with_a_reason(ros, tmp_
     read-only, unknown names, switching safety off, mixes): the node answers each as the schema
     says, refusals carry a reason, the running config is what the accepted ones made it (read
     back and seen in telemetry), and the loop keeps running."""
-    from energy_safety_controller.params import CONTROLLER, Config, ParameterError, config_from_yaml, runtime_change_refused
+    from energy_safety_controller.params import CONTROLLER, ParameterError, config_from_yaml, runtime_change_refused
     rng = np.random.default_rng(7)
     node = Listener({"/controller_node/energy": Float64MultiArray})
     sim, ctrl = _system("stop_before_obstacle", tmp_path)
