@@ -24,6 +24,8 @@ controller_node:
     task.max_position_error_m: 0.05
     # PD orientation error saturation [rad]
     task.max_orientation_error_rad: 0.5
+    # hold the reference while the PD error is saturated (the arm held back by the energy rows or a contact): the task waits for the arm instead of running away from it [-]
+    task.pause_when_blocked: true
     # taking over an arm already under torque (non-zero joint_states effort at the first tick): ramp from the applied torque over this time (0: off) [s]
     task.takeover_s: 0.5
     # Q_t diagonal on the linear acceleration error [s^4/m^2]
@@ -38,6 +40,10 @@ controller_node:
     joint_damping.weight: 0.0001
     # K_d of the joint damping task [1/s]
     joint_damping.gain: 10.0
+    # K_p: the damping task becomes q̈ = K_p (q_home − q) − K_d q̇, a posture in the task's null space (keeps the arm off joint limits and singular stretches after it was held back or pushed; 0: the paper's pure damping) [1/s^2]
+    joint_damping.posture_gain_1_s2: 10.0
+    # q_home (one per joint; empty: the configuration at the first tick) [rad]
+    joint_damping.posture_rad: []
     # apply the kinetic-energy constraint (15) [-]
     safety.enabled: true
     # signed (eq. 8, exact linear form) or unsigned (eq. 3, sequential linearisation) [-]
@@ -52,16 +58,26 @@ controller_node:
     safety.d_max_m: 1.5
     # allow safety.enabled to be switched off while running (off: such a request is refused) [-] (read-only)
     safety.allow_runtime_disable: false
-    # robot frames whose control points are checked against every obstacle [-] (read-only)
-    safety.frames: ["lwr_ee"]
+    # whole_arm: every moving link's collision geometry against every obstacle part, at the closest points; points: the safety.frames control points only (the paper) [-] (read-only)
+    safety.coverage: "whole_arm"
+    # whole_arm: the links checked (empty: every moving link with collision geometry; ["lwr_ee"]: the gripper tip only) [-] (read-only)
+    safety.links: []
+    # whole_arm: energy rows per tick; the (link, part) pairs within d_max with the least margin E_limit − S get them, a pair left without one makes the tick relaxed [-] (read-only)
+    safety.max_pairs: 16
+    # a person's segment uses its body region's E_safe (config/body_regions presets); false: safety.E_safe_J for every part [-]
+    safety.region_limits: true
+    # points mode: robot frames whose control points are checked against every obstacle; both modes: the points whose ½vᵀΛv the conservative mode bounds [-] (read-only)
+    safety.frames: ["lwr_link_4", "lwr_link_6", "lwr_ee"]
     # control point of each safety frame, in that frame (3 per frame) [m] (read-only)
-    safety.control_points_m: [0.0, 0.0, 0.0]
+    safety.control_points_m: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     # obstacle names [-] (read-only)
     obstacles.names: ["obstacle"]
     # geometry_msgs/PointStamped topic of each obstacle [-] (read-only)
     obstacles.topics: ["obstacle"]
     # sphere radius of each obstacle [m]
     obstacles.radii_m: [0.1]
+    # m_H of each obstacle in the reduced mass μ = (1/m_eq + 1/m_H)⁻¹ (whole_arm); 0: rigid, m_H = ∞, μ = m_eq (the paper's indicator); empty: every obstacle rigid [kg]
+    obstacles.effective_mass_kg: []
     # where each obstacle is before its first message (3 per obstacle; empty: unknown) [m] (read-only)
     obstacles.initial_positions_m: []
     # extrapolation horizon: an obstacle that can move (max_speed_m_s > 0) and is older than this is stale, held where last seen, and the controller bounds ½vᵀΛv ≤ E_safe at every safety point until fresh data [s]
@@ -74,6 +90,26 @@ controller_node:
     obstacles.max_stamp_offset_s: 1.0
     # after a re-acquisition (a jump beyond the speed bound, a source restart), ticks stay non-solved until this many consistent samples [-]
     obstacles.confirm_samples: 2
+    # name of the person (pair names are link/segment) [-] (read-only)
+    human.name: "person"
+    # geometry_msgs/PoseArray topic of the keypoints (NaN: that keypoint is occluded) [-] (read-only)
+    human.topic: "human/keypoints"
+    # keypoints per message (0: no person) [-] (read-only)
+    human.keypoint_count: 0
+    # segments as pairs of keypoint indices (2 per segment) [-] (read-only)
+    human.skeleton: []
+    # name of each segment [-] (read-only)
+    human.segment_names: []
+    # capsule radius of each segment [m]
+    human.segment_radii_m: []
+    # ISO/TS 15066 body region of each segment (m_H, E_safe): skull_forehead, face, neck, back_shoulders, chest, abdomen, pelvis, upper_arm_elbow, lower_arm_wrist, hand_fingers, thigh_knee, lower_leg [-]
+    human.segment_regions: []
+    # speed bound of every keypoint (ISO 13855 hand/arm approach speed) [m/s]
+    human.max_speed_m_s: 2.0
+    # acceleration bound of every keypoint [m/s^2]
+    human.max_acceleration_m_s2: 10.0
+    # where the keypoints are before the first message (3 per keypoint; empty: unknown) [m] (read-only)
+    human.initial_keypoints_m: []
     # brake law τ = b(q, q̇) − K M(q) q̇ (q̈ = −K q̇, stable for K·δt < 2): the QP fallback and the sim watchdog [1/s]
     brake.gain_1_s: 10.0
     # pick-and-place waypoints in the base frame (3 per waypoint) [m]
@@ -121,6 +157,22 @@ sim_node:
     obstacles.radii_m: [0.1]
     # where each obstacle is before its first message (3 per obstacle; empty: unknown) [m] (read-only)
     obstacles.initial_positions_m: []
+    # name of the person (pair names are link/segment) [-] (read-only)
+    human.name: "person"
+    # geometry_msgs/PoseArray topic of the keypoints (NaN: that keypoint is occluded) [-] (read-only)
+    human.topic: "human/keypoints"
+    # keypoints per message (0: no person) [-] (read-only)
+    human.keypoint_count: 0
+    # segments as pairs of keypoint indices (2 per segment) [-] (read-only)
+    human.skeleton: []
+    # name of each segment [-] (read-only)
+    human.segment_names: []
+    # capsule radius of each segment [m]
+    human.segment_radii_m: []
+    # ISO/TS 15066 body region of each segment (m_H, E_safe): skull_forehead, face, neck, back_shoulders, chest, abdomen, pelvis, upper_arm_elbow, lower_arm_wrist, hand_fingers, thigh_knee, lower_leg [-]
+    human.segment_regions: []
+    # where the keypoints are before the first message (3 per keypoint; empty: unknown) [m] (read-only)
+    human.initial_keypoints_m: []
     # brake law τ = b(q, q̇) − K M(q) q̇ (q̈ = −K q̇, stable for K·δt < 2): the QP fallback and the sim watchdog [1/s]
     brake.gain_1_s: 10.0
     # lockstep (deterministic handshake) or realtime (wall clock, zero-order hold) [-] (read-only)
@@ -137,6 +189,8 @@ sim_node:
     sim.contact_damping_N_s_m: 100.0
     # publish contact forces [-]
     sim.publish_contacts: true
+    # the person's capsules are seen but do not collide [-] (read-only)
+    sim.ghost_human: false
     # obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm) [-] (read-only)
     sim.ghost_obstacles: []
 
@@ -144,7 +198,7 @@ obstacle_node:
   ros__parameters:
     # PointStamped topic [-] (read-only)
     topic: "obstacle"
-    # frame of the published point [-]
+    # frame of the published point(s) [-]
     frame_id: "lwr_base_link"
     # publishing rate [Hz] (read-only)
     rate_hz: 100.0
@@ -160,3 +214,40 @@ obstacle_node:
     start_delay_s: 0.0
     # approach: accelerate and brake at this rate (trapezoidal speed); 0: start and stop at once [m/s^2]
     acceleration_m_s2: 0.0
+
+human_node:
+  ros__parameters:
+    # name of the person (pair names are link/segment) [-] (read-only)
+    human.name: "person"
+    # geometry_msgs/PoseArray topic of the keypoints (NaN: that keypoint is occluded) [-] (read-only)
+    human.topic: "human/keypoints"
+    # keypoints per message (0: no person) [-] (read-only)
+    human.keypoint_count: 0
+    # segments as pairs of keypoint indices (2 per segment) [-] (read-only)
+    human.skeleton: []
+    # name of each segment [-] (read-only)
+    human.segment_names: []
+    # capsule radius of each segment [m]
+    human.segment_radii_m: []
+    # ISO/TS 15066 body region of each segment (m_H, E_safe): skull_forehead, face, neck, back_shoulders, chest, abdomen, pelvis, upper_arm_elbow, lower_arm_wrist, hand_fingers, thigh_knee, lower_leg [-]
+    human.segment_regions: []
+    # where the keypoints are before the first message (3 per keypoint; empty: unknown) [m] (read-only)
+    human.initial_keypoints_m: []
+    # frame of the published point(s) [-]
+    frame_id: "lwr_base_link"
+    # keypoint publishing rate (a body-pose tracker's) [Hz] (read-only)
+    keypoint_rate_hz: 30.0
+    # pelvis (x, y) where the person starts [m]
+    script.start_m: [0.2, 2.5]
+    # pelvis (x, y) where they stop [m]
+    script.stand_m: [0.2, 0.6]
+    # walking speed (1 m/s² ramps) [m/s]
+    script.walk_speed_m_s: 1.0
+    # point the right hand reaches for [m]
+    script.reach_target_m: [0.5, 0.1, 0.35]
+    # time to raise (and to lower) the arm [s]
+    script.reach_duration_s: 1.6
+    # time the arm stays in the workspace [s]
+    script.hold_s: 2.0
+    # time before the person starts walking [s]
+    script.start_delay_s: 1.0

@@ -5,7 +5,15 @@ bringup:
     duration_s: 39.0
 controller_node:
   ros__parameters:
+    task:
+      pause_when_blocked: false   # the paper's reference runs on regardless
+    joint_damping:
+      posture_gain_1_s2: 0.0      # the paper's pure joint damping
     safety:
+      # tip-only, as in the paper: the gripper tip against the obstacle sphere
+      coverage: "points"
+      frames: ["lwr_ee"]
+      control_points_m: [0.0, 0.0, 0.0]
       enabled: true
       E_safe_J: 0.01
       k_N: 0.44

@@ -20,6 +20,7 @@ def read_run(bag: Path) -> dict:
     """Arrays from the bag: states (deduplicated by stamp), commands, obstacle points, contacts."""
     store = get_typestore(Stores.ROS2_JAZZY)
     states, cmds, obstacles, contacts, energy, solver, params = {}, [], [], [], [], [], []
+    keypoints, link_contacts = [], []
     with AnyReader([Path(bag)], default_typestore=store) as reader:
         for conn, t_rx, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
@@ -32,6 +33,13 @@ def read_run(bag: Path) -> dict:
             elif conn.msgtype == "geometry_msgs/msg/PointStamped":
                 obstacles.append((conn.topic, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
                                   np.array([msg.point.x, msg.point.y, msg.point.z])))
+            elif conn.msgtype == "geometry_msgs/msg/PoseArray" and not conn.topic.startswith("/sim_node"):
+                keypoints.append((conn.topic, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
+                                  np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses])))
+            elif conn.topic == "/sim_node/link_contacts":
+                dims = msg.layout.dim
+                link_contacts.append(np.array(msg.data).reshape(dims[0].size, dims[1].size) if len(dims) == 2
+                                     else np.zeros((0, 0)))
             elif conn.topic == "/sim_node/contact_forces":
                 contacts.append(np.array(msg.data))
             elif conn.topic == "/controller_node/energy":
@@ -63,8 +71,11 @@ def read_run(bag: Path) -> dict:
     return {"t": t, "names": states[keys[0]][1], "q": np.array([states[k][2] for k in keys]),
             "qd": np.array([states[k][3] for k in keys]), "tau": np.array([states[k][4] for k in keys]),
             "tau_cmd": tau_cmd, "commands_recorded": len(cmds), "obstacles": obstacles,
-            "contact_force": np.array(contacts) if contacts else np.zeros((len(t), 1)),
-            "energy_telemetry": energy, "solver": solver, "parameter_events": params}
+            # the person's bodies appear with the first keypoint frame: pad the rows before it
+            "contact_force": (np.array([np.pad(c, (0, max(map(len, contacts)) - len(c))) for c in contacts])
+                              if contacts else np.zeros((len(t), 1))),
+            "energy_telemetry": energy, "solver": solver, "parameter_events": params,
+            "keypoints": keypoints, "link_contacts": link_contacts}
 
 
 def _parameter_value(v):
@@ -165,6 +176,79 @@ def plant_log(run: dict, controller: Config, sim: Config) -> dict:
             log["reference_position"][i] = ref.position
             log["position_error"][i] = np.linalg.norm(ref.position - pe)
             log["orientation_error"][i] = rotation_error(ref.rotation, Re)
+        return log
+    finally:
+        plant.close()
+
+
+def keypoint_samples(run: dict, topic: str):
+    """(stamps, (N, K, 3) keypoints) of a person's topic, sorted by stamp, repeated stamps once."""
+    frames = {}
+    for top, ts, kp in run["keypoints"]:
+        if top.lstrip("/") == topic.lstrip("/"):
+            frames.setdefault(round(ts * 1e9), (ts, kp))
+    keys = sorted(frames)
+    return np.array([frames[k][0] for k in keys]), np.array([frames[k][1] for k in keys])
+
+
+def arm_log(run: dict, controller: Config, sim: Config) -> dict:
+    """Whole-arm pair logs of a bag with a person, measured in a PyBullet replica (ArmJudge):
+    the recorded joint states, the published keypoints interpolated between their stamps
+    (obstacle_motion.interpolate_samples, per keypoint), and the controller's outcome and PD
+    error from its /controller_node/solver telemetry (the time-scaled reference lives there)."""
+    from .controller import SafetyController  # noqa: PLC0415
+    from .simulation import ArmJudge, move_person  # noqa: PLC0415
+    stamps, frames = keypoint_samples(run, controller["human.topic"])
+    complete = [i for i in range(len(frames)) if np.all(np.isfinite(frames[i]))]
+    if not complete:
+        raise ValueError(f"no complete keypoint frame on '{controller['human.topic']}' in the bag")
+    plant = make_plant(sim, controller, frames[complete[0]])
+    try:
+        ctrl = SafetyController(controller)
+        judge = ArmJudge(plant, ctrl, controller, controller["safety.indicator"] == "signed")
+        order = [run["names"].index(n) for n in plant.joint_names]
+        sel = run["t"] > run["t"][0]
+        t, q, qd = run["t"][sel], run["q"][sel][:, order], run["qd"][sel][:, order]
+        n, P = len(t), len(judge.pair_names)
+        dt = controller["control_period_s"]
+        log = {k: np.full((n, P), np.nan) for k in ("approach_speed", "equivalent_mass", "reduced_mass",
+                                                   "indicator", "robot_indicator")}
+        log.update(t=t, q=q, qd=qd, distance=np.full((n, P), np.inf),
+                   pair_contact_force=np.zeros((n, P), np.float32), position_error=np.zeros(n))
+        log["pair_names"] = np.array(judge.pair_names)
+        log["pair_E_safe"] = judge.E_safe
+        log["pair_regions"] = np.array([p.region or "rigid" for _ in judge.links for p in judge.parts])
+        solver = {round(s["t_s"] * 1e9): s for s in run["solver"] if "t_s" in s}
+        log["outcome"] = np.array([int(solver.get(round((ti - dt) * 1e9), {}).get("outcome", 2)) for ti in t])
+        log["position_error"] = np.array([float(solver.get(round(ti * 1e9), {}).get("position_error_m", np.nan))
+                                          for ti in t])
+        sk = controller["human.skeleton"]
+        n0 = len(controller["obstacles.names"])
+        for i in range(n):
+            for j, qj, vj in zip(plant.joints, q[i], qd[i]):
+                pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
+            kp, kv = np.zeros(frames.shape[1:]), np.zeros(frames.shape[1:])
+            for m in range(frames.shape[1]):
+                ok = np.all(np.isfinite(frames[:, m]), axis=1)
+                kp[m], kv[m] = interpolate_samples(stamps[ok], frames[ok, m], t[i])
+            move_person(plant, sim, kp)
+            ends = [None] * n0 + [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
+            if n0:
+                raise ValueError("arm_log: sphere obstacles and a person together are not replayed yet")
+            m = judge.measure(q[i], qd[i], ends)
+            (log["distance"][i], log["approach_speed"][i], log["equivalent_mass"][i],
+             log["reduced_mass"][i], log["indicator"][i], log["robot_indicator"][i]) = m
+        lc = run["link_contacts"]
+        if len(lc) >= n:
+            links = [plant.link_names[k] for k in sorted(plant.link_names)]
+            bodies = list(plant.bodies())
+            for i, arr in enumerate(lc[-n:]):
+                if arr.shape != (len(bodies), len(links)):
+                    continue           # before the person's bodies were built
+                for jp, part in enumerate(judge.parts):
+                    for kl, link in enumerate(judge.links):
+                        log["pair_contact_force"][i, kl * len(judge.parts) + jp] = \
+                            arr[bodies.index(part.name), links.index(link)]
         return log
     finally:
         plant.close()

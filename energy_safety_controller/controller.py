@@ -16,6 +16,9 @@ from .safety import (EnergyLimitParams, cartesian_energy_rows, energy_limit, pai
                      signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackState
 from .trajectory import PickAndPlace, rpy_to_matrix
+from .body_regions import presets
+from .collision import RobotGeometry
+from .whole_arm import ArmProtection, PartSpec
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -53,6 +56,9 @@ class PairTelemetry:
     track: str = "tracking"    # TrackState of the obstacle at this tick
     speed_margin_m_s: float = 0.0
     position_margin_m: float = 0.0
+    index: int = -1                # into SafetyController.pair_names
+    reduced_mass_kg: float = math.nan
+    robot_indicator_J: float = math.nan  # S from the arm's own motion alone
 
 
 @dataclass
@@ -76,6 +82,8 @@ class Telemetry:
     conservative: bool = False     # an obstacle is unseen or stale: ½vᵀΛv ≤ E_safe everywhere
     cartesian_energy_J: list = field(default_factory=list)  # ½vᵀΛv per safety point, now
     obstacle_faults: list = field(default_factory=list)     # reasons this tick cannot be SOLVED
+    pairs_with_rows: int = -1      # whole_arm: pairs[:n] have rows (the rest were dropped); -1: all
+    dropped_pairs: int = 0
 
     @property
     def solved(self) -> bool:
@@ -97,6 +105,7 @@ def trajectory_from_config(cfg: Config) -> PickAndPlace:
                         cfg["trajectory.dwell_s"], cfg["trajectory.repeat"])
 
 
+TASK_RATE_TAU_S = 0.1   # time constant of the task's time scaling (task.pause_when_blocked)
 GAP_PERIODS = 1.5       # states farther apart than this many control periods: a gap
 TAKEOVER_DECADES = 8.0  # the continuity weight falls from 1 to 1e-8 (N·m)⁻² over task.takeover_s
 
@@ -132,9 +141,27 @@ class SafetyController:
                           for i, (n, r, b) in enumerate(zip(config["obstacles.names"],
                                                             config["obstacles.radii_m"],
                                                             obstacle_bounds(config)))]
-        self.n_pairs = len(self.safety_points) * len(self.obstacles)
-        self.n_rows = self.n_pairs + CONSERVATIVE_ROWS * len(self.safety_points)
-        self.pair_names = [f"{f}/{o.name}" for f, _, _ in self.safety_points for o in self.obstacles]
+        # a person: one track per keypoint, after the obstacles' in self.tracks
+        human = config["human.name"]
+        kp_init = np.asarray(config["human.initial_keypoints_m"], float).reshape(-1, 3)
+        kb = ObstacleBounds(config["human.max_speed_m_s"], config["human.max_acceleration_m_s2"])
+        self.keypoints = [ObstacleTrack(f"{human}[{i}]", 0.0, kb, config["obstacles.timeout_s"],
+                                        kp_init[i] if i < len(kp_init) else None,
+                                        config["obstacles.confirm_samples"])
+                          for i in range(config["human.keypoint_count"])]
+        self.tracks = self.obstacles + self.keypoints
+        self.whole_arm = config["safety.coverage"] == "whole_arm"
+        if self.whole_arm:
+            self.arm = ArmProtection(RobotGeometry(self.robot.model, urdf_path(config), config["safety.links"]),
+                                     self._parts(config), config["safety.max_pairs"])
+            self.pair_names = self.arm.pair_names
+            self.n_pair_rows = self.arm.max_pairs
+        else:
+            self.arm = None
+            self.pair_names = [f"{f}/{o.name}" for f, _, _ in self.safety_points for o in self.obstacles]
+            self.n_pair_rows = len(self.pair_names)
+        self.n_pairs = len(self.pair_names)
+        self.n_rows = self.n_pair_rows + CONSERVATIVE_ROWS * len(self.safety_points)
         self.config = None
         self._pending = config
         self.trajectory: PickAndPlace | None = None
@@ -146,8 +173,25 @@ class SafetyController:
         self._last_t = None
         self._last_tau = None
         self.paused_s = 0.0   # task time lost to gaps in the state stream (see compute)
+        self.task_rate = 1.0  # d(task time)/dt: falls to 0 while the arm is held back
+        self._q_home = None
 
     # -- configuration ----------------------------------------------------------------------------
+    @staticmethod
+    def _parts(cfg: Config) -> list[PartSpec]:
+        """Obstacle parts: each sphere obstacle, then each segment of the person."""
+        masses = cfg["obstacles.effective_mass_kg"] or [0.0] * len(cfg["obstacles.names"])
+        parts = [PartSpec(n, (i,), r, m if m > 0 else math.inf, None)
+                 for i, (n, r, m) in enumerate(zip(cfg["obstacles.names"], cfg["obstacles.radii_m"], masses))]
+        n0, table = len(cfg["obstacles.names"]), presets()
+        sk = cfg["human.skeleton"]
+        for j, (name, r, region) in enumerate(zip(cfg["human.segment_names"], cfg["human.segment_radii_m"],
+                                                  cfg["human.segment_regions"])):
+            reg = table[region]
+            parts.append(PartSpec(name, (n0 + sk[2 * j], n0 + sk[2 * j + 1]), r, reg.effective_mass_kg,
+                                  reg.energy_limit_J if cfg["safety.region_limits"] else None, region))
+        return parts
+
     def request_config(self, config: Config) -> None:
         """Stage a validated config; it takes effect at the start of the next tick, all at once."""
         self._pending = config
@@ -166,6 +210,12 @@ class SafetyController:
         for ob, r, b in zip(self.obstacles, cfg["obstacles.radii_m"], obstacle_bounds(cfg)):
             ob.radius_m, ob.bounds, ob.timeout_s = r, b, cfg["obstacles.timeout_s"]
             ob.confirm_samples = cfg["obstacles.confirm_samples"]
+        kb = ObstacleBounds(cfg["human.max_speed_m_s"], cfg["human.max_acceleration_m_s2"])
+        for kp in self.keypoints:
+            kp.bounds, kp.timeout_s = kb, cfg["obstacles.timeout_s"]
+            kp.confirm_samples = cfg["obstacles.confirm_samples"]
+        if self.arm is not None:
+            self.arm.set_parts(self._parts(cfg))
         key = tuple(cfg[k] for k in ("safety.indicator", "solver.eps_abs", "solver.eps_rel",
                                      "solver.max_iter", "solver.polish", "solver.max_linearisations",
                                      "solver.linearisation_tolerance_J"))
@@ -181,6 +231,14 @@ class SafetyController:
             fk = self.robot.frame_kinematics(self.task_frame)
             self.trajectory.start(fk.position, fk.rotation, t)
 
+    def _posture(self, q) -> np.ndarray:
+        home = self.config["joint_damping.posture_rad"]
+        if home:
+            return np.asarray(home, float)
+        if self._q_home is None:
+            self._q_home = np.asarray(q, float).copy()
+        return self._q_home
+
     # -- inputs -------------------------------------------------------------------------------------
     def track(self, name: str) -> ObstacleTrack:
         for ob in self.obstacles:
@@ -191,6 +249,22 @@ class SafetyController:
     def set_obstacle(self, name: str, position, stamp_s: float) -> str | None:
         """Feed one obstacle sample; returns None if taken, else why it was rejected."""
         return self.track(name).update(position, stamp_s)
+
+    def set_keypoints(self, positions, stamp_s: float) -> list[str]:
+        """Feed one frame of the person's keypoints ((K, 3); a NaN row: occluded, not updated —
+        that keypoint goes stale after obstacles.timeout_s). Returns the rejections' reasons."""
+        p = np.asarray(positions, float)
+        if p.shape != (len(self.keypoints), 3):
+            return [f"person: expected {len(self.keypoints)} keypoints, got shape {p.shape}"]
+        out = []
+        for kp, row in zip(self.keypoints, p):
+            if np.any(np.isnan(row)):
+                kp.counts["occluded"] = kp.counts.get("occluded", 0) + 1
+                continue
+            why = kp.update(row, stamp_s)
+            if why is not None:
+                out.append(why)
+        return out
 
     def set_target_pose(self, position, rotation) -> None:
         """Hold a user-given pose instead of the pick-and-place (None: back to the trajectory)."""
@@ -221,6 +295,9 @@ class SafetyController:
                            and not np.allclose(tau_applied, self._last_tau, rtol=0.0, atol=1e-9))
             if not_applied:
                 self.paused_s += t - self._last_t
+            elif self.task_rate < 1.0:
+                # time scaling: the reference runs at task_rate (see below)
+                self.paused_s += (1.0 - self.task_rate) * (t - self._last_t)
             elif t - self._last_t > GAP_PERIODS * self.dt:
                 self.paused_s += t - self._last_t - self.dt
         self._last_t = t
@@ -229,7 +306,7 @@ class SafetyController:
             self._apply_pending(t_task, q)
         if not self._started:
             self._started = True
-            for ob in self.obstacles:
+            for ob in self.tracks:
                 ob.start(t)
             if tau_applied is not None and np.all(np.isfinite(tau_applied)) and np.any(tau_applied != 0.0):
                 self._takeover_t0 = t_task
@@ -256,6 +333,19 @@ class SafetyController:
         tel.orientation_error_rad = float(np.linalg.norm(e_o))
         tel.error_saturated = (tel.position_error_m > cfg["task.max_position_error_m"]
                                or tel.orientation_error_rad > cfg["task.max_orientation_error_rad"])
+        # Blocked (the PD error saturated: the arm held back by the energy rows, a contact): the
+        # reference slows to a stop and waits for the arm instead of running away from it, then
+        # resumes — time scaling with rate r (first order, TASK_RATE_TAU_S): the reference's
+        # velocity scales by r and its acceleration by r².
+        if cfg["task.pause_when_blocked"]:
+            target = 0.0 if tel.error_saturated else 1.0
+            self.task_rate += (target - self.task_rate) * min(1.0, self.dt / TASK_RATE_TAU_S)
+            if self.task_rate < 1.0:
+                r = self.task_rate
+                ref.velocity, ref.angular_velocity = r * ref.velocity, r * ref.angular_velocity
+                ref.acceleration, ref.angular_acceleration = r * r * ref.acceleration, r * r * ref.angular_acceleration
+            if target == 1.0 and self.task_rate > 1.0 - 1e-6:
+                self.task_rate = 1.0
         e_p = _saturate(e_p, cfg["task.max_position_error_m"])
         e_o = _saturate(e_o, cfg["task.max_orientation_error_rad"])
         acc = np.concatenate([
@@ -271,10 +361,14 @@ class SafetyController:
         lower, upper = joint_acceleration_bounds(
             q, qd, dt, robot.position_lower, robot.position_upper, robot.velocity_limit,
             np.asarray(cfg["limits.braking_acceleration_rad_s2"], float))
-        rows = self._energy_rows(t, q, qd, M, current, tel)
+        rows = self._energy_rows(t, q, qd, M, b, current, tel)
+        posture = None
+        if cfg["joint_damping.posture_gain_1_s2"] > 0.0:
+            posture = cfg["joint_damping.posture_gain_1_s2"] * (self._posture(q) - q)
         pb = QPProblem(M, b, fk.jacobian, fk.bias_acceleration, acc, qd, lower, upper,
                        robot.torque_limit, rows, cfg["brake.gain_1_s"],
-                       None if tau_applied is None else np.asarray(tau_applied, float), continuity)
+                       None if tau_applied is None else np.asarray(tau_applied, float), continuity,
+                       posture)
         res = self.qp.solve(pb, self.weights)
         tel.outcome, tel.status = res.outcome, res.status
         if tel.obstacle_faults and res.outcome is Outcome.SOLVED:
@@ -284,47 +378,99 @@ class SafetyController:
         tel.joint_slack_max = float(np.max(res.joint_slack, initial=0.0))
         tel.energy_slack_max = float(np.max(res.energy_slack, initial=0.0))
         tel.torque_projection_N_m = res.torque_projection_N_m
-        for j, pt in enumerate(tel.pairs):
+        n_with_rows = len(tel.pairs) if tel.pairs_with_rows < 0 else tel.pairs_with_rows
+        for j, pt in enumerate(tel.pairs[:n_with_rows]):
             pt.slack = float(res.energy_slack[j])
         self.last_result = res
         self._last_tau = res.tau
         return res.tau, tel
 
-    def _energy_rows(self, t, q, qd, M, current, tel) -> list[EnergyRow]:
+    def _energy_rows(self, t, q, qd, M, b, current, tel) -> list[EnergyRow]:
         """Energy rows at the predicted state q̂ = q + δt q̇ (also fills pair telemetry).
 
         Each pair row covers every obstacle motion within its speed and acceleration bounds up
         to k+1: the distance is shrunk by the position margin δp and the approach speed grown
-        by the speed margin δv (tracks.estimate_margins). An unseen or stale obstacle switches
+        by the speed margin δv (tracks.estimate_margins). An unseen or stale track switches
         on the conservative rows of every safety point instead (safety.cartesian_energy_rows).
         """
         robot, dt, cfg = self.robot, self.dt, self.config
         enabled = cfg["safety.enabled"]
-        indicator = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
-        inactive = EnergyRow(np.zeros(robot.nv), 0.0, 1.0, math.inf, linear=True)
-        now = [ob.estimate(t) for ob in self.obstacles]
-        nxt = [ob.estimate(t + dt) for ob in self.obstacles]
-        for ob, e in zip(self.obstacles, nxt):
+        nxt = [ob.estimate(t + dt) for ob in self.tracks]
+        now = None if self.whole_arm else [ob.estimate(t) for ob in self.obstacles]
+        for ob, e in zip(self.tracks, nxt):
             if e.bounds_broken:
                 tel.obstacle_faults.append(f"'{ob.name}' broke its speed/acceleration bound")
         tel.conservative = enabled and any(e.state is not TrackState.TRACKING for e in nxt)
         q_hat = q + dt * qd
+        M_hat = None
         if enabled:
             robot.update(q_hat, qd)
             M_hat = robot.mass_matrix(q_hat)
-        rows, extra = [], []
+        extra = []
         for (fname, fid, off), (_, p_now, Jv_now) in zip(self.safety_points, current):
             tel.cartesian_energy_J.append(cartesian_energy(M, Jv_now, qd))
+            if enabled and tel.conservative:
+                Jv = robot.frame_kinematics(fid, off).jacobian[:3]
+                extra += cartesian_energy_rows(M_hat, Jv, qd, cfg["safety.E_safe_J"])
+            else:
+                extra += [_INACTIVE_ROW(robot.nv)] * CONSERVATIVE_ROWS
+        if self.whole_arm:
+            rows = self._arm_rows(qd, M, b, M_hat, nxt, tel) if enabled else \
+                [_INACTIVE_ROW(robot.nv)] * self.n_pair_rows
+        else:
+            rows = self._point_rows(qd, M, M_hat, current, now, nxt, tel)
+        return rows + extra
+
+    def _arm_rows(self, qd, M, b, M_hat, nxt, tel) -> list[EnergyRow]:
+        """Whole arm: the max_pairs pairs with the least margin (whole_arm.ArmProtection)."""
+        cfg = self.config
+        pairs = self.arm.evaluate(self.robot.data, M_hat, qd, nxt, self.limit_params,
+                                  cfg["safety.indicator"] == "signed", 1.0 - cfg["brake.gain_1_s"] * self.dt,
+                                  M, b, self.robot.torque_limit, self.dt)
+        kept, dropped = self.arm.select(pairs)
+        order = list(kept) + [i for i in range(len(pairs)) if i not in set(kept)]
+        n_parts, names = len(self.arm.parts), self.arm.geometry.names
+        lp = self.limit_params
+        for i in order:
+            link, part = divmod(int(pairs.index[i]), n_parts)
+            tel.pairs.append(PairTelemetry(
+                names[link], self.arm.parts[part].name, float(pairs.distance_m[i]),
+                float(pairs.approach_speed_m_s[i]), float(pairs.equivalent_mass_kg[i]),
+                float(pairs.indicator_J[i]), float(pairs.energy_limit_J[i]),
+                int(zone(float(pairs.distance_m[i]), lp)), 0.0, "tracking",
+                float(pairs.speed_margin_m_s[i]), float(pairs.position_margin_m[i]),
+                int(pairs.index[i]), float(pairs.reduced_mass_kg[i]), float(pairs.robot_indicator_J[i])))
+        exceeded = np.flatnonzero(pairs.part_exceeds)
+        if exceeded.size:
+            worst = int(exceeded[np.argmax(pairs.indicator_J[exceeded] - pairs.robot_indicator_J[exceeded])])
+            tel.obstacle_faults.append(
+                f"{exceeded.size} pairs where the person's own approach exceeds E_limit (worst "
+                f"'{self.pair_names[int(pairs.index[worst])]}', "
+                f"{pairs.indicator_J[worst] - pairs.robot_indicator_J[worst]:.3g} J of S from them): "
+                "the arm is only kept from approaching")
+        if len(dropped):
+            tel.obstacle_faults.append(f"{len(dropped)} pairs within d_max had no row "
+                                       f"(safety.max_pairs = {self.arm.max_pairs})")
+        tel.pairs_with_rows, tel.dropped_pairs = len(kept), len(dropped)
+        rows = [pairs.row(int(i)) for i in kept]
+        return rows + [_INACTIVE_ROW(self.robot.nv)] * (self.n_pair_rows - len(rows))
+
+    def _point_rows(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow]:
+        """Points mode (the paper): each safety point against each sphere obstacle."""
+        robot, cfg = self.robot, self.config
+        enabled = cfg["safety.enabled"]
+        indicator = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
+        no = len(self.obstacles)
+        rows = []
+        for f, ((fname, fid, off), (_, p_now, Jv_now)) in enumerate(zip(self.safety_points, current)):
             if enabled:
                 k_hat = robot.frame_kinematics(fid, off)
                 Jv = k_hat.jacobian[:3]
-                extra += (cartesian_energy_rows(M_hat, Jv, qd, cfg["safety.E_safe_J"])
-                          if tel.conservative else [inactive] * CONSERVATIVE_ROWS)
-            for ob, e_now, e in zip(self.obstacles, now, nxt):
+            for j, (ob, e_now, e) in enumerate(zip(self.obstacles, now[:no], nxt[:no])):
                 if e_now.state is TrackState.UNSEEN:
                     tel.pairs.append(PairTelemetry(fname, ob.name, math.nan, math.nan, math.nan,
                                                    math.nan, math.nan, -1, 0.0, e_now.state.value,
-                                                   math.inf, math.inf))
+                                                   math.inf, math.inf, f * no + j))
                 else:
                     g_now = pair_geometry(p_now, Jv_now @ qd, e_now.position, ob.radius_m, e_now.velocity)
                     m_now = equivalent_mass(M, Jv_now, g_now.direction)
@@ -333,14 +479,17 @@ class SafetyController:
                         indicator(m_now, g_now.approach_speed_m_s),
                         energy_limit(g_now.distance_m, self.limit_params),
                         int(zone(g_now.distance_m, self.limit_params)), 0.0, e_now.state.value,
-                        e.speed_margin_m_s, e.position_margin_m))
+                        e.speed_margin_m_s, e.position_margin_m, f * no + j, m_now,
+                        indicator(m_now, float(g_now.direction @ (Jv_now @ qd)))))
                 if not enabled or e.state is not TrackState.TRACKING:
-                    rows.append(inactive)
+                    rows.append(_INACTIVE_ROW(robot.nv))
                     continue
                 g = pair_geometry(k_hat.position, Jv @ qd, e.position, ob.radius_m, e.velocity)
                 E = energy_limit(g.distance_m - e.position_margin_m, self.limit_params)
                 rows.append(EnergyRow(Jv.T @ g.direction, g.approach_speed_m_s + e.speed_margin_m_s,
                                       equivalent_mass(M_hat, Jv, g.direction), E))
-        if not enabled:
-            extra = [inactive] * (CONSERVATIVE_ROWS * len(self.safety_points))
-        return rows + extra
+        return rows
+
+
+def _INACTIVE_ROW(nv: int) -> EnergyRow:
+    return EnergyRow(np.zeros(nv), 0.0, 1.0, math.inf, linear=True)

@@ -10,13 +10,14 @@ import numpy as np
 
 from .controller import PACKAGE_DIR
 from .metrics import NEARBY, compute_metrics
-from .params import CONTROLLER, OBSTACLE, SIM, config_from_yaml, load_yaml
+from .params import CONTROLLER, HUMAN, OBSTACLE, SIM, config_from_yaml, load_yaml
 from .plotting import plot_run
 from .safety import EnergyLimitParams
 from .simulation import Scenario, run
 
 SCENARIOS = ["free_motion", "collision_unconstrained", "nearby_constrained",
              "collision_constrained", "stop_before_obstacle"]
+HUMAN_SCENARIOS = ["human_reaches_in"]
 
 
 def config_dir() -> Path:
@@ -34,7 +35,7 @@ def scenario_files(name: str, cdir: Path | None = None) -> list[Path]:
     cdir = cdir or config_dir()
     path = cdir / f"{name}.yaml"
     if not path.exists():
-        raise FileNotFoundError(f"no scenario '{name}' ({path}); known: {SCENARIOS}")
+        raise FileNotFoundError(f"no scenario '{name}' ({path}); known: {SCENARIOS + HUMAN_SCENARIOS}")
     return [path]
 
 
@@ -44,7 +45,8 @@ def load_scenario(name: str, duration_s: float | None = None, cdir: Path | None 
     ctrl = config_from_yaml(files, CONTROLLER)
     sim = config_from_yaml(files, SIM)
     dur = duration_s or float(load_yaml(files, "bringup").get("duration_s", 10.0))
-    return Scenario(name, ctrl, sim, obstacle_configs(files, ctrl), dur)
+    human = config_from_yaml(files, HUMAN) if ctrl["human.keypoint_count"] else None
+    return Scenario(name, ctrl, sim, obstacle_configs(files, ctrl), dur, human=human)
 
 
 def obstacle_configs(files, ctrl) -> list:

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from .safety import EnergyLimitParams, Zone, energy_limit, zone
+from .safety import EnergyLimitParams, energy_limit
 
 NEARBY = EnergyLimitParams(E_safe_J=0.01, k_N=0.44, d_safe_m=0.8, d_max_m=1.5)
 POSITION_TOL = 1e-6
@@ -27,12 +27,23 @@ def pair_energy(point, point_velocity, J_lin, M, centre, radius, obstacle_veloci
     return dist - radius, v, m_eq, S
 
 
-def energy_excess_per_pair(d: np.ndarray, S: np.ndarray, limit: EnergyLimitParams):
+def pair_energy_limits(d: np.ndarray, limit: EnergyLimitParams, E_safe=None) -> np.ndarray:
+    """E_limit(d) per tick and pair; `E_safe`: one per pair (body regions), else limit's."""
+    if E_safe is None:
+        return np.vectorize(lambda x: energy_limit(x, limit))(d)
+    E_safe = np.asarray(E_safe, float)[None, :]
+    with np.errstate(invalid="ignore"):
+        E = np.where(d <= limit.d_safe_m, E_safe, E_safe + limit.k_N * (d - limit.d_safe_m))
+    return np.where(d > limit.d_max_m, np.inf, E)
+
+
+def energy_excess_per_pair(d: np.ndarray, S: np.ndarray, limit: EnergyLimitParams, E_safe=None):
     """(excess, transient): S − E_limit(d) per tick and pair (−inf in the free zone), and the
     entry transients at d_max (ticks from entering the working zone while still in excess)."""
-    E = np.vectorize(lambda x: energy_limit(x, limit))(d)
-    inside = np.vectorize(lambda x: zone(x, limit) != Zone.FREE)(d) & np.isfinite(d)
-    excess = np.where(inside, S - E, -np.inf)
+    E = pair_energy_limits(d, limit, E_safe)
+    inside = np.isfinite(d) & (d <= limit.d_max_m)
+    with np.errstate(invalid="ignore"):
+        excess = np.where(inside, S - E, -np.inf)
     transient = np.zeros(d.shape, bool)
     for i in range(d.shape[0]):
         prev_inside = inside[i - 1] if i > 0 else np.zeros(d.shape[1], bool)
@@ -66,7 +77,7 @@ def compute_metrics(log: dict, limit: EnergyLimitParams | None, *, q_lower, q_up
     out["commands_missing"] = int(np.sum(np.any(np.isnan(tau_cmd), axis=1)))  # only from bags
     # energy against the limit for every pair, with the entry transients at d_max reported apart
     if limit is not None:
-        excess, transient = energy_excess_per_pair(D, SS, limit)
+        excess, transient = energy_excess_per_pair(D, SS, limit, log.get("pair_E_safe"))
         judged = np.where(transient, -np.inf, excess)
         any_t = transient.any(axis=1)
         out["entry_excess_J"] = float(np.max(excess[transient])) if transient.any() else 0.0
@@ -131,6 +142,64 @@ def compute_metrics(log: dict, limit: EnergyLimitParams | None, *, q_lower, q_up
     out["unsolved_ticks"] = out["ticks_relaxed"] + out["ticks_fallback"]
     out["tick_p50_us"] = float(np.percentile(tick_us, 50))
     out["tick_p99_us"] = float(np.percentile(tick_us, 99))
+    return out
+
+
+def whole_arm_metrics(log: dict, limit: EnergyLimitParams, resume_tolerance_m: float = 0.01) -> dict:
+    """Per body region and per status, from a whole-arm run's plant-side pair logs (ArmJudge).
+
+    Contact energy: the signed indicator of the pair one step before its contact begins (a
+    contact force after a step without one; for ghost bodies, d ≤ 0). Withdrawal: the last step
+    any pair is within d_max; the task has resumed once the PD error is back within
+    `resume_tolerance_m` and the reference moves again."""
+    t, D, S = log["t"], log["distance"], log["indicator"]
+    E_safe = log["pair_E_safe"]
+    E = pair_energy_limits(D, limit, E_safe)
+    inside = np.isfinite(D) & (D <= limit.d_max_m)
+    with np.errstate(invalid="ignore"):
+        excess = np.where(inside, S - E, -np.inf)
+        own = np.where(inside, log["robot_indicator"] - E, -np.inf)
+    worst = np.max(excess, axis=1) if excess.size else np.full(len(t), -np.inf)
+    outcome = np.asarray(log["outcome"])
+    out = {}
+    for name, code in (("solved", 0), ("relaxed", 1), ("fallback", 2)):
+        sel = outcome == code
+        out[f"max_energy_excess_{name}_J"] = float(max(np.max(worst[sel]), 0.0)) if sel.any() else None
+        out[f"ticks_in_excess_{name}"] = int(np.sum((worst > 1e-4) & sel))
+    sel = outcome == 1
+    out["max_robot_own_excess_relaxed_J"] = (float(max(np.max(own[sel]), 0.0)) if sel.any() else None)
+    names = [str(x) for x in log["pair_names"]]
+    if np.any(outcome == 0) and np.any(np.isfinite(excess[outcome == 0])):
+        i, k = np.unravel_index(np.argmax(np.where(outcome[:, None] == 0, excess, -np.inf)), excess.shape)
+        out["worst_solved_pair"] = names[k]
+    F = log["pair_contact_force"]
+    touching = (F > 0) | (D <= 0)
+    regions = [str(r) for r in log["pair_regions"]]
+    per_region = {}
+    for region in sorted(set(regions)):
+        cols = [k for k, r in enumerate(regions) if r == region]
+        energies = []
+        for k in cols:
+            on = np.flatnonzero(touching[1:, k] & ~touching[:-1, k]) + 1
+            energies += [float(S[i - 1, k]) for i in on if np.isfinite(S[i - 1, k])]
+        per_region[region] = {"peak_contact_force_N": float(np.max(F[:, cols])) if cols else 0.0,
+                              "contacts": len(energies),
+                              "max_contact_energy_J": max(energies) if energies else None,
+                              "energy_limit_J": float(E_safe[cols[0]])}
+    out["per_region"] = per_region
+    near = np.flatnonzero(np.any(inside, axis=1))
+    if near.size and near[-1] < len(t) - 1:
+        i0 = near[-1]
+        tw = float(t[i0])
+        ep = log["position_error"][i0 + 1:]
+        ok = np.flatnonzero(ep <= resume_tolerance_m)
+        ref = log.get("reference_position")
+        # the reference moves again (a bag has no reference: its PD error comes from telemetry)
+        moved = ref is None or not np.any(ref) or float(np.linalg.norm(ref[-1] - ref[i0])) > 1e-6
+        out["withdrawal_time_s"] = tw
+        out["resume_delay_s"] = float(t[i0 + 1 + ok[0]] - tw) if ok.size and moved else None
+    else:
+        out["withdrawal_time_s"] = out["resume_delay_s"] = None
     return out
 
 

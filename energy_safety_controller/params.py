@@ -8,14 +8,16 @@ from typing import Any
 
 import yaml
 
-CONTROLLER, SIM, OBSTACLE = "controller_node", "sim_node", "obstacle_node"
+from .body_regions import REGION_NAMES
+
+CONTROLLER, SIM, OBSTACLE, HUMAN = "controller_node", "sim_node", "obstacle_node", "human_node"
 LWR_JOINTS = [f"lwr_joint_{i}" for i in range(1, 8)]
 
 
 @dataclass(frozen=True)
 class ParamSpec:
     name: str
-    type: str            # double | int | bool | string | double_array | string_array
+    type: str            # double | int | bool | string | double_array | int_array | string_array
     default: Any
     unit: str
     description: str
@@ -31,8 +33,9 @@ def _p(name, type_, default, unit, description, nodes, **kw):
     return ParamSpec(name, type_, default, unit, description, tuple(nodes), **kw)
 
 
-C, S, O = (CONTROLLER,), (SIM,), (OBSTACLE,)
+C, S, O, H = (CONTROLLER,), (SIM,), (OBSTACLE,), (HUMAN,)
 CS = (CONTROLLER, SIM)
+CSH = (CONTROLLER, SIM, HUMAN)
 BIG = 1e9
 
 SCHEMA: list[ParamSpec] = [
@@ -50,6 +53,7 @@ SCHEMA: list[ParamSpec] = [
     _p("task.kd_orientation", "double", 40.0, "1/s", "Cartesian PD damping, orientation", C, range=(0.0, 1e4)),
     _p("task.max_position_error_m", "double", 0.05, "m", "PD position error saturation (bounds the commanded acceleration and the push when blocked)", C, range=(1e-4, 10.0)),
     _p("task.max_orientation_error_rad", "double", 0.5, "rad", "PD orientation error saturation", C, range=(1e-4, 3.2)),
+    _p("task.pause_when_blocked", "bool", True, "-", "hold the reference while the PD error is saturated (the arm held back by the energy rows or a contact): the task waits for the arm instead of running away from it", C),
     _p("task.takeover_s", "double", 0.5, "s", "taking over an arm already under torque (non-zero joint_states effort at the first tick): ramp from the applied torque over this time (0: off)", C, range=(0.0, 10.0)),
     _p("task.weight_position", "double", 1.0, "s^4/m^2", "Q_t diagonal on the linear acceleration error", C, range=(0.0, 1e6)),
     _p("task.weight_orientation", "double", 1.0, "s^4/rad^2", "Q_t diagonal on the angular acceleration error", C, range=(0.0, 1e6)),
@@ -57,6 +61,8 @@ SCHEMA: list[ParamSpec] = [
     _p("regularization.torque_weights", "double_array", [1.0] * 7, "1/(N.m)^2", "Q_r diagonal", C, length=7, range=(0.0, 1e6)),
     _p("joint_damping.weight", "double", 1e-4, "s^4/rad^2", "weight of the joint damping task q̈ = −K_d q̇ (keeps null-space velocity from building up)", C, range=(0.0, 1e3)),
     _p("joint_damping.gain", "double", 10.0, "1/s", "K_d of the joint damping task", C, range=(0.0, 1e3)),
+    _p("joint_damping.posture_gain_1_s2", "double", 10.0, "1/s^2", "K_p: the damping task becomes q̈ = K_p (q_home − q) − K_d q̇, a posture in the task's null space (keeps the arm off joint limits and singular stretches after it was held back or pushed; 0: the paper's pure damping)", C, range=(0.0, 1e4)),
+    _p("joint_damping.posture_rad", "double_array", [], "rad", "q_home (one per joint; empty: the configuration at the first tick)", C, range=(-7.0, 7.0)),
     # safety criterion (eqs. 4-9, 15)
     _p("safety.enabled", "bool", True, "-", "apply the kinetic-energy constraint (15)", C),
     _p("safety.indicator", "string", "signed", "-", "signed (eq. 8, exact linear form) or unsigned (eq. 3, sequential linearisation)", C, choices=("signed", "unsigned")),
@@ -65,18 +71,34 @@ SCHEMA: list[ParamSpec] = [
     _p("safety.d_safe_m", "double", 0.8, "m", "d_safe: inner edge of the working zone", C, range=(0.0, 10.0)),
     _p("safety.d_max_m", "double", 1.5, "m", "d_max: no constraint beyond this distance", C, range=(0.0, 20.0)),
     _p("safety.allow_runtime_disable", "bool", False, "-", "allow safety.enabled to be switched off while running (off: such a request is refused)", C, read_only=True),
-    _p("safety.frames", "string_array", ["lwr_ee"], "-", "robot frames whose control points are checked against every obstacle", C, read_only=True),
-    _p("safety.control_points_m", "double_array", [0.0, 0.0, 0.0], "m", "control point of each safety frame, in that frame (3 per frame)", C, multiple_of=3, range=(-2.0, 2.0), read_only=True),
+    _p("safety.coverage", "string", "whole_arm", "-", "whole_arm: every moving link's collision geometry against every obstacle part, at the closest points; points: the safety.frames control points only (the paper)", C, choices=("whole_arm", "points"), read_only=True),
+    _p("safety.links", "string_array", [], "-", "whole_arm: the links checked (empty: every moving link with collision geometry; [\"lwr_ee\"]: the gripper tip only)", C, read_only=True),
+    _p("safety.max_pairs", "int", 16, "-", "whole_arm: energy rows per tick; the (link, part) pairs within d_max with the least margin E_limit − S get them, a pair left without one makes the tick relaxed", C, range=(1, 1000), read_only=True),
+    _p("safety.region_limits", "bool", True, "-", "a person's segment uses its body region's E_safe (config/body_regions presets); false: safety.E_safe_J for every part", C),
+    _p("safety.frames", "string_array", ["lwr_link_4", "lwr_link_6", "lwr_ee"], "-", "points mode: robot frames whose control points are checked against every obstacle; both modes: the points whose ½vᵀΛv the conservative mode bounds", C, read_only=True),
+    _p("safety.control_points_m", "double_array", [0.0] * 9, "m", "control point of each safety frame, in that frame (3 per frame)", C, multiple_of=3, range=(-2.0, 2.0), read_only=True),
     # obstacles
     _p("obstacles.names", "string_array", ["obstacle"], "-", "obstacle names", (CONTROLLER, SIM), read_only=True),
     _p("obstacles.topics", "string_array", ["obstacle"], "-", "geometry_msgs/PointStamped topic of each obstacle", (CONTROLLER, SIM), read_only=True),
     _p("obstacles.radii_m", "double_array", [0.1], "m", "sphere radius of each obstacle", (CONTROLLER, SIM), range=(0.0, 5.0)),
+    _p("obstacles.effective_mass_kg", "double_array", [], "kg", "m_H of each obstacle in the reduced mass μ = (1/m_eq + 1/m_H)⁻¹ (whole_arm); 0: rigid, m_H = ∞, μ = m_eq (the paper's indicator); empty: every obstacle rigid", C, range=(0.0, 1e6)),
     _p("obstacles.initial_positions_m", "double_array", [], "m", "where each obstacle is before its first message (3 per obstacle; empty: unknown)", (CONTROLLER, SIM), multiple_of=3, range=(-100.0, 100.0), read_only=True),
     _p("obstacles.timeout_s", "double", 0.5, "s", "extrapolation horizon: an obstacle that can move (max_speed_m_s > 0) and is older than this is stale, held where last seen, and the controller bounds ½vᵀΛv ≤ E_safe at every safety point until fresh data", C, range=(0.0, 1e6)),
     _p("obstacles.max_speed_m_s", "double_array", [2.0], "m/s", "speed bound of each obstacle (0: known static); a jump beyond it is a re-acquisition. Default: the hand/arm approach speed of ISO 13855 (K = 2000 mm/s)", C, range=(0.0, 100.0)),
     _p("obstacles.max_acceleration_m_s2", "double_array", [10.0], "m/s^2", "acceleration bound of each obstacle (0: constant velocity); the velocity filter's slew limit and the rows' margins come from it", C, range=(0.0, 1e4)),
     _p("obstacles.max_stamp_offset_s", "double", 1.0, "s", "an obstacle stamp farther than this from the controller's clock (the newest joint_states stamp) is rejected: a tracker on the wall clock while the system runs on sim time", C, range=(1e-3, 1e9)),
     _p("obstacles.confirm_samples", "int", 2, "-", "after a re-acquisition (a jump beyond the speed bound, a source restart), ticks stay non-solved until this many consistent samples", C, range=(0, 1000)),
+    # a person: keypoints (geometry_msgs/PoseArray, positions only, base frame) joined by capsules
+    _p("human.name", "string", "person", "-", "name of the person (pair names are link/segment)", CSH, read_only=True),
+    _p("human.topic", "string", "human/keypoints", "-", "geometry_msgs/PoseArray topic of the keypoints (NaN: that keypoint is occluded)", CSH, read_only=True),
+    _p("human.keypoint_count", "int", 0, "-", "keypoints per message (0: no person)", CSH, range=(0, 1000), read_only=True),
+    _p("human.skeleton", "int_array", [], "-", "segments as pairs of keypoint indices (2 per segment)", CSH, multiple_of=2, range=(0, 999), read_only=True),
+    _p("human.segment_names", "string_array", [], "-", "name of each segment", CSH, read_only=True),
+    _p("human.segment_radii_m", "double_array", [], "m", "capsule radius of each segment", CSH, range=(0.0, 1.0)),
+    _p("human.segment_regions", "string_array", [], "-", "ISO/TS 15066 body region of each segment (m_H, E_safe): " + ", ".join(REGION_NAMES), CSH),
+    _p("human.max_speed_m_s", "double", 2.0, "m/s", "speed bound of every keypoint (ISO 13855 hand/arm approach speed)", C, range=(0.0, 100.0)),
+    _p("human.max_acceleration_m_s2", "double", 10.0, "m/s^2", "acceleration bound of every keypoint", C, range=(0.0, 1e4)),
+    _p("human.initial_keypoints_m", "double_array", [], "m", "where the keypoints are before the first message (3 per keypoint; empty: unknown)", CSH, multiple_of=3, range=(-100.0, 100.0), read_only=True),
     _p("brake.gain_1_s", "double", 10.0, "1/s", "brake law τ = b(q, q̇) − K M(q) q̇ (q̈ = −K q̇, stable for K·δt < 2): the QP fallback and the sim watchdog", CS, range=(0.0, 1000.0)),
     # trajectory
     _p("trajectory.waypoints_m", "double_array", [0.5, -0.4, 0.45, 0.5, -0.4, 0.25, 0.5, 0.4, 0.25, 0.5, 0.4, 0.45], "m", "pick-and-place waypoints in the base frame (3 per waypoint)", C, multiple_of=3, range=(-2.0, 2.0)),
@@ -100,16 +122,26 @@ SCHEMA: list[ParamSpec] = [
     _p("sim.contact_stiffness_N_m", "double", 5e4, "N/m", "obstacle contact stiffness", S, range=(1.0, 1e9), read_only=True),
     _p("sim.contact_damping_N_s_m", "double", 100.0, "N.s/m", "obstacle contact damping", S, range=(0.0, 1e7), read_only=True),
     _p("sim.publish_contacts", "bool", True, "-", "publish contact forces", S),
+    _p("sim.ghost_human", "bool", False, "-", "the person's capsules are seen but do not collide", S, read_only=True),
     _p("sim.ghost_obstacles", "string_array", [], "-", "obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm)", S, read_only=True),
     # obstacle node
     _p("topic", "string", "obstacle", "-", "PointStamped topic", O, read_only=True),
-    _p("frame_id", "string", "lwr_base_link", "-", "frame of the published point", O),
+    _p("frame_id", "string", "lwr_base_link", "-", "frame of the published point(s)", (OBSTACLE, HUMAN)),
     _p("rate_hz", "double", 100.0, "Hz", "publishing rate", O, range=(0.1, 10000.0), read_only=True),
     _p("motion", "string", "static", "-", "static, oscillate (between start and end) or approach (start to end at speed)", O, choices=("static", "oscillate", "approach")),
     _p("start_m", "double_array", [0.6, 1.15, 0.3], "m", "position (static) or start of the motion", O, length=3, range=(-100.0, 100.0)),
     _p("end_m", "double_array", [0.6, 0.6, 0.3], "m", "end of the motion", O, length=3, range=(-100.0, 100.0)),
     _p("speed_m_s", "double", 0.1, "m/s", "speed along the line", O, range=(0.0, 10.0)),
     _p("start_delay_s", "double", 0.0, "s", "hold at start this long before moving", O, range=(0.0, 1e6)),
+    # human node: a scripted person (walks in, reaches into the workspace, withdraws, walks out)
+    _p("keypoint_rate_hz", "double", 30.0, "Hz", "keypoint publishing rate (a body-pose tracker's)", H, range=(0.1, 10000.0), read_only=True),
+    _p("script.start_m", "double_array", [0.2, 2.5], "m", "pelvis (x, y) where the person starts", H, length=2, range=(-100.0, 100.0)),
+    _p("script.stand_m", "double_array", [0.2, 0.6], "m", "pelvis (x, y) where they stop", H, length=2, range=(-100.0, 100.0)),
+    _p("script.walk_speed_m_s", "double", 1.0, "m/s", "walking speed (1 m/s² ramps)", H, range=(0.01, 5.0)),
+    _p("script.reach_target_m", "double_array", [0.5, 0.1, 0.35], "m", "point the right hand reaches for", H, length=3, range=(-100.0, 100.0)),
+    _p("script.reach_duration_s", "double", 1.6, "s", "time to raise (and to lower) the arm", H, range=(0.05, 100.0)),
+    _p("script.hold_s", "double", 2.0, "s", "time the arm stays in the workspace", H, range=(0.0, 1e4)),
+    _p("script.start_delay_s", "double", 1.0, "s", "time before the person starts walking", H, range=(0.0, 1e6)),
     _p("acceleration_m_s2", "double", 0.0, "m/s^2", "approach: accelerate and brake at this rate (trapezoidal speed); 0: start and stop at once", O, range=(0.0, 1e4)),
 ]
 BY_NAME = {p.name: p for p in SCHEMA}
@@ -132,7 +164,7 @@ def _check_value(spec: ParamSpec, value) -> Any:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ParameterError(f"{name}: expected a number, got {v!r}")
         v = float(v) if t.startswith("double") else v
-        if t == "int" and not isinstance(v, int):
+        if t in ("int", "int_array") and not isinstance(v, int):
             raise ParameterError(f"{name}: expected an integer, got {v!r}")
         if isinstance(v, float) and not math.isfinite(v):
             raise ParameterError(f"{name}: must be finite, got {v!r}")
@@ -160,7 +192,7 @@ def _check_value(spec: ParamSpec, value) -> Any:
         raise ParameterError(f"{name}: needs {spec.length} elements, got {len(value)}")
     if spec.multiple_of and len(value) % spec.multiple_of:
         raise ParameterError(f"{name}: length {len(value)} is not a multiple of {spec.multiple_of}")
-    if t == "double_array":
+    if t in ("double_array", "int_array"):
         return [num(v) for v in value]
     if not all(isinstance(v, str) for v in value):
         raise ParameterError(f"{name}: expected a list of strings")
@@ -193,6 +225,31 @@ def _cross_check(v: dict) -> None:
         if init and len(init) != 3 * n:
             raise ParameterError(f"obstacles.initial_positions_m needs 3 values per obstacle ({3 * n}) "
                                  "or none")
+    if has("obstacles.names", "obstacles.effective_mass_kg") and v["obstacles.effective_mass_kg"] and \
+            len(v["obstacles.effective_mass_kg"]) != len(v["obstacles.names"]):
+        raise ParameterError(f"obstacles.effective_mass_kg needs one entry per obstacle or none "
+                             f"({len(v['obstacles.names'])}), got {len(v['obstacles.effective_mass_kg'])}")
+    if has("human.keypoint_count", "human.skeleton", "human.segment_names", "human.segment_radii_m",
+           "human.segment_regions"):
+        nk, ns = v["human.keypoint_count"], len(v["human.skeleton"]) // 2
+        for key in ("human.segment_names", "human.segment_radii_m", "human.segment_regions"):
+            if len(v[key]) != ns:
+                raise ParameterError(f"{key} needs one entry per segment of human.skeleton ({ns}), "
+                                     f"got {len(v[key])}")
+        bad = [i for i in v["human.skeleton"] if i >= nk]
+        if bad:
+            raise ParameterError(f"human.skeleton uses keypoint indices {sorted(set(bad))}, but "
+                                 f"human.keypoint_count is {nk}")
+        if any(a == b for a, b in zip(v["human.skeleton"][::2], v["human.skeleton"][1::2])):
+            raise ParameterError("human.skeleton: a segment joins a keypoint to itself")
+        bad = [r for r in v["human.segment_regions"] if r not in REGION_NAMES]
+        if bad:
+            raise ParameterError(f"human.segment_regions: {bad} not among {list(REGION_NAMES)}")
+        if len(set(v["human.segment_names"])) != ns:
+            raise ParameterError("human.segment_names must be unique")
+        init = v.get("human.initial_keypoints_m", [])
+        if init and len(init) != 3 * nk:
+            raise ParameterError(f"human.initial_keypoints_m needs 3 values per keypoint ({3 * nk}) or none")
     if has("safety.frames", "safety.control_points_m"):
         if len(v["safety.control_points_m"]) != 3 * len(v["safety.frames"]):
             raise ParameterError("safety.control_points_m needs 3 values per entry of safety.frames")
@@ -204,6 +261,9 @@ def _cross_check(v: dict) -> None:
         if no not in (1, nw):
             raise ParameterError(f"trajectory.orientations_rpy_rad needs 3 values or 3 per waypoint "
                                  f"({3 * nw}), got {3 * no}")
+    if has("joint_names", "joint_damping.posture_rad") and v["joint_damping.posture_rad"] and \
+            len(v["joint_damping.posture_rad"]) != len(v["joint_names"]):
+        raise ParameterError("joint_damping.posture_rad needs one value per joint or none")
     if has("joint_names", "initial_positions_rad") and len(v["initial_positions_rad"]) != len(v["joint_names"]):
         raise ParameterError("initial_positions_rad needs one value per joint")
 
@@ -307,7 +367,7 @@ def config_from_yaml(paths, node: str, overrides: dict | None = None, sections=N
 def defaults_yaml() -> str:
     """config/defaults.yaml, generated from the schema (floats keep their decimal point)."""
     lines = ["# Generated from energy_safety_controller/params.py; every parameter with its default.", ""]
-    for node in (CONTROLLER, SIM, OBSTACLE):
+    for node in (CONTROLLER, SIM, OBSTACLE, HUMAN):
         lines.append(f"{node}:")
         lines.append("  ros__parameters:")
         for p in specs_for(node):
@@ -338,6 +398,8 @@ def _fmt(p: ParamSpec, value=None) -> str:
         return f'"{v}"'
     if p.type == "string_array":
         return "[" + ", ".join(f'"{x}"' for x in v) + "]"
+    if p.type == "int_array":
+        return "[" + ", ".join(str(x) for x in v) + "]"
     return str(v)
 
 
@@ -362,7 +424,18 @@ def write_docs(root: Path) -> None:
     readme = root / "README.md"
     text = readme.read_text()
     a, b = text.index(README_BEGIN), text.index(README_END)
-    readme.write_text(text[:a] + README_BEGIN + "\n\n" + markdown_table() + "\n\n" + text[b:])
+    text = text[:a] + README_BEGIN + "\n\n" + markdown_table() + "\n\n" + text[b:]
+    from .body_regions import markdown_table as regions_table  # noqa: PLC0415
+    text = replace_block(text, "body_regions", regions_table())
+    readme.write_text(text)
+
+
+def replace_block(text: str, name: str, body: str) -> str:
+    """Replace what lies between <!-- name:begin ... --> and <!-- name:end --> with `body`."""
+    a = text.index(f"<!-- {name}:begin")
+    a = text.index("-->", a) + 3
+    b = text.index(f"<!-- {name}:end -->")
+    return text[:a] + "\n\n" + body + "\n\n" + text[b:]
 
 
 if __name__ == "__main__":

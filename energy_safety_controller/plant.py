@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 import pybullet as pb
 
@@ -28,8 +30,11 @@ class LWRPlant:
         pb.setPhysicsEngineParameter(fixedTimeStep=dt, numSubSteps=0, deterministicOverlappingPairs=1,
                                      physicsClientId=c)
         self.dt = dt
+        # implicit cylinders: the URDF's exact cylinders, not convex hulls of them (which are
+        # ~1 mm off in getClosestPoints); no collision margin either
         self.robot = pb.loadURDF(str(urdf_path), useFixedBase=True,
-                                 flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+                                 flags=pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_USE_IMPLICIT_CYLINDER,
+                                 physicsClientId=c)
         by_name = {}
         self.link_index = {pb.getBodyInfo(self.robot, physicsClientId=c)[0].decode(): -1}
         for i in range(pb.getNumJoints(self.robot, physicsClientId=c)):
@@ -43,6 +48,9 @@ class LWRPlant:
             pb.changeDynamics(self.robot, i, jointLowerLimit=-1e6, jointUpperLimit=1e6,
                               physicsClientId=c)
         pb.changeDynamics(self.robot, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        for i in range(-1, pb.getNumJoints(self.robot, physicsClientId=c)):
+            pb.changeDynamics(self.robot, i, collisionMargin=0.0, physicsClientId=c)
+        self.link_names = {i: n for n, i in self.link_index.items()}
         missing = [n for n in joint_names if n not in by_name]
         if missing:
             raise ValueError(f"joints {missing} not in {urdf_path}")
@@ -58,6 +66,9 @@ class LWRPlant:
             pb.resetJointState(self.robot, j, float(qj), 0.0, physicsClientId=c)
         self.contact_stiffness, self.contact_damping = contact_stiffness, contact_damping
         self.obstacles: dict[str, int] = {}
+        self.segments: dict[str, int] = {}     # a person's capsules
+        self._segment_ends: dict[str, tuple] = {}
+        self.link_contacts: dict[str, np.ndarray] = {}   # body → normal force per robot link index + 1
         self.steps = 0
         self._tau_cmd = np.zeros(n)
         self._tau = np.zeros(n)
@@ -78,6 +89,67 @@ class LWRPlant:
             pb.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
         self.obstacles[name] = body
         self._contacts[name] = 0.0
+
+    def add_segment(self, name: str, radius: float, length: float, ghost: bool = False) -> None:
+        """A kinematic capsule (a person's segment) of fixed length, placed by move_segment."""
+        c = self.client
+        col = pb.createCollisionShape(pb.GEOM_CAPSULE, radius=radius, height=length, physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_CAPSULE, radius=radius, length=length,
+                                   rgbaColor=[0.95, 0.75, 0.55, 0.7], physicsClientId=c)
+        body = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
+                                  basePosition=[100.0 + 10 * len(self.segments), 50.0, 0.0],
+                                  physicsClientId=c)
+        pb.changeDynamics(body, -1, restitution=0.0, contactStiffness=self.contact_stiffness,
+                          contactDamping=self.contact_damping, collisionMargin=0.0, physicsClientId=c)
+        if ghost:
+            pb.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
+        self.segments[name] = body
+        self._contacts[name] = 0.0
+
+    def move_segment(self, name: str, a, b) -> None:
+        """Centre the capsule between keypoints a and b, its axis along b − a."""
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            raise ValueError(f"segment '{name}': keypoints must be finite, got {a}, {b}")
+        u = b - a
+        n = float(np.linalg.norm(u))
+        z = np.array([0.0, 0.0, 1.0])
+        u = u / n if n > 1e-12 else z
+        axis = np.cross(z, u)
+        s = float(np.linalg.norm(axis))
+        angle = math.atan2(s, float(z @ u))
+        if s < 1e-12:
+            axis = np.array([1.0, 0.0, 0.0])
+        else:
+            axis = axis / s
+        quat = pb.getQuaternionFromAxisAngle(axis.tolist(), angle)
+        pb.resetBasePositionAndOrientation(self.segments[name], (0.5 * (a + b)).tolist(), quat,
+                                           physicsClientId=self.client)
+
+    def bodies(self) -> dict[str, int]:
+        """Every obstacle part's body: the spheres, then the person's segments."""
+        return {**self.obstacles, **self.segments}
+
+    def closest_points(self, body_name: str, max_distance_m: float) -> dict:
+        """PyBullet's closest points between each robot link and a part, within max_distance_m:
+        link name → (signed distance, point on the link, point on the part, unit normal link→part)."""
+        out = {}
+        for p in pb.getClosestPoints(self.robot, self.bodies()[body_name], max_distance_m,
+                                     physicsClientId=self.client):
+            link = self.link_names[p[3]]
+            if link not in out or p[8] < out[link][0]:
+                out[link] = (p[8], np.array(p[5]), np.array(p[6]), -np.array(p[7]))
+        return out
+
+    def link_pose(self, link: str):
+        """World origin and rotation of a link's URDF frame."""
+        i = self.link_index[link]
+        if i < 0:
+            pos, orn = pb.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)
+        else:
+            st = pb.getLinkState(self.robot, i, computeForwardKinematics=1, physicsClientId=self.client)
+            pos, orn = st[4], st[5]
+        return np.array(pos), np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
 
     def move_obstacle(self, name: str, position) -> None:
         position = np.asarray(position, float)
@@ -112,9 +184,14 @@ class LWRPlant:
                                      forces=self._tau.tolist(), physicsClientId=self.client)
         pb.stepSimulation(physicsClientId=self.client)
         self.steps += 1
-        for name, body in self.obstacles.items():
+        nl = len(self.link_names)
+        for name, body in self.bodies().items():
             pts = pb.getContactPoints(self.robot, body, physicsClientId=self.client)
             self._contacts[name] = float(sum(p[9] for p in pts))
+            per_link = np.zeros(nl)
+            for p in pts:
+                per_link[p[3] + 1] += p[9]
+            self.link_contacts[name] = per_link
         return self.state()
 
     # -- plant-side measurements (independent of the controller's Pinocchio model) -----------------------

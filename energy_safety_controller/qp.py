@@ -49,6 +49,7 @@ class QPProblem:
     brake_gain_1_s: float = 10.0
     torque_previous: np.ndarray | None = None   # the torque applied now (takeover continuity)
     continuity_weight: float = 0.0              # weight of ‖τ − τ_previous‖² [1/(N·m)²]
+    posture_acceleration: np.ndarray | None = None  # K_p (q_home − q), added to the damping task's −K_d q̇
 
 
 @dataclass
@@ -144,10 +145,14 @@ def invalid_data(pb: QPProblem) -> str | None:
     if np.any(pb.joint_lower > pb.joint_upper):
         j = int(np.argmax(pb.joint_lower - pb.joint_upper))
         return f"joint {j + 1}: q̈ lower bound {pb.joint_lower[j]:.4g} > upper {pb.joint_upper[j]:.4g}"
-    for k, r in enumerate(pb.energy_rows):
-        if not (np.all(np.isfinite(r.g)) and math.isfinite(r.a) and math.isfinite(r.relaxation)
-                and r.equivalent_mass_kg > 0 and not math.isnan(r.energy_limit_J)):
-            return f"energy row {k}: non-finite data"
+    rows = pb.energy_rows
+    if rows:
+        G = np.array([r.g for r in rows])
+        scal = np.array([(r.a, r.relaxation, r.equivalent_mass_kg, r.energy_limit_J) for r in rows])
+        bad = ~(np.all(np.isfinite(G), axis=1) & np.all(np.isfinite(scal[:, :2]), axis=1)
+                & (scal[:, 2] > 0) & ~np.isnan(scal[:, 3]))
+        if bad.any():
+            return f"energy row {int(np.argmax(bad))}: non-finite data"
     return None
 
 
@@ -399,6 +404,8 @@ class _Formulation:
         H = pb.J.T @ QtJ + w.epsilon * (MQr @ pb.M) + w.damping_weight * np.eye(n)
         c = (-QtJ.T @ (pb.task_acceleration - pb.task_bias) + w.epsilon * (MQr @ pb.b)
              + w.damping_weight * w.damping_gain * pb.qd)
+        if pb.posture_acceleration is not None:
+            c = c - w.damping_weight * pb.posture_acceleration
         if pb.continuity_weight > 0.0 and pb.torque_previous is not None:
             # takeover of an arm already under torque: s‖M q̈ + b − τ_prev‖² (controller.takeover_weight)
             s = pb.continuity_weight

@@ -60,6 +60,13 @@ def unsigned_indicator(equivalent_mass_kg: float, approach_speed_m_s: float) -> 
     return 0.5 * equivalent_mass_kg * approach_speed_m_s ** 2
 
 
+def reduced_mass(equivalent_mass_kg: float, body_mass_kg: float) -> float:
+    """μ = (1/m_eq + 1/m_H)⁻¹: the mass of a two-body impact [kg]; m_H = inf gives m_eq (eq. 2)."""
+    if math.isinf(body_mass_kg):
+        return equivalent_mass_kg
+    return 1.0 / (1.0 / equivalent_mass_kg + 1.0 / body_mass_kg)
+
+
 def max_approach_speed(energy_J: float, equivalent_mass_kg: float) -> float:
     """Largest v with ½ sign(v) m_eq v² <= E: sign(E) √(2|E|/m_eq) [m/s]; the signed form is monotone."""
     if not math.isfinite(energy_J):

@@ -6,14 +6,17 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from .controller import SafetyController, urdf_path
 from .dynamics import cartesian_energy
 from .failsafe import Outcome
+from .human_motion import ScriptedPerson
 from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
 from .plant import LWRPlant
+from .safety import reduced_mass, signed_indicator, unsigned_indicator
 
 
 class ObstacleSource:
@@ -57,6 +60,32 @@ class ConfiguredObstacle(ObstacleSource):
         return interpolate_samples(stamps, np.array([self.true_position(x) for x in stamps]), t_s)
 
 
+class HumanSource:
+    """A person: true keypoints (move the plant's capsules) and what a body tracker publishes
+    (keypoint_rate_hz, sim time from 0; `occlude(t)` → indices published as NaN)."""
+
+    def __init__(self, cfg: Config, occlude=None):
+        self.cfg, self.person, self.occlude = cfg, ScriptedPerson(cfg), occlude
+        self._last = None
+
+    def true_keypoints(self, t_s: float) -> np.ndarray:
+        return self.person.keypoints(t_s)
+
+    def sample(self, t_s: float):
+        ts = latest_sample_time(self.cfg["keypoint_rate_hz"], t_s)
+        if self._last is not None and ts <= self._last:
+            return None
+        self._last = ts
+        kp = self.true_keypoints(ts)
+        if self.occlude is not None:
+            kp[list(self.occlude(ts)), :] = np.nan
+        return ts, kp
+
+    def measured(self, t_s: float):
+        """(positions, velocities) of the keypoints the plant-side judge uses: the true motion."""
+        return self.person.keypoints(t_s), self.person.velocities(t_s)
+
+
 @dataclass
 class Scenario:
     name: str
@@ -65,12 +94,15 @@ class Scenario:
     obstacles: list  # one obstacle_node Config or ObstacleSource per obstacle, in controller order
     duration_s: float
     targets: list = field(default_factory=list)  # (t_s, position, rotation or None): set_target_pose
+    human: object = None   # a human_node Config or HumanSource: the person, if any
 
     def sources(self) -> list[ObstacleSource]:
         return [o if isinstance(o, ObstacleSource) else ConfiguredObstacle(o) for o in self.obstacles]
 
 
-def make_plant(sim: Config, controller: Config) -> LWRPlant:
+def make_plant(sim: Config, controller: Config, keypoints=None) -> LWRPlant:
+    """The plant with its obstacle spheres and, if configured, the person's capsules (lengths
+    from `keypoints`, the person's first frame, or else human.initial_keypoints_m)."""
     plant = LWRPlant(urdf_path(sim), sim["joint_names"], sim["control_period_s"],
                      sim["initial_positions_rad"], gui=sim["sim.gui"],
                      contact_stiffness=sim["sim.contact_stiffness_N_m"],
@@ -79,7 +111,95 @@ def make_plant(sim: Config, controller: Config) -> LWRPlant:
     for i, (name, r) in enumerate(zip(sim["obstacles.names"], sim["obstacles.radii_m"])):
         plant.add_obstacle(name, r, init[i] if i < len(init) else [100.0 + 10 * i, 0.0, 0.0],
                            ghost=name in sim["sim.ghost_obstacles"])
+    add_person(plant, sim, keypoints)
     return plant
+
+
+def add_person(plant: LWRPlant, sim: Config, keypoints=None) -> None:
+    sk = sim["human.skeleton"]
+    if not sk or (keypoints is None and not sim["human.initial_keypoints_m"]):
+        return     # no person, or sized later from the first complete keypoint frame
+    kp = np.asarray(keypoints if keypoints is not None else sim["human.initial_keypoints_m"],
+                    float).reshape(-1, 3)
+    if len(kp) != sim["human.keypoint_count"] or not np.all(np.isfinite(kp)):
+        raise ValueError("the sim needs every keypoint once (human.initial_keypoints_m or the first "
+                         "PoseArray) to size the person's capsules")
+    for j, (name, r) in enumerate(zip(sim["human.segment_names"], sim["human.segment_radii_m"])):
+        a, b = kp[sk[2 * j]], kp[sk[2 * j + 1]]
+        plant.add_segment(name, r, float(np.linalg.norm(b - a)), ghost=sim["sim.ghost_human"])
+        plant.move_segment(name, a, b)
+
+
+def move_person(plant: LWRPlant, sim: Config, keypoints) -> None:
+    """Place each capsule on its keypoints; a segment with an occluded (NaN) end stays put."""
+    sk = sim["human.skeleton"]
+    for j, name in enumerate(sim["human.segment_names"]):
+        a, b = keypoints[sk[2 * j]], keypoints[sk[2 * j + 1]]
+        if np.all(np.isfinite(a)) and np.all(np.isfinite(b)):
+            plant.move_segment(name, a, b)
+
+
+class ArmJudge:
+    """Whole-arm energy of every (link, part) pair measured in the plant, independently of the
+    controller: PyBullet's closest points between its bodies, its Jacobian at the link's witness
+    point, its mass matrix; the parts' true motion. Every moving link with collision geometry is
+    judged, whichever links the controller protects (safety.links). Pair order: `pair_names`."""
+
+    def __init__(self, plant: LWRPlant, ctrl: SafetyController, cfg: Config, signed: bool):
+        from .collision import ObstaclePart, RobotGeometry  # noqa: PLC0415
+        self.plant, self.signed = plant, signed
+        self.geometry = RobotGeometry(ctrl.robot.model, urdf_path(cfg))
+        self.links = self.geometry.names
+        self.parts = list(ctrl.arm.parts)
+        self.shapes = [ObstaclePart(p.name, p.radius_m, len(p.tracks) == 2) for p in self.parts]
+        self.pair_names = [f"{link}/{p.name}" for link in self.links for p in self.parts]
+        self.d_max = cfg["safety.d_max_m"]
+        self.E_safe = np.array([cfg["safety.E_safe_J"] if p.E_safe_J is None else p.E_safe_J
+                                for link in self.links for p in self.parts])
+
+    def measure(self, q, qd, ends):
+        """Per pair: (d, v_rel, m_eq, μ, S, S_robot); `ends[j]` = ((a, v_a), (b, v_b)) of part j.
+        Pairs farther than d_max: d = inf, the rest NaN."""
+        P = len(self.links) * len(self.parts)
+        out = np.full((6, P), np.nan)
+        out[0] = np.inf
+        M = None
+        ind = signed_indicator if self.signed else unsigned_indicator
+        poses = {}
+        for j, part in enumerate(self.parts):
+            (a, va), (b, vb) = ends[j]
+            shape = self.shapes[j]
+            shape.place(a, b if shape.capsule else None)
+            ab = b - a
+            L2 = float(ab @ ab)
+            # PyBullet's closest points find the pairs within reach; its GJK distances are up to
+            # ~0.3 mm off the exact cylinders (1.5e-4 J of E_limit at k = 0.44 N), so the witness
+            # points come from coal, on PyBullet's own link poses
+            for link in self.plant.closest_points(part.name, self.d_max + 0.01):
+                if link not in self.links:
+                    continue             # the fixed base
+                if M is None:
+                    M = self.plant.mass_matrix(q)
+                if link not in poses:
+                    origin, R = self.plant.link_pose(link)
+                    poses[link] = (origin, R, pin.SE3(R, origin))
+                origin, R, pose = poses[link]
+                kl = self.links.index(link)
+                w = self.geometry.closest(kl, shape, pose)
+                if w.distance_m > self.d_max:
+                    continue
+                d, on_link, on_part, n = w.distance_m, w.on_link, w.on_part, w.normal
+                k = kl * len(self.parts) + j
+                J = self.plant.point_jacobian(link, q, R.T @ (on_link - origin))
+                s = 0.0 if L2 < 1e-24 else min(max(float((on_part - a) @ ab) / L2, 0.0), 1.0)
+                v_part = (1.0 - s) * va + s * vb
+                v_robot = float(n @ (J @ qd))
+                v_rel = v_robot - float(n @ v_part)
+                Jn = n @ J
+                m_eq = 1.0 / max(float(Jn @ np.linalg.solve(M, Jn)), 1e-12)
+                mu = reduced_mass(m_eq, part.body_mass_kg)
+                out[:, k] = (d, v_rel, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot))
+        return out
 
 
 class PlantProbe:
@@ -104,27 +224,37 @@ def safety_probes(plant: LWRPlant, controller: Config) -> list[PlantProbe]:
 def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
     """Run a scenario and return the per-step log (plant state after each step) and tick times.
 
-    Every (safety frame, obstacle) pair is measured in the plant against the obstacle's true
-    motion; pair p = frame p // n_obstacles, obstacle p % n_obstacles (`pair_names`).
+    Every pair is measured in the plant against the obstacles' (and the person's) true motion,
+    in the order of `pair_names`. Points coverage: pair p = frame p // n_obstacles, obstacle
+    p % n_obstacles. Whole arm: pair p = link p // n_parts, part p % n_parts (ArmJudge).
     """
     ctrl = SafetyController(scn.controller)
-    plant = make_plant(scn.sim, scn.controller)
-    probes = safety_probes(plant, scn.controller)
-    task_probe = PlantProbe(plant, scn.controller["control_frame"], [0, 0, 0])
     names = scn.controller["obstacles.names"]
     sources = scn.sources()
+    human = scn.human if scn.human is None or isinstance(scn.human, HumanSource) else HumanSource(scn.human)
     if len(sources) != len(names):
         raise ValueError(f"scenario {scn.name}: {len(sources)} obstacle motions for {len(names)} obstacles")
+    if (human is None) != (len(ctrl.keypoints) == 0):
+        raise ValueError(f"scenario {scn.name}: human.keypoint_count is {len(ctrl.keypoints)} but "
+                         f"{'no' if human is None else 'a'} person is scripted")
+    plant = make_plant(scn.sim, scn.controller, None if human is None else human.true_keypoints(0.0))
+    probes = safety_probes(plant, scn.controller)
+    task_probe = PlantProbe(plant, scn.controller["control_frame"], [0, 0, 0])
     radii = np.asarray(scn.controller["obstacles.radii_m"], float)
     signed = scn.controller["safety.indicator"] == "signed"
+    judge = ArmJudge(plant, ctrl, scn.controller, signed) if ctrl.whole_arm else None
     dt = scn.controller["control_period_s"]
     steps = int(round(scn.duration_s / dt))
-    nj, no, npairs = len(ctrl.robot.joint_names), len(names), ctrl.n_pairs
+    nj, no = len(ctrl.robot.joint_names), len(names)
+    pair_names = ctrl.pair_names if judge is None else judge.pair_names
+    npairs = len(pair_names)
+    judged = {n: k for k, n in enumerate(pair_names)}
+    nbodies = len(plant.bodies())
     log = {k: np.zeros((steps, nj)) for k in ("q", "qd", "tau", "tau_cmd")}
     log.update(t=np.zeros(steps), obstacles=np.zeros((steps, no, 3)),
                distance=np.zeros((steps, npairs)), indicator=np.zeros((steps, npairs)),
                equivalent_mass=np.zeros((steps, npairs)), approach_speed=np.zeros((steps, npairs)),
-               predicted_excess=np.zeros((steps, npairs)), contact_force=np.zeros((steps, no)),
+               predicted_excess=np.zeros((steps, npairs)), contact_force=np.zeros((steps, nbodies)),
                ee_position=np.zeros((steps, 3)), ee_velocity=np.zeros((steps, 3)),
                reference_position=np.zeros((steps, 3)), position_error=np.zeros(steps),
                orientation_error=np.zeros(steps), solver_iterations=np.zeros(steps, int),
@@ -132,7 +262,18 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                outcome=np.zeros(steps, int), conservative=np.zeros(steps, bool),
                cartesian_energy=np.zeros((steps, len(probes))),
                obstacle_fault=np.zeros(steps, bool))
-    log["pair_names"] = np.array(ctrl.pair_names)
+    if judge is not None:
+        log.update(reduced_mass=np.zeros((steps, npairs)), robot_indicator=np.zeros((steps, npairs)),
+                   pair_contact_force=np.zeros((steps, npairs), np.float32),
+                   dropped_pairs=np.zeros(steps, int))
+        log["pair_E_safe"] = judge.E_safe
+        log["pair_regions"] = np.array([p.region or "rigid" for _ in judge.links for p in judge.parts])
+        log["part_names"] = np.array([p.name for p in judge.parts])
+        log["link_names"] = np.array(judge.links)
+    if human is not None:
+        log["keypoints"] = np.zeros((steps, len(ctrl.keypoints), 3))
+    log["pair_names"] = np.array(pair_names)
+    log["body_names"] = np.array(list(plant.bodies()))
     tick_us = np.zeros(steps)
     statuses = []
     targets = sorted(scn.targets, key=lambda x: x[0])
@@ -149,6 +290,11 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
             if smp is not None:
                 rejected += ctrl.set_obstacle(name, smp[1], smp[0]) is not None
             plant.move_obstacle(name, src.true_position(t))
+        if human is not None:
+            smp = human.sample(t)
+            if smp is not None:
+                rejected += len(ctrl.set_keypoints(smp[1], smp[0]))
+            move_person(plant, scn.sim, human.true_keypoints(t))
         t0 = time.perf_counter()
         tau, tel = ctrl.compute(t, state.q, state.qd)
         tick_us[i] = (time.perf_counter() - t0) * 1e6
@@ -157,7 +303,12 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
         log["obstacle_fault"][i] = bool(tel.obstacle_faults)
         if tel.outcome is not Outcome.SOLVED:
             statuses.append((t, tel.outcome.name.lower(), tel.status))
-        log["predicted_excess"][i] = [p.slack for p in tel.pairs]
+        if judge is None:
+            log["predicted_excess"][i] = [p.slack for p in tel.pairs]
+        else:
+            for p in tel.pairs:
+                log["predicted_excess"][i, judged[ctrl.pair_names[p.index]]] = p.slack
+            log["dropped_pairs"][i] = tel.dropped_pairs
         state = plant.step(tau)
         # -- plant-side measurements after the step
         t1 = state.t_s
@@ -167,16 +318,35 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
         log["contact_force"][i] = state.contact_force_N
         pe, ve, Re, _, _ = task_probe.measure(state.q, state.qd)
         log["ee_position"][i], log["ee_velocity"][i] = pe, ve
-        centres, vels = zip(*(src.measured(t1, dt) for src in sources))
-        log["obstacles"][i] = centres
+        centres, vels = zip(*(src.measured(t1, dt) for src in sources)) if sources else ((), ())
+        if no:
+            log["obstacles"][i] = centres
         for f, probe in enumerate(probes):
             p, v, _, J, M = probe.measure(state.q, state.qd)
             log["cartesian_energy"][i, f] = cartesian_energy(M, J, state.qd)
+            if judge is not None:
+                continue
             for j in range(no):
                 k = f * no + j
                 d, vn, m_eq, S = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
                 log["distance"][i, k], log["approach_speed"][i, k] = d, vn
                 log["equivalent_mass"][i, k], log["indicator"][i, k] = m_eq, S
+        if judge is not None:
+            ends = [((centres[j], vels[j]), (centres[j], vels[j])) for j in range(no)]
+            if human is not None:
+                kp, kv = human.measured(t1)
+                log["keypoints"][i] = kp
+                sk = scn.sim["human.skeleton"]
+                ends += [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
+            m = judge.measure(state.q, state.qd, ends)
+            (log["distance"][i], log["approach_speed"][i], log["equivalent_mass"][i],
+             log["reduced_mass"][i], log["indicator"][i], log["robot_indicator"][i]) = m
+            n_parts = len(judge.parts)
+            for j, part in enumerate(judge.parts):
+                per_link = plant.link_contacts.get(part.name)
+                if per_link is not None and np.any(per_link):
+                    for k, link in enumerate(judge.links):
+                        log["pair_contact_force"][i, k * n_parts + j] = per_link[plant.link_index[link] + 1]
         ref = ctrl.trajectory.sample(t1 - ctrl.paused_s)
         log["reference_position"][i] = ref.position
         log["position_error"][i] = float(np.linalg.norm(ref.position - pe))
@@ -187,10 +357,11 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
         if progress and (i + 1) % 2000 == 0:
             el = time.perf_counter() - wall0
             print(f"  [{scn.name}] t={t1:6.2f}/{scn.duration_s:.1f} s  wall {el:5.1f} s  "
-                  f"d={np.nanmin(log['distance'][i]):.3f} m  S={np.nanmax(log['indicator'][i]):+.4f} J  "
+                  f"d={np.nanmin(log['distance'][i], initial=np.inf):.3f} m  "
+                  f"S={np.nanmax(log['indicator'][i], initial=-np.inf):+.4f} J  "
                   f"e_p={log['position_error'][i] * 1e3:.2f} mm", file=sys.stderr, flush=True)
     plant.close()
     counts = {o.name.lower(): int(np.sum(log["outcome"] == int(o))) for o in Outcome}
     return {"log": log, "tick_us": tick_us, "ticks_by_status": counts, "statuses": statuses,
             "unsolved": counts["fallback"], "rejected_samples": rejected,
-            "track_counts": {ob.name: dict(ob.counts) for ob in ctrl.obstacles}, "controller": ctrl}
+            "track_counts": {ob.name: dict(ob.counts) for ob in ctrl.tracks}, "controller": ctrl}

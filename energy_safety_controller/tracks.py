@@ -52,6 +52,7 @@ class TrackEstimate:
     position_margin_m: float      # |p_true − position| bound at the query time
     bounds_broken: bool           # the newest sample broke the speed or acceleration bound
     age_s: float                  # query time − stamp of the newest sample (inf if none)
+    speed_margin_interval_m_s: float = math.inf  # δv once the next sample is due (age = interval)
 
 
 def estimate_margins(b: ObstacleBounds, sample_interval_s: float, horizon_s: float,
@@ -172,8 +173,13 @@ class ObstacleTrack:
                                   float(np.linalg.norm(self.velocity)))
         dv += self.velocity_residual_m_s
         dp += self.velocity_residual_m_s * age
+        dv_due = dv
+        if age < self.sample_interval_s:
+            dv_due = estimate_margins(self.bounds, self.sample_interval_s, self.sample_interval_s,
+                                      self.velocity_known, float(np.linalg.norm(self.velocity)))[0] \
+                + self.velocity_residual_m_s
         return TrackEstimate(TrackState.TRACKING, self.position + self.velocity * age,
-                             self.velocity.copy(), dv, dp, self.bounds_broken, age)
+                             self.velocity.copy(), dv, dp, self.bounds_broken, age, dv_due)
 
     def reset(self) -> None:
         """Forget every sample (the prior stays; counters too)."""

@@ -7,9 +7,12 @@ from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.params import CONTROLLER, SIM, Config
 from energy_safety_controller.simulation import make_plant
 
+# the paper's controller: the gripper tip against spheres (whole-arm: test_whole_arm.py)
+TIP = {"safety.coverage": "points", "safety.frames": ["lwr_ee"], "safety.control_points_m": [0.0, 0.0, 0.0]}
+
 
 def test_target_pose_topic_path_holds_a_user_pose_measured_in_the_plant():
-    ctrl = SafetyController(Config(CONTROLLER, {"safety.enabled": False}))
+    ctrl = SafetyController(Config(CONTROLLER, {**TIP, "safety.enabled": False}))
     plant = make_plant(Config(SIM), ctrl.config)
     try:
         target = np.array([0.55, -0.2, 0.4])
@@ -27,7 +30,7 @@ def test_target_pose_topic_path_holds_a_user_pose_measured_in_the_plant():
 
 
 def test_a_new_config_applies_whole_at_the_next_tick():
-    cfg = Config(CONTROLLER, {"obstacles.initial_positions_m": [0.5, 0.0, 0.25]})
+    cfg = Config(CONTROLLER, {**TIP, "obstacles.initial_positions_m": [0.5, 0.0, 0.25]})
     ctrl = SafetyController(cfg)
     q = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
     _, tel = ctrl.compute(0.0, q, np.zeros(7))
@@ -42,13 +45,13 @@ def test_a_new_config_applies_whole_at_the_next_tick():
 
 
 def test_non_finite_state_is_refused():
-    ctrl = SafetyController(Config(CONTROLLER))
+    ctrl = SafetyController(Config(CONTROLLER, TIP))
     with pytest.raises(ValueError, match="NaN"):
         ctrl.compute(0.0, np.full(7, np.nan), np.zeros(7))
 
 
 def test_unknown_obstacle_name_is_refused():
-    ctrl = SafetyController(Config(CONTROLLER))
+    ctrl = SafetyController(Config(CONTROLLER, TIP))
     with pytest.raises(KeyError, match="configured"):
         ctrl.set_obstacle("ghost", [0, 0, 0], 0.0)
 
@@ -81,7 +84,7 @@ def test_a_fast_obstacle_onto_the_path_leaves_the_plant_bounded_and_the_status_h
 
 
 def test_a_nan_obstacle_is_rejected_and_the_constraint_stays_on():
-    cfg = Config(CONTROLLER, {"obstacles.initial_positions_m": [0.5, 0.0, 0.25]})
+    cfg = Config(CONTROLLER, {**TIP, "obstacles.initial_positions_m": [0.5, 0.0, 0.25]})
     ctrl = SafetyController(cfg)
     q = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
     ctrl.set_obstacle("obstacle", [0.5, 0.0, 0.25], 0.0)
@@ -96,7 +99,7 @@ def test_a_nan_obstacle_is_rejected_and_the_constraint_stays_on():
 
 
 def test_a_stale_obstacle_is_not_extrapolated_away_and_the_arm_goes_conservative():
-    ctrl = SafetyController(Config(CONTROLLER))
+    ctrl = SafetyController(Config(CONTROLLER, TIP))
     q = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
     ctrl.set_obstacle("obstacle", [0.5, 0.3, 0.25], 0.0)
     ctrl.set_obstacle("obstacle", [0.5, 0.31, 0.25], 0.01)       # walking away at 1 m/s
@@ -106,7 +109,7 @@ def test_a_stale_obstacle_is_not_extrapolated_away_and_the_arm_goes_conservative
 
 
 def test_an_unseen_obstacle_is_not_absent():
-    _, tel = SafetyController(Config(CONTROLLER)).compute(0.0, np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0]),
+    _, tel = SafetyController(Config(CONTROLLER, TIP)).compute(0.0, np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0]),
                                                           np.zeros(7))
     assert tel.pairs[0].track == "unseen" and tel.conservative
 
@@ -116,7 +119,7 @@ def test_the_conservative_mode_bounds_the_arms_energy_in_every_direction_in_the_
     from energy_safety_controller.dynamics import cartesian_energy
     from energy_safety_controller.failsafe import Outcome
     from energy_safety_controller.simulation import PlantProbe
-    ctrl = SafetyController(Config(CONTROLLER, {"safety.E_safe_J": 0.01}))
+    ctrl = SafetyController(Config(CONTROLLER, {**TIP, "safety.E_safe_J": 0.01}))
     plant = make_plant(Config(SIM), ctrl.config)
     probe = PlantProbe(plant, "lwr_ee", [0, 0, 0])
     try:

@@ -20,7 +20,7 @@ def test_every_default_is_valid_for_every_node():
 def test_every_spec_has_unit_description_and_a_known_type():
     for p in SCHEMA:
         assert p.unit and p.description
-        assert p.type in ("double", "int", "bool", "string", "double_array", "string_array")
+        assert p.type in ("double", "int", "bool", "string", "double_array", "int_array", "string_array")
         if p.type == "double":
             assert isinstance(p.default, float), p.name
 

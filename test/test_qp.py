@@ -35,7 +35,9 @@ def random_problems(robot, rng, n_states, indicator):
                   "safety.E_safe_J": float(rng.choice([0.0, rng.uniform(0, 0.05)])),
                   "safety.k_N": rng.uniform(0.1, 2.0), "safety.d_safe_m": d_safe,
                   "safety.d_max_m": d_safe + rng.uniform(0.2, 0.8), "obstacles.radii_m": [0.05],
-                  "obstacles.max_speed_m_s": [0.0], "obstacles.max_acceleration_m_s2": [0.0]}
+                  "obstacles.max_speed_m_s": [0.0], "obstacles.max_acceleration_m_s2": [0.0],
+                  # the QP under test; the tip pair's row is what the references check
+                  "safety.coverage": "points", "safety.frames": ["lwr_ee"], "safety.control_points_m": [0.0] * 3}
         ctrl = SafetyController(Config("controller_node", params))
         q = rng.uniform(robot.position_lower * 0.8, robot.position_upper * 0.8)
         qd = rng.uniform(-0.5, 0.5, 7) * robot.velocity_limit

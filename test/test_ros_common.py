@@ -60,3 +60,25 @@ def test_joint_states_are_mapped_by_name_in_any_order():
     assert np.allclose(order.pick(["c", "a", "b"], [3.0, 1.0, 2.0]), [1, 2, 3])
     with pytest.raises(KeyError):
         order.pick(["a", "b"], [1.0, 2.0])
+
+
+def test_an_empty_list_in_a_params_file_is_the_empty_list_and_related_values_load_together(tmp_path):
+    """rcl cannot type `[]`: it arrived NOT_SET and the default stayed (a scenario without
+    obstacles ran with the default one, unseen, in conservative mode). And a file that changes
+    two related values (safety.frames with safety.control_points_m) must not fail on the order
+    of their declaration."""
+    f = tmp_path / "p.yaml"
+    f.write_text("empty_list_node:\n  ros__parameters:\n"
+                 "    obstacles:\n      names: []\n      topics: []\n      radii_m: []\n"
+                 "      max_speed_m_s: []\n      max_acceleration_m_s2: []\n"
+                 "    safety:\n      frames: [\"lwr_ee\"]\n      control_points_m: [0.0, 0.0, 0.0]\n")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=["--ros-args", "--params-file", str(f)])
+    try:
+        node = Node("empty_list_node", context=ctx)
+        params = SchemaParameters(node, CONTROLLER)
+        assert params.config["obstacles.names"] == [] and params.config["obstacles.radii_m"] == []
+        assert params.config["safety.frames"] == ["lwr_ee"]
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)

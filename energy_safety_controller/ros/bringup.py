@@ -1,4 +1,4 @@
-"""bringup: what `ros2 launch` would do here — sim, controller, obstacle node(s), optional recorder.
+"""bringup: what `ros2 launch` would do here — sim, controller, obstacle/human node(s), optional recorder.
 
 Each node is a separate process. Progress is printed from /clock. At the end (sim time reached,
 or Ctrl-C) the nodes get SIGINT and are waited for; the exit status is non-zero if any node died.
@@ -13,8 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from ..experiments import SCENARIOS, config_dir
-from ..params import load_yaml
+from ..experiments import HUMAN_SCENARIOS, SCENARIOS, config_dir
+from ..params import CONTROLLER, config_from_yaml, load_yaml
 
 
 def node_cmd(module: str, param_files, extra=()) -> list[str]:
@@ -28,12 +28,13 @@ def node_cmd(module: str, param_files, extra=()) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bringup", description=__doc__)
-    ap.add_argument("--scenario", choices=SCENARIOS, help="paper scenario (config/NAME.yaml)")
+    ap.add_argument("--scenario", choices=SCENARIOS + HUMAN_SCENARIOS, help="scenario (config/NAME.yaml)")
     ap.add_argument("--params", action="append", default=[], type=Path, help="extra params file(s)")
     ap.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     ap.add_argument("--bag", type=Path, help="record a rosbag2 (MCAP) here")
     ap.add_argument("--realtime", action="store_true", help="sim in real-time mode (default lockstep)")
-    ap.add_argument("--no-obstacle-node", action="store_true", help="obstacles come from your own node")
+    ap.add_argument("--no-obstacle-node", action="store_true",
+                    help="obstacles (and the person's keypoints) come from your own node(s)")
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
     a = ap.parse_args(argv)
     for f in a.params:
@@ -48,6 +49,7 @@ def main(argv=None) -> int:
     cdir = config_dir()
     files = [cdir / "defaults.yaml"] + ([cdir / f"{a.scenario}.yaml"] if a.scenario else []) + a.params
     duration = a.duration or float(load_yaml(files, "bringup").get("duration_s", 10.0))
+    ctrl = config_from_yaml(files, CONTROLLER)
     sim_extra = ["sim.mode:=realtime"] if a.realtime else []
     procs: dict[str, subprocess.Popen] = {}
     env = dict(os.environ)
@@ -72,8 +74,10 @@ def main(argv=None) -> int:
             start("bag_recorder", [sys.executable, "-m", "energy_safety_controller.ros.bag_recorder",
                                    "--output", str(a.bag), "--ros-args", "-p", "use_sim_time:=false"])
         start("sim_node", node_cmd("sim_node", files, sim_extra))
-        if not a.no_obstacle_node:
+        if not a.no_obstacle_node and ctrl["obstacles.names"]:
             start("obstacle_node", node_cmd("obstacle_node", files, ["use_sim_time:=true"]))
+        if not a.no_obstacle_node and ctrl["human.keypoint_count"]:
+            start("human_node", node_cmd("human_node", files, ["use_sim_time:=true"]))
         time.sleep(2.0 if a.bag else 0.5)  # recorder subscribed before the first step
         start("controller_node", node_cmd("controller_node", files, ["use_sim_time:=true"]))
         wall0 = time.monotonic()
@@ -97,7 +101,7 @@ def main(argv=None) -> int:
                 failed.append("timeout")
                 break
     finally:
-        order = ["controller_node", "obstacle_node", "sim_node", "bag_recorder"]
+        order = ["controller_node", "obstacle_node", "human_node", "sim_node", "bag_recorder"]
         for name in order:
             p = procs.get(name)
             if p is not None and p.poll() is None:

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped, PoseStamped
+from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -61,6 +61,8 @@ class ControllerNode(Node):
         for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
             self.create_subscription(PointStamped, topic,
                                      lambda msg, n=name: self._on_obstacle(n, msg), OBSTACLE_SUB)
+        if cfg["human.keypoint_count"]:
+            self.create_subscription(PoseArray, cfg["human.topic"], self._on_keypoints, OBSTACLE_SUB)
         self.create_subscription(PoseStamped, "~/target_pose", self._on_target, 10)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=wall)
@@ -73,21 +75,38 @@ class ControllerNode(Node):
     def _on_config(self, cfg):
         self.core.request_config(cfg)  # applied atomically at the start of the next tick
 
-    def _on_obstacle(self, name, msg: PointStamped):
-        if msg.header.frame_id != self.base_frame:
-            self.get_logger().error(f"obstacle '{name}': frame '{msg.header.frame_id}' rejected; "
+    def _sample_stamp(self, what: str, header):
+        """The sample's stamp [s], or None (logged) if its frame or stamp cannot be taken."""
+        if header.frame_id != self.base_frame:
+            self.get_logger().error(f"{what}: frame '{header.frame_id}' rejected; "
                                     f"publish points in '{self.base_frame}'", throttle_duration_sec=2.0)
-            return
-        stamp = stamp_to_s(msg.header.stamp)
+            return None
+        stamp = stamp_to_s(header.stamp)
         now = self.last_stamp if math.isfinite(self.last_stamp) else self.get_clock().now().nanoseconds * 1e-9
         offset = stamp - now
         if abs(offset) > self.params.config["obstacles.max_stamp_offset_s"]:
             self.obstacle_rejections += 1
-            self.get_logger().error(f"obstacle '{name}': stamp is {offset:+.3f} s off the controller clock; "
+            self.get_logger().error(f"{what}: stamp is {offset:+.3f} s off the controller clock; "
                                     "publish with use_sim_time (sample rejected)", throttle_duration_sec=2.0)
+            return None
+        return stamp
+
+    def _on_obstacle(self, name, msg: PointStamped):
+        stamp = self._sample_stamp(f"obstacle '{name}'", msg.header)
+        if stamp is None:
             return
         why = self.core.set_obstacle(name, [msg.point.x, msg.point.y, msg.point.z], stamp)
         if why is not None:
+            self.get_logger().warn(f"{why} (fail-safe: last valid sample kept)", throttle_duration_sec=2.0)
+
+    def _on_keypoints(self, msg: PoseArray):
+        """A person's keypoints (positions only); a NaN keypoint is occluded: that keypoint is not
+        updated and goes stale after obstacles.timeout_s (conservative mode), the rest are taken."""
+        stamp = self._sample_stamp(f"person '{self.params.config['human.name']}'", msg.header)
+        if stamp is None:
+            return
+        kp = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses], float).reshape(-1, 3)
+        for why in self.core.set_keypoints(kp, stamp):
             self.get_logger().warn(f"{why} (fail-safe: last valid sample kept)", throttle_duration_sec=2.0)
 
     def _on_target(self, msg: PoseStamped):

@@ -9,13 +9,14 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..params import Config, ParameterError, specs_for
+from ..params import BY_NAME, Config, ParameterError, _check_value, specs_for
 
 _TYPES = {"double": (ParameterType.PARAMETER_DOUBLE, Parameter.Type.DOUBLE),
           "int": (ParameterType.PARAMETER_INTEGER, Parameter.Type.INTEGER),
           "bool": (ParameterType.PARAMETER_BOOL, Parameter.Type.BOOL),
           "string": (ParameterType.PARAMETER_STRING, Parameter.Type.STRING),
           "double_array": (ParameterType.PARAMETER_DOUBLE_ARRAY, Parameter.Type.DOUBLE_ARRAY),
+          "int_array": (ParameterType.PARAMETER_INTEGER_ARRAY, Parameter.Type.INTEGER_ARRAY),
           "string_array": (ParameterType.PARAMETER_STRING_ARRAY, Parameter.Type.STRING_ARRAY)}
 
 # Lockstep: every state and every command must arrive, in order.
@@ -38,7 +39,7 @@ def descriptor(spec) -> ParameterDescriptor:
         d.integer_range = [IntegerRange(from_value=int(spec.range[0]), to_value=int(spec.range[1]),
                                         step=1)]
     constraints = []
-    if spec.range and spec.type == "double_array":
+    if spec.range and spec.type in ("double_array", "int_array"):
         constraints.append(f"each element in [{spec.range[0]}, {spec.range[1]}]")
     if spec.choices:
         constraints.append("one of " + ", ".join(spec.choices))
@@ -79,11 +80,21 @@ class SchemaParameters:
             if p.name not in names:
                 continue  # e.g. use_sim_time
             if p.type_ == Parameter.Type.NOT_SET:
+                # a params file's `name: []` arrives untyped (rcl cannot type an empty list): for an
+                # array parameter it is the empty list, not "keep the default"
+                if BY_NAME[p.name].type.endswith("_array"):
+                    updates[p.name] = []
                 continue
             v = p.value
             updates[p.name] = list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v
         try:
-            cfg = Config(self.schema_node, {**self.values, **updates})
+            if self._declaring:
+                # one value at a time: the cross-field rules are checked once every value is in
+                # (a params file may change two related values; declaration order would split them)
+                cfg = None
+                updates = {k: _check_value(BY_NAME[k], v) for k, v in updates.items()}
+            else:
+                cfg = Config(self.schema_node, {**self.values, **updates})
         except ParameterError as e:
             return SetParametersResult(successful=False, reason=str(e))
         why = None if self._declaring or self.refuse is None else self.refuse(self.config, cfg)

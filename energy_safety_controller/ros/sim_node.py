@@ -61,6 +61,10 @@ class SimNode(Node):
         for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
             self.create_subscription(PointStamped, topic,
                                      lambda msg, n=name: self._on_obstacle(n, msg), OBSTACLE_SUB)
+        self.person_built = bool(cfg["human.initial_keypoints_m"]) or not cfg["human.keypoint_count"]
+        if cfg["human.keypoint_count"]:
+            self.create_subscription(PoseArray, cfg["human.topic"], self._on_keypoints, OBSTACLE_SUB)
+            self.link_contact_pub = self.create_publisher(Float64MultiArray, "~/link_contacts", RELIABLE)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._announce, clock=wall)
         self.create_timer(0.01, self._watchdog, clock=wall)
@@ -85,6 +89,26 @@ class SimNode(Node):
             self.plant.move_obstacle(name, [msg.point.x, msg.point.y, msg.point.z])
         except ValueError as e:   # NaN/inf: the body stays where it was
             self.get_logger().error(f"{e}; body kept at its last valid position", throttle_duration_sec=2.0)
+
+    def _on_keypoints(self, msg):
+        """Move the person's capsules; the first complete frame sizes them (unless
+        human.initial_keypoints_m did). A segment with an occluded (NaN) end stays where it was."""
+        from ..simulation import add_person, move_person  # noqa: PLC0415
+        if msg.header.frame_id != self.cfg["base_frame"]:
+            self.get_logger().error(f"keypoints in frame '{msg.header.frame_id}' ignored; expected "
+                                    f"'{self.cfg['base_frame']}'", throttle_duration_sec=2.0)
+            return
+        kp = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses], float).reshape(-1, 3)
+        if len(kp) != self.cfg["human.keypoint_count"]:
+            self.get_logger().error(f"{len(kp)} keypoints, expected {self.cfg['human.keypoint_count']}; "
+                                    "frame ignored", throttle_duration_sec=2.0)
+            return
+        if not self.person_built:
+            if not np.all(np.isfinite(kp)):
+                return
+            add_person(self.plant, self.cfg, kp)
+            self.person_built = True
+        move_person(self.plant, self.cfg, kp)
 
     def _on_command(self, msg):
         tau = np.asarray(msg.data, float)
@@ -195,10 +219,21 @@ class SimNode(Node):
         self.js_pub.publish(js)
         if self.cfg["sim.publish_contacts"]:
             m = Float64MultiArray()
-            m.layout.dim = [MultiArrayDimension(label=",".join(self.plant.obstacles), size=len(s.contact_force_N),
-                                                stride=len(s.contact_force_N))]
+            bodies = list(self.plant.bodies())
+            m.layout.dim = [MultiArrayDimension(label=",".join(bodies), size=len(bodies), stride=len(bodies))]
             m.data = s.contact_force_N.tolist()
             self.contact_pub.publish(m)
+            if self.cfg["human.keypoint_count"]:
+                # normal force per (body, robot link): rows bodies, columns links (base first)
+                links = [self.plant.link_names[i] for i in sorted(self.plant.link_names)]
+                lc = Float64MultiArray()
+                lc.layout.dim = [MultiArrayDimension(label="bodies=" + ",".join(bodies), size=len(bodies),
+                                                     stride=len(bodies) * len(links)),
+                                 MultiArrayDimension(label="links=" + ",".join(links), size=len(links),
+                                                     stride=len(links))]
+                lc.data = [float(x) for b in bodies
+                           for x in self.plant.link_contacts.get(b, np.zeros(len(links)))]
+                self.link_contact_pub.publish(lc)
 
     def _publish_diagnostics(self):
         arr = DiagnosticArray()

@@ -1,0 +1,198 @@
+"""Closest points between the arm's collision geometry (URDF, coal) and obstacle parts.
+
+An obstacle part is a sphere (a point obstacle) or a capsule (a segment of a person): the
+points within `radius` of the segment a–b. Per (link, part): witness points, unit normal from
+the link to the part, signed distance, and the point Jacobian at the link's witness point.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_Z = np.array([0.0, 0.0, 1.0])
+
+
+def rotation_z_to(u: np.ndarray) -> np.ndarray:
+    """A rotation whose third column is unit vector u (Frisvad's basis; no branch cut at u_z = 1)."""
+    x, y, z = float(u[0]), float(u[1]), float(u[2])
+    if z < -0.9999999:
+        return np.array([[0.0, -1.0, x], [-1.0, 0.0, y], [0.0, 0.0, z]])
+    a = 1.0 / (1.0 + z)
+    b = -x * y * a
+    return np.array([[1.0 - x * x * a, b, x], [b, 1.0 - y * y * a, y], [-x, -y, z]])
+
+
+def segment_distances(p0, p1, q0, q1) -> np.ndarray:
+    """Distances between segments p0–p1 and q0–q1, row by row ((N, 3) arrays; clamped closest
+    parameters, degenerate segments allowed)."""
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = np.einsum("ij,ij->i", d2, d2)
+    f = np.einsum("ij,ij->i", d2, r)
+    c = np.einsum("ij,ij->i", d1, r)
+    b = np.einsum("ij,ij->i", d1, d2)
+    eps = 1e-18
+    denom = a * e - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(denom > eps, np.clip((b * f - c * e) / np.where(denom > eps, denom, 1.0), 0, 1), 0.0)
+        s = np.where(a > eps, s, 0.0)
+        t = np.where(e > eps, (b * s + f) / np.where(e > eps, e, 1.0), 0.0)
+        s = np.where(t < 0.0, np.where(a > eps, np.clip(-c / np.where(a > eps, a, 1.0), 0, 1), 0.0), s)
+        s = np.where(t > 1.0, np.where(a > eps, np.clip((b - c) / np.where(a > eps, a, 1.0), 0, 1), 0.0), s)
+        t = np.clip(t, 0.0, 1.0)
+    gap = (p0 + d1 * s[:, None]) - (q0 + d2 * t[:, None])
+    return np.sqrt(np.einsum("ij,ij->i", gap, gap))
+
+
+class ObstaclePart:
+    """A sphere (a = b) or a capsule a–b of a given radius, with coal's shape kept across ticks."""
+
+    def __init__(self, name: str, radius_m: float, capsule: bool):
+        self.name, self.radius_m, self.capsule = name, float(radius_m), capsule
+        self.shape = coal.Capsule(self.radius_m, 0.0) if capsule else coal.Sphere(self.radius_m)
+        self.a = self.b = np.zeros(3)
+        self.transform = coal.Transform3s()
+
+    def place(self, a: np.ndarray, b: np.ndarray | None = None) -> None:
+        self.a = np.asarray(a, float)
+        self.b = self.a if b is None else np.asarray(b, float)
+        axis = self.b - self.a
+        length = float(np.linalg.norm(axis))
+        if self.capsule:
+            self.shape.halfLength = 0.5 * length
+            R = rotation_z_to(axis / length) if length > 1e-12 else np.eye(3)
+            self.transform = coal.Transform3s(R, 0.5 * (self.a + self.b))
+        else:
+            self.transform = coal.Transform3s(np.eye(3), self.a)
+
+    @property
+    def centre(self) -> np.ndarray:
+        return 0.5 * (self.a + self.b)
+
+    @property
+    def bounding_radius_m(self) -> float:
+        return 0.5 * float(np.linalg.norm(self.b - self.a)) + self.radius_m
+
+    def axis_parameter(self, point) -> float:
+        """s ∈ [0, 1] of the axis point nearest to `point` (0 at a, 1 at b)."""
+        a, b = self.a, self.b
+        ab0, ab1, ab2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+        L2 = ab0 * ab0 + ab1 * ab1 + ab2 * ab2
+        if L2 < 1e-24:
+            return 0.0
+        s = ((point[0] - a[0]) * ab0 + (point[1] - a[1]) * ab1 + (point[2] - a[2]) * ab2) / L2
+        return 0.0 if s < 0.0 else (1.0 if s > 1.0 else float(s))
+
+
+@dataclass
+class Witness:
+    distance_m: float          # signed: < 0 in penetration
+    on_link: np.ndarray        # C, world [m]
+    on_part: np.ndarray        # world [m]
+    normal: np.ndarray         # unit, from the link toward the part
+    part_parameter: float      # s of the part's witness along its axis
+
+
+class RobotGeometry:
+    """The arm's collision objects from the URDF, the fixed base excluded (it cannot move)."""
+
+    def __init__(self, model: pin.Model, urdf_path: str, links=()):
+        gm = pin.buildGeomFromUrdf(model, str(urdf_path), pin.COLLISION)
+        self.model = model
+        objs = [o for o in gm.geometryObjects if o.parentJoint != 0]
+        moving = [model.frames[o.parentFrame].name for o in objs]
+        unknown = sorted(set(links) - set(moving))
+        if unknown:
+            raise ValueError(f"safety.links {unknown}: not moving links with collision geometry; "
+                             f"those are {moving}")
+        if links:
+            objs = [o for o in objs if model.frames[o.parentFrame].name in set(links)]
+        if not objs:
+            raise ValueError(f"{urdf_path}: no collision geometry on moving links")
+        self.names = [model.frames[o.parentFrame].name for o in objs]
+        self.joints = [int(o.parentJoint) for o in objs]
+        self.placements = [o.placement.copy() for o in objs]          # in the joint's frame
+        # in the link's own (URDF) frame: what a link pose from another model places
+        self.link_placements = [model.frames[o.parentFrame].placement.actInv(o.placement) for o in objs]
+        self.shapes = [o.geometry for o in objs]
+        # broad phase: each object inside a capsule along its placement's z axis
+        half, rad = [], []
+        for sh in self.shapes:
+            kind = type(sh).__name__
+            if kind in ("Cylinder", "Capsule"):
+                half.append(float(sh.halfLength))
+                rad.append(float(sh.radius))
+            elif kind == "Sphere":
+                half.append(0.0)
+                rad.append(float(sh.radius))
+            else:
+                sh.computeLocalAABB()
+                half.append(0.0)
+                rad.append(float(sh.aabb_radius + np.linalg.norm(sh.aabb_center)))
+        self.half_length_m, self.bounding_radius_m = np.array(half), np.array(rad)
+        self.request = coal.DistanceRequest()
+        self.request.gjk_tolerance = 1e-9
+        self.request.enable_signed_distance = True
+        self.result = coal.DistanceResult()
+        self.world: list[pin.SE3] = []
+        self._transforms: list[coal.Transform3s] = []
+
+    def __len__(self) -> int:
+        return len(self.shapes)
+
+    def update(self, data: pin.Data) -> None:
+        """World placements of every object from data.oMi (forward kinematics already done)."""
+        self.world = [data.oMi[j] * P for j, P in zip(self.joints, self.placements)]
+        self._transforms = [coal.Transform3s(M.rotation, M.translation) for M in self.world]
+        centres = np.array([M.translation for M in self.world])
+        axes = np.array([M.rotation[:, 2] for M in self.world]) * self.half_length_m[:, None]
+        self.axis_ends = (centres - axes, centres + axes)
+
+    def lower_bounds(self, parts) -> np.ndarray:
+        """(objects, parts) lower bounds on the distances (bounding capsules, one vector pass)."""
+        n, m = len(self.shapes), len(parts)
+        a = np.array([p.a for p in parts])
+        b = np.array([p.b for p in parts])
+        r = np.array([p.radius_m for p in parts])
+        p0 = np.repeat(self.axis_ends[0], m, axis=0)
+        p1 = np.repeat(self.axis_ends[1], m, axis=0)
+        d = segment_distances(p0, p1, np.tile(a, (n, 1)), np.tile(b, (n, 1))).reshape(n, m)
+        return d - self.bounding_radius_m[:, None] - r[None, :]
+
+    def closest(self, k: int, part: ObstaclePart, link_pose: pin.SE3 | None = None) -> Witness:
+        """Closest points of object k and a part; `link_pose`: the link's world pose from another
+        model (the plant), instead of this one's kinematics."""
+        res = self.result
+        res.clear()
+        if link_pose is None:
+            T = self._transforms[k]
+        else:
+            M = link_pose * self.link_placements[k]
+            T = coal.Transform3s(M.rotation, M.translation)
+        d = coal.distance(self.shapes[k], T, part.shape, part.transform, self.request, res)
+        c1, c2, n = res.getNearestPoint1(), res.getNearestPoint2(), res.normal
+        nn = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        if not math.isfinite(nn) or nn < 0.5:      # coal gives a unit normal; guard anyway
+            delta = c2 - c1
+            nd = float(np.linalg.norm(delta))
+            n = delta / nd if nd > 1e-12 else _Z.copy()
+        elif nn != 1.0:
+            n = n / nn
+        return Witness(float(d), c1, c2, n, part.axis_parameter(c2) if part.capsule else 0.0)
+
+    def joint_jacobians(self, data: pin.Data) -> dict:
+        """LOCAL_WORLD_ALIGNED Jacobian of each object's joint (computeJointJacobians done)."""
+        return {j: pin.getJointJacobian(self.model, data, j, _LWA) for j in set(self.joints)}
+
+    def point_jacobian(self, data: pin.Data, k: int, point: np.ndarray) -> np.ndarray:
+        """Linear Jacobian (3×n, world axes) of the link point `point`: the joint's
+        LOCAL_WORLD_ALIGNED Jacobian shifted from the joint origin to the point."""
+        j = self.joints[k]
+        J = pin.getJointJacobian(self.model, data, j, _LWA)
+        r = point - data.oMi[j].translation
+        return J[:3] - pin.skew(r) @ J[3:]

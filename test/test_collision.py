@@ -1,0 +1,191 @@
+"""Closest points (coal) against analytic distances; point Jacobian at the witness; m_eq at C."""
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from energy_safety_controller.collision import ObstaclePart, RobotGeometry
+from energy_safety_controller.controller import default_urdf
+from energy_safety_controller.dynamics import RobotModel, equivalent_mass
+from energy_safety_controller.safety import reduced_mass
+
+TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def arm():
+    robot = RobotModel(default_urdf())
+    return robot, RobotGeometry(robot.model, default_urdf())
+
+
+def random_q(rng, robot):
+    return rng.uniform(robot.position_lower, robot.position_upper)
+
+
+def cylinder_point_distance(M: pin.SE3, radius, half_length, p):
+    """Distance from point p to a solid cylinder (axis z of placement M, centred)."""
+    local = M.actInv(p)
+    rho, z = math.hypot(local[0], local[1]), abs(local[2])
+    if z <= half_length:
+        return max(rho - radius, 0.0) if rho > radius else 0.0
+    if rho <= radius:
+        return z - half_length
+    return math.hypot(rho - radius, z - half_length)
+
+
+def shape_point_distance(geo, k, p):
+    shape, M = geo.shapes[k], geo.world[k]
+    if type(shape).__name__ == "Sphere":
+        return max(float(np.linalg.norm(p - M.translation)) - shape.radius, 0.0)
+    return cylinder_point_distance(M, shape.radius, shape.halfLength, p)
+
+
+def segment_shape_distance(geo, k, a, b):
+    """min over the segment a–b of the (convex) point distance: golden-section search."""
+    f = lambda s: shape_point_distance(geo, k, a + s * (b - a))  # noqa: E731
+    lo, hi = 0.0, 1.0
+    g = (math.sqrt(5) - 1) / 2
+    for _ in range(200):
+        x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+        if f(x1) < f(x2):
+            hi = x2
+        else:
+            lo = x1
+    return min(f(0.0), f(1.0), f(0.5 * (lo + hi)))
+
+
+def place_robot(robot, geo, q):
+    robot.update(q, np.zeros(robot.nv))
+    geo.update(robot.data)
+
+
+def test_geometry_excludes_the_fixed_base(arm):
+    robot, geo = arm
+    assert "lwr_base_link" not in geo.names
+    assert geo.names[0] == "lwr_link_1" and geo.names[-1] == "lwr_ee"
+    assert all(j > 0 for j in geo.joints)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_sphere_distances_and_witnesses_match_the_analytic_ones(arm, seed):
+    robot, geo = arm
+    rng = np.random.default_rng(seed)
+    for _ in range(25):
+        place_robot(robot, geo, random_q(rng, robot))
+        part = ObstaclePart("s", rng.uniform(0.02, 0.2), capsule=False)
+        part.place(rng.uniform([-0.8, -0.8, -0.2], [0.8, 0.8, 1.2]))
+        for k in range(len(geo)):
+            w = geo.closest(k, part)
+            exact = shape_point_distance(geo, k, part.a) - part.radius_m
+            if shape_point_distance(geo, k, part.a) <= 1e-9:
+                continue    # centre inside the link: penetration depth is not this formula
+            assert w.distance_m == pytest.approx(exact, abs=TOL)
+            assert shape_point_distance(geo, k, w.on_link) <= TOL          # C on the link
+            assert np.linalg.norm(w.on_part - part.a) == pytest.approx(part.radius_m, abs=TOL)
+            assert np.linalg.norm(w.normal) == pytest.approx(1.0, abs=1e-12)
+            if w.distance_m > 1e-3:
+                np.testing.assert_allclose(w.on_part - w.on_link, w.distance_m * w.normal, atol=TOL)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_capsule_distances_match_the_segment_search(arm, seed):
+    robot, geo = arm
+    rng = np.random.default_rng(100 + seed)
+    checked = 0
+    for _ in range(20):
+        place_robot(robot, geo, random_q(rng, robot))
+        a = rng.uniform([-0.8, -0.8, -0.2], [0.8, 0.8, 1.2])
+        b = a + rng.normal(size=3) * 0.2
+        part = ObstaclePart("c", rng.uniform(0.02, 0.12), capsule=True)
+        part.place(a, b)
+        for k in range(len(geo)):
+            exact = segment_shape_distance(geo, k, a, b)
+            if exact <= 1e-6:
+                continue
+            w = geo.closest(k, part)
+            assert w.distance_m == pytest.approx(exact - part.radius_m, abs=TOL)
+            # the part's witness is on its surface, radius away from its axis point at s
+            axis = a + w.part_parameter * (b - a)
+            assert np.linalg.norm(w.on_part - axis) == pytest.approx(part.radius_m, abs=TOL)
+            if w.distance_m > 1e-3:
+                np.testing.assert_allclose(w.on_part - w.on_link, w.distance_m * w.normal, atol=TOL)
+            checked += 1
+    assert checked > 50
+
+
+def test_penetration_gives_a_negative_distance(arm):
+    robot, geo = arm
+    place_robot(robot, geo, np.zeros(7))
+    k = geo.names.index("lwr_link_2")
+    part = ObstaclePart("s", 0.1, capsule=False)
+    centre = geo.world[k].translation + np.array([0.1, 0.0, 0.0])   # 0.06 m link radius
+    part.place(centre)
+    w = geo.closest(k, part)
+    assert w.distance_m == pytest.approx(0.1 - 0.06 - 0.1, abs=TOL)
+    np.testing.assert_allclose(w.normal, [1.0, 0.0, 0.0], atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_point_jacobian_at_the_witness_matches_finite_differences(arm, seed):
+    robot, geo = arm
+    rng = np.random.default_rng(200 + seed)
+    for _ in range(10):
+        q = random_q(rng, robot)
+        place_robot(robot, geo, q)
+        k = int(rng.integers(len(geo)))
+        part = ObstaclePart("s", 0.05, capsule=False)
+        part.place(geo.world[k].translation + rng.normal(size=3) * 0.3)
+        C = geo.closest(k, part).on_link
+        J = geo.point_jacobian(robot.data, k, C)
+        j = geo.joints[k]
+        local = robot.data.oMi[j].actInv(C)          # C, fixed in its link
+        h = 1e-7
+        fd = np.zeros((3, robot.nv))
+        for i in range(robot.nv):
+            dq = np.zeros(robot.nv)
+            dq[i] = h
+            pts = []
+            for sgn in (1, -1):
+                robot.update(q + sgn * dq, np.zeros(robot.nv))
+                pts.append(robot.data.oMi[j].act(local))
+            fd[:, i] = (pts[0] - pts[1]) / (2 * h)
+        np.testing.assert_allclose(J, fd, atol=1e-7)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_equivalent_mass_is_the_least_energy_to_move_C_along_n(arm, seed):
+    """½ m_eq = min ½ q̇ᵀMq̇ over q̇ with nᵀJ_C q̇ = 1: solved here on the null space of nᵀJ_C,
+    without M⁻¹ — and no random feasible q̇ does better."""
+    robot, geo = arm
+    rng = np.random.default_rng(300 + seed)
+    for _ in range(10):
+        q = random_q(rng, robot)
+        place_robot(robot, geo, q)
+        M = robot.mass_matrix(q)
+        k = int(rng.integers(len(geo)))
+        part = ObstaclePart("s", 0.05, capsule=False)
+        part.place(geo.world[k].translation + rng.normal(size=3) * 0.3)
+        w = geo.closest(k, part)
+        J = geo.point_jacobian(robot.data, k, w.on_link)
+        row = w.normal @ J
+        if np.linalg.norm(row) < 1e-3:
+            continue
+        qd_p = row / float(row @ row)                    # one q̇ with rowᵀq̇ = 1
+        N = np.linalg.svd(row[None, :])[2][1:].T         # null space of the row
+        z = np.linalg.lstsq(N.T @ M @ N, -N.T @ M @ qd_p, rcond=None)[0]
+        qd = qd_p + N @ z
+        least = 0.5 * float(qd @ M @ qd)
+        m_eq = equivalent_mass(M, J, w.normal)
+        assert least == pytest.approx(0.5 * m_eq, rel=1e-9)
+        for _ in range(20):
+            other = qd + N @ rng.normal(size=N.shape[1]) * 0.1
+            assert 0.5 * float(other @ M @ other) >= least - 1e-12
+
+
+def test_reduced_mass_is_the_two_body_mass():
+    assert reduced_mass(3.0, math.inf) == 3.0
+    assert reduced_mass(3.0, 6.0) == pytest.approx(2.0)
+    for m_eq, m_h in [(0.5, 40.0), (1e12, 0.6), (4.0, 4.0)]:
+        mu = reduced_mass(m_eq, m_h)
+        assert mu <= min(m_eq, m_h) and mu == pytest.approx(m_eq * m_h / (m_eq + m_h))

@@ -1,0 +1,153 @@
+"""Whole-arm protection: row bound, keypoint tracks, a person's own approach, the elbow in the plant."""
+import numpy as np
+import pytest
+
+from energy_safety_controller.controller import SafetyController
+from energy_safety_controller.failsafe import Outcome
+from energy_safety_controller.human_motion import ScriptedPerson, skeleton_params
+from energy_safety_controller.metrics import whole_arm_metrics
+from energy_safety_controller.params import CONTROLLER, HUMAN, OBSTACLE, SIM, Config, ParameterError
+from energy_safety_controller.safety import EnergyLimitParams
+from energy_safety_controller.simulation import Scenario, run
+
+Q0 = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
+PERSON = {**skeleton_params(), "safety.k_N": 0.5, "safety.d_safe_m": 0.1, "safety.d_max_m": 0.6,
+          "obstacles.names": [], "obstacles.topics": [], "obstacles.radii_m": [],
+          "obstacles.max_speed_m_s": [], "obstacles.max_acceleration_m_s2": [],
+          "obstacles.effective_mass_kg": []}
+
+
+def standing_person(stand=(0.15, 0.5)):
+    cfg = Config(HUMAN, {**skeleton_params(), "script.start_m": list(stand), "script.stand_m": list(stand),
+                         "script.start_delay_s": 0.0})
+    return ScriptedPerson(cfg)
+
+
+def feed(ctrl, person, t0, t1, rate=100.0):
+    for t in np.arange(t0, t1, 1.0 / rate):
+        ctrl.set_keypoints(person.keypoints(t), t)
+
+
+def test_rows_are_bounded_and_a_dropped_pair_is_reported():
+    ctrl = SafetyController(Config(CONTROLLER, {**PERSON, "safety.max_pairs": 3}))
+    assert ctrl.n_rows == 3 + 6 * 3   # pair rows + conservative rows of the 3 default points
+    person = standing_person((0.3, 0.3))
+    feed(ctrl, person, 0.0, 0.05)
+    qd = np.full(7, 0.3)
+    tau, tel = ctrl.compute(0.05, Q0, qd)
+    assert ctrl.qp.m == ctrl.n_rows               # the QP's sparsity is fixed at that size
+    assert tel.pairs_with_rows <= 3
+    if tel.dropped_pairs:
+        assert tel.outcome is not Outcome.SOLVED
+        assert "safety.max_pairs = 3" in tel.status
+    wide = SafetyController(Config(CONTROLLER, {**PERSON, "safety.max_pairs": 200}))
+    feed(wide, person, 0.0, 0.05)
+    _, tel_wide = wide.compute(0.05, Q0, qd)
+    assert tel_wide.dropped_pairs == 0
+    assert tel_wide.pairs_with_rows > 3, "the case must need more than 3 rows to test the bound"
+    assert tel.dropped_pairs == tel_wide.pairs_with_rows - 3
+
+
+def test_pairs_are_chosen_by_margin_not_by_distance():
+    ctrl = SafetyController(Config(CONTROLLER, {**PERSON, "safety.max_pairs": 200}))
+    feed(ctrl, standing_person((0.3, 0.3)), 0.0, 0.05)
+    _, tel = ctrl.compute(0.05, Q0, np.full(7, 0.3))
+    kept = tel.pairs[:tel.pairs_with_rows]
+    margins = [p.energy_limit_J - p.indicator_J for p in kept]
+    assert margins == sorted(margins)
+
+
+def test_an_occluded_keypoint_goes_stale_alone_and_switches_on_conservative_mode():
+    ctrl = SafetyController(Config(CONTROLLER, {**PERSON, "obstacles.timeout_s": 0.1}))
+    person = standing_person()
+    for t in np.arange(0.0, 0.5, 0.01):
+        kp = person.keypoints(t)
+        kp[6] = np.nan                       # the right hand occluded from the start
+        assert ctrl.set_keypoints(kp, t) == []
+    _, tel = ctrl.compute(0.5, Q0, np.zeros(7))
+    assert ctrl.keypoints[6].counts["occluded"] == 50
+    assert tel.conservative                  # the hand is unseen: ½vᵀΛv ≤ E_safe everywhere
+    assert not any(p.obstacle == "r_hand" for p in tel.pairs)
+    assert any(p.obstacle == "torso" for p in tel.pairs)   # the rest of the person is tracked
+
+
+def test_a_malformed_keypoint_frame_is_rejected_with_a_reason():
+    ctrl = SafetyController(Config(CONTROLLER, PERSON))
+    why = ctrl.set_keypoints(np.zeros((3, 3)), 0.0)
+    assert why and "expected 11 keypoints" in why[0]
+
+
+def test_a_skeleton_that_does_not_fit_is_refused():
+    with pytest.raises(ParameterError, match="keypoint indices"):
+        Config(CONTROLLER, {**PERSON, "human.keypoint_count": 5})
+    with pytest.raises(ParameterError, match="segment_regions"):
+        Config(CONTROLLER, {**PERSON, "human.segment_regions": ["chest"] * 9 + ["elbow"]})
+
+
+def test_a_person_walking_into_a_still_arm_is_relaxed_and_the_arm_does_not_lunge():
+    """The torso (m_H = 40 kg) walks at 1 m/s toward links that can hardly move along n: the
+    ticks are RELAXED, and the arm's own approach never adds to S beyond E_limit (plant)."""
+    hc = Config(HUMAN, {**skeleton_params(), "script.start_m": [0.0, 1.4], "script.stand_m": [0.0, 0.45],
+                        "script.start_delay_s": 0.2, "script.hold_s": 0.5, "script.reach_duration_s": 0.5})
+    ctrl = Config(CONTROLLER, {**PERSON, "trajectory.waypoints_m": [0.45, -0.38, 0.3],
+                               "trajectory.repeat": False})
+    sim = Config(SIM, {**{k: v for k, v in skeleton_params().items()}, "obstacles.names": [],
+                       "obstacles.topics": [], "obstacles.radii_m": [], "sim.ghost_human": True})
+    out = run(Scenario("walk_in", ctrl, sim, [], 3.0, human=hc), progress=False)
+    m = whole_arm_metrics(out["log"], EnergyLimitParams(0.01, 0.5, 0.1, 0.6))
+    assert out["ticks_by_status"]["relaxed"] > 0
+    assert out["ticks_by_status"]["fallback"] == 0
+    assert m["max_energy_excess_solved_J"] <= 1e-4
+    assert m["max_robot_own_excess_relaxed_J"] <= 1e-4
+    # held, not thrown away from the person: no joint speeds up while the ticks are relaxed
+    speed = np.max(np.abs(out["log"]["qd"]), axis=1)
+    first = int(np.argmax(out["log"]["outcome"] == 1))
+    assert np.max(speed[first:]) <= speed[first] + 1e-3
+
+
+ELBOW_OBSTACLE = [0.25, 0.02, 0.86]   # above the elbow's sweep in the third leg, far from the tip
+
+
+def elbow_scenario(links):
+    ctrl = Config(CONTROLLER, {"safety.E_safe_J": 0.01, "safety.k_N": 0.44, "safety.d_safe_m": 0.1,
+                               "safety.d_max_m": 0.6, "safety.links": links,
+                               "obstacles.radii_m": [0.1], "obstacles.max_speed_m_s": [0.0],
+                               "obstacles.max_acceleration_m_s2": [0.0],
+                               "obstacles.initial_positions_m": ELBOW_OBSTACLE})
+    sim = Config(SIM, {"obstacles.radii_m": [0.1], "obstacles.initial_positions_m": ELBOW_OBSTACLE,
+                       "sim.ghost_obstacles": ["obstacle"]})
+    obs = Config(OBSTACLE, {"motion": "static", "start_m": ELBOW_OBSTACLE})
+    return Scenario("elbow", ctrl, sim, [obs], 7.6)
+
+
+@pytest.fixture(scope="module")
+def elbow_runs():
+    return {name: run(elbow_scenario(links), progress=False)
+            for name, links in (("tip_only", ["lwr_ee"]), ("whole_arm", []))}
+
+
+def _excess_by_link(out):
+    log = out["log"]
+    m = whole_arm_metrics(log, EnergyLimitParams(0.01, 0.44, 0.1, 0.6))
+    from energy_safety_controller.metrics import energy_excess_per_pair
+    ex, _ = energy_excess_per_pair(log["distance"], log["indicator"], EnergyLimitParams(0.01, 0.44, 0.1, 0.6),
+                                   log["pair_E_safe"])
+    return m, {str(n): float(np.max(ex[:, k])) for k, n in enumerate(log["pair_names"])}
+
+
+def test_tip_only_protection_leaves_the_elbow_unlimited(elbow_runs):
+    m, per = _excess_by_link(elbow_runs["tip_only"])
+    elbow = max(v for n, v in per.items() if n.split("/")[0] in ("lwr_link_3", "lwr_link_4", "lwr_link_5"))
+    assert elbow > 0.05, per            # the energy bound is broken at the elbow, measured in the plant
+    assert per["lwr_ee/obstacle"] <= 1e-4 or np.isinf(per["lwr_ee/obstacle"])
+
+
+def test_whole_arm_protection_holds_the_bound_at_the_elbow(elbow_runs):
+    out = elbow_runs["whole_arm"]
+    m, per = _excess_by_link(out)
+    assert m["max_energy_excess_solved_J"] <= 1e-4, per
+    assert out["ticks_by_status"]["fallback"] == 0
+    # the elbow did come close: the bound was active, not vacuous
+    log = out["log"]
+    k = [i for i, n in enumerate(log["pair_names"]) if str(n).startswith(("lwr_link_4", "lwr_link_5"))]
+    assert np.nanmin(log["distance"][:, k]) < 0.3
