@@ -18,6 +18,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 
 demo: install
 	$(BIN)/python -m energy_safety_controller.report --out $(OUT)
+	$(BIN)/python -m energy_safety_controller.human_experiment --out $(OUT)/human --ros
 
 test: install
 	$(BIN)/python -m pytest -q -m "not slow"
@@ -28,6 +29,7 @@ test-all: install
 bench: install
 	$(BIN)/python bench/bench_tick.py
 	$(BIN)/python bench/bench_realtime.py
+	$(BIN)/python bench/bench_whole_arm.py
 
 docs: install
 	$(BIN)/python -m energy_safety_controller.params --write-docs

@@ -28,8 +28,8 @@ def rotation_z_to(u: np.ndarray) -> np.ndarray:
 
 
 def segment_distances(p0, p1, q0, q1) -> np.ndarray:
-    """Distances between segments p0–p1 and q0–q1, row by row ((N, 3) arrays; clamped closest
-    parameters, degenerate segments allowed)."""
+    """Distances between segments p0–p1 and q0–q1, row by row ((N, 3) arrays; degenerate
+    segments allowed). Clamped closest parameters as in Ericson, Real-Time Collision Detection §5.1.9."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
     a = np.einsum("ij,ij->i", d1, d1)
     e = np.einsum("ij,ij->i", d2, d2)
@@ -37,14 +37,20 @@ def segment_distances(p0, p1, q0, q1) -> np.ndarray:
     c = np.einsum("ij,ij->i", d1, r)
     b = np.einsum("ij,ij->i", d1, d2)
     eps = 1e-18
+    pa, pe = a > eps, e > eps
+    safe_a, safe_e = np.where(pa, a, 1.0), np.where(pe, e, 1.0)
     denom = a * e - b * b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(denom > eps, np.clip((b * f - c * e) / np.where(denom > eps, denom, 1.0), 0, 1), 0.0)
-        s = np.where(a > eps, s, 0.0)
-        t = np.where(e > eps, (b * s + f) / np.where(e > eps, e, 1.0), 0.0)
-        s = np.where(t < 0.0, np.where(a > eps, np.clip(-c / np.where(a > eps, a, 1.0), 0, 1), 0.0), s)
-        s = np.where(t > 1.0, np.where(a > eps, np.clip((b - c) / np.where(a > eps, a, 1.0), 0, 1), 0.0), s)
-        t = np.clip(t, 0.0, 1.0)
+    s = np.where(denom > eps * np.maximum(a * e, 1.0), (b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    t = (b * s + f) / safe_e
+    lo, hi = t < 0.0, t > 1.0
+    s = np.where(lo, np.clip(-c / safe_a, 0.0, 1.0), np.where(hi, np.clip((b - c) / safe_a, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    # degenerate segments: a point against a segment, or two points
+    s = np.where(pe, s, np.clip(-c / safe_a, 0.0, 1.0))
+    t = np.where(pe, t, 0.0)
+    s = np.where(pa, s, 0.0)
+    t = np.where(pa, t, np.where(pe, np.clip(f / safe_e, 0.0, 1.0), 0.0))
     gap = (p0 + d1 * s[:, None]) - (q0 + d2 * t[:, None])
     return np.sqrt(np.einsum("ij,ij->i", gap, gap))
 
