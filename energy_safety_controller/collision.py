@@ -181,7 +181,8 @@ class RobotGeometry:
             M = link_pose * self.link_placements[k]
             T = coal.Transform3s(M.rotation, M.translation)
         d = coal.distance(self.shapes[k], T, part.shape, part.transform, self.request, res)
-        c1, c2, n = res.getNearestPoint1(), res.getNearestPoint2(), res.normal
+        # copies: `normal` (at least) is a view into the result, which the next query overwrites
+        c1, c2, n = np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), np.array(res.normal)
         nn = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
         if not math.isfinite(nn) or nn < 0.5:      # coal gives a unit normal; guard anyway
             delta = c2 - c1

@@ -155,3 +155,28 @@ def test_ros2lite_bag_info_lists_the_topics(stop_bag):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "/joint_states | sensor_msgs/msg/JointState" in r.stdout and "/parameter_events" in r.stdout
+
+
+def test_bringup_human_reaches_in_protects_every_link_and_records_the_person(tmp_path):
+    """The person through ROS: human_node's PoseArray, the sim's capsules and per-link contacts,
+    the controller's whole-arm rows; judged from the bag in a replica (bag_io.arm_log)."""
+    from energy_safety_controller.bag_io import arm_log
+    from energy_safety_controller.experiments import limit_params, load_scenario
+    from energy_safety_controller.metrics import whole_arm_metrics
+    bag = tmp_path / "human_bag"
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario",
+                        "human_reaches_in", "--duration", "6.0", "--bag", str(bag), "--timeout", "400"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=480)
+    print(r.stdout[-3000:], r.stderr[-3000:])
+    assert r.returncode == 0, r.stdout[-2000:]
+    scn = load_scenario("human_reaches_in", 6.0)
+    run = read_run(bag)
+    assert len(run["keypoints"]) > 100 and run["link_contacts"]
+    log = arm_log(run, scn.controller, scn.sim)
+    m = whole_arm_metrics(log, limit_params(scn.controller))
+    near = np.any(np.isfinite(log["distance"]) & (log["distance"] <= 0.6), axis=1)
+    assert near.sum() > 1000                        # the person came within d_max of the arm
+    assert m["max_energy_excess_solved_J"] <= 1e-4
+    assert m["max_robot_own_excess_relaxed_J"] <= 1e-4
+    # `obstacles.names: []` honoured: no phantom unseen obstacle holding the arm in conservative mode
+    assert np.sum(log["outcome"] == 0) > 0.5 * len(log["outcome"])

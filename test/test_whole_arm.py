@@ -151,3 +151,41 @@ def test_whole_arm_protection_holds_the_bound_at_the_elbow(elbow_runs):
     log = out["log"]
     k = [i for i, n in enumerate(log["pair_names"]) if str(n).startswith(("lwr_link_4", "lwr_link_5"))]
     assert np.nanmin(log["distance"][:, k]) < 0.3
+
+
+def test_the_batched_pairs_match_one_query_at_a_time():
+    """Every pair of one evaluate() call against its own fresh closest-point query, Jacobian and
+    m_eq (a normal shared between queries once gave every pair the last pair's normal)."""
+    from energy_safety_controller.collision import ObstaclePart
+    from energy_safety_controller.dynamics import equivalent_mass
+    from energy_safety_controller.tracks import TrackEstimate, TrackState
+    ctrl = SafetyController(Config(CONTROLLER, {**PERSON, "safety.max_pairs": 200}))
+    rng = np.random.default_rng(5)
+    person = standing_person((0.3, 0.35))
+    for trial in range(5):
+        q = Q0 + rng.normal(size=7) * 0.3
+        qd = rng.normal(size=7) * 0.5
+        kp = person.keypoints(0.0) + rng.normal(size=(11, 3)) * 0.05
+        kv = rng.normal(size=(11, 3)) * 0.3
+        est = [TrackEstimate(TrackState.TRACKING, p, v, 0.05, 0.01, False, 0.0, 0.05) for p, v in zip(kp, kv)]
+        robot = ctrl.robot
+        robot.update(q, qd)
+        M = robot.mass_matrix(q)
+        batch = ctrl.arm.evaluate(robot.data, M, qd, est, EnergyLimitParams(0.01, 0.5, 0.1, 0.6), True, 0.99,
+                                  M, np.zeros(7), robot.torque_limit, 0.001)
+        assert len(batch) > 5
+        geo = ctrl.arm.geometry
+        for i in range(len(batch)):
+            k, j = divmod(int(batch.index[i]), len(ctrl.arm.parts))
+            spec = ctrl.arm.parts[j]
+            part = ObstaclePart("x", spec.radius_m, True)
+            part.place(kp[spec.tracks[0]], kp[spec.tracks[1]])
+            w = geo.closest(k, part)
+            J = geo.point_jacobian(robot.data, k, w.on_link)
+            np.testing.assert_allclose(batch.g[i], w.normal @ J, atol=1e-12)
+            assert batch.distance_m[i] == pytest.approx(w.distance_m - 0.01, abs=1e-12)
+            assert batch.equivalent_mass_kg[i] == pytest.approx(equivalent_mass(M, J, w.normal), rel=1e-9)
+            s = w.part_parameter
+            v_part = (1 - s) * kv[spec.tracks[0]] + s * kv[spec.tracks[1]]
+            assert batch.approach_speed_m_s[i] == pytest.approx(
+                float(w.normal @ (J @ qd - v_part)) + 0.05, abs=1e-12)
