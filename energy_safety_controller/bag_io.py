@@ -219,7 +219,9 @@ def arm_log(run: dict, controller: Config, sim: Config) -> dict:
         log["pair_E_safe"] = judge.E_safe
         log["pair_regions"] = np.array([p.region or "rigid" for _ in judge.links for p in judge.parts])
         solver = {round(s["t_s"] * 1e9): s for s in run["solver"] if "t_s" in s}
-        log["outcome"] = np.array([int(solver.get(round((ti - dt) * 1e9), {}).get("outcome", 2)) for ti in t])
+        # −1: no solver telemetry recorded for that tick (the recorder dropped it, or the
+        # controller had stopped): counted apart, never as solved
+        log["outcome"] = np.array([int(solver.get(round((ti - dt) * 1e9), {}).get("outcome", -1)) for ti in t])
         log["position_error"] = np.array([float(solver.get(round(ti * 1e9), {}).get("position_error_m", np.nan))
                                           for ti in t])
         sk = controller["human.skeleton"]

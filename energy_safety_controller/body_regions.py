@@ -35,18 +35,22 @@ def transient_energy_limit(force_N: float, spring_constant_N_m: float) -> float:
     return force_N ** 2 / (2.0 * spring_constant_N_m)
 
 
-def presets_path() -> Path:
-    candidates = [PACKAGE_DIR.parent / "config" / "body_regions" / PRESETS_FILE]
+def package_file(*parts: str) -> Path:
+    """A file of the package: installed share/ (ament) first, else the source tree."""
+    candidates = [PACKAGE_DIR.parent.joinpath(*parts)]
     try:
         from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
-        candidates.insert(0, Path(get_package_share_directory("energy_safety_controller"))
-                          / "config" / "body_regions" / PRESETS_FILE)
+        candidates.insert(0, Path(get_package_share_directory("energy_safety_controller")).joinpath(*parts))
     except Exception:  # noqa: BLE001 - not installed through ament, use the source tree
         pass
     for c in candidates:
         if c.exists():
             return c
-    raise FileNotFoundError(f"{PRESETS_FILE} not found in {candidates}")
+    raise FileNotFoundError(f"{parts[-1]} not found in {[str(c) for c in candidates]}")
+
+
+def presets_path() -> Path:
+    return package_file("config", "body_regions", PRESETS_FILE)
 
 
 @lru_cache(maxsize=None)

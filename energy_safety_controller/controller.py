@@ -16,7 +16,7 @@ from .safety import (EnergyLimitParams, cartesian_energy_rows, energy_limit, pai
                      signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackState
 from .trajectory import PickAndPlace, rpy_to_matrix
-from .body_regions import presets
+from .body_regions import package_file, presets
 from .collision import RobotGeometry
 from .whole_arm import ArmProtection, PartSpec
 
@@ -25,17 +25,7 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 
 def default_urdf() -> Path:
     """The package's LWR4 URDF: installed share/ or the source tree."""
-    candidates = [PACKAGE_DIR.parent / "urdf" / "kuka_lwr4.urdf"]
-    try:
-        from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
-        candidates.insert(0, Path(get_package_share_directory("energy_safety_controller"))
-                          / "urdf" / "kuka_lwr4.urdf")
-    except Exception:  # noqa: BLE001 - not installed through ament, use the source tree
-        pass
-    for c in candidates:
-        if c.exists():
-            return c
-    raise FileNotFoundError(f"kuka_lwr4.urdf not found in {candidates}")
+    return package_file("urdf", "kuka_lwr4.urdf")
 
 
 def urdf_path(config: Config) -> Path:

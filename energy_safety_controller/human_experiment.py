@@ -18,6 +18,7 @@ import numpy as np  # noqa: E402
 
 from .experiments import _fmt, evaluate, limit_params, load_scenario  # noqa: E402
 from .metrics import pair_energy_limits, whole_arm_metrics  # noqa: E402
+from .plotting import shade_outcomes  # noqa: E402
 from .simulation import run  # noqa: E402
 
 SCENARIO = "human_reaches_in"
@@ -51,14 +52,7 @@ def worst_pair_figure(path, title, log, limit) -> str:
     ax[0].plot(t, Ek, "--", label="E_limit(d) of its body region [J]")
     ax[0].set_ylabel("energy [J]")
     ax[0].set_title(title)
-    outcome = np.asarray(log["outcome"])
-    for code, color, label in ((1, "orange", "relaxed"), (2, "red", "fallback")):
-        sel = outcome == code
-        if sel.any():
-            for a in ax:
-                a.fill_between(t, 0, 1, where=sel, color=color, alpha=0.15,
-                               transform=a.get_xaxis_transform(), step="mid")
-            ax[0].plot([], [], color=color, alpha=0.4, lw=6, label=f"{label} ticks ({int(sel.sum())})")
+    shade_outcomes(ax, t, log["outcome"])
     ax[0].legend(loc="upper right", fontsize=8)
     d = np.where(np.isfinite(log["distance"][:, k]), log["distance"][:, k], np.nan)
     ax[1].plot(t, d, label=f"d, {name} [m]")
@@ -125,7 +119,8 @@ def comparison_table(metrics: dict) -> str:
     lines = ["| metric | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
     for k in COMPARE_KEYS:
         lines.append(f"| {k} | " + " | ".join(_fmt(metrics[v]["whole_arm"].get(k)) for v in variants) + " |")
-    for k in ("ticks_solved", "ticks_relaxed", "ticks_fallback", "tick_p50_us", "tick_p99_us"):
+    for k in ("ticks_solved", "ticks_relaxed", "ticks_fallback", "ticks_without_telemetry",
+              "tick_p50_us", "tick_p99_us"):
         lines.append(f"| {k} | " + " | ".join(_fmt(metrics[v].get(k)) for v in variants) + " |")
     regions = sorted({r for m in metrics.values() for r in m["whole_arm"]["per_region"]})
     for r in regions:
@@ -154,7 +149,7 @@ def ros_variant(out_dir: Path, duration_s=None) -> dict:
     log = arm_log(run_, scn.controller, scn.sim)
     ticks = np.array([s["tick_time_us"] for s in run_["solver"]]) if run_["solver"] else np.zeros(1)
     counts = {name: int(np.sum(log["outcome"] == code)) for name, code in
-              (("solved", 0), ("relaxed", 1), ("fallback", 2))}
+              (("solved", 0), ("relaxed", 1), ("fallback", 2), ("without_telemetry", -1))}
     return {"whole_arm": whole_arm_metrics(log, limit_params(scn.controller)), "duration_s": scn.duration_s,
             **{f"ticks_{k}": v for k, v in counts.items()},
             "tick_p50_us": float(np.percentile(ticks, 50)), "tick_p99_us": float(np.percentile(ticks, 99))}

@@ -59,15 +59,20 @@ def plot_run(path, title: str, t, distance, indicator, ee_velocity, qd, tau, qd_
     ax[3].set_xlabel("t [s]")
     ax[3].legend(loc="upper right")
     if outcome is not None and np.any(np.asarray(outcome) > 0):
-        outcome = np.asarray(outcome)
-        for code, color, name in ((1, "orange", "relaxed"), (2, "red", "fallback")):
-            sel = outcome == code
-            if sel.any():
-                for a in ax:
-                    a.fill_between(t, 0, 1, where=sel, color=color, alpha=0.15,
-                                   transform=a.get_xaxis_transform(), step="mid")
-                ax[0].plot([], [], color=color, alpha=0.4, lw=6, label=f"{name} ticks ({int(sel.sum())})")
+        shade_outcomes(ax, t, outcome)
         ax[0].legend(loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
+
+
+def shade_outcomes(axes, t, outcome) -> None:
+    """Shade the relaxed (orange) and fallback (red) ticks on every axis; legend entries on the first."""
+    outcome = np.asarray(outcome)
+    for code, color, name in ((1, "orange", "relaxed"), (2, "red", "fallback")):
+        sel = outcome == code
+        if sel.any():
+            for a in axes:
+                a.fill_between(t, 0, 1, where=sel, color=color, alpha=0.15,
+                               transform=a.get_xaxis_transform(), step="mid")
+            axes[0].plot([], [], color=color, alpha=0.4, lw=6, label=f"{name} ticks ({int(sel.sum())})")

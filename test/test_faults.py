@@ -24,6 +24,10 @@ from energy_safety_controller.simulation import ObstacleSource, Scenario, run
 
 SEED = int(os.environ.get("FAULT_SEED", "6"))
 CASES = int(os.environ.get("FAULT_CASES", "24"))
+# The 24 cases run the paper's coverage (the tip, and the wrist in odd cases, against spheres) —
+# the robustness checks as written; WHOLE_ARM_CASES of them again with whole-arm coverage
+# (every link, coal closest points, judged per (link, obstacle) pair in the plant).
+WHOLE_ARM_CASES = int(os.environ.get("FAULT_WHOLE_ARM_CASES", "3"))
 DURATION_S = 3.5
 V_H, A_H = 2.0, 10.0
 EXCESS_TOL_J = 1e-4
@@ -91,7 +95,7 @@ class Person(ObstacleSource):
         return ts, p
 
 
-def draw_case(rng, k):
+def draw_case(rng, k, coverage="points"):
     n_obs = 2 if k % 4 == 3 else 1
     people = []
     for _ in range(n_obs):
@@ -112,6 +116,11 @@ def draw_case(rng, k):
     if k % 2 == 1:   # two obstacles' worth of frames: tip and wrist
         params.update({"safety.frames": ["lwr_ee", "lwr_link_5"],
                        "safety.control_points_m": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]})
+    elif coverage == "points":
+        params.update({"safety.frames": ["lwr_ee"], "safety.control_points_m": [0.0, 0.0, 0.0]})
+    # the robustness issues' controller: the paper's task (no posture pull, no time scaling)
+    params.update({"safety.coverage": coverage, "task.pause_when_blocked": False,
+                   "joint_damping.posture_gain_1_s2": 0.0})
     ctrl = Config(CONTROLLER, params)
     sim = Config(SIM, {"obstacles.names": names, "obstacles.topics": names,
                        "obstacles.radii_m": [0.1] * n_obs, "sim.ghost_obstacles": names})
@@ -161,17 +170,25 @@ def judge(scn: Scenario, out: dict) -> dict:
 _results = {}
 
 
-def case_result(k):
-    if k not in _results:
+def case_result(k, coverage="points"):
+    if (k, coverage) not in _results:
         rng = np.random.default_rng(SEED * 1000 + k)
-        scn = draw_case(rng, k)
-        _results[k] = (scn, judge(scn, run(scn, progress=False)))
-    return _results[k]
+        scn = draw_case(rng, k, coverage)
+        _results[(k, coverage)] = (scn, judge(scn, run(scn, progress=False)))
+    return _results[(k, coverage)]
 
 
 @pytest.mark.parametrize("k", range(CASES))
 def test_fault_case_stays_bounded_and_honest(k):
-    scn, r = case_result(k)
+    check_case(k, *case_result(k))
+
+
+@pytest.mark.parametrize("k", range(WHOLE_ARM_CASES))
+def test_fault_case_with_whole_arm_coverage_stays_bounded_and_honest(k):
+    check_case(k, *case_result(k, "whole_arm"))
+
+
+def check_case(k, scn, r):
     kinds = [("teleport" if p.teleports else "") + ("nan" if p.nan else "") + ("dropout" if p.drop else "")
              + ("glitch" if p.glitch else "") or "smooth" for p in scn.obstacles]
     print(f"case {k}: {kinds} at {[p.rate for p in scn.obstacles]} Hz, {[round(p.v, 2) for p in scn.obstacles]} m/s: "
