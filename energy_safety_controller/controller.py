@@ -70,7 +70,7 @@ class Telemetry:
     error_saturated: bool = False  # the PD used a saturated error this tick
     safety_enabled: bool = True
     conservative: bool = False     # an obstacle is unseen or stale: ½vᵀΛv ≤ E_safe everywhere
-    cartesian_energy_J: list = field(default_factory=list)  # ½vᵀΛv per safety point, now
+    cartesian_energy_J: list = field(default_factory=list)  # ½vᵀΛv per safety point, now (conservative mode)
     obstacle_faults: list = field(default_factory=list)     # reasons this tick cannot be SOLVED
     pairs_with_rows: int = -1      # whole_arm: pairs[:n] have rows (the rest were dropped); -1: all
     dropped_pairs: int = 0
@@ -398,7 +398,8 @@ class SafetyController:
             M_hat = robot.mass_matrix(q_hat)
         extra = []
         for (fname, fid, off), (_, p_now, Jv_now) in zip(self.safety_points, current):
-            tel.cartesian_energy_J.append(cartesian_energy(M, Jv_now, qd))
+            if tel.conservative:
+                tel.cartesian_energy_J.append(cartesian_energy(M, Jv_now, qd))
             if enabled and tel.conservative:
                 Jv = robot.frame_kinematics(fid, off).jacobian[:3]
                 extra += cartesian_energy_rows(M_hat, Jv, qd, cfg["safety.E_safe_J"])
@@ -418,7 +419,9 @@ class SafetyController:
                                   cfg["safety.indicator"] == "signed", 1.0 - cfg["brake.gain_1_s"] * self.dt,
                                   M, b, self.robot.torque_limit, self.dt)
         kept, dropped = self.arm.select(pairs)
-        order = list(kept) + [i for i in range(len(pairs)) if i not in set(kept)]
+        # telemetry: the pairs that can bind (with a row, then dropped); the others were shown
+        # unable to exceed their limit whatever τ within the torque limits
+        order = list(kept) + list(dropped)
         n_parts, names = len(self.arm.parts), self.arm.geometry.names
         lp = self.limit_params
         for i in order:

@@ -68,7 +68,10 @@ def test_an_occluded_keypoint_goes_stale_alone_and_switches_on_conservative_mode
     assert ctrl.keypoints[6].counts["occluded"] == 50
     assert tel.conservative                  # the hand is unseen: ½vᵀΛv ≤ E_safe everywhere
     assert not any(p.obstacle == "r_hand" for p in tel.pairs)
-    assert any(p.obstacle == "torso" for p in tel.pairs)   # the rest of the person is tracked
+    from energy_safety_controller.tracks import TrackState
+    assert ctrl.keypoints[6].estimate(0.5).state is TrackState.UNSEEN
+    assert all(ctrl.keypoints[i].estimate(0.5).state is TrackState.TRACKING
+               for i in range(11) if i != 6)                # the rest of the person is tracked
 
 
 def test_a_malformed_keypoint_frame_is_rejected_with_a_reason():
