@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from ..experiments import HUMAN_SCENARIOS, SCENARIOS, config_dir
-from ..params import CONTROLLER, config_from_yaml, load_yaml
+from ..params import BY_NAME, CONTROLLER, load_yaml
 
 
 def node_cmd(module: str, param_files, extra=()) -> list[str]:
@@ -49,7 +49,10 @@ def main(argv=None) -> int:
     cdir = config_dir()
     files = [cdir / "defaults.yaml"] + ([cdir / f"{a.scenario}.yaml"] if a.scenario else []) + a.params
     duration = a.duration or float(load_yaml(files, "bringup").get("duration_s", 10.0))
-    ctrl = config_from_yaml(files, CONTROLLER)
+    # which helper nodes to start, from the files as written (the nodes validate their parameters
+    # themselves and die with the reason, which bringup reports)
+    raw = load_yaml(files, CONTROLLER)
+    ctrl = {k: raw.get(k, BY_NAME[k].default) for k in ("obstacles.names", "human.keypoint_count")}
     sim_extra = ["sim.mode:=realtime"] if a.realtime else []
     procs: dict[str, subprocess.Popen] = {}
     env = dict(os.environ)
