@@ -194,9 +194,10 @@ def main(argv=None) -> int:
     if a.readme:
         from .params import replace_block  # noqa: PLC0415
         readme = Path(__file__).resolve().parents[1] / "README.md"
-        note = (f"Measured by `human_experiment` ({SCENARIO}, {metrics['whole_arm'].get('duration_s', '')} s "
-                "in process; plant-side judge). Relaxed ticks: the person's own approach exceeds E_limit "
-                "(`max_robot_own_excess_relaxed_J`: the arm's own share).")
+        note = (f"Measured by `human_experiment` ({SCENARIO}, {metrics['whole_arm'].get('duration_s', '')} s; "
+                "plant-side judge): `whole_arm` and `tip_only` in process, `whole_arm_ros` through bringup "
+                "(lockstep, separate processes, a bag replayed into a PyBullet replica). Relaxed ticks: the "
+                "person's own approach exceeds E_limit (`max_robot_own_excess_relaxed_J`: the arm's own share).")
         readme.write_text(replace_block(readme.read_text(), SCENARIO, note + "\n\n" + table))
         print(f"wrote the table into {readme}")
     print(f"\nwrote {a.out}/{SCENARIO}_*.png, _metrics.json, _table.md")
