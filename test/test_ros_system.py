@@ -670,7 +670,8 @@ def _rss_kb(pid):
 def test_an_obstacle_flood_and_duplicated_joint_states_do_not_hurt_the_loop(ros, tmp_path):
     """30 000 obstacle samples as fast as one Python process sends them (tens of kHz), every
     joint_states message published twice: nothing crashes, memory stays bounded, every state is
-    answered exactly once (the sim drops no second command), and the newest sample is the one used."""
+    answered once (no second command for a state; late answers only after a brake), and the
+    newest sample is the one used."""
     from diagnostic_msgs.msg import DiagnosticArray
     from rosgraph_msgs.msg import Clock
     node = Listener({"/controller_node/energy": Float64MultiArray, "/clock": Clock})
@@ -707,7 +708,12 @@ def test_an_obstacle_flood_and_duplicated_joint_states_do_not_hurt_the_loop(ros,
         spin_until(node, lambda: False, 2.0)
         sim_diag = [d.status[0] for d in diags if d.status[0].name.endswith(": sim")][-1]
         c = {kv.key: int(kv.value) for kv in sim_diag.values}
-        assert c["commands_dropped"] == 0 and c["steps"] > 500, c      # one answer per state
+        # one answer per state: a second answer to a duplicated state would be dropped, hundreds of
+        # them; the only drops allowed are late answers to states the sim had already left by
+        # braking (a controller stalled > sim.command_timeout_s under the load: the fail-safe)
+        assert c["steps"] > 500, c
+        assert c["commands_dropped"] <= c["steps_braked"], c
+        assert c["steps_commanded"] >= 0.9 * c["steps"], c
         assert sim.poll() is None and ctrl.poll() is None
     finally:
         stop(ctrl, sim)
