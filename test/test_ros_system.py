@@ -243,7 +243,7 @@ def test_realtime_never_runs_away_late_commands_end_in_the_brake(ros, tmp_path, 
     import subprocess
     import sys
     from diagnostic_msgs.msg import DiagnosticArray
-    node = Listener({"/joint_states": JointState})
+    node = Listener({"/joint_states": JointState, "/controller_node/solver": Float64MultiArray})
     diags = []
     node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
     hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
@@ -252,6 +252,8 @@ def test_realtime_never_runs_away_late_commands_end_in_the_brake(ros, tmp_path, 
     try:
         js = node.msgs["/joint_states"]
         assert spin_until(node, lambda: len(js) > 10, 60.0)
+        # the window starts once the controller answers (its start-up under load took > 5 s once)
+        assert spin_until(node, lambda: len(node.msgs["/controller_node/solver"]) > 0, 60.0)
         spin_until(node, lambda: False, 5.0)
         qd = np.array([m.velocity for m in js])
         assert np.all(np.isfinite(qd)) and np.all(np.isfinite([m.position for m in js]))
