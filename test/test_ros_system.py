@@ -487,8 +487,12 @@ def test_two_publishers_on_one_obstacle_topic_are_reported(ros, tmp_path):
             msg.header.stamp = node.msgs["/clock"][-1].clock
             mine.publish(msg)
             return any("2 publishers" in d.message and d.level == DiagnosticStatus.WARN for d in diags)
+
+        def reacquired():   # the interleaved samples' jumps: counted (a later diagnostic under load)
+            publish_and_check()
+            return any(kv.key == "obstacle reacquisitions" and int(kv.value) > 0 for d in diags for kv in d.values)
         assert spin_until(node, publish_and_check, 20.0)
-        assert any(kv.key == "obstacle reacquisitions" and int(kv.value) > 0 for d in diags for kv in d.values)
+        assert spin_until(node, reacquired, 20.0)
     finally:
         stop(ctrl, obs, sim)
         node.destroy_node()
