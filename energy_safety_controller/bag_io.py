@@ -102,15 +102,20 @@ def limits_in_force(run: dict, startup: Config, t) -> list:
     return out
 
 
+def _samples_by_stamp(items, topic: str):
+    """(stamps, values) of one topic's (topic, stamp, value) items, sorted by stamp, repeated stamps once."""
+    by = {}
+    for top, ts, v in items:
+        if top.lstrip("/") == topic.lstrip("/"):
+            by.setdefault(round(ts * 1e9), (ts, v))
+    keys = sorted(by)
+    return np.array([by[k][0] for k in keys]), [by[k][1] for k in keys]
+
+
 def obstacle_samples(run: dict, topic: str):
     """(stamps, positions) of one obstacle topic, sorted by stamp, repeated stamps once."""
-    pts = {}
-    for top, ts, p in run["obstacles"]:
-        if top.lstrip("/") == topic.lstrip("/"):
-            pts.setdefault(round(ts * 1e9), (ts, p))
-    keys = sorted(pts)
-    return (np.array([pts[k][0] for k in keys]),
-            np.array([pts[k][1] for k in keys]).reshape(-1, 3))
+    stamps, pts = _samples_by_stamp(run["obstacles"], topic)
+    return stamps, np.array(pts).reshape(-1, 3)
 
 
 def plant_log(run: dict, controller: Config, sim: Config) -> dict:
@@ -183,12 +188,8 @@ def plant_log(run: dict, controller: Config, sim: Config) -> dict:
 
 def keypoint_samples(run: dict, topic: str):
     """(stamps, (N, K, 3) keypoints) of a person's topic, sorted by stamp, repeated stamps once."""
-    frames = {}
-    for top, ts, kp in run["keypoints"]:
-        if top.lstrip("/") == topic.lstrip("/"):
-            frames.setdefault(round(ts * 1e9), (ts, kp))
-    keys = sorted(frames)
-    return np.array([frames[k][0] for k in keys]), np.array([frames[k][1] for k in keys])
+    stamps, frames = _samples_by_stamp(run["keypoints"], topic)
+    return stamps, np.array(frames)
 
 
 def arm_log(run: dict, controller: Config, sim: Config) -> dict:

@@ -55,6 +55,16 @@ def segment_distances(p0, p1, q0, q1) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", gap, gap))
 
 
+def shifted_linear_jacobians(J6: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(P, 3, n) linear Jacobians of points offset by r (P, 3) from frames with 6D Jacobians
+    J6 (P, 6, n), linear first, world axes: J_v − [r]× J_ω (v_C = v_o + ω × r)."""
+    Jv, Jw = J6[:, :3], J6[:, 3:]
+    rx, ry, rz = r[:, 0, None], r[:, 1, None], r[:, 2, None]
+    cross = np.stack([ry * Jw[:, 2] - rz * Jw[:, 1], rz * Jw[:, 0] - rx * Jw[:, 2],
+                      rx * Jw[:, 1] - ry * Jw[:, 0]], axis=1)      # [r]× J_ω
+    return Jv - cross
+
+
 class ObstaclePart:
     """A sphere (a = b) or a capsule a–b of a given radius, with coal's shape kept across ticks."""
 
@@ -75,14 +85,6 @@ class ObstaclePart:
             self.transform = coal.Transform3s(R, 0.5 * (self.a + self.b))
         else:
             self.transform = coal.Transform3s(np.eye(3), self.a)
-
-    @property
-    def centre(self) -> np.ndarray:
-        return 0.5 * (self.a + self.b)
-
-    @property
-    def bounding_radius_m(self) -> float:
-        return 0.5 * float(np.linalg.norm(self.b - self.a)) + self.radius_m
 
     def axis_parameter(self, point) -> float:
         """s ∈ [0, 1] of the axis point nearest to `point` (0 at a, 1 at b)."""
@@ -201,5 +203,4 @@ class RobotGeometry:
         LOCAL_WORLD_ALIGNED Jacobian shifted from the joint origin to the point."""
         j = self.joints[k]
         J = pin.getJointJacobian(self.model, data, j, _LWA)
-        r = point - data.oMi[j].translation
-        return J[:3] - pin.skew(r) @ J[3:]
+        return shifted_linear_jacobians(J[None], (point - data.oMi[j].translation)[None])[0]

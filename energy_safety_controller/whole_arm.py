@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .collision import ObstaclePart, RobotGeometry
+from .collision import ObstaclePart, RobotGeometry, shifted_linear_jacobians
 from .dynamics import MAX_MASS_KG
 from .qp import EnergyRow
 from .safety import EnergyLimitParams
@@ -74,10 +74,6 @@ class ArmProtection:
         self.parts = parts
         self.shapes = [ObstaclePart(p.name, p.radius_m, len(p.tracks) == 2) for p in parts]
 
-    @property
-    def n_pairs(self) -> int:
-        return len(self.geometry) * len(self.parts)
-
     def evaluate(self, data, M_hat, qd, estimates, limits: EnergyLimitParams, signed: bool,
                  brake_decay: float, M, b, torque_limit, dt: float) -> PairBatch:
         """Every pair within d_max at the predicted state (robot data at q̂ already computed).
@@ -124,13 +120,12 @@ class ArmProtection:
         ks, slots = np.array(ks, int), np.array(slots, int)
         C, N = np.array(C).reshape(P, 3), np.array(N).reshape(P, 3)
         dist, s = (np.array(W, float).reshape(P, 2).T if P else (np.zeros(0), np.zeros(0)))
-        # g = J_Cᵀ n with J_C = J_v − [r]× J_ω (the joint's Jacobian shifted to C): g = J_vᵀn − J_ωᵀ(n × r)
+        # g = J_Cᵀ n, J_C the joint's Jacobian shifted to C
         jj = geo.joint_jacobians(data)
         joints = np.array(geo.joints, int)[ks]
         Jall = np.array([jj[int(j)] for j in joints]).reshape(P, 6, nv)
         origins = np.array([data.oMi[int(j)].translation for j in joints]).reshape(P, 3)
-        G = (np.einsum("pi,pij->pj", N, Jall[:, :3]) -
-             np.einsum("pi,pij->pj", np.cross(N, C - origins), Jall[:, 3:]))
+        G = np.einsum("pi,pij->pj", N, shifted_linear_jacobians(Jall, C - origins))
         live_arr = np.array(live, int)
         parts = live_arr[slots] if P else np.zeros(0, int)
         dp_s, dv_s, due_s = (np.array(x, float)[slots] for x in (dps, dvs, dues)) if P else (np.zeros(0),) * 3
