@@ -512,6 +512,8 @@ def test_live_parameter_changes_are_in_the_bag_and_drawn_as_in_force(ros, tmp_pa
     try:
         energy = node.msgs["/controller_node/energy"]
         assert spin_until(node, lambda: len(energy) > 300, 60.0)
+        # the recorder (slow to start under load) records the controller's topics before the change
+        assert spin_until(node, lambda: node.count_subscribers("/controller_node/energy") >= 2, 30.0)
         atomic = node.create_client(SetParametersAtomically, "/controller_node/set_parameters_atomically")
         r = _call(node, atomic, SetParametersAtomically.Request(parameters=[_param("safety.E_safe_J", 0.02)]))
         assert r.result.successful
@@ -763,3 +765,33 @@ def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(
     finally:
         stop(*[p for p in (ctrl2, sim) if p is not None])
         node.destroy_node()
+
+
+def test_the_recorder_writes_what_was_delivered_before_it_was_stopped(ros, tmp_path):
+    """A burst published just before Ctrl-C is in the bag: the recorder drains its queue before
+    closing (under load the tail of a run, e.g. a last parameter change, used to be lost)."""
+    import subprocess
+    import sys
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosbags.rosbag2 import Reader
+    from std_msgs.msg import Int32
+    bag = tmp_path / "burst_bag"
+    rec = subprocess.Popen([sys.executable, "-m", "energy_safety_controller.ros.bag_recorder", "--output", str(bag),
+                            "--topics", "/burst"], stdin=subprocess.DEVNULL,
+                           stdout=open(tmp_path / "rec.log", "w"), stderr=subprocess.STDOUT)
+    node = rclpy.create_node("burst_publisher")
+    pub = node.create_publisher(Int32, "/burst", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    try:
+        assert spin_until(node, lambda: pub.get_subscription_count() > 0, 60.0), "recorder never subscribed"
+        time.sleep(1.0)   # its discovery poll has created the connection
+        n = 1000
+        for i in range(n):
+            pub.publish(Int32(data=i))
+        rec.send_signal(__import__("signal").SIGINT)
+        assert rec.wait(timeout=30) == 0
+    finally:
+        stop(rec)
+        node.destroy_node()
+    with Reader(bag) as r:
+        got = sum(1 for _ in r.messages())
+    assert got == n, (tmp_path / "rec.log").read_text()[-1500:]

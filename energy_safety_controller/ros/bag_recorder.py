@@ -2,18 +2,22 @@
 
 Each connection carries its message definition (from the Jazzy typestore) and the publishers'
 offered QoS profiles, so `ros2 bag info/play` on a full install reads the bag. Topics that appear
-later are picked up by a 0.5 s discovery poll.
+later are picked up by a 0.2 s discovery poll. On SIGINT/SIGTERM what DDS has already delivered is
+written before the bag is closed.
 """
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import time
 from pathlib import Path
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -21,6 +25,8 @@ from rosbags.typesys import Stores, get_typestore
 import importlib
 
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+DRAIN_IDLE_S = 0.3   # stop: drain until nothing arrived for this long ...
+DRAIN_MAX_S = 5.0    # ... or at most this long
 
 
 def get_message(msgtype: str):
@@ -96,6 +102,18 @@ class Recorder(Node):
         self.writer.write(self.connections[topic], stamp, data)
         self.counts[topic] += 1
 
+    def drain(self, executor, idle_s: float, max_s: float) -> int:
+        """Write what is already queued: spin until idle_s passes with nothing received (or max_s)."""
+        before = sum(self.counts.values()) + sum(len(v) for v in self.pending.values())
+        t0 = last = time.monotonic()
+        seen = before
+        while time.monotonic() - t0 < max_s and time.monotonic() - last < idle_s:
+            executor.spin_once(timeout_sec=idle_s / 4)
+            now = sum(self.counts.values()) + sum(len(v) for v in self.pending.values())
+            if now != seen:
+                seen, last = now, time.monotonic()
+        return seen - before
+
     def close(self):
         self.writer.close()
 
@@ -108,18 +126,27 @@ def main(argv=None):
     a = ap.parse_args(argv[1:])
     if a.output.exists():
         ap.error(f"{a.output} exists; rosbag2 writes a new directory")
-    rclpy.init(args=sys.argv)
+    # Own SIGINT/SIGTERM handling: on a stop request the messages DDS has already delivered are
+    # still written (drained) before the bag is closed, so the tail of a run is not lost under load.
+    rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    stopping = []
+    signal.signal(signal.SIGINT, lambda *_: stopping.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     node = None
     try:
         node = Recorder(a.output, a.topics)
         print(f"bag_recorder: recording to {a.output}", flush=True)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stopping and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+        drained = node.drain(executor, DRAIN_IDLE_S, DRAIN_MAX_S)
+        print(f"bag_recorder: stop requested; {drained} queued messages written", flush=True)
+    except ExternalShutdownException:
         pass
-    except Exception as e:  # noqa: BLE001 - an rcl error racing the SIGINT shutdown is not a fault
-        if rclpy.ok():
-            print(f"bag_recorder: error: {type(e).__name__}: {e}", file=sys.stderr)
-            return 1
+    except Exception as e:  # noqa: BLE001 - reported in one line
+        print(f"bag_recorder: error: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
     finally:
         if node is not None:
             node.close()
