@@ -124,6 +124,8 @@ controller_node:
     trajectory.repeat: true
     # deceleration assumed available to brake before a position limit [rad/s^2]
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
+    # QP backend of the full problem: osqp (ADMM, warm-started, fixed pattern) or daqp (dual active set, exact); the relaxation cascade uses OSQP either way [-]
+    solver.backend: "osqp"
     # OSQP absolute tolerance [-]
     solver.eps_abs: 1.0e-07
     # OSQP relative tolerance [-]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -80,9 +81,24 @@ class Telemetry:
         return self.outcome is Outcome.SOLVED
 
 
+@dataclass
+class TickTiming:
+    """Where one tick's time went [s] (perf_counter; SafetyController.last_timing_s)."""
+
+    model: float        # state checks, dynamics at q, task kinematics, reference, joint bounds
+    rows: float         # predicted state, obstacle estimates, energy rows and pair telemetry
+    assembly: float     # QP: validation, cost, factorisation, matrices, verification, cascade
+    solve: float        # the backend solver calls only (solver.backend)
+    telemetry: float    # result into telemetry
+
+    @property
+    def total(self) -> float:
+        return self.model + self.rows + self.assembly + self.solve + self.telemetry
+
+
 def _saturate(e: np.ndarray, limit: float) -> np.ndarray:
     """Scale e down to norm `limit`, keeping its direction."""
-    n = float(np.linalg.norm(e))
+    n = math.sqrt(float(e @ e))
     return e if n <= limit else e * (limit / n)
 
 
@@ -195,6 +211,7 @@ class SafetyController:
             epsilon=cfg["regularization.epsilon"],
             torque=np.asarray(cfg["regularization.torque_weights"], float),
             damping_weight=cfg["joint_damping.weight"], damping_gain=cfg["joint_damping.gain"])
+        self._braking = np.asarray(cfg["limits.braking_acceleration_rad_s2"], float)
         self.limit_params = EnergyLimitParams(cfg["safety.E_safe_J"], cfg["safety.k_N"],
                                               cfg["safety.d_safe_m"], cfg["safety.d_max_m"])
         for ob, r, b in zip(self.obstacles, cfg["obstacles.radii_m"], obstacle_bounds(cfg)):
@@ -208,12 +225,13 @@ class SafetyController:
             self.arm.set_parts(self._parts(cfg))
         key = tuple(cfg[k] for k in ("safety.indicator", "solver.eps_abs", "solver.eps_rel",
                                      "solver.max_iter", "solver.polish", "solver.max_linearisations",
-                                     "solver.linearisation_tolerance_J"))
+                                     "solver.linearisation_tolerance_J", "solver.backend"))
         if key != self._solver_key:
             self._solver_key = key
             self.qp = TorqueQP(self.robot.nv, self.n_rows, self.dt, indicator=key[0], eps_abs=key[1],
                                eps_rel=key[2], max_iter=key[3], polish=key[4],
-                               max_linearisations=key[5], linearisation_tolerance_J=key[6])
+                               max_linearisations=key[5], linearisation_tolerance_J=key[6],
+                               backend=key[7])
         traj_keys = [k for k in cfg.as_dict() if k.startswith("trajectory.")]
         if old is None or any(old[k] != cfg[k] for k in traj_keys):
             self.trajectory = trajectory_from_config(cfg)
@@ -269,11 +287,12 @@ class SafetyController:
         under torque (a brake, another controller): for task.takeover_s its cost also asks for
         continuity with the applied torque, with a weight falling from 1 to 1e-8 (N·m)⁻² —
         no torque step at the handover. The constraints stay hard and verified."""
+        t_start = time.perf_counter()
         q = np.asarray(q, float)
         qd = np.asarray(qd, float)
         if q.shape != (self.robot.nv,) or qd.shape != (self.robot.nv,):
             raise ValueError(f"joint state needs {self.robot.nv} positions and velocities")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and math.isfinite(t)):
+        if not math.isfinite(float(q @ q) + float(qd @ qd) + t):   # NaN/inf propagate
             raise ValueError("joint state contains NaN or inf")
         # Task time: states should come one period apart. A gap (a stalled or restarted link, a
         # late real-time sim) pauses the reference instead of letting it run ahead of an arm that
@@ -306,9 +325,7 @@ class SafetyController:
         tel = Telemetry(t, safety_enabled=cfg["safety.enabled"])
         self.last_telemetry = tel
         # dynamics at the current state
-        robot.update(q, qd)
-        M = robot.mass_matrix(q)
-        b = robot.nonlinear_effects(q, qd)
+        M, b = robot.state_terms(q, qd)
         fk = robot.frame_kinematics(self.task_frame)
         ref = self.trajectory.sample(t_task)
         if self._target_override is not None:
@@ -319,8 +336,8 @@ class SafetyController:
         twist = fk.jacobian @ qd
         e_p = ref.position - fk.position
         e_o = pin.log3(ref.rotation @ fk.rotation.T)
-        tel.position_error_m = float(np.linalg.norm(e_p))
-        tel.orientation_error_rad = float(np.linalg.norm(e_o))
+        tel.position_error_m = math.sqrt(float(e_p @ e_p))
+        tel.orientation_error_rad = math.sqrt(float(e_o @ e_o))
         tel.error_saturated = (tel.position_error_m > cfg["task.max_position_error_m"]
                                or tel.orientation_error_rad > cfg["task.max_orientation_error_rad"])
         # Blocked (the PD error saturated: the arm held back by the energy rows, a contact): the
@@ -350,7 +367,8 @@ class SafetyController:
             current.append((fname, k.position, k.jacobian[:3]))
         lower, upper = joint_acceleration_bounds(
             q, qd, dt, robot.position_lower, robot.position_upper, robot.velocity_limit,
-            np.asarray(cfg["limits.braking_acceleration_rad_s2"], float))
+            self._braking)
+        t_model = time.perf_counter()
         rows = self._energy_rows(t, q, qd, M, b, current, tel)
         posture = None
         if cfg["joint_damping.posture_gain_1_s2"] > 0.0:
@@ -359,7 +377,9 @@ class SafetyController:
                        robot.torque_limit, rows, cfg["brake.gain_1_s"],
                        None if tau_applied is None else np.asarray(tau_applied, float), continuity,
                        posture)
+        t_rows = time.perf_counter()
         res = self.qp.solve(pb, self.weights)
+        t_qp = time.perf_counter()
         tel.outcome, tel.status = res.outcome, res.status
         if tel.obstacle_faults and res.outcome is Outcome.SOLVED:
             tel.outcome = Outcome.RELAXED
@@ -373,6 +393,9 @@ class SafetyController:
             pt.slack = float(res.energy_slack[j])
         self.last_result = res
         self._last_tau = res.tau
+        backend = self.qp.formulation.backend_time_s
+        self.last_timing_s = TickTiming(t_model - t_start, t_rows - t_model, t_qp - t_rows - backend,
+                                        backend, time.perf_counter() - t_qp)
         return res.tau, tel
 
     def _energy_rows(self, t, q, qd, M, b, current, tel) -> list[EnergyRow]:
@@ -394,14 +417,13 @@ class SafetyController:
         q_hat = q + dt * qd
         M_hat = None
         if enabled:
-            robot.update(q_hat, qd)
-            M_hat = robot.mass_matrix(q_hat)
+            M_hat = robot.predicted_terms(q_hat)
         extra = []
         for (fname, fid, off), (_, p_now, Jv_now) in zip(self.safety_points, current):
             if tel.conservative:
                 tel.cartesian_energy_J.append(cartesian_energy(M, Jv_now, qd))
             if enabled and tel.conservative:
-                Jv = robot.frame_kinematics(fid, off).jacobian[:3]
+                Jv = robot.point_jacobian(fid, off)[1]
                 extra += cartesian_energy_rows(M_hat, Jv, qd, cfg["safety.E_safe_J"])
             else:
                 extra += [_INACTIVE_ROW(robot.nv)] * CONSERVATIVE_ROWS
@@ -457,8 +479,7 @@ class SafetyController:
         rows = []
         for f, ((fname, fid, off), (_, p_now, Jv_now)) in enumerate(zip(self.safety_points, current)):
             if enabled:
-                k_hat = robot.frame_kinematics(fid, off)
-                Jv = k_hat.jacobian[:3]
+                p_hat, Jv = robot.point_jacobian(fid, off)
             for j, (ob, e_now, e) in enumerate(zip(self.obstacles, now[:no], nxt[:no])):
                 if e_now.state is TrackState.UNSEEN:
                     tel.pairs.append(PairTelemetry(fname, ob.name, math.nan, math.nan, math.nan,
@@ -477,12 +498,21 @@ class SafetyController:
                 if not enabled or e.state is not TrackState.TRACKING:
                     rows.append(_INACTIVE_ROW(robot.nv))
                     continue
-                g = pair_geometry(k_hat.position, Jv @ qd, e.position, ob.radius_m, e.velocity)
+                g = pair_geometry(p_hat, Jv @ qd, e.position, ob.radius_m, e.velocity)
                 E = energy_limit(g.distance_m - e.position_margin_m, self.limit_params)
                 rows.append(EnergyRow(Jv.T @ g.direction, g.approach_speed_m_s + e.speed_margin_m_s,
                                       equivalent_mass(M_hat, Jv, g.direction), E))
         return rows
 
 
+_INACTIVE = {}
+
+
 def _INACTIVE_ROW(nv: int) -> EnergyRow:
-    return EnergyRow(np.zeros(nv), 0.0, 1.0, math.inf, linear=True)
+    """A row that binds nothing (shared: rows are never modified in place)."""
+    row = _INACTIVE.get(nv)
+    if row is None:
+        g = np.zeros(nv)
+        g.flags.writeable = False
+        row = _INACTIVE[nv] = EnergyRow(g, 0.0, 1.0, math.inf, linear=True)
+    return row

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import lapack
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -41,6 +42,10 @@ class RobotModel:
         self.torque_limit = self.model.effortLimit.copy()
         if np.any(self.torque_limit <= 0) or np.any(self.velocity_limit <= 0):
             raise ValueError(f"{urdf_path}: every joint needs positive velocity and effort limits")
+        self._zero = np.zeros(self.nv)
+        il = np.tril_indices(self.nv, -1)   # flat indices: M's lower triangle from its upper
+        self._lower = np.ravel_multi_index(il, (self.nv, self.nv))
+        self._upper = np.ravel_multi_index(il[::-1], (self.nv, self.nv))
 
     def frame_id(self, name: str) -> int:
         if not self.model.existFrame(name):
@@ -49,8 +54,24 @@ class RobotModel:
         return self.model.getFrameId(name)
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        M = pin.crba(self.model, self.data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        M = pin.crba(self.model, self.data, q).copy()   # upper triangle filled
+        f = M.ravel()
+        f[self._lower] = f[self._upper]
+        return M
+
+    def state_terms(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One pass at (q, q̇): M(q) and b(q, q̇), then everything update() computes."""
+        M = self.mass_matrix(q)
+        b = pin.nonLinearEffects(self.model, self.data, q, qd).copy()
+        self.update(q, qd)
+        return M, b
+
+    def predicted_terms(self, q: np.ndarray) -> np.ndarray:
+        """At a predicted configuration: placements and joint Jacobians (no velocities), and M."""
+        M = self.mass_matrix(q)
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        return M
 
     def nonlinear_effects(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """b(q, q̇): gravity, Coriolis and centrifugal generalised forces [N·m]."""
@@ -58,8 +79,8 @@ class RobotModel:
 
     def update(self, q: np.ndarray, qd: np.ndarray) -> None:
         """Kinematics (with zero q̈, so frame accelerations are J̇q̇) and Jacobians at (q, q̇)."""
-        pin.forwardKinematics(self.model, self.data, q, qd, np.zeros(self.nv))
-        pin.computeJointJacobians(self.model, self.data, q)
+        pin.forwardKinematics(self.model, self.data, q, qd, self._zero)
+        pin.computeJointJacobians(self.model, self.data)   # from the placements just computed
         pin.updateFramePlacements(self.model, self.data)
 
     def frame_kinematics(self, frame_id: int, offset: np.ndarray | None = None) -> FrameKinematics:
@@ -69,16 +90,38 @@ class RobotModel:
         acc = pin.getFrameClassicalAcceleration(self.model, self.data, frame_id, _LWA)
         a = np.concatenate([acc.linear, acc.angular])
         p = oMf.translation.copy()
-        if offset is not None and np.any(offset):
+        if offset is not None and (offset[0] or offset[1] or offset[2]):
             r = oMf.rotation @ offset
             w = pin.getFrameVelocity(self.model, self.data, frame_id, _LWA).angular
             J[:3] -= pin.skew(r) @ J[3:]
-            a[:3] += np.cross(a[3:], r) + np.cross(w, np.cross(w, r))
+            W = pin.skew(w)
+            a[:3] += pin.skew(a[3:]) @ r + W @ (W @ r)   # α×r + ω×(ω×r)
             p = p + r
         return FrameKinematics(p, oMf.rotation.copy(), J, a)
 
+    def point_jacobian(self, frame_id: int, offset: np.ndarray | None = None):
+        """(position, linear Jacobian (3, n)) of a frame's point from placements and joint
+        Jacobians alone (predicted_terms is enough)."""
+        oMf = self.data.oMf[frame_id]
+        J = pin.getFrameJacobian(self.model, self.data, frame_id, _LWA)
+        Jv = J[:3].copy()
+        p = oMf.translation.copy()
+        if offset is not None and (offset[0] or offset[1] or offset[2]):
+            r = oMf.rotation @ offset
+            Jv -= pin.skew(r) @ J[3:]
+            p += r
+        return p, Jv
+
     def point_velocity(self, frame_id: int, qd: np.ndarray, offset=None) -> np.ndarray:
         return self.frame_kinematics(frame_id, offset).jacobian[:3] @ qd
+
+
+def solve_spd(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """A⁻¹x for a symmetric positive-definite A (a mass matrix): LAPACK Cholesky, no numpy overhead."""
+    c, info = lapack.dpotrf(A, lower=1, clean=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"matrix not positive definite (dpotrf info {info})")
+    return lapack.dpotrs(c, x, lower=1)[0]
 
 
 MAX_MASS_KG = 1e12  # a point that cannot move along a direction presents this mass (not inf)
@@ -87,13 +130,13 @@ MAX_MASS_KG = 1e12  # a point that cannot move along a direction presents this m
 def equivalent_mass(M: np.ndarray, J_linear: np.ndarray, direction: np.ndarray) -> float:
     """m_eq = 1 / (nᵀ J M⁻¹ Jᵀ n): the mass the point presents along unit `direction` (eq. 2) [kg]."""
     Jn = direction @ J_linear
-    inv = float(Jn @ np.linalg.solve(M, Jn))
+    inv = float(Jn @ solve_spd(M, Jn))
     return 1.0 / max(inv, 1.0 / MAX_MASS_KG)
 
 
 def cartesian_inertia_sqrt(M: np.ndarray, J_linear: np.ndarray) -> np.ndarray:
     """Λ^½ with Λ = (J M⁻¹ Jᵀ)⁻¹, the point's Cartesian inertia [√kg]; singular directions capped."""
-    K = J_linear @ np.linalg.solve(M, J_linear.T)
+    K = J_linear @ solve_spd(M, J_linear.T)
     k, U = np.linalg.eigh(0.5 * (K + K.T))
     return (U / np.sqrt(np.maximum(k, 1.0 / MAX_MASS_KG))) @ U.T
 

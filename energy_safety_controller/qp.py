@@ -15,15 +15,23 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import daqp
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from scipy.linalg import lapack
 
+from .dynamics import solve_spd
 from .failsafe import Outcome, brake_torque
 from .safety import EnergyRow, max_approach_speed  # noqa: F401 - EnergyRow is part of the QP API
 
 INF = np.inf
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED.value
+_OSQP_INFTY = osqp.constant("OSQP_INFTY")
+BACKENDS = ("osqp", "daqp")
+DAQP_INFTY = 1e30
+DAQP_FLAGS = {1: "optimal", 2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
+              -4: "iteration limit", -5: "non-convex", -6: "initial working set overdetermined"}
 # Verification tolerances of a returned τ against this tick's rows (solver round-off, far below
 # what the plant can resolve: the acceptance excess is 1e-4 J).
 VERIFY_ENERGY_J = 1e-6
@@ -105,38 +113,76 @@ def joint_acceleration_bounds(q, qd, dt, q_lower, q_upper, qd_limit, braking_acc
     return lower, upper
 
 
+class StackedRows:
+    """The energy rows of one tick as arrays: G (m, n), and a, m_eq, E_limit, relaxation, linear."""
+
+    __slots__ = ("G", "a", "mass", "E", "relaxation", "linear", "active")
+
+    def __init__(self, rows: list[EnergyRow], n: int):
+        m = len(rows)
+        self.G = np.array([r.g for r in rows], float).reshape(m, n)
+        scal = np.array([(r.a, r.equivalent_mass_kg, r.energy_limit_J, r.relaxation, r.linear)
+                         for r in rows], float).reshape(m, 5)
+        self.a, self.mass, self.E, self.relaxation = scal[:, 0], scal[:, 1], scal[:, 2], scal[:, 3]
+        self.linear = scal[:, 4] > 0.0
+        self.active = np.isfinite(self.E)
+
+    def upper(self, dt: float) -> np.ndarray:
+        """u of gᵀq̈ ≤ u for the exact (signed) rows; +inf where inactive."""
+        u = (max_approach_speed(self.E, self.mass) - self.a) / dt + self.relaxation
+        return np.where(self.active, u, INF)
+
+    def excess(self, qdd: np.ndarray, dt: float, signed: bool) -> np.ndarray:
+        """(S_{k+1} − E_limit) per row at q̈ [J] (−inf where inactive)."""
+        v = self.a + dt * (self.G @ qdd)
+        S = 0.5 * self.mass * v * v
+        S = np.where(self.linear | signed, np.copysign(S, v), S)
+        return np.where(self.active, S - self.E, -INF)
+
+
 def energy_excess(rows: list[EnergyRow], qdd: np.ndarray, dt: float, signed: bool) -> np.ndarray:
     """(S_{k+1} − E_limit) per row at q̈ [J] (−inf where inactive)."""
-    out = np.full(len(rows), -np.inf)
-    for j, row in enumerate(rows):
-        if not math.isfinite(row.energy_limit_J):
-            continue
-        v = row.a + dt * float(row.g @ qdd)
-        S = 0.5 * row.equivalent_mass_kg * v * v
-        if signed or row.linear:
-            S = math.copysign(S, v)
-        out[j] = S - row.energy_limit_J
-    return out
+    return StackedRows(rows, len(qdd)).excess(qdd, dt, signed)
 
 
-def verify(pb: QPProblem, tau: np.ndarray, dt: float, signed: bool):
+def verify(pb: QPProblem, tau: np.ndarray, dt: float, signed: bool, stacked: StackedRows | None = None):
     """(qdd, joint excess, energy excess, torque excess) of τ against this tick's own rows."""
-    qdd = np.linalg.solve(pb.M, tau - pb.b)
+    qdd = solve_spd(pb.M, tau - pb.b)
     joint = np.maximum(np.maximum(pb.joint_lower - qdd, qdd - pb.joint_upper), 0.0)
-    energy = np.maximum(energy_excess(pb.energy_rows, qdd, dt, signed), 0.0)
-    torque = float(np.max(np.maximum(np.abs(tau) - pb.torque_limit, 0.0), initial=0.0))
+    rows = stacked if stacked is not None else StackedRows(pb.energy_rows, len(qdd))
+    energy = np.maximum(rows.excess(qdd, dt, signed), 0.0)
+    torque = max(float((np.abs(tau) - pb.torque_limit).max()), 0.0)
     return qdd, joint, energy, torque
 
 
 def _meets(pb: QPProblem, joint, energy, torque) -> bool:
+    if torque > VERIFY_TORQUE_N_M or energy.max(initial=0.0) > VERIFY_ENERGY_J:
+        return False
+    if joint.max(initial=0.0) <= VERIFY_JOINT_REL:    # ≤ the tolerance at the smallest scale
+        return True
     scale = np.maximum(1.0, np.maximum(np.abs(np.clip(pb.joint_lower, -1e12, 1e12)),
                                        np.abs(np.clip(pb.joint_upper, -1e12, 1e12))))
-    return (torque <= VERIFY_TORQUE_N_M and np.all(joint <= VERIFY_JOINT_REL * scale)
-            and np.all(energy <= VERIFY_ENERGY_J))
+    return bool(np.all(joint <= VERIFY_JOINT_REL * scale))
 
 
-def invalid_data(pb: QPProblem) -> str | None:
+def _finite(*arrays) -> bool:
+    """All entries finite (one dot product per array: NaN and inf propagate; an overflow of
+    huge finite entries also says False, and the caller then looks entry by entry)."""
+    s = 0.0
+    for x in arrays:
+        r = x.ravel()
+        s += float(r @ r)
+    return math.isfinite(s)
+
+
+def invalid_data(pb: QPProblem, stacked: StackedRows | None = None) -> str | None:
     """Why this tick's QP data cannot be handed to a solver (None: it can)."""
+    rows = stacked if stacked is not None else StackedRows(pb.energy_rows, len(pb.b))
+    gap = pb.joint_upper - pb.joint_lower     # NaN (a NaN bound), < 0 (l > u)
+    if (_finite(pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, pb.torque_limit,
+                rows.G, rows.a, rows.relaxation) and gap.min(initial=0.0) >= 0.0
+            and rows.mass.min(initial=1.0) > 0.0 and not np.isnan(rows.E).any()):
+        return None
     for name in ("M", "b", "J", "task_bias", "task_acceleration", "qd", "torque_limit"):
         if not np.all(np.isfinite(getattr(pb, name))):
             return f"non-finite {name}"
@@ -145,14 +191,10 @@ def invalid_data(pb: QPProblem) -> str | None:
     if np.any(pb.joint_lower > pb.joint_upper):
         j = int(np.argmax(pb.joint_lower - pb.joint_upper))
         return f"joint {j + 1}: q̈ lower bound {pb.joint_lower[j]:.4g} > upper {pb.joint_upper[j]:.4g}"
-    rows = pb.energy_rows
-    if rows:
-        G = np.array([r.g for r in rows])
-        scal = np.array([(r.a, r.relaxation, r.equivalent_mass_kg, r.energy_limit_J) for r in rows])
-        bad = ~(np.all(np.isfinite(G), axis=1) & np.all(np.isfinite(scal[:, :2]), axis=1)
-                & (scal[:, 2] > 0) & ~np.isnan(scal[:, 3]))
-        if bad.any():
-            return f"energy row {int(np.argmax(bad))}: non-finite data"
+    bad = ~(np.all(np.isfinite(rows.G), axis=1) & np.isfinite(rows.a) & np.isfinite(rows.relaxation)
+            & (rows.mass > 0) & ~np.isnan(rows.E))
+    if bad.any():
+        return f"energy row {int(np.argmax(bad))}: non-finite data"
     return None
 
 
@@ -202,13 +244,16 @@ class TorqueQP:
     def __init__(self, n: int, m: int, dt: float, indicator: str = "signed",
                  eps_abs: float = 1e-7, eps_rel: float = 1e-7, max_iter: int = 20000,
                  polish: bool = True, max_linearisations: int = 20,
-                 linearisation_tolerance_J: float = 1e-7, torque_margin_N_m: float = 1e-7):
+                 linearisation_tolerance_J: float = 1e-7, torque_margin_N_m: float = 1e-7,
+                 backend: str = "osqp"):
         self.n, self.m, self.dt, self.indicator = n, m, dt, indicator
         self.signed = indicator == "signed"
         self.formulation = _Formulation(n, m, dt, indicator, eps_abs, eps_rel, max_iter, polish,
                                         max_linearisations, linearisation_tolerance_J,
-                                        torque_margin_N_m)
+                                        torque_margin_N_m, backend)
         self.projection = _Projection(n, m, dt, eps_abs, eps_rel, max_iter)
+        self._no_slack = np.zeros(m)
+        self._no_slack.flags.writeable = False
 
     def energy_values(self, pb, qdd):
         return energy_excess(pb.energy_rows, qdd, self.dt, self.signed)
@@ -217,16 +262,18 @@ class TorqueQP:
         if len(pb.energy_rows) != self.m:
             raise ValueError(f"expected {self.m} energy rows, got {len(pb.energy_rows)}")
         t0 = time.perf_counter()
-        bad = invalid_data(pb)
+        self.formulation.backend_time_s = 0.0     # summed over this tick's backend calls
+        rows = StackedRows(pb.energy_rows, self.n)
+        bad = invalid_data(pb, rows)
         if bad is not None:
             return self._fallback(pb, f"invalid QP data ({bad})", 0, 0, t0)
         f = self.formulation
-        tau, iters, passes, status = f.solve(pb, w)
+        tau, iters, passes, status = f.solve(pb, w, rows)
         if tau is not None:
-            qdd, joint, energy, torque = verify(pb, tau, self.dt, self.signed)
+            qdd, joint, energy, torque = verify(pb, tau, self.dt, self.signed, rows)
             if _meets(pb, joint, energy, torque):
                 return QPResult(tau, qdd, Outcome.SOLVED, status, iters, passes,
-                                time.perf_counter() - t0, joint, np.zeros(self.m), f.torque_projection)
+                                time.perf_counter() - t0, joint, self._no_slack, f.torque_projection)
             status = f"{status}, not verified (joint {joint.max():.2e}, energy {energy.max(initial=0):.2e} J)"
         free = QPProblem(**{**pb.__dict__, "joint_lower": np.full(self.n, -INF),
                             "joint_upper": np.full(self.n, INF), "energy_rows": [
@@ -285,9 +332,8 @@ def _checked_update(solver, **data) -> bool:
         solver.update(**data)
         return True
     q, l, u = data.get("q"), data.get("l"), data.get("u")
-    big = solver.constant("OSQP_INFTY")
-    l = None if l is None else np.maximum(l, -big)
-    u = None if u is None else np.minimum(u, big)
+    l = None if l is None else np.maximum(l, -_OSQP_INFTY)
+    u = None if u is None else np.minimum(u, _OSQP_INFTY)
     if ext.update_data_vec(q=q, l=l, u=u) != 0:
         return False
     if "Ax" in data and ext.update_data_mat(P_x=None, P_i=None, A_x=data["Ax"], A_i=None) != 0:
@@ -372,9 +418,13 @@ class _Formulation:
 
     def __init__(self, n: int, m: int, dt: float, indicator: str, eps_abs: float, eps_rel: float,
                  max_iter: int, polish: bool, max_linearisations: int,
-                 linearisation_tolerance_J: float, torque_margin_N_m: float):
+                 linearisation_tolerance_J: float, torque_margin_N_m: float, backend: str = "osqp"):
         if indicator not in ("signed", "unsigned"):
             raise ValueError(f"indicator must be 'signed' or 'unsigned', got '{indicator}'")
+        if backend not in BACKENDS:
+            raise ValueError(f"solver backend must be one of {BACKENDS}, got '{backend}'")
+        self.backend = backend
+        self._sense = np.zeros(2 * n + m, dtype=np.intc)   # DAQP: two-sided inequality rows
         self.n, self.m, self.dt, self.indicator = n, m, dt, indicator
         self.max_linearisations = max_linearisations
         self.tol_J = linearisation_tolerance_J
@@ -395,6 +445,13 @@ class _Formulation:
         self._settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter,
                               polishing=polish, warm_starting=True, verbose=False)
         self._solver = None
+        self._c = np.zeros(self.nx)
+        self._ones = np.ones(m)
+        self.backend_time_s = 0.0
+        self._eye = np.eye(n)
+        self._l = np.full(self.nc, -INF)
+        self._u = np.full(self.nc, INF)
+        self._l[self.r_z] = self._u[self.r_z] = 0.0
 
     def _cost(self, pb: QPProblem, w: QPWeights):
         """H and c of the q̈ block of ½q̈ᵀHq̈ + cᵀq̈ (the task, ε and damping terms of eq. 16)."""
@@ -413,93 +470,120 @@ class _Formulation:
             c = c + s * (pb.M @ (pb.b - pb.torque_previous))
         return H, c
 
-    def _energy_row(self, row: EnergyRow, qdd_lin: np.ndarray | None):
-        """(σ, upper bound) of σ gᵀq̈ ≤ u for one row; None if inactive at this iterate."""
-        if not math.isfinite(row.energy_limit_J):
-            return None
-        if self.indicator == "signed" or row.linear:
-            return 1.0, row.upper(self.dt)
-        if qdd_lin is None:
-            return None
-        # Unsigned S = ½ m v² (eq. 3) is convex in q̈; so is √S = √(m/2)|v|, a norm of an affine
-        # map. Linearising √S at the iterate instead of S gives sign(v0)·v ≤ √(2E/m): exact along
-        # v, so passes settle in 1-3 instead of halving v per pass when E = 0.
-        v0 = row.a + self.dt * float(row.g @ qdd_lin)
-        if v0 == 0.0:
-            return None
-        s = 1.0 if v0 > 0 else -1.0
-        v_bound = max_approach_speed(max(row.energy_limit_J, 0.0), row.equivalent_mass_kg)
-        return s, (v_bound - s * row.a) / self.dt + row.relaxation
+    def _energy_bounds(self, rows: StackedRows, use: np.ndarray, qdd_lin: np.ndarray | None):
+        """(σ, u) per row of σ gᵀq̈ ≤ u; u = +inf where a row is not used at this iterate.
+
+        Signed (and linear) rows are exact. Unsigned S = ½ m v² (eq. 3) is convex in q̈; so is
+        √S = √(m/2)|v|, a norm of an affine map. Linearising √S at the iterate instead of S gives
+        sign(v0)·v ≤ √(2E/m): exact along v, so passes settle in 1-3 instead of halving v per
+        pass when E = 0."""
+        sigma = self._ones
+        if self.indicator == "signed":
+            return sigma, rows.upper(self.dt)     # every row exact; inactive ones +inf
+        exact = rows.linear
+        u = np.where(use & exact, rows.upper(self.dt), INF)
+        lin = use & ~exact
+        if qdd_lin is not None and lin.any():
+            v0 = rows.a + self.dt * (rows.G @ qdd_lin)
+            lin &= v0 != 0.0
+            sigma = np.where(lin & (v0 < 0.0), -1.0, 1.0)
+            v_bound = max_approach_speed(np.maximum(np.where(lin, rows.E, 0.0), 0.0), rows.mass)
+            u = np.where(lin, (v_bound - sigma * rows.a) / self.dt + rows.relaxation, u)
+        return sigma, u
 
     def reset(self):
         self._solver = None
 
-    def solve(self, pb: QPProblem, w: QPWeights):
+    def solve(self, pb: QPProblem, w: QPWeights, rows: StackedRows | None = None):
         """(τ or None, iterations, passes, status) of the QP; τ still to be verified by the caller."""
         n = self.n
+        rows = rows if rows is not None else StackedRows(pb.energy_rows, n)
         self.torque_projection = 0.0
         H, c_q = self._cost(pb, w)
-        try:
-            L = np.linalg.cholesky(H)
-        except np.linalg.LinAlgError:
+        L, info = lapack.dpotrf(H, lower=1)   # H = L Lᵀ (other triangle zeroed)
+        if info != 0:
             return None, 0, 0, "cost not positive definite"
-        T = np.linalg.inv(L).T                 # q̈ = T y
-        c = np.append(T.T @ c_q, 0.0)
+        Li, info = lapack.dtrtri(L, lower=1)
+        if info != 0:
+            return None, 0, 0, "cost not positive definite"
+        T = Li.T                               # q̈ = T y
+        c = self._c
+        c[:n] = T.T @ c_q
         Aq = self._Aq
         Aq[self.r_tau:self.r_E] = pb.M
-        l = np.full(self.nc, -INF)
-        u = np.full(self.nc, INF)
+        l, u = self._l, self._u
         l[:n] = pb.joint_lower
         u[:n] = pb.joint_upper
         tl = pb.torque_limit - self.torque_margin
         l[self.r_tau:self.r_E] = -tl - pb.b
         u[self.r_tau:self.r_E] = tl - pb.b
-        l[self.r_z] = u[self.r_z] = 0.0
-        active = [self.indicator == "signed" or r.linear for r in pb.energy_rows]
-
-        def set_energy_rows(qdd_ref):
-            for j, row in enumerate(pb.energy_rows):
-                r = self.r_E + j
-                lin = self._energy_row(row, qdd_ref) if active[j] else None
-                Aq[r] = row.g if lin is None else lin[0] * row.g
-                u[r] = INF if lin is None else lin[1]
-
-        set_energy_rows(None)
+        use = rows.active & (rows.linear | (self.indicator == "signed"))
+        sigma, u[self.r_E:self.r_z] = self._energy_bounds(rows, use, None)
+        Aq[self.r_E:self.r_z] = rows.G
         iters, passes = 0, 0
         qdd = None
         while True:
             passes += 1
-            self._A[:, :n] = Aq @ T
+            np.matmul(Aq, T, out=self._A[:, :n])
             Ad = self._A[self._A_idx]
-            if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(c)) and np.all(l <= u)):
+            if not (_finite(Ad, c) and (u - l).min() >= 0.0):
                 self._solver = None
                 return None, iters, passes, "invalid QP data (non-finite or l > u)"
-            if self._solver is None:
-                self._solver = osqp.OSQP()
-                self._solver.setup(self._P, c, sp.csc_matrix((Ad, self._A_idx), shape=self._A.shape),
-                                   l, u, **self._settings)
-            elif not _checked_update(self._solver, q=c, Ax=Ad, l=l, u=u):
-                self._solver = None
-                return None, iters, passes, "OSQP rejected the update"
-            res = self._solver.solve(raise_error=False)
-            iters += res.info.iter
-            status = res.info.status
-            if res.info.status_val != _SOLVED or not np.all(np.isfinite(res.x)):
-                return None, iters, passes, f"OSQP: {status}"
-            qdd = T @ res.x[:n]
-            if all(self.indicator == "signed" or r.linear for r in pb.energy_rows) \
-                    or passes >= self.max_linearisations:
+            t_b = time.perf_counter()
+            if self.backend == "daqp":
+                x, info_iter, status = self._daqp(c, l, u)
+                self.backend_time_s += time.perf_counter() - t_b
+                iters += info_iter
+                if x is None:
+                    return None, iters, passes, status
+                qdd = T @ x
+            else:
+                x, info_iter, status = self._osqp(Ad, c, l, u)
+                self.backend_time_s += time.perf_counter() - t_b
+                iters += info_iter
+                if x is None:
+                    return None, iters, passes, status
+                qdd = T @ x[:n]
+            if self.indicator == "signed" or rows.linear.all() or passes >= self.max_linearisations:
                 break
-            redo = [j for j, e in enumerate(energy_excess(pb.energy_rows, qdd, self.dt, False))
-                    if e > self.tol_J]
-            if not redo:
+            redo = rows.excess(qdd, self.dt, False) > self.tol_J
+            if not redo.any():
                 break
-            for j in redo:
-                active[j] = True
-            set_energy_rows(qdd)
+            use |= redo
+            sigma, u[self.r_E:self.r_z] = self._energy_bounds(rows, use, qdd)
+            Aq[self.r_E:self.r_z] = sigma[:, None] * rows.G
         tau_raw = pb.M @ qdd + pb.b
-        tau = np.clip(tau_raw, -pb.torque_limit, pb.torque_limit)
-        self.torque_projection = float(np.max(np.abs(tau_raw - tau)))
+        tau = np.minimum(np.maximum(tau_raw, -pb.torque_limit), pb.torque_limit)
+        self.torque_projection = float(np.abs(tau_raw - tau).max())
         if passes >= self.max_linearisations and self.indicator == "unsigned":
             status = f"{status}, {passes} linearisation passes"
         return tau, iters, passes, status
+
+    def _daqp(self, c, l, u):
+        """(y or None, iterations, status): DAQP on the whitened QP (cost ½‖y‖² + cᵀy, no z)."""
+        r = self.r_z
+        res = daqp.solve(self._eye, c[:self.n], self._A[:r, :self.n],
+                         np.minimum(u[:r], DAQP_INFTY), np.maximum(l[:r], -DAQP_INFTY), self._sense)
+        x, flag, info = res[0], res[2], res[3]
+        if flag != 1 or not _finite(x):
+            return None, int(info.get("iterations", 0)), f"DAQP: exit flag {flag} ({DAQP_FLAGS.get(flag, 'unknown')})"
+        return x, int(info["iterations"]), "solved (DAQP)"
+
+    def _osqp(self, Ad, c, l, u):
+        """(x or None, iterations, status): OSQP, set up once, then updated and warm-started."""
+        if self._solver is None:
+            self._solver = osqp.OSQP()
+            self._solver.setup(self._P, c, sp.csc_matrix((Ad, self._A_idx), shape=self._A.shape),
+                               l, u, **self._settings)
+            self._ext = self._solver._solver
+        elif (self._ext.update_data_vec(q=c, l=np.maximum(l, -_OSQP_INFTY), u=np.minimum(u, _OSQP_INFTY)) != 0
+              or self._ext.update_data_mat(P_x=None, P_i=None, A_x=Ad, A_i=None) != 0):
+            self._solver = None
+            return None, 0, "OSQP rejected the update"
+        ext = self._ext
+        ext.solve()
+        info = ext.info
+        x = ext.solution.x
+        if info.status_val != _SOLVED or not _finite(x):
+            return None, info.iter, f"OSQP: {info.status}"
+        return x, info.iter, info.status

@@ -67,8 +67,11 @@ def reduced_mass(equivalent_mass_kg: float, body_mass_kg: float) -> float:
     return 1.0 / (1.0 / equivalent_mass_kg + 1.0 / body_mass_kg)
 
 
-def max_approach_speed(energy_J: float, equivalent_mass_kg: float) -> float:
-    """Largest v with ½ sign(v) m_eq v² <= E: sign(E) √(2|E|/m_eq) [m/s]; the signed form is monotone."""
+def max_approach_speed(energy_J, equivalent_mass_kg):
+    """Largest v with ½ sign(v) m_eq v² <= E: sign(E) √(2|E|/m_eq) [m/s]; the signed form is monotone.
+    Scalars, or arrays (one per row; E = +inf gives +inf)."""
+    if isinstance(energy_J, np.ndarray):
+        return np.sign(energy_J) * np.sqrt(2.0 * np.abs(energy_J) / equivalent_mass_kg)  # inf stays inf
     if not math.isfinite(energy_J):
         return math.inf
     return math.copysign(math.sqrt(2.0 * abs(energy_J) / equivalent_mass_kg), energy_J)
@@ -85,10 +88,10 @@ class PairGeometry:
 
 def pair_geometry(point: np.ndarray, point_velocity: np.ndarray, centre: np.ndarray,
                   radius: float, obstacle_velocity: np.ndarray) -> PairGeometry:
-    delta = np.asarray(centre, float) - np.asarray(point, float)
-    norm = float(np.linalg.norm(delta))
+    delta = np.asarray(centre, float) - point
+    norm = math.sqrt(float(delta @ delta))
     n = delta / norm if norm > 1e-9 else np.array([0.0, 0.0, 1.0])
-    v = float(n @ (np.asarray(point_velocity, float) - np.asarray(obstacle_velocity, float)))
+    v = float(n @ point_velocity) - float(n @ obstacle_velocity)
     return PairGeometry(norm - radius, n, v)
 
 

@@ -169,14 +169,14 @@ class ObstacleTrack:
         if age > self.timeout_s and self.bounds.max_speed_m_s > 0.0:   # a static one cannot go stale
             return TrackEstimate(TrackState.STALE, self.position.copy(), np.zeros(3), math.inf,
                                  math.inf, self.bounds_broken, age)
-        dv, dp = estimate_margins(self.bounds, self.sample_interval_s, age, self.velocity_known,
-                                  float(np.linalg.norm(self.velocity)))
+        speed = math.sqrt(float(self.velocity @ self.velocity))
+        dv, dp = estimate_margins(self.bounds, self.sample_interval_s, age, self.velocity_known, speed)
         dv += self.velocity_residual_m_s
         dp += self.velocity_residual_m_s * age
         dv_due = dv
         if age < self.sample_interval_s:
             dv_due = estimate_margins(self.bounds, self.sample_interval_s, self.sample_interval_s,
-                                      self.velocity_known, float(np.linalg.norm(self.velocity)))[0] \
+                                      self.velocity_known, speed)[0] \
                 + self.velocity_residual_m_s
         return TrackEstimate(TrackState.TRACKING, self.position + self.velocity * age,
                              self.velocity.copy(), dv, dp, self.bounds_broken, age, dv_due)

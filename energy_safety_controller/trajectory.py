@@ -51,6 +51,7 @@ class PickAndPlace:
         self.start_position = None
         self.start_rotation = None
         self.t0 = 0.0
+        self._leg_cache = (None, None)   # (leg index, its constants)
 
     @property
     def leg_period_s(self) -> float:
@@ -64,6 +65,7 @@ class PickAndPlace:
         self.start_position = np.asarray(position, float).copy()
         self.start_rotation = np.asarray(rotation, float).copy()
         self.t0 = float(t0_s)
+        self._leg_cache = (None, None)
 
     def _leg(self, k: int):
         """Endpoints of leg k (leg 0 starts at the initial pose)."""
@@ -87,14 +89,14 @@ class PickAndPlace:
             tl = self.leg_period_s
         else:
             tl = t - k * self.leg_period_s
-        p0, R0, to = self._leg(k)
-        p1, R1 = self.waypoints[to], self.rotations[to]
+        if self._leg_cache[0] != k:      # a leg's constants, once per leg
+            p0, R0, to = self._leg(k)
+            u = pin.log3(R0.T @ self.rotations[to])  # body-frame rotation vector of the leg
+            self._leg_cache = (k, (p0, R0, to, self.waypoints[to] - p0, u, R0 @ u))
+        p0, R0, to, dp, u, w_dir = self._leg_cache[1]
         s, ds, dds = quintic(tl / self.T)
         ds, dds = ds / self.T, dds / self.T ** 2
-        dp = p1 - p0
-        u = pin.log3(R0.T @ R1)  # body-frame rotation vector of the leg
         R = R0 @ pin.exp3(s * u)
-        w_dir = R0 @ u
         N = len(self.waypoints)
         cycle = (k - 1) // N + (1 if (tl >= self.T and to == 0) else 0) if k >= 1 else 0
         return CartesianReference(p0 + s * dp, ds * dp, dds * dp, R, ds * w_dir, dds * w_dir,

@@ -146,8 +146,8 @@ def gurobi_reference(pb, w):
     return np.array(tau.X)
 
 
-def _check_against(problems, reference, indicator, tol_tau=1e-3):
-    qp = TorqueQP(7, len(problems[0][0].energy_rows), DT, indicator=indicator)
+def _check_against(problems, reference, indicator, tol_tau=1e-3, backend="osqp"):
+    qp = TorqueQP(7, len(problems[0][0].energy_rows), DT, indicator=indicator, backend=backend)
     worst, unsolved, compared, infeasible, mislabelled = 0.0, 0, 0, 0, 0
     worst_excess = -np.inf
     for pb, w, _ in problems:
@@ -173,12 +173,15 @@ def _check_against(problems, reference, indicator, tol_tau=1e-3):
                 worst_excess=worst_excess, feasible_not_solved=mislabelled)
 
 
+@pytest.mark.parametrize("backend", ["osqp", "daqp"])
 @pytest.mark.parametrize("indicator,excess_tol", [("signed", 1e-9), ("unsigned", 1e-7)])
-def test_qp_matches_clarabel_on_1000_random_states(robot, rng, indicator, excess_tol):
-    """Signed: the same linear-constrained QP. Unsigned: the convex QCQP as a SOCP (eq. 3)."""
+def test_qp_matches_clarabel_on_1000_random_states(robot, rng, indicator, excess_tol, backend):
+    """Signed: the same linear-constrained QP. Unsigned: the convex QCQP as a SOCP (eq. 3).
+    Both backends (solver.backend) against the same reference."""
     problems = random_problems(robot, rng, N_STATES, indicator)
-    r = _check_against(problems, lambda pb, w: clarabel_reference(pb, w, indicator), indicator)
-    print(r)
+    r = _check_against(problems, lambda pb, w: clarabel_reference(pb, w, indicator), indicator,
+                       backend=backend)
+    print(backend, r)
     assert r["unsolved"] == 0
     assert r["feasible_not_solved"] == 0
     assert r["compared"] >= 0.9 * N_STATES
