@@ -27,9 +27,8 @@ test-all: install
 	$(BIN)/python -m pytest -q
 
 bench: install
-	$(BIN)/python bench/bench_tick.py
-	$(BIN)/python bench/bench_realtime.py
-	$(BIN)/python bench/bench_whole_arm.py
+	$(BIN)/python bench/bench_perf.py
+	$(BIN)/python bench/bench_perf.py --readme
 
 docs: install
 	$(BIN)/python -m energy_safety_controller.params --write-docs

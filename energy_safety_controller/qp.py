@@ -211,16 +211,14 @@ def relax_to_torque_reach(pb: QPProblem, dt: float) -> QPProblem:
     margin = 1e-2 * reach + 1e-6   # keep a sliver (1 % of the reach) inside each widened row
     lower = np.minimum(pb.joint_lower, reach - drift - margin)
     upper = np.maximum(pb.joint_upper, -reach - drift + margin)
-    rows = []
-    for r in pb.energy_rows:
-        if math.isfinite(r.energy_limit_J):
-            gM = r.g @ Minv
-            span = np.abs(gM) @ pb.torque_limit
-            least = -span - gM @ pb.b                             # min of gᵀq̈ over the torque box
-            need = (r.speed_bound() - r.a) / dt
-            r = EnergyRow(r.g, r.a, r.equivalent_mass_kg, r.energy_limit_J,
-                          max(0.0, least + 1e-2 * span + 1e-6 - need), r.linear)
-        rows.append(r)
+    st = StackedRows(pb.energy_rows, len(pb.b))
+    GM = st.G @ Minv
+    span = np.abs(GM) @ pb.torque_limit
+    least = -span - GM @ pb.b                                     # min of gᵀq̈ over the torque box
+    need = st.upper(dt) - st.relaxation
+    widen = np.maximum(0.0, least + 1e-2 * span + 1e-6 - need)
+    rows = [EnergyRow(r.g, r.a, r.equivalent_mass_kg, r.energy_limit_J, float(widen[j]), r.linear)
+            if st.active[j] else r for j, r in enumerate(pb.energy_rows)]
     return QPProblem(pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, lower, upper,
                      pb.torque_limit, rows, pb.brake_gain_1_s)
 
@@ -383,12 +381,12 @@ class _Projection:
         l[-1] = u[-1] = 0.0
         l[n:2 * n] = pb.joint_lower + drift
         u[n:2 * n] = pb.joint_upper + drift
-        for j, r in enumerate(pb.energy_rows):
-            gM = r.g @ Minv
-            A[2 * n + j, :n] = gM * S
-            if math.isfinite(r.energy_limit_J):
-                top = float(np.abs(gM) @ S) * 1.01 + 1e-6     # above max gᵀq̈ + gM b over the box
-                u[2 * n + j] = (1 - alpha) * (r.upper(self.dt) + gM @ pb.b) + alpha * top
+        st = StackedRows(pb.energy_rows, n)
+        GM = st.G @ Minv
+        A[2 * n:2 * n + self.m, :n] = GM * S
+        top = (np.abs(GM) @ S) * 1.01 + 1e-6                  # above max gᵀq̈ + gM b over the box
+        u[2 * n:2 * n + self.m] = np.where(st.active, (1 - alpha) * (st.upper(self.dt) + GM @ pb.b)
+                                           + alpha * top, INF)
         q = np.append(-np.asarray(tau_target, float) / S, 0.0)
         Ad = A[self._idx]
         if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(q)) and np.all(l <= u)):

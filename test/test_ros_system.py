@@ -772,6 +772,7 @@ def test_the_recorder_writes_what_was_delivered_before_it_was_stopped(ros, tmp_p
     closing (under load the tail of a run, e.g. a last parameter change, used to be lost)."""
     import subprocess
     import sys
+    import rclpy.duration
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosbags.rosbag2 import Reader
     from std_msgs.msg import Int32
@@ -787,6 +788,8 @@ def test_the_recorder_writes_what_was_delivered_before_it_was_stopped(ros, tmp_p
         n = 1000
         for i in range(n):
             pub.publish(Int32(data=i))
+        # delivered: acknowledged by the recorder's reader (in its queue, maybe not yet written)
+        assert pub.wait_for_all_acked(rclpy.duration.Duration(seconds=30))
         rec.send_signal(__import__("signal").SIGINT)
         assert rec.wait(timeout=30) == 0
     finally:

@@ -25,7 +25,7 @@ from rosbags.typesys import Stores, get_typestore
 import importlib
 
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-DRAIN_IDLE_S = 0.3   # stop: drain until nothing arrived for this long ...
+DRAIN_IDLE_S = 0.3   # stop: drain until a wait this long finds nothing ...
 DRAIN_MAX_S = 5.0    # ... or at most this long
 
 
@@ -56,7 +56,7 @@ class Recorder(Node):
         self.writer = Writer(output, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         self.connections, self.subscribed, self.pending, self.counts = {}, {}, {}, {}
-        self.create_timer(0.2, self._discover)
+        self.discovery = self.create_timer(0.2, self._discover)
         self._discover()
 
     def _discover(self):
@@ -103,16 +103,18 @@ class Recorder(Node):
         self.counts[topic] += 1
 
     def drain(self, executor, idle_s: float, max_s: float) -> int:
-        """Write what is already queued: spin until idle_s passes with nothing received (or max_s)."""
-        before = sum(self.counts.values()) + sum(len(v) for v in self.pending.values())
-        t0 = last = time.monotonic()
-        seen = before
-        while time.monotonic() - t0 < max_s and time.monotonic() - last < idle_s:
-            executor.spin_once(timeout_sec=idle_s / 4)
-            now = sum(self.counts.values()) + sum(len(v) for v in self.pending.values())
-            if now != seen:
-                seen, last = now, time.monotonic()
-        return seen - before
+        """Write what is already queued: spin until a wait of idle_s finds nothing ready (or max_s)."""
+        def count():
+            return sum(self.counts.values()) + sum(len(v) for v in self.pending.values())
+        self.discovery.cancel()       # from here on only messages can be ready
+        before = count()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < max_s:
+            seen, t1 = count(), time.monotonic()
+            executor.spin_once(timeout_sec=idle_s)   # returns at once while anything is ready
+            if count() == seen and time.monotonic() - t1 >= 0.9 * idle_s:   # waited: queue empty
+                break
+        return count() - before
 
     def close(self):
         self.writer.close()

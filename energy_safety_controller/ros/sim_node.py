@@ -11,9 +11,12 @@ and re-offers its newest state, so that the handover happens in one round trip. 
 0.2 s (the controller answers a given stamp once). Without a fresh command for
 sim.command_timeout_s (wall clock) the sim brakes — gravity compensation plus joint damping, never
 zero torque — and steps in real time, so that sim time does not freeze with a dead controller.
+/diagnostics also reports the command latency (state k published → command for k received,
+wall clock) as p50/p99/max over the run.
 """
 from __future__ import annotations
 
+import collections
 import time
 
 import numpy as np
@@ -28,6 +31,9 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from ..failsafe import brake_torque
 from ..params import CONTROLLER, SIM, Config
 from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, answered_step, s_to_stamp, spin_node
+
+LATENCY_WINDOW = 4096      # states remembered for pairing a command with its state's publish time
+LATENCY_SAMPLES = 200_000  # command latencies kept for the /diagnostics percentiles
 
 
 class SimNode(Node):
@@ -52,6 +58,9 @@ class SimNode(Node):
         self.resync_until = 0.0        # lockstep brake: hold still until then for a returning controller
         self.counts = {"steps": 0, "steps_commanded": 0, "steps_held": 0, "steps_braked": 0,
                        "commands_dropped": 0, "commands_refused": 0}
+        # command latency: wall time from publishing state k to receiving the command for k
+        self._published_wall = np.full(LATENCY_WINDOW, np.nan)
+        self.latencies_s = collections.deque(maxlen=LATENCY_SAMPLES)
         self.js_pub = self.create_publisher(JointState, "joint_states", RELIABLE)
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", RELIABLE)
         self.contact_pub = self.create_publisher(Float64MultiArray, "~/contact_forces", RELIABLE)
@@ -129,6 +138,9 @@ class SimNode(Node):
                 self._publish_state()
             return
         self.resync_until = 0.0
+        sent = self._published_wall[answered % LATENCY_WINDOW]
+        if self.plant.steps - answered < LATENCY_WINDOW and sent == sent:   # not NaN
+            self.latencies_s.append(time.perf_counter() - sent)
         self.command, self.command_step = tau, answered
         self.last_cmd_wall = time.monotonic()
         self.first_command = True
@@ -216,6 +228,7 @@ class SimNode(Node):
         s_to_stamp(s.t_s, clk.clock)
         self.clock_pub.publish(clk)
         self.waiting = True
+        self._published_wall[self.plant.steps % LATENCY_WINDOW] = time.perf_counter()
         self.js_pub.publish(js)
         if self.cfg["sim.publish_contacts"]:
             m = Float64MultiArray()
@@ -252,6 +265,11 @@ class SimNode(Node):
         else:
             st.level, st.message = DiagnosticStatus.OK, f"{self.mode}: {c['steps']} steps"
         st.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
+        if self.latencies_s:
+            lat = np.asarray(self.latencies_s) * 1e6
+            st.values += [KeyValue(key=f"command_latency_{name}_us", value=f"{v:.1f}") for name, v in
+                          (("p50", np.median(lat)), ("p99", np.percentile(lat, 99)), ("max", lat.max()))]
+            st.values.append(KeyValue(key="command_latency_samples", value=str(len(lat))))
         arr.status = [st]
         self.diag_pub.publish(arr)
 

@@ -1,0 +1,667 @@
+"""make bench: the performance figures, measured side by side in one run → bench/results.json.
+
+(a) controller tick (state → τ, SafetyController.compute) replaying a closed-loop
+    nearby_constrained run, and random states in all three zones, per backend, split into
+    model / rows / assembly / solve / telemetry (SafetyController.last_timing_s);
+(b) solvers on the same captured QPs: our OSQP and DAQP paths, OSQP rebuilt each tick, Clarabel,
+    Gurobi with one persistent model (coefficients updated, optimize() timed); τ against an exact
+    reference (Gurobi, simplex, tight tolerances);
+(c) lockstep over DDS (bringup: sim and controller processes), steps/s without and with the recorder;
+(d) real time at control_period_s 0.001 over DDS: held/braked steps, command latency (sim
+    /diagnostics), energy excess judged in a PyBullet replica from the bag;
+(e) tick against the number of (frame × obstacle) pairs, points coverage;
+(f) the whole-arm tick (9 collision objects × 10-segment person, human_reaches_in).
+Prints figures only; never a pass/fail.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import datetime
+import contextlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+from energy_safety_controller import controller as ctl  # noqa: E402
+from energy_safety_controller.experiments import load_scenario  # noqa: E402
+from energy_safety_controller.failsafe import Outcome  # noqa: E402
+from energy_safety_controller.simulation import run  # noqa: E402
+
+RESULTS = ROOT / "bench" / "results.json"
+SECTIONS = ("model", "rows", "assembly", "solve", "telemetry")
+
+
+def log(msg: str) -> None:
+    print(f"[bench] {msg}", file=sys.stderr, flush=True)
+
+
+def stats(us) -> dict:
+    a = np.asarray(us, float)
+    if a.size == 0:
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    return {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": int(a.size)}
+
+
+def with_params(scn, **updates):
+    return dataclasses.replace(scn, controller=scn.controller.replace(updates))
+
+
+# -- (a) the tick ---------------------------------------------------------------------------------
+def record_inputs(scn) -> list:
+    """The controller's inputs of a closed-loop run, in call order (compute, obstacle, keypoints)."""
+    calls = []
+    orig = {k: getattr(ctl.SafetyController, k) for k in ("compute", "set_obstacle", "set_keypoints")}
+
+    def spy(kind):
+        def f(self, *a):
+            calls.append((kind, copy.deepcopy(a)))
+            return orig[kind](self, *a)
+        return f
+    for k in orig:
+        setattr(ctl.SafetyController, k, spy(k))
+    try:
+        out = run(scn, progress=False)
+    finally:
+        for k, f in orig.items():
+            setattr(ctl.SafetyController, k, f)
+    return calls, out
+
+
+class _Timer:
+    """Per-tick totals, sections and statuses of one replay."""
+
+    def __init__(self):
+        self.total, self.sections, self.status, self.pairs = [], [], {o.name.lower(): 0 for o in Outcome}, []
+
+    def tick(self, c, args):
+        t0 = time.perf_counter()
+        _, tel = c.compute(*args)
+        self.total.append((time.perf_counter() - t0) * 1e6)
+        self.pairs.append(len(tel.pairs))
+        tm = c.last_timing_s
+        self.sections.append([getattr(tm, s) * 1e6 for s in SECTIONS])
+        self.status[tel.outcome.name.lower()] += 1
+
+    def result(self) -> dict:
+        sec = np.array(self.sections).reshape(-1, len(SECTIONS))
+        return {"tick_us": stats(self.total),
+                "sections_us": {s: stats(sec[:, i]) for i, s in enumerate(SECTIONS)},
+                "ticks_by_status": self.status}
+
+
+def replay(config, calls, select=None) -> dict:
+    """Feed recorded inputs to a fresh controller; time each compute and its sections
+    (`select`: a mask over the computes, the ticks to report)."""
+    c, timer = ctl.SafetyController(config), _Timer()
+    for kind, a in calls:
+        if kind == "compute":
+            timer.tick(c, a)
+        elif kind == "static_track":     # a track as after two samples of a static obstacle
+            k, centre, t, h = a
+            ob = c.obstacles[k]
+            ob.reset()
+            ob.update(centre, t - 2 * h)
+            ob.update(centre, t - h)
+        else:
+            getattr(c, kind)(*a)
+    if select is not None:
+        keep = np.asarray(select, bool)
+        timer.total = list(np.asarray(timer.total)[keep])
+        timer.sections = list(np.asarray(timer.sections)[keep])
+    return timer.result()
+
+
+def random_zone_inputs(config, n: int, seed: int, speed_fraction: float = 0.3,
+                       sample_interval_s: float = 0.01) -> list:
+    """n random states (within the joint limits, |q̇| ≤ speed_fraction of the velocity limits), with
+    each obstacle at a distance from a random safety point drawn in the stop, working and free
+    zones in turn; every obstacle's track as after two samples of it standing still."""
+    from energy_safety_controller.dynamics import RobotModel  # noqa: PLC0415
+    rng = np.random.default_rng(seed)
+    robot = RobotModel(ctl.urdf_path(config), config["joint_names"])
+    fids = [robot.frame_id(f) for f in config["safety.frames"]]
+    d_safe, d_max = config["safety.d_safe_m"], config["safety.d_max_m"]
+    zones = [(0.0, d_safe), (d_safe, d_max), (d_max, 2 * d_max)]
+    radii = config["obstacles.radii_m"]
+    dt = config["control_period_s"]
+    calls = []
+    for i in range(n):
+        q = rng.uniform(robot.position_lower, robot.position_upper)
+        qd = speed_fraction * robot.velocity_limit * rng.uniform(-1, 1, robot.nv)
+        robot.update(q, qd)
+        t = (i + 1) * dt
+        for k, r in enumerate(radii):
+            p = robot.frame_kinematics(fids[rng.integers(len(fids))]).position
+            u = rng.normal(size=3)
+            lo, hi = zones[(i + k) % 3]
+            calls.append(("static_track", (k, p + (r + rng.uniform(lo, hi)) * u / np.linalg.norm(u),
+                                           t, sample_interval_s)))
+        calls.append(("compute", (t, q, qd)))
+    return calls
+
+
+def capture_qps(config, calls, every: int) -> list:
+    """(QPProblem, QPWeights) of every `every`-th tick of a replay, as the controller built them."""
+    import energy_safety_controller.qp as qpmod  # noqa: PLC0415
+    out, count = [], [0]
+    orig = qpmod.TorqueQP.solve
+
+    def spy(self, pb, w):
+        if count[0] % every == 0:
+            out.append((copy.deepcopy(pb), copy.deepcopy(w)))
+        count[0] += 1
+        return orig(self, pb, w)
+    qpmod.TorqueQP.solve = spy
+    try:
+        replay(config, calls)
+    finally:
+        qpmod.TorqueQP.solve = orig
+    return out
+
+
+# -- (b) solvers on the same QPs ----------------------------------------------------------------------
+def dense(pb, w, dt):
+    """(H, c, A, lo, hi) of the full QP in q̈: min ½q̈ᵀHq̈ + cᵀq̈, lo ≤ A q̈ ≤ hi (joint box first).
+    Signed rows; inactive rows bound nothing (+inf)."""
+    from energy_safety_controller.qp import StackedRows  # noqa: PLC0415
+    n = len(pb.b)
+    QtJ = w.task[:, None] * pb.J
+    MQr = pb.M * w.torque[None, :]
+    H = pb.J.T @ QtJ + w.epsilon * (MQr @ pb.M) + w.damping_weight * np.eye(n)
+    c = (-QtJ.T @ (pb.task_acceleration - pb.task_bias) + w.epsilon * (MQr @ pb.b)
+         + w.damping_weight * w.damping_gain * pb.qd)
+    if pb.posture_acceleration is not None:
+        c = c - w.damping_weight * pb.posture_acceleration
+    rows = StackedRows(pb.energy_rows, n)
+    A = np.vstack([np.eye(n), pb.M, rows.G])
+    lo = np.concatenate([pb.joint_lower, -pb.torque_limit - pb.b, np.full(len(rows.a), -np.inf)])
+    hi = np.concatenate([pb.joint_upper, pb.torque_limit - pb.b, rows.upper(dt)])
+    return H, c, A, lo, hi
+
+
+def kkt_reference(pb, w, dt, tau_seed, tol=1e-6):
+    """The exact optimum on the active set of a seed solution: the KKT system of
+    min ½q̈ᵀHq̈ + cᵀq̈ s.t. the seed's active rows held as equalities, solved directly; returned
+    (as τ) only if it is certified — every row met to 1e-9 (relative) and every multiplier of the
+    right sign — else None."""
+    H, c, A, lo, hi = dense(pb, w, dt)
+    x0 = np.linalg.solve(pb.M, tau_seed - pb.b)
+    ax = A @ x0
+    scale = np.maximum(1.0, np.abs(ax))
+    up = np.isfinite(hi) & (hi - ax <= tol * scale)
+    dn = np.isfinite(lo) & (ax - lo <= tol * scale) & ~up
+    act = np.flatnonzero(up | dn)
+    Aa = A[act]
+    b_a = np.where(up[act], hi[act], lo[act])
+    k, n = len(act), len(c)
+    K = np.block([[H, Aa.T], [Aa, np.zeros((k, k))]])
+    try:
+        sol = np.linalg.solve(K, np.concatenate([-c, b_a]))
+    except np.linalg.LinAlgError:
+        return None
+    x, lam = sol[:n], sol[n:]
+    ax = A @ x
+    scale = np.maximum(1.0, np.abs(ax))
+    feasible = np.all(ax <= hi + 1e-9 * scale) and np.all(ax >= lo - 1e-9 * scale)
+    # multipliers: ≥ 0 on upper-bound rows, ≤ 0 on lower-bound rows (H x + c + Aᵀλ = 0)
+    signs = np.all(np.where(up[act], lam >= -1e-9, lam <= 1e-9))
+    return pb.M @ x + pb.b if feasible and signs else None
+
+
+def solver_comparison(problems, dt: float) -> dict:
+    from energy_safety_controller.qp import TorqueQP  # noqa: PLC0415
+    n, m = len(problems[0][0].b), len(problems[0][0].energy_rows)
+    out = {}
+
+    def ours(backend):
+        qp = TorqueQP(n, m, dt, backend=backend)
+        solve, total, taus = [], [], []
+        for pb, w in problems:
+            t0 = time.perf_counter()
+            res = qp.solve(pb, w)
+            total.append((time.perf_counter() - t0) * 1e6)
+            solve.append(qp.formulation.backend_time_s * 1e6)
+            taus.append(res.tau if res.outcome is Outcome.SOLVED else None)
+        return {"solve_us": stats(solve), "torque_qp_us": stats(total)}, taus
+
+    for backend in ("osqp", "daqp"):
+        log(f"(b) ours, {backend}")
+        out[f"ours_{backend}"], out[f"_tau_{backend}"] = ours(backend)
+
+    log("(b) OSQP rebuilt each tick")
+    times, taus = [], []
+    with _quiet_stdout():   # OSQP's C code prints "Polishing not needed" on unconstrained QPs
+        _osqp_scratch(problems, dt, times, taus)
+    out["osqp_scratch"], out["_tau_osqp_scratch"] = {"solve_us": stats(times)}, taus
+    return _rest(out, problems, dt, n, m)
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(devnull)
+        os.close(saved)
+
+
+def _osqp_scratch(problems, dt, times, taus):
+    import osqp  # noqa: PLC0415
+    import scipy.sparse as sp  # noqa: PLC0415
+    for pb, w in problems:
+        H, c, A, lo, hi = dense(pb, w, dt)
+        t0 = time.perf_counter()
+        s = osqp.OSQP()
+        s.setup(sp.csc_matrix(np.triu(H)), c, sp.csc_matrix(A), np.maximum(lo, -1e30), np.minimum(hi, 1e30),
+                eps_abs=1e-7, eps_rel=1e-7, polishing=True, verbose=False)
+        r = s.solve(raise_error=False)
+        times.append((time.perf_counter() - t0) * 1e6)
+        taus.append(pb.M @ r.x + pb.b if r.info.status_val == 1 else None)
+
+
+def _rest(out, problems, dt, n, m):
+    import clarabel  # noqa: PLC0415
+    import gurobipy as gp  # noqa: PLC0415
+    import scipy.sparse as sp  # noqa: PLC0415
+    log("(b) Clarabel")
+    times, taus = [], []
+    for pb, w in problems:
+        H, c, A, lo, hi = dense(pb, w, dt)
+        fh, fl = np.isfinite(hi), np.isfinite(lo)
+        G, h = np.vstack([A[fh], -A[fl]]), np.concatenate([hi[fh], -lo[fl]])
+        t0 = time.perf_counter()
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        sol = clarabel.DefaultSolver(sp.csc_matrix(np.triu(H)), c, sp.csc_matrix(G), h,
+                                     [clarabel.NonnegativeConeT(len(h))], st).solve()
+        times.append((time.perf_counter() - t0) * 1e6)
+        taus.append(pb.M @ np.array(sol.x) + pb.b if str(sol.status) == "Solved" else None)
+    out["clarabel"], out["_tau_clarabel"] = {"solve_us": stats(times)}, taus
+
+    env = gp.Env(params={"OutputFlag": 0})
+
+    def persistent(params):
+        """One Gurobi model for every QP: bounds, coefficients, right-hand sides and the
+        objective updated per QP (not timed), optimize() timed."""
+        mdl = gp.Model(env=env)
+        for k, v in params.items():
+            mdl.setParam(k, v)
+        x = mdl.addMVar(n, lb=-gp.GRB.INFINITY, ub=gp.GRB.INFINITY)
+        nr = 2 * n + m
+        cons = mdl.addMConstr(np.ones((nr, n)), x, "<", np.zeros(nr)).tolist()
+        xs = x.tolist()
+        times, taus = [], []
+        for pb, w in problems:
+            H, c, A, lo, hi = dense(pb, w, dt)
+            G = np.vstack([A[n:2 * n], -A[n:2 * n], A[2 * n:]])
+            h = np.concatenate([hi[n:2 * n], -lo[n:2 * n], hi[2 * n:]])
+            x.LB, x.UB = np.maximum(lo[:n], -1e20), np.minimum(hi[:n], 1e20)
+            for i, con in enumerate(cons):
+                for j, xj in enumerate(xs):
+                    mdl.chgCoeff(con, xj, G[i, j])
+                con.RHS = min(h[i], 1e20)
+            mdl.setMObjective(0.5 * H, c, 0.0, sense=gp.GRB.MINIMIZE)
+            mdl.update()
+            t0 = time.perf_counter()
+            mdl.optimize()
+            times.append((time.perf_counter() - t0) * 1e6)
+            taus.append(pb.M @ x.X + pb.b if mdl.Status == gp.GRB.OPTIMAL else None)
+        return times, taus
+
+    log("(b) Gurobi, one persistent model")
+    t, taus = persistent({})
+    out["gurobi_persistent"], out["_tau_gurobi"] = {"solve_us": stats(t)}, taus
+    log("(b) exact reference: Gurobi's active set, its KKT system solved and certified")
+    _, seeds = persistent({"Method": 1, "OptimalityTol": 1e-9, "FeasibilityTol": 1e-9})
+    ref = [None if x is None else kkt_reference(pb, w, dt, x) for (pb, w), x in zip(problems, seeds)]
+    out["reference_certified"] = sum(r is not None for r in ref)
+    for name in ("ours_osqp", "ours_daqp", "osqp_scratch", "clarabel", "gurobi_persistent"):
+        key = {"ours_osqp": "_tau_osqp", "ours_daqp": "_tau_daqp", "osqp_scratch": "_tau_osqp_scratch",
+               "clarabel": "_tau_clarabel", "gurobi_persistent": "_tau_gurobi"}[name]
+        diffs = [float(np.max(np.abs(a - b))) for a, b in zip(out.pop(key), ref) if a is not None and b is not None]
+        out[name]["max_tau_diff_vs_reference_Nm"] = max(diffs) if diffs else None
+        out[name]["compared"] = len(diffs)
+    g = out["gurobi_persistent"]["solve_us"]["p50"]
+    for name in ("ours_osqp", "ours_daqp", "osqp_scratch", "clarabel", "gurobi_persistent"):
+        out[name]["speedup_vs_gurobi"] = g / out[name]["solve_us"]["p50"]
+    out["qps"] = len(problems)
+    return out
+
+
+# -- (c), (d) over DDS --------------------------------------------------------------------------------
+def _bringup(args, seconds_wall: float, diag_window=True) -> dict:
+    """Run bringup (sim, controller, helpers as separate processes); follow the sim's
+    /diagnostics from here. Returns the last counts and a steps/s from two diagnostics."""
+    import rclpy  # noqa: PLC0415
+    from diagnostic_msgs.msg import DiagnosticArray  # noqa: PLC0415
+    rclpy.init()
+    node = rclpy.create_node("bench_diagnostics")
+    seen = []
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.endswith(": sim"):
+                seen.append((time.monotonic(), {kv.key: kv.value for kv in st.values}))
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    proc = subprocess.Popen([sys.executable, "-m", "energy_safety_controller.ros.bringup", *args],
+                            cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        t_end = time.monotonic() + seconds_wall
+        while proc.poll() is None and time.monotonic() < t_end:
+            rclpy.spin_once(node, timeout_sec=0.2)
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    running = [(t, d) for t, d in seen if int(d.get("steps", 0)) > 0]
+    rate = None
+    if len(running) >= 3:
+        (t0, d0), (t1, d1) = running[0], running[-2]   # the last may be at shutdown
+        rate = (int(d1["steps"]) - int(d0["steps"])) / (t1 - t0) if t1 > t0 else None
+    return {"last": running[-1][1] if running else {}, "steps_per_s": rate, "returncode": proc.returncode,
+            "tail": out[-1500:]}
+
+
+def lockstep_rate(seconds: float, bag_dir: Path | None) -> dict:
+    args = ["--scenario", "nearby_constrained", "--duration", f"{seconds}", "--timeout", "600"]
+    if bag_dir is not None:
+        args += ["--bag", str(bag_dir)]
+    r = _bringup(args, 900)
+    return {"steps_per_s": r["steps_per_s"], "returncode": r["returncode"]}
+
+
+def realtime_run(seconds: float, work: Path, period_s: float = 0.001) -> dict:
+    from energy_safety_controller.bag_io import plant_log, read_run  # noqa: PLC0415
+    from energy_safety_controller.metrics import energy_excess_per_pair  # noqa: PLC0415
+    from energy_safety_controller.safety import EnergyLimitParams  # noqa: PLC0415
+    from energy_safety_controller.params import CONTROLLER, SIM, config_from_yaml  # noqa: PLC0415
+    extra = work / "period.yaml"
+    extra.write_text(f"/**:\n  ros__parameters:\n    control_period_s: {period_s}\n")
+    bag = work / "realtime_bag"
+    r = _bringup(["--scenario", "nearby_constrained", "--realtime", "--duration", f"{seconds}",
+                  "--params", str(extra), "--bag", str(bag), "--timeout", f"{seconds + 300}"], seconds + 400)
+    d = r["last"]
+    steps = int(d.get("steps", 0))
+    held, braked = int(d.get("steps_held", 0)), int(d.get("steps_braked", 0))
+    out = {"period_s": period_s, "seconds": seconds, "steps": steps, "steps_held": held, "steps_braked": braked,
+           "held_or_braked_fraction": (held + braked) / steps if steps else None,
+           "latency_us": {k: float(d[f"command_latency_{k}_us"]) for k in ("p50", "p99", "max")
+                          if f"command_latency_{k}_us" in d},
+           "returncode": r["returncode"]}
+    files = [ROOT / "config" / "defaults.yaml", ROOT / "config" / "nearby_constrained.yaml", extra]
+    ctrl, sim = config_from_yaml(files, CONTROLLER), config_from_yaml(files, SIM)
+    if bag.exists():
+        log("(d) judging the real-time run in a PyBullet replica")
+        lg = plant_log(read_run(bag), ctrl, sim)
+        lim = EnergyLimitParams(ctrl["safety.E_safe_J"], ctrl["safety.k_N"], ctrl["safety.d_safe_m"],
+                                ctrl["safety.d_max_m"])
+        excess, transient = energy_excess_per_pair(lg["distance"], lg["indicator"], lim)
+        worst = np.max(np.where(transient, -np.inf, excess), axis=1)
+        known = "outcome" in lg
+        solved = np.asarray(lg["outcome"]) == 0 if known else np.zeros(len(worst), bool)
+        out["judged_states"] = int(len(worst))
+        out["solved_ticks_judged"] = int(solved.sum())
+        out["max_energy_excess_solved_J"] = float(max(worst[solved].max(initial=0.0), 0.0)) if known else None
+        out["max_energy_excess_J"] = float(max(worst.max(initial=0.0), 0.0))
+    return out
+
+
+# -- (e) pairs, (f) whole arm ---------------------------------------------------------------------
+PAIR_LAYOUTS = {1: (1, 1), 8: (2, 4), 40: (5, 8), 100: (10, 10)}   # pairs: (safety points, obstacles)
+FRAMES = ["lwr_ee", "lwr_link_7", "lwr_link_6", "lwr_link_5", "lwr_link_4", "lwr_link_3"]
+
+
+def pairs_config(base, points: int, obstacles: int):
+    frames = [FRAMES[i % len(FRAMES)] for i in range(points)]
+    offsets = [v for i in range(points) for v in (0.0, 0.0, 0.02 * (i // len(FRAMES)))]
+    names = [f"obstacle_{j}" for j in range(obstacles)]
+    return base.replace({"safety.frames": frames, "safety.control_points_m": offsets,
+                         "obstacles.names": names, "obstacles.topics": names,
+                         "obstacles.radii_m": [0.05] * obstacles,
+                         "obstacles.max_speed_m_s": [2.0] * obstacles,
+                         "obstacles.max_acceleration_m_s2": [10.0] * obstacles,
+                         "obstacles.initial_positions_m": [], "obstacles.effective_mass_kg": []},
+                        allow_read_only=True)
+
+
+PAIRS_SPEED_FRACTION = 0.05   # (e): slow states, so that most ticks are feasible (the nominal path)
+
+
+def pairs_scaling(base, ticks: int, seed: int) -> dict:
+    out = {}
+    for n, (f, o) in PAIR_LAYOUTS.items():
+        cfg = pairs_config(base, f, o)
+        log(f"(e) {n} pairs ({f} points × {o} obstacles), {ticks} random states")
+        out[str(n)] = replay(cfg, random_zone_inputs(cfg, ticks, seed, PAIRS_SPEED_FRACTION))
+    return out
+
+
+def whole_arm(seconds: float) -> dict:
+    scn = load_scenario("human_reaches_in", seconds)
+    calls, closed = record_inputs(scn)
+    lg = closed["log"]
+    near = np.any(np.isfinite(lg["distance"]) & (lg["distance"] <= scn.controller["safety.d_max_m"]), axis=1)
+    out = {"links": len(ctl.SafetyController(scn.controller).arm.geometry.names),
+           "segments": len(scn.controller["human.segment_names"]), "ticks_within_d_max": int(near.sum())}
+    for backend in ("osqp", "daqp"):
+        cfg = scn.controller.replace({"solver.backend": backend})
+        log(f"(f) whole arm, {backend}: replay of {len(near)} ticks")
+        out[backend] = {"all": replay(cfg, calls), "within_d_max": replay(cfg, calls, near)}
+    return out
+
+
+# -- the run ----------------------------------------------------------------------------------------
+def machine() -> dict:
+    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                  if line.startswith("model name")), platform.processor())
+    return {"cpu": model, "cores": os.cpu_count(), "python": platform.python_version(),
+            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "load_average_at_start": list(os.getloadavg())}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ticks", type=int, default=20000, help="ticks for (a), closed loop and random (default 20000)")
+    ap.add_argument("--qps", type=int, default=2000, help="captured QPs for (b) (default 2000)")
+    ap.add_argument("--pair-ticks", type=int, default=3000, help="random states per pair count in (e)")
+    ap.add_argument("--lockstep-s", type=float, default=10.0, help="simulated seconds per lockstep run in (c)")
+    ap.add_argument("--realtime-s", type=float, default=60.0, help="seconds of the 1 kHz real-time run in (d)")
+    ap.add_argument("--whole-arm-s", type=float, default=10.0, help="simulated seconds of human_reaches_in in (f)")
+    ap.add_argument("--skip-ros", action="store_true", help="skip (c) and (d)")
+    ap.add_argument("--seed", type=int, default=20151001)
+    ap.add_argument("--out", type=Path, default=RESULTS, help=f"results file (default {RESULTS.relative_to(ROOT)})")
+    ap.add_argument("--readme", action="store_true",
+                    help="measure nothing: write the README's performance section from the results file")
+    a = ap.parse_args(argv)
+    if a.readme:
+        return write_readme(json.loads(a.out.read_text()))
+    res = {"machine": machine()}
+    t_start = time.monotonic()
+    dt = 1e-3
+    scn = load_scenario("nearby_constrained", a.ticks * dt)
+    log(f"(a) closed loop nearby_constrained, {a.ticks} ticks (recording the controller's inputs)")
+    calls, _ = record_inputs(scn)
+    rnd_cfg = scn.controller
+    rnd = random_zone_inputs(rnd_cfg, a.ticks, a.seed)
+    res["tick"] = {}
+    for backend in ("osqp", "daqp"):
+        cfg = scn.controller.replace({"solver.backend": backend})
+        log(f"(a) replay, {backend}")
+        res["tick"][backend] = {"nearby_constrained": replay(cfg, calls), "random_zones": replay(cfg, rnd)}
+    every = max(1, a.ticks // a.qps)
+    log(f"(b) capturing every {every}th QP of both replays")
+    problems = capture_qps(scn.controller, calls, every) + capture_qps(rnd_cfg, rnd, every)
+    res["solvers"] = solver_comparison(problems, dt)
+    res["pairs"] = pairs_scaling(scn.controller, a.pair_ticks, a.seed)
+    res["whole_arm"] = whole_arm(a.whole_arm_s)
+    if not a.skip_ros:
+        with tempfile.TemporaryDirectory() as tmp:
+            work = Path(tmp)
+            log(f"(c) lockstep over DDS, {a.lockstep_s} s, no recorder")
+            res["lockstep"] = {"no_recorder": lockstep_rate(a.lockstep_s, None)}
+            log(f"(c) lockstep over DDS, {a.lockstep_s} s, with the recorder")
+            res["lockstep"]["recorder"] = lockstep_rate(a.lockstep_s, work / "lockstep_bag")
+            log(f"(d) real time at 1 kHz, {a.realtime_s} s")
+            res["realtime"] = realtime_run(a.realtime_s, work)
+    res["wall_s"] = time.monotonic() - t_start
+    summary(res)
+    a.out.write_text(json.dumps(res, indent=1) + "\n")
+    print(targets_table(res) + "\n\n" + table(res))
+    log(f"wrote {a.out}")
+    return 0
+
+
+def summary(res: dict) -> None:
+    """The keys the README and the issue name, at the top level of results.json."""
+    default = "osqp"
+    tk = res["tick"][default]["nearby_constrained"]
+    res["tick_p50_us"], res["tick_p99_us"] = tk["tick_us"]["p50"], tk["tick_us"]["p99"]
+    sv = res["solvers"][f"ours_{default}"]
+    res["solve_p50_us"], res["solve_p99_us"] = sv["solve_us"]["p50"], sv["solve_us"]["p99"]
+    res["solve_speedup_vs_gurobi"] = sv["speedup_vs_gurobi"]
+    res["max_tau_diff_vs_reference_Nm"] = sv["max_tau_diff_vs_reference_Nm"]
+    res["pairs_tick_p99_us"] = {k: v["tick_us"]["p99"] for k, v in res["pairs"].items()}
+    res["whole_arm_tick_p99_us"] = res["whole_arm"][default]["within_d_max"]["tick_us"]["p99"]
+    status = {"solved": 0, "relaxed": 0, "fallback": 0}
+    for b in res["tick"].values():
+        for r in b.values():
+            for k, v in r["ticks_by_status"].items():
+                status[k] += v
+    res["ticks_by_status"] = status
+    if "lockstep" in res:
+        res["lockstep_steps_per_s"] = res["lockstep"]["no_recorder"]["steps_per_s"]
+        res["lockstep_recorder_steps_per_s"] = res["lockstep"]["recorder"]["steps_per_s"]
+    if "realtime" in res:
+        rt = res["realtime"]
+        res["realtime_held_fraction"] = rt["held_or_braked_fraction"]
+        res["realtime_latency_p99_us"] = rt["latency_us"].get("p99")
+        res["realtime_max_energy_excess_solved_J"] = rt.get("max_energy_excess_solved_J")
+
+
+TARGETS = [  # (key in results.json, label, target, met(value)) — the performance issue's table
+    ("tick_p99_us", "tick p99, nearby_constrained, default backend [µs]", "≤ 250", lambda v: v <= 250),
+    ("solve_p99_us", "solve p99, default backend [µs]", "≤ 100", lambda v: v <= 100),
+    ("max_tau_diff_vs_reference_Nm", "τ against the exact reference [N·m]", "≤ 1e-6", lambda v: v <= 1e-6),
+    ("solve_speedup_vs_gurobi", "speed-up vs Gurobi, persistent model (median)", "≥ 5×", lambda v: v >= 5),
+    ("lockstep_steps_per_s", "lockstep over DDS, no recorder [steps/s]", "≥ 1000", lambda v: v >= 1000),
+    ("realtime_held_fraction", "real time 1 kHz: held or braked steps", "≤ 1 %", lambda v: v <= 0.01),
+    ("realtime_latency_p99_us", "real time 1 kHz: command latency p99 [µs]", "≤ 800", lambda v: v <= 800),
+    ("realtime_max_energy_excess_solved_J", "real time 1 kHz: energy excess on solved ticks [J]", "≤ 1e-4",
+     lambda v: v <= 1e-4),
+    ("pairs_40_tick_p99_us", "40 pairs, tick p99 [µs]", "≤ 1000", lambda v: v <= 1000),
+    ("whole_arm_tick_p99_us", "whole-arm tick p99, person within d_max [µs]", "≤ 500", lambda v: v <= 500),
+    ("fallback_ticks", "fallback ticks in the benchmarked runs", "0", lambda v: v == 0),
+]
+
+
+def targets_table(res: dict) -> str:
+    vals = dict(res)
+    vals["pairs_40_tick_p99_us"] = res["pairs_tick_p99_us"].get("40")
+    vals["fallback_ticks"] = res["ticks_by_status"]["fallback"]
+    L = ["| metric | target | measured | met |", "|---|---|---|---|"]
+    for key, label, target, ok in TARGETS:
+        v = vals.get(key)
+        shown = "not measured" if v is None else (f"{100 * v:.2f} %" if key == "realtime_held_fraction" else
+                                                   f"{v:.2g}" if abs(v) < 0.01 or abs(v) >= 1e5 else f"{v:.0f}"
+                                                   if abs(v) >= 10 else f"{v:.1f}")
+        L.append(f"| {label} | {target} | {shown} | {'' if v is None else 'yes' if ok(v) else '**no**'} |")
+    return "\n".join(L)
+
+
+def write_readme(res: dict) -> int:
+    from energy_safety_controller.params import replace_block  # noqa: PLC0415
+    readme = ROOT / "README.md"
+    body = targets_table(res) + "\n\n" + table(res)
+    readme.write_text(replace_block(readme.read_text(), "performance", body))
+    log(f"wrote the performance section of {readme}")
+    return 0
+
+
+def _f(v, fmt="{:.0f}"):
+    return "—" if v is None else fmt.format(v)
+
+
+def table(res: dict) -> str:
+    """The performance table (markdown), from results.json alone."""
+    m = res["machine"]
+    L = [f"Measured by `make bench` on {m['cpu']}, {m['cores']} cores, Python {m['python']}, {m['date']} "
+         f"(load average at start {m['load_average_at_start'][0]:.2f}); median / p99 / max.", ""]
+    L += ["| (a) controller tick, state → τ [µs] | backend | ticks | tick | model | rows | assembly | solve | telemetry |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for backend, runs in res["tick"].items():
+        for name, r in runs.items():
+            s = r["sections_us"]
+            L.append(f"| {name} | {backend} | {r['tick_us']['n']} | "
+                     f"{_f(r['tick_us']['p50'])} / {_f(r['tick_us']['p99'])} / {_f(r['tick_us']['max'])} | "
+                     + " | ".join(f"{_f(s[k]['p50'])} / {_f(s[k]['p99'])}" for k in SECTIONS) + " |")
+    sv = res["solvers"]
+    L += ["", f"| (b) solver, same {sv['qps']} QPs ({sv.get('reference_certified', 0)} with a certified exact "
+          "reference) | solve [µs] | speed-up vs Gurobi (median) | max τ diff vs exact [N·m] |",
+          "|---|---|---|---|"]
+    names = {"ours_osqp": "ours, OSQP (set up once, updated, warm start)", "ours_daqp": "ours, DAQP",
+             "osqp_scratch": "OSQP rebuilt each QP", "clarabel": "Clarabel (built each QP)",
+             "gurobi_persistent": "Gurobi, one persistent model (optimize only)"}
+    for k, label in names.items():
+        r = sv[k]
+        L.append(f"| {label} | {_f(r['solve_us']['p50'])} / {_f(r['solve_us']['p99'])} / {_f(r['solve_us']['max'])} | "
+                 f"{r['speedup_vs_gurobi']:.1f}× | {_f(r['max_tau_diff_vs_reference_Nm'], '{:.1e}')} |")
+    L.append(f"| ours, whole `TorqueQP.solve` (validation, assembly, solve, verification), OSQP | "
+             f"{_f(sv['ours_osqp']['torque_qp_us']['p50'])} / {_f(sv['ours_osqp']['torque_qp_us']['p99'])} | | |")
+    L += ["", f"| (e) pairs (points × obstacles), random states at ≤ {PAIRS_SPEED_FRACTION:.0%} of the velocity "
+          "limits | tick p50 / p99 [µs] | solved / relaxed |", "|---|---|---|"]
+    for k, r in res["pairs"].items():
+        f, o = PAIR_LAYOUTS[int(k)]
+        st = r["ticks_by_status"]
+        L.append(f"| {k} ({f} × {o}) | {_f(r['tick_us']['p50'])} / {_f(r['tick_us']['p99'])} | "
+                 f"{st['solved']} / {st['relaxed']} |")
+    wa = res["whole_arm"]
+    L += ["", f"| (f) whole arm: {wa['links']} collision objects × {wa['segments']} segments | backend | tick [µs] |", "|---|---|---|"]
+    for backend in ("osqp", "daqp"):
+        for sel in ("all", "within_d_max"):
+            r = wa[backend][sel]["tick_us"]
+            L.append(f"| {sel.replace('_', ' ')} ({r['n']} ticks) | {backend} | {_f(r['p50'])} / {_f(r['p99'])} / {_f(r['max'])} |")
+    if "lockstep" in res:
+        ls = res["lockstep"]
+        L += ["", "| (c) lockstep over DDS (separate processes) | steps/s |", "|---|---|",
+              f"| no recorder | {_f(ls['no_recorder']['steps_per_s'])} |",
+              f"| with the bag recorder | {_f(ls['recorder']['steps_per_s'])} |"]
+    if "realtime" in res:
+        rt = res["realtime"]
+        lat = rt["latency_us"]
+        frac = rt["held_or_braked_fraction"]
+        L += ["", f"| (d) real time, {rt['period_s'] * 1e3:.0f} ms period, {rt['seconds']:.0f} s | |", "|---|---|",
+              f"| steps (held / braked) | {rt['steps']} ({rt['steps_held']} / {rt['steps_braked']}) |",
+              f"| held or braked | {_f(None if frac is None else 100 * frac, '{:.2f}')} % |",
+              f"| command latency p50 / p99 / max [µs] | {_f(lat.get('p50'))} / {_f(lat.get('p99'))} / {_f(lat.get('max'))} |",
+              f"| energy excess on solved ticks, in a replica [J] | {_f(rt.get('max_energy_excess_solved_J'), '{:.1e}')} |"]
+    st = res["ticks_by_status"]
+    L += ["", f"Ticks by status over (a): {st['solved']} solved, {st['relaxed']} relaxed, {st['fallback']} fallback. "
+          f"Whole bench: {res['wall_s'] / 60:.1f} min."]
+    return "\n".join(L)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
