@@ -17,8 +17,8 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	touch $(STAMP)
 
 demo: install
-	$(BIN)/python -m energy_safety_controller.report --out $(OUT)
-	$(BIN)/python -m energy_safety_controller.human_experiment --out $(OUT)/human --ros
+	$(BIN)/python -m energy_safety_controller.report --out $(OUT) --readme
+	$(BIN)/python -m energy_safety_controller.human_experiment --out $(OUT)/human --ros --readme
 
 test: install
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -43,6 +43,7 @@ from energy_safety_controller.simulation import run  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results.json"
 SECTIONS = ("model", "rows", "assembly", "solve", "telemetry")
+DEFAULT_BACKEND = "osqp"          # solver.backend's default
 
 
 def log(msg: str) -> None:
@@ -126,8 +127,9 @@ def replay(config, calls, select=None) -> dict:
 
 
 def random_zone_inputs(config, n: int, seed: int, speed_fraction: float = 0.3,
-                       sample_interval_s: float = 0.01) -> list:
-    """n random states (within the joint limits, |q̇| ≤ speed_fraction of the velocity limits), with
+                       sample_interval_s: float = 0.01, zone_set=("stop", "working", "free")) -> list:
+    """n random viable states (within the joint limits, |q̇| ≤ speed_fraction of the velocity
+    limits, each joint able to stop before its limit at limits.braking_acceleration_rad_s2), with
     each obstacle at a distance from a random safety point drawn in the stop, working and free
     zones in turn; every obstacle's track as after two samples of it standing still."""
     from energy_safety_controller.dynamics import RobotModel  # noqa: PLC0415
@@ -135,19 +137,25 @@ def random_zone_inputs(config, n: int, seed: int, speed_fraction: float = 0.3,
     robot = RobotModel(ctl.urdf_path(config), config["joint_names"])
     fids = [robot.frame_id(f) for f in config["safety.frames"]]
     d_safe, d_max = config["safety.d_safe_m"], config["safety.d_max_m"]
-    zones = [(0.0, d_safe), (d_safe, d_max), (d_max, 2 * d_max)]
+    bands = {"stop": (0.0, d_safe), "working": (d_safe, d_max), "free": (d_max, 2 * d_max)}
+    zones = [bands[z] for z in zone_set]
     radii = config["obstacles.radii_m"]
     dt = config["control_period_s"]
     calls = []
+    brake = np.asarray(config["limits.braking_acceleration_rad_s2"], float)
     for i in range(n):
-        q = rng.uniform(robot.position_lower, robot.position_upper)
-        qd = speed_fraction * robot.velocity_limit * rng.uniform(-1, 1, robot.nv)
+        while True:   # a state the controller can still brake from before a joint limit (viable)
+            q = rng.uniform(robot.position_lower, robot.position_upper)
+            qd = speed_fraction * robot.velocity_limit * rng.uniform(-1, 1, robot.nv)
+            stop = q + np.sign(qd) * qd * qd / (2.0 * brake)
+            if np.all((stop <= robot.position_upper) & (stop >= robot.position_lower)):
+                break
         robot.update(q, qd)
         t = (i + 1) * dt
         for k, r in enumerate(radii):
             p = robot.frame_kinematics(fids[rng.integers(len(fids))]).position
             u = rng.normal(size=3)
-            lo, hi = zones[(i + k) % 3]
+            lo, hi = zones[(i + k) % len(zones)]
             calls.append(("static_track", (k, p + (r + rng.uniform(lo, hi)) * u / np.linalg.norm(u),
                                            t, sample_interval_s)))
         calls.append(("compute", (t, q, qd)))
@@ -353,8 +361,12 @@ def _bringup(args, seconds_wall: float, diag_window=True) -> dict:
     /diagnostics from here. Returns the last counts and a steps/s from two diagnostics."""
     import rclpy  # noqa: PLC0415
     from diagnostic_msgs.msg import DiagnosticArray  # noqa: PLC0415
-    rclpy.init()
-    node = rclpy.create_node("bench_diagnostics")
+    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("bench_diagnostics", context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
     seen = []
 
     def on_diag(msg):
@@ -368,14 +380,15 @@ def _bringup(args, seconds_wall: float, diag_window=True) -> dict:
     try:
         t_end = time.monotonic() + seconds_wall
         while proc.poll() is None and time.monotonic() < t_end:
-            rclpy.spin_once(node, timeout_sec=0.2)
+            executor.spin_once(timeout_sec=0.2)
         out, _ = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        executor.shutdown()
         node.destroy_node()
-        rclpy.try_shutdown()
+        rclpy.try_shutdown(context=ctx)
     running = [(t, d) for t, d in seen if int(d.get("steps", 0)) > 0]
     rate = None
     if len(running) >= 3:
@@ -383,6 +396,13 @@ def _bringup(args, seconds_wall: float, diag_window=True) -> dict:
         rate = (int(d1["steps"]) - int(d0["steps"])) / (t1 - t0) if t1 > t0 else None
     return {"last": running[-1][1] if running else {}, "steps_per_s": rate, "returncode": proc.returncode,
             "tail": out[-1500:]}
+
+
+def params_file(work: Path, name: str, **values) -> Path:
+    """A params file for every node (/**) with these values."""
+    f = work / f"{name}.yaml"
+    f.write_text("/**:\n  ros__parameters:\n" + "".join(f"    {k}: {v}\n" for k, v in values.items()))
+    return f
 
 
 def lockstep_rate(seconds: float, bag_dir: Path | None) -> dict:
@@ -398,8 +418,7 @@ def realtime_run(seconds: float, work: Path, period_s: float = 0.001) -> dict:
     from energy_safety_controller.metrics import energy_excess_per_pair  # noqa: PLC0415
     from energy_safety_controller.safety import EnergyLimitParams  # noqa: PLC0415
     from energy_safety_controller.params import CONTROLLER, SIM, config_from_yaml  # noqa: PLC0415
-    extra = work / "period.yaml"
-    extra.write_text(f"/**:\n  ros__parameters:\n    control_period_s: {period_s}\n")
+    extra = params_file(work, "realtime", control_period_s=period_s)
     bag = work / "realtime_bag"
     r = _bringup(["--scenario", "nearby_constrained", "--realtime", "--duration", f"{seconds}",
                   "--params", str(extra), "--bag", str(bag), "--timeout", f"{seconds + 300}"], seconds + 400)
@@ -447,7 +466,8 @@ def pairs_config(base, points: int, obstacles: int):
                         allow_read_only=True)
 
 
-PAIRS_SPEED_FRACTION = 0.05   # (e): slow states, so that most ticks are feasible (the nominal path)
+PAIRS_SPEED_FRACTION = 0.05   # (e): slow states, obstacles in the working and free zones, so that
+PAIRS_ZONES = ("working", "free")   # most ticks are feasible: the nominal path's cost per pair
 
 
 def pairs_scaling(base, ticks: int, seed: int) -> dict:
@@ -455,7 +475,8 @@ def pairs_scaling(base, ticks: int, seed: int) -> dict:
     for n, (f, o) in PAIR_LAYOUTS.items():
         cfg = pairs_config(base, f, o)
         log(f"(e) {n} pairs ({f} points × {o} obstacles), {ticks} random states")
-        out[str(n)] = replay(cfg, random_zone_inputs(cfg, ticks, seed, PAIRS_SPEED_FRACTION))
+        out[str(n)] = replay(cfg, random_zone_inputs(cfg, ticks, seed, PAIRS_SPEED_FRACTION,
+                                                     zone_set=PAIRS_ZONES))
     return out
 
 
@@ -513,8 +534,9 @@ def main(argv=None) -> int:
         res["tick"][backend] = {"nearby_constrained": replay(cfg, calls), "random_zones": replay(cfg, rnd)}
     every = max(1, a.ticks // a.qps)
     log(f"(b) capturing every {every}th QP of both replays")
-    problems = capture_qps(scn.controller, calls, every) + capture_qps(rnd_cfg, rnd, every)
-    res["solvers"] = solver_comparison(problems, dt)
+    res["solvers"] = solver_comparison(capture_qps(scn.controller, calls, every), dt)
+    log("(b) the same on the random states' QPs")
+    res["solvers_random"] = solver_comparison(capture_qps(rnd_cfg, rnd, every), dt)
     res["pairs"] = pairs_scaling(scn.controller, a.pair_ticks, a.seed)
     res["whole_arm"] = whole_arm(a.whole_arm_s)
     if not a.skip_ros:
@@ -536,7 +558,7 @@ def main(argv=None) -> int:
 
 def summary(res: dict) -> None:
     """The keys the README and the issue name, at the top level of results.json."""
-    default = "osqp"
+    default = DEFAULT_BACKEND
     tk = res["tick"][default]["nearby_constrained"]
     res["tick_p50_us"], res["tick_p99_us"] = tk["tick_us"]["p50"], tk["tick_us"]["p99"]
     sv = res["solvers"][f"ours_{default}"]
@@ -617,21 +639,24 @@ def table(res: dict) -> str:
             L.append(f"| {name} | {backend} | {r['tick_us']['n']} | "
                      f"{_f(r['tick_us']['p50'])} / {_f(r['tick_us']['p99'])} / {_f(r['tick_us']['max'])} | "
                      + " | ".join(f"{_f(s[k]['p50'])} / {_f(s[k]['p99'])}" for k in SECTIONS) + " |")
-    sv = res["solvers"]
-    L += ["", f"| (b) solver, same {sv['qps']} QPs ({sv.get('reference_certified', 0)} with a certified exact "
-          "reference) | solve [µs] | speed-up vs Gurobi (median) | max τ diff vs exact [N·m] |",
-          "|---|---|---|---|"]
     names = {"ours_osqp": "ours, OSQP (set up once, updated, warm start)", "ours_daqp": "ours, DAQP",
              "osqp_scratch": "OSQP rebuilt each QP", "clarabel": "Clarabel (built each QP)",
              "gurobi_persistent": "Gurobi, one persistent model (optimize only)"}
-    for k, label in names.items():
-        r = sv[k]
-        L.append(f"| {label} | {_f(r['solve_us']['p50'])} / {_f(r['solve_us']['p99'])} / {_f(r['solve_us']['max'])} | "
-                 f"{r['speedup_vs_gurobi']:.1f}× | {_f(r['max_tau_diff_vs_reference_Nm'], '{:.1e}')} |")
-    L.append(f"| ours, whole `TorqueQP.solve` (validation, assembly, solve, verification), OSQP | "
-             f"{_f(sv['ours_osqp']['torque_qp_us']['p50'])} / {_f(sv['ours_osqp']['torque_qp_us']['p99'])} | | |")
+    for key, what in (("solvers", "nearby_constrained"), ("solvers_random", "random states")):
+        sv = res[key]
+        L += ["", f"| (b) solver, the same {sv['qps']} QPs of {what} ({sv.get('reference_certified', 0)} with a "
+              "certified exact reference) | solve [µs] | speed-up vs Gurobi (median) | max τ diff vs exact [N·m] |",
+              "|---|---|---|---|"]
+        for k, label in names.items():
+            r = sv[k]
+            L.append(f"| {label} | {_f(r['solve_us']['p50'])} / {_f(r['solve_us']['p99'])} / "
+                     f"{_f(r['solve_us']['max'])} | {r['speedup_vs_gurobi']:.1f}× | "
+                     f"{_f(r['max_tau_diff_vs_reference_Nm'], '{:.1e}')} |")
+        L.append(f"| ours, whole `TorqueQP.solve` (validation, assembly, solve, verification), OSQP | "
+                 f"{_f(sv['ours_osqp']['torque_qp_us']['p50'])} / {_f(sv['ours_osqp']['torque_qp_us']['p99'])} | | |")
     L += ["", f"| (e) pairs (points × obstacles), random states at ≤ {PAIRS_SPEED_FRACTION:.0%} of the velocity "
-          "limits | tick p50 / p99 [µs] | solved / relaxed |", "|---|---|---|"]
+          f"limits, obstacles in the {' and '.join(PAIRS_ZONES)} zones | tick p50 / p99 [µs] | solved / relaxed |",
+          "|---|---|---|"]
     for k, r in res["pairs"].items():
         f, o = PAIR_LAYOUTS[int(k)]
         st = r["ticks_by_status"]
@@ -645,18 +670,19 @@ def table(res: dict) -> str:
             L.append(f"| {sel.replace('_', ' ')} ({r['n']} ticks) | {backend} | {_f(r['p50'])} / {_f(r['p99'])} / {_f(r['max'])} |")
     if "lockstep" in res:
         ls = res["lockstep"]
-        L += ["", "| (c) lockstep over DDS (separate processes) | steps/s |", "|---|---|",
-              f"| no recorder | {_f(ls['no_recorder']['steps_per_s'])} |",
+        L += ["", "| (c) lockstep over DDS (sim, controller, obstacle node: separate processes) | steps/s |",
+              "|---|---|", f"| no recorder | {_f(ls['no_recorder']['steps_per_s'])} |",
               f"| with the bag recorder | {_f(ls['recorder']['steps_per_s'])} |"]
     if "realtime" in res:
         rt = res["realtime"]
-        lat = rt["latency_us"]
-        frac = rt["held_or_braked_fraction"]
-        L += ["", f"| (d) real time, {rt['period_s'] * 1e3:.0f} ms period, {rt['seconds']:.0f} s | |", "|---|---|",
-              f"| steps (held / braked) | {rt['steps']} ({rt['steps_held']} / {rt['steps_braked']}) |",
+        lat, frac = rt["latency_us"], rt["held_or_braked_fraction"]
+        L += ["", f"| (d) real time over DDS, {rt['period_s'] * 1e3:.0f} ms period, {rt['seconds']:.0f} s | |",
+              "|---|---|", f"| steps (held / braked) | {rt['steps']} ({rt['steps_held']} / {rt['steps_braked']}) |",
               f"| held or braked | {_f(None if frac is None else 100 * frac, '{:.2f}')} % |",
-              f"| command latency p50 / p99 / max [µs] | {_f(lat.get('p50'))} / {_f(lat.get('p99'))} / {_f(lat.get('max'))} |",
-              f"| energy excess on solved ticks, in a replica [J] | {_f(rt.get('max_energy_excess_solved_J'), '{:.1e}')} |"]
+              f"| command latency (state published → command received) p50 / p99 / max [µs] | "
+              f"{_f(lat.get('p50'))} / {_f(lat.get('p99'))} / {_f(lat.get('max'))} |",
+              f"| energy excess on solved ticks, judged in a replica from the bag [J] | "
+              f"{_f(rt.get('max_energy_excess_solved_J'), '{:.1e}')} |"]
     st = res["ticks_by_status"]
     L += ["", f"Ticks by status over (a): {st['solved']} solved, {st['relaxed']} relaxed, {st['fallback']} fallback. "
           f"Whole bench: {res['wall_s'] / 60:.1f} min."]

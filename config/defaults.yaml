@@ -124,7 +124,7 @@ controller_node:
     trajectory.repeat: true
     # deceleration assumed available to brake before a position limit [rad/s^2]
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
-    # QP backend of the full problem: osqp (ADMM, warm-started, fixed pattern) or daqp (dual active set, exact); the relaxation cascade uses OSQP either way [-]
+    # QP backend, for the full problem and the relaxation cascade's projections: osqp (ADMM, set up once, warm-started, fixed pattern) or daqp (dual active set, exact) [-]
     solver.backend: "osqp"
     # OSQP absolute tolerance [-]
     solver.eps_abs: 1.0e-07
@@ -189,7 +189,7 @@ sim_node:
     sim.contact_stiffness_N_m: 50000.0
     # obstacle contact damping [N.s/m] (read-only)
     sim.contact_damping_N_s_m: 100.0
-    # publish contact forces [-]
+    # publish contact forces (~/contact_forces, ~/link_contacts), each while it has a subscriber [-]
     sim.publish_contacts: true
     # the person's capsules are seen but do not collide [-] (read-only)
     sim.ghost_human: false

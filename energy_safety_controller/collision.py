@@ -72,19 +72,28 @@ class ObstaclePart:
         self.name, self.radius_m, self.capsule = name, float(radius_m), capsule
         self.shape = coal.Capsule(self.radius_m, 0.0) if capsule else coal.Sphere(self.radius_m)
         self.a = self.b = np.zeros(3)
-        self.transform = coal.Transform3s()
+        self._transform = coal.Transform3s()
+        self._posed = True
 
     def place(self, a: np.ndarray, b: np.ndarray | None = None) -> None:
+        """New end points; coal's pose of the shape follows when a distance query needs it."""
         self.a = np.asarray(a, float)
         self.b = self.a if b is None else np.asarray(b, float)
-        axis = self.b - self.a
-        length = float(np.linalg.norm(axis))
-        if self.capsule:
-            self.shape.halfLength = 0.5 * length
-            R = rotation_z_to(axis / length) if length > 1e-12 else np.eye(3)
-            self.transform = coal.Transform3s(R, 0.5 * (self.a + self.b))
-        else:
-            self.transform = coal.Transform3s(np.eye(3), self.a)
+        self._posed = False
+
+    @property
+    def transform(self) -> coal.Transform3s:
+        if not self._posed:
+            if self.capsule:
+                axis = self.b - self.a
+                length = math.sqrt(float(axis @ axis))
+                self.shape.halfLength = 0.5 * length
+                R = rotation_z_to(axis / length) if length > 1e-12 else np.eye(3)
+                self._transform = coal.Transform3s(R, 0.5 * (self.a + self.b))
+            else:
+                self._transform = coal.Transform3s(np.eye(3), self.a)
+            self._posed = True
+        return self._transform
 
     def axis_parameter(self, point) -> float:
         """s ∈ [0, 1] of the axis point nearest to `point` (0 at a, 1 at b)."""
@@ -182,7 +191,8 @@ class RobotGeometry:
         else:
             M = link_pose * self.link_placements[k]
             T = coal.Transform3s(M.rotation, M.translation)
-        d = coal.distance(self.shapes[k], T, part.shape, part.transform, self.request, res)
+        T_part = part.transform            # first: it also sets a capsule's half length
+        d = coal.distance(self.shapes[k], T, part.shape, T_part, self.request, res)
         # copies: `normal` (at least) is a view into the result, which the next query overwrites
         c1, c2, n = np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), np.array(res.normal)
         nn = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])

@@ -108,7 +108,7 @@ SCHEMA: list[ParamSpec] = [
     _p("trajectory.repeat", "bool", True, "-", "cycle through the waypoints; false: stop at the last", C),
     # joint limits and solver
     _p("limits.braking_acceleration_rad_s2", "double_array", [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0], "rad/s^2", "deceleration assumed available to brake before a position limit", C, length=7, range=(0.01, 1e4)),
-    _p("solver.backend", "string", "osqp", "-", "QP backend of the full problem: osqp (ADMM, warm-started, fixed pattern) or daqp (dual active set, exact); the relaxation cascade uses OSQP either way", C, choices=("osqp", "daqp")),
+    _p("solver.backend", "string", "osqp", "-", "QP backend, for the full problem and the relaxation cascade's projections: osqp (ADMM, set up once, warm-started, fixed pattern) or daqp (dual active set, exact)", C, choices=("osqp", "daqp")),
     _p("solver.eps_abs", "double", 1e-7, "-", "OSQP absolute tolerance", C, range=(1e-12, 1e-2)),
     _p("solver.eps_rel", "double", 1e-7, "-", "OSQP relative tolerance", C, range=(1e-12, 1e-2)),
     _p("solver.max_iter", "int", 20000, "-", "OSQP iteration cap per solve", C, range=(10, 1000000)),
@@ -122,7 +122,7 @@ SCHEMA: list[ParamSpec] = [
     _p("sim.max_hold_steps", "int", 2, "-", "real time: a command is applied for at most this many steps (a late controller leaves it held), then the brake until a fresh one", S, range=(1, 1000)),
     _p("sim.contact_stiffness_N_m", "double", 5e4, "N/m", "obstacle contact stiffness", S, range=(1.0, 1e9), read_only=True),
     _p("sim.contact_damping_N_s_m", "double", 100.0, "N.s/m", "obstacle contact damping", S, range=(0.0, 1e7), read_only=True),
-    _p("sim.publish_contacts", "bool", True, "-", "publish contact forces", S),
+    _p("sim.publish_contacts", "bool", True, "-", "publish contact forces (~/contact_forces, ~/link_contacts), each while it has a subscriber", S),
     _p("sim.ghost_human", "bool", False, "-", "the person's capsules are seen but do not collide", S, read_only=True),
     _p("sim.ghost_obstacles", "string_array", [], "-", "obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm)", S, read_only=True),
     # obstacle node

@@ -249,7 +249,7 @@ class TorqueQP:
         self.formulation = _Formulation(n, m, dt, indicator, eps_abs, eps_rel, max_iter, polish,
                                         max_linearisations, linearisation_tolerance_J,
                                         torque_margin_N_m, backend)
-        self.projection = _Projection(n, m, dt, eps_abs, eps_rel, max_iter)
+        self.projection = _Projection(n, m, dt, eps_abs, eps_rel, max_iter, backend)
         self._no_slack = np.zeros(m)
         self._no_slack.flags.writeable = False
 
@@ -346,8 +346,10 @@ class _Projection:
     where the widened rows leave only a corner of the box.
     """
 
-    def __init__(self, n, m, dt, eps_abs, eps_rel, max_iter):
-        self.n, self.m, self.dt = n, m, dt
+    def __init__(self, n, m, dt, eps_abs, eps_rel, max_iter, backend="osqp"):
+        self.n, self.m, self.dt, self.backend = n, m, dt, backend
+        self._eye = np.eye(n)
+        self._sense = np.zeros(2 * n + m, dtype=np.intc)
         self.nc = 2 * n + m + 1          # + the pinned z row (see _Formulation)
         mask = np.zeros((self.nc, n + 1), bool)
         mask[np.arange(n), np.arange(n)] = True
@@ -385,12 +387,19 @@ class _Projection:
         GM = st.G @ Minv
         A[2 * n:2 * n + self.m, :n] = GM * S
         top = (np.abs(GM) @ S) * 1.01 + 1e-6                  # above max gᵀq̈ + gM b over the box
-        u[2 * n:2 * n + self.m] = np.where(st.active, (1 - alpha) * (st.upper(self.dt) + GM @ pb.b)
+        finite_upper = np.where(st.active, st.upper(self.dt), 0.0)   # inactive rows: +inf below
+        u[2 * n:2 * n + self.m] = np.where(st.active, (1 - alpha) * (finite_upper + GM @ pb.b)
                                            + alpha * top, INF)
         q = np.append(-np.asarray(tau_target, float) / S, 0.0)
         Ad = A[self._idx]
         if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(q)) and np.all(l <= u)):
             return None, 0
+        if self.backend == "daqp":   # the box as simple bounds, then the joint and energy rows
+            x, _, flag, info = daqp.solve(self._eye, q[:n], A[n:2 * n + self.m, :n],
+                                          np.minimum(u[:2 * n + self.m], DAQP_INFTY),
+                                          np.maximum(l[:2 * n + self.m], -DAQP_INFTY), self._sense)
+            ok = flag == 1 and _finite(x)
+            return (x * S if ok else None), int(info.get("iterations", 0))
         if self._solver is None:
             self._solver = osqp.OSQP()
             self._solver.setup(sp.identity(n + 1, format="csc"), q,
@@ -446,6 +455,7 @@ class _Formulation:
         self._c = np.zeros(self.nx)
         self._ones = np.ones(m)
         self.backend_time_s = 0.0
+        self.unpolished = 0      # OSQP answers whose polishing failed (then solved by DAQP)
         self._eye = np.eye(n)
         self._l = np.full(self.nc, -INF)
         self._u = np.full(self.nc, INF)
@@ -537,6 +547,13 @@ class _Formulation:
                 qdd = T @ x
             else:
                 x, info_iter, status = self._osqp(Ad, c, l, u)
+                if x is not None and self._ext.info.status_polish != 1:
+                    # ADMM's answer meets the rows to its tolerance only; polishing (the exact
+                    # active set) failed: the same QP by DAQP, exact, if it solves it
+                    self.unpolished += 1
+                    xd, it_d, st_d = self._daqp(c, l, u)
+                    if xd is not None:
+                        x, info_iter, status = np.append(xd, 0.0), info_iter + it_d, f"{status}, unpolished -> {st_d}"
                 self.backend_time_s += time.perf_counter() - t_b
                 iters += info_iter
                 if x is None:

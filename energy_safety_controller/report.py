@@ -121,6 +121,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("results"))
     ap.add_argument("--scenario", action="append", choices=SCENARIOS)
     ap.add_argument("--duration", type=float, default=None, help="override every scenario's duration [s]")
+    ap.add_argument("--readme", action="store_true",
+                    help="also write the acceptance table into README.md (source tree)")
     ap.add_argument("--reuse", action="store_true",
                     help="re-measure existing results (in_process/metrics.json, ros/*_bag) instead of running")
     a = ap.parse_args(argv)
@@ -140,6 +142,11 @@ def main(argv=None) -> int:
     (a.out / "REPORT.md").write_text(text)
     print(text)
     print(f"[report] wrote {a.out / 'REPORT.md'}")
+    if a.readme:
+        from .params import replace_block  # noqa: PLC0415
+        readme = Path(__file__).resolve().parents[1] / "README.md"
+        readme.write_text(replace_block(readme.read_text(), "acceptance", acceptance_table(in_proc, ros)))
+        print(f"[report] wrote the acceptance table into {readme}")
     return 0
 
 

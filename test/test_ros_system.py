@@ -272,6 +272,29 @@ def test_realtime_never_runs_away_late_commands_end_in_the_brake(ros, tmp_path, 
         node.destroy_node()
 
 
+def test_at_1_khz_the_controller_answers_the_newest_state_not_a_backlog(ros, tmp_path):
+    """Real time at 1 ms: a controller slower than the sim must answer the newest state, never
+    work through a queue of old ones (each answer then seconds late, every step braked)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    node = Listener({"/controller_node/solver": Float64MultiArray})
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    per = ["control_period_s:=0.001"]
+    sim, ctrl = _system("free_motion", tmp_path, sim_params=["sim.mode:=realtime", *per], ctrl_params=per)
+    try:
+        assert spin_until(node, lambda: len(node.msgs["/controller_node/solver"]) > 0, 60.0)
+        spin_until(node, lambda: False, 8.0)
+        n0 = len(diags)
+        assert spin_until(node, lambda: len(diags) > n0 and _sim_diag(diags[n0:]) is not None, 5.0)
+        values = {kv.key: kv.value for kv in _sim_diag(diags[n0:]).values}
+        print(values)
+        assert int(values["command_latency_samples"]) > 100
+        assert float(values["command_latency_p99_us"]) <= 1e5, values   # ≤ 0.1 s
+    finally:
+        stop(ctrl, sim)
+        node.destroy_node()
+
+
 def test_a_second_command_publisher_cannot_step_the_arm(ros, tmp_path):
     """Lockstep: a rogue publisher of (unlabelled) zero torques beside the controller: its
     commands are refused and never applied, /diagnostics says why, the controller drives on."""

@@ -16,8 +16,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..controller import SafetyController
 from ..failsafe import StatusWindow
 from ..params import CONTROLLER, runtime_change_refused, safety_loosening
-from .ros_common import (OBSTACLE_SUB, RELIABLE, STAMP_LABEL, JointOrder, SchemaParameters, spin_node,
-                         stamp_to_s)
+from .ros_common import (OBSTACLE_SUB, RELIABLE, STAMP_LABEL, STATE_SUB, JointOrder, SchemaParameters,
+                         spin_node, stamp_to_s)
 
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
                  "energy_limit_J", "zone", "slack_J"]
@@ -57,7 +57,7 @@ class ControllerNode(Node):
         self.solver_pub = self.create_publisher(Float64MultiArray, "~/solver", RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.marker_pub = self.create_publisher(MarkerArray, "~/markers", 10)
-        self.create_subscription(JointState, "joint_states", self._on_joint_state, RELIABLE)
+        self.create_subscription(JointState, "joint_states", self._on_joint_state, STATE_SUB)
         for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
             self.create_subscription(PointStamped, topic,
                                      lambda msg, n=name: self._on_obstacle(n, msg), OBSTACLE_SUB)
@@ -145,14 +145,17 @@ class ControllerNode(Node):
         self.cmd_pub.publish(cmd)
         self.status.add(tel)
         self.last_tel = tel
-        self.energy_pub.publish(multiarray(
-            [[p.distance_m, p.approach_speed_m_s, p.equivalent_mass_kg, p.indicator_J,
-              p.energy_limit_J, p.zone, p.slack] for p in tel.pairs], ENERGY_FIELDS,
-            ";".join(f"{p.frame}/{p.obstacle}" for p in tel.pairs)))
-        self.solver_pub.publish(multiarray(
-            [[t, float(tel.outcome), tel.iterations, tel.linearisations, tel.solve_time_s * 1e6, tick_us,
-              tel.joint_slack_max, tel.energy_slack_max, tel.position_error_m,
-              tel.orientation_error_rad]], SOLVER_FIELDS, tel.status))
+        # per-tick telemetry is built and sent only while someone subscribes (a recorder, a plot)
+        if self.energy_pub.get_subscription_count() > 0:
+            self.energy_pub.publish(multiarray(
+                [[p.distance_m, p.approach_speed_m_s, p.equivalent_mass_kg, p.indicator_J,
+                  p.energy_limit_J, p.zone, p.slack] for p in tel.pairs], ENERGY_FIELDS,
+                ";".join(f"{p.frame}/{p.obstacle}" for p in tel.pairs)))
+        if self.solver_pub.get_subscription_count() > 0:
+            self.solver_pub.publish(multiarray(
+                [[t, float(tel.outcome), tel.iterations, tel.linearisations, tel.solve_time_s * 1e6, tick_us,
+                  tel.joint_slack_max, tel.energy_slack_max, tel.position_error_m,
+                  tel.orientation_error_rad]], SOLVER_FIELDS, tel.status))
 
     def _check_obstacle_sources(self):
         cfg = self.params.config

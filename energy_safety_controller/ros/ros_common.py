@@ -22,6 +22,10 @@ _TYPES = {"double": (ParameterType.PARAMETER_DOUBLE, Parameter.Type.DOUBLE),
 # Lockstep: every state and every command must arrive, in order.
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+# The controller's joint_states: the newest state only. In lockstep one state is pending at a time;
+# in real time a controller slower than the sim answers the newest state, never a queue of old ones.
+STATE_SUB = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
 # Obstacles: latched on the publisher side; subscribers stay VOLATILE so that any publisher matches.
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -230,23 +230,26 @@ class SimNode(Node):
         self.waiting = True
         self._published_wall[self.plant.steps % LATENCY_WINDOW] = time.perf_counter()
         self.js_pub.publish(js)
-        if self.cfg["sim.publish_contacts"]:
+        # contact telemetry: built and sent only while someone subscribes
+        if not self.cfg["sim.publish_contacts"]:
+            return
+        bodies = list(self.plant.bodies())
+        if self.contact_pub.get_subscription_count() > 0:
             m = Float64MultiArray()
-            bodies = list(self.plant.bodies())
             m.layout.dim = [MultiArrayDimension(label=",".join(bodies), size=len(bodies), stride=len(bodies))]
             m.data = s.contact_force_N.tolist()
             self.contact_pub.publish(m)
-            if self.cfg["human.keypoint_count"]:
-                # normal force per (body, robot link): rows bodies, columns links (base first)
-                links = [self.plant.link_names[i] for i in sorted(self.plant.link_names)]
-                lc = Float64MultiArray()
-                lc.layout.dim = [MultiArrayDimension(label="bodies=" + ",".join(bodies), size=len(bodies),
-                                                     stride=len(bodies) * len(links)),
-                                 MultiArrayDimension(label="links=" + ",".join(links), size=len(links),
-                                                     stride=len(links))]
-                lc.data = [float(x) for b in bodies
-                           for x in self.plant.link_contacts.get(b, np.zeros(len(links)))]
-                self.link_contact_pub.publish(lc)
+        if self.cfg["human.keypoint_count"] and self.link_contact_pub.get_subscription_count() > 0:
+            # normal force per (body, robot link): rows bodies, columns links (base first)
+            links = [self.plant.link_names[i] for i in sorted(self.plant.link_names)]
+            lc = Float64MultiArray()
+            lc.layout.dim = [MultiArrayDimension(label="bodies=" + ",".join(bodies), size=len(bodies),
+                                                 stride=len(bodies) * len(links)),
+                             MultiArrayDimension(label="links=" + ",".join(links), size=len(links),
+                                                 stride=len(links))]
+            lc.data = [float(x) for b in bodies
+                       for x in self.plant.link_contacts.get(b, np.zeros(len(links)))]
+            self.link_contact_pub.publish(lc)
 
     def _publish_diagnostics(self):
         arr = DiagnosticArray()
