@@ -39,11 +39,12 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 from energy_safety_controller import controller as ctl  # noqa: E402
 from energy_safety_controller.experiments import load_scenario  # noqa: E402
 from energy_safety_controller.failsafe import Outcome  # noqa: E402
+from energy_safety_controller.params import BY_NAME  # noqa: E402
 from energy_safety_controller.simulation import run  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results.json"
 SECTIONS = ("model", "rows", "assembly", "solve", "telemetry")
-DEFAULT_BACKEND = "osqp"          # solver.backend's default
+DEFAULT_BACKEND = BY_NAME["solver.backend"].default   # the summary keys are the default backend's
 
 
 def log(msg: str) -> None:
@@ -473,7 +474,7 @@ PAIRS_ZONES = ("working", "free")   # most ticks are feasible: the nominal path'
 def pairs_scaling(base, ticks: int, seed: int) -> dict:
     out = {}
     for n, (f, o) in PAIR_LAYOUTS.items():
-        cfg = pairs_config(base, f, o)
+        cfg = pairs_config(base, f, o).replace({"solver.backend": DEFAULT_BACKEND})
         log(f"(e) {n} pairs ({f} points × {o} obstacles), {ticks} random states")
         out[str(n)] = replay(cfg, random_zone_inputs(cfg, ticks, seed, PAIRS_SPEED_FRACTION,
                                                      zone_set=PAIRS_ZONES))
@@ -518,7 +519,10 @@ def main(argv=None) -> int:
                     help="measure nothing: write the README's performance section from the results file")
     a = ap.parse_args(argv)
     if a.readme:
-        return write_readme(json.loads(a.out.read_text()))
+        res = json.loads(a.out.read_text())
+        summary(res)          # the top-level keys again, for today's default backend
+        a.out.write_text(json.dumps(res, indent=1) + "\n")
+        return write_readme(res)
     res = {"machine": machine()}
     t_start = time.monotonic()
     dt = 1e-3
@@ -560,6 +564,7 @@ def summary(res: dict) -> None:
     """The keys the README and the issue name, at the top level of results.json."""
     default = DEFAULT_BACKEND
     tk = res["tick"][default]["nearby_constrained"]
+    res["default_backend"] = default
     res["tick_p50_us"], res["tick_p99_us"] = tk["tick_us"]["p50"], tk["tick_us"]["p99"]
     sv = res["solvers"][f"ours_{default}"]
     res["solve_p50_us"], res["solve_p99_us"] = sv["solve_us"]["p50"], sv["solve_us"]["p99"]
@@ -585,8 +590,8 @@ def summary(res: dict) -> None:
 
 TARGETS = [  # (key in results.json, label, target, met(value)) — the performance issue's table
     ("tick_p99_us", "tick p99, nearby_constrained, default backend [µs]", "≤ 250", lambda v: v <= 250),
-    ("solve_p99_us", "solve p99, default backend [µs]", "≤ 100", lambda v: v <= 100),
-    ("max_tau_diff_vs_reference_Nm", "τ against the exact reference [N·m]", "≤ 1e-6", lambda v: v <= 1e-6),
+    ("solve_p99_us", "solve p99, default backend, nearby_constrained's QPs [µs]", "≤ 100", lambda v: v <= 100),
+    ("max_tau_diff_vs_reference_Nm", "τ against the exact reference, same QPs [N·m]", "≤ 1e-6", lambda v: v <= 1e-6),
     ("solve_speedup_vs_gurobi", "speed-up vs Gurobi, persistent model (median)", "≥ 5×", lambda v: v >= 5),
     ("lockstep_steps_per_s", "lockstep over DDS, no recorder [steps/s]", "≥ 1000", lambda v: v >= 1000),
     ("realtime_held_fraction", "real time 1 kHz: held or braked steps", "≤ 1 %", lambda v: v <= 0.01),
@@ -610,6 +615,7 @@ def targets_table(res: dict) -> str:
                                                    f"{v:.2g}" if abs(v) < 0.01 or abs(v) >= 1e5 else f"{v:.0f}"
                                                    if abs(v) >= 10 else f"{v:.1f}")
         L.append(f"| {label} | {target} | {shown} | {'' if v is None else 'yes' if ok(v) else '**no**'} |")
+    L.append(f"\nDefault backend: `solver.backend: {res.get('default_backend', DEFAULT_BACKEND)}`.")
     return "\n".join(L)
 
 
@@ -654,7 +660,7 @@ def table(res: dict) -> str:
                      f"{_f(r['max_tau_diff_vs_reference_Nm'], '{:.1e}')} |")
         L.append(f"| ours, whole `TorqueQP.solve` (validation, assembly, solve, verification), OSQP | "
                  f"{_f(sv['ours_osqp']['torque_qp_us']['p50'])} / {_f(sv['ours_osqp']['torque_qp_us']['p99'])} | | |")
-    L += ["", f"| (e) pairs (points × obstacles), random states at ≤ {PAIRS_SPEED_FRACTION:.0%} of the velocity "
+    L += ["", f"| (e) pairs (points × obstacles), default backend, random states at ≤ {PAIRS_SPEED_FRACTION:.0%} of the velocity "
           f"limits, obstacles in the {' and '.join(PAIRS_ZONES)} zones | tick p50 / p99 [µs] | solved / relaxed |",
           "|---|---|---|"]
     for k, r in res["pairs"].items():
