@@ -270,7 +270,7 @@ class SimNode(Node):
         st.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
         if self.latencies_s:
             lat = np.asarray(self.latencies_s) * 1e6
-            st.values += [KeyValue(key=f"command_latency_{name}_us", value=f"{v:.1f}") for name, v in
+            st.values += [KeyValue(key=f"command_latency_{name}_us", value=f"{v:.0f}") for name, v in
                           (("p50", np.median(lat)), ("p99", np.percentile(lat, 99)), ("max", lat.max()))]
             st.values.append(KeyValue(key="command_latency_samples", value=str(len(lat))))
         arr.status = [st]
