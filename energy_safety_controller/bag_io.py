@@ -118,7 +118,14 @@ def obstacle_samples(run: dict, topic: str):
     return stamps, np.array(pts).reshape(-1, 3)
 
 
-def plant_log(run: dict, controller: Config, sim: Config) -> dict:
+def _in_run(t, until_s):
+    """States after the first, up to the run's end (`until_s`: its duration in sim time; after
+    it a bringup is shutting down — the sim may brake without a controller — which is not the run)."""
+    keep = t > t[0]
+    return keep if until_s is None else keep & (t <= until_s + 1e-9)
+
+
+def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None = None) -> dict:
     """The in-process log format (state after each step), measured in a PyBullet replica."""
     plant = make_plant(sim, controller)
     try:
@@ -132,7 +139,7 @@ def plant_log(run: dict, controller: Config, sim: Config) -> dict:
             pb.resetJointState(plant.robot, j, qj, 0.0, physicsClientId=plant.client)
         p0, _, R0, _, _ = task.measure(q_all[0], np.zeros(len(order)))
         traj.start(p0, R0, t_all[0])
-        sel = t_all > t_all[0]
+        sel = _in_run(t_all, until_s)
         t, q, qd = t_all[sel], q_all[sel], qd_all[sel]
         n = len(t)
         radii = controller["obstacles.radii_m"]
@@ -192,7 +199,7 @@ def keypoint_samples(run: dict, topic: str):
     return stamps, np.array(frames)
 
 
-def arm_log(run: dict, controller: Config, sim: Config) -> dict:
+def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = None) -> dict:
     """Whole-arm pair logs of a bag with a person, measured in a PyBullet replica (ArmJudge):
     the recorded joint states, the published keypoints interpolated between their stamps
     (obstacle_motion.interpolate_samples, per keypoint), and the controller's outcome and PD
@@ -208,7 +215,7 @@ def arm_log(run: dict, controller: Config, sim: Config) -> dict:
         ctrl = SafetyController(controller)
         judge = ArmJudge(plant, ctrl, controller, controller["safety.indicator"] == "signed")
         order = [run["names"].index(n) for n in plant.joint_names]
-        sel = run["t"] > run["t"][0]
+        sel = _in_run(run["t"], until_s)
         t, q, qd = run["t"][sel], run["q"][sel][:, order], run["qd"][sel][:, order]
         n, P = len(t), len(judge.pair_names)
         dt = controller["control_period_s"]

@@ -146,7 +146,7 @@ def ros_variant(out_dir: Path, duration_s=None) -> dict:
             raise RuntimeError("bringup failed")
     scn = load_scenario(SCENARIO, duration_s)
     run_ = read_run(bag)
-    log = arm_log(run_, scn.controller, scn.sim)
+    log = arm_log(run_, scn.controller, scn.sim, until_s=scn.duration_s)
     ticks = np.array([s["tick_time_us"] for s in run_["solver"]]) if run_["solver"] else np.zeros(1)
     counts = {name: int(np.sum(log["outcome"] == code)) for name, code in
               (("solved", 0), ("relaxed", 1), ("fallback", 2), ("without_telemetry", -1))}

@@ -33,7 +33,7 @@ def ros_run(name: str, out: Path, duration=None, reuse=False) -> dict:
     print(f"[report] {name}: measuring {bag}", flush=True)
     scn = load_scenario(name, duration)
     run = read_run(bag)
-    log = plant_log(run, scn.controller, scn.sim)
+    log = plant_log(run, scn.controller, scn.sim, until_s=scn.duration_s)
     tick = np.array([s["tick_time_us"] for s in run["solver"]]) if run["solver"] else np.zeros(1)
     counts = {k: sum(1 for s in run["solver"] if int(s.get("outcome", 2)) == o.value)
               for k, o in (("solved", Outcome.SOLVED), ("relaxed", Outcome.RELAXED),

@@ -180,3 +180,16 @@ def test_bringup_human_reaches_in_protects_every_link_and_records_the_person(tmp
     assert m["max_robot_own_excess_relaxed_J"] <= 1e-4
     # `obstacles.names: []` honoured: no phantom unseen obstacle holding the arm in conservative mode
     assert np.sum(log["outcome"] == 0) > 0.5 * len(log["outcome"])
+
+
+def test_a_bringup_ends_without_the_sim_braking_for_a_missing_controller(stop_bag):
+    """Shutdown order: the plant stops first. Before, the controller was stopped first and a slow
+    exit (> sim.command_timeout_s) left the sim braking with no controller: an ERROR in every
+    run's log, and a tail of braked states in the bag that the metrics then judged."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(stop_bag) as r:
+        status = [ts.deserialize_cdr(raw, c.msgtype).data
+                  for c, _, raw in r.messages(connections=[c for c in r.connections if c.topic == "/sim_node/status"])]
+    assert not any("braking" in s for s in status), status

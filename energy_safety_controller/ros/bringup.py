@@ -104,7 +104,9 @@ def main(argv=None) -> int:
                 failed.append("timeout")
                 break
     finally:
-        order = ["controller_node", "obstacle_node", "human_node", "sim_node", "bag_recorder"]
+        # the sim-time helpers while the sim still runs (their timers need /clock to wake up and see
+        # Ctrl-C), then the plant, so that it does not brake for the controller's exit, then the rest
+        order = ["obstacle_node", "human_node", "sim_node", "controller_node", "bag_recorder"]
         for name in order:
             p = procs.get(name)
             if p is not None and p.poll() is None:
