@@ -158,6 +158,8 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
                                       for o in controller["obstacles.names"]])
         log["tau_cmd"] = run["tau_cmd"][np.nonzero(sel)[0] - 1][:, order]  # the command that led there
         cf = run["contact_force"]
+        tail = int(np.sum(t_all > t[-1])) if n else 0   # states after the run (shutdown): theirs too
+        cf = cf[:len(cf) - tail] if tail else cf
         log["contact_force"] = cf[-n:] if len(cf) >= n else np.zeros((n, no))
         outcome = {round(s["t_s"] * 1e9): int(s["outcome"]) for s in run["solver"] if "t_s" in s}
         if outcome:  # the tick at t − δt led to the state at t; unknown ticks count as fallback
@@ -249,6 +251,8 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
             (log["distance"][i], log["approach_speed"][i], log["equivalent_mass"][i],
              log["reduced_mass"][i], log["indicator"][i], log["robot_indicator"][i]) = m
         lc = run["link_contacts"]
+        tail = int(np.sum(run["t"] > t[-1])) if n else 0   # states after the run (shutdown): theirs too
+        lc = lc[:len(lc) - tail] if tail else lc
         if len(lc) >= n:
             links = [plant.link_names[k] for k in sorted(plant.link_names)]
             bodies = list(plant.bodies())
