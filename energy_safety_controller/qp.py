@@ -323,6 +323,16 @@ class TorqueQP:
                         time.perf_counter() - t0, joint, energy, 0.0)
 
 
+def _daqp_solve(H, f, A, lower, upper, sense):
+    """(x or None, iterations, status) of min ½xᵀHx + fᵀx, lower ≤ [x; A x] ≤ upper (bounds on x
+    first where lower/upper are longer than A), infinities clamped to DAQP_INFTY."""
+    x, _, flag, info = daqp.solve(H, f, A, np.minimum(upper, DAQP_INFTY), np.maximum(lower, -DAQP_INFTY), sense)
+    iters = int(info.get("iterations", 0))
+    if flag != 1 or not _finite(x):
+        return None, iters, f"DAQP: exit flag {flag} ({DAQP_FLAGS.get(flag, 'unknown')})"
+    return x, iters, "solved (DAQP)"
+
+
 def _checked_update(solver, **data) -> bool:
     """OSQP update with its return codes checked (osqp.OSQP.update drops them)."""
     ext = getattr(solver, "_solver", None)
@@ -395,11 +405,9 @@ class _Projection:
         if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(q)) and np.all(l <= u)):
             return None, 0
         if self.backend == "daqp":   # the box as simple bounds, then the joint and energy rows
-            x, _, flag, info = daqp.solve(self._eye, q[:n], A[n:2 * n + self.m, :n],
-                                          np.minimum(u[:2 * n + self.m], DAQP_INFTY),
-                                          np.maximum(l[:2 * n + self.m], -DAQP_INFTY), self._sense)
-            ok = flag == 1 and _finite(x)
-            return (x * S if ok else None), int(info.get("iterations", 0))
+            r = 2 * n + self.m
+            x, iters, _ = _daqp_solve(self._eye, q[:n], A[n:r, :n], l[:r], u[:r], self._sense)
+            return (None if x is None else x * S), iters
         if self._solver is None:
             self._solver = osqp.OSQP()
             self._solver.setup(sp.identity(n + 1, format="csc"), q,
@@ -577,12 +585,7 @@ class _Formulation:
     def _daqp(self, c, l, u):
         """(y or None, iterations, status): DAQP on the whitened QP (cost ½‖y‖² + cᵀy, no z)."""
         r = self.r_z
-        res = daqp.solve(self._eye, c[:self.n], self._A[:r, :self.n],
-                         np.minimum(u[:r], DAQP_INFTY), np.maximum(l[:r], -DAQP_INFTY), self._sense)
-        x, flag, info = res[0], res[2], res[3]
-        if flag != 1 or not _finite(x):
-            return None, int(info.get("iterations", 0)), f"DAQP: exit flag {flag} ({DAQP_FLAGS.get(flag, 'unknown')})"
-        return x, int(info["iterations"]), "solved (DAQP)"
+        return _daqp_solve(self._eye, c[:self.n], self._A[:r, :self.n], l[:r], u[:r], self._sense)
 
     def _osqp(self, Ad, c, l, u):
         """(x or None, iterations, status): OSQP, set up once, then updated and warm-started."""
@@ -591,8 +594,7 @@ class _Formulation:
             self._solver.setup(self._P, c, sp.csc_matrix((Ad, self._A_idx), shape=self._A.shape),
                                l, u, **self._settings)
             self._ext = self._solver._solver
-        elif (self._ext.update_data_vec(q=c, l=np.maximum(l, -_OSQP_INFTY), u=np.minimum(u, _OSQP_INFTY)) != 0
-              or self._ext.update_data_mat(P_x=None, P_i=None, A_x=Ad, A_i=None) != 0):
+        elif not _checked_update(self._solver, q=c, Ax=Ad, l=l, u=u):
             self._solver = None
             return None, 0, "OSQP rejected the update"
         ext = self._ext
