@@ -406,27 +406,29 @@ def params_file(work: Path, name: str, **values) -> Path:
     return f
 
 
-def lockstep_rate(seconds: float, bag_dir: Path | None) -> dict:
+def lockstep_rate(seconds: float, bag_dir: Path | None, params: Path | None = None) -> dict:
     args = ["--scenario", "nearby_constrained", "--duration", f"{seconds}", "--timeout", "600"]
     if bag_dir is not None:
         args += ["--bag", str(bag_dir)]
+    if params is not None:
+        args += ["--params", str(params)]
     r = _bringup(args, 900)
     return {"steps_per_s": r["steps_per_s"], "returncode": r["returncode"]}
 
 
-def realtime_run(seconds: float, work: Path, period_s: float = 0.001) -> dict:
+def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: str = "events") -> dict:
     from energy_safety_controller.bag_io import plant_log, read_run  # noqa: PLC0415
     from energy_safety_controller.metrics import energy_excess_per_pair  # noqa: PLC0415
     from energy_safety_controller.safety import EnergyLimitParams  # noqa: PLC0415
     from energy_safety_controller.params import CONTROLLER, SIM, config_from_yaml  # noqa: PLC0415
-    extra = params_file(work, "realtime", control_period_s=period_s)
-    bag = work / "realtime_bag"
+    extra = params_file(work, f"realtime_{executor}", control_period_s=period_s, **{"ros.executor": executor})
+    bag = work / f"realtime_bag_{executor}"
     r = _bringup(["--scenario", "nearby_constrained", "--realtime", "--duration", f"{seconds}",
                   "--params", str(extra), "--bag", str(bag), "--timeout", f"{seconds + 300}"], seconds + 400)
     d = r["last"]
     steps = int(d.get("steps", 0))
     held, braked = int(d.get("steps_held", 0)), int(d.get("steps_braked", 0))
-    out = {"period_s": period_s, "seconds": seconds, "steps": steps, "steps_held": held, "steps_braked": braked,
+    out = {"executor": executor, "period_s": period_s, "seconds": seconds, "steps": steps, "steps_held": held, "steps_braked": braked,
            "held_or_braked_fraction": (held + braked) / steps if steps else None,
            "latency_us": {k: float(d[f"command_latency_{k}_us"]) for k in ("p50", "p99", "max")
                           if f"command_latency_{k}_us" in d},
@@ -546,12 +548,17 @@ def main(argv=None) -> int:
     if not a.skip_ros:
         with tempfile.TemporaryDirectory() as tmp:
             work = Path(tmp)
+            single = params_file(work, "single_threaded", **{"ros.executor": "single_threaded"})
             log(f"(c) lockstep over DDS, {a.lockstep_s} s, no recorder")
             res["lockstep"] = {"no_recorder": lockstep_rate(a.lockstep_s, None)}
             log(f"(c) lockstep over DDS, {a.lockstep_s} s, with the recorder")
             res["lockstep"]["recorder"] = lockstep_rate(a.lockstep_s, work / "lockstep_bag")
+            log(f"(c) lockstep over DDS, {a.lockstep_s} s, no recorder, ros.executor: single_threaded")
+            res["lockstep"]["no_recorder_single_threaded"] = lockstep_rate(a.lockstep_s, None, single)
             log(f"(d) real time at 1 kHz, {a.realtime_s} s")
             res["realtime"] = realtime_run(a.realtime_s, work)
+            log(f"(d) real time at 1 kHz, {a.realtime_s} s, ros.executor: single_threaded")
+            res["realtime_single_threaded"] = realtime_run(a.realtime_s, work, executor="single_threaded")
     res["wall_s"] = time.monotonic() - t_start
     summary(res)
     a.out.write_text(json.dumps(res, indent=1) + "\n")
@@ -677,18 +684,26 @@ def table(res: dict) -> str:
     if "lockstep" in res:
         ls = res["lockstep"]
         L += ["", "| (c) lockstep over DDS (sim, controller, obstacle node: separate processes) | steps/s |",
-              "|---|---|", f"| no recorder | {_f(ls['no_recorder']['steps_per_s'])} |",
-              f"| with the bag recorder | {_f(ls['recorder']['steps_per_s'])} |"]
-    if "realtime" in res:
-        rt = res["realtime"]
-        lat, frac = rt["latency_us"], rt["held_or_braked_fraction"]
-        L += ["", f"| (d) real time over DDS, {rt['period_s'] * 1e3:.0f} ms period, {rt['seconds']:.0f} s | |",
-              "|---|---|", f"| steps (held / braked) | {rt['steps']} ({rt['steps_held']} / {rt['steps_braked']}) |",
-              f"| held or braked | {_f(None if frac is None else 100 * frac, '{:.2f}')} % |",
-              f"| command latency (state published → command received) p50 / p99 / max [µs] | "
-              f"{_f(lat.get('p50'))} / {_f(lat.get('p99'))} / {_f(lat.get('max'))} |",
-              f"| energy excess on solved ticks, judged in a replica from the bag [J] | "
-              f"{_f(rt.get('max_energy_excess_solved_J'), '{:.1e}')} |"]
+              "|---|---|", f"| no recorder, `ros.executor: events` (default) | {_f(ls['no_recorder']['steps_per_s'])} |",
+              f"| with the bag recorder, events | {_f(ls['recorder']['steps_per_s'])} |"]
+        if "no_recorder_single_threaded" in ls:
+            L.append(f"| no recorder, `ros.executor: single_threaded` | "
+                     f"{_f(ls['no_recorder_single_threaded']['steps_per_s'])} |")
+    runs = [res[k] for k in ("realtime", "realtime_single_threaded") if k in res]
+    if runs:
+        rt0 = runs[0]
+        L += ["", f"| (d) real time over DDS, {rt0['period_s'] * 1e3:.0f} ms period, {rt0['seconds']:.0f} s | "
+              + " | ".join(f"`{r.get('executor', 'events')}`" for r in runs) + " |", "|---" * (len(runs) + 1) + "|"]
+        cells = {
+            "steps (held / braked)": [f"{r['steps']} ({r['steps_held']} / {r['steps_braked']})" for r in runs],
+            "held or braked": [f"{_f(None if r['held_or_braked_fraction'] is None else 100 * r['held_or_braked_fraction'], '{:.2f}')} %"
+                               for r in runs],
+            "command latency (state published → command received) p50 / p99 / max [µs]":
+                [f"{_f(r['latency_us'].get('p50'))} / {_f(r['latency_us'].get('p99'))} / {_f(r['latency_us'].get('max'))}"
+                 for r in runs],
+            "energy excess on solved ticks, judged in a replica from the bag [J]":
+                [_f(r.get("max_energy_excess_solved_J"), "{:.1e}") for r in runs]}
+        L += [f"| {k} | " + " | ".join(v) + " |" for k, v in cells.items()]
     st = res["ticks_by_status"]
     L += ["", f"Ticks by status over (a): {st['solved']} solved, {st['relaxed']} relaxed, {st['fallback']} fallback. "
           f"Whole bench: {res['wall_s'] / 60:.1f} min."]

@@ -821,3 +821,37 @@ def test_the_recorder_writes_what_was_delivered_before_it_was_stopped(ros, tmp_p
     with Reader(bag) as r:
         got = sum(1 for _ in r.messages())
     assert got == n, (tmp_path / "rec.log").read_text()[-1500:]
+
+
+def _cpu_s(pid):
+    """User + system CPU time of a process [s] (/proc, clock ticks)."""
+    import os
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.parametrize("executor", ["events", "single_threaded"])
+def test_an_idle_node_sleeps_and_ctrl_c_ends_it_at_once(ros, tmp_path, executor):
+    """No joint_states yet: the controller waits without burning a core (EventsExecutor.spin()
+    busy-waits in this Jazzy wheel; our spin loop must not), and SIGINT ends it, exit 0, fast."""
+    import signal
+    ctrl = node_process("controller_node", _files("nearby_constrained"), [f"ros.executor:={executor}"], tmp_path)
+    log = tmp_path / "controller_node.log"
+    try:
+        t0 = time.monotonic()
+        while "controller_node ready" not in log.read_text() and time.monotonic() - t0 < 60.0:
+            assert ctrl.poll() is None, log.read_text()
+            time.sleep(0.1)
+        assert "controller_node ready" in log.read_text()
+        time.sleep(1.0)
+        cpu0, w0 = _cpu_s(ctrl.pid), time.monotonic()
+        time.sleep(3.0)
+        share = (_cpu_s(ctrl.pid) - cpu0) / (time.monotonic() - w0)
+        assert share < 0.15, f"an idle controller_node ({executor}) uses {share:.0%} of a core"
+        t_sig = time.monotonic()
+        ctrl.send_signal(signal.SIGINT)
+        assert ctrl.wait(timeout=10.0) == 0, log.read_text()
+        assert time.monotonic() - t_sig < 2.0
+        assert "Traceback" not in log.read_text() and "FATAL" not in log.read_text()
+    finally:
+        stop(ctrl)

@@ -17,6 +17,9 @@ from ..experiments import HUMAN_SCENARIOS, SCENARIOS, config_dir
 from ..params import BY_NAME, CONTROLLER, load_yaml
 
 
+PROGRESS_POLL_S = 0.05   # bringup reads the sim clock (progress, end of run) this often
+
+
 def node_cmd(module: str, param_files, extra=()) -> list[str]:
     cmd = [sys.executable, "-m", f"energy_safety_controller.ros.{module}", "--ros-args"]
     for f in param_files:
@@ -63,12 +66,16 @@ def main(argv=None) -> int:
 
     import rclpy
     from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
     rclpy.init(args=["bringup"])
     node = Node("bringup")
     sim_t = [0.0]
-    node.create_subscription(Clock, "/clock", lambda m: sim_t.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
+    # progress only: the newest /clock, read at PROGRESS_POLL_S (not woken by each 1 kHz step)
+    newest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+    node.create_subscription(Clock, "/clock", lambda m: sim_t.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9),
+                             newest)
     failed = []
     interrupted = [False]
     signal.signal(signal.SIGINT, lambda *_: interrupted.__setitem__(0, True))
@@ -86,7 +93,8 @@ def main(argv=None) -> int:
         wall0 = time.monotonic()
         last = -1.0
         while sim_t[0] < duration and not interrupted[0]:
-            rclpy.spin_once(node, timeout_sec=0.1)
+            time.sleep(PROGRESS_POLL_S)
+            rclpy.spin_once(node, timeout_sec=0.0)
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if dead:
                 failed += dead

@@ -140,11 +140,25 @@ def check_cli(argv, prog: str, doc: str, schema_node: str):
     return None
 
 
+SPIN_PERIOD_S = 0.1   # the spin loop looks at Ctrl-C/SIGTERM at least this often
+
+
+def make_executor(kind: str, context):
+    """The executor named by ros.executor, for one node's context."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor(context=context)
+
+
 def spin_node(factory, args=None, cleanup=None, schema_node=None, doc="") -> int:
     """One node's life: init, spin until Ctrl-C or shutdown, clean up (Jazzy: no context manager).
 
-    Returns the exit code. Ctrl-C and SIGTERM end it quietly; an rcl error raised while the
-    context is already shutting down (a timer or callback racing the shutdown) is not a fault."""
+    Returns the exit code. Ctrl-C and SIGTERM set a flag that the spin loop reads between
+    callbacks (SPIN_PERIOD_S at most): a callback is never cut in half, nothing is raised inside
+    the executor, and an rcl error raised while the context is already shutting down is not a
+    fault. The loop calls spin_once: EventsExecutor.spin() busy-waits in this Jazzy wheel."""
     import sys
 
     import rclpy
@@ -158,27 +172,31 @@ def spin_node(factory, args=None, cleanup=None, schema_node=None, doc="") -> int
 
     from rclpy.signals import SignalHandlerOptions
 
-    def interrupt(*_):
-        raise KeyboardInterrupt
-
-    # Python's own handlers: SIGINT/SIGTERM raise KeyboardInterrupt in this thread at once, instead
-    # of rclpy's handler shutting the context down under a running wait set (the RCLError race).
+    stop = []
+    # Python's own handlers, not rclpy's (which shuts the context down under a running wait set)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, interrupt)
-    signal.signal(signal.SIGTERM, interrupt)
-    node = None
+    signal.signal(signal.SIGINT, lambda *_: stop.append(True))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+    node = executor = None
     try:
         node = factory()
-        rclpy.spin(node)
+        params = getattr(node, "params", None)
+        kind = params.config["ros.executor"] if params is not None else "single_threaded"
+        executor = make_executor(kind, node.context)
+        executor.add_node(node)
+        while not stop and node.context.ok():
+            executor.spin_once(timeout_sec=SPIN_PERIOD_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as e:  # noqa: BLE001 - report in one line, never a traceback on shutdown
-        if rclpy.ok():
+        if rclpy.ok() and not stop:
             print(f"{prog}: error: {type(e).__name__}: {e}", file=sys.stderr)
             return 1
     finally:
         if node is not None:
             try:
+                if executor is not None:
+                    executor.shutdown()
                 if cleanup is not None:
                     cleanup(node)
                 node.destroy_node()
