@@ -27,34 +27,6 @@ def rotation_z_to(u: np.ndarray) -> np.ndarray:
     return np.array([[1.0 - x * x * a, b, x], [b, 1.0 - y * y * a, y], [-x, -y, z]])
 
 
-def segment_distances(p0, p1, q0, q1) -> np.ndarray:
-    """Distances between segments p0–p1 and q0–q1, row by row ((N, 3) arrays; degenerate
-    segments allowed). Clamped closest parameters as in Ericson, Real-Time Collision Detection §5.1.9."""
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a = np.einsum("ij,ij->i", d1, d1)
-    e = np.einsum("ij,ij->i", d2, d2)
-    f = np.einsum("ij,ij->i", d2, r)
-    c = np.einsum("ij,ij->i", d1, r)
-    b = np.einsum("ij,ij->i", d1, d2)
-    eps = 1e-18
-    pa, pe = a > eps, e > eps
-    safe_a, safe_e = np.where(pa, a, 1.0), np.where(pe, e, 1.0)
-    denom = a * e - b * b
-    s = np.where(denom > eps * np.maximum(a * e, 1.0), (b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0)
-    s = np.clip(s, 0.0, 1.0)
-    t = (b * s + f) / safe_e
-    lo, hi = t < 0.0, t > 1.0
-    s = np.where(lo, np.clip(-c / safe_a, 0.0, 1.0), np.where(hi, np.clip((b - c) / safe_a, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    # degenerate segments: a point against a segment, or two points
-    s = np.where(pe, s, np.clip(-c / safe_a, 0.0, 1.0))
-    t = np.where(pe, t, 0.0)
-    s = np.where(pa, s, 0.0)
-    t = np.where(pa, t, np.where(pe, np.clip(f / safe_e, 0.0, 1.0), 0.0))
-    gap = (p0 + d1 * s[:, None]) - (q0 + d2 * t[:, None])
-    return np.sqrt(np.einsum("ij,ij->i", gap, gap))
-
-
 def shifted_linear_jacobians(J6: np.ndarray, r: np.ndarray) -> np.ndarray:
     """(P, 3, n) linear Jacobians of points offset by r (P, 3) from frames with 6D Jacobians
     J6 (P, 6, n), linear first, world axes: J_v − [r]× J_ω (v_C = v_o + ω × r)."""
@@ -74,6 +46,7 @@ class ObstaclePart:
         self.a = self.b = np.zeros(3)
         self._transform = coal.Transform3s()
         self._posed = True
+        self.queries = {}   # robot object index -> coal.ComputeDistance with this part's shape
 
     def place(self, a: np.ndarray, b: np.ndarray | None = None) -> None:
         """New end points; coal's pose of the shape follows when a distance query needs it."""
@@ -137,21 +110,20 @@ class RobotGeometry:
         # in the link's own (URDF) frame: what a link pose from another model places
         self.link_placements = [model.frames[o.parentFrame].placement.actInv(o.placement) for o in objs]
         self.shapes = [o.geometry for o in objs]
-        # broad phase: each object inside a capsule along its placement's z axis
-        half, rad = [], []
+        # broad phase: each object inside a sphere about its placement's origin
+        radii = []
         for sh in self.shapes:
             kind = type(sh).__name__
-            if kind in ("Cylinder", "Capsule"):
-                half.append(float(sh.halfLength))
-                rad.append(float(sh.radius))
+            if kind == "Cylinder":
+                radii.append(math.hypot(float(sh.halfLength), float(sh.radius)))
+            elif kind == "Capsule":
+                radii.append(float(sh.halfLength) + float(sh.radius))
             elif kind == "Sphere":
-                half.append(0.0)
-                rad.append(float(sh.radius))
+                radii.append(float(sh.radius))
             else:
                 sh.computeLocalAABB()
-                half.append(0.0)
-                rad.append(float(sh.aabb_radius + np.linalg.norm(sh.aabb_center)))
-        self.half_length_m, self.bounding_radius_m = np.array(half), np.array(rad)
+                radii.append(float(sh.aabb_radius + np.linalg.norm(sh.aabb_center)))
+        self.bounding_radius_m = np.array(radii)
         self.request = coal.DistanceRequest()
         self.request.gjk_tolerance = 1e-9
         self.request.enable_signed_distance = True
@@ -166,43 +138,54 @@ class RobotGeometry:
         """World placements of every object from data.oMi (forward kinematics already done)."""
         self.world = [data.oMi[j] * P for j, P in zip(self.joints, self.placements)]
         self._transforms = [coal.Transform3s(M.rotation, M.translation) for M in self.world]
-        centres = np.array([M.translation for M in self.world])
-        axes = np.array([M.rotation[:, 2] for M in self.world]) * self.half_length_m[:, None]
-        self.axis_ends = (centres - axes, centres + axes)
+        self.centres = np.array([M.translation for M in self.world])
 
     def lower_bounds(self, parts) -> np.ndarray:
-        """(objects, parts) lower bounds on the distances (bounding capsules, one vector pass)."""
-        n, m = len(self.shapes), len(parts)
-        a = np.array([p.a for p in parts])
-        b = np.array([p.b for p in parts])
-        r = np.array([p.radius_m for p in parts])
-        p0 = np.repeat(self.axis_ends[0], m, axis=0)
-        p1 = np.repeat(self.axis_ends[1], m, axis=0)
-        d = segment_distances(p0, p1, np.tile(a, (n, 1)), np.tile(b, (n, 1))).reshape(n, m)
+        """(objects, parts) lower bounds on the distances: between bounding spheres (a part's
+        about the middle of a–b), one vector pass."""
+        ends = np.array([(p.a, p.b) for p in parts]).reshape(-1, 2, 3)
+        half = ends[:, 1] - ends[:, 0]
+        r = 0.5 * np.sqrt(np.einsum("ij,ij->i", half, half)) + np.array([p.radius_m for p in parts])
+        gap = self.centres[:, None, :] - 0.5 * (ends[:, 0] + ends[:, 1])[None, :, :]
+        d = np.sqrt(np.einsum("ijk,ijk->ij", gap, gap))
         return d - self.bounding_radius_m[:, None] - r[None, :]
 
     def closest(self, k: int, part: ObstaclePart, link_pose: pin.SE3 | None = None) -> Witness:
         """Closest points of object k and a part; `link_pose`: the link's world pose from another
         model (the plant), instead of this one's kinematics."""
-        res = self.result
-        res.clear()
-        if link_pose is None:
-            T = self._transforms[k]
-        else:
+        T = None
+        if link_pose is not None:
             M = link_pose * self.link_placements[k]
-            T = coal.Transform3s(M.rotation, M.translation)
-        T_part = part.transform            # first: it also sets a capsule's half length
-        d = coal.distance(self.shapes[k], T, part.shape, T_part, self.request, res)
-        # copies: `normal` (at least) is a view into the result, which the next query overwrites
-        c1, c2, n = np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()), np.array(res.normal)
-        nn = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-        if not math.isfinite(nn) or nn < 0.5:      # coal gives a unit normal; guard anyway
-            delta = c2 - c1
+            T = [coal.Transform3s(M.rotation, M.translation)]
+        d, c1, c2, n = self.closest_batch([k], [part], T)
+        return Witness(float(d[0]), c1[0], c2[0], n[0], part.axis_parameter(c2[0]) if part.capsule else 0.0)
+
+    def closest_batch(self, objects, parts, transforms=None):
+        """Closest points of pairs (objects[i], parts[i]), one coal query each, in one loop.
+
+        Returns (distance (P,) signed, C on the link (P, 3), witness on the part (P, 3), unit
+        normal from the link toward the part (P, 3)); `transforms`: the objects' world poses
+        (default: this model's, from update)."""
+        P = len(objects)
+        dist, c1, c2, nrm = np.empty(P), np.empty((P, 3)), np.empty((P, 3)), np.empty((P, 3))
+        res, req = self.result, self.request
+        Ts = self._transforms if transforms is None else transforms
+        for i, (k, part) in enumerate(zip(objects, parts)):
+            query = part.queries.get(k)
+            if query is None:   # coal's functor keeps the shapes by reference (half lengths follow)
+                query = part.queries[k] = coal.ComputeDistance(self.shapes[k], part.shape)
+            res.clear()
+            T_part = part.transform            # first: it also sets a capsule's half length
+            dist[i] = query(Ts[k if transforms is None else i], T_part, req, res)
+            c1[i], c2[i], nrm[i] = res.getNearestPoint1(), res.getNearestPoint2(), res.normal   # copied
+        nn = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+        ok = np.isfinite(nn) & (nn >= 0.5)        # coal gives a unit normal; guard anyway
+        nrm[ok] /= nn[ok, None]
+        for i in np.flatnonzero(~ok):
+            delta = c2[i] - c1[i]
             nd = float(np.linalg.norm(delta))
-            n = delta / nd if nd > 1e-12 else _Z.copy()
-        elif nn != 1.0:
-            n = n / nn
-        return Witness(float(d), c1, c2, n, part.axis_parameter(c2) if part.capsule else 0.0)
+            nrm[i] = delta / nd if nd > 1e-12 else _Z
+        return dist, c1, c2, nrm
 
     def joint_jacobians(self, data: pin.Data) -> dict:
         """LOCAL_WORLD_ALIGNED Jacobian of each object's joint (computeJointJacobians done)."""

@@ -35,13 +35,18 @@ def zone(d: float, p: EnergyLimitParams) -> Zone:
     return Zone.FREE
 
 
-def energy_limit(d: float, p: EnergyLimitParams) -> float:
+def energy_limit(d, p: EnergyLimitParams, E_safe_J=None):
     """E_limit(d) [J] (eqs. 4, 6, Fig. 3); +inf beyond d_max.
 
     The limit jumps from E_safe + k (d_max - d_safe) to +inf at d_max. A state that enters the
     working zone with more energy than that cannot be helped at the boundary; such entries are
     reported separately (entry excess), and the constraint is enforced from the next step on.
+    Scalars, or arrays of d (one per pair) with `E_safe_J` per pair (None: p.E_safe_J).
     """
+    if isinstance(d, np.ndarray):
+        e_safe = p.E_safe_J if E_safe_J is None else E_safe_J
+        E = np.where(d <= p.d_safe_m, e_safe, e_safe + p.k_N * (d - p.d_safe_m))
+        return np.where(d <= p.d_max_m, E, np.inf)
     z = zone(d, p)
     if z is Zone.FREE:
         return math.inf
@@ -51,17 +56,26 @@ def energy_limit(d: float, p: EnergyLimitParams) -> float:
 
 
 def signed_indicator(equivalent_mass_kg: float, approach_speed_m_s: float) -> float:
-    """S = ½ sign(v) m_eq v² (eq. 8), v > 0 when closing in on the obstacle [J]."""
+    """S = ½ sign(v) m_eq v² (eq. 8), v > 0 when closing in on the obstacle [J]. Scalars or arrays."""
+    if isinstance(approach_speed_m_s, np.ndarray):
+        return 0.5 * np.sign(approach_speed_m_s) * equivalent_mass_kg * approach_speed_m_s * approach_speed_m_s
     return 0.5 * math.copysign(1.0, approach_speed_m_s) * equivalent_mass_kg * approach_speed_m_s ** 2
 
 
 def unsigned_indicator(equivalent_mass_kg: float, approach_speed_m_s: float) -> float:
-    """S = ½ m_eq v² (eq. 3) [J]."""
+    """S = ½ m_eq v² (eq. 3) [J]. Scalars or arrays."""
+    if isinstance(approach_speed_m_s, np.ndarray):
+        return 0.5 * equivalent_mass_kg * approach_speed_m_s * approach_speed_m_s
     return 0.5 * equivalent_mass_kg * approach_speed_m_s ** 2
 
 
 def reduced_mass(equivalent_mass_kg: float, body_mass_kg: float) -> float:
-    """μ = (1/m_eq + 1/m_H)⁻¹: the mass of a two-body impact [kg]; m_H = inf gives m_eq (eq. 2)."""
+    """μ = (1/m_eq + 1/m_H)⁻¹: the mass of a two-body impact [kg]; m_H = inf gives m_eq (eq. 2).
+    Scalars or arrays."""
+    if isinstance(body_mass_kg, np.ndarray):
+        with np.errstate(divide="ignore"):
+            return np.where(np.isinf(body_mass_kg), equivalent_mass_kg,
+                            1.0 / (1.0 / equivalent_mass_kg + 1.0 / body_mass_kg))
     if math.isinf(body_mass_kg):
         return equivalent_mass_kg
     return 1.0 / (1.0 / equivalent_mass_kg + 1.0 / body_mass_kg)

@@ -15,7 +15,8 @@ import numpy as np
 from .collision import ObstaclePart, RobotGeometry, shifted_linear_jacobians
 from .dynamics import MAX_MASS_KG
 from .qp import EnergyRow
-from .safety import EnergyLimitParams
+from .safety import (EnergyLimitParams, energy_limit, max_approach_speed, reduced_mass, signed_indicator,
+                     unsigned_indicator)
 from .tracks import TrackState
 
 
@@ -73,6 +74,10 @@ class ArmProtection:
         """New part specs (same parts, new radii or limits: a config change)."""
         self.parts = parts
         self.shapes = [ObstaclePart(p.name, p.radius_m, len(p.tracks) == 2) for p in parts]
+        self._track_a = np.array([p.tracks[0] for p in parts], int)
+        self._track_b = np.array([p.tracks[-1] for p in parts], int)
+        self._m_h = np.array([p.body_mass_kg for p in parts], float)
+        self._e_safe = np.array([np.nan if p.E_safe_J is None else p.E_safe_J for p in parts], float)
 
     def evaluate(self, data, M_hat, qd, estimates, limits: EnergyLimitParams, signed: bool,
                  brake_decay: float, M, b, torque_limit, dt: float) -> PairBatch:
@@ -92,77 +97,70 @@ class ArmProtection:
         """
         geo = self.geometry
         geo.update(data)
-        live, dps, dvs, dues, lims = [], [], [], [], []
-        for j, (spec, shape) in enumerate(zip(self.parts, self.shapes)):
-            ests = [estimates[i] for i in spec.tracks]
-            if any(e.state is not TrackState.TRACKING for e in ests):
-                continue
-            shape.place(ests[0].position, ests[-1].position if len(ests) == 2 else None)
-            live.append(j)
-            dps.append(max(e.position_margin_m for e in ests))
-            dvs.append(max(e.speed_margin_m_s for e in ests))
-            dues.append(max(e.speed_margin_interval_m_s for e in ests))
-            lims.append(limits.E_safe_J if spec.E_safe_J is None else spec.E_safe_J)
-        n_parts, nv = len(self.parts), M.shape[0]
-        ks, slots, C, N, W = [], [], [], [], []
-        if live:
-            bounds = geo.lower_bounds([self.shapes[j] for j in live])
-            reach = limits.d_max_m + np.array(dps)
-            for k, slot in zip(*np.nonzero(bounds <= reach[None, :])):
-                w = geo.closest(int(k), self.shapes[live[slot]])
-                if w.distance_m - dps[slot] <= limits.d_max_m:
-                    ks.append(int(k))
-                    slots.append(int(slot))
-                    C.append(w.on_link)
-                    N.append(w.normal)
-                    W.append((w.distance_m, w.part_parameter))
-        P = len(ks)
-        ks, slots = np.array(ks, int), np.array(slots, int)
-        C, N = np.array(C).reshape(P, 3), np.array(N).reshape(P, 3)
-        dist, s = (np.array(W, float).reshape(P, 2).T if P else (np.zeros(0), np.zeros(0)))
+        tracking = np.array([e.state is TrackState.TRACKING for e in estimates])
+        live = np.flatnonzero(tracking[self._track_a] & tracking[self._track_b])
+        P, nv = 0, M.shape[0]
+        if live.size:
+            ta, tb = self._track_a[live], self._track_b[live]
+            for j, i_a, i_b in zip(live.tolist(), ta.tolist(), tb.tolist()):
+                shape = self.shapes[j]
+                shape.place(estimates[i_a].position, estimates[i_b].position if shape.capsule else None)
+            # a capsule's margins: the larger of its two ends'
+            margins = np.array([(e.position_margin_m, e.speed_margin_m_s, e.speed_margin_interval_m_s)
+                                if e.state is TrackState.TRACKING else (0.0, 0.0, 0.0) for e in estimates])
+            dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T
+            bounds = geo.lower_bounds([self.shapes[j] for j in live.tolist()])
+            ks, slots = np.nonzero(bounds <= (limits.d_max_m + dps)[None, :])
+            dist, C, on_part, N = geo.closest_batch(ks.tolist(), [self.shapes[j] for j in live[slots].tolist()])
+            near = dist - dps[slots] <= limits.d_max_m
+            ks, slots, dist, C, on_part, N = ks[near], slots[near], dist[near], C[near], on_part[near], N[near]
+            P = len(ks)
+        if not P:
+            ks = slots = np.zeros(0, int)
+            C = N = on_part = np.zeros((0, 3))
+            dist = np.zeros(0)
+            live = ta = tb = np.zeros(1, int)       # indexed by empty slots only
+            dps = dvs = dues = np.zeros(1)
+        parts = live[slots]
+        # the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere: a = b)
+        kp = [e.position if e.state is TrackState.TRACKING else _NOWHERE for e in estimates]
+        a = np.array([kp[i] for i in ta.tolist()]).reshape(-1, 3)[slots]
+        ab = np.array([kp[i] for i in tb.tolist()]).reshape(-1, 3)[slots] - a
+        L2 = np.einsum("ij,ij->i", ab, ab)
+        s = np.clip(np.einsum("ij,ij->i", on_part - a, ab) / np.where(L2 >= 1e-24, L2, 1.0), 0.0, 1.0)
+        s[L2 < 1e-24] = 0.0
         # g = J_Cᵀ n, J_C the joint's Jacobian shifted to C
         jj = geo.joint_jacobians(data)
-        joints = np.array(geo.joints, int)[ks]
-        Jall = np.array([jj[int(j)] for j in joints]).reshape(P, 6, nv)
-        origins = np.array([data.oMi[int(j)].translation for j in joints]).reshape(P, 3)
+        Jall = np.array([jj[j] for j in geo.joints])[ks].reshape(P, 6, nv)
+        origins = np.array([data.oMi[j].translation for j in geo.joints])[ks].reshape(P, 3)
         G = np.einsum("pi,pij->pj", N, shifted_linear_jacobians(Jall, C - origins))
-        live_arr = np.array(live, int)
-        parts = live_arr[slots] if P else np.zeros(0, int)
-        dp_s, dv_s, due_s = (np.array(x, float)[slots] for x in (dps, dvs, dues)) if P else (np.zeros(0),) * 3
-        va = np.array([estimates[self.parts[j].tracks[0]].velocity for j in live]).reshape(-1, 3)
-        vb = np.array([estimates[self.parts[j].tracks[-1]].velocity for j in live]).reshape(-1, 3)
-        v_part = (1.0 - s)[:, None] * va[slots] + s[:, None] * vb[slots] if P else np.zeros((0, 3))
-        v_part_n = np.einsum("pi,pi->p", N, v_part)
+        vel = [e.velocity if e.state is TrackState.TRACKING else _NOWHERE for e in estimates]
+        va = np.array([vel[i] for i in ta.tolist()]).reshape(-1, 3)[slots]
+        vb = np.array([vel[i] for i in tb.tolist()]).reshape(-1, 3)[slots]
+        v_part_n = np.einsum("pi,pi->p", N, (1.0 - s)[:, None] * va + s[:, None] * vb)
+        dp_s, dv_s, due = dps[slots], dvs[slots], dues[slots]
         d = dist - dp_s
-        e_safe = np.array(lims, float)[slots] if P else np.zeros(0)
-        E = np.where(d <= limits.d_safe_m, e_safe, e_safe + limits.k_N * (d - limits.d_safe_m))
-        E = np.where(d > limits.d_max_m, np.inf, E)
-        m_h = np.array([self.parts[j].body_mass_kg for j in parts], float)
-        out = dict(index=ks * n_parts + parts, distance_m=d, energy_limit_J=E,
-                   speed_margin_m_s=dv_s, position_margin_m=dp_s)
-        due = due_s
+        E = energy_limit(d, limits, np.where(np.isnan(self._e_safe), limits.E_safe_J, self._e_safe)[parts])
+        m_h = self._m_h[parts]
         v_robot = G @ qd
-        v_rel = v_robot - v_part_n + out["speed_margin_m_s"]
+        v_rel = v_robot - v_part_n + dv_s
         # m_eq = 1 / (gᵀ M⁻¹ g) at q̂, and the torque box's reach gᵀ M⁻¹(τ − b) at q
-        Minv_hat = np.linalg.inv(M_hat)
-        m_eq = 1.0 / np.maximum(np.einsum("ij,jk,ik->i", G, Minv_hat, G), 1.0 / MAX_MASS_KG)
-        with np.errstate(divide="ignore"):
-            mu = np.where(np.isinf(m_h), m_eq, 1.0 / (1.0 / m_eq + 1.0 / m_h))
+        m_eq = 1.0 / np.maximum(np.einsum("ij,jk,ik->i", G, np.linalg.inv(M_hat), G), 1.0 / MAX_MASS_KG)
+        mu = reduced_mass(m_eq, m_h)
         gM = G @ np.linalg.inv(M)
         span, drift = np.abs(gM) @ torque_limit, gM @ b
         v_lo, v_hi = v_rel + dt * (-span - drift), v_rel + dt * (span - drift)
-        E = out["energy_limit_J"]
-        ind = _signed if signed else _unsigned
-        v_max = np.where(np.isinf(E), np.inf, np.sign(E) * np.sqrt(2.0 * np.abs(E) / mu))
+        ind = signed_indicator if signed else unsigned_indicator
+        v_max = max_approach_speed(E, mu)
         own = v_rel - v_robot
         person = np.isfinite(m_h)
-        floored = person & ((ind(mu, own - out["speed_margin_m_s"] + due) > E) | (own > v_max))
+        floored = person & ((ind(mu, own - dv_s + due) > E) | (own > v_max))
         v_floor = own + np.maximum(0.0, brake_decay * v_robot) + FLOOR_SLACK_M_S
-        row_limit = np.where(floored, _signed(mu, np.maximum(v_max, v_floor)), E)
+        row_limit = np.where(floored, signed_indicator(mu, np.maximum(v_max, v_floor)), E)
         can_bind = (ind(mu, v_hi) > row_limit) | (ind(mu, v_lo) > row_limit)
-        return PairBatch(out["index"], out["distance_m"], v_rel, v_robot, m_eq, mu, ind(mu, v_rel),
+        return PairBatch(ks * len(self.parts) + parts, d, v_rel, v_robot, m_eq, mu, ind(mu, v_rel),
                          ind(mu, v_robot), E, row_limit, G, floored, person & (own > v_max), can_bind,
-                         out["speed_margin_m_s"], out["position_margin_m"])
+                         dv_s, dp_s)
 
     def select(self, batch: PairBatch):
         """(kept, dropped): indices of the pairs that can bind, the max_pairs with the least
@@ -172,9 +170,5 @@ class ArmProtection:
         return order[:self.max_pairs], order[self.max_pairs:]
 
 
-def _signed(m, v):
-    return 0.5 * np.sign(v) * m * v * v
 
-
-def _unsigned(m, v):
-    return 0.5 * m * v * v
+_NOWHERE = np.full(3, np.nan)   # a track without an estimate (never in a live part)

@@ -191,25 +191,6 @@ def test_reduced_mass_is_the_two_body_mass():
         assert mu <= min(m_eq, m_h) and mu == pytest.approx(m_eq * m_h / (m_eq + m_h))
 
 
-def test_segment_distances_match_a_dense_search():
-    from energy_safety_controller.collision import segment_distances
-    rng = np.random.default_rng(7)
-    s = np.linspace(0.0, 1.0, 801)
-    for case in range(600):
-        p0, p1, q0, q1 = rng.normal(size=(4, 3))
-        kind = case % 5
-        if kind == 1:
-            q1 = q0.copy()                       # a point (a sphere's centre)
-        elif kind == 2:
-            p1 = p0.copy()
-        elif kind == 3:
-            q1 = q0 + (p1 - p0) * rng.normal()   # parallel segments
-        P, Q = p0 + s[:, None] * (p1 - p0), q0 + s[:, None] * (q1 - q0)
-        dense = np.min(np.linalg.norm(P[:, None, :] - Q[None, :, :], axis=2))
-        d = segment_distances(p0[None], p1[None], q0[None], q1[None])[0]
-        assert dense - 1e-2 <= d <= dense + 1e-12
-
-
 @pytest.mark.parametrize("seed", range(3))
 def test_broad_phase_bounds_never_exceed_the_distance(arm, seed):
     """A pair the broad phase drops must be farther than its bound (the bound once exceeded the

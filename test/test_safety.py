@@ -57,3 +57,24 @@ def test_parameters_are_validated():
         EnergyLimitParams(-0.1, 0.44, 0.2, 0.8)
     with pytest.raises(ValueError):
         EnergyLimitParams(0.0, 0.0, 0.2, 0.8)
+
+
+def test_the_array_forms_are_the_scalar_formulas_pair_by_pair(rng):
+    """Whole-arm evaluates every pair at once; each formula has one function, scalar or array."""
+    from energy_safety_controller.safety import reduced_mass
+    p = EnergyLimitParams(0.2, 0.5, 0.1, 0.6)
+    d = np.concatenate([rng.uniform(-0.1, 0.9, 200), [0.1, 0.6, 0.6 + 1e-12]])
+    e_safe = rng.uniform(0.05, 2.0, d.size)
+    m = rng.uniform(0.1, 30.0, d.size)
+    v = np.concatenate([rng.normal(0.0, 1.0, d.size - 2), [0.0, -0.0]])
+    m_h = np.where(rng.random(d.size) < 0.5, math.inf, rng.uniform(0.5, 80.0, d.size))
+    E = energy_limit(d, p, e_safe)
+    for i in range(d.size):
+        pi = EnergyLimitParams(float(e_safe[i]), 0.5, 0.1, 0.6)
+        assert E[i] == energy_limit(float(d[i]), pi)
+        assert energy_limit(d, p)[i] == energy_limit(float(d[i]), p)
+        assert signed_indicator(m, v)[i] == pytest.approx(signed_indicator(float(m[i]), float(v[i])), rel=1e-15, abs=0)
+        assert unsigned_indicator(m, v)[i] == pytest.approx(unsigned_indicator(float(m[i]), float(v[i])), rel=1e-15, abs=0)
+        assert reduced_mass(m, m_h)[i] == reduced_mass(float(m[i]), float(m_h[i]))
+        if math.isfinite(E[i]):
+            assert max_approach_speed(E, m)[i] == max_approach_speed(float(E[i]), float(m[i]))
