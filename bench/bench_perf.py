@@ -45,6 +45,8 @@ from energy_safety_controller.simulation import run  # noqa: E402
 RESULTS = ROOT / "bench" / "results.json"
 SECTIONS = ("model", "rows", "assembly", "solve", "telemetry")
 DEFAULT_BACKEND = BY_NAME["solver.backend"].default   # the summary keys are the default backend's
+DEFAULT_EXECUTOR = BY_NAME["ros.executor"].default
+OTHER_EXECUTOR = next(c for c in BY_NAME["ros.executor"].choices if c != DEFAULT_EXECUTOR)
 
 
 def log(msg: str) -> None:
@@ -416,11 +418,12 @@ def lockstep_rate(seconds: float, bag_dir: Path | None, params: Path | None = No
     return {"steps_per_s": r["steps_per_s"], "returncode": r["returncode"]}
 
 
-def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: str = "events") -> dict:
+def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: str | None = None) -> dict:
     from energy_safety_controller.bag_io import plant_log, read_run  # noqa: PLC0415
     from energy_safety_controller.metrics import energy_excess_per_pair  # noqa: PLC0415
     from energy_safety_controller.safety import EnergyLimitParams  # noqa: PLC0415
     from energy_safety_controller.params import CONTROLLER, SIM, config_from_yaml  # noqa: PLC0415
+    executor = executor or DEFAULT_EXECUTOR
     extra = params_file(work, f"realtime_{executor}", control_period_s=period_s, **{"ros.executor": executor})
     bag = work / f"realtime_bag_{executor}"
     r = _bringup(["--scenario", "nearby_constrained", "--realtime", "--duration", f"{seconds}",
@@ -548,17 +551,19 @@ def main(argv=None) -> int:
     if not a.skip_ros:
         with tempfile.TemporaryDirectory() as tmp:
             work = Path(tmp)
-            single = params_file(work, "single_threaded", **{"ros.executor": "single_threaded"})
+            other = OTHER_EXECUTOR
+            other_file = params_file(work, other, **{"ros.executor": other})
             log(f"(c) lockstep over DDS, {a.lockstep_s} s, no recorder")
-            res["lockstep"] = {"no_recorder": lockstep_rate(a.lockstep_s, None)}
+            res["lockstep"] = {"executor": DEFAULT_EXECUTOR, "no_recorder": lockstep_rate(a.lockstep_s, None)}
             log(f"(c) lockstep over DDS, {a.lockstep_s} s, with the recorder")
             res["lockstep"]["recorder"] = lockstep_rate(a.lockstep_s, work / "lockstep_bag")
-            log(f"(c) lockstep over DDS, {a.lockstep_s} s, no recorder, ros.executor: single_threaded")
-            res["lockstep"]["no_recorder_single_threaded"] = lockstep_rate(a.lockstep_s, None, single)
+            log(f"(c) lockstep over DDS, {a.lockstep_s} s, no recorder, ros.executor: {other}")
+            res["lockstep"]["no_recorder_other_executor"] = {"executor": other,
+                                                             **lockstep_rate(a.lockstep_s, None, other_file)}
             log(f"(d) real time at 1 kHz, {a.realtime_s} s")
             res["realtime"] = realtime_run(a.realtime_s, work)
-            log(f"(d) real time at 1 kHz, {a.realtime_s} s, ros.executor: single_threaded")
-            res["realtime_single_threaded"] = realtime_run(a.realtime_s, work, executor="single_threaded")
+            log(f"(d) real time at 1 kHz, {a.realtime_s} s, ros.executor: {other}")
+            res["realtime_other_executor"] = realtime_run(a.realtime_s, work, executor=other)
     res["wall_s"] = time.monotonic() - t_start
     summary(res)
     a.out.write_text(json.dumps(res, indent=1) + "\n")
@@ -684,16 +689,17 @@ def table(res: dict) -> str:
     if "lockstep" in res:
         ls = res["lockstep"]
         L += ["", "| (c) lockstep over DDS (sim, controller, obstacle node: separate processes) | steps/s |",
-              "|---|---|", f"| no recorder, `ros.executor: events` (default) | {_f(ls['no_recorder']['steps_per_s'])} |",
-              f"| with the bag recorder, events | {_f(ls['recorder']['steps_per_s'])} |"]
-        if "no_recorder_single_threaded" in ls:
-            L.append(f"| no recorder, `ros.executor: single_threaded` | "
-                     f"{_f(ls['no_recorder_single_threaded']['steps_per_s'])} |")
-    runs = [res[k] for k in ("realtime", "realtime_single_threaded") if k in res]
+              "|---|---|", f"| no recorder, `ros.executor: {ls.get('executor')}` (default) | {_f(ls['no_recorder']['steps_per_s'])} |",
+              f"| with the bag recorder, {ls.get('executor')} | {_f(ls['recorder']['steps_per_s'])} |"]
+        if "no_recorder_other_executor" in ls:
+            o = ls["no_recorder_other_executor"]
+            L.append(f"| no recorder, `ros.executor: {o['executor']}` | {_f(o['steps_per_s'])} |")
+    runs = [res[k] for k in ("realtime", "realtime_other_executor") if k in res]
     if runs:
         rt0 = runs[0]
         L += ["", f"| (d) real time over DDS, {rt0['period_s'] * 1e3:.0f} ms period, {rt0['seconds']:.0f} s | "
-              + " | ".join(f"`{r.get('executor', 'events')}`" for r in runs) + " |", "|---" * (len(runs) + 1) + "|"]
+              + " | ".join(f"`{r['executor']}`" + (" (default)" if r is rt0 else "") for r in runs) + " |",
+              "|---" * (len(runs) + 1) + "|"]
         cells = {
             "steps (held / braked)": [f"{r['steps']} ({r['steps_held']} / {r['steps_braked']})" for r in runs],
             "held or braked": [f"{_f(None if r['held_or_braked_fraction'] is None else 100 * r['held_or_braked_fraction'], '{:.2f}')} %"

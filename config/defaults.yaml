@@ -138,8 +138,8 @@ controller_node:
     solver.max_linearisations: 20
     # accepted energy excess of a linearised pass [J]
     solver.linearisation_tolerance_J: 1.0e-07
-    # what runs the node's callbacks: events (rclpy.experimental.EventsExecutor: dispatched from C++, no wait set rebuilt in Python per callback; the default, faster on make bench) or single_threaded (rclpy's SingleThreadedExecutor) [-] (read-only)
-    ros.executor: "events"
+    # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
+    ros.executor: "single_threaded"
 
 sim_node:
   ros__parameters:
@@ -197,13 +197,13 @@ sim_node:
     sim.ghost_human: false
     # obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm) [-] (read-only)
     sim.ghost_obstacles: []
-    # what runs the node's callbacks: events (rclpy.experimental.EventsExecutor: dispatched from C++, no wait set rebuilt in Python per callback; the default, faster on make bench) or single_threaded (rclpy's SingleThreadedExecutor) [-] (read-only)
-    ros.executor: "events"
+    # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
+    ros.executor: "single_threaded"
 
 obstacle_node:
   ros__parameters:
-    # what runs the node's callbacks: events (rclpy.experimental.EventsExecutor: dispatched from C++, no wait set rebuilt in Python per callback; the default, faster on make bench) or single_threaded (rclpy's SingleThreadedExecutor) [-] (read-only)
-    ros.executor: "events"
+    # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
+    ros.executor: "single_threaded"
     # PointStamped topic [-] (read-only)
     topic: "obstacle"
     # frame of the published point(s) [-]
@@ -241,8 +241,8 @@ human_node:
     human.segment_regions: []
     # where the keypoints are before the first message (3 per keypoint; empty: unknown) [m] (read-only)
     human.initial_keypoints_m: []
-    # what runs the node's callbacks: events (rclpy.experimental.EventsExecutor: dispatched from C++, no wait set rebuilt in Python per callback; the default, faster on make bench) or single_threaded (rclpy's SingleThreadedExecutor) [-] (read-only)
-    ros.executor: "events"
+    # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
+    ros.executor: "single_threaded"
     # frame of the published point(s) [-]
     frame_id: "lwr_base_link"
     # keypoint publishing rate (a body-pose tracker's) [Hz] (read-only)

@@ -126,7 +126,7 @@ SCHEMA: list[ParamSpec] = [
     _p("sim.ghost_human", "bool", False, "-", "the person's capsules are seen but do not collide", S, read_only=True),
     _p("sim.ghost_obstacles", "string_array", [], "-", "obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm)", S, read_only=True),
     # every node
-    _p("ros.executor", "string", "events", "-", "what runs the node's callbacks: events (rclpy.experimental.EventsExecutor: dispatched from C++, no wait set rebuilt in Python per callback; the default, faster on make bench) or single_threaded (rclpy's SingleThreadedExecutor)", (CONTROLLER, SIM, OBSTACLE, HUMAN), choices=("events", "single_threaded"), read_only=True),
+    _p("ros.executor", "string", "single_threaded", "-", "what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states)", (CONTROLLER, SIM, OBSTACLE, HUMAN), choices=("events", "single_threaded"), read_only=True),
     # obstacle node
     _p("topic", "string", "obstacle", "-", "PointStamped topic", O, read_only=True),
     _p("frame_id", "string", "lwr_base_link", "-", "frame of the published point(s)", (OBSTACLE, HUMAN)),

@@ -224,12 +224,12 @@ class SimNode(Node):
         s_to_stamp(s.t_s, js.header.stamp)
         js.name = self.plant.joint_names
         js.position, js.velocity, js.effort = s.q.tolist(), s.qd.tolist(), s.tau_applied.tolist()
-        self.waiting = True
-        self._published_wall[self.plant.steps % LATENCY_WINDOW] = time.perf_counter()
-        self.js_pub.publish(js)   # first: the controller computes while /clock goes out
         clk = ClockMsg()
         s_to_stamp(s.t_s, clk.clock)
         self.clock_pub.publish(clk)
+        self.waiting = True
+        self._published_wall[self.plant.steps % LATENCY_WINDOW] = time.perf_counter()
+        self.js_pub.publish(js)
         # contact telemetry: built and sent only while someone subscribes
         if not self.cfg["sim.publish_contacts"]:
             return
