@@ -454,9 +454,12 @@ def test_obstacle_node_started_late_waits_for_the_clock_and_does_not_teleport(ro
             assert ts >= t_launch - 1e-9                              # stamped on sim time
             travelled = np.linalg.norm(np.array([m.point.x, m.point.y, m.point.z]) - start)
             assert travelled <= 0.5 * (ts - t_launch) + 1e-9, (travelled, ts - t_launch)
-        steps = [np.linalg.norm([b.point.x - a.point.x, b.point.y - a.point.y, b.point.z - a.point.z])
-                 for a, b in zip(pts, pts[1:])]
-        assert max(steps) <= 0.5 * 0.01 + 1e-9                     # never faster than its speed
+        # never faster than its speed, between any two samples (a starved node may skip timer
+        # periods: the spacing is the stamps', not 1/rate)
+        for a, b in zip(pts, pts[1:]):
+            step = np.linalg.norm([b.point.x - a.point.x, b.point.y - a.point.y, b.point.z - a.point.z])
+            dt = (b.header.stamp.sec - a.header.stamp.sec) + (b.header.stamp.nanosec - a.header.stamp.nanosec) * 1e-9
+            assert step <= 0.5 * dt + 1e-9, (step, dt)
     finally:
         stop(*[p for p in (obs, ctrl, sim) if p is not None])
         node.destroy_node()
