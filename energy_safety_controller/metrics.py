@@ -29,12 +29,7 @@ def pair_energy(point, point_velocity, J_lin, M, centre, radius, obstacle_veloci
 
 def pair_energy_limits(d: np.ndarray, limit: EnergyLimitParams, E_safe=None) -> np.ndarray:
     """E_limit(d) per tick and pair; `E_safe`: one per pair (body regions), else limit's."""
-    if E_safe is None:
-        return np.vectorize(lambda x: energy_limit(x, limit))(d)
-    E_safe = np.asarray(E_safe, float)[None, :]
-    with np.errstate(invalid="ignore"):
-        E = np.where(d <= limit.d_safe_m, E_safe, E_safe + limit.k_N * (d - limit.d_safe_m))
-    return np.where(d > limit.d_max_m, np.inf, E)
+    return energy_limit(np.asarray(d, float), limit, None if E_safe is None else np.asarray(E_safe, float)[None, :])
 
 
 def energy_excess_per_pair(d: np.ndarray, S: np.ndarray, limit: EnergyLimitParams, E_safe=None):
