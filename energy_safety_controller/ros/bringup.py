@@ -112,8 +112,8 @@ def main(argv=None) -> int:
                 failed.append("timeout")
                 break
     finally:
-        # the sim-time helpers while the sim still runs (their timers need /clock to wake up and see
-        # Ctrl-C), then the plant, so that it does not brake for the controller's exit, then the rest
+        # the sim-time helpers while the sim still runs (no sample stamped after its last state),
+        # then the plant, so that it does not brake for the controller's exit, then the rest
         order = ["obstacle_node", "human_node", "sim_node", "controller_node", "bag_recorder"]
         for name in order:
             p = procs.get(name)
