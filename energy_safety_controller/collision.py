@@ -13,23 +13,52 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _Z = np.array([0.0, 0.0, 1.0])
+_I3 = np.eye(3)
 
 
 def rotation_z_to(u: np.ndarray) -> np.ndarray:
-    """A rotation whose third column is unit vector u (Frisvad's basis; no branch cut at u_z = 1)."""
-    x, y, z = float(u[0]), float(u[1]), float(u[2])
-    if z < -0.9999999:
-        return np.array([[0.0, -1.0, x], [-1.0, 0.0, y], [0.0, 0.0, z]])
-    a = 1.0 / (1.0 + z)
-    b = -x * y * a
-    return np.array([[1.0 - x * x * a, b, x], [b, 1.0 - y * y * a, y], [-x, -y, z]])
+    """Rotations whose third column is unit vector u: (3, 3) for u (3,), (P, 3, 3) for u (P, 3).
+    Frisvad's basis as revised by Duff et al. (JCGT 2017): orthonormal for every u, no branch cut."""
+    u = np.asarray(u, float)
+    U = u.reshape(-1, 3)
+    x, y, z = U[:, 0], U[:, 1], U[:, 2]
+    sign = np.copysign(1.0, z)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    R = np.empty((len(U), 3, 3))
+    R[:, 0, 0] = 1.0 + sign * x * x * a
+    R[:, 1, 0] = sign * b
+    R[:, 2, 0] = -sign * x
+    R[:, 0, 1] = b
+    R[:, 1, 1] = sign + y * y * a
+    R[:, 2, 1] = -y
+    R[:, :, 2] = U
+    return R.reshape(u.shape[:-1] + (3, 3))
+
+
+def place_parts(parts, a: np.ndarray, b: np.ndarray) -> None:
+    """New end points a, b (P, 3) of parts (b = a for a sphere), coal's poses and capsule half
+    lengths with them, in one vector pass."""
+    axis = b - a
+    length = np.sqrt(np.einsum("ij,ij->i", axis, axis))
+    along = length > 1e-12
+    R = rotation_z_to(axis / np.where(along, length, 1.0)[:, None])
+    if not along.all():
+        R[~along] = _I3
+    middle = 0.5 * (a + b)
+    for part, a_i, b_i, R_i, m_i, L_i in zip(parts, a, b, R, middle, length.tolist()):
+        part.a, part.b = a_i, b_i
+        if part.capsule:
+            part.shape.halfLength = 0.5 * L_i
+            part.transform.setTransform(R_i, m_i)
+        else:
+            part.transform.setTransform(_I3, a_i)
 
 
 def shifted_linear_jacobians(J6: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """(P, 3, n) linear Jacobians of points offset by r (P, 3) from frames with 6D Jacobians
-    J6 (P, 6, n), linear first, world axes: J_v − [r]× J_ω (v_C = v_o + ω × r)."""
+    """(P, 3, n) linear Jacobians of points offset by r (P, 3) from the points whose 6D Jacobians
+    are J6 (P, 6, n), linear first, world axes: J_v − [r]× J_ω (v_C = v_o + ω × r)."""
     Jv, Jw = J6[:, :3], J6[:, 3:]
     rx, ry, rz = r[:, 0, None], r[:, 1, None], r[:, 2, None]
     cross = np.stack([ry * Jw[:, 2] - rz * Jw[:, 1], rz * Jw[:, 0] - rx * Jw[:, 2],
@@ -44,29 +73,13 @@ class ObstaclePart:
         self.name, self.radius_m, self.capsule = name, float(radius_m), capsule
         self.shape = coal.Capsule(self.radius_m, 0.0) if capsule else coal.Sphere(self.radius_m)
         self.a = self.b = np.zeros(3)
-        self._transform = coal.Transform3s()
-        self._posed = True
+        self.transform = coal.Transform3s()   # the shape's pose, set by place_parts
         self.queries = {}   # robot object index -> coal.ComputeDistance with this part's shape
 
     def place(self, a: np.ndarray, b: np.ndarray | None = None) -> None:
-        """New end points; coal's pose of the shape follows when a distance query needs it."""
-        self.a = np.asarray(a, float)
-        self.b = self.a if b is None else np.asarray(b, float)
-        self._posed = False
-
-    @property
-    def transform(self) -> coal.Transform3s:
-        if not self._posed:
-            if self.capsule:
-                axis = self.b - self.a
-                length = math.sqrt(float(axis @ axis))
-                self.shape.halfLength = 0.5 * length
-                R = rotation_z_to(axis / length) if length > 1e-12 else np.eye(3)
-                self._transform = coal.Transform3s(R, 0.5 * (self.a + self.b))
-            else:
-                self._transform = coal.Transform3s(np.eye(3), self.a)
-            self._posed = True
-        return self._transform
+        """New end points (b: a capsule's other end; None for a sphere)."""
+        a = np.asarray(a, float)
+        place_parts([self], a[None], (a if b is None else np.asarray(b, float))[None])
 
     def axis_parameter(self, point) -> float:
         """s ∈ [0, 1] of the axis point nearest to `point` (0 at a, 1 at b)."""
@@ -128,25 +141,43 @@ class RobotGeometry:
         self.request.gjk_tolerance = 1e-9
         self.request.enable_signed_distance = True
         self.result = coal.DistanceResult()
-        self.world: list[pin.SE3] = []
-        self._transforms: list[coal.Transform3s] = []
+        # per tick: object placements from the joints' (a vector pass over the distinct joints)
+        self._joint_ids = sorted(set(self.joints))
+        self._slot = np.array([self._joint_ids.index(j) for j in self.joints])
+        self._R_local = np.array([P.rotation for P in self.placements])
+        self._t_local = np.array([P.translation for P in self.placements])
+        self._transforms = [coal.Transform3s() for _ in objs]
+        self._posed = np.zeros(len(objs), bool)
+        self.rotations = np.zeros((len(objs), 3, 3))
+        self.centres = np.zeros((len(objs), 3))
+        # each object's joint's support: the velocity columns its Jacobian can have
+        self.support_masks = np.zeros((len(objs), model.nv))
+        for k, j in enumerate(self.joints):
+            for s in model.supports[j][1:]:
+                self.support_masks[k, model.idx_vs[s]:model.idx_vs[s] + model.nvs[s]] = 1.0
 
     def __len__(self) -> int:
         return len(self.shapes)
 
     def update(self, data: pin.Data) -> None:
-        """World placements of every object from data.oMi (forward kinematics already done)."""
-        self.world = [data.oMi[j] * P for j, P in zip(self.joints, self.placements)]
-        self._transforms = [coal.Transform3s(M.rotation, M.translation) for M in self.world]
-        self.centres = np.array([M.translation for M in self.world])
+        """World placements of every object from data.oMi (forward kinematics already done);
+        coal's poses follow when a query needs them."""
+        H = np.array([data.oMi[j].homogeneous for j in self._joint_ids])[self._slot]
+        self.rotations = H[:, :3, :3] @ self._R_local
+        self.centres = np.einsum("kij,kj->ki", H[:, :3, :3], self._t_local) + H[:, :3, 3]
+        self._posed[:] = False
 
-    def lower_bounds(self, parts) -> np.ndarray:
-        """(objects, parts) lower bounds on the distances: between bounding spheres (a part's
-        about the middle of a–b), one vector pass."""
-        ends = np.array([(p.a, p.b) for p in parts]).reshape(-1, 2, 3)
-        half = ends[:, 1] - ends[:, 0]
-        r = 0.5 * np.sqrt(np.einsum("ij,ij->i", half, half)) + np.array([p.radius_m for p in parts])
-        gap = self.centres[:, None, :] - 0.5 * (ends[:, 0] + ends[:, 1])[None, :, :]
+    @property
+    def world(self) -> list[pin.SE3]:
+        """The objects' world placements (from the last update)."""
+        return [pin.SE3(R, t) for R, t in zip(self.rotations, self.centres)]
+
+    def lower_bounds(self, a: np.ndarray, b: np.ndarray, radius_m: np.ndarray) -> np.ndarray:
+        """(objects, parts) lower bounds on the distances to parts with end points a, b (P, 3):
+        between bounding spheres (a part's about the middle of a–b), one vector pass."""
+        half = b - a
+        r = 0.5 * np.sqrt(np.einsum("ij,ij->i", half, half)) + radius_m
+        gap = self.centres[:, None, :] - 0.5 * (a + b)[None, :, :]
         d = np.sqrt(np.einsum("ijk,ijk->ij", gap, gap))
         return d - self.bounding_radius_m[:, None] - r[None, :]
 
@@ -167,33 +198,59 @@ class RobotGeometry:
         normal from the link toward the part (P, 3)); `transforms`: the objects' world poses
         (default: this model's, from update)."""
         P = len(objects)
-        dist, c1, c2, nrm = np.empty(P), np.empty((P, 3)), np.empty((P, 3)), np.empty((P, 3))
+        dist, c1, nrm = np.empty(P), np.empty((P, 3)), np.empty((P, 3))
         res, req = self.result, self.request
-        Ts = self._transforms if transforms is None else transforms
+        own = transforms is None
         for i, (k, part) in enumerate(zip(objects, parts)):
             query = part.queries.get(k)
             if query is None:   # coal's functor keeps the shapes by reference (half lengths follow)
                 query = part.queries[k] = coal.ComputeDistance(self.shapes[k], part.shape)
+            if own:
+                T = self._transforms[k]
+                if not self._posed[k]:
+                    T.setTransform(self.rotations[k], self.centres[k])
+                    self._posed[k] = True
+            else:
+                T = transforms[i]
             res.clear()
-            T_part = part.transform            # first: it also sets a capsule's half length
-            dist[i] = query(Ts[k if transforms is None else i], T_part, req, res)
-            c1[i], c2[i], nrm[i] = res.getNearestPoint1(), res.getNearestPoint2(), res.normal   # copied
+            dist[i] = query(T, part.transform, req, res)
+            c1[i], nrm[i] = res.getNearestPoint1(), res.normal   # copied
         nn = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
         ok = np.isfinite(nn) & (nn >= 0.5)        # coal gives a unit normal; guard anyway
+        if ok.all():
+            nrm /= nn[:, None]
+            return dist, c1, c1 + dist[:, None] * nrm, nrm   # coal's witnesses: p₂ = p₁ + d n
         nrm[ok] /= nn[ok, None]
-        for i in np.flatnonzero(~ok):
+        c2 = c1 + dist[:, None] * nrm
+        for i in np.flatnonzero(~ok):                   # the normal from the witnesses instead
+            k, part = objects[i], parts[i]
+            res.clear()
+            part.queries[k](self._transforms[k] if own else transforms[i], part.transform, req, res)
+            c2[i] = res.getNearestPoint2()
             delta = c2[i] - c1[i]
             nd = float(np.linalg.norm(delta))
             nrm[i] = delta / nd if nd > 1e-12 else _Z
         return dist, c1, c2, nrm
 
-    def joint_jacobians(self, data: pin.Data) -> dict:
-        """LOCAL_WORLD_ALIGNED Jacobian of each object's joint (computeJointJacobians done)."""
-        return {j: pin.getJointJacobian(self.model, data, j, _LWA) for j in set(self.joints)}
+    def joint_jacobians(self, data: pin.Data, objects) -> np.ndarray:
+        """(P, 6, n) Jacobians of the objects' joints in the world frame (linear part: the
+        velocity of the body point at the world origin; computeJointJacobians done). Shifted to
+        a point, their linear part is that point's LOCAL_WORLD_ALIGNED Jacobian."""
+        return np.asarray(data.J)[None] * self.support_masks[objects][:, None, :]
+
+    def point_jacobians(self, data: pin.Data, objects, points: np.ndarray) -> np.ndarray:
+        """(P, 3, n) linear Jacobians (world axes) of points (P, 3) on the objects' links."""
+        return shifted_linear_jacobians(self.joint_jacobians(data, objects), points)
+
+    def normal_jacobians(self, data: pin.Data, objects, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """(P, n) rows g = J_Cᵀ n of points C (P, 3) on the objects' links along unit normals n
+        (P, 3): nᵀ(J_v − [C]× J_ω) = nᵀJ_v + (C × n)ᵀJ_ω, from the world-frame Jacobian."""
+        J = np.asarray(data.J)
+        cx, cy, cz = points[:, 0], points[:, 1], points[:, 2]
+        nx, ny, nz = normals[:, 0], normals[:, 1], normals[:, 2]
+        c_n = np.stack([cy * nz - cz * ny, cz * nx - cx * nz, cx * ny - cy * nx], axis=1)
+        return (normals @ J[:3] + c_n @ J[3:]) * self.support_masks[objects]
 
     def point_jacobian(self, data: pin.Data, k: int, point: np.ndarray) -> np.ndarray:
-        """Linear Jacobian (3×n, world axes) of the link point `point`: the joint's
-        LOCAL_WORLD_ALIGNED Jacobian shifted from the joint origin to the point."""
-        j = self.joints[k]
-        J = pin.getJointJacobian(self.model, data, j, _LWA)
-        return shifted_linear_jacobians(J[None], (point - data.oMi[j].translation)[None])[0]
+        """Linear Jacobian (3×n, world axes) of the point `point` of object k's link."""
+        return self.point_jacobians(data, [k], np.asarray(point, float)[None])[0]

@@ -360,16 +360,11 @@ class SafetyController:
             ref.angular_acceleration + cfg["task.kd_orientation"] * (ref.angular_velocity - twist[3:])
             + cfg["task.kp_orientation"] * e_o])
         tel.waypoint, tel.dwelling = ref.waypoint, ref.dwelling
-        # telemetry of the current state, per pair
-        current = []
-        for fname, fid, off in self.safety_points:
-            k = robot.frame_kinematics(fid, off)
-            current.append((fname, k.position, k.jacobian[:3]))
         lower, upper = joint_acceleration_bounds(
             q, qd, dt, robot.position_lower, robot.position_upper, robot.velocity_limit,
             self._braking)
         t_model = time.perf_counter()
-        rows = self._energy_rows(t, q, qd, M, b, current, tel)
+        rows = self._energy_rows(t, q, qd, M, b, tel)
         posture = None
         if cfg["joint_damping.posture_gain_1_s2"] > 0.0:
             posture = cfg["joint_damping.posture_gain_1_s2"] * (self._posture(q) - q)
@@ -398,7 +393,7 @@ class SafetyController:
                                         backend, time.perf_counter() - t_qp)
         return res.tau, tel
 
-    def _energy_rows(self, t, q, qd, M, b, current, tel) -> list[EnergyRow]:
+    def _energy_rows(self, t, q, qd, M, b, tel) -> list[EnergyRow]:
         """Energy rows at the predicted state q̂ = q + δt q̇ (also fills pair telemetry).
 
         Each pair row covers every obstacle motion within its speed and acceleration bounds up
@@ -414,19 +409,21 @@ class SafetyController:
             if e.bounds_broken:
                 tel.obstacle_faults.append(f"'{ob.name}' broke its speed/acceleration bound")
         tel.conservative = enabled and any(e.state is not TrackState.TRACKING for e in nxt)
+        # the safety points at the current state (robot.update done): point-mode pairs and the
+        # conservative rows' telemetry
+        current = [robot.point_jacobian(fid, off) for _, fid, off in self.safety_points] \
+            if tel.conservative or not self.whole_arm else None
         q_hat = q + dt * qd
         M_hat = None
         if enabled:
             M_hat = robot.predicted_terms(q_hat)
-        extra = []
-        for (fname, fid, off), (_, p_now, Jv_now) in zip(self.safety_points, current):
-            if tel.conservative:
+        if tel.conservative:
+            extra = []
+            for (_, fid, off), (_, Jv_now) in zip(self.safety_points, current):
                 tel.cartesian_energy_J.append(cartesian_energy(M, Jv_now, qd))
-            if enabled and tel.conservative:
-                Jv = robot.point_jacobian(fid, off)[1]
-                extra += cartesian_energy_rows(M_hat, Jv, qd, cfg["safety.E_safe_J"])
-            else:
-                extra += [_INACTIVE_ROW(robot.nv)] * CONSERVATIVE_ROWS
+                extra += cartesian_energy_rows(M_hat, robot.point_jacobian(fid, off)[1], qd, cfg["safety.E_safe_J"])
+        else:
+            extra = [_INACTIVE_ROW(robot.nv)] * (CONSERVATIVE_ROWS * len(self.safety_points))
         if self.whole_arm:
             rows = self._arm_rows(qd, M, b, M_hat, nxt, tel) if enabled else \
                 [_INACTIVE_ROW(robot.nv)] * self.n_pair_rows
@@ -443,18 +440,17 @@ class SafetyController:
         kept, dropped = self.arm.select(pairs)
         # telemetry: the pairs that can bind (with a row, then dropped); the others were shown
         # unable to exceed their limit whatever τ within the torque limits
-        order = list(kept) + list(dropped)
-        n_parts, names = len(self.arm.parts), self.arm.geometry.names
+        order = np.concatenate([kept, dropped])
+        n_parts, names, part_names = len(self.arm.parts), self.arm.geometry.names, self.arm.part_names
         lp = self.limit_params
-        for i in order:
-            link, part = divmod(int(pairs.index[i]), n_parts)
-            tel.pairs.append(PairTelemetry(
-                names[link], self.arm.parts[part].name, float(pairs.distance_m[i]),
-                float(pairs.approach_speed_m_s[i]), float(pairs.equivalent_mass_kg[i]),
-                float(pairs.indicator_J[i]), float(pairs.energy_limit_J[i]),
-                int(zone(float(pairs.distance_m[i]), lp)), 0.0, "tracking",
-                float(pairs.speed_margin_m_s[i]), float(pairs.position_margin_m[i]),
-                int(pairs.index[i]), float(pairs.reduced_mass_kg[i]), float(pairs.robot_indicator_J[i])))
+        cols = (pairs.index, pairs.distance_m, pairs.approach_speed_m_s, pairs.equivalent_mass_kg,
+                pairs.indicator_J, pairs.energy_limit_J, pairs.speed_margin_m_s, pairs.position_margin_m,
+                pairs.reduced_mass_kg, pairs.robot_indicator_J)
+        zones = zone(pairs.distance_m[order], lp).tolist()
+        for idx, d, v, m, S, E, dv, dp, mu, S_robot, z in zip(*(c[order].tolist() for c in cols), zones):
+            link, part = divmod(idx, n_parts)
+            tel.pairs.append(PairTelemetry(names[link], part_names[part], d, v, m, S, E, z,
+                                           0.0, "tracking", dv, dp, idx, mu, S_robot))
         exceeded = np.flatnonzero(pairs.part_exceeds)
         if exceeded.size:
             worst = int(exceeded[np.argmax(pairs.indicator_J[exceeded] - pairs.robot_indicator_J[exceeded])])
@@ -467,7 +463,7 @@ class SafetyController:
             tel.obstacle_faults.append(f"{len(dropped)} pairs within d_max had no row "
                                        f"(safety.max_pairs = {self.arm.max_pairs})")
         tel.pairs_with_rows, tel.dropped_pairs = len(kept), len(dropped)
-        rows = [pairs.row(int(i)) for i in kept]
+        rows = pairs.rows(kept)
         return rows + [_INACTIVE_ROW(self.robot.nv)] * (self.n_pair_rows - len(rows))
 
     def _point_rows(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow]:
@@ -477,7 +473,7 @@ class SafetyController:
         indicator = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
         no = len(self.obstacles)
         rows = []
-        for f, ((fname, fid, off), (_, p_now, Jv_now)) in enumerate(zip(self.safety_points, current)):
+        for f, ((fname, fid, off), (p_now, Jv_now)) in enumerate(zip(self.safety_points, current)):
             if enabled:
                 p_hat, Jv = robot.point_jacobian(fid, off)
             for j, (ob, e_now, e) in enumerate(zip(self.obstacles, now[:no], nxt[:no])):

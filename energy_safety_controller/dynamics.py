@@ -129,9 +129,14 @@ MAX_MASS_KG = 1e12  # a point that cannot move along a direction presents this m
 
 def equivalent_mass(M: np.ndarray, J_linear: np.ndarray, direction: np.ndarray) -> float:
     """m_eq = 1 / (nᵀ J M⁻¹ Jᵀ n): the mass the point presents along unit `direction` (eq. 2) [kg]."""
-    Jn = direction @ J_linear
-    inv = float(Jn @ solve_spd(M, Jn))
-    return 1.0 / max(inv, 1.0 / MAX_MASS_KG)
+    return equivalent_mass_along(M, direction @ J_linear)
+
+
+def equivalent_mass_along(M: np.ndarray, g: np.ndarray):
+    """m_eq = 1 / (gᵀ M⁻¹ g) for g = Jᵀn (n,), or one per row of g (P, n) [kg]."""
+    if g.ndim == 1:
+        return 1.0 / max(float(g @ solve_spd(M, g)), 1.0 / MAX_MASS_KG)
+    return 1.0 / np.maximum(np.einsum("ij,ji->i", g, solve_spd(M, g.T)), 1.0 / MAX_MASS_KG)
 
 
 def cartesian_inertia_sqrt(M: np.ndarray, J_linear: np.ndarray) -> np.ndarray:

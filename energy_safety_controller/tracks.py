@@ -82,7 +82,7 @@ class ObstacleTrack:
                  prior=None, confirm_samples: int = 2):
         self.name = name
         self.radius_m = float(radius_m)
-        self.bounds = bounds
+        self._bounds = bounds
         self.timeout_s = float(timeout_s)
         self.confirm_samples = int(confirm_samples)
         self.unconfirmed = 0              # consistent samples still owed after a re-acquisition
@@ -98,6 +98,16 @@ class ObstacleTrack:
         self.counts = {"samples": 0, "rejected_nonfinite": 0, "dropped_out_of_order": 0,
                        "reacquisitions": 0, "source_restarts": 0, "acceleration_limited": 0}
         self.last_rejection = ""
+        self._refresh()
+
+    @property
+    def bounds(self) -> ObstacleBounds:
+        return self._bounds
+
+    @bounds.setter
+    def bounds(self, b: ObstacleBounds) -> None:
+        self._bounds = b
+        self._refresh()
 
     # -- input --------------------------------------------------------------------------------------
     def update(self, position, stamp_s: float) -> str | None:
@@ -147,6 +157,7 @@ class ObstacleTrack:
         self.velocity_known, self.sample_interval_s = True, h
         self.bounds_broken = broken or self.unconfirmed > 0
         self.velocity_residual_m_s = residual
+        self._refresh()
         return None
 
     def _restart(self, p, stamp_s, broken: bool) -> None:
@@ -155,6 +166,14 @@ class ObstacleTrack:
         self.velocity = np.zeros(3)
         self.velocity_known, self.sample_interval_s, self.bounds_broken = False, 0.0, broken
         self.velocity_residual_m_s = 0.0
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """What every estimate until the next sample shares: |v̂| and δv once the next sample is due."""
+        self.speed_m_s = math.sqrt(float(self.velocity @ self.velocity))
+        self.speed_margin_due_m_s = estimate_margins(self.bounds, self.sample_interval_s, self.sample_interval_s,
+                                                     self.velocity_known, self.speed_m_s)[0] \
+            + self.velocity_residual_m_s
 
     def start(self, t_s: float) -> None:
         """At the first tick: a prior counts as seen then, with unknown velocity."""
@@ -165,19 +184,16 @@ class ObstacleTrack:
     def estimate(self, t_s: float) -> TrackEstimate:
         if self.position is None:
             return TrackEstimate(TrackState.UNSEEN, None, np.zeros(3), math.inf, math.inf, False, math.inf)
-        age = max(0.0, t_s - self.stamp_s)
+        age = t_s - self.stamp_s
+        if age < 0.0:
+            age = 0.0
         if age > self.timeout_s and self.bounds.max_speed_m_s > 0.0:   # a static one cannot go stale
             return TrackEstimate(TrackState.STALE, self.position.copy(), np.zeros(3), math.inf,
                                  math.inf, self.bounds_broken, age)
-        speed = math.sqrt(float(self.velocity @ self.velocity))
-        dv, dp = estimate_margins(self.bounds, self.sample_interval_s, age, self.velocity_known, speed)
+        dv, dp = estimate_margins(self.bounds, self.sample_interval_s, age, self.velocity_known, self.speed_m_s)
         dv += self.velocity_residual_m_s
         dp += self.velocity_residual_m_s * age
-        dv_due = dv
-        if age < self.sample_interval_s:
-            dv_due = estimate_margins(self.bounds, self.sample_interval_s, self.sample_interval_s,
-                                      self.velocity_known, speed)[0] \
-                + self.velocity_residual_m_s
+        dv_due = self.speed_margin_due_m_s if age < self.sample_interval_s else dv
         return TrackEstimate(TrackState.TRACKING, self.position + self.velocity * age,
                              self.velocity.copy(), dv, dp, self.bounds_broken, age, dv_due)
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .collision import ObstaclePart, RobotGeometry, shifted_linear_jacobians
-from .dynamics import MAX_MASS_KG
+from .collision import ObstaclePart, RobotGeometry, place_parts
+from .dynamics import equivalent_mass_along, solve_spd
 from .qp import EnergyRow
 from .safety import (EnergyLimitParams, energy_limit, max_approach_speed, reduced_mass, signed_indicator,
                      unsigned_indicator)
@@ -59,9 +59,16 @@ class PairBatch:
     def __len__(self) -> int:
         return len(self.index)
 
-    def row(self, i: int) -> EnergyRow:
-        return EnergyRow(self.g[i], float(self.approach_speed_m_s[i]), float(self.reduced_mass_kg[i]),
-                         float(self.row_limit_J[i]))
+    @classmethod
+    def empty(cls, nv: int) -> "PairBatch":
+        z, f = np.zeros(0), np.zeros(0, bool)
+        return cls(np.zeros(0, int), z, z, z, z, z, z, z, z, z, np.zeros((0, nv)), f, f, f, z, z)
+
+    def rows(self, selected) -> list[EnergyRow]:
+        """The energy rows of the selected pairs, in their order."""
+        return [EnergyRow(self.g[i], a, mu, E) for i, a, mu, E in
+                zip(selected, self.approach_speed_m_s[selected].tolist(), self.reduced_mass_kg[selected].tolist(),
+                    self.row_limit_J[selected].tolist())]
 
 
 class ArmProtection:
@@ -73,10 +80,12 @@ class ArmProtection:
     def set_parts(self, parts: list[PartSpec]) -> None:
         """New part specs (same parts, new radii or limits: a config change)."""
         self.parts = parts
+        self.part_names = [p.name for p in parts]
         self.shapes = [ObstaclePart(p.name, p.radius_m, len(p.tracks) == 2) for p in parts]
         self._track_a = np.array([p.tracks[0] for p in parts], int)
         self._track_b = np.array([p.tracks[-1] for p in parts], int)
         self._m_h = np.array([p.body_mass_kg for p in parts], float)
+        self._radius = np.array([p.radius_m for p in parts], float)
         self._e_safe = np.array([np.nan if p.E_safe_J is None else p.E_safe_J for p in parts], float)
 
     def evaluate(self, data, M_hat, qd, estimates, limits: EnergyLimitParams, signed: bool,
@@ -96,58 +105,49 @@ class ArmProtection:
         margin's sawtooth at every sample.
         """
         geo = self.geometry
-        geo.update(data)
         tracking = np.array([e.state is TrackState.TRACKING for e in estimates])
         live = np.flatnonzero(tracking[self._track_a] & tracking[self._track_b])
-        P, nv = 0, M.shape[0]
-        if live.size:
-            ta, tb = self._track_a[live], self._track_b[live]
-            for j, i_a, i_b in zip(live.tolist(), ta.tolist(), tb.tolist()):
-                shape = self.shapes[j]
-                shape.place(estimates[i_a].position, estimates[i_b].position if shape.capsule else None)
-            # a capsule's margins: the larger of its two ends'
-            margins = np.array([(e.position_margin_m, e.speed_margin_m_s, e.speed_margin_interval_m_s)
-                                if e.state is TrackState.TRACKING else (0.0, 0.0, 0.0) for e in estimates])
-            dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T
-            bounds = geo.lower_bounds([self.shapes[j] for j in live.tolist()])
-            ks, slots = np.nonzero(bounds <= (limits.d_max_m + dps)[None, :])
-            dist, C, on_part, N = geo.closest_batch(ks.tolist(), [self.shapes[j] for j in live[slots].tolist()])
-            near = dist - dps[slots] <= limits.d_max_m
-            ks, slots, dist, C, on_part, N = ks[near], slots[near], dist[near], C[near], on_part[near], N[near]
-            P = len(ks)
-        if not P:
-            ks = slots = np.zeros(0, int)
-            C = N = on_part = np.zeros((0, 3))
-            dist = np.zeros(0)
-            live = ta = tb = np.zeros(1, int)       # indexed by empty slots only
-            dps = dvs = dues = np.zeros(1)
+        nv = M.shape[0]
+        if not live.size:
+            return PairBatch.empty(nv)
+        geo.update(data)
+        ta, tb = self._track_a[live], self._track_b[live]
+        kp = np.array([e.position if e.state is TrackState.TRACKING else _NOWHERE for e in estimates])
+        end_a, end_b = kp[ta], kp[tb]               # the same for a sphere (one track)
+        shapes = [self.shapes[j] for j in live.tolist()]
+        place_parts(shapes, end_a, end_b)
+        # a capsule's margins: the larger of its two ends'
+        margins = np.array([(e.position_margin_m, e.speed_margin_m_s, e.speed_margin_interval_m_s)
+                            if e.state is TrackState.TRACKING else (0.0, 0.0, 0.0) for e in estimates])
+        dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T
+        bounds = geo.lower_bounds(end_a, end_b, self._radius[live])
+        ks, slots = np.nonzero(bounds <= (limits.d_max_m + dps)[None, :])
+        dist, C, on_part, N = geo.closest_batch(ks.tolist(), [shapes[i] for i in slots.tolist()])
+        near = dist - dps[slots] <= limits.d_max_m
+        ks, slots, dist, C, on_part, N = ks[near], slots[near], dist[near], C[near], on_part[near], N[near]
+        if not len(ks):
+            return PairBatch.empty(nv)
         parts = live[slots]
         # the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere: a = b)
-        kp = [e.position if e.state is TrackState.TRACKING else _NOWHERE for e in estimates]
-        a = np.array([kp[i] for i in ta.tolist()]).reshape(-1, 3)[slots]
-        ab = np.array([kp[i] for i in tb.tolist()]).reshape(-1, 3)[slots] - a
+        a, ab = end_a[slots], end_b[slots] - end_a[slots]
         L2 = np.einsum("ij,ij->i", ab, ab)
-        s = np.clip(np.einsum("ij,ij->i", on_part - a, ab) / np.where(L2 >= 1e-24, L2, 1.0), 0.0, 1.0)
-        s[L2 < 1e-24] = 0.0
-        # g = J_Cᵀ n, J_C the joint's Jacobian shifted to C
-        jj = geo.joint_jacobians(data)
-        Jall = np.array([jj[j] for j in geo.joints])[ks].reshape(P, 6, nv)
-        origins = np.array([data.oMi[j].translation for j in geo.joints])[ks].reshape(P, 3)
-        G = np.einsum("pi,pij->pj", N, shifted_linear_jacobians(Jall, C - origins))
-        vel = [e.velocity if e.state is TrackState.TRACKING else _NOWHERE for e in estimates]
-        va = np.array([vel[i] for i in ta.tolist()]).reshape(-1, 3)[slots]
-        vb = np.array([vel[i] for i in tb.tolist()]).reshape(-1, 3)[slots]
-        v_part_n = np.einsum("pi,pi->p", N, (1.0 - s)[:, None] * va + s[:, None] * vb)
+        axial = L2 >= 1e-24
+        s = np.where(axial, np.clip(np.einsum("ij,ij->i", on_part - a, ab) / np.where(axial, L2, 1.0), 0.0, 1.0), 0.0)
+        # g = J_Cᵀ n, J_C the link's point Jacobian at C
+        G = geo.normal_jacobians(data, ks, C, N)
+        vel = np.array([e.velocity if e.state is TrackState.TRACKING else _NOWHERE for e in estimates])
+        v_part = (1.0 - s)[:, None] * vel[ta[slots]] + s[:, None] * vel[tb[slots]]
+        v_part_n = np.einsum("pi,pi->p", N, v_part)
         dp_s, dv_s, due = dps[slots], dvs[slots], dues[slots]
         d = dist - dp_s
         E = energy_limit(d, limits, np.where(np.isnan(self._e_safe), limits.E_safe_J, self._e_safe)[parts])
         m_h = self._m_h[parts]
         v_robot = G @ qd
         v_rel = v_robot - v_part_n + dv_s
-        # m_eq = 1 / (gᵀ M⁻¹ g) at q̂, and the torque box's reach gᵀ M⁻¹(τ − b) at q
-        m_eq = 1.0 / np.maximum(np.einsum("ij,jk,ik->i", G, np.linalg.inv(M_hat), G), 1.0 / MAX_MASS_KG)
+        # m_eq at q̂, and the torque box's reach gᵀ M⁻¹(τ − b) at q
+        m_eq = equivalent_mass_along(M_hat, G)
         mu = reduced_mass(m_eq, m_h)
-        gM = G @ np.linalg.inv(M)
+        gM = solve_spd(M, G.T).T
         span, drift = np.abs(gM) @ torque_limit, gM @ b
         v_lo, v_hi = v_rel + dt * (-span - drift), v_rel + dt * (span - drift)
         ind = signed_indicator if signed else unsigned_indicator

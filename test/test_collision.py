@@ -5,7 +5,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from energy_safety_controller.collision import ObstaclePart, RobotGeometry
+from energy_safety_controller.collision import ObstaclePart, RobotGeometry, place_parts, rotation_z_to
 from energy_safety_controller.controller import default_urdf
 from energy_safety_controller.dynamics import RobotModel, equivalent_mass
 from energy_safety_controller.safety import reduced_mass
@@ -128,6 +128,7 @@ def test_penetration_gives_a_negative_distance(arm):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_point_jacobian_at_the_witness_matches_finite_differences(arm, seed):
+    """J_C and the energy row's g = J_Cᵀn against central differences of C fixed in its link."""
     robot, geo = arm
     rng = np.random.default_rng(200 + seed)
     for _ in range(10):
@@ -136,8 +137,10 @@ def test_point_jacobian_at_the_witness_matches_finite_differences(arm, seed):
         k = int(rng.integers(len(geo)))
         part = ObstaclePart("s", 0.05, capsule=False)
         part.place(geo.world[k].translation + rng.normal(size=3) * 0.3)
-        C = geo.closest(k, part).on_link
+        w = geo.closest(k, part)
+        C = w.on_link
         J = geo.point_jacobian(robot.data, k, C)
+        g = geo.normal_jacobians(robot.data, [k], C[None], w.normal[None])[0]   # the rows' J_Cᵀ n
         j = geo.joints[k]
         local = robot.data.oMi[j].actInv(C)          # C, fixed in its link
         h = 1e-7
@@ -151,6 +154,7 @@ def test_point_jacobian_at_the_witness_matches_finite_differences(arm, seed):
                 pts.append(robot.data.oMi[j].act(local))
             fd[:, i] = (pts[0] - pts[1]) / (2 * h)
         np.testing.assert_allclose(J, fd, atol=1e-7)
+        np.testing.assert_allclose(g, w.normal @ fd, atol=1e-7)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -205,7 +209,43 @@ def test_broad_phase_bounds_never_exceed_the_distance(arm, seed):
             a = rng.uniform([-1.0, -1.0, -0.3], [1.0, 1.0, 1.3])
             part.place(a, a + rng.normal(size=3) * 0.3 if capsule else None)
             parts.append(part)
-        bounds = geo.lower_bounds(parts)
+        bounds = geo.lower_bounds(np.array([p.a for p in parts]), np.array([p.b for p in parts]),
+                                  np.array([p.radius_m for p in parts]))
         for j, part in enumerate(parts):
             for k in range(len(geo)):
                 assert bounds[k, j] <= geo.closest(k, part).distance_m + 1e-9
+
+
+def test_rotations_to_an_axis_are_proper_and_carry_it(arm):
+    """rotation_z_to, one axis or a batch: orthonormal, det +1, third column the axis (also
+    near straight down, where Frisvad's original formula lost orthogonality by up to 4e-4)."""
+    rng = np.random.default_rng(7)
+    u = rng.normal(size=(500, 3))
+    u[:3] = [[0.0, 0.0, -1.0], [0.0, 0.0, 1.0], [1e-5, 0.0, -1.0]]
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    R = rotation_z_to(u)
+    assert np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max() < 1e-8
+    assert np.allclose(np.linalg.det(R), 1.0) and np.array_equal(R[:, :, 2], u)
+    assert all(np.array_equal(rotation_z_to(v), Rv) for v, Rv in zip(u[:20], R[:20]))
+
+
+def test_placing_parts_in_a_batch_equals_placing_each(arm):
+    """place_parts over several parts gives each the pose and half length that placing it alone
+    does (distances equal to the bit), and a zero-length capsule is a sphere."""
+    robot, geo = arm
+    rng = np.random.default_rng(8)
+    place_robot(robot, geo, random_q(rng, robot))
+    a = rng.uniform(-0.6, 0.6, size=(6, 3))
+    b = a + rng.normal(size=(6, 3)) * 0.2
+    b[2] = a[2]
+    batch = [ObstaclePart(f"c{i}", 0.05, capsule=i != 4) for i in range(6)]
+    place_parts(batch, a, np.where(np.arange(6)[:, None] == 4, a, b))
+    for i, part in enumerate(batch):
+        alone = ObstaclePart("x", 0.05, capsule=part.capsule)
+        alone.place(a[i], b[i] if part.capsule else None)
+        for k in range(len(geo)):
+            assert geo.closest(k, part).distance_m == geo.closest(k, alone).distance_m
+    sphere = ObstaclePart("s", 0.05, capsule=False)
+    sphere.place(a[2])
+    for k in range(len(geo)):
+        assert geo.closest(k, batch[2]).distance_m == pytest.approx(geo.closest(k, sphere).distance_m, abs=TOL)

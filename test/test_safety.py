@@ -70,7 +70,10 @@ def test_the_array_forms_are_the_scalar_formulas_pair_by_pair(rng):
     m_h = np.where(rng.random(d.size) < 0.5, math.inf, rng.uniform(0.5, 80.0, d.size))
     E, E_global = energy_limit(d, p, e_safe), energy_limit(d, p)
     S, S_unsigned, mu, v_max = signed_indicator(m, v), unsigned_indicator(m, v), reduced_mass(m, m_h), max_approach_speed(E, m)
+    zones = zone(np.append(d, math.nan), p)
+    assert zones[-1] == zone(math.nan, p) == Zone.FREE
     for i in range(d.size):
+        assert zones[i] == zone(float(d[i]), p)
         pi = EnergyLimitParams(float(e_safe[i]), 0.5, 0.1, 0.6)
         assert E[i] == energy_limit(float(d[i]), pi)
         assert E_global[i] == energy_limit(float(d[i]), p)

@@ -162,3 +162,21 @@ def test_margin_formula():
     assert dp == pytest.approx(10.0 * (0.5 * 0.01 * 0.005 + 0.5 * 0.005 ** 2))
     assert estimate_margins(b, 0.01, 0.2, False, 0.0) == (2.0, pytest.approx(0.4))
     assert estimate_margins(b, 0.01, 10.0, True, 1.0)[0] == 3.0   # capped: v_h + |v̂|
+
+
+def test_new_bounds_apply_to_the_next_estimate():
+    """A live bounds change (a parameter update) reaches the margins at once: the track's
+    per-sample values are recomputed, so its estimate equals that of a track that always had them."""
+    samples = [([0.0, 0.0, 0.0], 0.0), ([0.01, 0.0, 0.0], 0.01), ([0.02, 0.0, 0.0], 0.02)]   # 1 m/s
+    slow = ObstacleBounds(1.5, 5.0)
+    changed, fresh = track(), track(bounds=slow)
+    for p, s in samples:
+        changed.update(p, s)
+        fresh.update(p, s)
+    before = changed.estimate(0.022)
+    changed.bounds = slow
+    for t_s in (0.022, 0.03, 0.05):
+        a, b = changed.estimate(t_s), fresh.estimate(t_s)
+        assert (a.speed_margin_m_s, a.position_margin_m, a.speed_margin_interval_m_s) == \
+            (b.speed_margin_m_s, b.position_margin_m, b.speed_margin_interval_m_s)
+    assert changed.estimate(0.022).speed_margin_interval_m_s < before.speed_margin_interval_m_s
