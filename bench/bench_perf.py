@@ -8,7 +8,8 @@
     reference (Gurobi, simplex, tight tolerances);
 (c) lockstep over DDS (bringup: sim and controller processes), steps/s without and with the recorder;
 (d) real time at control_period_s 0.001 over DDS: held/braked steps, command latency (sim
-    /diagnostics), energy excess judged in a PyBullet replica from the bag;
+    /diagnostics), energy excess judged in a PyBullet replica from the bag; once more without
+    the recorder (the recorder's share of the two cores; nothing to judge there);
 (e) tick against the number of (frame × obstacle) pairs, points coverage;
 (f) the whole-arm tick (9 collision objects × 10-segment person, human_reaches_in).
 Prints figures only; never a pass/fail.
@@ -418,7 +419,8 @@ def lockstep_rate(seconds: float, bag_dir: Path | None, params: Path | None = No
     return {"steps_per_s": r["steps_per_s"], "returncode": r["returncode"]}
 
 
-def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: str | None = None) -> dict:
+def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: str | None = None,
+                 record: bool = True) -> dict:
     from energy_safety_controller.bag_io import plant_log, read_run  # noqa: PLC0415
     from energy_safety_controller.metrics import energy_excess_per_pair  # noqa: PLC0415
     from energy_safety_controller.safety import EnergyLimitParams  # noqa: PLC0415
@@ -427,18 +429,19 @@ def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: 
     extra = params_file(work, f"realtime_{executor}", control_period_s=period_s, **{"ros.executor": executor})
     bag = work / f"realtime_bag_{executor}"
     r = _bringup(["--scenario", "nearby_constrained", "--realtime", "--duration", f"{seconds}",
-                  "--params", str(extra), "--bag", str(bag), "--timeout", f"{seconds + 300}"], seconds + 400)
+                  "--params", str(extra), "--timeout", f"{seconds + 300}"] + (["--bag", str(bag)] if record else []),
+                 seconds + 400)
     d = r["last"]
     steps = int(d.get("steps", 0))
     held, braked = int(d.get("steps_held", 0)), int(d.get("steps_braked", 0))
-    out = {"executor": executor, "period_s": period_s, "seconds": seconds, "steps": steps, "steps_held": held, "steps_braked": braked,
+    out = {"executor": executor, "recorder": record, "period_s": period_s, "seconds": seconds, "steps": steps, "steps_held": held, "steps_braked": braked,
            "held_or_braked_fraction": (held + braked) / steps if steps else None,
            "latency_us": {k: float(d[f"command_latency_{k}_us"]) for k in ("p50", "p99", "max")
                           if f"command_latency_{k}_us" in d},
            "returncode": r["returncode"]}
     files = [ROOT / "config" / "defaults.yaml", ROOT / "config" / "nearby_constrained.yaml", extra]
     ctrl, sim = config_from_yaml(files, CONTROLLER), config_from_yaml(files, SIM)
-    if bag.exists():
+    if record and bag.exists():
         log("(d) judging the real-time run in a PyBullet replica")
         lg = plant_log(read_run(bag), ctrl, sim)
         lim = EnergyLimitParams(ctrl["safety.E_safe_J"], ctrl["safety.k_N"], ctrl["safety.d_safe_m"],
@@ -564,6 +567,8 @@ def main(argv=None) -> int:
             res["realtime"] = realtime_run(a.realtime_s, work)
             log(f"(d) real time at 1 kHz, {a.realtime_s} s, ros.executor: {other}")
             res["realtime_other_executor"] = realtime_run(a.realtime_s, work, executor=other)
+            log(f"(d) real time at 1 kHz, {a.realtime_s} s, no recorder (nothing judged: no bag)")
+            res["realtime_no_recorder"] = realtime_run(a.realtime_s, work, record=False)
     res["wall_s"] = time.monotonic() - t_start
     summary(res)
     a.out.write_text(json.dumps(res, indent=1) + "\n")
@@ -611,7 +616,10 @@ TARGETS = [  # (key in results.json, label, target, met(value)) — the performa
     ("realtime_max_energy_excess_solved_J", "real time 1 kHz: energy excess on solved ticks [J]", "≤ 1e-4",
      lambda v: v <= 1e-4),
     ("pairs_40_tick_p99_us", "40 pairs, tick p99 [µs]", "≤ 1000", lambda v: v <= 1000),
-    ("whole_arm_tick_p99_us", "whole-arm tick p99, person within d_max [µs]", "≤ 500", lambda v: v <= 500),
+    ("whole_arm_tick_p99_us", "whole-arm tick p99, person within d_max [µs] (the whole-arm issue's target)", "≤ 1500",
+     lambda v: v <= 1500),
+    ("whole_arm_tick_p99_us", "whole-arm tick p99, person within d_max [µs] (the performance issue's target)", "≤ 500",
+     lambda v: v <= 500),
     ("fallback_ticks", "fallback ticks in the benchmarked runs", "0", lambda v: v == 0),
 ]
 
@@ -694,11 +702,12 @@ def table(res: dict) -> str:
         if "no_recorder_other_executor" in ls:
             o = ls["no_recorder_other_executor"]
             L.append(f"| no recorder, `ros.executor: {o['executor']}` | {_f(o['steps_per_s'])} |")
-    runs = [res[k] for k in ("realtime", "realtime_other_executor") if k in res]
+    runs = [res[k] for k in ("realtime", "realtime_other_executor", "realtime_no_recorder") if k in res]
     if runs:
         rt0 = runs[0]
         L += ["", f"| (d) real time over DDS, {rt0['period_s'] * 1e3:.0f} ms period, {rt0['seconds']:.0f} s | "
-              + " | ".join(f"`{r['executor']}`" + (" (default)" if r is rt0 else "") for r in runs) + " |",
+              + " | ".join(f"`{r['executor']}`" + (" (default)" if r is rt0 else "")
+                           + ("" if r.get("recorder", True) else ", no recorder") for r in runs) + " |",
               "|---" * (len(runs) + 1) + "|"]
         cells = {
             "steps (held / braked)": [f"{r['steps']} ({r['steps_held']} / {r['steps_braked']})" for r in runs],
@@ -708,7 +717,8 @@ def table(res: dict) -> str:
                 [f"{_f(r['latency_us'].get('p50'))} / {_f(r['latency_us'].get('p99'))} / {_f(r['latency_us'].get('max'))}"
                  for r in runs],
             "energy excess on solved ticks, judged in a replica from the bag [J]":
-                [_f(r.get("max_energy_excess_solved_J"), "{:.1e}") for r in runs]}
+                [_f(r.get("max_energy_excess_solved_J"), "{:.1e}") if r.get("recorder", True) else "no bag"
+                 for r in runs]}
         L += [f"| {k} | " + " | ".join(v) + " |" for k, v in cells.items()]
     st = res["ticks_by_status"]
     L += ["", f"Ticks by status over (a): {st['solved']} solved, {st['relaxed']} relaxed, {st['fallback']} fallback. "

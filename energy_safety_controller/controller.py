@@ -301,7 +301,7 @@ class SafetyController:
         # effort ≠ that command: a brake, a dropped command): the arm did not follow it.
         if self._last_t is not None:
             not_applied = (tau_applied is not None and self._last_tau is not None
-                           and not np.allclose(tau_applied, self._last_tau, rtol=0.0, atol=1e-9))
+                           and not float(np.max(np.abs(tau_applied - self._last_tau))) <= 1e-9)   # NaN: not
             if not_applied:
                 self.paused_s += t - self._last_t
             elif self.task_rate < 1.0:

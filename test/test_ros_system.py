@@ -274,9 +274,11 @@ def test_realtime_never_runs_away_late_commands_end_in_the_brake(ros, tmp_path, 
 
 def test_at_1_khz_the_controller_answers_the_newest_state_not_a_backlog(ros, tmp_path):
     """Real time at 1 ms: a controller slower than the sim must answer the newest state, never
-    work through a queue of old ones (each answer then seconds late, every step braked)."""
+    work through a queue of old ones (each answer then seconds late, every step braked). /clock
+    goes out at sim.clock_rate_hz, not with each step (every use_sim_time node wakes for each)."""
     from diagnostic_msgs.msg import DiagnosticArray
-    node = Listener({"/controller_node/solver": Float64MultiArray})
+    from rosgraph_msgs.msg import Clock
+    node = Listener({"/controller_node/solver": Float64MultiArray, "/clock": Clock})
     diags = []
     node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
     per = ["control_period_s:=0.001"]
@@ -290,6 +292,11 @@ def test_at_1_khz_the_controller_answers_the_newest_state_not_a_backlog(ros, tmp
         print(values)
         assert int(values["command_latency_samples"]) > 100
         assert float(values["command_latency_p99_us"]) <= 1e5, values   # ≤ 0.1 s
+        clk = [m.clock.sec + m.clock.nanosec * 1e-9 for m in node.msgs["/clock"]]
+        rate = (len(clk) - 1) / (clk[-1] - clk[0])
+        rate_hz = load_scenario("free_motion").sim["sim.clock_rate_hz"]
+        print(f"/clock: {len(clk)} messages, {rate:.0f} per sim second (sim.clock_rate_hz {rate_hz})")
+        assert 0.5 * rate_hz <= rate <= 1.2 * rate_hz
     finally:
         stop(ctrl, sim)
         node.destroy_node()
