@@ -12,6 +12,7 @@ Every answer is verified against this tick's data before it leaves (`verify`).
 from __future__ import annotations
 
 import math
+import operator
 import time
 from dataclasses import dataclass, field
 
@@ -113,6 +114,10 @@ def joint_acceleration_bounds(q, qd, dt, q_lower, q_upper, qd_limit, braking_acc
     return lower, upper
 
 
+_ROW_G = operator.attrgetter("g")
+_ROW_SCALARS = operator.attrgetter("a", "equivalent_mass_kg", "energy_limit_J", "relaxation", "linear")
+
+
 class StackedRows:
     """The energy rows of one tick as arrays: G (m, n), and a, m_eq, E_limit, relaxation, linear."""
 
@@ -120,9 +125,8 @@ class StackedRows:
 
     def __init__(self, rows: list[EnergyRow], n: int):
         m = len(rows)
-        self.G = np.array([r.g for r in rows], float).reshape(m, n)
-        scal = np.array([(r.a, r.equivalent_mass_kg, r.energy_limit_J, r.relaxation, r.linear)
-                         for r in rows], float).reshape(m, 5)
+        self.G = np.array(list(map(_ROW_G, rows)), float).reshape(m, n)
+        scal = np.array(list(map(_ROW_SCALARS, rows)), float).reshape(m, 5)
         self.a, self.mass, self.E, self.relaxation = scal[:, 0], scal[:, 1], scal[:, 2], scal[:, 3]
         self.linear = scal[:, 4] > 0.0
         self.active = np.isfinite(self.E)
@@ -168,11 +172,8 @@ def _meets(pb: QPProblem, joint, energy, torque) -> bool:
 def _finite(*arrays) -> bool:
     """All entries finite (one dot product per array: NaN and inf propagate; an overflow of
     huge finite entries also says False, and the caller then looks entry by entry)."""
-    s = 0.0
-    for x in arrays:
-        r = x.ravel()
-        s += float(r @ r)
-    return math.isfinite(s)
+    r = np.concatenate([x.ravel() for x in arrays])
+    return math.isfinite(float(r @ r))
 
 
 def invalid_data(pb: QPProblem, stacked: StackedRows | None = None) -> str | None:
@@ -471,10 +472,9 @@ class _Formulation:
 
     def _cost(self, pb: QPProblem, w: QPWeights):
         """H and c of the q̈ block of ½q̈ᵀHq̈ + cᵀq̈ (the task, ε and damping terms of eq. 16)."""
-        n = self.n
         QtJ = w.task[:, None] * pb.J
         MQr = pb.M * w.torque[None, :]  # M Q_r (M symmetric)
-        H = pb.J.T @ QtJ + w.epsilon * (MQr @ pb.M) + w.damping_weight * np.eye(n)
+        H = pb.J.T @ QtJ + w.epsilon * (MQr @ pb.M) + w.damping_weight * self._eye
         c = (-QtJ.T @ (pb.task_acceleration - pb.task_bias) + w.epsilon * (MQr @ pb.b)
              + w.damping_weight * w.damping_gain * pb.qd)
         if pb.posture_acceleration is not None:
