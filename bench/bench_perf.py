@@ -421,7 +421,7 @@ def lockstep_rate(seconds: float, bag_dir: Path | None, params: Path | None = No
 
 def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: str | None = None,
                  record: bool = True) -> dict:
-    from energy_safety_controller.bag_io import plant_log, read_run  # noqa: PLC0415
+    from energy_safety_controller.bag_io import NOT_APPLIED, plant_log, read_run  # noqa: PLC0415
     from energy_safety_controller.metrics import energy_excess_per_pair  # noqa: PLC0415
     from energy_safety_controller.safety import EnergyLimitParams  # noqa: PLC0415
     from energy_safety_controller.params import CONTROLLER, SIM, config_from_yaml  # noqa: PLC0415
@@ -454,6 +454,9 @@ def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: 
         out["solved_ticks_judged"] = int(solved.sum())
         out["max_energy_excess_solved_J"] = float(max(worst[solved].max(initial=0.0), 0.0)) if known else None
         out["max_energy_excess_J"] = float(max(worst.max(initial=0.0), 0.0))
+        held = np.asarray(lg["outcome"]) == NOT_APPLIED if known else np.zeros(len(worst), bool)
+        out["not_applied_states_judged"] = int(held.sum())   # the step held an older answer or braked
+        out["max_energy_excess_not_applied_J"] = float(max(worst[held].max(initial=0.0), 0.0)) if known else None
     return out
 
 
@@ -718,6 +721,9 @@ def table(res: dict) -> str:
                  for r in runs],
             "energy excess on solved ticks, judged in a replica from the bag [J]":
                 [_f(r.get("max_energy_excess_solved_J"), "{:.1e}") if r.get("recorder", True) else "no bag"
+                 for r in runs],
+            "energy excess after a held or braked step (not the tick's answer) [J]":
+                [_f(r.get("max_energy_excess_not_applied_J"), "{:.1e}") if r.get("recorder", True) else "no bag"
                  for r in runs]}
         L += [f"| {k} | " + " | ".join(v) + " |" for k, v in cells.items()]
     st = res["ticks_by_status"]

@@ -11,9 +11,12 @@ from rosbags.typesys import Stores, get_typestore
 from .controller import trajectory_from_config
 from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples
-from .params import Config
+from .params import STAMP_LABEL, Config
 from .safety import EnergyLimitParams
 from .simulation import PlantProbe, make_plant, safety_probes
+
+NOT_APPLIED = 3   # log outcome: the step applied another torque than this tick's answer (real time:
+#                   the sim held an older command or braked), so the state is not that tick's result
 
 
 def read_run(bag: Path) -> dict:
@@ -21,6 +24,7 @@ def read_run(bag: Path) -> dict:
     store = get_typestore(Stores.ROS2_JAZZY)
     states, cmds, obstacles, contacts, energy, solver, params = {}, [], [], [], [], [], []
     keypoints, link_contacts = [], []
+    answers = {}   # stamp [ns] of a state -> the first command labelled as answering it
     with AnyReader([Path(bag)], default_typestore=store) as reader:
         for conn, t_rx, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
@@ -30,6 +34,9 @@ def read_run(bag: Path) -> dict:
                                                    np.array(msg.velocity), np.array(msg.effort), t_rx))
             elif conn.topic == "/effort_controller/commands":
                 cmds.append((t_rx, np.array(msg.data)))
+                for d in msg.layout.dim:
+                    if d.label.startswith(STAMP_LABEL) and d.label[len(STAMP_LABEL):].isdigit():
+                        answers.setdefault(int(d.label[len(STAMP_LABEL):]), cmds[-1][1])
             elif conn.msgtype == "geometry_msgs/msg/PointStamped":
                 obstacles.append((conn.topic, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
                                   np.array([msg.point.x, msg.point.y, msg.point.z])))
@@ -75,7 +82,23 @@ def read_run(bag: Path) -> dict:
             "contact_force": (np.array([np.pad(c, (0, max(map(len, contacts)) - len(c))) for c in contacts])
                               if contacts else np.zeros((len(t), 1))),
             "energy_telemetry": energy, "solver": solver, "parameter_events": params,
-            "keypoints": keypoints, "link_contacts": link_contacts}
+            "keypoints": keypoints, "link_contacts": link_contacts, "answers": answers}
+
+
+def mark_not_applied(outcome: np.ndarray, t: np.ndarray, tau: np.ndarray, answers: dict, dt: float,
+                     torque_limit: np.ndarray) -> np.ndarray:
+    """`outcome` per state (that of the tick at t − δt), with NOT_APPLIED where the torque the
+    step to t applied (the state's effort: clip(τ)) is not the recorded answer to the state at
+    t − δt. Lockstep never holds; in real time a late answer leaves the sim holding an older one or
+    braking. A state whose answer is not in the bag keeps its outcome (a tick with no answer has
+    no solver telemetry either: never solved)."""
+    out = outcome.copy()
+    for i, ti in enumerate(t):
+        c = answers.get(round((ti - dt) * 1e9))
+        if c is not None and (len(c) != len(torque_limit) or not
+                              float(np.max(np.abs(np.clip(c, -torque_limit, torque_limit) - tau[i]))) <= 1e-9):
+            out[i] = NOT_APPLIED
+    return out
 
 
 def _parameter_value(v):
@@ -163,7 +186,8 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
         log["contact_force"] = cf[-n:] if len(cf) >= n else np.zeros((n, no))
         outcome = {round(s["t_s"] * 1e9): int(s["outcome"]) for s in run["solver"] if "t_s" in s}
         if outcome:  # the tick at t − δt led to the state at t; unknown ticks count as fallback
-            log["outcome"] = np.array([outcome.get(round((ti - dt) * 1e9), 2) for ti in t])
+            log["outcome"] = mark_not_applied(np.array([outcome.get(round((ti - dt) * 1e9), 2) for ti in t]),
+                                              t, log["tau"], run.get("answers", {}), dt, plant.torque_limit)
         signed = controller["safety.indicator"] == "signed"
         samples = [obstacle_samples(run, topic) for topic in topics]
         for i in range(n):
@@ -231,7 +255,9 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
         solver = {round(s["t_s"] * 1e9): s for s in run["solver"] if "t_s" in s}
         # −1: no solver telemetry recorded for that tick (the recorder dropped it, or the
         # controller had stopped): counted apart, never as solved
-        log["outcome"] = np.array([int(solver.get(round((ti - dt) * 1e9), {}).get("outcome", -1)) for ti in t])
+        log["outcome"] = mark_not_applied(
+            np.array([int(solver.get(round((ti - dt) * 1e9), {}).get("outcome", -1)) for ti in t]),
+            t, run["tau"][sel][:, order], run.get("answers", {}), dt, plant.torque_limit)
         log["position_error"] = np.array([float(solver.get(round(ti * 1e9), {}).get("position_error_m", np.nan))
                                           for ti in t])
         sk = controller["human.skeleton"]

@@ -12,6 +12,7 @@ from .body_regions import REGION_NAMES
 
 CONTROLLER, SIM, OBSTACLE, HUMAN = "controller_node", "sim_node", "obstacle_node", "human_node"
 LWR_JOINTS = [f"lwr_joint_{i}" for i in range(1, 8)]
+STAMP_LABEL = "answers joint_states stamp_ns="   # a command's layout label: the state it answers
 
 
 @dataclass(frozen=True)

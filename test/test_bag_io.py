@@ -42,3 +42,29 @@ def test_the_replay_of_a_moving_obstacle_run_agrees_with_the_in_process_log(tmp_
     assert moving.sum() > 1000                                  # the obstacle really moves
     assert np.max(np.abs(replay["indicator"] - log["indicator"])) <= 1e-4
     assert np.max(np.abs(replay["distance"] - log["distance"])) <= 1e-6
+
+
+def test_a_state_after_a_held_or_braked_step_is_not_judged_as_the_ticks_result():
+    """Real time: when the sim applies an older answer or the brake, the next state is not the
+    result of the tick that answered the previous state, and is marked NOT_APPLIED instead of
+    taking that tick's outcome (a 1 kHz run showed 2.5e-3 J 'on solved ticks' that were held steps)."""
+    from energy_safety_controller.bag_io import NOT_APPLIED
+    scn = load_scenario("nearby_constrained", 0.5)
+    log = run(scn, progress=False)["log"]
+    q0 = np.asarray(scn.sim["initial_positions_rad"], float)
+    nj = len(q0)
+    t = np.concatenate([[0.0], log["t"]])
+    tau = np.vstack([np.zeros(nj), log["tau"]])
+    answers = {round(ts * 1e9): c for ts, c in zip(t[:-1], log["tau_cmd"])}
+    held = [50, 51, 200, 300]
+    for i in held:                     # the step to state i applied the answer to state i − 2
+        tau[i] = tau[i - 1]
+    recorded = {"t": t, "names": list(scn.sim["joint_names"]), "q": np.vstack([q0, log["q"]]),
+                "qd": np.vstack([np.zeros(nj), log["qd"]]), "tau": tau,
+                "tau_cmd": np.vstack([log["tau_cmd"], np.full(nj, np.nan)]),
+                "contact_force": log["contact_force"], "obstacles": [],
+                "solver": [{"t_s": ts, "outcome": 0.0} for ts in t[:-1]], "answers": answers}
+    out = plant_log(recorded, scn.controller, scn.sim)["outcome"]
+    marked = np.flatnonzero(out == NOT_APPLIED) + 1          # the log starts after the first state
+    assert sorted(marked) == held
+    assert np.all(np.delete(out, np.array(held) - 1) == 0)

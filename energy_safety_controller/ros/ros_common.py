@@ -9,7 +9,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..params import BY_NAME, Config, ParameterError, _check_value, specs_for
+from ..params import BY_NAME, STAMP_LABEL, Config, ParameterError, _check_value, specs_for  # noqa: F401 - STAMP_LABEL: for the nodes
 
 _TYPES = {"double": (ParameterType.PARAMETER_DOUBLE, Parameter.Type.DOUBLE),
           "int": (ParameterType.PARAMETER_INTEGER, Parameter.Type.INTEGER),
@@ -230,9 +230,6 @@ class JointOrder:
                 raise KeyError(f"joint_states lacks joints {missing}")
             self._key, self._idx = key, [key.index(n) for n in self.names]
         return np.array([values[i] for i in self._idx], float)
-
-
-STAMP_LABEL = "answers joint_states stamp_ns="
 
 
 def answered_step(msg, dt: float):
