@@ -41,7 +41,7 @@ def place_parts(parts, a: np.ndarray, b: np.ndarray) -> None:
     """New end points a, b (P, 3) of parts (b = a for a sphere), coal's poses and capsule half
     lengths with them, in one vector pass."""
     axis = b - a
-    length = np.sqrt(np.einsum("ij,ij->i", axis, axis))
+    length = np.sqrt(np.vecdot(axis, axis))
     along = length > 1e-12
     R = rotation_z_to(axis / np.where(along, length, 1.0)[:, None])
     if not along.all():
@@ -164,7 +164,7 @@ class RobotGeometry:
         coal's poses follow when a query needs them."""
         H = np.array([data.oMi[j].homogeneous for j in self._joint_ids])[self._slot]
         self.rotations = H[:, :3, :3] @ self._R_local
-        self.centres = np.einsum("kij,kj->ki", H[:, :3, :3], self._t_local) + H[:, :3, 3]
+        self.centres = np.matvec(H[:, :3, :3], self._t_local) + H[:, :3, 3]
         self._posed[:] = False
 
     @property
@@ -176,9 +176,9 @@ class RobotGeometry:
         """(objects, parts) lower bounds on the distances to parts with end points a, b (P, 3):
         between bounding spheres (a part's about the middle of a–b), one vector pass."""
         half = b - a
-        r = 0.5 * np.sqrt(np.einsum("ij,ij->i", half, half)) + radius_m
+        r = 0.5 * np.sqrt(np.vecdot(half, half)) + radius_m
         gap = self.centres[:, None, :] - 0.5 * (a + b)[None, :, :]
-        d = np.sqrt(np.einsum("ijk,ijk->ij", gap, gap))
+        d = np.sqrt(np.vecdot(gap, gap))
         return d - self.bounding_radius_m[:, None] - r[None, :]
 
     def closest(self, k: int, part: ObstaclePart, link_pose: pin.SE3 | None = None) -> Witness:
@@ -215,7 +215,7 @@ class RobotGeometry:
             res.clear()
             dist[i] = query(T, part.transform, req, res)
             c1[i], nrm[i] = res.getNearestPoint1(), res.normal   # copied
-        nn = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+        nn = np.sqrt(np.vecdot(nrm, nrm))
         ok = np.isfinite(nn) & (nn >= 0.5)        # coal gives a unit normal; guard anyway
         if ok.all():
             nrm /= nn[:, None]

@@ -136,7 +136,7 @@ def equivalent_mass_along(M: np.ndarray, g: np.ndarray):
     """m_eq = 1 / (gᵀ M⁻¹ g) for g = Jᵀn (n,), or one per row of g (P, n) [kg]."""
     if g.ndim == 1:
         return 1.0 / max(float(g @ solve_spd(M, g)), 1.0 / MAX_MASS_KG)
-    return 1.0 / np.maximum(np.einsum("ij,ji->i", g, solve_spd(M, g.T)), 1.0 / MAX_MASS_KG)
+    return 1.0 / np.maximum(np.vecdot(g, solve_spd(M, g.T).T), 1.0 / MAX_MASS_KG)
 
 
 def cartesian_inertia_sqrt(M: np.ndarray, J_linear: np.ndarray) -> np.ndarray:

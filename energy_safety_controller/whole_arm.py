@@ -130,14 +130,14 @@ class ArmProtection:
         parts = live[slots]
         # the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere: a = b)
         a, ab = end_a[slots], end_b[slots] - end_a[slots]
-        L2 = np.einsum("ij,ij->i", ab, ab)
+        L2 = np.vecdot(ab, ab)
         axial = L2 >= 1e-24
-        s = np.where(axial, np.clip(np.einsum("ij,ij->i", on_part - a, ab) / np.where(axial, L2, 1.0), 0.0, 1.0), 0.0)
+        s = np.where(axial, np.clip(np.vecdot(on_part - a, ab) / np.where(axial, L2, 1.0), 0.0, 1.0), 0.0)
         # g = J_Cᵀ n, J_C the link's point Jacobian at C
         G = geo.normal_jacobians(data, ks, C, N)
         vel = np.array([e.velocity if e.state is TrackState.TRACKING else _NOWHERE for e in estimates])
         v_part = (1.0 - s)[:, None] * vel[ta[slots]] + s[:, None] * vel[tb[slots]]
-        v_part_n = np.einsum("pi,pi->p", N, v_part)
+        v_part_n = np.vecdot(N, v_part)
         dp_s, dv_s, due = dps[slots], dvs[slots], dues[slots]
         d = dist - dp_s
         E = energy_limit(d, limits, np.where(np.isnan(self._e_safe), limits.E_safe_J, self._e_safe)[parts])
