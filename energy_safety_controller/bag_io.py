@@ -1,6 +1,8 @@
 """Read a run back from a rosbag2 bag (rosbags) and measure it in a PyBullet replica of the plant."""
 from __future__ import annotations
 
+import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +85,16 @@ def read_run(bag: Path) -> dict:
                               if contacts else np.zeros((len(t), 1))),
             "energy_telemetry": energy, "solver": solver, "parameter_events": params,
             "keypoints": keypoints, "link_contacts": link_contacts, "answers": answers}
+
+
+def fresh_bag(bag: Path, who: str) -> Path:
+    """A run's bag directory about to be recorded: an earlier run's bag there is removed (said
+    so), never in the way of rosbag2 and never measured again as if it were this run's."""
+    bag = Path(bag)
+    if bag.exists():
+        print(f"[{who}] replacing {bag} (an earlier run's bag)", file=sys.stderr, flush=True)
+        shutil.rmtree(bag)
+    return bag
 
 
 def mark_not_applied(outcome: np.ndarray, t: np.ndarray, tau: np.ndarray, answers: dict, dt: float,

@@ -136,14 +136,13 @@ def ros_variant(out_dir: Path, duration_s=None) -> dict:
     """The whole-arm variant through bringup (lockstep, separate processes, a bag), measured from
     the bag in a PyBullet replica (bag_io.arm_log)."""
     import subprocess  # noqa: PLC0415
-    from .bag_io import arm_log, read_run  # noqa: PLC0415
-    bag = out_dir / f"{SCENARIO}_bag"
-    if not bag.exists():
-        cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", SCENARIO,
-               "--bag", str(bag)] + (["--duration", str(duration_s)] if duration_s else [])
-        print(f"[human_experiment] ROS run: {' '.join(cmd[2:])}", file=sys.stderr, flush=True)
-        if subprocess.run(cmd).returncode != 0:
-            raise RuntimeError("bringup failed")
+    from .bag_io import arm_log, fresh_bag, read_run  # noqa: PLC0415
+    bag = fresh_bag(out_dir / f"{SCENARIO}_bag", "human_experiment")
+    cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", SCENARIO,
+           "--bag", str(bag)] + (["--duration", str(duration_s)] if duration_s else [])
+    print(f"[human_experiment] ROS run: {' '.join(cmd[2:])}", file=sys.stderr, flush=True)
+    if subprocess.run(cmd).returncode != 0:
+        raise RuntimeError("bringup failed")
     scn = load_scenario(SCENARIO, duration_s)
     run_ = read_run(bag)
     log = arm_log(run_, scn.controller, scn.sim, until_s=scn.duration_s)

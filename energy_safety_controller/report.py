@@ -11,7 +11,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .bag_io import plant_log, read_run
+from .bag_io import fresh_bag, plant_log, read_run
 from .controller import urdf_path
 from .dynamics import RobotModel
 from .failsafe import Outcome
@@ -21,6 +21,7 @@ from .experiments import PAPER, SCENARIOS, TABLE_KEYS, _fmt, config_dir, evaluat
 def ros_run(name: str, out: Path, duration=None, reuse=False) -> dict:
     bag = out / f"{name}_bag"
     if not (reuse and bag.exists()):
+        fresh_bag(bag, "report")
         cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", name, "--bag", str(bag)]
         if duration:
             cmd += ["--duration", str(duration)]
