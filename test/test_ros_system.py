@@ -780,7 +780,13 @@ def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(
         ctrl.kill()
         ctrl.wait()
         assert spin_until(node, lambda: any("braking" in m.data for m in status), 10.0)
-        spin_until(node, lambda: False, 3.0)                       # at rest under the brake
+
+        def at_rest():   # the brake holds a constant torque (a fixed 3 s wait was too short under a CPU hog)
+            if len(js) < 12:
+                return False
+            e = np.array([m.effort for m in js[-11:]])
+            return float(np.max(np.abs(np.diff(e, axis=0)) / TORQUE_LIMIT)) <= 1e-6
+        assert spin_until(node, at_rest, 60.0)
         n0 = len(js)
         ctrl2 = node_process("controller_node", files, ["use_sim_time:=true"], tmp_path)
         assert spin_until(node, lambda: any("brake released" in m.data for m in status), 60.0)
