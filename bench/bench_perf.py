@@ -454,9 +454,10 @@ def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: 
         out["solved_ticks_judged"] = int(solved.sum())
         out["max_energy_excess_solved_J"] = float(max(worst[solved].max(initial=0.0), 0.0)) if known else None
         out["max_energy_excess_J"] = float(max(worst.max(initial=0.0), 0.0))
-        held = np.asarray(lg["outcome"]) == NOT_APPLIED if known else np.zeros(len(worst), bool)
-        out["not_applied_states_judged"] = int(held.sum())   # the step held an older answer or braked
-        out["max_energy_excess_not_applied_J"] = float(max(worst[held].max(initial=0.0), 0.0)) if known else None
+        not_applied = np.asarray(lg["outcome"]) == NOT_APPLIED if known else np.zeros(len(worst), bool)
+        out["not_applied_states_judged"] = int(not_applied.sum())   # the step held an older answer or braked
+        out["max_energy_excess_not_applied_J"] = (float(max(worst[not_applied].max(initial=0.0), 0.0))
+                                                  if known else None)
     return out
 
 

@@ -13,7 +13,7 @@ from rosbags.typesys import Stores, get_typestore
 from .controller import trajectory_from_config
 from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples
-from .params import STAMP_LABEL, Config
+from .params import Config, answered_stamp_ns
 from .safety import EnergyLimitParams
 from .simulation import PlantProbe, make_plant, safety_probes
 
@@ -36,9 +36,9 @@ def read_run(bag: Path) -> dict:
                                                    np.array(msg.velocity), np.array(msg.effort), t_rx))
             elif conn.topic == "/effort_controller/commands":
                 cmds.append((t_rx, np.array(msg.data)))
-                for d in msg.layout.dim:
-                    if d.label.startswith(STAMP_LABEL) and d.label[len(STAMP_LABEL):].isdigit():
-                        answers.setdefault(int(d.label[len(STAMP_LABEL):]), cmds[-1][1])
+                stamp_ns = answered_stamp_ns(msg.layout.dim)
+                if stamp_ns is not None:
+                    answers.setdefault(stamp_ns, cmds[-1][1])
             elif conn.msgtype == "geometry_msgs/msg/PointStamped":
                 obstacles.append((conn.topic, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
                                   np.array([msg.point.x, msg.point.y, msg.point.z])))

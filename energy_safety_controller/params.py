@@ -15,6 +15,17 @@ LWR_JOINTS = [f"lwr_joint_{i}" for i in range(1, 8)]
 STAMP_LABEL = "answers joint_states stamp_ns="   # a command's layout label: the state it answers
 
 
+def answered_stamp_ns(layout_dims) -> int | None:
+    """The stamp [ns] of the state a command answers, from its layout labels (None: unlabelled)."""
+    for d in layout_dims:
+        if d.label.startswith(STAMP_LABEL):
+            try:
+                return int(d.label[len(STAMP_LABEL):])
+            except ValueError:
+                return None
+    return None
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     name: str

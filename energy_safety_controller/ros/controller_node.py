@@ -15,8 +15,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..controller import SafetyController
 from ..failsafe import StatusWindow
-from ..params import CONTROLLER, runtime_change_refused, safety_loosening
-from .ros_common import (OBSTACLE_SUB, RELIABLE, STAMP_LABEL, STATE_SUB, JointOrder, SchemaParameters,
+from ..params import CONTROLLER, STAMP_LABEL, runtime_change_refused, safety_loosening
+from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaParameters,
                          spin_node, stamp_to_s)
 
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",

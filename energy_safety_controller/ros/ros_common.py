@@ -9,7 +9,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..params import BY_NAME, STAMP_LABEL, Config, ParameterError, _check_value, specs_for  # noqa: F401 - STAMP_LABEL: for the nodes
+from ..params import BY_NAME, Config, ParameterError, _check_value, answered_stamp_ns, specs_for
 
 _TYPES = {"double": (ParameterType.PARAMETER_DOUBLE, Parameter.Type.DOUBLE),
           "int": (ParameterType.PARAMETER_INTEGER, Parameter.Type.INTEGER),
@@ -234,10 +234,5 @@ class JointOrder:
 
 def answered_step(msg, dt: float):
     """The step index whose state a command answers, from its layout label (None: unlabelled)."""
-    for d in msg.layout.dim:
-        if d.label.startswith(STAMP_LABEL):
-            try:
-                return int(round(int(d.label[len(STAMP_LABEL):]) * 1e-9 / dt))
-            except ValueError:
-                return None
-    return None
+    ns = answered_stamp_ns(msg.layout.dim)
+    return None if ns is None else int(round(ns * 1e-9 / dt))
