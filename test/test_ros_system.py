@@ -11,7 +11,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from energy_safety_controller.experiments import load_scenario
-from energy_safety_controller.ros.ros_common import LATCHED
+from energy_safety_controller.ros.ros_common import LATCHED, stamp_to_s
 from energy_safety_controller.safety import EnergyLimitParams, energy_limit
 from energy_safety_controller.simulation import run
 
@@ -193,10 +193,14 @@ def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_rea
         spin_until(node, lambda: len(energy) > n1 + 50, 5.0)
         assert abs(bodies[-1].poses[0].position.z - 1.5) < 1e-9            # the sim rejected it
         assert abs(energy[-1].data[0] - d1) < 0.05                          # so did the controller
-        # diagnostics at >= 1 Hz, and markers: the obstacle sphere and its d_safe / d_max shells
+        # diagnostics at >= 1 Hz, and markers: the obstacle sphere and its d_safe / d_max shells.
+        # Judged on a report stamped after all of the above: the ones sent before the controller's
+        # first tick (a slow start) say "waiting for joint_states", truly
+        t_end = stamp_to_s(node.msgs["/clock"][-1].clock)
         is_ctrl = lambda d: d.status[0].name.endswith("controller")  # noqa: E731 - the sim reports too
-        assert spin_until(node, lambda: sum(map(is_ctrl, diags)) >= 2 and markers, 10.0)
-        ctrl_diags = [d.status[0] for d in diags if is_ctrl(d)]
+        fresh = lambda: [d.status[0] for d in diags if is_ctrl(d) and stamp_to_s(d.header.stamp) >= t_end]  # noqa: E731
+        assert spin_until(node, lambda: sum(map(is_ctrl, diags)) >= 2 and fresh() and markers, 10.0)
+        ctrl_diags = fresh()
         assert ctrl_diags[-1].level == DiagnosticStatus.OK, ctrl_diags[-1].message   # static, seen, solved
         assert "energy constraint met" in ctrl_diags[-1].message
         ns = {m.ns for m in markers[-1].markers}
