@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .dynamics import RobotModel, cartesian_energy, equivalent_mass
+from .dynamics import RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along
 from .params import CONTROLLER, Config
 from .failsafe import Outcome
 from .qp import EnergyRow, QPProblem, QPWeights, TorqueQP, joint_acceleration_bounds
@@ -166,6 +166,8 @@ class SafetyController:
             self.arm = None
             self.pair_names = [f"{f}/{o.name}" for f, _, _ in self.safety_points for o in self.obstacles]
             self.n_pair_rows = len(self.pair_names)
+            self._pair_point, self._pair_obstacle = np.divmod(np.arange(self.n_pair_rows), len(self.obstacles) or 1)
+            self._pair_fj = list(zip(self._pair_point.tolist(), self._pair_obstacle.tolist()))
         self.n_pairs = len(self.pair_names)
         self.n_rows = self.n_pair_rows + CONSERVATIVE_ROWS * len(self.safety_points)
         self.config = None
@@ -467,7 +469,12 @@ class SafetyController:
         return rows + [_INACTIVE_ROW(self.robot.nv)] * (self.n_pair_rows - len(rows))
 
     def _point_rows(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow]:
-        """Points mode (the paper): each safety point against each sphere obstacle."""
+        """Points mode (the paper): each safety point against each sphere obstacle (pair k =
+        point f, obstacle j: k = f·O + j). From BATCH_MIN_PAIRS pairs on, all pairs at once
+        (_point_rows_batch, the same values); below, pair by pair: numpy's per-call cost exceeds
+        the work on a few 3-vectors."""
+        if len(self._pair_fj) >= BATCH_MIN_PAIRS:
+            return self._point_rows_batch(qd, M, M_hat, current, now, nxt, tel)
         robot, cfg = self.robot, self.config
         enabled = cfg["safety.enabled"]
         indicator = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
@@ -478,9 +485,7 @@ class SafetyController:
                 p_hat, Jv = robot.point_jacobian(fid, off)
             for j, (ob, e_now, e) in enumerate(zip(self.obstacles, now[:no], nxt[:no])):
                 if e_now.state is TrackState.UNSEEN:
-                    tel.pairs.append(PairTelemetry(fname, ob.name, math.nan, math.nan, math.nan,
-                                                   math.nan, math.nan, -1, 0.0, e_now.state.value,
-                                                   math.inf, math.inf, f * no + j))
+                    tel.pairs.append(_unseen_pair(fname, ob.name, e_now, f * no + j))
                 else:
                     g_now = pair_geometry(p_now, Jv_now @ qd, e_now.position, ob.radius_m, e_now.velocity)
                     m_now = equivalent_mass(M, Jv_now, g_now.direction)
@@ -499,6 +504,64 @@ class SafetyController:
                 rows.append(EnergyRow(Jv.T @ g.direction, g.approach_speed_m_s + e.speed_margin_m_s,
                                       equivalent_mass(M_hat, Jv, g.direction), E))
         return rows
+
+    def _point_rows_batch(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow]:
+        """_point_rows, every pair at once."""
+        robot, cfg, lp = self.robot, self.config, self.limit_params
+        enabled = cfg["safety.enabled"]
+        indicator = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
+        obstacles, pts, f_of, j_of = self.obstacles, self.safety_points, self._pair_point, self._pair_obstacle
+        no = len(obstacles)
+        now, nxt = now[:no], nxt[:no]
+        radius = np.array([ob.radius_m for ob in obstacles])[j_of]
+
+        def geometry(points, estimates):
+            c = np.array([_NOWHERE if e is None else e.position for e in estimates])[j_of]
+            v = np.array([_NOWHERE if e is None else e.velocity for e in estimates])[j_of]
+            J = np.array([Jv for _, Jv in points])
+            w = (J @ qd)[f_of]
+            J = J[f_of]
+            g = pair_geometry(np.array([p for p, _ in points])[f_of], w, c, radius, v)
+            return g, w, np.vecmat(g.direction, J)
+
+        seen = [e.state is not TrackState.UNSEEN for e in now]
+        if any(seen):    # at the current state: telemetry
+            g, w, G = geometry(current, [e if s else None for e, s in zip(now, seen)])
+            m = equivalent_mass_along(M, G)
+            cols = (g.distance_m, g.approach_speed_m_s, m, indicator(m, g.approach_speed_m_s),
+                    energy_limit(g.distance_m, lp), zone(g.distance_m, lp), indicator(m, np.vecdot(g.direction, w)))
+            vals = list(zip(*(col.tolist() for col in cols)))
+        for k, (f, j) in enumerate(self._pair_fj):
+            e_now, e = now[j], nxt[j]
+            if seen[j]:
+                d, v, m_k, S, E, z, S_robot = vals[k]
+                tel.pairs.append(PairTelemetry(pts[f][0], obstacles[j].name, d, v, m_k, S, E, z, 0.0,
+                                               e_now.state.value, e.speed_margin_m_s, e.position_margin_m,
+                                               k, m_k, S_robot))
+            else:
+                tel.pairs.append(_unseen_pair(pts[f][0], obstacles[j].name, e_now, k))
+        live = [enabled and e.state is TrackState.TRACKING for e in nxt]
+        inactive = _INACTIVE_ROW(robot.nv)
+        if not any(live):
+            return [inactive] * len(self._pair_fj)
+        # at q̂ (predicted_terms): the rows, with the estimates' margins
+        g, _, G = geometry([robot.point_jacobian(fid, off) for _, fid, off in pts],
+                           [e if k else None for e, k in zip(nxt, live)])
+        dv = np.array([e.speed_margin_m_s for e in nxt])[j_of]
+        dp = np.array([e.position_margin_m for e in nxt])[j_of]
+        E = energy_limit(g.distance_m - dp, lp).tolist()
+        m = equivalent_mass_along(M_hat, G).tolist()
+        a = (g.approach_speed_m_s + dv).tolist()
+        return [EnergyRow(G[k], a[k], m[k], E[k]) if live[j] else inactive for k, j in enumerate(j_of.tolist())]
+
+
+def _unseen_pair(frame: str, obstacle: str, estimate, index: int) -> PairTelemetry:
+    return PairTelemetry(frame, obstacle, math.nan, math.nan, math.nan, math.nan, math.nan, -1, 0.0,
+                         estimate.state.value, math.inf, math.inf, index)
+
+
+_NOWHERE = np.zeros(3)   # stands in for an unseen obstacle's position (its pairs are not used)
+BATCH_MIN_PAIRS = 4      # points mode: from this many pairs on, evaluated all at once
 
 
 _INACTIVE = {}

@@ -11,6 +11,7 @@ Every answer is verified against this tick's data before it leaves (`verify`).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import operator
 import time
@@ -131,6 +132,15 @@ class StackedRows:
         self.linear = scal[:, 4] > 0.0
         self.active = np.isfinite(self.E)
 
+    def replace(self, E: np.ndarray | None = None, relaxation: np.ndarray | None = None) -> StackedRows:
+        """The same rows with other limits or relaxations (the arrays not replaced are shared)."""
+        out = StackedRows.__new__(StackedRows)
+        out.G, out.a, out.mass, out.linear = self.G, self.a, self.mass, self.linear
+        out.E = self.E if E is None else E
+        out.relaxation = self.relaxation if relaxation is None else relaxation
+        out.active = self.active if E is None else np.isfinite(out.E)
+        return out
+
     def upper(self, dt: float) -> np.ndarray:
         """u of gᵀq̈ ≤ u for the exact (signed) rows; +inf where inactive."""
         u = (max_approach_speed(self.E, self.mass) - self.a) / dt + self.relaxation
@@ -149,23 +159,30 @@ def energy_excess(rows: list[EnergyRow], qdd: np.ndarray, dt: float, signed: boo
     return StackedRows(rows, len(qdd)).excess(qdd, dt, signed)
 
 
+def _joint_torque_excess(M, b, lower, upper, torque_limit, tau):
+    """(qdd, joint excess, torque excess) of τ against a q̈ box and the torque limits."""
+    qdd = solve_spd(M, tau - b)
+    joint = np.maximum(np.maximum(lower - qdd, qdd - upper), 0.0)
+    torque = max(float((np.abs(tau) - torque_limit).max()), 0.0)
+    return qdd, joint, torque
+
+
 def verify(pb: QPProblem, tau: np.ndarray, dt: float, signed: bool, stacked: StackedRows | None = None):
     """(qdd, joint excess, energy excess, torque excess) of τ against this tick's own rows."""
-    qdd = solve_spd(pb.M, tau - pb.b)
-    joint = np.maximum(np.maximum(pb.joint_lower - qdd, qdd - pb.joint_upper), 0.0)
+    qdd, joint, torque = _joint_torque_excess(pb.M, pb.b, pb.joint_lower, pb.joint_upper, pb.torque_limit, tau)
     rows = stacked if stacked is not None else StackedRows(pb.energy_rows, len(qdd))
     energy = np.maximum(rows.excess(qdd, dt, signed), 0.0)
-    torque = max(float((np.abs(tau) - pb.torque_limit).max()), 0.0)
     return qdd, joint, energy, torque
 
 
-def _meets(pb: QPProblem, joint, energy, torque) -> bool:
+def _meets(lower, upper, joint, energy, torque) -> bool:
+    """Excesses within the verification tolerances (joint ones relative to the q̈ box's scale)."""
     if torque > VERIFY_TORQUE_N_M or energy.max(initial=0.0) > VERIFY_ENERGY_J:
         return False
     if joint.max(initial=0.0) <= VERIFY_JOINT_REL:    # ≤ the tolerance at the smallest scale
         return True
-    scale = np.maximum(1.0, np.maximum(np.abs(np.clip(pb.joint_lower, -1e12, 1e12)),
-                                       np.abs(np.clip(pb.joint_upper, -1e12, 1e12))))
+    scale = np.maximum(1.0, np.maximum(np.abs(np.clip(lower, -1e12, 1e12)),
+                                       np.abs(np.clip(upper, -1e12, 1e12))))
     return bool(np.all(joint <= VERIFY_JOINT_REL * scale))
 
 
@@ -199,7 +216,20 @@ def invalid_data(pb: QPProblem, stacked: StackedRows | None = None) -> str | Non
     return None
 
 
-def relax_to_torque_reach(pb: QPProblem, dt: float) -> QPProblem:
+@dataclass
+class TorqueReach:
+    """A tick's rows widened just enough that the torque box alone can meet each
+    (relax_to_torque_reach), with M⁻¹ and its products that the projections reuse."""
+
+    M_inv: np.ndarray
+    drift: np.ndarray            # M⁻¹ b
+    joint_lower: np.ndarray      # widened q̈ box
+    joint_upper: np.ndarray
+    rows: StackedRows            # relaxations widened
+    GM: np.ndarray               # G M⁻¹
+
+
+def relax_to_torque_reach(pb: QPProblem, dt: float, rows: StackedRows) -> TorqueReach:
     """Widen each joint-box and energy row just enough that the torque box alone can meet it.
 
     For a row aᵀq̈ ≤ u with q̈ = M⁻¹(τ − b) and |τ| ≤ τmax, the least reachable value is
@@ -212,16 +242,13 @@ def relax_to_torque_reach(pb: QPProblem, dt: float) -> QPProblem:
     margin = 1e-2 * reach + 1e-6   # keep a sliver (1 % of the reach) inside each widened row
     lower = np.minimum(pb.joint_lower, reach - drift - margin)
     upper = np.maximum(pb.joint_upper, -reach - drift + margin)
-    st = StackedRows(pb.energy_rows, len(pb.b))
-    GM = st.G @ Minv
+    GM = rows.G @ Minv
     span = np.abs(GM) @ pb.torque_limit
     least = -span - GM @ pb.b                                     # min of gᵀq̈ over the torque box
-    need = st.upper(dt) - st.relaxation
+    need = rows.upper(dt) - rows.relaxation
     widen = np.maximum(0.0, least + 1e-2 * span + 1e-6 - need)
-    rows = [EnergyRow(r.g, r.a, r.equivalent_mass_kg, r.energy_limit_J, float(widen[j]), r.linear)
-            if st.active[j] else r for j, r in enumerate(pb.energy_rows)]
-    return QPProblem(pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, lower, upper,
-                     pb.torque_limit, rows, pb.brake_gain_1_s)
+    relaxation = np.where(rows.active, widen, rows.relaxation)
+    return TorqueReach(Minv, drift, lower, upper, rows.replace(relaxation=relaxation), GM)
 
 
 class TorqueQP:
@@ -270,29 +297,31 @@ class TorqueQP:
         tau, iters, passes, status = f.solve(pb, w, rows)
         if tau is not None:
             qdd, joint, energy, torque = verify(pb, tau, self.dt, self.signed, rows)
-            if _meets(pb, joint, energy, torque):
+            if _meets(pb.joint_lower, pb.joint_upper, joint, energy, torque):
                 return QPResult(tau, qdd, Outcome.SOLVED, status, iters, passes,
                                 time.perf_counter() - t0, joint, self._no_slack, f.torque_projection)
             status = f"{status}, not verified (joint {joint.max():.2e}, energy {energy.max(initial=0):.2e} J)"
-        free = QPProblem(**{**pb.__dict__, "joint_lower": np.full(self.n, -INF),
-                            "joint_upper": np.full(self.n, INF), "energy_rows": [
-                                EnergyRow(r.g, r.a, r.equivalent_mass_kg, math.inf) for r in pb.energy_rows]})
-        tau_task, it, p2, st2 = f.solve(free, w)
+        # the task under the torque box alone: no joint box, the same rows bounding nothing
+        free = dataclasses.replace(pb, joint_lower=np.full(self.n, -INF), joint_upper=np.full(self.n, INF))
+        tau_task, it, p2, st2 = f.solve(free, w, rows.replace(E=np.full(self.m, INF)))
         iters += it
         if tau_task is None:
             return self._fallback(pb, f"{status} -> torque-box QP: {st2}", iters, passes, t0)
-        relaxed = relax_to_torque_reach(pb, self.dt)
+        reach = relax_to_torque_reach(pb, self.dt, rows)
+        prepared = self.projection.prepare(pb, reach, tau_task)
         found = None
         lo, hi = 0.0, 1.0
+        no_energy = np.zeros(0)
         for k in range(2 + ENERGY_BISECTIONS):
             alpha = (0.0, 1.0)[k] if k < 2 else 0.5 * (lo + hi)
-            tau, it = self.projection.solve(relaxed, tau_task, alpha)
+            tau, it = self.projection.solve(alpha) if prepared else (None, 0)
             iters += it
             ok = tau is not None
             if ok:
                 tau = np.clip(tau, -pb.torque_limit, pb.torque_limit)
-                _, jw, _, tw = verify(relaxed, tau, self.dt, self.signed)
-                ok = _meets(relaxed, jw, np.zeros(0), tw)
+                _, jw, tw = _joint_torque_excess(pb.M, pb.b, reach.joint_lower, reach.joint_upper,
+                                                 pb.torque_limit, tau)
+                ok = _meets(reach.joint_lower, reach.joint_upper, jw, no_energy, tw)
             if ok:
                 found, hi = (tau, alpha), alpha
                 if alpha == 0.0:
@@ -303,7 +332,7 @@ class TorqueQP:
                 lo = alpha
         if found is not None:
             tau, alpha = found
-            qdd, joint, energy, _ = verify(pb, tau, self.dt, self.signed)
+            qdd, joint, energy, _ = verify(pb, tau, self.dt, self.signed, rows)
             how = ("projected onto widened rows" if alpha == 0.0 else
                    f"energy rows widened {alpha:.3f} of the way to the torque box (joint limits win)")
             return QPResult(tau, qdd, Outcome.RELAXED, f"{status} -> {how}", iters, passes,
@@ -378,42 +407,49 @@ class _Projection:
     def reset(self):
         self._solver = None
 
-    def solve(self, pb: QPProblem, tau_target, alpha: float):
-        """(τ or None, iterations): τ_target projected onto the torque box, the joint rows and the
-        energy rows, each energy bound moved the fraction `alpha` toward the largest value the
-        torque box can reach (alpha = 1: the energy rows bind nothing)."""
+    def prepare(self, pb: QPProblem, reach: TorqueReach, tau_target) -> bool:
+        """Set up the projections of τ_target onto this tick's widened rows (solve(alpha));
+        False if the data are not finite."""
         n = self.n
-        S = pb.torque_limit
-        Minv = np.linalg.inv(pb.M)
-        drift = Minv @ pb.b
+        S = self._S = pb.torque_limit
         A = self._A
-        A[n:2 * n, :n] = Minv * S[None, :]
-        l = np.full(self.nc, -INF)
-        u = np.full(self.nc, INF)
+        A[n:2 * n, :n] = reach.M_inv * S[None, :]
+        l = self._l = np.full(self.nc, -INF)
+        u = self._u = np.full(self.nc, INF)
         l[:n], u[:n] = -1.0, 1.0
         l[-1] = u[-1] = 0.0
-        l[n:2 * n] = pb.joint_lower + drift
-        u[n:2 * n] = pb.joint_upper + drift
-        st = StackedRows(pb.energy_rows, n)
-        GM = st.G @ Minv
+        l[n:2 * n] = reach.joint_lower + reach.drift
+        u[n:2 * n] = reach.joint_upper + reach.drift
+        st, GM = reach.rows, reach.GM
         A[2 * n:2 * n + self.m, :n] = GM * S
-        top = (np.abs(GM) @ S) * 1.01 + 1e-6                  # above max gᵀq̈ + gM b over the box
+        self._top = (np.abs(GM) @ S) * 1.01 + 1e-6                  # above max gᵀq̈ + gM b over the box
         finite_upper = np.where(st.active, st.upper(self.dt), 0.0)   # inactive rows: +inf below
-        u[2 * n:2 * n + self.m] = np.where(st.active, (1 - alpha) * (finite_upper + GM @ pb.b)
-                                           + alpha * top, INF)
-        q = np.append(-np.asarray(tau_target, float) / S, 0.0)
-        Ad = A[self._idx]
-        if not (np.all(np.isfinite(Ad)) and np.all(np.isfinite(q)) and np.all(l <= u)):
+        self._base = finite_upper + GM @ pb.b
+        self._active = st.active
+        self._q = np.append(-np.asarray(tau_target, float) / S, 0.0)
+        self._Ad = A[self._idx]
+        return bool(np.all(np.isfinite(self._Ad)) and np.all(np.isfinite(self._q)))
+
+    def solve(self, alpha: float):
+        """(τ or None, iterations): the prepared τ_target projected onto the torque box, the joint
+        rows and the energy rows, each energy bound moved the fraction `alpha` toward the largest
+        value the torque box can reach (alpha = 1: the energy rows bind nothing)."""
+        n, A, S, q, l, u = self.n, self._A, self._S, self._q, self._l, self._u
+        u[2 * n:2 * n + self.m] = np.where(self._active, (1 - alpha) * self._base + alpha * self._top, INF)
+        if not np.all(l <= u):
             return None, 0
         if self.backend == "daqp":   # the box as simple bounds, then the joint and energy rows
             r = 2 * n + self.m
             x, iters, _ = _daqp_solve(self._eye, q[:n], A[n:r, :n], l[:r], u[:r], self._sense)
             return (None if x is None else x * S), iters
+        Ad = self._Ad
         if self._solver is None:
             self._solver = osqp.OSQP()
             self._solver.setup(sp.identity(n + 1, format="csc"), q,
                                sp.csc_matrix((Ad, self._idx), shape=A.shape), l, u, **self._settings)
         elif not _checked_update(self._solver, q=q, Ax=Ad, l=l, u=u):
+            # all of it at every alpha, as before prepare() existed: updating u alone changed
+            # OSQP's answers (up to 220 N·m where a bisection step sat on the feasibility edge)
             self._solver = None
             return None, 0
         res = self._solver.solve(raise_error=False)

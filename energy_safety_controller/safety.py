@@ -104,12 +104,27 @@ class PairGeometry:
 
 
 def pair_geometry(point: np.ndarray, point_velocity: np.ndarray, centre: np.ndarray,
-                  radius: float, obstacle_velocity: np.ndarray) -> PairGeometry:
+                  radius, obstacle_velocity: np.ndarray) -> PairGeometry:
+    """One pair, or one per row of centre (K, 3), with the point, its velocity, the radius and the
+    obstacle velocity per row or shared (then the fields are arrays). A centre at the point gives
+    the direction +z."""
     delta = np.asarray(centre, float) - point
+    if delta.ndim == 2:
+        norm = np.sqrt(np.vecdot(delta, delta))
+        if norm.min(initial=math.inf) > 1e-9:
+            n = delta / norm[:, None]
+        else:
+            coincident = norm <= 1e-9
+            n = np.where(coincident[:, None], _UP, delta / np.where(coincident, 1.0, norm)[:, None])
+        v = np.vecdot(n, point_velocity) - np.vecdot(n, obstacle_velocity)
+        return PairGeometry(norm - radius, n, v)
     norm = math.sqrt(float(delta @ delta))
-    n = delta / norm if norm > 1e-9 else np.array([0.0, 0.0, 1.0])
+    n = delta / norm if norm > 1e-9 else _UP.copy()
     v = float(n @ point_velocity) - float(n @ obstacle_velocity)
     return PairGeometry(norm - radius, n, v)
+
+
+_UP = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass

@@ -56,6 +56,58 @@ def test_unknown_obstacle_name_is_refused():
         ctrl.set_obstacle("ghost", [0, 0, 0], 0.0)
 
 
+def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch):
+    """Points mode evaluates pairs all at once from controller.BATCH_MIN_PAIRS on: the same rows
+    and telemetry as pair by pair, with tracked, unseen and stale obstacles (random states)."""
+    import energy_safety_controller.controller as ctl
+    from energy_safety_controller.qp import TorqueQP
+    names = ["a", "b", "c"]
+    cfg = Config(CONTROLLER, {"safety.coverage": "points", "safety.frames": ["lwr_ee", "lwr_link_5", "lwr_link_3"],
+                              "safety.control_points_m": [0.0, 0.0, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0],
+                              "obstacles.names": names, "obstacles.topics": names,
+                              "obstacles.radii_m": [0.05, 0.1, 0.0], "obstacles.max_speed_m_s": [2.0] * 3,
+                              "obstacles.max_acceleration_m_s2": [10.0] * 3, "obstacles.timeout_s": 0.05})
+    assert 9 >= ctl.BATCH_MIN_PAIRS
+    rows = {}
+    solve = TorqueQP.solve
+
+    def spy(self, pb, w):
+        rows[id(self)] = pb.energy_rows
+        return solve(self, pb, w)
+    monkeypatch.setattr(TorqueQP, "solve", spy)
+    batch, single = SafetyController(cfg), SafetyController(cfg)
+    rng = np.random.default_rng(3)
+    lo, hi = batch.robot.position_lower, batch.robot.position_upper
+    compared = {"tracking": 0, "unseen": 0, "stale": 0}
+    for i in range(300):
+        t = 0.001 * (i + 1)
+        q = rng.uniform(0.8 * lo, 0.8 * hi)
+        qd = rng.uniform(-0.3, 0.3, 7)
+        a = np.array([0.45, 0.0, 0.55]) + 0.2 * np.array([np.sin(i / 40), np.cos(i / 40), 0.0])  # ≤ 5 m/s²
+        for c in (batch, single):
+            c.set_obstacle("a", a, t)
+            if i == 5:
+                c.set_obstacle("c", [0.3, 0.3, 0.6], t)      # then never again: stale after 50 ms
+        out = {}
+        for c, threshold in ((batch, 1), (single, 10 ** 9)):
+            monkeypatch.setattr(ctl, "BATCH_MIN_PAIRS", threshold)
+            out[threshold] = c.compute(t, q, qd)
+        (tau_b, tel_b), (tau_s, tel_s) = out[1], out[10 ** 9]
+        assert np.array_equal(tau_b, tau_s) or np.max(np.abs(tau_b - tau_s)) < 1e-9
+        assert tel_b.outcome == tel_s.outcome and tel_b.status == tel_s.status
+        for pb_, ps_ in zip(tel_b.pairs, tel_s.pairs, strict=True):
+            assert (pb_.frame, pb_.obstacle, pb_.track, pb_.zone, pb_.index) == (ps_.frame, ps_.obstacle, ps_.track, ps_.zone, ps_.index)
+            for f in ("distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J", "energy_limit_J",
+                      "speed_margin_m_s", "position_margin_m", "robot_indicator_J"):
+                assert getattr(pb_, f) == pytest.approx(getattr(ps_, f), rel=1e-12, abs=1e-15, nan_ok=True), f
+            compared[ps_.track] = compared.get(ps_.track, 0) + 1
+        for rb, rs in zip(rows[id(batch.qp)], rows[id(single.qp)], strict=True):
+            assert np.allclose(rb.g, rs.g, rtol=1e-12, atol=1e-15) and rb.linear == rs.linear
+            for f in ("a", "equivalent_mass_kg", "energy_limit_J", "relaxation"):
+                assert getattr(rb, f) == pytest.approx(getattr(rs, f), rel=1e-12, abs=1e-15), f
+    assert min(compared.values()) > 100, compared   # every track state was compared
+
+
 # -- the measured failures of the safety-core issue, as closed-loop regressions -----------------------
 
 def _yaml(tmp_path, text):

@@ -50,6 +50,20 @@ def test_pair_geometry_distance_to_surface_and_relative_speed():
     assert g.approach_speed_m_s == pytest.approx(0.0)   # tangential motion
 
 
+def test_pair_geometry_of_many_pairs_is_the_geometry_of_each(rng):
+    K = 50
+    p, w, c, v = (rng.normal(size=(K, 3)) for _ in range(4))
+    r = rng.uniform(0.0, 0.2, K)
+    c[7] = p[7]                                   # a centre at the point: the +z convention
+    g = pair_geometry(p, w, c, r, v)
+    for k in range(K):
+        one = pair_geometry(p[k], w[k], c[k], r[k], v[k])
+        assert g.distance_m[k] == pytest.approx(one.distance_m, rel=1e-14, abs=1e-15)
+        assert np.allclose(g.direction[k], one.direction, rtol=0, atol=1e-15)
+        assert g.approach_speed_m_s[k] == pytest.approx(one.approach_speed_m_s, rel=1e-13, abs=1e-14)
+    assert np.array_equal(g.direction[7], [0.0, 0.0, 1.0])
+
+
 def test_parameters_are_validated():
     with pytest.raises(ValueError):
         EnergyLimitParams(0.01, 0.44, 1.5, 0.8)
