@@ -11,7 +11,10 @@
     /diagnostics), energy excess judged in a PyBullet replica from the bag; once more without
     the recorder (the recorder's share of the two cores; nothing to judge there);
 (e) tick against the number of (frame × obstacle) pairs, points coverage;
-(f) the whole-arm tick (9 collision objects × 10-segment person, human_reaches_in).
+(f) the whole-arm tick (9 collision objects × 10-segment person, human_reaches_in);
+(g) the floor over DDS: the sim node against bench/null_controller.py, a controller that does no
+    work, lockstep and real time at 1 kHz: what is left for any controller on this machine.
+(a) also times the tick after 200 µs asleep before each, as in a node between states.
 Prints figures only; never a pass/fail.
 """
 from __future__ import annotations
@@ -108,12 +111,15 @@ class _Timer:
                 "ticks_by_status": self.status}
 
 
-def replay(config, calls, select=None) -> dict:
+def replay(config, calls, select=None, idle_s: float = 0.0) -> dict:
     """Feed recorded inputs to a fresh controller; time each compute and its sections
-    (`select`: a mask over the computes, the ticks to report)."""
+    (`select`: a mask over the computes, the ticks to report; `idle_s`: sleep before each
+    compute, as a node does between states)."""
     c, timer = ctl.SafetyController(config), _Timer()
     for kind, a in calls:
         if kind == "compute":
+            if idle_s:
+                time.sleep(idle_s)
             timer.tick(c, a)
         elif kind == "static_track":     # a track as after two samples of a static obstacle
             k, centre, t, h = a
@@ -360,9 +366,16 @@ def _rest(out, problems, dt, n, m):
 
 
 # -- (c), (d) over DDS --------------------------------------------------------------------------------
-def _bringup(args, seconds_wall: float, diag_window=True) -> dict:
+def _bringup(args, seconds_wall: float) -> dict:
     """Run bringup (sim, controller, helpers as separate processes); follow the sim's
     /diagnostics from here. Returns the last counts and a steps/s from two diagnostics."""
+    return _follow_sim([[sys.executable, "-m", "energy_safety_controller.ros.bringup", *args]], seconds_wall)
+
+
+def _follow_sim(commands, seconds_wall: float, stop_after=False) -> dict:
+    """Start the processes; follow the sim's /diagnostics until the first exits, or for
+    seconds_wall (then, with stop_after, SIGINT them all)."""
+    import signal  # noqa: PLC0415
     import rclpy  # noqa: PLC0415
     from diagnostic_msgs.msg import DiagnosticArray  # noqa: PLC0415
     from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
@@ -378,18 +391,23 @@ def _bringup(args, seconds_wall: float, diag_window=True) -> dict:
             if st.name.endswith(": sim"):
                 seen.append((time.monotonic(), {kv.key: kv.value for kv in st.values}))
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
-    proc = subprocess.Popen([sys.executable, "-m", "energy_safety_controller.ros.bringup", *args],
-                            cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    procs = [subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for cmd in commands]
+    proc = procs[0]
     try:
         t_end = time.monotonic() + seconds_wall
-        while proc.poll() is None and time.monotonic() < t_end:
+        while all(p.poll() is None for p in procs) and time.monotonic() < t_end:
             executor.spin_once(timeout_sec=0.2)
-        out, _ = proc.communicate(timeout=300)
+        if stop_after:
+            for p in procs:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+        out = "".join(p.communicate(timeout=300)[0] for p in procs)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -398,8 +416,32 @@ def _bringup(args, seconds_wall: float, diag_window=True) -> dict:
     if len(running) >= 3:
         (t0, d0), (t1, d1) = running[0], running[-2]   # the last may be at shutdown
         rate = (int(d1["steps"]) - int(d0["steps"])) / (t1 - t0) if t1 > t0 else None
-    return {"last": running[-1][1] if running else {}, "steps_per_s": rate, "returncode": proc.returncode,
+    code = 0 if stop_after and all(p.returncode in (0, -signal.SIGINT) for p in procs) else proc.returncode
+    return {"last": running[-1][1] if running else {}, "steps_per_s": rate, "returncode": code,
             "tail": out[-1500:]}
+
+
+def floor_run(seconds_wall: float, work: Path, realtime: bool, period_s: float = 0.001) -> dict:
+    """(g) The sim node against bench/null_controller.py (no work: each state answered at once
+    with its own effort): what DDS, rclpy and the sim's step leave for any controller here."""
+    files = [ROOT / "config" / "defaults.yaml", ROOT / "config" / "nearby_constrained.yaml"]
+    if realtime:
+        files.append(params_file(work, "floor_realtime", control_period_s=period_s, **{"sim.mode": "realtime"}))
+    sim = [sys.executable, "-m", "energy_safety_controller.ros.sim_node", "--ros-args",
+           *(a for f in files for a in ("--params-file", str(f)))]
+    r = _follow_sim([sim, [sys.executable, str(ROOT / "bench" / "null_controller.py")]], seconds_wall, stop_after=True)
+    d = r["last"]
+    steps = int(d.get("steps", 0))
+    held, braked = int(d.get("steps_held", 0)), int(d.get("steps_braked", 0))
+    out = {"mode": "realtime" if realtime else "lockstep", "seconds_wall": seconds_wall, "steps": steps,
+           "steps_per_s": r["steps_per_s"], "steps_held": held, "steps_braked": braked,
+           "held_or_braked_fraction": (held + braked) / steps if steps else None,
+           "latency_us": {k: float(d[f"command_latency_{k}_us"]) for k in ("p50", "p99", "max")
+                          if f"command_latency_{k}_us" in d},
+           "returncode": r["returncode"]}
+    if realtime:
+        out["period_s"] = period_s
+    return out
 
 
 def params_file(work: Path, name: str, **values) -> Path:
@@ -463,6 +505,7 @@ def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: 
 
 # -- (e) pairs, (f) whole arm ---------------------------------------------------------------------
 PAIR_LAYOUTS = {1: (1, 1), 8: (2, 4), 40: (5, 8), 100: (10, 10)}   # pairs: (safety points, obstacles)
+IDLE_S, IDLE_TICKS = 2e-4, 2500   # (a): the tick after 200 µs asleep, as between a node's states
 FRAMES = ["lwr_ee", "lwr_link_7", "lwr_link_6", "lwr_link_5", "lwr_link_4", "lwr_link_3"]
 
 
@@ -524,7 +567,8 @@ def main(argv=None) -> int:
     ap.add_argument("--lockstep-s", type=float, default=10.0, help="simulated seconds per lockstep run in (c)")
     ap.add_argument("--realtime-s", type=float, default=60.0, help="seconds of the 1 kHz real-time run in (d)")
     ap.add_argument("--whole-arm-s", type=float, default=10.0, help="simulated seconds of human_reaches_in in (f)")
-    ap.add_argument("--skip-ros", action="store_true", help="skip (c) and (d)")
+    ap.add_argument("--floor-s", type=float, default=30.0, help="wall seconds of each no-work-controller run in (g)")
+    ap.add_argument("--skip-ros", action="store_true", help="skip (c), (d) and (g)")
     ap.add_argument("--seed", type=int, default=20151001)
     ap.add_argument("--out", type=Path, default=RESULTS, help=f"results file (default {RESULTS.relative_to(ROOT)})")
     ap.add_argument("--readme", action="store_true",
@@ -548,6 +592,12 @@ def main(argv=None) -> int:
         cfg = scn.controller.replace({"solver.backend": backend})
         log(f"(a) replay, {backend}")
         res["tick"][backend] = {"nearby_constrained": replay(cfg, calls), "random_zones": replay(cfg, rnd)}
+    computes = np.cumsum([kind == "compute" for kind, _ in calls])
+    n_idle = int(np.searchsorted(computes, IDLE_TICKS)) + 1      # the calls up to the IDLE_TICKS-th tick
+    log(f"(a) replay, {DEFAULT_BACKEND}, sleeping {IDLE_S * 1e6:.0f} µs before each tick (as in a node)")
+    res["tick_idle"] = {"idle_s": IDLE_S, "backend": DEFAULT_BACKEND,
+                        **replay(scn.controller.replace({"solver.backend": DEFAULT_BACKEND}), calls[:n_idle],
+                                 idle_s=IDLE_S)}
     every = max(1, a.ticks // a.qps)
     log(f"(b) capturing every {every}th QP of both replays")
     res["solvers"] = solver_comparison(capture_qps(scn.controller, calls, every), dt)
@@ -573,6 +623,10 @@ def main(argv=None) -> int:
             res["realtime_other_executor"] = realtime_run(a.realtime_s, work, executor=other)
             log(f"(d) real time at 1 kHz, {a.realtime_s} s, no recorder (nothing judged: no bag)")
             res["realtime_no_recorder"] = realtime_run(a.realtime_s, work, record=False)
+            log(f"(g) the floor: sim node and a no-work controller, lockstep, {a.floor_s} s wall")
+            res["floor"] = {"lockstep": floor_run(a.floor_s, work, realtime=False)}
+            log(f"(g) the floor: sim node and a no-work controller, real time 1 kHz, {a.floor_s} s wall")
+            res["floor"]["realtime"] = floor_run(a.floor_s, work, realtime=True)
     res["wall_s"] = time.monotonic() - t_start
     summary(res)
     a.out.write_text(json.dumps(res, indent=1) + "\n")
@@ -669,6 +723,13 @@ def table(res: dict) -> str:
             L.append(f"| {name} | {backend} | {r['tick_us']['n']} | "
                      f"{_f(r['tick_us']['p50'])} / {_f(r['tick_us']['p99'])} / {_f(r['tick_us']['max'])} | "
                      + " | ".join(f"{_f(s[k]['p50'])} / {_f(s[k]['p99'])}" for k in SECTIONS) + " |")
+    if "tick_idle" in res:
+        r = res["tick_idle"]
+        s = r["sections_us"]
+        L.append(f"| nearby_constrained, asleep {r['idle_s'] * 1e6:.0f} µs before each tick (as in a node) | "
+                 f"{r['backend']} | {r['tick_us']['n']} | "
+                 f"{_f(r['tick_us']['p50'])} / {_f(r['tick_us']['p99'])} / {_f(r['tick_us']['max'])} | "
+                 + " | ".join(f"{_f(s[k]['p50'])} / {_f(s[k]['p99'])}" for k in SECTIONS) + " |")
     names = {"ours_osqp": "ours, OSQP (set up once, updated, warm start)", "ours_daqp": "ours, DAQP",
              "osqp_scratch": "OSQP rebuilt each QP", "clarabel": "Clarabel (built each QP)",
              "gurobi_persistent": "Gurobi, one persistent model (optimize only)"}
@@ -727,6 +788,24 @@ def table(res: dict) -> str:
                 [_f(r.get("max_energy_excess_not_applied_J"), "{:.1e}") if r.get("recorder", True) else "no bag"
                  for r in runs]}
         L += [f"| {k} | " + " | ".join(v) + " |" for k, v in cells.items()]
+    if "floor" in res:
+        fl, ls, rt = res["floor"], res.get("lockstep", {}), res.get("realtime_no_recorder", {})
+        lk, frt = fl["lockstep"], fl["realtime"]
+
+        def held(r):
+            v = r.get("held_or_braked_fraction")
+            return "—" if v is None else f"{100 * v:.2f} %"
+
+        def lat(r):
+            la = r.get("latency_us", {})
+            return f"{_f(la.get('p50'))} / {_f(la.get('p99'))} / {_f(la.get('max'))}"
+        L += ["", "| (g) the floor over DDS: the sim node against a controller that does no work "
+              "(bench/null_controller.py), no recorder | no-work controller | ours (from (c), (d)) |",
+              "|---|---|---|",
+              f"| lockstep [steps/s] | {_f(lk['steps_per_s'])} | {_f(ls.get('no_recorder', {}).get('steps_per_s'))} |",
+              f"| lockstep: command latency p50 / p99 / max [µs] | {lat(lk)} | — |",
+              f"| real time 1 kHz: held or braked steps | {held(frt)} | {held(rt)} |",
+              f"| real time 1 kHz: command latency p50 / p99 / max [µs] | {lat(frt)} | {lat(rt)} |"]
     st = res["ticks_by_status"]
     L += ["", f"Ticks by status over (a): {st['solved']} solved, {st['relaxed']} relaxed, {st['fallback']} fallback. "
           f"Whole bench: {res['wall_s'] / 60:.1f} min."]
