@@ -13,7 +13,8 @@
 (e) tick against the number of (frame × obstacle) pairs, points coverage;
 (f) the whole-arm tick (9 collision objects × 10-segment person, human_reaches_in);
 (g) the floor over DDS: the sim node against bench/null_controller.py, a controller that does no
-    work, lockstep and real time at 1 kHz: what is left for any controller on this machine.
+    work, lockstep and real time at 1 kHz: what is left for any controller on this machine; and
+    the bare rclpy round trip between two minimal nodes (bench/round_trip.py).
 (a) also times the tick after 200 µs asleep before each, as in a node between states.
 Prints figures only; never a pass/fail.
 """
@@ -503,6 +504,15 @@ def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: 
     return out
 
 
+def round_trip(seconds: float, executor: str) -> dict:
+    """(g) bench/round_trip.py: two minimal rclpy nodes ping-ponging at 1 kHz."""
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "round_trip.py"), "--seconds", f"{seconds}",
+                        "--executor", executor],
+                       cwd=ROOT, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=seconds + 120)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    return {**(json.loads(lines[-1]) if lines else {}), "returncode": r.returncode}
+
+
 # -- (e) pairs, (f) whole arm ---------------------------------------------------------------------
 PAIR_LAYOUTS = {1: (1, 1), 8: (2, 4), 40: (5, 8), 100: (10, 10)}   # pairs: (safety points, obstacles)
 IDLE_S, IDLE_TICKS = 2e-4, 2500   # (a): the tick after 200 µs asleep, as between a node's states
@@ -627,6 +637,10 @@ def main(argv=None) -> int:
             res["floor"] = {"lockstep": floor_run(a.floor_s, work, realtime=False)}
             log(f"(g) the floor: sim node and a no-work controller, real time 1 kHz, {a.floor_s} s wall")
             res["floor"]["realtime"] = floor_run(a.floor_s, work, realtime=True)
+            res["floor"]["round_trip"] = []
+            for kind in (DEFAULT_EXECUTOR, OTHER_EXECUTOR):
+                log(f"(g) the bare round trip: two minimal rclpy nodes, ping-pong at 1 kHz, {kind}, {a.floor_s} s")
+                res["floor"]["round_trip"].append(round_trip(a.floor_s, kind))
     res["wall_s"] = time.monotonic() - t_start
     summary(res)
     a.out.write_text(json.dumps(res, indent=1) + "\n")
@@ -806,6 +820,16 @@ def table(res: dict) -> str:
               f"| lockstep: command latency p50 / p99 / max [µs] | {lat(lk)} | — |",
               f"| real time 1 kHz: held or braked steps | {held(frt)} | {held(rt)} |",
               f"| real time 1 kHz: command latency p50 / p99 / max [µs] | {lat(frt)} | {lat(rt)} |"]
+        rtts = [r for r in fl.get("round_trip", []) if "round_trip_us" in r]
+        if rtts:
+            L += ["", "| (g) the bare round trip: two minimal rclpy nodes (bench/round_trip.py), ping-pong at "
+                  f"{rtts[0]['rate_hz']:.0f} Hz, no sim, no work | " + " | ".join(f"`{r['executor']}`" for r in rtts) + " |",
+                  "|---" * (len(rtts) + 1) + "|",
+                  "| round trip p50 / p90 / p99 / max [µs] | " + " | ".join(
+                      "{} / {} / {} / {}".format(*(_f(r["round_trip_us"][k]) for k in ("p50", "p90", "p99", "max")))
+                      for r in rtts) + " |",
+                  "| round trips over 800 µs / over 1 ms | " + " | ".join(
+                      f"{100 * r['over_800_us_fraction']:.1f} % / {100 * r['over_1_ms_fraction']:.1f} %" for r in rtts) + " |"]
     st = res["ticks_by_status"]
     L += ["", f"Ticks by status over (a): {st['solved']} solved, {st['relaxed']} relaxed, {st['fallback']} fallback. "
           f"Whole bench: {res['wall_s'] / 60:.1f} min."]
