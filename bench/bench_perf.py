@@ -105,17 +105,32 @@ class _Timer:
         self.sections.append([getattr(tm, s) * 1e6 for s in SECTIONS])
         self.status[tel.outcome.name.lower()] += 1
 
-    def result(self) -> dict:
-        sec = np.array(self.sections).reshape(-1, len(SECTIONS))
-        return {"tick_us": stats(self.total),
+    def result(self, select=None) -> dict:
+        """Stats of the ticks (`select`: a mask over them, the ticks to report)."""
+        keep = slice(None) if select is None else np.asarray(select, bool)
+        total = np.asarray(self.total)[keep]
+        sec = np.array(self.sections).reshape(-1, len(SECTIONS))[keep]
+        return {"tick_us": stats(total),
                 "sections_us": {s: stats(sec[:, i]) for i, s in enumerate(SECTIONS)},
                 "ticks_by_status": self.status}
+
+    def extend(self, other: _Timer) -> _Timer:
+        self.total += other.total
+        self.sections += other.sections
+        self.pairs += other.pairs
+        for k, v in other.status.items():
+            self.status[k] += v
+        return self
 
 
 def replay(config, calls, select=None, idle_s: float = 0.0) -> dict:
     """Feed recorded inputs to a fresh controller; time each compute and its sections
     (`select`: a mask over the computes, the ticks to report; `idle_s`: sleep before each
     compute, as a node does between states)."""
+    return _replay(config, calls, idle_s).result(select)
+
+
+def _replay(config, calls, idle_s: float = 0.0) -> _Timer:
     c, timer = ctl.SafetyController(config), _Timer()
     for kind, a in calls:
         if kind == "compute":
@@ -130,11 +145,7 @@ def replay(config, calls, select=None, idle_s: float = 0.0) -> dict:
             ob.update(centre, t - h)
         else:
             getattr(c, kind)(*a)
-    if select is not None:
-        keep = np.asarray(select, bool)
-        timer.total = list(np.asarray(timer.total)[keep])
-        timer.sections = list(np.asarray(timer.sections)[keep])
-    return timer.result()
+    return timer
 
 
 def random_zone_inputs(config, n: int, seed: int, speed_fraction: float = 0.3,
@@ -516,6 +527,9 @@ def round_trip(seconds: float, executor: str) -> dict:
 # -- (e) pairs, (f) whole arm ---------------------------------------------------------------------
 PAIR_LAYOUTS = {1: (1, 1), 8: (2, 4), 40: (5, 8), 100: (10, 10)}   # pairs: (safety points, obstacles)
 IDLE_S, IDLE_TICKS = 2e-4, 2500   # (a): the tick after 200 µs asleep, as between a node's states
+# (f): its p99 moved between 1.05 and 1.75 ms from one 10 s replay to the next on this VM (bursts
+# of wall time): three replays, pooled, for a steadier estimate
+WHOLE_ARM_REPEATS = 3
 FRAMES = ["lwr_ee", "lwr_link_7", "lwr_link_6", "lwr_link_5", "lwr_link_4", "lwr_link_3"]
 
 
@@ -555,8 +569,12 @@ def whole_arm(seconds: float) -> dict:
            "segments": len(scn.controller["human.segment_names"]), "ticks_within_d_max": int(near.sum())}
     for backend in ("osqp", "daqp"):
         cfg = scn.controller.replace({"solver.backend": backend})
-        log(f"(f) whole arm, {backend}: replay of {len(near)} ticks")
-        out[backend] = {"all": replay(cfg, calls), "within_d_max": replay(cfg, calls, near)}
+        log(f"(f) whole arm, {backend}: {WHOLE_ARM_REPEATS} replays of {len(near)} ticks, pooled")
+        timer = _Timer()
+        for _ in range(WHOLE_ARM_REPEATS):
+            timer.extend(_replay(cfg, calls))
+        out[backend] = {"all": timer.result(), "within_d_max": timer.result(np.tile(near, WHOLE_ARM_REPEATS))}
+    out["repeats"] = WHOLE_ARM_REPEATS
     return out
 
 
@@ -768,7 +786,8 @@ def table(res: dict) -> str:
         L.append(f"| {k} ({f} × {o}) | {_f(r['tick_us']['p50'])} / {_f(r['tick_us']['p99'])} | "
                  f"{st['solved']} / {st['relaxed']} |")
     wa = res["whole_arm"]
-    L += ["", f"| (f) whole arm: {wa['links']} collision objects × {wa['segments']} segments | backend | tick [µs] |", "|---|---|---|"]
+    L += ["", f"| (f) whole arm: {wa['links']} collision objects × {wa['segments']} segments, "
+          f"{wa.get('repeats', 1)} replays of human_reaches_in pooled | backend | tick [µs] |", "|---|---|---|"]
     for backend in ("osqp", "daqp"):
         for sel in ("all", "within_d_max"):
             r = wa[backend][sel]["tick_us"]
