@@ -442,18 +442,21 @@ def floor_run(seconds_wall: float, work: Path, realtime: bool, period_s: float =
     sim = [sys.executable, "-m", "energy_safety_controller.ros.sim_node", "--ros-args",
            *(a for f in files for a in ("--params-file", str(f)))]
     r = _follow_sim([sim, [sys.executable, str(ROOT / "bench" / "null_controller.py")]], seconds_wall, stop_after=True)
-    d = r["last"]
-    steps = int(d.get("steps", 0))
-    held, braked = int(d.get("steps_held", 0)), int(d.get("steps_braked", 0))
-    out = {"mode": "realtime" if realtime else "lockstep", "seconds_wall": seconds_wall, "steps": steps,
-           "steps_per_s": r["steps_per_s"], "steps_held": held, "steps_braked": braked,
-           "held_or_braked_fraction": (held + braked) / steps if steps else None,
-           "latency_us": {k: float(d[f"command_latency_{k}_us"]) for k in ("p50", "p99", "max")
-                          if f"command_latency_{k}_us" in d},
-           "returncode": r["returncode"]}
+    out = {"mode": "realtime" if realtime else "lockstep", "seconds_wall": seconds_wall,
+           "steps_per_s": r["steps_per_s"], **_sim_counts(r["last"]), "returncode": r["returncode"]}
     if realtime:
         out["period_s"] = period_s
     return out
+
+
+def _sim_counts(d: dict) -> dict:
+    """Steps, held and braked steps, and command latency [µs] from the sim's last diagnostics."""
+    steps = int(d.get("steps", 0))
+    held, braked = int(d.get("steps_held", 0)), int(d.get("steps_braked", 0))
+    return {"steps": steps, "steps_held": held, "steps_braked": braked,
+            "held_or_braked_fraction": (held + braked) / steps if steps else None,
+            "latency_us": {k: float(d[f"command_latency_{k}_us"]) for k in ("p50", "p99", "max")
+                           if f"command_latency_{k}_us" in d}}
 
 
 def params_file(work: Path, name: str, **values) -> Path:
@@ -485,14 +488,8 @@ def realtime_run(seconds: float, work: Path, period_s: float = 0.001, executor: 
     r = _bringup(["--scenario", "nearby_constrained", "--realtime", "--duration", f"{seconds}",
                   "--params", str(extra), "--timeout", f"{seconds + 300}"] + (["--bag", str(bag)] if record else []),
                  seconds + 400)
-    d = r["last"]
-    steps = int(d.get("steps", 0))
-    held, braked = int(d.get("steps_held", 0)), int(d.get("steps_braked", 0))
-    out = {"executor": executor, "recorder": record, "period_s": period_s, "seconds": seconds, "steps": steps, "steps_held": held, "steps_braked": braked,
-           "held_or_braked_fraction": (held + braked) / steps if steps else None,
-           "latency_us": {k: float(d[f"command_latency_{k}_us"]) for k in ("p50", "p99", "max")
-                          if f"command_latency_{k}_us" in d},
-           "returncode": r["returncode"]}
+    out = {"executor": executor, "recorder": record, "period_s": period_s, "seconds": seconds,
+           **_sim_counts(r["last"]), "returncode": r["returncode"]}
     files = [ROOT / "config" / "defaults.yaml", ROOT / "config" / "nearby_constrained.yaml", extra]
     ctrl, sim = config_from_yaml(files, CONTROLLER), config_from_yaml(files, SIM)
     if record and bag.exists():
