@@ -16,7 +16,7 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from energy_safety_controller.params import STAMP_LABEL
+from energy_safety_controller.params import answer_label
 from energy_safety_controller.ros.ros_common import RELIABLE, STATE_SUB
 
 
@@ -30,7 +30,7 @@ def main(argv=None) -> int:
     def on_state(msg: JointState):
         cmd = Float64MultiArray()
         cmd.layout.dim = [MultiArrayDimension(
-            label=f"{STAMP_LABEL}{msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec}",
+            label=answer_label(msg.header.stamp),
             size=len(msg.name), stride=len(msg.name))]
         cmd.data = list(msg.effort) if len(msg.effort) == len(msg.name) else [0.0] * len(msg.name)
         pub.publish(cmd)

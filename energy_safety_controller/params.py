@@ -15,6 +15,11 @@ LWR_JOINTS = [f"lwr_joint_{i}" for i in range(1, 8)]
 STAMP_LABEL = "answers joint_states stamp_ns="   # a command's layout label: the state it answers
 
 
+def answer_label(stamp) -> str:
+    """The layout label of the command that answers the state stamped `stamp` (.sec, .nanosec)."""
+    return f"{STAMP_LABEL}{stamp.sec * 10**9 + stamp.nanosec}"
+
+
 def answered_stamp_ns(layout_dims) -> int | None:
     """The stamp [ns] of the state a command answers, from its layout labels (None: unlabelled)."""
     for d in layout_dims:

@@ -130,3 +130,13 @@ def test_loosening_is_named_in_words_with_units():
     assert len(loose) == 2 and "E_safe_J: 0.01 → 0.05 [J]" in loose[0] and "d_max_m" in loose[1]
     allowed = Config(CONTROLLER, {"safety.allow_runtime_disable": True})
     assert safety_loosening(allowed, allowed.replace({"safety.enabled": False})) == ["safety.enabled: true → false"]
+
+
+def test_a_commands_answer_label_reads_back_as_the_states_stamp():
+    from types import SimpleNamespace
+    from energy_safety_controller.params import answer_label, answered_stamp_ns
+    stamp = SimpleNamespace(sec=12, nanosec=345_000_001)
+    dims = [SimpleNamespace(label="other"), SimpleNamespace(label=answer_label(stamp))]
+    assert answered_stamp_ns(dims) == 12_345_000_001
+    assert answered_stamp_ns([SimpleNamespace(label="other")]) is None
+    assert answered_stamp_ns([SimpleNamespace(label=answer_label(stamp) + "x")]) is None

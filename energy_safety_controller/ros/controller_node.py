@@ -15,7 +15,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..controller import SafetyController
 from ..failsafe import StatusWindow
-from ..params import CONTROLLER, STAMP_LABEL, runtime_change_refused, safety_loosening
+from ..params import CONTROLLER, answer_label, runtime_change_refused, safety_loosening
 from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaParameters,
                          spin_node, stamp_to_s)
 
@@ -139,7 +139,7 @@ class ControllerNode(Node):
             return
         tick_us = (time.perf_counter() - t0) * 1e6
         cmd = Float64MultiArray()
-        cmd.layout.dim = [MultiArrayDimension(label=f"{STAMP_LABEL}{msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec}",
+        cmd.layout.dim = [MultiArrayDimension(label=answer_label(msg.header.stamp),
                                               size=len(tau), stride=len(tau))]
         cmd.data = tau.tolist()
         self.cmd_pub.publish(cmd)
