@@ -6,7 +6,6 @@ the link to the part, signed distance, and the point Jacobian at the link's witn
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import coal
@@ -37,16 +36,22 @@ def rotation_z_to(u: np.ndarray) -> np.ndarray:
     return R.reshape(u.shape[:-1] + (3, 3))
 
 
-def place_parts(parts, a: np.ndarray, b: np.ndarray) -> None:
-    """New end points a, b (P, 3) of parts (b = a for a sphere), coal's poses and capsule half
-    lengths with them, in one vector pass."""
+def part_poses(a: np.ndarray, b: np.ndarray):
+    """(R (P, 3, 3), middle (P, 3), length (P,)) of parts with end points a, b (P, 3): the
+    capsule's axis (z) along a → b about the middle; the identity where a = b (a sphere)."""
     axis = b - a
     length = np.sqrt(np.vecdot(axis, axis))
     along = length > 1e-12
     R = rotation_z_to(axis / np.where(along, length, 1.0)[:, None])
     if not along.all():
         R[~along] = _I3
-    middle = 0.5 * (a + b)
+    return R, 0.5 * (a + b), length
+
+
+def place_parts(parts, a: np.ndarray, b: np.ndarray) -> None:
+    """New end points a, b (P, 3) of parts (b = a for a sphere), coal's poses and capsule half
+    lengths with them, in one vector pass."""
+    R, middle, length = part_poses(a, b)
     for part, a_i, b_i, R_i, m_i, L_i in zip(parts, a, b, R, middle, length.tolist()):
         part.a, part.b = a_i, b_i
         if part.capsule:
@@ -117,26 +122,13 @@ class RobotGeometry:
             objs = [o for o in objs if model.frames[o.parentFrame].name in set(links)]
         if not objs:
             raise ValueError(f"{urdf_path}: no collision geometry on moving links")
+        self.objects = objs
         self.names = [model.frames[o.parentFrame].name for o in objs]
         self.joints = [int(o.parentJoint) for o in objs]
         self.placements = [o.placement.copy() for o in objs]          # in the joint's frame
         # in the link's own (URDF) frame: what a link pose from another model places
         self.link_placements = [model.frames[o.parentFrame].placement.actInv(o.placement) for o in objs]
         self.shapes = [o.geometry for o in objs]
-        # broad phase: each object inside a sphere about its placement's origin
-        radii = []
-        for sh in self.shapes:
-            kind = type(sh).__name__
-            if kind == "Cylinder":
-                radii.append(math.hypot(float(sh.halfLength), float(sh.radius)))
-            elif kind == "Capsule":
-                radii.append(float(sh.halfLength) + float(sh.radius))
-            elif kind == "Sphere":
-                radii.append(float(sh.radius))
-            else:
-                sh.computeLocalAABB()
-                radii.append(float(sh.aabb_radius + np.linalg.norm(sh.aabb_center)))
-        self.bounding_radius_m = np.array(radii)
         self.request = coal.DistanceRequest()
         self.request.gjk_tolerance = 1e-9
         self.request.enable_signed_distance = True
@@ -172,15 +164,6 @@ class RobotGeometry:
         """The objects' world placements (from the last update)."""
         return [pin.SE3(R, t) for R, t in zip(self.rotations, self.centres)]
 
-    def lower_bounds(self, a: np.ndarray, b: np.ndarray, radius_m: np.ndarray) -> np.ndarray:
-        """(objects, parts) lower bounds on the distances to parts with end points a, b (P, 3):
-        between bounding spheres (a part's about the middle of a–b), one vector pass."""
-        half = b - a
-        r = 0.5 * np.sqrt(np.vecdot(half, half)) + radius_m
-        gap = self.centres[:, None, :] - 0.5 * (a + b)[None, :, :]
-        d = np.sqrt(np.vecdot(gap, gap))
-        return d - self.bounding_radius_m[:, None] - r[None, :]
-
     def closest(self, k: int, part: ObstaclePart, link_pose: pin.SE3 | None = None) -> Witness:
         """Closest points of object k and a part; `link_pose`: the link's world pose from another
         model (the plant), instead of this one's kinematics."""
@@ -215,22 +198,14 @@ class RobotGeometry:
             res.clear()
             dist[i] = query(T, part.transform, req, res)
             c1[i], nrm[i] = res.getNearestPoint1(), res.normal   # copied
-        nn = np.sqrt(np.vecdot(nrm, nrm))
-        ok = np.isfinite(nn) & (nn >= 0.5)        # coal gives a unit normal; guard anyway
-        if ok.all():
-            nrm /= nn[:, None]
-            return dist, c1, c1 + dist[:, None] * nrm, nrm   # coal's witnesses: p₂ = p₁ + d n
-        nrm[ok] /= nn[ok, None]
-        c2 = c1 + dist[:, None] * nrm
-        for i in np.flatnonzero(~ok):                   # the normal from the witnesses instead
+
+        def second_witness(i):
             k, part = objects[i], parts[i]
             res.clear()
             part.queries[k](self._transforms[k] if own else transforms[i], part.transform, req, res)
-            c2[i] = res.getNearestPoint2()
-            delta = c2[i] - c1[i]
-            nd = float(np.linalg.norm(delta))
-            nrm[i] = delta / nd if nd > 1e-12 else _Z
-        return dist, c1, c2, nrm
+            return res.getNearestPoint2()
+
+        return (dist,) + _unit_normals(c1, nrm, dist, second_witness)
 
     def joint_jacobians(self, data: pin.Data, objects) -> np.ndarray:
         """(P, 6, n) Jacobians of the objects' joints in the world frame (linear part: the
@@ -254,3 +229,86 @@ class RobotGeometry:
     def point_jacobian(self, data: pin.Data, k: int, point: np.ndarray) -> np.ndarray:
         """Linear Jacobian (3×n, world axes) of the point `point` of object k's link."""
         return self.point_jacobians(data, [k], np.asarray(point, float)[None])[0]
+
+
+def _unit_normals(c1: np.ndarray, nrm: np.ndarray, dist: np.ndarray, second_witness):
+    """(C, witness on the part, unit normal) from coal's C and normal (P, 3): p₂ = p₁ + d n.
+    Where coal's normal is not unit (guard), the normal from the witnesses, p₂ from
+    `second_witness(i)`."""
+    nn = np.sqrt(np.vecdot(nrm, nrm))
+    ok = np.isfinite(nn) & (nn >= 0.5)        # coal gives a unit normal; guard anyway
+    if ok.all():
+        nrm /= nn[:, None]
+        return c1, c1 + dist[:, None] * nrm, nrm
+    nrm[ok] /= nn[ok, None]
+    c2 = c1 + dist[:, None] * nrm
+    for i in np.flatnonzero(~ok):                   # the normal from the witnesses instead
+        c2[i] = second_witness(int(i))
+        delta = c2[i] - c1[i]
+        nd = float(np.linalg.norm(delta))
+        nrm[i] = delta / nd if nd > 1e-12 else _Z
+    return c1, c2, nrm
+
+
+class PairQueries:
+    """Closest points of every (object, part) pair of a RobotGeometry and obstacle parts, in one
+    C++ pass (pin.computeDistances over a GeometryModel holding both): the objects posed from
+    the joints, the parts from their end points. Pair (k, j) is collision pair k · parts + j."""
+
+    def __init__(self, geometry: RobotGeometry, parts: list[ObstaclePart]):
+        self.geometry, self.parts = geometry, parts
+        gm = pin.GeometryModel()
+        for o in geometry.objects:
+            gm.addGeometryObject(pin.GeometryObject(o))
+        self._first = gm.ngeoms
+        for j, part in enumerate(parts):   # on the universe, posed each tick (the same shapes)
+            gm.addGeometryObject(pin.GeometryObject(f"part_{j}_{part.name}", 0, 0, pin.SE3.Identity(), part.shape))
+        for k in range(len(geometry)):
+            for j in range(len(parts)):
+                gm.addCollisionPair(pin.CollisionPair(k, self._first + j))
+        self.model, self.data = gm, pin.GeometryData(gm)
+        for i in range(len(self.data.distanceRequests)):   # the same queries as closest_batch
+            self.data.distanceRequests[i] = geometry.request
+        self._results = list(self.data.distanceResults)   # live references, read after each pass
+        self._active = None
+
+    def _activate(self, live: tuple) -> list[int]:
+        """Only the live parts' pairs are computed; their pair indices, object-major."""
+        n = len(self.parts)
+        if live != self._active:
+            self._active, on = live, set(live)
+            for i in range(len(self._results)):
+                self.data.activeCollisionPairs[i] = i % n in on
+            self._live_pairs = [k * n + j for k in range(len(self.geometry)) for j in live]
+        return self._live_pairs
+
+    def distances(self, data: pin.Data, live, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(objects, len(live)) signed distances of the objects, at data's joint placements
+        (forward kinematics done), to the live parts with end points a, b (L, 3) (b = a for a
+        sphere); the witnesses of a pair then come from `witnesses`."""
+        pairs = self._activate(tuple(int(j) for j in live))
+        gm, gd = self.model, self.data
+        pin.updateGeometryPlacements(self.geometry.model, data, gm, gd)
+        R, middle, length = part_poses(a, b)
+        oMg, first = gd.oMg, self._first
+        for j, a_j, b_j, R_j, m_j, L_j in zip(live.tolist(), a, b, R, middle, length.tolist()):
+            part = self.parts[j]
+            part.a, part.b = a_j, b_j
+            if part.capsule:
+                part.shape.halfLength = 0.5 * L_j
+            oMg[first + j] = pin.SE3(R_j, m_j)
+        pin.computeDistances(gm, gd)
+        res = self._results
+        return np.array([res[i].min_distance for i in pairs]).reshape(len(self.geometry), len(live))
+
+    def witnesses(self, objects, parts, dist: np.ndarray):
+        """(C on the link (P, 3), witness on the part (P, 3), unit normal from the link toward the
+        part (P, 3)) of pairs (objects[i], parts[i]) from the last `distances` pass; `dist`: their
+        distances."""
+        P = len(objects)
+        c1, nrm = np.empty((P, 3)), np.empty((P, 3))
+        res, n = self._results, len(self.parts)
+        for i, (k, j) in enumerate(zip(objects, parts)):
+            r = res[k * n + j]
+            c1[i], nrm[i] = r.getNearestPoint1(), r.normal
+        return _unit_normals(c1, nrm, dist, lambda i: res[objects[i] * n + parts[i]].getNearestPoint2())

@@ -12,7 +12,7 @@ import pinocchio as pin
 from .dynamics import RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along
 from .params import CONTROLLER, Config
 from .failsafe import Outcome
-from .qp import EnergyRow, QPProblem, QPWeights, TorqueQP, joint_acceleration_bounds
+from .qp import EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, joint_acceleration_bounds
 from .safety import (EnergyLimitParams, cartesian_energy_rows, energy_limit, pair_geometry,
                      signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackState
@@ -395,7 +395,7 @@ class SafetyController:
                                         backend, time.perf_counter() - t_qp)
         return res.tau, tel
 
-    def _energy_rows(self, t, q, qd, M, b, tel) -> list[EnergyRow]:
+    def _energy_rows(self, t, q, qd, M, b, tel) -> list[EnergyRow] | StackedRows:
         """Energy rows at the predicted state q̂ = q + δt q̇ (also fills pair telemetry).
 
         Each pair row covers every obstacle motion within its speed and acceleration bounds up
@@ -426,14 +426,15 @@ class SafetyController:
                 extra += cartesian_energy_rows(M_hat, robot.point_jacobian(fid, off)[1], qd, cfg["safety.E_safe_J"])
         else:
             extra = [_INACTIVE_ROW(robot.nv)] * (CONSERVATIVE_ROWS * len(self.safety_points))
-        if self.whole_arm:
-            rows = self._arm_rows(qd, M, b, M_hat, nxt, tel) if enabled else \
-                [_INACTIVE_ROW(robot.nv)] * self.n_pair_rows
-        else:
-            rows = self._point_rows(qd, M, M_hat, current, now, nxt, tel)
-        return rows + extra
+        if self.whole_arm:   # stacked: the pairs' rows come as arrays; inactive ones to n_pair_rows
+            rows = self._arm_rows(qd, M, b, M_hat, nxt, tel) if enabled else _inactive_rows(0, robot.nv)
+            pad = self.n_pair_rows - len(rows)
+            if not tel.conservative:
+                return StackedRows.concatenate([rows, _inactive_rows(pad + len(extra), robot.nv)])
+            return StackedRows.concatenate([rows, _inactive_rows(pad, robot.nv), StackedRows(extra, robot.nv)])
+        return self._point_rows(qd, M, M_hat, current, now, nxt, tel) + extra
 
-    def _arm_rows(self, qd, M, b, M_hat, nxt, tel) -> list[EnergyRow]:
+    def _arm_rows(self, qd, M, b, M_hat, nxt, tel) -> StackedRows:
         """Whole arm: the max_pairs pairs with the least margin (whole_arm.ArmProtection)."""
         cfg = self.config
         pairs = self.arm.evaluate(self.robot.data, M_hat, qd, nxt, self.limit_params,
@@ -465,8 +466,7 @@ class SafetyController:
             tel.obstacle_faults.append(f"{len(dropped)} pairs within d_max had no row "
                                        f"(safety.max_pairs = {self.arm.max_pairs})")
         tel.pairs_with_rows, tel.dropped_pairs = len(kept), len(dropped)
-        rows = pairs.rows(kept)
-        return rows + [_INACTIVE_ROW(self.robot.nv)] * (self.n_pair_rows - len(rows))
+        return pairs.rows(kept)
 
     def _point_rows(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow]:
         """Points mode (the paper): each safety point against each sphere obstacle (pair k =
@@ -565,6 +565,15 @@ BATCH_MIN_PAIRS = 4      # points mode: from this many pairs on, evaluated all a
 
 
 _INACTIVE = {}
+_INACTIVE_STACKS = {}
+
+
+def _inactive_rows(m: int, nv: int) -> StackedRows:
+    """m inactive rows, stacked (shared: never modified in place)."""
+    rows = _INACTIVE_STACKS.get((m, nv))
+    if rows is None:
+        rows = _INACTIVE_STACKS[(m, nv)] = StackedRows([_INACTIVE_ROW(nv)] * m, nv)
+    return rows
 
 
 def _INACTIVE_ROW(nv: int) -> EnergyRow:

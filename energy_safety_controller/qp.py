@@ -55,7 +55,7 @@ class QPProblem:
     joint_lower: np.ndarray    # (n,) q̈ bounds from position/velocity/braking
     joint_upper: np.ndarray
     torque_limit: np.ndarray
-    energy_rows: list[EnergyRow] = field(default_factory=list)
+    energy_rows: list[EnergyRow] | StackedRows = field(default_factory=list)
     brake_gain_1_s: float = 10.0
     torque_previous: np.ndarray | None = None   # the torque applied now (takeover continuity)
     continuity_weight: float = 0.0              # weight of ‖τ − τ_previous‖² [1/(N·m)²]
@@ -132,6 +132,32 @@ class StackedRows:
         self.linear = scal[:, 4] > 0.0
         self.active = np.isfinite(self.E)
 
+    @classmethod
+    def of(cls, rows, n: int) -> StackedRows:
+        """`rows` stacked (a list of EnergyRow), or as given (already a StackedRows)."""
+        return rows if isinstance(rows, StackedRows) else cls(rows, n)
+
+    @classmethod
+    def from_arrays(cls, G: np.ndarray, a: np.ndarray, mass: np.ndarray, E: np.ndarray,
+                    linear: np.ndarray) -> StackedRows:
+        """Rows given as arrays (G (m, n); the rest (m,)), not relaxed."""
+        out = cls.__new__(cls)
+        out.G, out.a, out.mass, out.E, out.linear = G, a, mass, E, linear
+        out.relaxation = np.zeros(len(a))
+        out.active = np.isfinite(E)
+        return out
+
+    @classmethod
+    def concatenate(cls, blocks) -> StackedRows:
+        """The rows of `blocks` (StackedRows) one after the other."""
+        out = cls.__new__(cls)
+        for name in cls.__slots__:
+            setattr(out, name, np.concatenate([getattr(x, name) for x in blocks]))
+        return out
+
+    def __len__(self) -> int:
+        return len(self.a)
+
     def replace(self, E: np.ndarray | None = None, relaxation: np.ndarray | None = None) -> StackedRows:
         """The same rows with other limits or relaxations (the arrays not replaced are shared)."""
         out = StackedRows.__new__(StackedRows)
@@ -156,7 +182,7 @@ class StackedRows:
 
 def energy_excess(rows: list[EnergyRow], qdd: np.ndarray, dt: float, signed: bool) -> np.ndarray:
     """(S_{k+1} − E_limit) per row at q̈ [J] (−inf where inactive)."""
-    return StackedRows(rows, len(qdd)).excess(qdd, dt, signed)
+    return StackedRows.of(rows, len(qdd)).excess(qdd, dt, signed)
 
 
 def _joint_torque_excess(M, b, lower, upper, torque_limit, tau):
@@ -170,7 +196,7 @@ def _joint_torque_excess(M, b, lower, upper, torque_limit, tau):
 def verify(pb: QPProblem, tau: np.ndarray, dt: float, signed: bool, stacked: StackedRows | None = None):
     """(qdd, joint excess, energy excess, torque excess) of τ against this tick's own rows."""
     qdd, joint, torque = _joint_torque_excess(pb.M, pb.b, pb.joint_lower, pb.joint_upper, pb.torque_limit, tau)
-    rows = stacked if stacked is not None else StackedRows(pb.energy_rows, len(qdd))
+    rows = stacked if stacked is not None else StackedRows.of(pb.energy_rows, len(qdd))
     energy = np.maximum(rows.excess(qdd, dt, signed), 0.0)
     return qdd, joint, energy, torque
 
@@ -195,7 +221,7 @@ def _finite(*arrays) -> bool:
 
 def invalid_data(pb: QPProblem, stacked: StackedRows | None = None) -> str | None:
     """Why this tick's QP data cannot be handed to a solver (None: it can)."""
-    rows = stacked if stacked is not None else StackedRows(pb.energy_rows, len(pb.b))
+    rows = stacked if stacked is not None else StackedRows.of(pb.energy_rows, len(pb.b))
     gap = pb.joint_upper - pb.joint_lower     # NaN (a NaN bound), < 0 (l > u)
     if (_finite(pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, pb.torque_limit,
                 rows.G, rows.a, rows.relaxation) and gap.min(initial=0.0) >= 0.0
@@ -289,7 +315,7 @@ class TorqueQP:
             raise ValueError(f"expected {self.m} energy rows, got {len(pb.energy_rows)}")
         t0 = time.perf_counter()
         self.formulation.backend_time_s = 0.0     # summed over this tick's backend calls
-        rows = StackedRows(pb.energy_rows, self.n)
+        rows = StackedRows.of(pb.energy_rows, self.n)
         bad = invalid_data(pb, rows)
         if bad is not None:
             return self._fallback(pb, f"invalid QP data ({bad})", 0, 0, t0)
@@ -549,7 +575,7 @@ class _Formulation:
     def solve(self, pb: QPProblem, w: QPWeights, rows: StackedRows | None = None):
         """(τ or None, iterations, passes, status) of the QP; τ still to be verified by the caller."""
         n = self.n
-        rows = rows if rows is not None else StackedRows(pb.energy_rows, n)
+        rows = rows if rows is not None else StackedRows.of(pb.energy_rows, n)
         self.torque_projection = 0.0
         H, c_q = self._cost(pb, w)
         L, info = lapack.dpotrf(H, lower=1)   # H = L Lᵀ (other triangle zeroed)

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .collision import ObstaclePart, RobotGeometry, place_parts
+from .collision import ObstaclePart, PairQueries, RobotGeometry
 from .dynamics import equivalent_mass_along, solve_spd
-from .qp import EnergyRow
+from .qp import StackedRows
 from .safety import (EnergyLimitParams, energy_limit, max_approach_speed, reduced_mass, signed_indicator,
                      unsigned_indicator)
 from .tracks import TrackState
@@ -64,11 +64,11 @@ class PairBatch:
         z, f = np.zeros(0), np.zeros(0, bool)
         return cls(np.zeros(0, int), z, z, z, z, z, z, z, z, z, np.zeros((0, nv)), f, f, f, z, z)
 
-    def rows(self, selected) -> list[EnergyRow]:
+    def rows(self, selected) -> StackedRows:
         """The energy rows of the selected pairs, in their order."""
-        return [EnergyRow(self.g[i], a, mu, E) for i, a, mu, E in
-                zip(selected, self.approach_speed_m_s[selected].tolist(), self.reduced_mass_kg[selected].tolist(),
-                    self.row_limit_J[selected].tolist())]
+        return StackedRows.from_arrays(self.g[selected], self.approach_speed_m_s[selected],
+                                       self.reduced_mass_kg[selected], self.row_limit_J[selected],
+                                       np.zeros(len(selected), bool))
 
 
 class ArmProtection:
@@ -82,10 +82,10 @@ class ArmProtection:
         self.parts = parts
         self.part_names = [p.name for p in parts]
         self.shapes = [ObstaclePart(p.name, p.radius_m, len(p.tracks) == 2) for p in parts]
+        self.queries = PairQueries(self.geometry, self.shapes)
         self._track_a = np.array([p.tracks[0] for p in parts], int)
         self._track_b = np.array([p.tracks[-1] for p in parts], int)
         self._m_h = np.array([p.body_mass_kg for p in parts], float)
-        self._radius = np.array([p.radius_m for p in parts], float)
         self._e_safe = np.array([np.nan if p.E_safe_J is None else p.E_safe_J for p in parts], float)
 
     def evaluate(self, data, M_hat, qd, estimates, limits: EnergyLimitParams, signed: bool,
@@ -104,37 +104,32 @@ class ArmProtection:
         part's worst approach until its next sample is due, so that it does not flip with the
         margin's sawtooth at every sample.
         """
-        geo = self.geometry
         tracking = np.array([e.state is TrackState.TRACKING for e in estimates])
         live = np.flatnonzero(tracking[self._track_a] & tracking[self._track_b])
         nv = M.shape[0]
         if not live.size:
             return PairBatch.empty(nv)
-        geo.update(data)
         ta, tb = self._track_a[live], self._track_b[live]
         kp = np.array([e.position if e.state is TrackState.TRACKING else _NOWHERE for e in estimates])
         end_a, end_b = kp[ta], kp[tb]               # the same for a sphere (one track)
-        shapes = [self.shapes[j] for j in live.tolist()]
-        place_parts(shapes, end_a, end_b)
         # a capsule's margins: the larger of its two ends'
         margins = np.array([(e.position_margin_m, e.speed_margin_m_s, e.speed_margin_interval_m_s)
                             if e.state is TrackState.TRACKING else (0.0, 0.0, 0.0) for e in estimates])
         dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T
-        bounds = geo.lower_bounds(end_a, end_b, self._radius[live])
-        ks, slots = np.nonzero(bounds <= (limits.d_max_m + dps)[None, :])
-        dist, C, on_part, N = geo.closest_batch(ks.tolist(), [shapes[i] for i in slots.tolist()])
-        near = dist - dps[slots] <= limits.d_max_m
-        ks, slots, dist, C, on_part, N = ks[near], slots[near], dist[near], C[near], on_part[near], N[near]
+        distances = self.queries.distances(data, live, end_a, end_b)
+        ks, slots = np.nonzero(distances - dps[None, :] <= limits.d_max_m)
         if not len(ks):
             return PairBatch.empty(nv)
         parts = live[slots]
+        dist = distances[ks, slots]
+        C, on_part, N = self.queries.witnesses(ks.tolist(), parts.tolist(), dist)
         # the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere: a = b)
         a, ab = end_a[slots], end_b[slots] - end_a[slots]
         L2 = np.vecdot(ab, ab)
         axial = L2 >= 1e-24
         s = np.where(axial, np.clip(np.vecdot(on_part - a, ab) / np.where(axial, L2, 1.0), 0.0, 1.0), 0.0)
         # g = J_Cᵀ n, J_C the link's point Jacobian at C
-        G = geo.normal_jacobians(data, ks, C, N)
+        G = self.geometry.normal_jacobians(data, ks, C, N)
         vel = np.array([e.velocity if e.state is TrackState.TRACKING else _NOWHERE for e in estimates])
         v_part = (1.0 - s)[:, None] * vel[ta[slots]] + s[:, None] * vel[tb[slots]]
         v_part_n = np.vecdot(N, v_part)

@@ -5,7 +5,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from energy_safety_controller.collision import ObstaclePart, RobotGeometry, place_parts, rotation_z_to
+from energy_safety_controller.collision import ObstaclePart, PairQueries, RobotGeometry, place_parts, rotation_z_to
 from energy_safety_controller.controller import default_urdf
 from energy_safety_controller.dynamics import RobotModel, equivalent_mass
 from energy_safety_controller.safety import reduced_mass
@@ -196,24 +196,31 @@ def test_reduced_mass_is_the_two_body_mass():
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_broad_phase_bounds_never_exceed_the_distance(arm, seed):
-    """A pair the broad phase drops must be farther than its bound (the bound once exceeded the
-    distance for spheres: pairs inside d_max were skipped while the tick said `solved`)."""
+def test_one_pass_over_all_pairs_equals_one_query_at_a_time(arm, seed):
+    """PairQueries (pin.computeDistances over every object × live part) gives each pair the
+    distance, witnesses and normal of its own closest query, to the bit: with the parts' half
+    lengths changing between passes, some parts not live (not computed), and the live set
+    changing. (Pinocchio's requests warm-start GJK by default; that moved witnesses by 8e-5 m.)"""
     robot, geo = arm
     rng = np.random.default_rng(400 + seed)
-    for _ in range(30):
+    shapes = [ObstaclePart(f"p{j}", rng.uniform(0.02, 0.15), capsule=j % 3 != 0) for j in range(6)]
+    queries = PairQueries(geo, shapes)
+    for trial in range(12):
         place_robot(robot, geo, random_q(rng, robot))
-        parts = []
-        for capsule in (False, True):
-            part = ObstaclePart("p", rng.uniform(0.02, 0.15), capsule=capsule)
-            a = rng.uniform([-1.0, -1.0, -0.3], [1.0, 1.0, 1.3])
-            part.place(a, a + rng.normal(size=3) * 0.3 if capsule else None)
-            parts.append(part)
-        bounds = geo.lower_bounds(np.array([p.a for p in parts]), np.array([p.b for p in parts]),
-                                  np.array([p.radius_m for p in parts]))
-        for j, part in enumerate(parts):
-            for k in range(len(geo)):
-                assert bounds[k, j] <= geo.closest(k, part).distance_m + 1e-9
+        live = np.flatnonzero(rng.random(6) < 0.7) if trial % 3 else np.arange(6)
+        a = rng.uniform([-1.0, -1.0, -0.3], [1.0, 1.0, 1.3], size=(len(live), 3))
+        b = np.array([a_j + rng.normal(size=3) * 0.3 if shapes[j].capsule else a_j for j, a_j in zip(live, a)])
+        D = queries.distances(robot.data, live, a, b)
+        assert D.shape == (len(geo), len(live))
+        ks, slots = np.divmod(np.arange(D.size), len(live))
+        C, on_part, N = queries.witnesses(ks.tolist(), live[slots].tolist(), D.ravel())
+        for i, (k, s) in enumerate(zip(ks, slots)):
+            alone = ObstaclePart("x", shapes[live[s]].radius_m, capsule=shapes[live[s]].capsule)
+            alone.place(a[s], b[s] if alone.capsule else None)
+            w = geo.closest(int(k), alone)
+            assert D[k, s] == w.distance_m
+            assert np.array_equal(C[i], w.on_link) and np.array_equal(N[i], w.normal)
+            np.testing.assert_allclose(on_part[i], w.on_part, atol=1e-15)
 
 
 def test_rotations_to_an_axis_are_proper_and_carry_it(arm):

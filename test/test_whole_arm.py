@@ -178,6 +178,7 @@ def test_the_batched_pairs_match_one_query_at_a_time():
                                   M, np.zeros(7), robot.torque_limit, 0.001)
         assert len(batch) > 5
         geo = ctrl.arm.geometry
+        geo.update(robot.data)   # the reference queries: one at a time, at the same placements
         for i in range(len(batch)):
             k, j = divmod(int(batch.index[i]), len(ctrl.arm.parts))
             spec = ctrl.arm.parts[j]
