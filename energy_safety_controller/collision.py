@@ -270,6 +270,7 @@ class PairQueries:
         for i in range(len(self.data.distanceRequests)):   # the same queries as closest_batch
             self.data.distanceRequests[i] = geometry.request
         self._results = list(self.data.distanceResults)   # live references, read after each pass
+        self._part_poses = [self.data.oMg[self._first + j] for j in range(len(parts))]   # written in place
         self._active = None
 
     def _activate(self, live: tuple) -> list[int]:
@@ -290,13 +291,12 @@ class PairQueries:
         gm, gd = self.model, self.data
         pin.updateGeometryPlacements(self.geometry.model, data, gm, gd)
         R, middle, length = part_poses(a, b)
-        oMg, first = gd.oMg, self._first
         for j, a_j, b_j, R_j, m_j, L_j in zip(live.tolist(), a, b, R, middle, length.tolist()):
-            part = self.parts[j]
+            part, pose = self.parts[j], self._part_poses[j]
             part.a, part.b = a_j, b_j
             if part.capsule:
                 part.shape.halfLength = 0.5 * L_j
-            oMg[first + j] = pin.SE3(R_j, m_j)
+            pose.rotation, pose.translation = R_j, m_j
         pin.computeDistances(gm, gd)
         res = self._results
         return np.array([res[i].min_distance for i in pairs]).reshape(len(self.geometry), len(live))

@@ -382,12 +382,12 @@ class SafetyController:
             tel.outcome = Outcome.RELAXED
             tel.status = f"obstacle input: {'; '.join(tel.obstacle_faults)} (QP {res.status})"
         tel.iterations, tel.linearisations, tel.solve_time_s = res.iterations, res.linearisations, res.solve_time_s
-        tel.joint_slack_max = float(np.max(res.joint_slack, initial=0.0))
-        tel.energy_slack_max = float(np.max(res.energy_slack, initial=0.0))
+        tel.joint_slack_max = float(res.joint_slack.max(initial=0.0))
+        tel.energy_slack_max = float(res.energy_slack.max(initial=0.0))
         tel.torque_projection_N_m = res.torque_projection_N_m
         n_with_rows = len(tel.pairs) if tel.pairs_with_rows < 0 else tel.pairs_with_rows
-        for j, pt in enumerate(tel.pairs[:n_with_rows]):
-            pt.slack = float(res.energy_slack[j])
+        for pt, slack in zip(tel.pairs[:n_with_rows], res.energy_slack[:n_with_rows].tolist()):
+            pt.slack = slack
         self.last_result = res
         self._last_tau = res.tau
         backend = self.qp.formulation.backend_time_s

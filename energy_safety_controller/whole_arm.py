@@ -104,18 +104,18 @@ class ArmProtection:
         part's worst approach until its next sample is due, so that it does not flip with the
         margin's sawtooth at every sample.
         """
-        tracking = np.array([e.state is TrackState.TRACKING for e in estimates])
-        live = np.flatnonzero(tracking[self._track_a] & tracking[self._track_b])
+        tracking = [e.state is TrackState.TRACKING for e in estimates]
+        live = np.flatnonzero(np.array(tracking)[self._track_a] & np.array(tracking)[self._track_b])
         nv = M.shape[0]
         if not live.size:
             return PairBatch.empty(nv)
         ta, tb = self._track_a[live], self._track_b[live]
-        kp = np.array([e.position if e.state is TrackState.TRACKING else _NOWHERE for e in estimates])
-        end_a, end_b = kp[ta], kp[tb]               # the same for a sphere (one track)
-        # a capsule's margins: the larger of its two ends'
+        # per track: position, velocity, then the margins (δp, δv, δv once the next sample is due)
+        X = np.array([np.concatenate((e.position, e.velocity)) if k else _NOWHERE for e, k in zip(estimates, tracking)])
         margins = np.array([(e.position_margin_m, e.speed_margin_m_s, e.speed_margin_interval_m_s)
-                            if e.state is TrackState.TRACKING else (0.0, 0.0, 0.0) for e in estimates])
-        dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T
+                            if k else (0.0, 0.0, 0.0) for e, k in zip(estimates, tracking)])
+        end_a, end_b = X[ta, :3], X[tb, :3]         # the same for a sphere (one track)
+        dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T   # a capsule's: the larger of its ends'
         distances = self.queries.distances(data, live, end_a, end_b)
         ks, slots = np.nonzero(distances - dps[None, :] <= limits.d_max_m)
         if not len(ks):
@@ -130,8 +130,7 @@ class ArmProtection:
         s = np.where(axial, np.clip(np.vecdot(on_part - a, ab) / np.where(axial, L2, 1.0), 0.0, 1.0), 0.0)
         # g = J_Cᵀ n, J_C the link's point Jacobian at C
         G = self.geometry.normal_jacobians(data, ks, C, N)
-        vel = np.array([e.velocity if e.state is TrackState.TRACKING else _NOWHERE for e in estimates])
-        v_part = (1.0 - s)[:, None] * vel[ta[slots]] + s[:, None] * vel[tb[slots]]
+        v_part = (1.0 - s)[:, None] * X[ta[slots], 3:] + s[:, None] * X[tb[slots], 3:]
         v_part_n = np.vecdot(N, v_part)
         dp_s, dv_s, due = dps[slots], dvs[slots], dues[slots]
         d = dist - dp_s
@@ -166,4 +165,4 @@ class ArmProtection:
 
 
 
-_NOWHERE = np.full(3, np.nan)   # a track without an estimate (never in a live part)
+_NOWHERE = np.full(6, np.nan)   # position and velocity of a track without an estimate (never in a live part)
