@@ -287,7 +287,7 @@ class PairQueries:
         """(objects, len(live)) signed distances of the objects, at data's joint placements
         (forward kinematics done), to the live parts with end points a, b (L, 3) (b = a for a
         sphere); the witnesses of a pair then come from `witnesses`."""
-        pairs = self._activate(tuple(int(j) for j in live))
+        pairs = self._activate(tuple(live.tolist()))
         gm, gd = self.model, self.data
         pin.updateGeometryPlacements(self.geometry.model, data, gm, gd)
         R, middle, length = part_poses(a, b)
@@ -305,10 +305,10 @@ class PairQueries:
         """(C on the link (P, 3), witness on the part (P, 3), unit normal from the link toward the
         part (P, 3)) of pairs (objects[i], parts[i]) from the last `distances` pass; `dist`: their
         distances."""
-        P = len(objects)
-        c1, nrm = np.empty((P, 3)), np.empty((P, 3))
-        res, n = self._results, len(self.parts)
-        for i, (k, j) in enumerate(zip(objects, parts)):
-            r = res[k * n + j]
+        pairs = (np.asarray(objects) * len(self.parts) + np.asarray(parts)).tolist()
+        c1, nrm = np.empty((len(pairs), 3)), np.empty((len(pairs), 3))
+        res = self._results
+        for i, pair in enumerate(pairs):
+            r = res[pair]
             c1[i], nrm[i] = r.getNearestPoint1(), r.normal
-        return _unit_normals(c1, nrm, dist, lambda i: res[objects[i] * n + parts[i]].getNearestPoint2())
+        return _unit_normals(c1, nrm, dist, lambda i: res[pairs[i]].getNearestPoint2())

@@ -122,7 +122,7 @@ class ArmProtection:
             return PairBatch.empty(nv)
         parts = live[slots]
         dist = distances[ks, slots]
-        C, on_part, N = self.queries.witnesses(ks.tolist(), parts.tolist(), dist)
+        C, on_part, N = self.queries.witnesses(ks, parts, dist)
         # the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere: a = b)
         a, ab = end_a[slots], end_b[slots] - end_a[slots]
         L2 = np.vecdot(ab, ab)
