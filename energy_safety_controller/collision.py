@@ -253,7 +253,8 @@ def _unit_normals(c1: np.ndarray, nrm: np.ndarray, dist: np.ndarray, second_witn
 class PairQueries:
     """Closest points of every (object, part) pair of a RobotGeometry and obstacle parts, in one
     C++ pass (pin.computeDistances over a GeometryModel holding both): the objects posed from
-    the joints, the parts from their end points. Pair (k, j) is collision pair k · parts + j."""
+    the joints, the parts from their end points (the parts lend their coal shapes; their own
+    poses, for RobotGeometry.closest, are not used). Pair (k, j) is collision pair k · parts + j."""
 
     def __init__(self, geometry: RobotGeometry, parts: list[ObstaclePart]):
         self.geometry, self.parts = geometry, parts
@@ -291,9 +292,8 @@ class PairQueries:
         gm, gd = self.model, self.data
         pin.updateGeometryPlacements(self.geometry.model, data, gm, gd)
         R, middle, length = part_poses(a, b)
-        for j, a_j, b_j, R_j, m_j, L_j in zip(live.tolist(), a, b, R, middle, length.tolist()):
+        for j, R_j, m_j, L_j in zip(live.tolist(), R, middle, length.tolist()):
             part, pose = self.parts[j], self._part_poses[j]
-            part.a, part.b = a_j, b_j
             if part.capsule:
                 part.shape.halfLength = 0.5 * L_j
             pose.rotation, pose.translation = R_j, m_j

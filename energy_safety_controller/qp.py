@@ -180,7 +180,7 @@ class StackedRows:
         return np.where(self.active, S - self.E, -INF)
 
 
-def energy_excess(rows: list[EnergyRow], qdd: np.ndarray, dt: float, signed: bool) -> np.ndarray:
+def energy_excess(rows: list[EnergyRow] | StackedRows, qdd: np.ndarray, dt: float, signed: bool) -> np.ndarray:
     """(S_{k+1} − E_limit) per row at q̈ [J] (−inf where inactive)."""
     return StackedRows.of(rows, len(qdd)).excess(qdd, dt, signed)
 
