@@ -104,16 +104,18 @@ class ArmProtection:
         part's worst approach until its next sample is due, so that it does not flip with the
         margin's sawtooth at every sample.
         """
-        tracking = [e.state is TrackState.TRACKING for e in estimates]
-        live = np.flatnonzero(np.array(tracking)[self._track_a] & np.array(tracking)[self._track_b])
+        seen = [e.state is TrackState.TRACKING for e in estimates]
+        tracking = np.array(seen)
+        live = np.flatnonzero(tracking[self._track_a] & tracking[self._track_b])
         nv = M.shape[0]
         if not live.size:
             return PairBatch.empty(nv)
         ta, tb = self._track_a[live], self._track_b[live]
         # per track: position, velocity, then the margins (δp, δv, δv once the next sample is due)
-        X = np.array([np.concatenate((e.position, e.velocity)) if k else _NOWHERE for e, k in zip(estimates, tracking)])
+        X = np.array([np.concatenate((e.position, e.velocity)) if k else _NOWHERE
+                      for e, k in zip(estimates, seen)])
         margins = np.array([(e.position_margin_m, e.speed_margin_m_s, e.speed_margin_interval_m_s)
-                            if k else (0.0, 0.0, 0.0) for e, k in zip(estimates, tracking)])
+                            if k else (0.0, 0.0, 0.0) for e, k in zip(estimates, seen)])
         end_a, end_b = X[ta, :3], X[tb, :3]         # the same for a sphere (one track)
         dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T   # a capsule's: the larger of its ends'
         distances = self.queries.distances(data, live, end_a, end_b)
