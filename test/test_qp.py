@@ -113,37 +113,116 @@ def clarabel_reference(pb, w, indicator="signed"):
     return np.array(sol.x)
 
 
-def gurobi_reference(pb, w):
-    """The unsigned QCQP (eqs. 3, 11, 13, 16) with τ and q̈ both as variables and the quadratic
-    energy constraint kept quadratic, solved by Gurobi (the paper's solver)."""
-    gp = pytest.importorskip("gurobipy")
-    m = gp.Model()
-    m.Params.OutputFlag = 0
-    m.Params.BarQCPConvTol = 1e-10
-    m.Params.BarConvTol = 1e-10
-    tau = m.addMVar(7, lb=-pb.torque_limit, ub=pb.torque_limit)
-    lo = np.maximum(pb.joint_lower, -1e5)  # beyond any torque reach: same feasible set, saner scaling
-    hi = np.minimum(pb.joint_upper, 1e5)
-    qdd = m.addMVar(7, lb=lo, ub=hi)
-    m.addConstr(pb.M @ qdd - tau == -pb.b)                      # eq. 13, equation of motion
-    e = pb.task_acceleration - pb.task_bias - pb.J @ qdd        # eq. 11
-    damp = qdd + w.damping_gain * pb.qd
-    m.setObjective(0.5 * (e @ np.diag(w.task) @ e + w.epsilon * tau @ np.diag(w.torque) @ tau
-                          + w.damping_weight * damp @ damp))
+GUROBI_PINNED = dict(OutputFlag=0, Threads=1, Method=2, Seed=0, NumericFocus=3, QCPDual=1,
+                     BarQCPConvTol=1e-12, BarConvTol=1e-12)
+CERTIFIED_N_M = 1e-4   # a reference is used only where its certified distance to the optimum is below this
+
+
+def _qcqp_data(pb, w):
+    """The unsigned QCQP in x = [τ, q̈]: min ½xᵀPx + cᵀx s.t. A_eq x = b_eq (eq. 13), lb ≤ x ≤ ub,
+    ½xᵀQᵢx + rᵢᵀx ≤ sᵢ (½ m v² ≤ E with v = a + δt gᵀq̈, scaled by 1/δt for the barrier), and
+    F x = f for the rows with E = 0 ({v² ≤ 0} has no interior: it is the plane v = 0)."""
+    n = len(pb.b)
+    P = np.zeros((2 * n, 2 * n))
+    P[:n, :n] = w.epsilon * np.diag(w.torque)
+    P[n:, n:] = pb.J.T @ np.diag(w.task) @ pb.J + w.damping_weight * np.eye(n)
+    c = np.concatenate([np.zeros(n), -pb.J.T @ (w.task * (pb.task_acceleration - pb.task_bias))
+                        + w.damping_weight * w.damping_gain * pb.qd])
+    lb = np.concatenate([-pb.torque_limit, np.maximum(pb.joint_lower, -1e5)])  # beyond any torque
+    ub = np.concatenate([pb.torque_limit, np.minimum(pb.joint_upper, 1e5)])    # reach: same set
+    quad, F, f = [], [], []
     for r in pb.energy_rows:
         if not math.isfinite(r.energy_limit_J):
             continue
-        v_dt = r.a / DT + r.g @ qdd                              # v/δt, scaled for the barrier
-        if r.energy_limit_J > 0:                                 # ½ m v² ≤ E, v = a + δt gᵀq̈
-            m.addConstr(v_dt * v_dt <= 2 * r.energy_limit_J / (r.equivalent_mass_kg * DT * DT))
-        else:  # {v² ≤ 0} has no interior for the barrier; it is the plane v = 0
-            m.addConstr(v_dt == 0)
+        G = np.concatenate([np.zeros(n), r.g])
+        if r.energy_limit_J > 0:
+            quad.append((2.0 * np.outer(G, G), 2.0 * (r.a / DT) * G,
+                         2 * r.energy_limit_J / (r.equivalent_mass_kg * DT * DT) - (r.a / DT) ** 2))
+        else:
+            F.append(G); f.append(-r.a / DT)
+    return dict(P=P, c=c, A_eq=np.hstack([-np.eye(n), pb.M]), b_eq=-pb.b, lb=lb, ub=ub, quad=quad,
+                F=np.array(F).reshape(-1, 2 * n), f=np.array(f))
+
+
+def duality_gap(d, x, y, z, mu, rho_l, rho_u):
+    """(f(x) − g, its rounding scale): g the Lagrange dual value at multipliers y, z (free) and
+    μ, ρ (≥ 0), a lower bound on the optimum for any such multipliers (weak duality). Computed
+    without f's large terms cancelling: f(x) − g = ½(x − x̂)ᵀH(x − x̂) − Σ multiplier·constraint,
+    with x̂ the minimiser of the Lagrangian (closed form: H = P + Σμᵢ Qᵢ is positive definite)."""
+    H = d["P"] + sum((m * Q for m, (Q, _, _) in zip(mu, d["quad"])), np.zeros_like(d["P"]))
+    lin = d["c"] + d["A_eq"].T @ y + d["F"].T @ z + rho_u - rho_l
+    for m, (_, r, _) in zip(mu, d["quad"]):
+        lin = lin + m * r
+    e = x + np.linalg.solve(H, lin)          # x − x̂
+    terms = np.concatenate([[0.5 * e @ H @ e], -y * (d["A_eq"] @ x - d["b_eq"]), -z * (d["F"] @ x - d["f"]),
+                            [-m * (0.5 * x @ Q @ x + r @ x - s) for m, (Q, r, s) in zip(mu, d["quad"])],
+                            -rho_u * (x - d["ub"]), -rho_l * (d["lb"] - x)])
+    return float(terms.sum()), float(np.abs(terms).sum())
+
+
+def certify(d, pb, tau, multipliers, tol=1e-9):
+    """Certified bound on ‖τ − τ*‖ [N·m] from dual multipliers: f restricted to q̈ = M⁻¹(τ − b)
+    is strongly convex with modulus λ, so ½λ‖τ − τ*‖² ≤ f(τ) − f* ≤ f(τ) − g for a feasible τ
+    (inf if τ is not feasible to `tol`, or the gap is negative beyond rounding). The best of
+    the multiplier sets given counts."""
+    n = len(tau)
+    T = np.vstack([np.eye(n), np.linalg.inv(pb.M)])
+    x = T @ tau + np.concatenate([np.zeros(n), -np.linalg.solve(pb.M, pb.b)])
+    scale = np.maximum(1.0, np.abs(np.concatenate([d["lb"], d["ub"]])))
+    viol = [np.max(np.concatenate([d["lb"] - x, x - d["ub"]]) / scale)]
+    viol += [(0.5 * x @ Q @ x + r @ x - s) / max(1.0, abs(s)) for Q, r, s in d["quad"]]
+    viol += list(np.abs(d["F"] @ x - d["f"]) / np.maximum(1.0, np.abs(d["f"])))
+    if max(viol) > tol:
+        return math.inf
+    lam = np.linalg.eigvalsh(T.T @ d["P"] @ T)[0]
+    best = math.inf
+    for mult in multipliers:
+        gap, size = duality_gap(d, x, *mult)
+        rounding = 1e-14 * max(1.0, size)
+        if gap >= -rounding:                  # below: a bound above f(τ), τ not feasible after all
+            best = min(best, math.sqrt(2.0 * (max(gap, 0.0) + rounding) / lam))
+    return best
+
+
+def gurobi_solve(pb, w):
+    """(QCQP data, τ, dual multiplier sets) of the unsigned QCQP (eqs. 3, 11, 13, 16) with τ and
+    q̈ both as variables and the quadratic energy constraint kept quadratic, solved by Gurobi (the
+    paper's solver), pinned (one thread, barrier, seed, NumericFocus, tolerances); None if
+    infeasible, 'inconclusive' if not OPTIMAL."""
+    gp = pytest.importorskip("gurobipy")
+    d = _qcqp_data(pb, w)
+    m = gp.Model()
+    for name, value in GUROBI_PINNED.items():
+        setattr(m.Params, name, value)
+    x = m.addMVar(len(d["c"]), lb=d["lb"], ub=d["ub"])
+    eq = m.addConstr(d["A_eq"] @ x == d["b_eq"])
+    m.setObjective(0.5 * (x @ d["P"] @ x) + d["c"] @ x)
+    qcs = [m.addConstr(0.5 * (x @ Q @ x) + r @ x <= s) for Q, r, s in d["quad"]]
+    flat = m.addConstr(d["F"] @ x == d["f"]) if len(d["f"]) else None
     m.optimize()
     if m.Status in (gp.GRB.INFEASIBLE, gp.GRB.INF_OR_UNBD):
         return None
     if m.Status != gp.GRB.OPTIMAL:
         return "inconclusive"
-    return np.array(tau.X)
+    pi, rc = np.asarray(eq.Pi), np.asarray(x.RC)
+    pf = np.asarray(flat.Pi) if flat is not None else np.zeros(0)
+    qpi = np.array([float(np.ravel(q.QCPi)[0]) for q in qcs])
+    # Gurobi's sign conventions are not needed: every sign choice gives a valid bound; the best counts
+    mults = [(sy * pi, sy * pf, np.maximum(sq * qpi, 0.0), np.maximum(sr * rc, 0.0), np.maximum(-sr * rc, 0.0))
+             for sy in (-1, 1) for sq in (-1, 1) for sr in (-1, 1)]
+    return d, np.array(x.X[:len(pb.b)]), mults
+
+
+def gurobi_reference(pb, w, certified=CERTIFIED_N_M):
+    """Gurobi's τ (gurobi_solve), counted only where it is certified on this machine: its own
+    duals bound its distance to the optimum (`certify`) below `certified`; else 'uncertified'.
+    At BarQCPConvTol 1e-10 its OPTIMAL answers moved by 6e-3 N·m from an Intel to an AMD
+    processor, where the objective is flat (a gap of 5e-7 is that far in τ)."""
+    out = gurobi_solve(pb, w)
+    if out is None or isinstance(out, str):
+        return out
+    d, tau, mults = out
+    return tau if certify(d, pb, tau, mults) <= certified else "uncertified"
 
 
 def _check_against(problems, reference, indicator, tol_tau=1e-3, backend="osqp"):
@@ -190,13 +269,30 @@ def test_qp_matches_clarabel_on_1000_random_states(robot, rng, indicator, excess
 
 
 def test_unsigned_qp_matches_gurobi_qcqp_side_by_side(robot, rng):
-    """Gurobi (the paper's solver) on the QCQP as is; compared where it reports OPTIMAL."""
+    """Gurobi (the paper's solver) on the QCQP as is; compared where its answer is OPTIMAL and
+    certified by its own duals to within CERTIFIED_N_M of the optimum, on whatever processor."""
     problems = random_problems(robot, rng, 300, "unsigned")
     r = _check_against(problems, gurobi_reference, "unsigned")
     print(r)
     assert r["unsolved"] == 0
-    assert r["compared"] >= 50, r  # Gurobi's barrier is often SUBOPTIMAL at 1e-10 on this scaling
+    assert r["compared"] >= 50, r  # certified references only (gurobi_reference)
     assert r["worst"] < 1e-3, f"max |τ_osqp − τ_gurobi| = {r['worst']:.3e} N·m"
+
+
+def test_the_gurobi_certificate_bounds_the_distance_of_a_moved_answer(robot, rng):
+    """The certificate is an upper bound: a certified τ moved by 1e-2 N·m is certified no closer
+    to the optimum than 1e-2 − CERTIFIED_N_M (or not at all: infeasible)."""
+    checked = 0
+    for pb, w, _ in random_problems(robot, rng, 60, "unsigned"):
+        out = gurobi_solve(pb, w)
+        if out is None or isinstance(out, str) or certify(*out[:1], pb, out[1], out[2]) > CERTIFIED_N_M:
+            continue
+        d, tau, mults = out
+        step = rng.normal(size=len(tau))
+        moved = tau + 1e-2 * step / np.linalg.norm(step)
+        assert certify(d, pb, moved, mults, tol=np.inf) >= 1e-2 - CERTIFIED_N_M
+        checked += 1
+    assert checked >= 5
 
 
 def test_random_states_cover_all_zones_and_both_signs(robot, rng):
