@@ -11,6 +11,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from .controller import trajectory_from_config
+from .failsafe import brake_decay
 from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples
 from .params import Config, answered_stamp_ns
@@ -19,6 +20,15 @@ from .simulation import PlantProbe, make_plant, safety_probes
 
 NOT_APPLIED = 3   # log outcome: the step applied another torque than this tick's answer (real time:
 #                   the sim held an older command or braked), so the state is not that tick's result
+
+
+def _pair_rows(msg) -> dict:
+    """One ~/energy message: its pair names and one array per field (controller_node.ENERGY_FIELDS)."""
+    dims = msg.layout.dim
+    names = [n for n in dims[0].label.split(";") if n]
+    fields = dims[1].label.split(",")
+    data = np.asarray(msg.data, float).reshape(len(names), len(fields))
+    return {"pairs": names, **{f: data[:, i] for i, f in enumerate(fields)}}
 
 
 def read_run(bag: Path) -> dict:
@@ -52,7 +62,7 @@ def read_run(bag: Path) -> dict:
             elif conn.topic == "/sim_node/contact_forces":
                 contacts.append(np.array(msg.data))
             elif conn.topic == "/controller_node/energy":
-                energy.append(np.array(msg.data))
+                energy.append(_pair_rows(msg))
             elif conn.topic == "/parameter_events" and msg.node.lstrip("/") == "controller_node":
                 changed = {p.name: _parameter_value(p.value) for p in list(msg.new_parameters) + list(msg.changed_parameters)}
                 params.append((msg.stamp.sec + msg.stamp.nanosec * 1e-9, changed))
@@ -85,6 +95,23 @@ def read_run(bag: Path) -> dict:
                               if contacts else np.zeros((len(t), 1))),
             "energy_telemetry": energy, "solver": solver, "parameter_events": params,
             "keypoints": keypoints, "link_contacts": link_contacts, "answers": answers}
+
+
+def _pair_flags(energy: list, pair_names: list, t: np.ndarray, dt: float):
+    """(yielding, slack) per state and judged pair from the ~/energy telemetry of the tick at
+    t − δt (False and 0 where the tick's telemetry lists no such pair or none was recorded)."""
+    index = {n: k for k, n in enumerate(pair_names)}
+    by_tick = {round(float(e["t_s"][0]) * 1e9): e for e in energy if len(e.get("t_s", ()))}
+    yielding, slack = np.zeros((len(t), len(pair_names)), bool), np.zeros((len(t), len(pair_names)))
+    for i, ti in enumerate(t):
+        e = by_tick.get(round((ti - dt) * 1e9))
+        if e is None:
+            continue
+        for name, y, s in zip(e["pairs"], e["yielding"], e["slack_J"]):
+            k = index.get(name)
+            if k is not None:
+                yielding[i, k], slack[i, k] = y > 0.5, s
+    return yielding, slack
 
 
 def fresh_bag(bag: Path, who: str) -> Path:
@@ -243,7 +270,7 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
     (obstacle_motion.interpolate_samples, per keypoint), and the controller's outcome and PD
     error from its /controller_node/solver telemetry (the time-scaled reference lives there)."""
     from .controller import SafetyController  # noqa: PLC0415
-    from .simulation import ArmJudge, move_person  # noqa: PLC0415
+    from .simulation import JUDGE_FIELDS, ArmJudge, move_person  # noqa: PLC0415
     stamps, frames = keypoint_samples(run, controller["human.topic"])
     complete = [i for i in range(len(frames)) if np.all(np.isfinite(frames[i]))]
     if not complete:
@@ -257,12 +284,12 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
         t, q, qd = run["t"][sel], run["q"][sel][:, order], run["qd"][sel][:, order]
         n, P = len(t), len(judge.pair_names)
         dt = controller["control_period_s"]
-        log = {k: np.full((n, P), np.nan) for k in ("approach_speed", "equivalent_mass", "reduced_mass",
-                                                   "indicator", "robot_indicator")}
+        log = {k: np.full((n, P), np.nan) for k in JUDGE_FIELDS[1:]}
         log.update(t=t, q=q, qd=qd, distance=np.full((n, P), np.inf),
                    pair_contact_force=np.zeros((n, P), np.float32), position_error=np.zeros(n))
         log["pair_names"] = np.array(judge.pair_names)
         log["pair_E_safe"] = judge.E_safe
+        log["brake_decay"] = brake_decay(controller["brake.gain_1_s"], dt)
         log["pair_regions"] = np.array([p.region or "rigid" for _ in judge.links for p in judge.parts])
         solver = {round(s["t_s"] * 1e9): s for s in run["solver"] if "t_s" in s}
         # −1: no solver telemetry recorded for that tick (the recorder dropped it, or the
@@ -272,6 +299,7 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
             t, run["tau"][sel][:, order], run.get("answers", {}), dt, plant.torque_limit)
         log["position_error"] = np.array([float(solver.get(round(ti * 1e9), {}).get("position_error_m", np.nan))
                                           for ti in t])
+        log["yielding"], log["predicted_excess"] = _pair_flags(run["energy_telemetry"], judge.pair_names, t, dt)
         sk = controller["human.skeleton"]
         n0 = len(controller["obstacles.names"])
         for i in range(n):
@@ -285,9 +313,8 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
             ends = [None] * n0 + [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
             if n0:
                 raise ValueError("arm_log: sphere obstacles and a person together are not replayed yet")
-            m = judge.measure(q[i], qd[i], ends)
-            (log["distance"][i], log["approach_speed"][i], log["equivalent_mass"][i],
-             log["reduced_mass"][i], log["indicator"][i], log["robot_indicator"][i]) = m
+            for key, row in zip(JUDGE_FIELDS, judge.measure(q[i], qd[i], ends)):
+                log[key][i] = row
         lc = run["link_contacts"]
         tail = int(np.sum(run["t"] > t[-1])) if n else 0   # states after the run (shutdown): theirs too
         lc = lc[:len(lc) - tail] if tail else lc

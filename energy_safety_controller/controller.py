@@ -11,7 +11,7 @@ import pinocchio as pin
 
 from .dynamics import RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along
 from .params import CONTROLLER, Config
-from .failsafe import Outcome
+from .failsafe import Outcome, brake_decay
 from .qp import EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, joint_acceleration_bounds
 from .safety import (EnergyLimitParams, cartesian_energy_rows, energy_limit, pair_geometry,
                      signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
@@ -50,6 +50,8 @@ class PairTelemetry:
     index: int = -1                # into SafetyController.pair_names
     reduced_mass_kg: float = math.nan
     robot_indicator_J: float = math.nan  # S from the arm's own motion alone
+    yielding: bool = False         # the obstacle's own approach exceeds E_limit: the row asks only
+                                   # that the arm's own approach decay as under the brake law
 
 
 @dataclass
@@ -73,6 +75,7 @@ class Telemetry:
     conservative: bool = False     # an obstacle is unseen or stale: ½vᵀΛv ≤ E_safe everywhere
     cartesian_energy_J: list = field(default_factory=list)  # ½vᵀΛv per safety point, now (conservative mode)
     obstacle_faults: list = field(default_factory=list)     # reasons this tick cannot be SOLVED
+    yielding: str = ""             # why the tick yields (pairs whose obstacle's own approach exceeds E_limit)
     pairs_with_rows: int = -1      # whole_arm: pairs[:n] have rows (the rest were dropped); -1: all
     dropped_pairs: int = 0
 
@@ -381,6 +384,10 @@ class SafetyController:
         if tel.obstacle_faults and res.outcome is Outcome.SOLVED:
             tel.outcome = Outcome.RELAXED
             tel.status = f"obstacle input: {'; '.join(tel.obstacle_faults)} (QP {res.status})"
+        elif tel.yielding and res.outcome is Outcome.SOLVED:
+            tel.outcome, tel.status = Outcome.YIELDING, f"yielding: {tel.yielding} (QP {res.status})"
+        elif res.outcome is Outcome.RELAXED:
+            tel.status = f"{res.status}{self._relaxed_rows(res, tel)}"
         tel.iterations, tel.linearisations, tel.solve_time_s = res.iterations, res.linearisations, res.solve_time_s
         tel.joint_slack_max = float(res.joint_slack.max(initial=0.0))
         tel.energy_slack_max = float(res.energy_slack.max(initial=0.0))
@@ -438,12 +445,12 @@ class SafetyController:
         """Whole arm: the max_pairs pairs with the least margin (whole_arm.ArmProtection)."""
         cfg = self.config
         pairs = self.arm.evaluate(self.robot.data, M_hat, qd, nxt, self.limit_params,
-                                  cfg["safety.indicator"] == "signed", 1.0 - cfg["brake.gain_1_s"] * self.dt,
+                                  cfg["safety.indicator"] == "signed", brake_decay(cfg["brake.gain_1_s"], self.dt),
                                   M, b, self.robot.torque_limit, self.dt)
         kept, dropped = self.arm.select(pairs)
-        # telemetry: the pairs that can bind (with a row, then dropped); the others were shown
-        # unable to exceed their limit whatever τ within the torque limits
-        order = np.concatenate([kept, dropped])
+        # telemetry: the pairs that can bind (with a row, then dropped), then those that yield
+        # without a row; the others were shown unable to exceed their limit whatever τ
+        order = np.concatenate([kept, dropped, np.flatnonzero(pairs.yielding & ~pairs.can_bind)])
         n_parts, names, part_names = len(self.arm.parts), self.arm.geometry.names, self.arm.part_names
         lp = self.limit_params
         cols = (pairs.index, pairs.distance_m, pairs.approach_speed_m_s, pairs.equivalent_mass_kg,
@@ -454,19 +461,31 @@ class SafetyController:
             link, part = divmod(idx, n_parts)
             tel.pairs.append(PairTelemetry(names[link], part_names[part], d, v, m, S, E, z,
                                            0.0, "tracking", dv, dp, idx, mu, S_robot))
-        exceeded = np.flatnonzero(pairs.part_exceeds)
-        if exceeded.size:
-            worst = int(exceeded[np.argmax(pairs.indicator_J[exceeded] - pairs.robot_indicator_J[exceeded])])
-            tel.obstacle_faults.append(
-                f"{exceeded.size} pairs where the person's own approach exceeds E_limit (worst "
-                f"'{self.pair_names[int(pairs.index[worst])]}', "
-                f"{pairs.indicator_J[worst] - pairs.robot_indicator_J[worst]:.3g} J of S from them): "
-                "the arm is only kept from approaching")
+        for pt, y in zip(tel.pairs, pairs.yielding[order].tolist()):
+            pt.yielding = y
+        yielding = order[pairs.yielding[order]]
+        if yielding.size:
+            worst = int(yielding[np.argmax(pairs.indicator_J[yielding] - pairs.robot_indicator_J[yielding])])
+            tel.yielding = (f"{yielding.size} pairs where the obstacle's own approach exceeds E_limit (worst "
+                            f"'{self.pair_names[int(pairs.index[worst])]}', "
+                            f"{pairs.indicator_J[worst] - pairs.robot_indicator_J[worst]:.3g} J of S from it): "
+                            "the arm's own approach decays as under the brake law")
         if len(dropped):
             tel.obstacle_faults.append(f"{len(dropped)} pairs within d_max had no row "
                                        f"(safety.max_pairs = {self.arm.max_pairs})")
         tel.pairs_with_rows, tel.dropped_pairs = len(kept), len(dropped)
         return pairs.rows(kept)
+
+    def _relaxed_rows(self, res, tel) -> str:
+        """The pairs whose rows were relaxed (slack > 1e-6 J), worst first, for the status."""
+        n = len(tel.pairs) if tel.pairs_with_rows < 0 else tel.pairs_with_rows
+        slack = res.energy_slack[:n]
+        over = np.flatnonzero(slack > 1e-6)
+        if not over.size:
+            return ""
+        over = over[np.argsort(-slack[over])]
+        names = ", ".join(f"'{tel.pairs[k].frame}/{tel.pairs[k].obstacle}' {slack[k]:.3g} J" for k in over[:3])
+        return f"; rows relaxed: {names}" + (f" and {over.size - 3} more" if over.size > 3 else "")
 
     def _point_rows(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow]:
         """Points mode (the paper): each safety point against each sphere obstacle (pair k =

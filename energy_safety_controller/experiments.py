@@ -131,6 +131,8 @@ def _fmt(v):
         return "—"
     if isinstance(v, float):
         return f"{v:.3g}"
+    if isinstance(v, dict):
+        return ", ".join(f"`{k}` {x}" for k, x in v.items()) or "none"
     return str(v)
 
 

@@ -7,11 +7,22 @@ import numpy as np
 
 
 class Outcome(IntEnum):
-    """What a tick's torque is worth, worst last (a later value dominates when aggregating)."""
+    """What a tick's torque is worth. The values are those written to logs and bags (3 is the
+    logs' NOT_APPLIED, bag_io); `severity` orders them when aggregating (worst dominates)."""
 
     SOLVED = 0     # every constraint met for this tick's data, verified after the solve
-    RELAXED = 1    # the priority cascade was used, or the obstacle input broke its bounds
+    RELAXED = 1    # rows truly conflict (each relaxed by its least violation), or the obstacle
+                   # input broke its bounds, or a pair within d_max had no row
     FALLBACK = 2   # no QP answer could be verified: the brake
+    YIELDING = 4   # every row met, but at some pair the obstacle's own approach exceeds E_limit:
+                   # that row only asks the arm's own approach to decay as under the brake law
+
+    @property
+    def severity(self) -> int:
+        return _SEVERITY[self]
+
+
+_SEVERITY = {Outcome.SOLVED: 0, Outcome.YIELDING: 1, Outcome.RELAXED: 2, Outcome.FALLBACK: 3}
 
 
 def brake_torque(M: np.ndarray, b: np.ndarray, qd: np.ndarray, gain_1_s: float,
@@ -23,6 +34,11 @@ def brake_torque(M: np.ndarray, b: np.ndarray, qd: np.ndarray, gain_1_s: float,
     for finite inputs, never zero torque against gravity.
     """
     return np.clip(b - gain_1_s * (M @ qd), -torque_limit, torque_limit)
+
+
+def brake_decay(gain_1_s: float, dt: float) -> float:
+    """Per-tick factor of the brake law's decay, q̇' = (1 − Kδt) q̇ (the explicit step)."""
+    return 1.0 - gain_1_s * dt
 
 
 class StatusWindow:
@@ -47,7 +63,7 @@ class StatusWindow:
         name = tel.outcome.name.lower()
         self.window[name] += 1
         self.total[name] += 1
-        if self.worst is None or tel.outcome > self.worst:
+        if self.worst is None or tel.outcome.severity > self.worst.severity:
             self.worst, self.worst_status = tel.outcome, tel.status
         self.conservative += bool(tel.conservative)
         self.safety_off += not tel.safety_enabled
@@ -70,6 +86,9 @@ class StatusWindow:
         elif self.conservative:
             level, msg = 1, (f"conservative mode on {self.conservative} of {n} ticks: an obstacle is "
                              "unseen or stale; ½vᵀΛv ≤ E_safe everywhere")
+        elif self.worst is Outcome.YIELDING:
+            level, msg = 0, (f"{w['yielding']} of {n} ticks yielding (not a fault: an obstacle's own "
+                             f"approach exceeds E_limit, every row met): {self.worst_status}")
         else:
             level, msg = 0, f"tracking; energy constraint met on all {n} ticks"
         if self.faults:

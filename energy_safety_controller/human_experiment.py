@@ -110,8 +110,9 @@ def region_bar_figure(path, metrics: dict) -> None:
     plt.close(fig)
 
 
-COMPARE_KEYS = ["max_energy_excess_solved_J", "ticks_in_excess_solved", "max_energy_excess_relaxed_J",
-                "ticks_in_excess_relaxed", "max_robot_own_excess_relaxed_J", "resume_delay_s"]
+COMPARE_KEYS = ["max_energy_excess_solved_J", "ticks_in_excess_solved", "max_energy_excess_yielding_J",
+                "max_robot_share_excess_yielding_J", "yielding_speed_growth_m_s", "max_energy_excess_relaxed_J",
+                "ticks_in_excess_relaxed", "max_robot_share_excess_relaxed_J", "relaxed_pairs", "resume_delay_s"]
 
 
 def comparison_table(metrics: dict) -> str:
@@ -119,7 +120,7 @@ def comparison_table(metrics: dict) -> str:
     lines = ["| metric | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
     for k in COMPARE_KEYS:
         lines.append(f"| {k} | " + " | ".join(_fmt(metrics[v]["whole_arm"].get(k)) for v in variants) + " |")
-    for k in ("ticks_solved", "ticks_relaxed", "ticks_fallback", "ticks_without_telemetry",
+    for k in ("ticks_solved", "ticks_yielding", "ticks_relaxed", "ticks_fallback", "ticks_without_telemetry",
               "tick_p50_us", "tick_p99_us"):
         lines.append(f"| {k} | " + " | ".join(_fmt(metrics[v].get(k)) for v in variants) + " |")
     regions = sorted({r for m in metrics.values() for r in m["whole_arm"]["per_region"]})
@@ -148,7 +149,7 @@ def ros_variant(out_dir: Path, duration_s=None) -> dict:
     log = arm_log(run_, scn.controller, scn.sim, until_s=scn.duration_s)
     ticks = np.array([s["tick_time_us"] for s in run_["solver"]]) if run_["solver"] else np.zeros(1)
     counts = {name: int(np.sum(log["outcome"] == code)) for name, code in
-              (("solved", 0), ("relaxed", 1), ("fallback", 2), ("without_telemetry", -1))}
+              (("solved", 0), ("yielding", 4), ("relaxed", 1), ("fallback", 2), ("without_telemetry", -1))}
     return {"whole_arm": whole_arm_metrics(log, limit_params(scn.controller)), "duration_s": scn.duration_s,
             **{f"ticks_{k}": v for k, v in counts.items()},
             "tick_p50_us": float(np.percentile(ticks, 50)), "tick_p99_us": float(np.percentile(ticks, 99))}
@@ -195,8 +196,12 @@ def main(argv=None) -> int:
         readme = Path(__file__).resolve().parents[1] / "README.md"
         note = (f"Measured by `human_experiment` ({SCENARIO}, {metrics['whole_arm'].get('duration_s', '')} s; "
                 "plant-side judge): `whole_arm` and `tip_only` in process, `whole_arm_ros` through bringup "
-                "(lockstep, separate processes, a bag replayed into a PyBullet replica). Relaxed ticks: the "
-                "person's own approach exceeds E_limit (`max_robot_own_excess_relaxed_J`: the arm's own share).")
+                "(lockstep, separate processes, a bag replayed into a PyBullet replica). Every tick is judged: "
+                "solved ticks by S (the relative approach); yielding ticks (the person's own approach exceeds "
+                "E_limit) by S at the other pairs, and at the yielding pairs by the arm's share of S and its own "
+                "approach speed, which must not grow beyond the brake law's decay; relaxed ticks by the arm's "
+                "share at every pair whose row held, the relaxed rows counted per pair (`relaxed_pairs`). "
+                "Relaxed here: the input's own faults (keypoints beyond their bounds, more pairs than rows).")
         readme.write_text(replace_block(readme.read_text(), SCENARIO, note + "\n\n" + table))
         print(f"wrote the table into {readme}")
     print(f"\nwrote {a.out}/{SCENARIO}_*.png, _metrics.json, _table.md")

@@ -132,7 +132,7 @@ def compute_metrics(log: dict, limit: EnergyLimitParams | None, *, q_lower, q_up
     out["waypoints_reached"] = reached
     out["waypoints_missed"] = len(missed)
     out["cycles_completed"] = sum(1 for c, v in per_cycle.items() if c >= 0 and len(v) == N and all(v))
-    for k in ("solved", "relaxed", "fallback"):
+    for k in ("solved", "yielding", "relaxed", "fallback"):
         out[f"ticks_{k}"] = int(ticks_by_status.get(k, 0))
     out["unsolved_ticks"] = out["ticks_relaxed"] + out["ticks_fallback"]
     out["tick_p50_us"] = float(np.percentile(tick_us, 50))
@@ -151,18 +151,22 @@ def whole_arm_metrics(log: dict, limit: EnergyLimitParams, resume_tolerance_m: f
     E_safe = log["pair_E_safe"]
     E = pair_energy_limits(D, limit, E_safe)
     inside = np.isfinite(D) & (D <= limit.d_max_m)
+    yielding = log.get("yielding", np.zeros(D.shape, bool))
+    slack = log.get("predicted_excess", np.zeros(D.shape))
+    share = log.get("robot_share", log["robot_indicator"])
     with np.errstate(invalid="ignore"):
         excess = np.where(inside, S - E, -np.inf)
-        own = np.where(inside, log["robot_indicator"] - E, -np.inf)
+        own = np.where(inside, share - E, -np.inf)
     worst = np.max(excess, axis=1) if excess.size else np.full(len(t), -np.inf)
     outcome = np.asarray(log["outcome"])
     out = {}
-    for name, code in (("solved", 0), ("relaxed", 1), ("fallback", 2)):
+    for name, code in (("solved", 0), ("yielding", 4), ("relaxed", 1), ("fallback", 2)):
         sel = outcome == code
-        out[f"max_energy_excess_{name}_J"] = float(max(np.max(worst[sel]), 0.0)) if sel.any() else None
-        out[f"ticks_in_excess_{name}"] = int(np.sum((worst > 1e-4) & sel))
-    sel = outcome == 1
-    out["max_robot_own_excess_relaxed_J"] = (float(max(np.max(own[sel]), 0.0)) if sel.any() else None)
+        # a yielding pair's row only keeps the arm from approaching: judged below, by the arm's share
+        w = np.max(np.where(yielding, -np.inf, excess), axis=1) if name == "yielding" else worst
+        out[f"max_energy_excess_{name}_J"] = float(max(np.max(w[sel]), 0.0)) if sel.any() else None
+        out[f"ticks_in_excess_{name}"] = int(np.sum((w > 1e-4) & sel))
+    out.update(judge_robot_share(log, outcome, own, yielding, slack, inside))
     names = [str(x) for x in log["pair_names"]]
     if np.any(outcome == 0) and np.any(np.isfinite(excess[outcome == 0])):
         i, k = np.unravel_index(np.argmax(np.where(outcome[:, None] == 0, excess, -np.inf)), excess.shape)
@@ -195,6 +199,33 @@ def whole_arm_metrics(log: dict, limit: EnergyLimitParams, resume_tolerance_m: f
         out["resume_delay_s"] = float(t[i0 + 1 + ok[0]] - tw) if ok.size and moved else None
     else:
         out["withdrawal_time_s"] = out["resume_delay_s"] = None
+    return out
+
+
+def judge_robot_share(log, outcome, own_excess, yielding, slack, inside, speed_tol_m_s=1e-4) -> dict:
+    """Relaxed and yielding ticks, robot-centred, per pair within d_max:
+    - a relaxed tick's pair whose row held (predicted slack ≤ 1e-6 J) and that does not yield:
+      the robot's share of S ≤ E_limit (`max_robot_share_excess_relaxed_J`);
+    - a pair whose row was relaxed: counted and named (`relaxed_pairs`);
+    - a yielding pair: the arm's own approach speed (plant) does not grow beyond the brake law's
+      decay, v' ≤ max(0, (1 − Kδt) v) + tol (`yielding_speed_growth_m_s`), and its share is shown.
+    `own_excess`: share − E_limit per tick and pair (−inf outside d_max)."""
+    rel = outcome == 1
+    met = rel[:, None] & (slack <= 1e-6) & ~yielding
+    out = {"max_robot_share_excess_relaxed_J": float(max(np.max(own_excess[met]), 0.0)) if met.any() else None}
+    # robot_own: the old key, the same judgement (the arm's share on relaxed ticks' held rows)
+    out["max_robot_own_excess_relaxed_J"] = out["max_robot_share_excess_relaxed_J"]
+    names = [str(x) for x in log["pair_names"]]
+    loose = rel[:, None] & (slack > 1e-6) & inside
+    out["relaxed_pairs"] = {names[k]: int(c) for k, c in enumerate(loose.sum(axis=0)) if c}
+    y = yielding & inside
+    out["max_robot_share_excess_yielding_J"] = float(max(np.max(own_excess[y]), 0.0)) if y.any() else None
+    v = log.get("robot_speed")
+    if v is not None and len(v) > 1:
+        decay = float(log["brake_decay"])          # failsafe.brake_decay of the run's config
+        grow = np.where(y[1:] & inside[:-1], v[1:] - np.maximum(0.0, decay * v[:-1]), -np.inf)
+        out["yielding_speed_growth_m_s"] = float(max(np.nanmax(grow, initial=-np.inf), 0.0))
+        out["yielding_speed_tol_m_s"] = speed_tol_m_s
     return out
 
 

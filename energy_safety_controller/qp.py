@@ -17,7 +17,6 @@ import operator
 import time
 from dataclasses import dataclass, field
 
-import daqp
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -25,21 +24,18 @@ from scipy.linalg import lapack
 
 from .dynamics import solve_spd
 from .failsafe import Outcome, brake_torque
-from .safety import EnergyRow, max_approach_speed  # noqa: F401 - EnergyRow is part of the QP API
+from .relaxation import daqp_solve, relax
+from .safety import EnergyRow, max_approach_speed, signed_indicator  # noqa: F401 - EnergyRow is part of the QP API
 
 INF = np.inf
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED.value
 _OSQP_INFTY = osqp.constant("OSQP_INFTY")
 BACKENDS = ("osqp", "daqp")
-DAQP_INFTY = 1e30
-DAQP_FLAGS = {1: "optimal", 2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
-              -4: "iteration limit", -5: "non-convex", -6: "initial working set overdetermined"}
 # Verification tolerances of a returned τ against this tick's rows (solver round-off, far below
 # what the plant can resolve: the acceptance excess is 1e-4 J).
 VERIFY_ENERGY_J = 1e-6
 VERIFY_JOINT_REL = 1e-6      # of max(1, |bound|) [rad/s²]
 VERIFY_TORQUE_N_M = 1e-9
-ENERGY_BISECTIONS = 8        # cascade stage 3: energy widening found to 1/256 of the torque reach
 
 
 @dataclass
@@ -242,53 +238,15 @@ def invalid_data(pb: QPProblem, stacked: StackedRows | None = None) -> str | Non
     return None
 
 
-@dataclass
-class TorqueReach:
-    """A tick's rows widened just enough that the torque box alone can meet each
-    (relax_to_torque_reach), with M⁻¹ and its products that the projections reuse."""
-
-    M_inv: np.ndarray
-    drift: np.ndarray            # M⁻¹ b
-    joint_lower: np.ndarray      # widened q̈ box
-    joint_upper: np.ndarray
-    rows: StackedRows            # relaxations widened
-    GM: np.ndarray               # G M⁻¹
-
-
-def relax_to_torque_reach(pb: QPProblem, dt: float, rows: StackedRows) -> TorqueReach:
-    """Widen each joint-box and energy row just enough that the torque box alone can meet it.
-
-    For a row aᵀq̈ ≤ u with q̈ = M⁻¹(τ − b) and |τ| ≤ τmax, the least reachable value is
-    −Σ|(aᵀM⁻¹)_k| τmax_k − aᵀM⁻¹b (closed form). The widened rows are individually feasible, so
-    only their interplay can still make the problem infeasible.
-    """
-    Minv = np.linalg.inv(pb.M)
-    reach = np.abs(Minv) @ pb.torque_limit
-    drift = Minv @ pb.b
-    margin = 1e-2 * reach + 1e-6   # keep a sliver (1 % of the reach) inside each widened row
-    lower = np.minimum(pb.joint_lower, reach - drift - margin)
-    upper = np.maximum(pb.joint_upper, -reach - drift + margin)
-    GM = rows.G @ Minv
-    span = np.abs(GM) @ pb.torque_limit
-    least = -span - GM @ pb.b                                     # min of gᵀq̈ over the torque box
-    need = rows.upper(dt) - rows.relaxation
-    widen = np.maximum(0.0, least + 1e-2 * span + 1e-6 - need)
-    relaxation = np.where(rows.active, widen, rows.relaxation)
-    return TorqueReach(Minv, drift, lower, upper, rows.replace(relaxation=relaxation), GM)
-
-
 class TorqueQP:
     """The torque QP for n joints and m energy rows, OSQP set up once and warm-started each tick.
 
     Outcomes (failsafe.Outcome), each verified against this tick's data:
       SOLVED   the full QP, every row met (`verify`);
       RELAXED  the rows cannot all be met; torque limits stay hard and the rest is met in
-               priority order, joint limits before energy before task:
-                 1. the QP with the torque box only gives τ_task;
-                 2. τ_task is projected, in τ/τmax, onto the torque box ∩ joint rows ∩ energy
-                    rows, each first widened to what the torque box can reach;
-                 3. if the widened rows still conflict, the energy rows are widened further, by
-                    bisection, to the least widening the joint rows allow (joint limits win);
+               priority order, joint limits before energy before task: each row relaxed by
+               its own least violation, level by level (relaxation.py, DAQP whatever the
+               backend), then the task QP on the relaxed bounds;
       FALLBACK nothing above could be verified (or the data was invalid): the brake law.
     The violation left at the returned τ is reported per row (joint_slack, energy_slack).
     """
@@ -303,7 +261,6 @@ class TorqueQP:
         self.formulation = _Formulation(n, m, dt, indicator, eps_abs, eps_rel, max_iter, polish,
                                         max_linearisations, linearisation_tolerance_J,
                                         torque_margin_N_m, backend)
-        self.projection = _Projection(n, m, dt, eps_abs, eps_rel, max_iter, backend)
         self._no_slack = np.zeros(m)
         self._no_slack.flags.writeable = False
 
@@ -327,43 +284,39 @@ class TorqueQP:
                 return QPResult(tau, qdd, Outcome.SOLVED, status, iters, passes,
                                 time.perf_counter() - t0, joint, self._no_slack, f.torque_projection)
             status = f"{status}, not verified (joint {joint.max():.2e}, energy {energy.max(initial=0):.2e} J)"
-        # the task under the torque box alone: no joint box, the same rows bounding nothing
-        free = dataclasses.replace(pb, joint_lower=np.full(self.n, -INF), joint_upper=np.full(self.n, INF))
-        tau_task, it, p2, st2 = f.solve(free, w, rows.replace(E=np.full(self.m, INF)))
-        iters += it
-        if tau_task is None:
-            return self._fallback(pb, f"{status} -> torque-box QP: {st2}", iters, passes, t0)
-        reach = relax_to_torque_reach(pb, self.dt, rows)
-        prepared = self.projection.prepare(pb, reach, tau_task)
-        found = None
-        lo, hi = 0.0, 1.0
-        no_energy = np.zeros(0)
-        for k in range(2 + ENERGY_BISECTIONS):
-            alpha = (0.0, 1.0)[k] if k < 2 else 0.5 * (lo + hi)
-            tau, it = self.projection.solve(alpha) if prepared else (None, 0)
-            iters += it
-            ok = tau is not None
-            if ok:
-                tau = np.clip(tau, -pb.torque_limit, pb.torque_limit)
-                _, jw, tw = _joint_torque_excess(pb.M, pb.b, reach.joint_lower, reach.joint_upper,
-                                                 pb.torque_limit, tau)
-                ok = _meets(reach.joint_lower, reach.joint_upper, jw, no_energy, tw)
-            if ok:
-                found, hi = (tau, alpha), alpha
-                if alpha == 0.0:
-                    break
-            elif k == 1:
-                break               # even without energy rows the joint rows conflict
-            else:
-                lo = alpha
-        if found is not None:
-            tau, alpha = found
-            qdd, joint, energy, _ = verify(pb, tau, self.dt, self.signed, rows)
-            how = ("projected onto widened rows" if alpha == 0.0 else
-                   f"energy rows widened {alpha:.3f} of the way to the torque box (joint limits win)")
-            return QPResult(tau, qdd, Outcome.RELAXED, f"{status} -> {how}", iters, passes,
-                            time.perf_counter() - t0, joint, energy, 0.0)
-        return self._fallback(pb, f"{status} -> projections failed", iters, passes, t0)
+        return self._relaxed(pb, w, rows, status, iters, passes, t0)
+
+    def _relaxed(self, pb: QPProblem, w: QPWeights, rows: StackedRows, status, iters, passes, t0) -> QPResult:
+        """The rows conflict: each relaxed by its least violation, level by level (relaxation.py),
+        then the task QP on the relaxed bounds; its τ is verified against them (else the slack
+        stage's own point, which meets them, is used)."""
+        act = np.flatnonzero(rows.active)
+        M_inv = np.linalg.inv(pb.M)
+        v_max = max_approach_speed(rows.E[act], rows.mass[act])
+        rel = relax(M_inv, pb.b, pb.torque_limit, self.dt, pb.joint_lower, pb.joint_upper,
+                    rows.G[act], rows.a[act], v_max)
+        if rel is None:
+            return self._fallback(pb, f"{status} -> the joint rows conflict with the torque box beyond repair",
+                                  iters, passes, t0)
+        iters += rel.iterations
+        E = rows.E.copy()
+        E[act] = signed_indicator(rows.mass[act], rel.speed_bound)
+        relaxed_rows = rows.replace(E=E)
+        relaxed_pb = dataclasses.replace(pb, joint_lower=rel.joint_lower, joint_upper=rel.joint_upper)
+        how = rel.describe()
+        tau, it, p2, st2 = self.formulation.solve(relaxed_pb, w, relaxed_rows)
+        iters, passes = iters + it, passes + p2
+        for k, candidate in enumerate((tau, np.clip(rel.u * pb.torque_limit, -pb.torque_limit, pb.torque_limit))):
+            if candidate is None:
+                continue
+            _, jr, er, tr = verify(relaxed_pb, candidate, self.dt, True, relaxed_rows)
+            if _meets(rel.joint_lower, rel.joint_upper, jr, er, tr):
+                qdd, joint, energy, _ = verify(pb, candidate, self.dt, self.signed, rows)
+                if k:
+                    how += f" (task stage: {st2}, not verified; the slack stage's torque)"
+                return QPResult(candidate, qdd, Outcome.RELAXED, f"{status} -> {how}", iters, passes,
+                                time.perf_counter() - t0, joint, energy, 0.0)
+        return self._fallback(pb, f"{status} -> {how}: no verified torque", iters, passes, t0)
 
     def _fallback(self, pb: QPProblem, status, iters, passes, t0) -> QPResult:
         """The brake law; the solvers are rebuilt from scratch next tick."""
@@ -374,19 +327,8 @@ class TorqueQP:
             tau = np.zeros(self.n)
             qdd, joint, energy = np.zeros(self.n), np.full(self.n, np.nan), np.full(self.m, np.nan)
         self.formulation.reset()
-        self.projection.reset()
         return QPResult(tau, qdd, Outcome.FALLBACK, f"fallback brake: {status}", iters, passes,
                         time.perf_counter() - t0, joint, energy, 0.0)
-
-
-def _daqp_solve(H, f, A, lower, upper, sense):
-    """(x or None, iterations, status) of min ½xᵀHx + fᵀx, lower ≤ [x; A x] ≤ upper (bounds on x
-    first where lower/upper are longer than A), infinities clamped to DAQP_INFTY."""
-    x, _, flag, info = daqp.solve(H, f, A, np.minimum(upper, DAQP_INFTY), np.maximum(lower, -DAQP_INFTY), sense)
-    iters = int(info.get("iterations", 0))
-    if flag != 1 or not _finite(x):
-        return None, iters, f"DAQP: exit flag {flag} ({DAQP_FLAGS.get(flag, 'unknown')})"
-    return x, iters, "solved (DAQP)"
 
 
 def _checked_update(solver, **data) -> bool:
@@ -403,84 +345,6 @@ def _checked_update(solver, **data) -> bool:
     if "Ax" in data and ext.update_data_mat(P_x=None, P_i=None, A_x=data["Ax"], A_i=None) != 0:
         return False
     return True
-
-
-class _Projection:
-    """min ½‖u − u_target‖² over u = τ/τmax: box |u| ≤ 1, joint rows and signed energy rows.
-
-    P is the identity and every row is in units of the torque box, so ADMM converges well even
-    where the widened rows leave only a corner of the box.
-    """
-
-    def __init__(self, n, m, dt, eps_abs, eps_rel, max_iter, backend="osqp"):
-        self.n, self.m, self.dt, self.backend = n, m, dt, backend
-        self._eye = np.eye(n)
-        self._sense = np.zeros(2 * n + m, dtype=np.intc)
-        self.nc = 2 * n + m + 1          # + the pinned z row (see _Formulation)
-        mask = np.zeros((self.nc, n + 1), bool)
-        mask[np.arange(n), np.arange(n)] = True
-        mask[n:-1, :n] = True
-        mask[-1, n] = True
-        cols, rows = np.nonzero(mask.T)
-        self._idx = (rows, cols)
-        self._A = np.zeros((self.nc, n + 1))
-        self._A[np.arange(n), np.arange(n)] = 1.0
-        self._A[-1, n] = 1.0
-        self._settings = dict(eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, polishing=True,
-                              warm_starting=True, verbose=False)
-        self._solver = None
-
-    def reset(self):
-        self._solver = None
-
-    def prepare(self, pb: QPProblem, reach: TorqueReach, tau_target) -> bool:
-        """Set up the projections of τ_target onto this tick's widened rows (solve(alpha));
-        False if the data are not finite."""
-        n = self.n
-        S = self._S = pb.torque_limit
-        A = self._A
-        A[n:2 * n, :n] = reach.M_inv * S[None, :]
-        l = self._l = np.full(self.nc, -INF)
-        u = self._u = np.full(self.nc, INF)
-        l[:n], u[:n] = -1.0, 1.0
-        l[-1] = u[-1] = 0.0
-        l[n:2 * n] = reach.joint_lower + reach.drift
-        u[n:2 * n] = reach.joint_upper + reach.drift
-        st, GM = reach.rows, reach.GM
-        A[2 * n:2 * n + self.m, :n] = GM * S
-        self._top = (np.abs(GM) @ S) * 1.01 + 1e-6                  # above max gᵀq̈ + gM b over the box
-        finite_upper = np.where(st.active, st.upper(self.dt), 0.0)   # inactive rows: +inf below
-        self._base = finite_upper + GM @ pb.b
-        self._active = st.active
-        self._q = np.append(-np.asarray(tau_target, float) / S, 0.0)
-        self._Ad = A[self._idx]
-        return bool(np.all(np.isfinite(self._Ad)) and np.all(np.isfinite(self._q)))
-
-    def solve(self, alpha: float):
-        """(τ or None, iterations): the prepared τ_target projected onto the torque box, the joint
-        rows and the energy rows, each energy bound moved the fraction `alpha` toward the largest
-        value the torque box can reach (alpha = 1: the energy rows bind nothing)."""
-        n, A, S, q, l, u = self.n, self._A, self._S, self._q, self._l, self._u
-        u[2 * n:2 * n + self.m] = np.where(self._active, (1 - alpha) * self._base + alpha * self._top, INF)
-        if not np.all(l <= u):
-            return None, 0
-        if self.backend == "daqp":   # the box as simple bounds, then the joint and energy rows
-            r = 2 * n + self.m
-            x, iters, _ = _daqp_solve(self._eye, q[:n], A[n:r, :n], l[:r], u[:r], self._sense)
-            return (None if x is None else x * S), iters
-        Ad = self._Ad
-        if self._solver is None:
-            self._solver = osqp.OSQP()
-            self._solver.setup(sp.identity(n + 1, format="csc"), q,
-                               sp.csc_matrix((Ad, self._idx), shape=A.shape), l, u, **self._settings)
-        elif not _checked_update(self._solver, q=q, Ax=Ad, l=l, u=u):
-            # all of it at every alpha, as before prepare() existed: updating u alone changed
-            # OSQP's answers (up to 220 N·m where a bisection step sat on the feasibility edge)
-            self._solver = None
-            return None, 0
-        res = self._solver.solve(raise_error=False)
-        ok = res.info.status_val == _SOLVED and np.all(np.isfinite(res.x))
-        return (res.x[:n] * S if ok else None), res.info.iter
 
 
 class _Formulation:
@@ -647,7 +511,7 @@ class _Formulation:
     def _daqp(self, c, l, u):
         """(y or None, iterations, status): DAQP on the whitened QP (cost ½‖y‖² + cᵀy, no z)."""
         r = self.r_z
-        return _daqp_solve(self._eye, c[:self.n], self._A[:r, :self.n], l[:r], u[:r], self._sense)
+        return daqp_solve(self._eye, c[:self.n], self._A[:r, :self.n], l[:r], u[:r], self._sense)
 
     def _osqp(self, Ad, c, l, u):
         """(x or None, iterations, status): OSQP, set up once, then updated and warm-started."""

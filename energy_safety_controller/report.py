@@ -37,8 +37,8 @@ def ros_run(name: str, out: Path, duration=None, reuse=False) -> dict:
     log = plant_log(run, scn.controller, scn.sim, until_s=scn.duration_s)
     tick = np.array([s["tick_time_us"] for s in run["solver"]]) if run["solver"] else np.zeros(1)
     counts = {k: sum(1 for s in run["solver"] if int(s.get("outcome", 2)) == o.value)
-              for k, o in (("solved", Outcome.SOLVED), ("relaxed", Outcome.RELAXED),
-                           ("fallback", Outcome.FALLBACK))}
+              for k, o in (("solved", Outcome.SOLVED), ("yielding", Outcome.YIELDING),
+                           ("relaxed", Outcome.RELAXED), ("fallback", Outcome.FALLBACK))}
     robot = RobotModel(urdf_path(scn.controller))
     metrics = evaluate(scn, {"log": log, "controller": SimpleNamespace(robot=robot), "tick_us": tick,
                              "ticks_by_status": counts})

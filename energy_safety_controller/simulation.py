@@ -10,7 +10,7 @@ import pinocchio as pin
 
 from .controller import SafetyController, urdf_path
 from .dynamics import cartesian_energy
-from .failsafe import Outcome
+from .failsafe import Outcome, brake_decay
 from .human_motion import ScriptedPerson
 from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
@@ -139,6 +139,16 @@ def move_person(plant: LWRPlant, sim: Config, keypoints) -> None:
             plant.move_segment(name, a, b)
 
 
+JUDGE_FIELDS = ("distance", "approach_speed", "equivalent_mass", "reduced_mass", "indicator",
+                "robot_indicator", "robot_share", "robot_speed")
+
+
+def robot_share_speed(v_rel, v_robot):
+    """The robot's share of the approach speed [m/s]: its own approach along n, less the part's
+    retreat where the part recedes; the part's own approach never counts against the arm."""
+    return np.minimum(v_rel, v_robot)
+
+
 class ArmJudge:
     """Whole-arm energy of every (link, part) pair measured in the plant, independently of the
     controller: PyBullet's closest points between its bodies, its Jacobian at the link's witness
@@ -158,10 +168,10 @@ class ArmJudge:
                                 for link in self.links for p in self.parts])
 
     def measure(self, q, qd, ends):
-        """Per pair: (d, v_rel, m_eq, μ, S, S_robot); `ends[j]` = ((a, v_a), (b, v_b)) of part j.
+        """Per pair, one row per JUDGE_FIELDS; `ends[j]` = ((a, v_a), (b, v_b)) of part j.
         Pairs farther than d_max: d = inf, the rest NaN."""
         P = len(self.links) * len(self.parts)
-        out = np.full((6, P), np.nan)
+        out = np.full((len(JUDGE_FIELDS), P), np.nan)
         out[0] = np.inf
         M = None
         ind = signed_indicator if self.signed else unsigned_indicator
@@ -198,7 +208,8 @@ class ArmJudge:
                 Jn = n @ J
                 m_eq = 1.0 / max(float(Jn @ np.linalg.solve(M, Jn)), 1e-12)
                 mu = reduced_mass(m_eq, part.body_mass_kg)
-                out[:, k] = (d, v_rel, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot))
+                out[:, k] = (d, v_rel, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot),
+                             ind(mu, robot_share_speed(v_rel, v_robot)), v_robot)
         return out
 
 
@@ -263,10 +274,12 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                cartesian_energy=np.zeros((steps, len(probes))),
                obstacle_fault=np.zeros(steps, bool))
     if judge is not None:
-        log.update(reduced_mass=np.zeros((steps, npairs)), robot_indicator=np.zeros((steps, npairs)),
+        log.update({k: np.zeros((steps, npairs)) for k in JUDGE_FIELDS[3:]})
+        log.update(yielding=np.zeros((steps, npairs), bool),
                    pair_contact_force=np.zeros((steps, npairs), np.float32),
                    dropped_pairs=np.zeros(steps, int))
         log["pair_E_safe"] = judge.E_safe
+        log["brake_decay"] = brake_decay(scn.controller["brake.gain_1_s"], dt)
         log["pair_regions"] = np.array([p.region or "rigid" for _ in judge.links for p in judge.parts])
         log["part_names"] = np.array([p.name for p in judge.parts])
         log["link_names"] = np.array(judge.links)
@@ -307,7 +320,9 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
             log["predicted_excess"][i] = [p.slack for p in tel.pairs]
         else:
             for p in tel.pairs:
-                log["predicted_excess"][i, judged[ctrl.pair_names[p.index]]] = p.slack
+                k = judged[ctrl.pair_names[p.index]]
+                log["predicted_excess"][i, k] = p.slack
+                log["yielding"][i, k] = p.yielding
             log["dropped_pairs"][i] = tel.dropped_pairs
         state = plant.step(tau)
         # -- plant-side measurements after the step
@@ -338,9 +353,8 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 log["keypoints"][i] = kp
                 sk = scn.sim["human.skeleton"]
                 ends += [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
-            m = judge.measure(state.q, state.qd, ends)
-            (log["distance"][i], log["approach_speed"][i], log["equivalent_mass"][i],
-             log["reduced_mass"][i], log["indicator"][i], log["robot_indicator"][i]) = m
+            for key, row in zip(JUDGE_FIELDS, judge.measure(state.q, state.qd, ends)):
+                log[key][i] = row
             n_parts = len(judge.parts)
             for j, part in enumerate(judge.parts):
                 per_link = plant.link_contacts.get(part.name)

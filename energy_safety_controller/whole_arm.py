@@ -21,6 +21,7 @@ from .tracks import TrackState
 
 
 FLOOR_SLACK_M_S = 1e-6  # floored rows kept off equality (a link with no authority along n: g ≈ 0)
+AUTHORITY_M_S = 1e-6    # below this change of its speed along n in one tick, a link has no authority
 
 
 @dataclass
@@ -51,7 +52,8 @@ class PairBatch:
     row_limit_J: np.ndarray          # the row's bound (floored rows: looser, see evaluate)
     g: np.ndarray                    # (P, n) J_Cᵀ n
     floored: np.ndarray              # the row only keeps the arm from approaching
-    part_exceeds: np.ndarray         # the part's own approach alone exceeds E_limit now
+    yielding: np.ndarray             # floored, and the row is looser than E_limit: the arm yields
+                                     # (links without authority along n: only to the part's own approach)
     can_bind: np.ndarray             # some τ within the torque limits violates the row
     speed_margin_m_s: np.ndarray
     position_margin_m: np.ndarray
@@ -97,15 +99,17 @@ class ArmProtection:
         M, b: the dynamics q̈ = M⁻¹(τ − b) the rows act through, to tell rows no τ within the
         torque limits can violate (they cannot bind: no row needed).
 
-        A person is not a rigid obstacle: a part with finite m_H can bring S over E_limit by its
-        own approach, whatever the arm does. Its row never asks more than the brake law gives —
-        the arm's own approach speed decaying by `brake_decay` per tick, which one τ meets for
-        every such row at once (no lunge away). Such a pair is `floored`; it is decided with the
-        part's worst approach until its next sample is due, so that it does not flip with the
-        margin's sawtooth at every sample.
+        A part that can move (a person, or a rigid obstacle with speed bounds) can bring S over
+        E_limit by its own approach or its track's margins, whatever the arm does; so can any
+        part near a link that cannot move along n (g ≈ 0, m_eq → ∞: a point on the base link's
+        cylinder). Such a row never asks more than the brake law gives — the arm's own approach
+        speed decaying by `brake_decay` per tick, which one τ meets for every such row at once
+        (no lunge away). Such a pair is `floored`; it is decided with the part's worst approach
+        until its next sample is due, so that it does not flip with the margin's sawtooth at
+        every sample. Where the floor is looser than E_limit the pair is `yielding`.
         """
         seen = [e.state is TrackState.TRACKING for e in estimates]
-        tracking = np.array(seen)
+        tracking = np.array(seen, bool)
         live = np.flatnonzero(tracking[self._track_a] & tracking[self._track_b])
         nv = M.shape[0]
         if not live.size:
@@ -149,14 +153,17 @@ class ArmProtection:
         ind = signed_indicator if signed else unsigned_indicator
         v_max = max_approach_speed(E, mu)
         own = v_rel - v_robot
-        person = np.isfinite(m_h)
-        floored = person & ((ind(mu, own - dv_s + due) > E) | (own > v_max))
+        floored = (ind(mu, own - dv_s + due) > E) | (own > v_max)
         v_floor = own + np.maximum(0.0, brake_decay * v_robot) + FLOOR_SLACK_M_S
-        row_limit = np.where(floored, signed_indicator(mu, np.maximum(v_max, v_floor)), E)
+        # a link without authority along n (no τ moves its witness point by 1 µm/s in a tick) is
+        # never asked to move; it yields only where the part itself, not its margins, comes on
+        authority = dt * span > AUTHORITY_M_S
+        loose = floored & (v_floor > v_max)
+        yielding = loose & (authority | (ind(mu, own - dv_s) > E))
+        row_limit = np.where(loose, signed_indicator(mu, v_floor), E)
         can_bind = (ind(mu, v_hi) > row_limit) | (ind(mu, v_lo) > row_limit)
         return PairBatch(ks * len(self.parts) + parts, d, v_rel, v_robot, m_eq, mu, ind(mu, v_rel),
-                         ind(mu, v_robot), E, row_limit, G, floored, person & (own > v_max), can_bind,
-                         dv_s, dp_s)
+                         ind(mu, v_robot), E, row_limit, G, floored, yielding, can_bind, dv_s, dp_s)
 
     def select(self, batch: PairBatch):
         """(kept, dropped): indices of the pairs that can bind, the max_pairs with the least

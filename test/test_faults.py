@@ -39,11 +39,11 @@ class Person(ObstacleSource):
     optional teleports of the truth; a tracker at rate_hz with NaN bursts, dropouts and glitches."""
 
     def __init__(self, rng, rate_hz, speed, acc, t_start, teleport=False, nan_burst=False,
-                 dropout=False, glitch=False):
+                 dropout=False, glitch=False, start=None, end=None):
         self.rate, self.rng = rate_hz, rng
         self.a = np.array([rng.uniform(0.3, 0.7), rng.choice([-1, 1]) * rng.uniform(0.9, 1.3),
-                           rng.uniform(0.2, 0.5)])
-        self.b = PATH[rng.integers(len(PATH))] + rng.uniform(-0.1, 0.1, 3)
+                           rng.uniform(0.2, 0.5)]) if start is None else np.asarray(start, float)
+        self.b = PATH[rng.integers(len(PATH))] + rng.uniform(-0.1, 0.1, 3) if end is None else np.asarray(end, float)
         self.speed, self.acc, self.t_start = speed, acc, t_start
         L = float(np.linalg.norm(self.b - self.a))
         t_acc = min(speed / acc, math.sqrt(L / acc))
@@ -201,3 +201,76 @@ def check_case(k, scn, r):
     assert r["excess_solved_J"] <= EXCESS_TOL_J
     assert r["excess_solved_conservative_J"] <= EXCESS_TOL_J
     assert r["unexplained"] == 0
+
+
+# -- whole arm against point obstacles (the product default coverage): rigid and with m_H, still
+# and moving, near the base links and beside the elbow; judged per (link, obstacle) pair in the
+# plant by the robot's share of S on every tick (metrics.whole_arm_metrics)
+POINT_CASES = int(os.environ.get("FAULT_POINT_CASES", "6"))
+POINT_LIMITS = EnergyLimitParams(0.01, 0.5, 0.15, 0.6)
+BESIDE_ELBOW = np.array([0.2, -0.5, 0.62])     # beside the elbow's sweep in the first legs
+NEAR_BASE = np.array([-0.05, 0.3, 0.2])        # within d_max of links 1-2, which hardly move along n
+
+
+class Still(ObstacleSource):
+    def __init__(self, p, rate_hz):
+        self.p, self.rate, self._last = np.asarray(p, float), rate_hz, None
+        self.teleports = []
+        self.rest_time = 0.0
+
+    def true_position(self, t):
+        return self.p
+
+    def sample(self, t):
+        ts = math.floor(t * self.rate + 1e-9) / self.rate
+        if self._last is not None and ts <= self._last:
+            return None
+        self._last = ts
+        return ts, self.p
+
+
+def draw_point_case(rng, k):
+    where = (NEAR_BASE if k % 2 == 0 else BESIDE_ELBOW) + rng.uniform(-0.05, 0.05, 3)
+    rate = float(rng.choice([1000.0, 100.0, 30.0]))
+    if k % 3 == 0:
+        src = Still(where, rate)
+    else:
+        start = where + np.array([0.0, np.sign(where[1]) * rng.uniform(0.6, 1.0), rng.uniform(-0.1, 0.1)])
+        src = Person(rng, rate, rng.uniform(0.2, 1.5), rng.uniform(1.0, A_H), rng.uniform(0.1, 0.5),
+                     start=start, end=where)
+    m_h = [] if k % 4 in (0, 1) else [float(rng.uniform(2.0, 40.0))]
+    params = {"safety.E_safe_J": POINT_LIMITS.E_safe_J, "safety.k_N": POINT_LIMITS.k_N,
+              "safety.d_safe_m": POINT_LIMITS.d_safe_m, "safety.d_max_m": POINT_LIMITS.d_max_m,
+              "obstacles.effective_mass_kg": m_h,
+              "obstacles.initial_positions_m": where.tolist() if isinstance(src, Still) else []}
+    sim = Config(SIM, {"sim.ghost_obstacles": ["obstacle"]})
+    return Scenario(f"point{k}", Config(CONTROLLER, params), sim, [src], DURATION_S)
+
+
+@pytest.mark.parametrize("k", range(POINT_CASES))
+def test_whole_arm_point_obstacle_case_is_judged_by_the_robot_share_on_every_tick(k):
+    from energy_safety_controller.metrics import whole_arm_metrics
+    scn = draw_point_case(np.random.default_rng(SEED * 1000 + 500 + k), k)
+    out = run(scn, progress=False)
+    log, rob = out["log"], out["controller"].robot
+    m = whole_arm_metrics(log, POINT_LIMITS)
+    src = scn.obstacles[0]
+    counts = out["ticks_by_status"]
+    named = {}
+    for _, o, why in out["statuses"]:
+        if o == "relaxed":
+            named[why.split(" -> ")[-1][:60]] = named.get(why.split(" -> ")[-1][:60], 0) + 1
+    print(f"case {k}: {'still' if isinstance(src, Still) else 'moving'} at {src.rate} Hz, m_H "
+          f"{scn.controller['obstacles.effective_mass_kg'] or 'inf'}: {counts}; solved excess "
+          f"{m['max_energy_excess_solved_J']}, yielding excess {m['max_energy_excess_yielding_J']}, relaxed share "
+          f"{m['max_robot_share_excess_relaxed_J']}, yielding growth {m['yielding_speed_growth_m_s']:.2e} m/s; "
+          f"relaxed pairs {m['relaxed_pairs']}; relaxed because {named}")
+    assert np.all(np.isfinite(log["q"])) and np.max(np.abs(log["qd"]) / rob.velocity_limit) <= 1.2
+    assert counts["fallback"] == 0
+    for key in ("max_energy_excess_solved_J", "max_energy_excess_yielding_J", "max_robot_share_excess_relaxed_J"):
+        assert (m[key] or 0.0) <= EXCESS_TOL_J, (key, m[key])
+    assert m["yielding_speed_growth_m_s"] <= m["yielding_speed_tol_m_s"]
+    assert all(why for _, _, why in out["statuses"])             # every unsolved tick says why
+    assert counts["relaxed"] <= 0.05 * sum(counts.values())
+    if isinstance(src, Still) and k % 2 == 0:                    # still, near the base links
+        assert counts["relaxed"] == 0

@@ -1,4 +1,5 @@
 """TorqueQP (OSQP, whitened q̈) against an independent τ-space formulation (clarabel, gurobipy)."""
+import dataclasses
 import math
 
 import clarabel
@@ -390,3 +391,151 @@ def test_invalid_data_gives_the_brake_never_the_previous_answer(robot, fault):
     assert not np.allclose(res.tau, good.tau)
     pb, w = _valid_problem(robot)
     assert qp.solve(pb, w).outcome is Outcome.SOLVED         # and it recovers next tick
+
+
+def _braking_problem(robot, rows, q=None, qd=None):
+    q = np.zeros(7) + 0.3 if q is None else q
+    if qd is None:
+        qd = np.zeros(7)
+        qd[0] = 1.8
+    M, b = robot.mass_matrix(q), robot.nonlinear_effects(q, qd)
+    robot.update(q, qd)
+    fk = robot.frame_kinematics(robot.frame_id("lwr_ee"))
+    lower, upper = joint_acceleration_bounds(q, qd, DT, robot.position_lower, robot.position_upper,
+                                             robot.velocity_limit, np.full(7, 10.0))
+    return QPProblem(M, b, fk.jacobian, fk.bias_acceleration, np.zeros(6), qd, lower, upper,
+                     robot.torque_limit, rows), QPWeights(np.ones(6), 1e-6, np.ones(7), 1e-4, 10.0)
+
+
+def test_one_impossible_row_does_not_relax_a_row_that_can_be_met(robot):
+    """Row 1 asks the tip to stop a 5 m/s approach in 1 ms (no torque can); row 2, on the far
+    side, bounds how fast it may back off, within what the torque box allows but short of what
+    row 1 would like, while the task pulls the tip back through it. Row 2 is met to 1e-6 J; row 1 is relaxed by its least violation given
+    row 2 (gᵀq̈ at row 2's bound), not by a factor shared with row 2."""
+    q = np.zeros(7) + 0.3
+    robot.update(q, np.zeros(7))
+    fk = robot.frame_kinematics(robot.frame_id("lwr_ee"))
+    n = np.array([0.0, 1.0, 0.0])
+    g = fk.jacobian[:3].T @ n
+    M = robot.mass_matrix(q)
+    gM = g @ np.linalg.inv(M)
+    span = np.abs(gM) @ robot.torque_limit                 # gᵀq̈ reaches ± span (less gᵀM⁻¹b)
+    impossible = EnergyRow(g, 5.0, 2.0, 0.0)
+    # row 2: v₂' = a₂ − δt gᵀq̈ ≤ √(2E₂/m): backing off along −n no faster than 0.6 of the reach
+    a2, m2 = -0.2, 3.0
+    v2 = a2 + DT * 0.6 * span
+    far_side = EnergyRow(-g, a2, m2, 0.5 * m2 * v2 * v2)
+    pb, w = _braking_problem(robot, [impossible, far_side], q)
+    pb.task_acceleration[:3] = -500.0 * n      # the task pulls the tip back hard, against row 2
+    res = TorqueQP(7, 2, DT, backend="daqp").solve(pb, w)
+    assert res.outcome is Outcome.RELAXED, res.status
+    excess = TorqueQP(7, 2, DT).energy_values(pb, res.qdd)
+    assert excess[1] <= 1e-6, f"the row that can be met exceeds its limit by {excess[1]:.3e} J"
+    assert res.energy_slack[1] <= 1e-6
+    # row 1's least violation given row 2: gᵀq̈ as low as row 2 lets it be (or the box: an LP)
+    from scipy.optimize import linprog
+    Minv = np.linalg.inv(pb.M)
+    gMb = gM @ pb.b
+    A_ub = np.vstack([Minv, -Minv, (-DT * gM)[None, :]])
+    b_ub = np.concatenate([pb.joint_upper + Minv @ pb.b, -pb.joint_lower - Minv @ pb.b,
+                           [math.sqrt(2 * far_side.energy_limit_J / m2) - a2 - DT * gMb]])
+    lp = linprog(gM, A_ub=A_ub, b_ub=b_ub, bounds=list(zip(-pb.torque_limit, pb.torque_limit)))
+    assert lp.status == 0
+    assert g @ res.qdd <= lp.fun - gMb + 1e-6 * span, (g @ res.qdd, lp.fun - gMb)
+
+
+def _clarabel_qp(P, c, A, b, k_eq=0):
+    """min ½xᵀPx + cᵀx s.t. A x ≤ b (Clarabel): x, or None if infeasible."""
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = s.tol_ktratio = 1e-11
+    sol = clarabel.DefaultSolver(sp.csc_matrix(np.triu(P)), c, sp.csc_matrix(A), b,
+                                 [clarabel.NonnegativeConeT(len(b))], s).solve()
+    if "Infeasible" in str(sol.status):
+        return None
+    assert str(sol.status) in ("Solved", "AlmostSolved"), sol.status
+    return np.array(sol.x)
+
+
+def lexicographic_reference(pb, w):
+    """The relaxation's definition, stage by stage in τ with Clarabel (relaxation.py's doc):
+    joint slacks, then the energy rows beyond the torque box with the others hard (all of them
+    if those conflict), each stage min ½‖s‖² with the stages above fixed; then the task QP."""
+    n, T = 7, pb.torque_limit
+    Minv = np.linalg.inv(pb.M)
+    box_A, box_b = np.vstack([np.eye(n), -np.eye(n)]), np.concatenate([T, T])
+    # q̇' = q̇ + δt M⁻¹(τ − b) ≤ q̇ + δt u, ≥ q̇ + δt l  (rows in rad/s)
+    J_A = np.vstack([DT * Minv, -DT * Minv])
+    J_b = np.concatenate([DT * (pb.joint_upper + Minv @ pb.b), -DT * (pb.joint_lower + Minv @ pb.b)])
+    act = [r for r in pb.energy_rows if math.isfinite(r.energy_limit_J)]
+    E_A = np.array([DT * (r.g @ Minv) for r in act]).reshape(-1, n)    # v' = a + δt gᵀM⁻¹(τ − b)
+    E_b = np.array([math.copysign(math.sqrt(2 * abs(r.energy_limit_J) / r.equivalent_mass_kg), r.energy_limit_J)
+                    - r.a + DT * (r.g @ Minv @ pb.b) for r in act])
+
+    def stage(hard_A, hard_b, soft_A, soft_b):
+        k = len(soft_b)
+        P = np.zeros((n + k, n + k)); P[n:, n:] = np.eye(k)
+        A = np.vstack([np.hstack([hard_A, np.zeros((len(hard_b), k))]), np.hstack([soft_A, -np.eye(k)]),
+                       np.hstack([np.zeros((k, n)), -np.eye(k)])])
+        x = _clarabel_qp(P, np.zeros(n + k), A, np.concatenate([hard_b, soft_b, np.zeros(k)]))
+        return None if x is None else np.maximum(x[n:], 0.0)
+
+    s_J = stage(box_A, box_b, np.zeros((0, n)), np.zeros(0))   # the box alone is always feasible
+    s_J = stage(box_A, box_b, J_A, J_b)
+    J_b = J_b + s_J
+    impossible = -(np.abs(E_A) @ T) > E_b
+    s_E = np.zeros(len(E_b))
+    sub = stage(np.vstack([box_A, J_A, E_A[~impossible]]), np.concatenate([box_b, J_b, E_b[~impossible]]),
+                E_A[impossible], E_b[impossible])
+    if sub is None:
+        s_E = stage(np.vstack([box_A, J_A]), np.concatenate([box_b, J_b]), E_A, E_b)
+    else:
+        s_E[impossible] = sub
+    P, c, _, _, _ = tau_space_problem(dataclasses.replace(pb, energy_rows=[]), w, "signed")
+    tau = _clarabel_qp(P, c, np.vstack([box_A, J_A, E_A]), np.concatenate([box_b, J_b, E_b + s_E]) + 1e-9)
+    return tau, s_J, s_E
+
+
+def test_relaxed_ticks_match_a_lexicographic_reference_on_random_conflicting_rows(robot, rng):
+    """Random states with 2-6 energy rows at random links, normals and approach speeds (many
+    beyond the torque box, some in conflict): the slacks (unique: ½‖s‖² is strictly convex in s)
+    and the torque match the stage-by-stage Clarabel reference."""
+    qp = {k: TorqueQP(7, k, DT, backend="daqp") for k in range(2, 7)}
+    worst_s, worst_tau, relaxed, conflicts, worse = 0.0, 0.0, 0, 0, -np.inf
+    for _ in range(150):
+        q = rng.uniform(robot.position_lower * 0.8, robot.position_upper * 0.8)
+        qd = rng.uniform(-0.8, 0.8, 7) * robot.velocity_limit
+        robot.update(q, qd)
+        rows = []
+        for _ in range(int(rng.integers(2, 7))):
+            frame = robot.frame_id(str(rng.choice(["lwr_link_3", "lwr_link_5", "lwr_ee"])))
+            n = _unit(rng)
+            g = robot.frame_kinematics(frame).jacobian[:3].T @ n
+            rows.append(EnergyRow(g, float(rng.uniform(-0.5, 2.5)), float(rng.uniform(0.5, 5.0)),
+                                  float(rng.choice([0.0, rng.uniform(0.0, 0.3)]))))
+        pb, w = _braking_problem(robot, rows, q, qd)
+        pb.task_acceleration = rng.normal(0, 20.0, 6)
+        res = qp[len(rows)].solve(pb, w)
+        if res.outcome is not Outcome.RELAXED:
+            assert res.outcome is Outcome.SOLVED, res.status
+            continue
+        relaxed += 1
+        tau_ref, s_J, s_E = lexicographic_reference(pb, w)
+        conflicts += "in conflict" in res.status
+        # our slack per row, in m/s, from the returned τ: v' − v_max
+        v = np.array([r.a + DT * (r.g @ res.qdd) for r in rows])
+        vmax = np.array([math.copysign(math.sqrt(2 * abs(r.energy_limit_J) / r.equivalent_mass_kg), r.energy_limit_J)
+                         for r in rows])
+        s_ours = np.maximum(v - vmax, 0.0)
+        worst_s = max(worst_s, float(np.max(np.abs(s_ours - s_E))))
+        worse = max(worse, float(s_ours @ s_ours - s_E @ s_E))
+        worst_tau = max(worst_tau, float(np.max(np.abs(res.tau - tau_ref))))
+    print(f"{relaxed} relaxed ({conflicts} with rows in conflict): max |Δs| {worst_s:.2e} m/s, "
+          f"‖s‖² above the reference's by at most {worse:.2e}, max |Δτ| {worst_tau:.2e} N·m")
+    assert relaxed >= 30 and conflicts >= 3
+    # the interior-point reference is accurate to ~1e-7 relative: it leaves up to ~3e-6 m/s on
+    # rows whose exact slack is 0, and its ‖s‖² comes out up to ~4e-7 below the exact one (it
+    # meets the torque box and the fixed stages to its own tolerance only)
+    assert worst_s <= 1e-5
+    assert worse <= 1e-6         # ours is never a worse least-squares violation beyond that
+    assert worst_tau <= 1e-3

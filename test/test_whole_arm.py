@@ -87,9 +87,11 @@ def test_a_skeleton_that_does_not_fit_is_refused():
         Config(CONTROLLER, {**PERSON, "human.segment_regions": ["chest"] * 9 + ["elbow"]})
 
 
-def test_a_person_walking_into_a_still_arm_is_relaxed_and_the_arm_does_not_lunge():
+def test_a_person_walking_into_a_still_arm_yields_and_the_arm_does_not_lunge():
     """The torso (m_H = 40 kg) walks at 1 m/s toward links that can hardly move along n: the
-    ticks are RELAXED, and the arm's own approach never adds to S beyond E_limit (plant)."""
+    ticks are YIELDING (no row conflicts: each such row asks only that the arm's own approach
+    decay as under the brake law; RELAXED only for the input's own faults), and, measured in the plant, the arm's share of S
+    never exceeds E_limit, its own approach never grows, and no joint speeds up."""
     hc = Config(HUMAN, {**skeleton_params(), "script.start_m": [0.0, 1.4], "script.stand_m": [0.0, 0.45],
                         "script.start_delay_s": 0.2, "script.hold_s": 0.5, "script.reach_duration_s": 0.5})
     ctrl = Config(CONTROLLER, {**PERSON, "trajectory.waypoints_m": [0.45, -0.38, 0.3],
@@ -98,13 +100,20 @@ def test_a_person_walking_into_a_still_arm_is_relaxed_and_the_arm_does_not_lunge
                        "obstacles.topics": [], "obstacles.radii_m": [], "sim.ghost_human": True})
     out = run(Scenario("walk_in", ctrl, sim, [], 3.0, human=hc), progress=False)
     m = whole_arm_metrics(out["log"], EnergyLimitParams(0.01, 0.5, 0.1, 0.6))
-    assert out["ticks_by_status"]["relaxed"] > 0
+    print(out["ticks_by_status"], {k: v for k, v in m.items() if k != "per_region"})
+    assert out["ticks_by_status"]["yielding"] > 0
+    # relaxed only for the input (the scripted wrist breaks the keypoint bounds; more pairs than
+    # rows): no row is relaxed, none is in conflict
+    assert m["relaxed_pairs"] == {}
+    assert all(why.startswith("obstacle input:") for _, o, why in out["statuses"] if o == "relaxed")
     assert out["ticks_by_status"]["fallback"] == 0
     assert m["max_energy_excess_solved_J"] <= 1e-4
-    assert m["max_robot_own_excess_relaxed_J"] <= 1e-4
-    # held, not thrown away from the person: no joint speeds up while the ticks are relaxed
+    assert m["max_energy_excess_yielding_J"] <= 1e-4           # the pairs that do not yield
+    assert m["max_robot_share_excess_yielding_J"] <= 1e-4
+    assert m["yielding_speed_growth_m_s"] <= m["yielding_speed_tol_m_s"]
+    # held, not thrown away from the person: no joint speeds up while the ticks yield
     speed = np.max(np.abs(out["log"]["qd"]), axis=1)
-    first = int(np.argmax(out["log"]["outcome"] == 1))
+    first = int(np.argmax(out["log"]["outcome"] == int(Outcome.YIELDING)))
     assert np.max(speed[first:]) <= speed[first] + 1e-3
 
 
