@@ -202,3 +202,15 @@ def test_the_batched_pairs_match_one_query_at_a_time():
             v_part = (1 - s) * kv[spec.tracks[0]] + s * kv[spec.tracks[1]]
             assert batch.approach_speed_m_s[i] == pytest.approx(
                 float(w.normal @ (J @ qd - v_part)) + 0.05, abs=1e-12)
+
+
+def test_whole_arm_with_no_obstacle_and_no_person_ticks_solved():
+    """No obstacle configured, no person: every tick solved, nothing to protect against (this
+    crashed: the tracking mask of no tracks was a float array)."""
+    ctrl = SafetyController(Config(CONTROLLER, {"obstacles.names": [], "obstacles.topics": [],
+                                                "obstacles.radii_m": [], "obstacles.max_speed_m_s": [],
+                                                "obstacles.max_acceleration_m_s2": []}))
+    q = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
+    for k in range(3):
+        tau, tel = ctrl.compute(k * 1e-3, q, np.zeros(7))
+        assert tel.outcome is Outcome.SOLVED and np.all(np.isfinite(tau)) and tel.pairs == []
