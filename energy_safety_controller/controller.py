@@ -74,6 +74,7 @@ class Telemetry:
     safety_enabled: bool = True
     conservative: bool = False     # an obstacle is unseen or stale: ½vᵀΛv ≤ E_safe everywhere
     cartesian_energy_J: list = field(default_factory=list)  # ½vᵀΛv per safety point, now (conservative mode)
+    conservative_points_m: np.ndarray | None = None  # whole arm, conservative: each object's bounded point, in its frame
     obstacle_faults: list = field(default_factory=list)     # reasons this tick cannot be SOLVED
     yielding: str = ""             # why the tick yields (pairs whose obstacle's own approach exceeds E_limit)
     pairs_with_rows: int = -1      # whole_arm: pairs[:n] have rows (the rest were dropped); -1: all
@@ -172,7 +173,10 @@ class SafetyController:
             self._pair_point, self._pair_obstacle = np.divmod(np.arange(self.n_pair_rows), len(self.obstacles) or 1)
             self._pair_fj = list(zip(self._pair_point.tolist(), self._pair_obstacle.tolist()))
         self.n_pairs = len(self.pair_names)
-        self.n_rows = self.n_pair_rows + CONSERVATIVE_ROWS * len(self.safety_points)
+        # conservative rows: at the safety.frames points, and (whole arm) at every moving object's
+        # point nearest to where an unseen or stale part may be
+        self.n_conservative = len(self.safety_points) + (len(self.arm.geometry) if self.whole_arm else 0)
+        self.n_rows = self.n_pair_rows + CONSERVATIVE_ROWS * self.n_conservative
         self.config = None
         self._pending = config
         self.trajectory: PickAndPlace | None = None
@@ -408,7 +412,8 @@ class SafetyController:
         Each pair row covers every obstacle motion within its speed and acceleration bounds up
         to k+1: the distance is shrunk by the position margin δp and the approach speed grown
         by the speed margin δv (tracks.estimate_margins). An unseen or stale track switches
-        on the conservative rows of every safety point instead (safety.cartesian_energy_rows).
+        on the conservative rows of every safety point instead, and in whole-arm coverage those of
+        every moving object at its point nearest to where the part may be (safety.cartesian_energy_rows).
         """
         robot, dt, cfg = self.robot, self.dt, self.config
         enabled = cfg["safety.enabled"]
@@ -431,8 +436,12 @@ class SafetyController:
             for (_, fid, off), (_, Jv_now) in zip(self.safety_points, current):
                 tel.cartesian_energy_J.append(cartesian_energy(M, Jv_now, qd))
                 extra += cartesian_energy_rows(M_hat, robot.point_jacobian(fid, off)[1], qd, cfg["safety.E_safe_J"])
+            if self.whole_arm:
+                _, jacobians, tel.conservative_points_m = self.arm.conservative_points(robot.data, nxt)
+                for J in jacobians:
+                    extra += cartesian_energy_rows(M_hat, J, qd, cfg["safety.E_safe_J"])
         else:
-            extra = [_INACTIVE_ROW(robot.nv)] * (CONSERVATIVE_ROWS * len(self.safety_points))
+            extra = [_INACTIVE_ROW(robot.nv)] * (CONSERVATIVE_ROWS * self.n_conservative)
         if self.whole_arm:   # stacked: the pairs' rows come as arrays; inactive ones to n_pair_rows
             rows = self._arm_rows(qd, M, b, M_hat, nxt, tel) if enabled else _inactive_rows(0, robot.nv)
             pad = self.n_pair_rows - len(rows)

@@ -167,6 +167,18 @@ class ArmJudge:
         self.E_safe = np.array([cfg["safety.E_safe_J"] if p.E_safe_J is None else p.E_safe_J
                                 for link in self.links for p in self.parts])
 
+    def conservative_energy(self, q, qd, geometry, local_points) -> np.ndarray:
+        """½vᵀΛv [J] in the plant at a point fixed on each of the controller's collision objects
+        (`geometry` theirs, `local_points` (K, 3) in the objects' frames: the controller's
+        conservative points), from PyBullet's link poses, Jacobians and mass matrix."""
+        M = self.plant.mass_matrix(q)
+        out = np.zeros(len(geometry))
+        for i, (link, place, local) in enumerate(zip(geometry.names, geometry.link_placements, local_points)):
+            origin, R = self.plant.link_pose(link)
+            C = (pin.SE3(R, origin) * place).act(np.asarray(local, float))
+            out[i] = cartesian_energy(M, self.plant.point_jacobian(link, q, R.T @ (C - origin)), qd)
+        return out
+
     def measure(self, q, qd, ends):
         """Per pair, one row per JUDGE_FIELDS; `ends[j]` = ((a, v_a), (b, v_b)) of part j.
         Pairs farther than d_max: d = inf, the rest NaN."""
@@ -275,7 +287,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                obstacle_fault=np.zeros(steps, bool))
     if judge is not None:
         log.update({k: np.zeros((steps, npairs)) for k in JUDGE_FIELDS[3:]})
-        log.update(yielding=np.zeros((steps, npairs), bool),
+        log.update(yielding=np.zeros((steps, npairs), bool), arm_cartesian_energy=np.zeros((steps, len(ctrl.arm.geometry))),
                    pair_contact_force=np.zeros((steps, npairs), np.float32),
                    dropped_pairs=np.zeros(steps, int))
         log["pair_E_safe"] = judge.E_safe
@@ -355,6 +367,9 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 ends += [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
             for key, row in zip(JUDGE_FIELDS, judge.measure(state.q, state.qd, ends)):
                 log[key][i] = row
+            if tel.conservative_points_m is not None:
+                log["arm_cartesian_energy"][i] = judge.conservative_energy(state.q, state.qd, ctrl.arm.geometry,
+                                                                           tel.conservative_points_m)
             n_parts = len(judge.parts)
             for j, part in enumerate(judge.parts):
                 per_link = plant.link_contacts.get(part.name)

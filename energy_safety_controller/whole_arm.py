@@ -77,6 +77,7 @@ class ArmProtection:
     def __init__(self, geometry: RobotGeometry, parts: list[PartSpec], max_pairs: int):
         self.geometry, self.max_pairs = geometry, int(max_pairs)
         self.set_parts(parts)
+        self._probe = ObstaclePart("held position", 1e-6, False)   # a point, for conservative_points
         self.pair_names = [f"{link}/{p.name}" for link in geometry.names for p in parts]
 
     def set_parts(self, parts: list[PartSpec]) -> None:
@@ -164,6 +165,27 @@ class ArmProtection:
         can_bind = (ind(mu, v_hi) > row_limit) | (ind(mu, v_lo) > row_limit)
         return PairBatch(ks * len(self.parts) + parts, d, v_rel, v_robot, m_eq, mu, ind(mu, v_rel),
                          ind(mu, v_robot), E, row_limit, G, floored, yielding, can_bind, dv_s, dp_s)
+
+    def conservative_points(self, data, estimates) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Conservative mode: each moving object's point nearest to where an unseen or stale part
+        may be — the nearest of the held positions (last samples) of the tracks not TRACKING, or
+        the object's centre while none has a position — and its linear Jacobian, at the state of
+        `data` (placements and joint Jacobians computed). (K, 3) points, (K, 3, n) Jacobians, and
+        (K, 3) the points in their objects' frames (for a judge on another model's link poses)."""
+        g = self.geometry
+        g.update(data)
+        held = [e.position for e in estimates if e.state is not TrackState.TRACKING
+                and e.position is not None and np.all(np.isfinite(e.position))]
+        objects = list(range(len(g)))
+        C = g.centres.copy()
+        best = np.full(len(g), np.inf)
+        for p in held:
+            self._probe.place(p)
+            d, on_link, _, _ = g.closest_batch(objects, [self._probe] * len(g))
+            closer = d < best
+            C[closer], best[closer] = on_link[closer], d[closer]
+        local = np.matvec(np.swapaxes(g.rotations, 1, 2), C - g.centres)
+        return C, g.point_jacobians(data, objects, C), local
 
     def select(self, batch: PairBatch):
         """(kept, dropped): indices of the pairs that can bind, the max_pairs with the least

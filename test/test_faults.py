@@ -151,6 +151,8 @@ def judge(scn: Scenario, out: dict) -> dict:
     cons = log["conservative"]
     # conservative ticks: the robot's own energy toward any direction, ½vᵀΛv ≤ E_safe (plant)
     cons_excess = np.max(log["cartesian_energy"], axis=1) - lim.E_safe_J
+    if "arm_cartesian_energy" in log:   # whole arm: also at every moving object's conservative point
+        cons_excess = np.maximum(cons_excess, np.max(log["arm_cartesian_energy"], axis=1) - lim.E_safe_J)
     rest = max(p.rest_time for p in scn.obstacles) + 0.5
     late = t >= rest
     back_within = bool(np.all((q[late] >= rob.position_lower - 1e-6) & (q[late] <= rob.position_upper + 1e-6))

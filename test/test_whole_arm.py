@@ -8,7 +8,7 @@ from energy_safety_controller.human_motion import ScriptedPerson, skeleton_param
 from energy_safety_controller.metrics import whole_arm_metrics
 from energy_safety_controller.params import CONTROLLER, HUMAN, OBSTACLE, SIM, Config, ParameterError
 from energy_safety_controller.safety import EnergyLimitParams
-from energy_safety_controller.simulation import Scenario, run
+from energy_safety_controller.simulation import ObstacleSource, Scenario, run
 
 Q0 = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
 PERSON = {**skeleton_params(), "safety.k_N": 0.5, "safety.d_safe_m": 0.1, "safety.d_max_m": 0.6,
@@ -30,7 +30,8 @@ def feed(ctrl, person, t0, t1, rate=100.0):
 
 def test_rows_are_bounded_and_a_dropped_pair_is_reported():
     ctrl = SafetyController(Config(CONTROLLER, {**PERSON, "safety.max_pairs": 3}))
-    assert ctrl.n_rows == 3 + 6 * 3   # pair rows + conservative rows of the 3 default points
+    # pair rows + conservative rows of the 3 default points and of the 9 moving collision objects
+    assert ctrl.n_rows == 3 + 6 * (3 + 9)
     person = standing_person((0.3, 0.3))
     feed(ctrl, person, 0.0, 0.05)
     qd = np.full(7, 0.3)
@@ -214,3 +215,71 @@ def test_whole_arm_with_no_obstacle_and_no_person_ticks_solved():
     for k in range(3):
         tau, tel = ctrl.compute(k * 1e-3, q, np.zeros(7))
         assert tel.outcome is Outcome.SOLVED and np.all(np.isfinite(tau)) and tel.pairs == []
+
+
+class _SeenThenLost(ObstacleSource):
+    """A still obstacle beside the elbow, published at 100 Hz until `lost_s`, then never again."""
+
+    def __init__(self, p, lost_s):
+        self.p, self.lost_s, self._last = np.asarray(p, float), lost_s, None
+
+    def true_position(self, t):
+        return self.p
+
+    def sample(self, t):
+        ts = np.floor(t * 100.0 + 1e-9) / 100.0
+        if ts >= self.lost_s or (self._last is not None and ts <= self._last):
+            return None
+        self._last = ts
+        return ts, self.p
+
+    def measured(self, t, dt):
+        return self.p, np.zeros(3)
+
+
+def _plant_energy_nearest(scn, log, held, rows):
+    """½vᵀΛv at each moving link's point nearest to `held`, in a PyBullet replica at the logged
+    states (coal on PyBullet's link poses; PyBullet's Jacobian and mass matrix): (len(rows), links)."""
+    import pinocchio as pin
+    import pybullet as pb
+    from energy_safety_controller.collision import ObstaclePart, RobotGeometry
+    from energy_safety_controller.controller import urdf_path
+    from energy_safety_controller.dynamics import cartesian_energy
+    from energy_safety_controller.simulation import make_plant
+    plant = make_plant(scn.sim, scn.controller)
+    geom = RobotGeometry(SafetyController(scn.controller).robot.model, urdf_path(scn.controller))
+    probe = ObstaclePart("held", 1e-6, False)
+    probe.place(held)
+    out = np.zeros((len(rows), len(geom)))
+    for r, i in enumerate(rows):
+        q, qd = log["q"][i], log["qd"][i]
+        for j, qj, vj in zip(plant.joints, q, qd):
+            pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
+        M = plant.mass_matrix(q)
+        for k, link in enumerate(geom.names):
+            origin, R = plant.link_pose(link)
+            w = geom.closest(k, probe, pin.SE3(R, origin))
+            out[r, k] = cartesian_energy(M, plant.point_jacobian(link, q, R.T @ (w.on_link - origin)), qd)
+    plant.close()
+    return out, geom.names
+
+
+def test_conservative_mode_bounds_every_link_nearest_to_where_the_person_was_lost():
+    """Whole arm: an obstacle beside the elbow is lost (no sample after 0.3 s). While it is
+    stale, on every solved tick, ½vᵀΛv ≤ E_safe at each moving link's point nearest to where it
+    was last seen, measured in a PyBullet replica, not only at the safety.frames points."""
+    where = [0.2, -0.45, 0.62]
+    ctrl = Config(CONTROLLER, {"safety.E_safe_J": 0.01, "safety.k_N": 0.5, "safety.d_safe_m": 0.15,
+                               "safety.d_max_m": 0.6, "obstacles.initial_positions_m": where})
+    sim = Config(SIM, {"sim.ghost_obstacles": ["obstacle"], "obstacles.initial_positions_m": where})
+    scn = Scenario("lost_beside_elbow", ctrl, sim, [_SeenThenLost(where, 0.3)], 3.0)
+    out = run(scn, progress=False)
+    log = out["log"]
+    cons = np.flatnonzero(log["conservative"] & (log["outcome"] == int(Outcome.SOLVED)))
+    assert cons.size > 1000, cons.size
+    rows = cons[::10]
+    E, links = _plant_energy_nearest(scn, log, np.array(where), rows)
+    worst = E.max(axis=0) - 0.01
+    print({l: f"{w:+.2e}" for l, w in zip(links, worst)}, out["ticks_by_status"])
+    assert np.max(worst) <= 1e-4, dict(zip(links, worst))
+    assert np.max(E) > 0.005            # the bound is active: the arm moves as fast as it allows

@@ -1,0 +1,76 @@
+"""compare_revisions: the whole-arm tick ((f) of bench_perf) of a git revision against the work tree,
+side by side in one run: the two alternate (A B A B ...), each in a fresh process on the same
+recorded inputs of its own code, so that the machine's drift hits both alike.
+
+    python bench/compare_revisions.py REV [--rounds N] [--whole-arm-s S]
+
+REV is checked out into a temporary git worktree (removed afterwards). Prints p50 / p99 of the
+tick within d_max per round and pooled, DAQP and OSQP, and their ratios work tree / REV.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBE = ("import json, sys; sys.path.insert(0, 'bench'); import bench_perf as b; "
+         "r = b.whole_arm({seconds}); print('RESULT ' + json.dumps(r))")
+
+
+def one_run(tree: Path, seconds: float) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    out = subprocess.run([sys.executable, "-c", PROBE.format(seconds=seconds)], cwd=tree, env=env,
+                         capture_output=True, text=True)
+    line = next((x for x in out.stdout.splitlines() if x.startswith("RESULT ")), None)
+    if out.returncode != 0 or line is None:
+        raise RuntimeError(f"bench in {tree} failed: {out.stderr.strip().splitlines()[-1:]}")
+    return json.loads(line[len("RESULT "):])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="compare_revisions", description=__doc__.splitlines()[0])
+    ap.add_argument("rev", help="git revision to compare the work tree against (e.g. HEAD~3)")
+    ap.add_argument("--rounds", type=int, default=3, help="A/B rounds (default 3)")
+    ap.add_argument("--whole-arm-s", type=float, default=10.0, help="simulated seconds of human_reaches_in (default 10)")
+    a = ap.parse_args(argv)
+    if a.rounds < 1 or a.whole_arm_s <= 0:
+        ap.error("--rounds must be ≥ 1 and --whole-arm-s > 0")
+    sha = subprocess.run(["git", "rev-parse", "--short", a.rev], cwd=ROOT, capture_output=True, text=True)
+    if sha.returncode != 0:
+        ap.error(f"unknown revision '{a.rev}'")
+    with tempfile.TemporaryDirectory(prefix="compare_rev_") as tmp:
+        tree = Path(tmp) / "rev"
+        subprocess.run(["git", "worktree", "add", "--detach", str(tree), a.rev], cwd=ROOT, check=True,
+                       capture_output=True)
+        try:
+            res = {"rev": [], "work tree": []}
+            for k in range(a.rounds):
+                for name, where in (("rev", tree), ("work tree", ROOT)):
+                    print(f"[compare_revisions] round {k + 1}/{a.rounds}: {name}", file=sys.stderr, flush=True)
+                    res[name].append(one_run(where, a.whole_arm_s))
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, capture_output=True)
+    print(f"whole-arm tick within d_max [µs], {sha.stdout.strip()} (A) against the work tree (B), "
+          f"{a.rounds} alternating rounds of {a.whole_arm_s:g} s")
+    print("| backend | round | A p50 | A p99 | B p50 | B p99 | B/A p99 |")
+    print("|---|---|---|---|---|---|---|")
+    for backend in ("daqp", "osqp"):
+        ratios = []
+        for k, (ra, rb) in enumerate(zip(res["rev"], res["work tree"])):
+            A, B = ra[backend]["within_d_max"]["tick_us"], rb[backend]["within_d_max"]["tick_us"]
+            ratios.append(B["p99"] / A["p99"])
+            print(f"| {backend} | {k + 1} | {A['p50']:.0f} | {A['p99']:.0f} | {B['p50']:.0f} | "
+                  f"{B['p99']:.0f} | {ratios[-1]:.3f} |")
+        print(f"| {backend} | median ratio | | | | | {float(np.median(ratios)):.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
