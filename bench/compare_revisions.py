@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -40,6 +41,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=3, help="A/B rounds (default 3)")
     ap.add_argument("--whole-arm-s", type=float, default=10.0, help="simulated seconds of human_reaches_in (default 10)")
     a = ap.parse_args(argv)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # the worktree is removed on SIGTERM too
     if a.rounds < 1 or a.whole_arm_s <= 0:
         ap.error("--rounds must be ≥ 1 and --whole-arm-s > 0")
     sha = subprocess.run(["git", "rev-parse", "--short", a.rev], cwd=ROOT, capture_output=True, text=True)

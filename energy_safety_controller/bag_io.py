@@ -213,7 +213,7 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
         dt = controller["control_period_s"]
         log = {k: np.zeros((n, 3)) for k in ("ee_position", "ee_velocity", "reference_position")}
         log.update(t=t, q=q, qd=qd, tau=run["tau"][sel][:, order],
-                   distance=np.zeros((n, npairs)), indicator=np.zeros((n, npairs)),
+                   distance=np.zeros((n, npairs)), indicator=np.zeros((n, npairs)), robot_share=np.zeros((n, npairs)),
                    equivalent_mass=np.zeros((n, npairs)), obstacles=np.zeros((n, no, 3)),
                    position_error=np.zeros(n), orientation_error=np.zeros(n))
         log["pair_names"] = np.array([f"{f}/{o}" for f in controller["safety.frames"]
@@ -244,9 +244,10 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
             for f, probe in enumerate(probes):
                 p, v, _, J, M = probe.measure(q[i], qd[i])
                 for j in range(no):
-                    d, vn, m_eq, S = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
+                    d, vn, m_eq, S, S_share = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
                     k = f * no + j
                     log["distance"][i, k], log["indicator"][i, k], log["equivalent_mass"][i, k] = d, S, m_eq
+                    log["robot_share"][i, k] = S_share
             ref = traj.sample(t[i])
             log["ee_position"][i], log["ee_velocity"][i] = pe, ve
             log["obstacles"][i] = centres

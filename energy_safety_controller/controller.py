@@ -13,7 +13,7 @@ from .dynamics import RobotModel, cartesian_energy, equivalent_mass, equivalent_
 from .params import CONTROLLER, Config
 from .failsafe import Outcome, brake_decay
 from .qp import EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, joint_acceleration_bounds
-from .safety import (EnergyLimitParams, cartesian_energy_rows, energy_limit, pair_geometry,
+from .safety import (EnergyLimitParams, cartesian_energy_rows, energy_limit, pair_geometry, robot_share_speed,
                      signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackState
 from .trajectory import PickAndPlace, rpy_to_matrix
@@ -50,6 +50,7 @@ class PairTelemetry:
     index: int = -1                # into SafetyController.pair_names
     reduced_mass_kg: float = math.nan
     robot_indicator_J: float = math.nan  # S from the arm's own motion alone
+    robot_share_J: float = math.nan  # S of the robot's share of the approach (safety.robot_share_speed)
     yielding: bool = False         # the obstacle's own approach exceeds E_limit: the row asks only
                                    # that the arm's own approach decay as under the brake law
 
@@ -462,16 +463,17 @@ class SafetyController:
         order = np.concatenate([kept, dropped, np.flatnonzero(pairs.yielding & ~pairs.can_bind)])
         n_parts, names, part_names = len(self.arm.parts), self.arm.geometry.names, self.arm.part_names
         lp = self.limit_params
+        ind = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
+        share = ind(pairs.reduced_mass_kg, robot_share_speed(pairs.approach_speed_m_s - pairs.speed_margin_m_s,
+                                                            pairs.robot_speed_m_s))
         cols = (pairs.index, pairs.distance_m, pairs.approach_speed_m_s, pairs.equivalent_mass_kg,
                 pairs.indicator_J, pairs.energy_limit_J, pairs.speed_margin_m_s, pairs.position_margin_m,
-                pairs.reduced_mass_kg, pairs.robot_indicator_J)
+                pairs.reduced_mass_kg, pairs.robot_indicator_J, share, pairs.yielding)
         zones = zone(pairs.distance_m[order], lp).tolist()
-        for idx, d, v, m, S, E, dv, dp, mu, S_robot, z in zip(*(c[order].tolist() for c in cols), zones):
+        for idx, d, v, m, S, E, dv, dp, mu, S_robot, S_share, y, z in zip(*(c[order].tolist() for c in cols), zones):
             link, part = divmod(idx, n_parts)
             tel.pairs.append(PairTelemetry(names[link], part_names[part], d, v, m, S, E, z,
-                                           0.0, "tracking", dv, dp, idx, mu, S_robot))
-        for pt, y in zip(tel.pairs, pairs.yielding[order].tolist()):
-            pt.yielding = y
+                                           0.0, "tracking", dv, dp, idx, mu, S_robot, S_share, y))
         yielding = order[pairs.yielding[order]]
         if yielding.size:
             worst = int(yielding[np.argmax(pairs.indicator_J[yielding] - pairs.robot_indicator_J[yielding])])

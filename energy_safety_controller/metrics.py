@@ -1,12 +1,11 @@
 """Plant-side measurements and the scenario metrics (all from PyBullet state, not the controller)."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pinocchio as pin
 
-from .safety import EnergyLimitParams, energy_limit
+from .safety import EnergyLimitParams, energy_limit, robot_share_speed, signed_indicator, unsigned_indicator
 
 NEARBY = EnergyLimitParams(E_safe_J=0.01, k_N=0.44, d_safe_m=0.8, d_max_m=1.5)
 POSITION_TOL = 1e-6
@@ -14,17 +13,17 @@ TORQUE_TOL = 1e-9
 
 
 def pair_energy(point, point_velocity, J_lin, M, centre, radius, obstacle_velocity, signed=True):
-    """(d, v, m_eq, S) for a control point and a sphere, from plant quantities."""
+    """(d, v, m_eq, S, S_share) for a control point and a sphere, from plant quantities; S_share:
+    the indicator of the robot's share of the approach (safety.robot_share_speed)."""
     delta = centre - point
     dist = float(np.linalg.norm(delta))
     n = delta / dist if dist > 1e-12 else np.array([0, 0, 1.0])
     v = float(n @ (point_velocity - obstacle_velocity))
     Jn = n @ J_lin
     m_eq = 1.0 / float(Jn @ np.linalg.solve(M, Jn))
-    S = 0.5 * m_eq * v * v
-    if signed:
-        S = math.copysign(S, v)
-    return dist - radius, v, m_eq, S
+    share = float(robot_share_speed(v, float(n @ point_velocity)))
+    ind = signed_indicator if signed else unsigned_indicator
+    return dist - radius, v, m_eq, ind(m_eq, v), ind(m_eq, share)
 
 
 def pair_energy_limits(d: np.ndarray, limit: EnergyLimitParams, E_safe=None) -> np.ndarray:

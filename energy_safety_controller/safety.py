@@ -84,6 +84,13 @@ def reduced_mass(equivalent_mass_kg: float, body_mass_kg: float) -> float:
     return 1.0 / (1.0 / equivalent_mass_kg + 1.0 / body_mass_kg)
 
 
+def robot_share_speed(v_rel, v_robot):
+    """The robot's share of the approach speed [m/s]: its own approach along n, less the part's
+    retreat where the part recedes; the part's own approach never counts against the arm.
+    v_rel = v_robot − v_part·n, so the share is min(v_rel, v_robot). Scalars or arrays."""
+    return np.minimum(v_rel, v_robot)
+
+
 def max_approach_speed(energy_J, equivalent_mass_kg):
     """Largest v with ½ sign(v) m_eq v² <= E: sign(E) √(2|E|/m_eq) [m/s]; the signed form is monotone.
     Scalars, or arrays (one per row; E = +inf gives +inf)."""

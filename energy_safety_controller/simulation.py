@@ -16,7 +16,7 @@ from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
 from .plant import LWRPlant
-from .safety import reduced_mass, signed_indicator, unsigned_indicator
+from .safety import reduced_mass, robot_share_speed, signed_indicator, unsigned_indicator
 
 
 class ObstacleSource:
@@ -141,12 +141,6 @@ def move_person(plant: LWRPlant, sim: Config, keypoints) -> None:
 
 JUDGE_FIELDS = ("distance", "approach_speed", "equivalent_mass", "reduced_mass", "indicator",
                 "robot_indicator", "robot_share", "robot_speed")
-
-
-def robot_share_speed(v_rel, v_robot):
-    """The robot's share of the approach speed [m/s]: its own approach along n, less the part's
-    retreat where the part recedes; the part's own approach never counts against the arm."""
-    return np.minimum(v_rel, v_robot)
 
 
 class ArmJudge:
@@ -278,6 +272,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                distance=np.zeros((steps, npairs)), indicator=np.zeros((steps, npairs)),
                equivalent_mass=np.zeros((steps, npairs)), approach_speed=np.zeros((steps, npairs)),
                predicted_excess=np.zeros((steps, npairs)), contact_force=np.zeros((steps, nbodies)),
+               robot_share=np.zeros((steps, npairs)),
                ee_position=np.zeros((steps, 3)), ee_velocity=np.zeros((steps, 3)),
                reference_position=np.zeros((steps, 3)), position_error=np.zeros(steps),
                orientation_error=np.zeros(steps), solver_iterations=np.zeros(steps, int),
@@ -355,9 +350,9 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 continue
             for j in range(no):
                 k = f * no + j
-                d, vn, m_eq, S = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
+                d, vn, m_eq, S, S_share = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
                 log["distance"][i, k], log["approach_speed"][i, k] = d, vn
-                log["equivalent_mass"][i, k], log["indicator"][i, k] = m_eq, S
+                log["equivalent_mass"][i, k], log["indicator"][i, k], log["robot_share"][i, k] = m_eq, S, S_share
         if judge is not None:
             ends = [((centres[j], vels[j]), (centres[j], vels[j])) for j in range(no)]
             if human is not None:

@@ -177,7 +177,13 @@ def test_bringup_human_reaches_in_protects_every_link_and_records_the_person(tmp
     near = np.any(np.isfinite(log["distance"]) & (log["distance"] <= 0.6), axis=1)
     assert near.sum() > 1000                        # the person came within d_max of the arm
     assert m["max_energy_excess_solved_J"] <= 1e-4
-    assert m["max_robot_own_excess_relaxed_J"] <= 1e-4
+    # every tick judged from the bag, robot-centred: the relaxed ticks' held rows by the robot's
+    # share, the yielding ticks' other pairs by S and their yielding pairs (flagged per pair in
+    # ~/energy) by the arm's own approach decaying
+    assert m["max_robot_share_excess_relaxed_J"] is None or m["max_robot_share_excess_relaxed_J"] <= 1e-4
+    assert (m["max_energy_excess_yielding_J"] or 0.0) <= 1e-4
+    assert m["yielding_speed_growth_m_s"] <= m["yielding_speed_tol_m_s"]
+    assert np.any(log["outcome"] == 4) and np.any(log["yielding"][log["outcome"] == 4])
     # `obstacles.names: []` honoured: no phantom unseen obstacle holding the arm in conservative mode
     assert np.sum(log["outcome"] == 0) > 0.5 * len(log["outcome"])
 

@@ -59,3 +59,20 @@ def test_diagnostics_never_say_met_when_the_constraint_is_off_or_conservative(kw
     w.add(_tel(Outcome.SOLVED, **kw))
     level, msg, _ = w.report()
     assert level == 1 and word in msg and "met" not in msg
+
+
+def test_yielding_is_reported_ok_and_apart_from_relaxed_which_warns():
+    """A yielding tick (an obstacle's own approach exceeds E_limit, every row met) is not a
+    fault: OK, named, counted apart; a relaxed tick in the same window dominates and WARNs."""
+    w = StatusWindow()
+    w.add(Telemetry(0.0, outcome=Outcome.YIELDING, status="yielding: 1 pairs where ..."))
+    w.add(Telemetry(0.001, outcome=Outcome.SOLVED))
+    level, msg, values = w.report()
+    assert level == 0 and "1 of 2 ticks yielding" in msg and "not a fault" in msg
+    assert values["ticks_yielding"] == "1" and values["ticks_relaxed"] == "0"
+    w.add(Telemetry(0.002, outcome=Outcome.YIELDING, status="yielding: ..."))
+    w.add(Telemetry(0.003, outcome=Outcome.RELAXED, status="rows relaxed: 'lwr_link_5/obstacle' 0.1 J"))
+    w.add(Telemetry(0.004, outcome=Outcome.YIELDING, status="yielding: ..."))
+    level, msg, values = w.report()
+    assert level == 1 and "relaxed" in msg and "lwr_link_5" in msg
+    assert values["total_yielding"] == "3" and values["total_relaxed"] == "1"

@@ -9,6 +9,9 @@ the timeout. Invariants, measured in PyBullet against the true motion:
   - on every tick reported `solved`, every pair's S − E_limit(d) ≤ 1e-4 J (robot-centred S while
     an obstacle is unseen or stale: the conservative mode bounds the robot's own energy), except
     within one publishing period after a true teleport (the tracker cannot have seen it yet);
+  - on every tick reported `relaxed`, the robot's share of S ≤ E_limit + 1e-4 J at every pair
+    whose row held (the same exception); whole arm: yielding ticks as metrics.whole_arm_metrics
+    judges them;
   - every other tick is `relaxed` or `fallback`, with a reason.
 """
 import math
@@ -158,7 +161,21 @@ def judge(scn: Scenario, out: dict) -> dict:
     back_within = bool(np.all((q[late] >= rob.position_lower - 1e-6) & (q[late] <= rob.position_upper + 1e-6))
                        and np.all(np.abs(qd[late]) <= rob.velocity_limit + 1e-6))
     sel = solved & ~cons & ~excluded
-    return {"finite": bool(np.all(np.isfinite(q)) and np.all(np.isfinite(qd))),
+    # relaxed ticks, robot-centred: at every pair whose row held (the controller's slack ≤ 1e-6 J)
+    # and that does not yield, the robot's share of S (plant) ≤ E_limit; the relaxed rows counted
+    yielding = log.get("yielding", np.zeros(D.shape, bool))
+    held = ((outcome == int(Outcome.RELAXED)) & ~excluded)[:, None] & (log["predicted_excess"] <= 1e-6) & ~yielding
+    share_excess = np.where(inside & held, log["robot_share"] - E, -np.inf)
+    extra = {}
+    if "yielding" in log:       # whole arm: the yielding ticks and pairs as metrics.whole_arm_metrics judges them
+        from energy_safety_controller.metrics import whole_arm_metrics
+        wm = whole_arm_metrics(log, lim)
+        extra = {"excess_yielding_J": wm["max_energy_excess_yielding_J"] or 0.0,
+                 "yielding_speed_growth_m_s": wm["yielding_speed_growth_m_s"],
+                 "yielding_speed_tol_m_s": wm["yielding_speed_tol_m_s"]}
+    return {**extra,
+            "excess_relaxed_share_J": float(max(np.max(share_excess, initial=-np.inf), 0.0)),
+            "relaxed_rows": int(np.sum((outcome == int(Outcome.RELAXED))[:, None] & (log["predicted_excess"] > 1e-6))),"finite": bool(np.all(np.isfinite(q)) and np.all(np.isfinite(qd))),
             "max_velocity_ratio": float(np.max(np.abs(qd) / rob.velocity_limit)),
             "back_within": back_within,
             "excess_solved_J": float(max(np.max(excess[sel], initial=-np.inf), 0.0)),
@@ -196,12 +213,17 @@ def check_case(k, scn, r):
     print(f"case {k}: {kinds} at {[p.rate for p in scn.obstacles]} Hz, {[round(p.v, 2) for p in scn.obstacles]} m/s: "
           f"{r['counts']}, |q̇|/limit {r['max_velocity_ratio']:.3f}, excess solved {r['excess_solved_J']:.2e} J, "
           f"conservative {r['conservative_ticks']} ticks ({r['excess_solved_conservative_J']:.2e} J), "
-          f"other {r['excess_other_J']:.2e} J")
+          f"other {r['excess_other_J']:.2e} J, relaxed ticks' robot share {r['excess_relaxed_share_J']:.2e} J "
+          f"({r['relaxed_rows']} relaxed rows)")
     assert r["finite"]
     assert r["max_velocity_ratio"] <= 1.2
     assert r["back_within"], "not back within the joint limits 0.5 s after the obstacles stopped"
     assert r["excess_solved_J"] <= EXCESS_TOL_J
     assert r["excess_solved_conservative_J"] <= EXCESS_TOL_J
+    assert r["excess_relaxed_share_J"] <= EXCESS_TOL_J
+    if "excess_yielding_J" in r:
+        assert r["excess_yielding_J"] <= EXCESS_TOL_J
+        assert r["yielding_speed_growth_m_s"] <= r["yielding_speed_tol_m_s"]
     assert r["unexplained"] == 0
 
 

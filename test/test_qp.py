@@ -325,8 +325,8 @@ def test_infeasible_braking_uses_energy_slack_and_brakes_at_the_torque_limit(rob
     assert np.all(np.isfinite(res.tau)) and np.all(np.abs(res.tau) <= robot.torque_limit)
     assert res.energy_slack[0] > 0
     assert np.all(res.joint_slack <= 1e-6 * np.maximum(1.0, np.abs(upper)))   # joint limits win
-    # the best the torque box and the joint box together allow along n (an LP), within the
-    # cascade's resolution: the 1 % sliver of the widened row and 2/256 of the bisected range
+    # the best the torque box and the joint box together allow along n (an LP): the row is
+    # relaxed by its least violation (the cascade's 1 % sliver and bisection once allowed 3 %)
     from scipy.optimize import linprog
     Minv = np.linalg.inv(M)
     gM = g @ Minv
@@ -337,7 +337,7 @@ def test_infeasible_braking_uses_energy_slack_and_brakes_at_the_torque_limit(rob
     least = lp.fun - gM @ b
     span = np.abs(gM) @ robot.torque_limit
     achieved = g @ res.qdd
-    assert achieved <= least + 0.01 * span + 2 * 2.02 * span / 256, (achieved, least, span)
+    assert achieved <= least + 1e-6 * span, (achieved, least, span)
     # and it is a real brake: far below what the task alone would do
     free = -np.abs(gM) @ robot.torque_limit - gM @ b
     assert achieved < 0.5 * least and least >= free - 1e-6

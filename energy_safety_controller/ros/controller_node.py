@@ -20,7 +20,7 @@ from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaPa
                          spin_node, stamp_to_s)
 
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
-                 "energy_limit_J", "zone", "slack_J", "robot_indicator_J", "yielding", "t_s"]
+                 "energy_limit_J", "zone", "slack_J", "robot_indicator_J", "robot_share_J", "yielding", "t_s"]
 SOLVER_FIELDS = ["t_s", "outcome", "iterations", "linearisations", "solve_time_us", "tick_time_us",
                  "joint_slack_max", "energy_slack_max", "position_error_m", "orientation_error_rad"]
 
@@ -149,7 +149,7 @@ class ControllerNode(Node):
         if self.energy_pub.get_subscription_count() > 0:
             self.energy_pub.publish(multiarray(
                 [[p.distance_m, p.approach_speed_m_s, p.equivalent_mass_kg, p.indicator_J,
-                  p.energy_limit_J, p.zone, p.slack, p.robot_indicator_J, float(p.yielding), t]
+                  p.energy_limit_J, p.zone, p.slack, p.robot_indicator_J, p.robot_share_J, float(p.yielding), t]
                  for p in tel.pairs], ENERGY_FIELDS,
                 ";".join(f"{p.frame}/{p.obstacle}" for p in tel.pairs)))
         if self.solver_pub.get_subscription_count() > 0:
