@@ -314,7 +314,8 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
             ends = [None] * n0 + [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
             if n0:
                 raise ValueError("arm_log: sphere obstacles and a person together are not replayed yet")
-            for key, row in zip(JUDGE_FIELDS, judge.measure(q[i], qd[i], ends)):
+            previous = (q[i - 1], qd[i - 1]) if i else None
+            for key, row in zip(JUDGE_FIELDS, judge.measure(q[i], qd[i], ends, previous)):
                 log[key][i] = row
         lc = run["link_contacts"]
         tail = int(np.sum(run["t"] > t[-1])) if n else 0   # states after the run (shutdown): theirs too

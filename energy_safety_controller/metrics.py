@@ -206,8 +206,10 @@ def judge_robot_share(log, outcome, own_excess, yielding, slack, inside, speed_t
     - a relaxed tick's pair whose row held (predicted slack ≤ 1e-6 J) and that does not yield:
       the robot's share of S ≤ E_limit (`max_robot_share_excess_relaxed_J`);
     - a pair whose row was relaxed: counted and named (`relaxed_pairs`);
-    - a yielding pair: the arm's own approach speed (plant) does not grow beyond the brake law's
-      decay, v' ≤ max(0, (1 − Kδt) v) + tol (`yielding_speed_growth_m_s`), and its share is shown.
+    - a yielding pair on a yielding tick: the arm's own approach speed (plant) does not grow
+      beyond the brake law's decay, v' ≤ max(0, (1 − Kδt) v) + tol, both along the state's normal
+      (v: the same link-fixed point before the step; `yielding_speed_growth_m_s`), and its share
+      of S is shown (`max_robot_share_excess_yielding_J`).
     `own_excess`: share − E_limit per tick and pair (−inf outside d_max)."""
     rel = outcome == 1
     met = rel[:, None] & (slack <= 1e-6) & ~yielding
@@ -219,11 +221,12 @@ def judge_robot_share(log, outcome, own_excess, yielding, slack, inside, speed_t
     out["relaxed_pairs"] = {names[k]: int(c) for k, c in enumerate(loose.sum(axis=0)) if c}
     y = yielding & inside
     out["max_robot_share_excess_yielding_J"] = float(max(np.max(own_excess[y]), 0.0)) if y.any() else None
-    v = log.get("robot_speed")
-    if v is not None and len(v) > 1:
+    v, before = log.get("robot_speed"), log.get("robot_speed_before")
+    if v is not None and before is not None:
         decay = float(log["brake_decay"])          # failsafe.brake_decay of the run's config
-        grow = np.where(y[1:] & inside[:-1], v[1:] - np.maximum(0.0, decay * v[:-1]), -np.inf)
-        out["yielding_speed_growth_m_s"] = float(max(np.nanmax(grow, initial=-np.inf), 0.0))
+        on = y & (outcome == 4)[:, None] & np.isfinite(before)
+        grow = np.where(on, v - np.maximum(0.0, decay * np.where(on, before, 0.0)), -np.inf)
+        out["yielding_speed_growth_m_s"] = float(max(np.max(grow, initial=-np.inf), 0.0))
         out["yielding_speed_tol_m_s"] = speed_tol_m_s
     return out
 

@@ -67,9 +67,10 @@ def plot_run(path, title: str, t, distance, indicator, ee_velocity, qd, tau, qd_
 
 
 def shade_outcomes(axes, t, outcome) -> None:
-    """Shade the relaxed (orange) and fallback (red) ticks on every axis; legend entries on the first."""
+    """Shade the yielding (blue), relaxed (orange) and fallback (red) ticks on every axis; legend
+    entries on the first."""
     outcome = np.asarray(outcome)
-    for code, color, name in ((1, "orange", "relaxed"), (2, "red", "fallback")):
+    for code, color, name in ((4, "tab:blue", "yielding"), (1, "orange", "relaxed"), (2, "red", "fallback")):
         sel = outcome == code
         if sel.any():
             for a in axes:

@@ -283,3 +283,29 @@ def test_conservative_mode_bounds_every_link_nearest_to_where_the_person_was_los
     print({l: f"{w:+.2e}" for l, w in zip(links, worst)}, out["ticks_by_status"])
     assert np.max(worst) <= 1e-4, dict(zip(links, worst))
     assert np.max(E) > 0.005            # the bound is active: the arm moves as fast as it allows
+
+
+def test_a_point_obstacle_beside_the_elbow_leaves_almost_no_tick_relaxed_and_every_tick_judged():
+    """The product default (whole arm) with E_safe 0.01 J, k 0.5 N, d_safe 0.15 m, d_max 0.6 m and
+    one 0.1 m point obstacle that walks up smoothly and stops beside the elbow's sweep during the
+    pick-and-place. Before: 74-86 % of the ticks relaxed (an impossible base-link row widened
+    every row) and the arm's own S over E_limit on them. Now, judged in the plant on every tick:
+    ≤ 5 % relaxed, solved ticks by S, yielding ticks by S at the other pairs and by the arm's
+    own approach at the yielding ones, relaxed ticks by the robot's share."""
+    where = [0.2, -0.5, 0.62]
+    ctrl = Config(CONTROLLER, {"safety.E_safe_J": 0.01, "safety.k_N": 0.5, "safety.d_safe_m": 0.15,
+                               "safety.d_max_m": 0.6})
+    sim = Config(SIM, {"sim.ghost_obstacles": ["obstacle"]})
+    obs = Config(OBSTACLE, {"motion": "approach", "start_m": [0.2, -1.4, 0.62], "end_m": where,
+                            "speed_m_s": 0.5, "acceleration_m_s2": 1.0, "rate_hz": 100.0})
+    out = run(Scenario("beside_elbow", ctrl, sim, [obs], 6.0), progress=False)
+    m = whole_arm_metrics(out["log"], EnergyLimitParams(0.01, 0.5, 0.15, 0.6))
+    counts = out["ticks_by_status"]
+    print(counts, {k: v for k, v in m.items() if k != "per_region"})
+    assert counts["relaxed"] <= 0.05 * sum(counts.values()) and counts["fallback"] == 0
+    assert m["max_energy_excess_solved_J"] <= 1e-4
+    assert m["max_energy_excess_yielding_J"] <= 1e-4
+    assert (m["max_robot_share_excess_relaxed_J"] or 0.0) <= 1e-4
+    assert m["yielding_speed_growth_m_s"] <= m["yielding_speed_tol_m_s"]
+    near = np.isfinite(out["log"]["distance"]) & (out["log"]["distance"] <= 0.6)
+    assert near[:, [k for k, n in enumerate(out["log"]["pair_names"]) if "link_5" in str(n)]].any()
