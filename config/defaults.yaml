@@ -124,7 +124,7 @@ controller_node:
     trajectory.repeat: true
     # deceleration assumed available to brake before a position limit [rad/s^2]
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
-    # QP backend, for the full problem and the relaxation cascade's projections: daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
+    # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
     solver.backend: "daqp"
     # OSQP absolute tolerance [-]
     solver.eps_abs: 1.0e-07

@@ -125,7 +125,7 @@ SCHEMA: list[ParamSpec] = [
     _p("trajectory.repeat", "bool", True, "-", "cycle through the waypoints; false: stop at the last", C),
     # joint limits and solver
     _p("limits.braking_acceleration_rad_s2", "double_array", [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0], "rad/s^2", "deceleration assumed available to brake before a position limit", C, length=7, range=(0.01, 1e4)),
-    _p("solver.backend", "string", "daqp", "-", "QP backend, for the full problem and the relaxation cascade's projections: daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP)", C, choices=("osqp", "daqp")),
+    _p("solver.backend", "string", "daqp", "-", "QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP)", C, choices=("osqp", "daqp")),
     _p("solver.eps_abs", "double", 1e-7, "-", "OSQP absolute tolerance", C, range=(1e-12, 1e-2)),
     _p("solver.eps_rel", "double", 1e-7, "-", "OSQP relative tolerance", C, range=(1e-12, 1e-2)),
     _p("solver.max_iter", "int", 20000, "-", "OSQP iteration cap per solve", C, range=(10, 1000000)),

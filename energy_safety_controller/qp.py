@@ -112,20 +112,20 @@ def joint_acceleration_bounds(q, qd, dt, q_lower, q_upper, qd_limit, braking_acc
 
 
 _ROW_G = operator.attrgetter("g")
-_ROW_SCALARS = operator.attrgetter("a", "equivalent_mass_kg", "energy_limit_J", "relaxation", "linear")
+_ROW_SCALARS = operator.attrgetter("a", "equivalent_mass_kg", "energy_limit_J", "linear")
 
 
 class StackedRows:
-    """The energy rows of one tick as arrays: G (m, n), and a, m_eq, E_limit, relaxation, linear."""
+    """The energy rows of one tick as arrays: G (m, n), and a, m_eq, E_limit, linear."""
 
-    __slots__ = ("G", "a", "mass", "E", "relaxation", "linear", "active")
+    __slots__ = ("G", "a", "mass", "E", "linear", "active")
 
     def __init__(self, rows: list[EnergyRow], n: int):
         m = len(rows)
         self.G = np.array(list(map(_ROW_G, rows)), float).reshape(m, n)
-        scal = np.array(list(map(_ROW_SCALARS, rows)), float).reshape(m, 5)
-        self.a, self.mass, self.E, self.relaxation = scal[:, 0], scal[:, 1], scal[:, 2], scal[:, 3]
-        self.linear = scal[:, 4] > 0.0
+        scal = np.array(list(map(_ROW_SCALARS, rows)), float).reshape(m, 4)
+        self.a, self.mass, self.E = scal[:, 0], scal[:, 1], scal[:, 2]
+        self.linear = scal[:, 3] > 0.0
         self.active = np.isfinite(self.E)
 
     @classmethod
@@ -136,10 +136,9 @@ class StackedRows:
     @classmethod
     def from_arrays(cls, G: np.ndarray, a: np.ndarray, mass: np.ndarray, E: np.ndarray,
                     linear: np.ndarray) -> StackedRows:
-        """Rows given as arrays (G (m, n); the rest (m,)), not relaxed."""
+        """Rows given as arrays (G (m, n); the rest (m,))."""
         out = cls.__new__(cls)
         out.G, out.a, out.mass, out.E, out.linear = G, a, mass, E, linear
-        out.relaxation = np.zeros(len(a))
         out.active = np.isfinite(E)
         return out
 
@@ -154,18 +153,17 @@ class StackedRows:
     def __len__(self) -> int:
         return len(self.a)
 
-    def replace(self, E: np.ndarray | None = None, relaxation: np.ndarray | None = None) -> StackedRows:
-        """The same rows with other limits or relaxations (the arrays not replaced are shared)."""
+    def replace(self, E: np.ndarray) -> StackedRows:
+        """The same rows with other limits (the other arrays are shared)."""
         out = StackedRows.__new__(StackedRows)
         out.G, out.a, out.mass, out.linear = self.G, self.a, self.mass, self.linear
-        out.E = self.E if E is None else E
-        out.relaxation = self.relaxation if relaxation is None else relaxation
-        out.active = self.active if E is None else np.isfinite(out.E)
+        out.E = E
+        out.active = np.isfinite(E)
         return out
 
     def upper(self, dt: float) -> np.ndarray:
         """u of gᵀq̈ ≤ u for the exact (signed) rows; +inf where inactive."""
-        u = (max_approach_speed(self.E, self.mass) - self.a) / dt + self.relaxation
+        u = (max_approach_speed(self.E, self.mass) - self.a) / dt
         return np.where(self.active, u, INF)
 
     def excess(self, qdd: np.ndarray, dt: float, signed: bool) -> np.ndarray:
@@ -220,7 +218,7 @@ def invalid_data(pb: QPProblem, stacked: StackedRows | None = None) -> str | Non
     rows = stacked if stacked is not None else StackedRows.of(pb.energy_rows, len(pb.b))
     gap = pb.joint_upper - pb.joint_lower     # NaN (a NaN bound), < 0 (l > u)
     if (_finite(pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, pb.torque_limit,
-                rows.G, rows.a, rows.relaxation) and gap.min(initial=0.0) >= 0.0
+                rows.G, rows.a) and gap.min(initial=0.0) >= 0.0
             and rows.mass.min(initial=1.0) > 0.0 and not np.isnan(rows.E).any()):
         return None
     for name in ("M", "b", "J", "task_bias", "task_acceleration", "qd", "torque_limit"):
@@ -231,7 +229,7 @@ def invalid_data(pb: QPProblem, stacked: StackedRows | None = None) -> str | Non
     if np.any(pb.joint_lower > pb.joint_upper):
         j = int(np.argmax(pb.joint_lower - pb.joint_upper))
         return f"joint {j + 1}: q̈ lower bound {pb.joint_lower[j]:.4g} > upper {pb.joint_upper[j]:.4g}"
-    bad = ~(np.all(np.isfinite(rows.G), axis=1) & np.isfinite(rows.a) & np.isfinite(rows.relaxation)
+    bad = ~(np.all(np.isfinite(rows.G), axis=1) & np.isfinite(rows.a)
             & (rows.mass > 0) & ~np.isnan(rows.E))
     if bad.any():
         return f"energy row {int(np.argmax(bad))}: non-finite data"
@@ -430,7 +428,7 @@ class _Formulation:
             lin &= v0 != 0.0
             sigma = np.where(lin & (v0 < 0.0), -1.0, 1.0)
             v_bound = max_approach_speed(np.maximum(np.where(lin, rows.E, 0.0), 0.0), rows.mass)
-            u = np.where(lin, (v_bound - sigma * rows.a) / self.dt + rows.relaxation, u)
+            u = np.where(lin, (v_bound - sigma * rows.a) / self.dt, u)
         return sigma, u
 
     def reset(self):

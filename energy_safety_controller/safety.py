@@ -147,7 +147,6 @@ class EnergyRow:
     a: float
     equivalent_mass_kg: float
     energy_limit_J: float  # +inf: inactive (free zone or unknown obstacle)
-    relaxation: float = 0.0  # widening of the row bound [m/s²], set only on infeasible ticks
     linear: bool = False
 
     def speed_bound(self) -> float:
@@ -155,7 +154,7 @@ class EnergyRow:
 
     def upper(self, dt: float) -> float:
         """u of gᵀq̈ ≤ u for the exact (signed) row."""
-        return (self.speed_bound() - self.a) / dt + self.relaxation
+        return (self.speed_bound() - self.a) / dt
 
 
 CONSERVATIVE_ROWS = 6                 # per safety point: |wᵢ| ≤ cᵢ on three axes

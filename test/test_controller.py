@@ -103,7 +103,7 @@ def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch
             compared[ps_.track] = compared.get(ps_.track, 0) + 1
         for rb, rs in zip(rows[id(batch.qp)], rows[id(single.qp)], strict=True):
             assert np.allclose(rb.g, rs.g, rtol=1e-12, atol=1e-15) and rb.linear == rs.linear
-            for f in ("a", "equivalent_mass_kg", "energy_limit_J", "relaxation"):
+            for f in ("a", "equivalent_mass_kg", "energy_limit_J"):
                 assert getattr(rb, f) == pytest.approx(getattr(rs, f), rel=1e-12, abs=1e-15), f
     assert min(compared.values()) > 100, compared   # every track state was compared
 
