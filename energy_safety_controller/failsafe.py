@@ -36,6 +36,12 @@ def brake_torque(M: np.ndarray, b: np.ndarray, qd: np.ndarray, gain_1_s: float,
     return np.clip(b - gain_1_s * (M @ qd), -torque_limit, torque_limit)
 
 
+def holds(age_steps: int, max_hold_steps: int) -> bool:
+    """Whether the robot still applies a command `age_steps` steps after the state it answers
+    (0: its own step), or brakes: a command is used for at most `max_hold_steps` steps (sim.max_hold_steps)."""
+    return age_steps < max_hold_steps
+
+
 def brake_decay(gain_1_s: float, dt: float) -> float:
     """Per-tick factor of the brake law's decay, q̇' = (1 − Kδt) q̇ (the explicit step)."""
     return 1.0 - gain_1_s * dt

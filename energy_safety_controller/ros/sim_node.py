@@ -29,7 +29,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
-from ..failsafe import brake_torque
+from ..failsafe import brake_torque, holds
 from ..params import CONTROLLER, SIM, Config
 from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, answered_step, s_to_stamp, spin_node
 
@@ -199,7 +199,7 @@ class SimNode(Node):
         for _ in range(max(0, due)):
             age = self.plant.steps - self.command_step      # steps since the state it answers
             usable = (not self.braking and self.command is not None and self.command_sources <= 1
-                      and age < self.cfg["sim.max_hold_steps"])
+                      and holds(age, self.cfg["sim.max_hold_steps"]))
             if usable:
                 tau, kind = self.command, ("steps_held" if age else "steps_commanded")
             else:

@@ -1,0 +1,188 @@
+"""The control loop in the robot's own process: read → update → write, one period at a time.
+
+As in ros2_control's `ros2_control_node` and the authors' Orocos deployment (the controller and the
+FRI component in one deployer, a 1 ms periodic activity), the loop owns the robot interface and
+the SafetyController; inputs from other threads reach it only between two ticks.
+
+`RobotInterface` is the robot's boundary: `read()` gives the state, `write(τ)` applies τ and the
+robot takes its step; `brake(state)` is the robot side's brake law. `SimulatedRobot` puts the
+PyBullet plant behind it; an FRI driver would implement the same three calls.
+
+Modes:
+  realtime  absolute deadlines on the monotonic clock (`time.sleep` to the deadline: Python
+            3.11 sleeps with clock_nanosleep on an absolute deadline). The robot does not wait:
+            when an update finishes after its period, every period that passed without a fresh
+            answer is stepped with the held torque for at most `max_hold_steps`, then the brake
+            law (failsafe.brake_torque, as the sim's watchdog); the late answer is stale and
+            dropped, and the loop skips ahead to the next period (never catching up in bursts).
+            Each overrun is counted and warned about in ros2_control's words.
+  fast      no sleeping: as fast as the tick and the step allow, deterministic.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .failsafe import brake_torque, holds
+
+
+class SimulatedRobot:
+    """The PyBullet plant (plant.LWRPlant) behind the read/write boundary."""
+
+    def __init__(self, plant, brake_gain_1_s: float):
+        self.plant, self.brake_gain_1_s = plant, brake_gain_1_s
+        self.period_s = plant.dt
+
+    def read(self):
+        return self.plant.state()
+
+    def write(self, tau):
+        return self.plant.step(tau)
+
+    def brake(self, state) -> np.ndarray:
+        """The brake law on the plant's own model (gravity and Coriolis from its inverse dynamics)."""
+        b = self.plant.inverse_dynamics(state.q, state.qd, np.zeros(len(state.q)))
+        return brake_torque(self.plant.mass_matrix(state.q), b, state.qd, self.brake_gain_1_s,
+                            self.plant.torque_limit)
+
+
+@dataclass
+class Period:
+    """One step of the robot: the state it started from, the torque it applied and why."""
+
+    t_s: float
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+    kind: str                  # "commanded" (this period's answer), "held", "braked"
+    telemetry: object = None   # the tick's Telemetry (commanded periods)
+    exec_s: float = math.nan   # update()'s run time
+    lateness_s: float = math.nan  # wake-up after the period's deadline
+
+
+@dataclass
+class LoopStats:
+    """As ros2_control reports them: periodicity, execution time, overruns, consecutive misses."""
+
+    periods: int = 0
+    commanded: int = 0
+    held: int = 0
+    braked: int = 0
+    overruns: int = 0
+    missed_periods: int = 0
+    max_consecutive_misses: int = 0
+    dropped_late_answers: int = 0
+    exec_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
+    lateness_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
+    wakeups_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
+
+    def summary(self) -> dict:
+        def st(x):
+            a = np.asarray(x, float)
+            if not a.size:
+                return {"mean": None, "std": None, "p99": None, "max": None}
+            return {"mean": float(a.mean()), "std": float(a.std()), "p99": float(np.percentile(a, 99)),
+                    "max": float(a.max())}
+        periodicity = np.diff(np.asarray(self.wakeups_s, float))
+        return {"periods": self.periods, "commanded": self.commanded, "held": self.held, "braked": self.braked,
+                "overruns": self.overruns, "missed_periods": self.missed_periods,
+                "max_consecutive_misses": self.max_consecutive_misses,
+                "dropped_late_answers": self.dropped_late_answers,
+                "execution_time_s": st(self.exec_s), "wakeup_lateness_s": st(self.lateness_s),
+                "periodicity_s": st(periodicity)}
+
+
+class ControlLoop:
+    """read → update → write for a SafetyController against a RobotInterface (module doc).
+
+    `inbox`: callables f(controller) handed over by other threads (an obstacle sample, a keypoint
+    frame, a target pose); deque appends and pops are atomic, so the loop drains them between two
+    ticks and never waits on a lock. `world(t)`, if given, runs at the start of each period (a
+    simulated world: the obstacles' motion). `on_period(Period)` sees every step (a plant log, a
+    ring buffer for the publishers). `warn(text)` gets the overrun warnings (throttled to 1/s)."""
+
+    def __init__(self, robot, controller, max_hold_steps: int, realtime: bool = True,
+                 clock=time.monotonic, sleep=time.sleep, world=None, on_period=None, warn=print):
+        if max_hold_steps < 0:
+            raise ValueError(f"max_hold_steps must be >= 0, got {max_hold_steps}")
+        self.robot, self.controller = robot, controller
+        self.period_s = robot.period_s
+        self.max_hold_steps, self.realtime = int(max_hold_steps), realtime
+        self.clock, self.sleep, self.world, self.on_period, self.warn = clock, sleep, world, on_period, warn
+        self.inbox: deque = deque()
+        self.stats = LoopStats()
+        self.stall = None            # tests: stall(period) runs inside update (an injected overrun)
+        self._held = None            # the last applied answer and the periods since its state
+        self._age = 0
+        self._misses = 0
+        self._last_warn = -math.inf
+
+    def run(self, duration_s: float | None = None, stop=None) -> LoopStats:
+        """Periods until the robot's time reaches `duration_s` or `stop()` is true."""
+        state = self.robot.read()
+        t_end = math.inf if duration_s is None else state.t_s + duration_s - 0.5 * self.period_s
+        deadline = self.clock()
+        while state.t_s < t_end and not (stop and stop()):
+            if self.realtime:
+                now = self.clock()
+                if now < deadline:
+                    self.sleep(deadline - now)
+                    now = self.clock()
+                self.stats.wakeups_s.append(now)
+                self.stats.lateness_s.append(now - deadline)
+            state, deadline = self._period(state, deadline)
+        return self.stats
+
+    def _update(self, state):
+        while self.inbox:
+            self.inbox.popleft()(self.controller)
+        if self.world is not None:
+            self.world(state.t_s)
+        t0 = self.clock()
+        tau, tel = self.controller.compute(state.t_s, state.q, state.qd, state.tau_applied)
+        if self.stall is not None:
+            self.stall(self.stats.periods)
+        return tau, tel, self.clock() - t0
+
+    def _period(self, state, deadline):
+        """One period from `state` (read at `deadline`): the next state and the next deadline."""
+        tau, tel, exec_s = self._update(state)
+        self.stats.exec_s.append(exec_s)
+        late = self.realtime and self.clock() > deadline + self.period_s
+        if not late:
+            self._misses = 0
+            self._held, self._age = tau, 0
+            nxt = self._write(state, tau, "commanded", tel, exec_s)
+            return nxt, deadline + self.period_s
+        # overrun: the periods since `deadline` passed without a fresh answer; the robot applied
+        # what it had. The answer is for a state that is gone: dropped. Skip to the next period.
+        steps = max(2, math.ceil((self.clock() - deadline) / self.period_s))
+        self.stats.overruns += 1
+        self.stats.missed_periods += steps - 1
+        self.stats.dropped_late_answers += 1
+        self._misses += steps - 1
+        self.stats.max_consecutive_misses = max(self.stats.max_consecutive_misses, self._misses)
+        now = self.clock()
+        if now - self._last_warn >= 1.0:
+            self._last_warn = now
+            self.warn(f"Overrun detected! The control loop took {exec_s * 1e3:.3f} ms, the period is "
+                      f"{self.period_s * 1e3:.3f} ms; missed cycles: {steps - 1}")
+        for _ in range(steps):
+            self._age += 1
+            if self._held is not None and holds(self._age, self.max_hold_steps):
+                state = self._write(state, self._held, "held")
+            else:
+                state = self._write(state, self.robot.brake(state), "braked")
+        return state, deadline + steps * self.period_s
+
+    def _write(self, state, tau, kind, tel=None, exec_s=math.nan):
+        self.stats.periods += 1
+        setattr(self.stats, kind, getattr(self.stats, kind) + 1)
+        if self.on_period is not None:
+            lateness = self.stats.lateness_s[-1] if (self.realtime and self.stats.lateness_s) else math.nan
+            self.on_period(Period(state.t_s, state.q, state.qd, np.asarray(tau, float), kind, tel, exec_s, lateness))
+        return self.robot.write(tau)

@@ -1,0 +1,98 @@
+"""The control loop in the robot's process (control_loop.py): fast mode against the in-process run,
+overruns on a virtual clock (deterministic: the injected stall is the only time that passes)."""
+import numpy as np
+import pytest
+
+from energy_safety_controller.control_loop import ControlLoop, SimulatedRobot
+from energy_safety_controller.controller import SafetyController
+from energy_safety_controller.experiments import load_scenario
+from energy_safety_controller.simulation import make_plant, run
+
+DURATION_S = 2.0
+
+
+def _loop(scn, realtime=False, **kw):
+    """A ControlLoop on the scenario's plant; its world feeds the obstacles as simulation.run does."""
+    plant = make_plant(scn.sim, scn.controller)
+    ctrl = SafetyController(scn.controller)
+    sources, names = scn.sources(), scn.controller["obstacles.names"]
+
+    def world(t):
+        for name, src in zip(names, sources):
+            smp = src.sample(t)
+            if smp is not None:
+                ctrl.set_obstacle(name, smp[1], smp[0])
+            plant.move_obstacle(name, src.true_position(t))
+
+    periods = []
+    loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"]), ctrl,
+                       scn.sim["sim.max_hold_steps"], realtime=realtime, world=world,
+                       on_period=periods.append, **kw)
+    return loop, plant, periods
+
+
+def test_fast_mode_equals_the_in_process_run():
+    """A static obstacle (nearby_constrained): the same states as simulation.run to 1e-9 rad."""
+    scn = load_scenario("nearby_constrained", DURATION_S)
+    ref = run(scn, progress=False)["log"]
+    loop, plant, periods = _loop(scn)
+    loop.run(DURATION_S)
+    end = plant.state()
+    plant.close()
+    q = np.array([p.q for p in periods[1:]] + [end.q])          # state after each step
+    assert len(q) == len(ref["q"]) == round(DURATION_S / scn.controller["control_period_s"])
+    assert np.max(np.abs(q - ref["q"])) <= 1e-9
+    assert {p.kind for p in periods} == {"commanded"} and loop.stats.overruns == 0
+
+
+class VirtualClock:
+    """Time passes only by sleeping and by an injected stall."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, s):
+        self.t += s
+
+
+@pytest.mark.parametrize("stall_ms", [5.5, 0.4])
+def test_an_overrun_holds_then_brakes_and_the_loop_skips_ahead(stall_ms):
+    """A 5.5 ms stall inside one update at 1 kHz: that answer is late and dropped, the periods it
+    covered are stepped with the held torque (max_hold_steps) then the brake, counted as one
+    overrun with 5 missed cycles; the arm stays within its limits and back on task afterwards.
+    A 0.4 ms stall fits in the period: no overrun."""
+    scn = load_scenario("free_motion", DURATION_S)
+    clock = VirtualClock()
+    warnings = []
+    loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=warnings.append)
+    loop.stall = lambda k: clock.sleep(stall_ms * 1e-3) if k == 500 else None
+    loop.run(DURATION_S)
+    plant.close()
+    s = loop.stats
+    kinds = [p.kind for p in periods]
+    if stall_ms < 1.0:
+        assert s.overruns == 0 and set(kinds) == {"commanded"} and not warnings
+        return
+    hold = scn.sim["sim.max_hold_steps"]
+    assert s.overruns == 1 and s.missed_periods == 5 and s.max_consecutive_misses == 5
+    assert kinds[500:506] == ["held"] * (hold - 1) + ["braked"] * (6 - hold + 1)
+    assert kinds[506:] == ["commanded"] * (len(kinds) - 506)
+    assert len(warnings) == 1 and "Overrun detected!" in warnings[0] and "missed cycles: 5" in warnings[0]
+    # sim time = the virtual wall time: the robot did not wait
+    assert abs(periods[-1].t_s + plant.dt - clock.t) <= 1.5e-3
+    robot = loop.controller.robot
+    qd = np.array([p.qd for p in periods])
+    assert np.max(np.abs(qd) / robot.velocity_limit) <= 1.0 + 1e-6
+    tel = [p.telemetry for p in periods[-200:]]
+    assert max(t.position_error_m for t in tel) < 0.01        # back on task
+
+
+def test_a_negative_hold_is_refused():
+    scn = load_scenario("free_motion", 0.1)
+    plant = make_plant(scn.sim, scn.controller)
+    with pytest.raises(ValueError, match="max_hold_steps"):
+        ControlLoop(SimulatedRobot(plant, 10.0), SafetyController(scn.controller), -1)
+    plant.close()
