@@ -315,7 +315,7 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
             if n0:
                 raise ValueError("arm_log: sphere obstacles and a person together are not replayed yet")
             previous = (q[i - 1], qd[i - 1]) if i else None
-            for key, row in zip(JUDGE_FIELDS, judge.measure(q[i], qd[i], ends, previous)):
+            for key, row in zip(JUDGE_FIELDS, judge.measure(q[i], qd[i], ends, previous, log["yielding"][i])):
                 log[key][i] = row
         lc = run["link_contacts"]
         tail = int(np.sum(run["t"] > t[-1])) if n else 0   # states after the run (shutdown): theirs too

@@ -198,10 +198,12 @@ def main(argv=None) -> int:
                 "plant-side judge): `whole_arm` and `tip_only` in process, `whole_arm_ros` through bringup "
                 "(lockstep, separate processes, a bag replayed into a PyBullet replica). Every tick is judged: "
                 "solved ticks by S (the relative approach); yielding ticks (the person's own approach exceeds "
-                "E_limit) by S at the other pairs, and at the yielding pairs by the arm's share of S and its own "
-                "approach speed, which must not grow beyond the brake law's decay; relaxed ticks by the arm's "
-                "share at every pair whose row held, the relaxed rows counted per pair (`relaxed_pairs`). "
-                "Relaxed here: the input's own faults (keypoints beyond their bounds, more pairs than rows).")
+                "E_limit) by S at the other pairs, and at the yielding pairs by the arm's share of S and by how much "
+                "its own approach speed along the true normal grew in one tick beyond the brake law's decay "
+                "(`yielding_speed_growth_m_s`; the controller applies the decay along its 30 Hz tracker's normal, "
+                "which is not the true one); relaxed ticks by the arm's share at every pair whose row held, the "
+                "relaxed rows counted per pair (`relaxed_pairs`). Relaxed here mostly for the input's own faults "
+                "(keypoints beyond their bounds, more pairs than rows).")
         readme.write_text(replace_block(readme.read_text(), SCENARIO, note + "\n\n" + table))
         print(f"wrote the table into {readme}")
     print(f"\nwrote {a.out}/{SCENARIO}_*.png, _metrics.json, _table.md")

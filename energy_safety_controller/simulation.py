@@ -173,11 +173,12 @@ class ArmJudge:
             out[i] = cartesian_energy(M, self.plant.point_jacobian(link, q, R.T @ (C - origin)), qd)
         return out
 
-    def measure(self, q, qd, ends, previous=None):
+    def measure(self, q, qd, ends, previous=None, before_for=None):
         """Per pair, one row per JUDGE_FIELDS; `ends[j]` = ((a, v_a), (b, v_b)) of part j.
         Pairs farther than d_max: d = inf, the rest NaN. `previous`: (q, q̇) of the state before,
         for robot_speed_before — the same link-fixed witness point's velocity then, along this
-        state's normal (what the arm's own approach was, without the part's motion turning n)."""
+        state's normal (what the arm's own approach was, without the part's motion turning n), at
+        the pairs `before_for` marks (bool per pair; None: all)."""
         P = len(self.links) * len(self.parts)
         out = np.full((len(JUDGE_FIELDS), P), np.nan)
         out[0] = np.inf
@@ -217,7 +218,7 @@ class ArmJudge:
                 m_eq = 1.0 / max(float(Jn @ np.linalg.solve(M, Jn)), 1e-12)
                 mu = reduced_mass(m_eq, part.body_mass_kg)
                 before = np.nan
-                if previous is not None:
+                if previous is not None and (before_for is None or before_for[k]):
                     before = float(n @ (self.plant.point_jacobian(link, previous[0], R.T @ (on_link - origin))
                                         @ previous[1]))
                 out[:, k] = (d, v_rel, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot),
@@ -367,7 +368,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 log["keypoints"][i] = kp
                 sk = scn.sim["human.skeleton"]
                 ends += [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
-            for key, row in zip(JUDGE_FIELDS, judge.measure(state.q, state.qd, ends, before)):
+            for key, row in zip(JUDGE_FIELDS, judge.measure(state.q, state.qd, ends, before, log["yielding"][i])):
                 log[key][i] = row
             if tel.conservative_points_m is not None:
                 log["arm_cartesian_energy"][i] = judge.conservative_energy(state.q, state.qd, ctrl.arm.geometry,

@@ -1,7 +1,11 @@
 """bringup: what `ros2 launch` would do here — sim, controller, obstacle/human node(s), optional recorder.
 
-Each node is a separate process. Progress is printed from /clock. At the end (sim time reached,
-or Ctrl-C) the nodes get SIGINT and are waited for; the exit status is non-zero if any node died.
+Each node is a separate process. Progress is printed from /clock. A node that dies does not take
+the robot down (launch's default): its death is reported, the others run on — a dead controller
+leaves the sim braking under its watchdog — and with --respawn the controller is started again
+(launch's respawn=True; it takes over from the brake). Only the sim's death ends the run. At the
+end (sim time reached, or Ctrl-C) the nodes get SIGINT and are waited for; the exit status is
+non-zero if any node died.
 """
 from __future__ import annotations
 
@@ -39,6 +43,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-obstacle-node", action="store_true",
                     help="obstacles (and the person's keypoints) come from your own node(s)")
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
+    ap.add_argument("--respawn", action="store_true",
+                    help="restart the controller when it dies (launch's respawn=True); the exit status stays non-zero")
     a = ap.parse_args(argv)
     for f in a.params:
         if not f.is_file():
@@ -60,7 +66,10 @@ def main(argv=None) -> int:
     procs: dict[str, subprocess.Popen] = {}
     env = dict(os.environ)
 
+    cmds: dict[str, list[str]] = {}
+
     def start(name, cmd):
+        cmds[name] = cmd
         procs[name] = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL)
         print(f"[bringup] started {name} (pid {procs[name].pid})", flush=True)
 
@@ -98,9 +107,16 @@ def main(argv=None) -> int:
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if dead:
                 failed += dead
-                print(f"[bringup] node(s) died: {', '.join(f'{n} (exit {procs[n].returncode})' for n in dead)}",
+                print(f"[bringup] node(s) died: {', '.join(f'{n} (exit {procs[n].returncode})' for n in dead)}"
+                      + ("" if "sim_node" in dead else "; the others run on (a dead controller: the sim brakes)"),
                       flush=True)
-                break
+                if "sim_node" in dead:
+                    break                     # the robot itself is gone
+                for n in dead:
+                    if n == "controller_node" and a.respawn:
+                        start(n, cmds[n])     # respawn: it takes over from the brake
+                    else:
+                        del procs[n]
             wall = time.monotonic() - wall0
             if wall - last >= 2.0:
                 last = wall
