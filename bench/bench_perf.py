@@ -657,6 +657,7 @@ def main(argv=None) -> int:
                 log(f"(g) the bare round trip: two minimal rclpy nodes, ping-pong at 1 kHz, {kind}, {a.floor_s} s")
                 res["floor"]["round_trip"].append(round_trip(a.floor_s, kind))
     res["wall_s"] = time.monotonic() - t_start
+    a.out.write_text(json.dumps(res, indent=1) + "\n")    # the measurements first, whatever follows
     summary(res)
     a.out.write_text(json.dumps(res, indent=1) + "\n")
     print(targets_table(res) + "\n\n" + table(res))
@@ -676,11 +677,11 @@ def summary(res: dict) -> None:
     res["max_tau_diff_vs_reference_Nm"] = sv["max_tau_diff_vs_reference_Nm"]
     res["pairs_tick_p99_us"] = {k: v["tick_us"]["p99"] for k, v in res["pairs"].items()}
     res["whole_arm_tick_p99_us"] = res["whole_arm"][default]["within_d_max"]["tick_us"]["p99"]
-    status = {"solved": 0, "relaxed": 0, "fallback": 0}
+    status = dict.fromkeys(("solved", "yielding", "relaxed", "fallback"), 0)
     for b in res["tick"].values():
         for r in b.values():
             for k, v in r["ticks_by_status"].items():
-                status[k] += v
+                status[k] = status.get(k, 0) + v
     res["ticks_by_status"] = status
     if "lockstep" in res:
         res["lockstep_steps_per_s"] = res["lockstep"]["no_recorder"]["steps_per_s"]
