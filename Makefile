@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= results
 
-.PHONY: install demo test test-all bench clean docs
+.PHONY: install demo test test-all bench bench-compare clean docs
 
 install: $(STAMP)
 
@@ -29,6 +29,11 @@ test-all: install
 bench: install
 	$(BIN)/python bench/bench_perf.py
 	$(BIN)/python bench/bench_perf.py --readme
+
+# the whole-arm tick of a revision against the work tree, side by side: make bench-compare REV=HEAD~3
+bench-compare: install
+	@test -n "$(REV)" || { echo "bench-compare: give REV=<git revision>, e.g. make bench-compare REV=HEAD~3"; exit 2; }
+	$(BIN)/python bench/compare_revisions.py $(REV)
 
 docs: install
 	$(BIN)/python -m energy_safety_controller.params --write-docs
