@@ -214,8 +214,6 @@ def judge_robot_share(log, outcome, own_excess, yielding, slack, inside, speed_t
     rel = outcome == 1
     met = rel[:, None] & (slack <= 1e-6) & ~yielding
     out = {"max_robot_share_excess_relaxed_J": float(max(np.max(own_excess[met]), 0.0)) if met.any() else None}
-    # robot_own: the old key, the same judgement (the arm's share on relaxed ticks' held rows)
-    out["max_robot_own_excess_relaxed_J"] = out["max_robot_share_excess_relaxed_J"]
     names = [str(x) for x in log["pair_names"]]
     loose = rel[:, None] & (slack > 1e-6) & inside
     out["relaxed_pairs"] = {names[k]: int(c) for k, c in enumerate(loose.sum(axis=0)) if c}

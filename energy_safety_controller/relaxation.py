@@ -97,8 +97,12 @@ def relax(M_inv, b, torque_limit, dt, joint_lower, joint_upper, G, a, v_max) -> 
     iters = 0
     s_joint = np.zeros(2 * n)
     conflicting = False
-    out = least_violation(np.vstack([A_joint, AE[~impossible]]), np.concatenate([b_joint, bE[~impossible]]),
-                          AE[impossible], bE[impossible])
+
+    def impossible_rows_only(b_joint):   # level 2: slacks on the impossible rows, the others exact
+        return least_violation(np.vstack([A_joint, AE[~impossible]]), np.concatenate([b_joint, bE[~impossible]]),
+                               AE[impossible], bE[impossible])
+
+    out = impossible_rows_only(b_joint)
     if out is None:    # the joint rows conflict with the torque box, or energy rows with each other
         joint = least_violation(np.zeros((0, n)), np.zeros(0), A_joint, b_joint)
         if joint is None:
@@ -107,8 +111,7 @@ def relax(M_inv, b, torque_limit, dt, joint_lower, joint_upper, G, a, v_max) -> 
         iters += joint[2]
         b_joint = b_joint + np.where(s_joint > 0, s_joint + SLACK_MARGIN * np.maximum(1.0, np.abs(b_joint)), 0.0)
         if np.any(s_joint > 0):
-            out = least_violation(np.vstack([A_joint, AE[~impossible]]),
-                                  np.concatenate([b_joint, bE[~impossible]]), AE[impossible], bE[impossible])
+            out = impossible_rows_only(b_joint)
         if out is None:
             conflicting = True
             out = least_violation(A_joint, b_joint, AE, bE)
