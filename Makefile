@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= results
 
-.PHONY: install demo test test-all bench bench-compare clean docs
+.PHONY: install demo test test-all bench bench-composed bench-compare clean docs
 
 install: $(STAMP)
 
@@ -28,6 +28,11 @@ test-all: install
 
 bench: install
 	$(BIN)/python bench/bench_perf.py
+	$(BIN)/python bench/bench_perf.py --readme
+
+# (h) and (d') alone: the loop in the robot's process and DDS real time by period, merged into results.json
+bench-composed: install
+	$(BIN)/python bench/bench_composed.py
 	$(BIN)/python bench/bench_perf.py --readme
 
 # the whole-arm tick of a revision against the work tree, side by side: make bench-compare REV=HEAD~3

@@ -27,6 +27,7 @@ setup(
             "paper_experiments = energy_safety_controller.experiments:main",
             "controller_node = energy_safety_controller.ros.controller_node:main",
             "sim_node = energy_safety_controller.ros.sim_node:main",
+            "control_node = energy_safety_controller.ros.control_node:main",
             "obstacle_node = energy_safety_controller.ros.obstacle_node:main",
             "human_node = energy_safety_controller.ros.human_node:main",
             "human_experiment = energy_safety_controller.human_experiment:main",

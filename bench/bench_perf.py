@@ -15,6 +15,7 @@
 (g) the floor over DDS: the sim node against bench/null_controller.py, a controller that does no
     work, lockstep and real time at 1 kHz: what is left for any controller on this machine; and
     the bare rclpy round trip between two minimal nodes (bench/round_trip.py).
+(h) the loop in the robot's process (control_node) and (d') DDS real time by period: bench_composed.py.
 (a) also times the tick after 200 µs asleep before each, as in a node between states.
 Prints figures only; never a pass/fail.
 """
@@ -648,6 +649,9 @@ def main(argv=None) -> int:
             res["realtime_other_executor"] = realtime_run(a.realtime_s, work, executor=other)
             log(f"(d) real time at 1 kHz, {a.realtime_s} s, no recorder (nothing judged: no bag)")
             res["realtime_no_recorder"] = realtime_run(a.realtime_s, work, record=False)
+            from bench_composed import composed_section  # noqa: PLC0415
+            log("(h) the loop in the robot's process (control_node), and (d') DDS real time by period")
+            res["composed"] = {"machine": machine(), **composed_section(a.realtime_s, 15.0, 20.0, 25.0)}
             log(f"(g) the floor: sim node and a no-work controller, lockstep, {a.floor_s} s wall")
             res["floor"] = {"lockstep": floor_run(a.floor_s, work, realtime=False)}
             log(f"(g) the floor: sim node and a no-work controller, real time 1 kHz, {a.floor_s} s wall")
@@ -686,6 +690,8 @@ def summary(res: dict) -> None:
     if "lockstep" in res:
         res["lockstep_steps_per_s"] = res["lockstep"]["no_recorder"]["steps_per_s"]
         res["lockstep_recorder_steps_per_s"] = res["lockstep"]["recorder"]["steps_per_s"]
+    from bench_composed import summary as composed_summary  # noqa: PLC0415
+    composed_summary(res)
     if "realtime" in res:
         rt = res["realtime"]
         res["realtime_held_fraction"] = rt["held_or_braked_fraction"]
@@ -730,7 +736,8 @@ def targets_table(res: dict) -> str:
 def write_readme(res: dict) -> int:
     from energy_safety_controller.params import replace_block  # noqa: PLC0415
     readme = ROOT / "README.md"
-    body = targets_table(res) + "\n\n" + table(res)
+    from bench_composed import readme_table  # noqa: PLC0415
+    body = targets_table(res) + "\n\n" + table(res) + "\n\n" + readme_table(res)
     readme.write_text(replace_block(readme.read_text(), "performance", body))
     log(f"wrote the performance section of {readme}")
     return 0

@@ -263,3 +263,186 @@ human_node:
     script.hold_s: 2.0
     # time before the person starts walking [s]
     script.start_delay_s: 1.0
+
+control_node:
+  ros__parameters:
+    # URDF file; empty: the package's urdf/kuka_lwr4.urdf [-] (read-only)
+    robot_description_path: ""
+    # controlled joints, in command order [-] (read-only)
+    joint_names: ["lwr_joint_1", "lwr_joint_2", "lwr_joint_3", "lwr_joint_4", "lwr_joint_5", "lwr_joint_6", "lwr_joint_7"]
+    # robot base frame; obstacle points must be in it [-] (read-only)
+    base_frame: "lwr_base_link"
+    # frame tracked by the Cartesian task [-] (read-only)
+    control_frame: "lwr_ee"
+    # control period δt; also the one-step-ahead horizon [s] (read-only)
+    control_period_s: 0.001
+    # joint positions at start [rad] (read-only)
+    initial_positions_rad: [-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0]
+    # Cartesian PD stiffness, position [1/s^2]
+    task.kp_position: 400.0
+    # Cartesian PD damping, position [1/s]
+    task.kd_position: 40.0
+    # Cartesian PD stiffness, orientation [1/s^2]
+    task.kp_orientation: 400.0
+    # Cartesian PD damping, orientation [1/s]
+    task.kd_orientation: 40.0
+    # PD position error saturation (bounds the commanded acceleration and the push when blocked) [m]
+    task.max_position_error_m: 0.05
+    # PD orientation error saturation [rad]
+    task.max_orientation_error_rad: 0.5
+    # hold the reference while the PD error is saturated (the arm held back by the energy rows or a contact): the task waits for the arm instead of running away from it [-]
+    task.pause_when_blocked: true
+    # taking over an arm already under torque (non-zero joint_states effort at the first tick): ramp from the applied torque over this time (0: off) [s]
+    task.takeover_s: 0.5
+    # Q_t diagonal on the linear acceleration error [s^4/m^2]
+    task.weight_position: 1.0
+    # Q_t diagonal on the angular acceleration error [s^4/rad^2]
+    task.weight_orientation: 1.0
+    # ε of eq. 16, weight of ‖τ‖²_Qr [-]
+    regularization.epsilon: 1.0e-06
+    # Q_r diagonal [1/(N.m)^2]
+    regularization.torque_weights: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    # weight of the joint damping task q̈ = −K_d q̇ (keeps null-space velocity from building up) [s^4/rad^2]
+    joint_damping.weight: 0.0001
+    # K_d of the joint damping task [1/s]
+    joint_damping.gain: 10.0
+    # K_p: the damping task becomes q̈ = K_p (q_home − q) − K_d q̇, a posture in the task's null space (keeps the arm off joint limits and singular stretches after it was held back or pushed; 0: the paper's pure damping) [1/s^2]
+    joint_damping.posture_gain_1_s2: 10.0
+    # q_home (one per joint; empty: the configuration at the first tick) [rad]
+    joint_damping.posture_rad: []
+    # apply the kinetic-energy constraint (15) [-]
+    safety.enabled: true
+    # signed (eq. 8, exact linear form) or unsigned (eq. 3, sequential linearisation) [-]
+    safety.indicator: "signed"
+    # E_safe: energy allowed at contact (0 forbids contact) [J]
+    safety.E_safe_J: 0.01
+    # k: slope of E_limit(d), the equivalent braking force [N]
+    safety.k_N: 0.44
+    # d_safe: inner edge of the working zone [m]
+    safety.d_safe_m: 0.8
+    # d_max: no constraint beyond this distance [m]
+    safety.d_max_m: 1.5
+    # allow safety.enabled to be switched off while running (off: such a request is refused) [-] (read-only)
+    safety.allow_runtime_disable: false
+    # whole_arm: every moving link's collision geometry against every obstacle part, at the closest points; points: the safety.frames control points only (the paper) [-] (read-only)
+    safety.coverage: "whole_arm"
+    # whole_arm: the links checked (empty: every moving link with collision geometry; ["lwr_ee"]: the gripper tip only) [-] (read-only)
+    safety.links: []
+    # whole_arm: energy rows per tick; the (link, part) pairs within d_max with the least margin E_limit − S get them, a pair left without one makes the tick relaxed [-] (read-only)
+    safety.max_pairs: 16
+    # a person's segment uses its body region's E_safe (config/body_regions presets); false: safety.E_safe_J for every part [-]
+    safety.region_limits: true
+    # points mode: robot frames whose control points are checked against every obstacle; both modes: the points whose ½vᵀΛv the conservative mode bounds [-] (read-only)
+    safety.frames: ["lwr_link_4", "lwr_link_6", "lwr_ee"]
+    # control point of each safety frame, in that frame (3 per frame) [m] (read-only)
+    safety.control_points_m: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    # obstacle names [-] (read-only)
+    obstacles.names: ["obstacle"]
+    # geometry_msgs/PointStamped topic of each obstacle [-] (read-only)
+    obstacles.topics: ["obstacle"]
+    # sphere radius of each obstacle [m]
+    obstacles.radii_m: [0.1]
+    # m_H of each obstacle in the reduced mass μ = (1/m_eq + 1/m_H)⁻¹ (whole_arm); 0: rigid, m_H = ∞, μ = m_eq (the paper's indicator); empty: every obstacle rigid [kg]
+    obstacles.effective_mass_kg: []
+    # where each obstacle is before its first message (3 per obstacle; empty: unknown) [m] (read-only)
+    obstacles.initial_positions_m: []
+    # extrapolation horizon: an obstacle that can move (max_speed_m_s > 0) and is older than this is stale, held where last seen, and the controller bounds ½vᵀΛv ≤ E_safe at every safety point until fresh data [s]
+    obstacles.timeout_s: 0.5
+    # speed bound of each obstacle (0: known static); a jump beyond it is a re-acquisition. Default: the hand/arm approach speed of ISO 13855 (K = 2000 mm/s) [m/s]
+    obstacles.max_speed_m_s: [2.0]
+    # acceleration bound of each obstacle (0: constant velocity); the velocity filter's slew limit and the rows' margins come from it [m/s^2]
+    obstacles.max_acceleration_m_s2: [10.0]
+    # an obstacle stamp farther than this from the controller's clock (the newest joint_states stamp) is rejected: a tracker on the wall clock while the system runs on sim time [s]
+    obstacles.max_stamp_offset_s: 1.0
+    # after a re-acquisition (a jump beyond the speed bound, a source restart), ticks stay non-solved until this many consistent samples [-]
+    obstacles.confirm_samples: 2
+    # name of the person (pair names are link/segment) [-] (read-only)
+    human.name: "person"
+    # geometry_msgs/PoseArray topic of the keypoints (NaN: that keypoint is occluded) [-] (read-only)
+    human.topic: "human/keypoints"
+    # keypoints per message (0: no person) [-] (read-only)
+    human.keypoint_count: 0
+    # segments as pairs of keypoint indices (2 per segment) [-] (read-only)
+    human.skeleton: []
+    # name of each segment [-] (read-only)
+    human.segment_names: []
+    # capsule radius of each segment [m]
+    human.segment_radii_m: []
+    # ISO/TS 15066 body region of each segment (m_H, E_safe): skull_forehead, face, neck, back_shoulders, chest, abdomen, pelvis, upper_arm_elbow, lower_arm_wrist, hand_fingers, thigh_knee, lower_leg [-]
+    human.segment_regions: []
+    # speed bound of every keypoint (ISO 13855 hand/arm approach speed) [m/s]
+    human.max_speed_m_s: 2.0
+    # acceleration bound of every keypoint [m/s^2]
+    human.max_acceleration_m_s2: 10.0
+    # where the keypoints are before the first message (3 per keypoint; empty: unknown) [m] (read-only)
+    human.initial_keypoints_m: []
+    # brake law τ = b(q, q̇) − K M(q) q̇ (q̈ = −K q̇, stable for K·δt < 2): the QP fallback and the sim watchdog [1/s]
+    brake.gain_1_s: 10.0
+    # pick-and-place waypoints in the base frame (3 per waypoint) [m]
+    trajectory.waypoints_m: [0.5, -0.4, 0.45, 0.5, -0.4, 0.25, 0.5, 0.4, 0.25, 0.5, 0.4, 0.45]
+    # roll-pitch-yaw of each waypoint (3 per waypoint, or 3 for all) [rad]
+    trajectory.orientations_rpy_rad: [3.141592653589793, 0.0, 3.141592653589793]
+    # duration of each quintic leg [s]
+    trajectory.segment_duration_s: 1.45
+    # hold time at each waypoint [s]
+    trajectory.dwell_s: 1.5
+    # cycle through the waypoints; false: stop at the last [-]
+    trajectory.repeat: true
+    # deceleration assumed available to brake before a position limit [rad/s^2]
+    limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
+    # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
+    solver.backend: "daqp"
+    # OSQP absolute tolerance [-]
+    solver.eps_abs: 1.0e-07
+    # OSQP relative tolerance [-]
+    solver.eps_rel: 1.0e-07
+    # OSQP iteration cap per solve [-]
+    solver.max_iter: 20000
+    # OSQP solution polishing [-]
+    solver.polish: true
+    # cap on linearisation passes (unsigned indicator) [-]
+    solver.max_linearisations: 20
+    # accepted energy excess of a linearised pass [J]
+    solver.linearisation_tolerance_J: 1.0e-07
+    # open the PyBullet GUI [-] (read-only)
+    sim.gui: false
+    # real time: a command is applied for at most this many steps (a late controller leaves it held), then the brake until a fresh one [-]
+    sim.max_hold_steps: 2
+    # obstacle contact stiffness [N/m] (read-only)
+    sim.contact_stiffness_N_m: 50000.0
+    # obstacle contact damping [N.s/m] (read-only)
+    sim.contact_damping_N_s_m: 100.0
+    # publish contact forces (~/contact_forces, ~/link_contacts), each while it has a subscriber [-]
+    sim.publish_contacts: true
+    # the person's capsules are seen but do not collide [-] (read-only)
+    sim.ghost_human: false
+    # obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm) [-] (read-only)
+    sim.ghost_obstacles: []
+    # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
+    ros.executor: "single_threaded"
+    # realtime (absolute deadlines on the monotonic clock; the robot steps every period, answered or not) or fast (no sleeping: as fast as the tick and the step allow, deterministic) [-] (read-only)
+    loop.mode: "realtime"
+    # stop after this much robot time and exit (0: run until Ctrl-C/SIGTERM) [s] (read-only)
+    loop.duration_s: 0.0
+    # joint_states, ~/energy, ~/solver and /clock go out at this rate from the loop's ring buffer (the newest period each time); the loop never waits on a publish [Hz] (read-only)
+    loop.publish_rate_hz: 100.0
+    # write every period's state, torque, kind and the tick's telemetry here (.npz) at exit, for judging the run in the plant (empty: none) [-] (read-only)
+    loop.plant_log_path: ""
+    # sys.setswitchinterval: how long another Python thread (a ROS callback) may hold the GIL before the loop gets it (Python's default 5e-3 s) [s] (read-only)
+    loop.switch_interval_s: 0.0001
+    # freeze the objects built at start-up out of the collector and turn automatic collection off; the executor thread collects the young generation once a second instead of the loop at random [-] (read-only)
+    loop.gc_freeze: true
+    # SCHED_FIFO priority of the loop thread (ros2_control's name; 0: leave it SCHED_OTHER); refused by the OS: one warning, the loop runs on [-] (read-only)
+    thread_priority: 50
+    # CPUs the loop thread may run on (ros2_control's name; empty: any) [-] (read-only)
+    cpu_affinity: []
+    # mlockall(MCL_CURRENT | MCL_FUTURE) at start (ros2_control's name): no page fault in the loop; refused: one warning [-] (read-only)
+    lock_memory: true
+    # /diagnostics WARN when this fraction of periods missed its deadline (held or braked) [-]
+    diagnostics.missed_fraction_warn: 0.001
+    # /diagnostics ERROR above this fraction of missed periods [-]
+    diagnostics.missed_fraction_error: 0.01
+    # /diagnostics WARN when the cycle time's p99 (read + update + write) exceeds this fraction of the period [-]
+    diagnostics.cycle_time_warn_fraction: 0.8
+    # /diagnostics ERROR when the cycle time's p99 exceeds this fraction of the period [-]
+    diagnostics.cycle_time_error_fraction: 1.0

@@ -11,7 +11,8 @@ PyBullet plant behind it; an FRI driver would implement the same three calls.
 Modes:
   realtime  absolute deadlines on the monotonic clock (`time.sleep` to the deadline: Python
             3.11 sleeps with clock_nanosleep on an absolute deadline). The robot does not wait:
-            when an update finishes after its period, every period that passed without a fresh
+            the clock starts after the first update (its solvers' set-up); from then on, when an
+            update finishes after its period, every period that passed without a fresh
             answer is stepped with the held torque for at most `max_hold_steps`, then the brake
             law (failsafe.brake_torque, as the sim's watchdog); the late answer is stale and
             dropped, and the loop skips ahead to the next period (never catching up in bursts).
@@ -31,17 +32,25 @@ from .failsafe import brake_torque, holds
 
 
 class SimulatedRobot:
-    """The PyBullet plant (plant.LWRPlant) behind the read/write boundary."""
+    """The PyBullet plant (plant.LWRPlant) behind the read/write boundary. `read()` also takes a
+    copy of the contact forces per (body, robot link) when `link_contacts` is on (the plant's
+    judge needs them; a real robot has no such sensor)."""
 
-    def __init__(self, plant, brake_gain_1_s: float):
+    def __init__(self, plant, brake_gain_1_s: float, link_contacts: bool = False):
         self.plant, self.brake_gain_1_s = plant, brake_gain_1_s
         self.period_s = plant.dt
+        self.link_contacts = link_contacts
 
     def read(self):
-        return self.plant.state()
+        return self._with_contacts(self.plant.state())
+
+    def _with_contacts(self, s):
+        if self.link_contacts:
+            s.link_contacts = {k: v.copy() for k, v in self.plant.link_contacts.items()}
+        return s
 
     def write(self, tau):
-        return self.plant.step(tau)
+        return self._with_contacts(self.plant.step(tau))
 
     def brake(self, state) -> np.ndarray:
         """The brake law on the plant's own model (gravity and Coriolis from its inverse dynamics)."""
@@ -59,9 +68,13 @@ class Period:
     qd: np.ndarray
     tau: np.ndarray
     kind: str                  # "commanded" (this period's answer), "held", "braked"
+    tau_applied: np.ndarray = None   # what the step that led to this state applied (joint_states effort)
+    contact_force_N: np.ndarray = None
+    link_contacts: dict = None
     telemetry: object = None   # the tick's Telemetry (commanded periods)
     exec_s: float = math.nan   # update()'s run time
     lateness_s: float = math.nan  # wake-up after the period's deadline
+    cycle_s: float = math.nan     # wake-up → torque written (read + update + write), periods answered in time
 
 
 @dataclass
@@ -76,6 +89,9 @@ class LoopStats:
     missed_periods: int = 0
     max_consecutive_misses: int = 0
     dropped_late_answers: int = 0
+    update_faults: int = 0     # update() raised: that period braked
+    started_s: float = math.nan    # the loop's clock at its first and last period
+    ended_s: float = math.nan
     exec_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
     lateness_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
     wakeups_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
@@ -91,7 +107,8 @@ class LoopStats:
         return {"periods": self.periods, "commanded": self.commanded, "held": self.held, "braked": self.braked,
                 "overruns": self.overruns, "missed_periods": self.missed_periods,
                 "max_consecutive_misses": self.max_consecutive_misses,
-                "dropped_late_answers": self.dropped_late_answers,
+                "dropped_late_answers": self.dropped_late_answers, "update_faults": self.update_faults,
+                "wall_s": self.ended_s - self.started_s,
                 "execution_time_s": st(self.exec_s), "wakeup_lateness_s": st(self.lateness_s),
                 "periodicity_s": st(periodicity)}
 
@@ -99,9 +116,9 @@ class LoopStats:
 class ControlLoop:
     """read → update → write for a SafetyController against a RobotInterface (module doc).
 
-    `inbox`: callables f(controller) handed over by other threads (an obstacle sample, a keypoint
-    frame, a target pose); deque appends and pops are atomic, so the loop drains them between two
-    ticks and never waits on a lock. `world(t)`, if given, runs at the start of each period (a
+    `inbox`: callables f() handed over by other threads (an obstacle sample, a keypoint frame, a
+    target pose, a new configuration), each already validated there; deque appends and pops are
+    atomic, so the loop drains them between two ticks and never waits on a lock. `world(t)`, if given, runs at the start of each period (a
     simulated world: the obstacles' motion). `on_period(Period)` sees every step (a plant log, a
     ring buffer for the publishers). `warn(text)` gets the overrun warnings (throttled to 1/s)."""
 
@@ -120,12 +137,23 @@ class ControlLoop:
         self._age = 0
         self._misses = 0
         self._last_warn = -math.inf
+        self._wake = math.nan
 
     def run(self, duration_s: float | None = None, stop=None) -> LoopStats:
         """Periods until the robot's time reaches `duration_s` or `stop()` is true."""
         state = self.robot.read()
+        self.stats.started_s = self.clock()
         t_end = math.inf if duration_s is None else state.t_s + duration_s - 0.5 * self.period_s
-        deadline = self.clock()
+        if self.realtime and self.stats.periods == 0 and state.t_s < t_end:
+            # start-up: the first update builds the solvers' workspaces (tens of ms); the robot's
+            # clock starts when it has its first answer, as a controller is activated, then runs
+            tau, tel, exec_s = self._update(state)
+            self.stats.exec_s.append(exec_s)
+            self._held, self._age = (tau, 0) if tel is not None else (None, 0)
+            state = self._write(state, tau, "commanded" if tel is not None else "braked", tel, exec_s)
+            deadline = self.clock() + self.period_s
+        else:
+            deadline = self.clock()
         while state.t_s < t_end and not (stop and stop()):
             if self.realtime:
                 now = self.clock()
@@ -134,16 +162,23 @@ class ControlLoop:
                     now = self.clock()
                 self.stats.wakeups_s.append(now)
                 self.stats.lateness_s.append(now - deadline)
+                self._wake = now
             state, deadline = self._period(state, deadline)
+        self.stats.ended_s = self.clock()
         return self.stats
 
     def _update(self, state):
         while self.inbox:
-            self.inbox.popleft()(self.controller)
+            self.inbox.popleft()()
         if self.world is not None:
             self.world(state.t_s)
         t0 = self.clock()
-        tau, tel = self.controller.compute(state.t_s, state.q, state.qd, state.tau_applied)
+        try:
+            tau, tel = self.controller.compute(state.t_s, state.q, state.qd, state.tau_applied)
+        except Exception as e:  # noqa: BLE001 - fail-safe: this period brakes, the loop goes on
+            self.stats.update_faults += 1
+            self.warn(f"update() failed at t = {state.t_s:.3f} s ({type(e).__name__}: {e}); braking this period")
+            tau, tel = self.robot.brake(state), None
         if self.stall is not None:
             self.stall(self.stats.periods)
         return tau, tel, self.clock() - t0
@@ -155,8 +190,8 @@ class ControlLoop:
         late = self.realtime and self.clock() > deadline + self.period_s
         if not late:
             self._misses = 0
-            self._held, self._age = tau, 0
-            nxt = self._write(state, tau, "commanded", tel, exec_s)
+            self._held, self._age = (tau, 0) if tel is not None else (None, 0)   # a fault: braked, nothing to hold
+            nxt = self._write(state, tau, "commanded" if tel is not None else "braked", tel, exec_s)
             return nxt, deadline + self.period_s
         # overrun: the periods since `deadline` passed without a fresh answer; the robot applied
         # what it had. The answer is for a state that is gone: dropped. Skip to the next period.
@@ -182,7 +217,15 @@ class ControlLoop:
     def _write(self, state, tau, kind, tel=None, exec_s=math.nan):
         self.stats.periods += 1
         setattr(self.stats, kind, getattr(self.stats, kind) + 1)
-        if self.on_period is not None:
-            lateness = self.stats.lateness_s[-1] if (self.realtime and self.stats.lateness_s) else math.nan
-            self.on_period(Period(state.t_s, state.q, state.qd, np.asarray(tau, float), kind, tel, exec_s, lateness))
-        return self.robot.write(tau)
+        if self.on_period is None:
+            return self.robot.write(tau)
+        lateness = self.stats.lateness_s[-1] if (self.realtime and self.stats.lateness_s) else math.nan
+        p = Period(state.t_s, state.q, state.qd, np.asarray(tau, float), kind,
+                   tau_applied=state.tau_applied, contact_force_N=state.contact_force_N,
+                   link_contacts=getattr(state, "link_contacts", None),
+                   telemetry=tel, exec_s=exec_s, lateness_s=lateness)
+        nxt = self.robot.write(tau)
+        if kind == "commanded" and self.realtime:
+            p.cycle_s = self.clock() - self._wake
+        self.on_period(p)
+        return nxt

@@ -11,6 +11,10 @@ import yaml
 from .body_regions import REGION_NAMES
 
 CONTROLLER, SIM, OBSTACLE, HUMAN = "controller_node", "sim_node", "obstacle_node", "human_node"
+# the robot's process: the controller and the plant in one loop (ros/control_node.py). It takes
+# every controller and sim parameter but the DDS handshake's, plus its own (nodes=CONTROL).
+COMPOSED = "control_node"
+NOT_COMPOSED = frozenset({"sim.mode", "sim.command_timeout_s", "sim.clock_rate_hz"})
 LWR_JOINTS = [f"lwr_joint_{i}" for i in range(1, 8)]
 STAMP_LABEL = "answers joint_states stamp_ns="   # a command's layout label: the state it answers
 
@@ -50,7 +54,7 @@ def _p(name, type_, default, unit, description, nodes, **kw):
     return ParamSpec(name, type_, default, unit, description, tuple(nodes), **kw)
 
 
-C, S, O, H = (CONTROLLER,), (SIM,), (OBSTACLE,), (HUMAN,)
+C, S, O, H, L = (CONTROLLER,), (SIM,), (OBSTACLE,), (HUMAN,), (COMPOSED,)
 CS = (CONTROLLER, SIM)
 CSH = (CONTROLLER, SIM, HUMAN)
 BIG = 1e9
@@ -145,6 +149,20 @@ SCHEMA: list[ParamSpec] = [
     _p("sim.ghost_obstacles", "string_array", [], "-", "obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm)", S, read_only=True),
     # every node
     _p("ros.executor", "string", "single_threaded", "-", "what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states)", (CONTROLLER, SIM, OBSTACLE, HUMAN), choices=("events", "single_threaded"), read_only=True),
+    # the robot's process (control_node): the loop, its real-time settings (ros2_control's names), its outputs
+    _p("loop.mode", "string", "realtime", "-", "realtime (absolute deadlines on the monotonic clock; the robot steps every period, answered or not) or fast (no sleeping: as fast as the tick and the step allow, deterministic)", L, choices=("realtime", "fast"), read_only=True),
+    _p("loop.duration_s", "double", 0.0, "s", "stop after this much robot time and exit (0: run until Ctrl-C/SIGTERM)", L, range=(0.0, 1e7), read_only=True),
+    _p("loop.publish_rate_hz", "double", 100.0, "Hz", "joint_states, ~/energy, ~/solver and /clock go out at this rate from the loop's ring buffer (the newest period each time); the loop never waits on a publish", L, range=(1.0, 1000.0), read_only=True),
+    _p("loop.plant_log_path", "string", "", "-", "write every period's state, torque, kind and the tick's telemetry here (.npz) at exit, for judging the run in the plant (empty: none)", L, read_only=True),
+    _p("loop.switch_interval_s", "double", 1e-4, "s", "sys.setswitchinterval: how long another Python thread (a ROS callback) may hold the GIL before the loop gets it (Python's default 5e-3 s)", L, range=(1e-6, 0.1), read_only=True),
+    _p("loop.gc_freeze", "bool", True, "-", "freeze the objects built at start-up out of the collector and turn automatic collection off; the executor thread collects the young generation once a second instead of the loop at random", L, read_only=True),
+    _p("thread_priority", "int", 50, "-", "SCHED_FIFO priority of the loop thread (ros2_control's name; 0: leave it SCHED_OTHER); refused by the OS: one warning, the loop runs on", L, range=(0, 99), read_only=True),
+    _p("cpu_affinity", "int_array", [], "-", "CPUs the loop thread may run on (ros2_control's name; empty: any)", L, range=(0, 1023), read_only=True),
+    _p("lock_memory", "bool", True, "-", "mlockall(MCL_CURRENT | MCL_FUTURE) at start (ros2_control's name): no page fault in the loop; refused: one warning", L, read_only=True),
+    _p("diagnostics.missed_fraction_warn", "double", 1e-3, "-", "/diagnostics WARN when this fraction of periods missed its deadline (held or braked)", L, range=(0.0, 1.0)),
+    _p("diagnostics.missed_fraction_error", "double", 1e-2, "-", "/diagnostics ERROR above this fraction of missed periods", L, range=(0.0, 1.0)),
+    _p("diagnostics.cycle_time_warn_fraction", "double", 0.8, "-", "/diagnostics WARN when the cycle time's p99 (read + update + write) exceeds this fraction of the period", L, range=(0.0, 100.0)),
+    _p("diagnostics.cycle_time_error_fraction", "double", 1.0, "-", "/diagnostics ERROR when the cycle time's p99 exceeds this fraction of the period", L, range=(0.0, 100.0)),
     # obstacle node
     _p("topic", "string", "obstacle", "-", "PointStamped topic", O, read_only=True),
     _p("frame_id", "string", "lwr_base_link", "-", "frame of the published point(s)", (OBSTACLE, HUMAN)),
@@ -168,8 +186,15 @@ SCHEMA: list[ParamSpec] = [
 BY_NAME = {p.name: p for p in SCHEMA}
 
 
+def belongs(spec: ParamSpec, node: str) -> bool:
+    """Is `spec` a parameter of `node`? control_node takes the controller's and the sim's too."""
+    if node in spec.nodes:
+        return True
+    return node == COMPOSED and spec.name not in NOT_COMPOSED and (CONTROLLER in spec.nodes or SIM in spec.nodes)
+
+
 def specs_for(node: str) -> list[ParamSpec]:
-    return [p for p in SCHEMA if node in p.nodes]
+    return [p for p in SCHEMA if belongs(p, node)]
 
 
 class ParameterError(ValueError):
@@ -285,6 +310,12 @@ def _cross_check(v: dict) -> None:
     if has("joint_names", "joint_damping.posture_rad") and v["joint_damping.posture_rad"] and \
             len(v["joint_damping.posture_rad"]) != len(v["joint_names"]):
         raise ParameterError("joint_damping.posture_rad needs one value per joint or none")
+    if has("diagnostics.missed_fraction_warn", "diagnostics.missed_fraction_error") and \
+            v["diagnostics.missed_fraction_warn"] > v["diagnostics.missed_fraction_error"]:
+        raise ParameterError("diagnostics.missed_fraction_warn must be <= diagnostics.missed_fraction_error")
+    if has("diagnostics.cycle_time_warn_fraction", "diagnostics.cycle_time_error_fraction") and \
+            v["diagnostics.cycle_time_warn_fraction"] > v["diagnostics.cycle_time_error_fraction"]:
+        raise ParameterError("diagnostics.cycle_time_warn_fraction must be <= diagnostics.cycle_time_error_fraction")
     if has("joint_names", "initial_positions_rad") and len(v["initial_positions_rad"]) != len(v["joint_names"]):
         raise ParameterError("initial_positions_rad needs one value per joint")
 
@@ -329,11 +360,15 @@ class Config:
     def as_dict(self) -> dict:
         return dict(self._v)
 
+    def subset(self, node: str) -> "Config":
+        """This snapshot's values for another node's parameters (control_node → controller, sim)."""
+        return Config(node, {k: v for k, v in self._v.items() if belongs(BY_NAME[k], node)})
+
     def replace(self, updates: dict, allow_read_only: bool = False) -> "Config":
         """A new Config with `updates` applied; raises ParameterError with the reason."""
         for k in updates:
             spec = BY_NAME.get(k)
-            if spec is None or self.node not in spec.nodes:
+            if spec is None or not belongs(spec, self.node):
                 raise ParameterError(f"{k}: not a parameter of {self.node}")
             if spec.read_only and not allow_read_only:
                 raise ParameterError(f"{k}: read-only (structural); restart the node to change it")
@@ -380,15 +415,23 @@ def load_yaml(paths, node: str, sections=None) -> dict:
 
 def config_from_yaml(paths, node: str, overrides: dict | None = None, sections=None) -> Config:
     values = {k: v for k, v in load_yaml(paths, node, sections).items()
-              if k in BY_NAME and node in BY_NAME[k].nodes}
+              if k in BY_NAME and belongs(BY_NAME[k], node)}
     values.update(overrides or {})
     return Config(node, values)
+
+
+def composed_yaml(paths) -> str:
+    """A params file for control_node from files written for controller_node and sim_node: their
+    sections merged (controller, then sim, then control_node's own; later wins), its parameters only."""
+    values = load_yaml(paths, COMPOSED, sections=[CONTROLLER, f"/{CONTROLLER}", SIM, f"/{SIM}", COMPOSED, f"/{COMPOSED}"])
+    keep = {k: v for k, v in values.items() if k in BY_NAME and belongs(BY_NAME[k], COMPOSED)}
+    return yaml.safe_dump({COMPOSED: {"ros__parameters": keep}}, sort_keys=False)
 
 
 def defaults_yaml() -> str:
     """config/defaults.yaml, generated from the schema (floats keep their decimal point)."""
     lines = ["# Generated from energy_safety_controller/params.py; every parameter with its default.", ""]
-    for node in (CONTROLLER, SIM, OBSTACLE, HUMAN):
+    for node in (CONTROLLER, SIM, OBSTACLE, HUMAN, COMPOSED):
         lines.append(f"{node}:")
         lines.append("  ros__parameters:")
         for p in specs_for(node):
@@ -430,7 +473,8 @@ def markdown_table() -> str:
     for p in SCHEMA:
         rng = (f"[{p.range[0]:g}, {p.range[1]:g}]" if p.range else
                (" / ".join(p.choices) if p.choices else ""))
-        rows.append(f"| {', '.join(n.replace('_node', '') for n in p.nodes)} | `{p.name}` | {p.type} | "
+        nodes = list(p.nodes) + ([COMPOSED] if COMPOSED not in p.nodes and belongs(p, COMPOSED) else [])
+        rows.append(f"| {', '.join(n.replace('_node', '') for n in nodes)} | `{p.name}` | {p.type} | "
                     f"`{_fmt(p)}` | {p.unit} | {rng} | {'yes' if p.read_only else ''} | {p.description} |")
     return "\n".join(rows)
 

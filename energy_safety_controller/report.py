@@ -47,6 +47,40 @@ def ros_run(name: str, out: Path, duration=None, reuse=False) -> dict:
     return metrics
 
 
+def composed_run(name: str, out: Path, realtime: bool, duration=None) -> dict:
+    """The scenario in the robot's process (bringup --composed): judged in a PyBullet replica from
+    control_node's plant log (every period's state and torque), with the loop's counts."""
+    from .run_log import load_run  # noqa: PLC0415
+    log_path = out / f"{name}_{'realtime' if realtime else 'fast'}.npz"
+    cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", name, "--composed",
+           "--plant-log", str(log_path)] + (["--realtime"] if realtime else [])
+    if duration:
+        cmd += ["--duration", str(duration)]
+    print(f"[report] composed run: {' '.join(cmd[2:])}", flush=True)
+    t0 = time.monotonic()
+    r = subprocess.run(cmd, stderr=subprocess.DEVNULL if realtime else None)   # realtime: the overrun warnings
+    if r.returncode != 0:
+        raise RuntimeError(f"bringup --composed for {name} exited with {r.returncode}")
+    print(f"[report] {name}: composed run done in {time.monotonic() - t0:.0f} s; measuring {log_path}", flush=True)
+    return judge_plant_log(name, load_run(log_path), duration)
+
+
+def judge_plant_log(name: str, run: dict, duration=None) -> dict:
+    """evaluate() on a control_node run, measured in the replica; adds the loop's figures."""
+    scn = load_scenario(name, duration)
+    log = plant_log(run, scn.controller, scn.sim, until_s=scn.duration_s)
+    counts = {k: sum(1 for s in run["solver"] if int(s.get("outcome", 2)) == o.value)
+              for k, o in (("solved", Outcome.SOLVED), ("yielding", Outcome.YIELDING),
+                           ("relaxed", Outcome.RELAXED), ("fallback", Outcome.FALLBACK))}
+    robot = RobotModel(urdf_path(scn.controller))
+    exec_us = np.asarray(run["exec_s"], float) * 1e6
+    metrics = evaluate(scn, {"log": log, "controller": SimpleNamespace(robot=robot), "tick_us": exec_us[np.isfinite(exec_us)],
+                             "ticks_by_status": counts})
+    kinds = np.asarray(run["kind"])
+    metrics["periods_missed_fraction"] = float(np.mean(kinds != "commanded")) if len(kinds) else None
+    return metrics
+
+
 ACCEPTANCE = [  # (scenario, metric, rule text, predicate)
     ("free_motion", "max_position_error_m", "<= 5e-3 (paper)", lambda v: v <= 5e-3),
     ("free_motion", "max_orientation_error_rad", "<= 2.3e-2 (paper)", lambda v: v <= 2.3e-2),

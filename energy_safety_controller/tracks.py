@@ -55,6 +55,14 @@ class TrackEstimate:
     speed_margin_interval_m_s: float = math.inf  # δv once the next sample is due (age = interval)
 
 
+def malformed_sample(name: str, position, stamp_s: float) -> str | None:
+    """Why a sample cannot be taken at all (not a finite 3-vector, or a non-finite stamp), or None."""
+    p = np.asarray(position, float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)) or not math.isfinite(stamp_s):
+        return f"obstacle '{name}': non-finite sample {p.tolist()} at {stamp_s}"
+    return None
+
+
 def estimate_margins(b: ObstacleBounds, sample_interval_s: float, horizon_s: float,
                      velocity_known: bool, speed_estimate_m_s: float) -> tuple[float, float]:
     """(δv, δp) at `horizon_s` after the newest sample, for |v| ≤ v_h and |a| ≤ a_h.
@@ -113,10 +121,11 @@ class ObstacleTrack:
     def update(self, position, stamp_s: float) -> str | None:
         """Take one sample; returns None if accepted, else the reason it was rejected."""
         p = np.asarray(position, float)
-        if p.shape != (3,) or not np.all(np.isfinite(p)) or not math.isfinite(stamp_s):
+        why = malformed_sample(self.name, p, stamp_s)
+        if why is not None:
             self.counts["rejected_nonfinite"] += 1
-            self.last_rejection = f"obstacle '{self.name}': non-finite sample {p.tolist()} at {stamp_s}"
-            return self.last_rejection
+            self.last_rejection = why
+            return why
         if self.stamp_s is not None and stamp_s <= self.stamp_s and self.measured:
             if self.stamp_s - stamp_s > self.timeout_s:
                 self.counts["source_restarts"] += 1

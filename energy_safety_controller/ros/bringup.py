@@ -1,6 +1,10 @@
 """bringup: what `ros2 launch` would do here — sim, controller, obstacle/human node(s), optional recorder.
 
-Each node is a separate process. Progress is printed from /clock. A node that dies does not take
+Each node is a separate process. Progress is printed from /clock. --composed puts the sim and the
+controller into one process, control_node (its loop in the robot's process, as ros2_control_node):
+with --realtime at the period's rate against the wall clock, without it as fast as it can go
+(deterministic); it writes every period to --plant-log for the judge, and its own end (the
+duration reached) ends the run. A node that dies does not take
 the robot down (launch's default): its death is reported, the others run on — a dead controller
 leaves the sim braking under its watchdog — and with --respawn the controller is started again
 (launch's respawn=True; it takes over from the brake). Only the sim's death ends the run. At the
@@ -18,7 +22,7 @@ import time
 from pathlib import Path
 
 from ..experiments import HUMAN_SCENARIOS, SCENARIOS, config_dir
-from ..params import BY_NAME, CONTROLLER, load_yaml
+from ..params import BY_NAME, CONTROLLER, composed_yaml, load_yaml
 
 
 PROGRESS_POLL_S = 0.05   # bringup reads the sim clock (progress, end of run) this often
@@ -39,7 +43,11 @@ def main(argv=None) -> int:
     ap.add_argument("--params", action="append", default=[], type=Path, help="extra params file(s)")
     ap.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     ap.add_argument("--bag", type=Path, help="record a rosbag2 (MCAP) here")
-    ap.add_argument("--realtime", action="store_true", help="sim in real-time mode (default lockstep)")
+    ap.add_argument("--realtime", action="store_true",
+                    help="sim in real-time mode (default lockstep); with --composed: the loop against the wall clock (default: fast)")
+    ap.add_argument("--composed", action="store_true",
+                    help="the sim and the controller in one process (control_node), the loop in the robot's process")
+    ap.add_argument("--plant-log", type=Path, help="--composed: control_node writes every period here (.npz)")
     ap.add_argument("--no-obstacle-node", action="store_true",
                     help="obstacles (and the person's keypoints) come from your own node(s)")
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
@@ -53,6 +61,8 @@ def main(argv=None) -> int:
         ap.error(f"--duration must be > 0 s, got {a.duration}")
     if a.timeout is not None and not a.timeout > 0:
         ap.error(f"--timeout must be > 0 s, got {a.timeout}")
+    if a.plant_log is not None and not a.composed:
+        ap.error("--plant-log needs --composed (a DDS run is judged from its --bag)")
     if a.bag is not None and a.bag.exists():
         ap.error(f"--bag {a.bag} exists; rosbag2 writes a new directory")
     cdir = config_dir()
@@ -63,6 +73,14 @@ def main(argv=None) -> int:
     raw = load_yaml(files, CONTROLLER)
     ctrl = {k: raw.get(k, BY_NAME[k].default) for k in ("obstacles.names", "human.keypoint_count")}
     sim_extra = ["sim.mode:=realtime"] if a.realtime else []
+    robot = "control_node" if a.composed else "sim_node"
+    if a.composed:
+        import tempfile
+        composed = Path(tempfile.mkdtemp(prefix="bringup_")) / "control_node.yaml"
+        composed.write_text(composed_yaml(files))
+        composed_extra = [f"loop.mode:={'realtime' if a.realtime else 'fast'}", f"loop.duration_s:={duration}"]
+        if a.plant_log is not None:
+            composed_extra.append(f"loop.plant_log_path:={a.plant_log.resolve()}")
     procs: dict[str, subprocess.Popen] = {}
     env = dict(os.environ)
 
@@ -92,25 +110,32 @@ def main(argv=None) -> int:
         if a.bag:
             start("bag_recorder", [sys.executable, "-m", "energy_safety_controller.ros.bag_recorder",
                                    "--output", str(a.bag), "--ros-args", "-p", "use_sim_time:=false"])
-        start("sim_node", node_cmd("sim_node", files, sim_extra))
+        if not a.composed:
+            start("sim_node", node_cmd("sim_node", files, sim_extra))
         if not a.no_obstacle_node and ctrl["obstacles.names"]:
             start("obstacle_node", node_cmd("obstacle_node", files, ["use_sim_time:=true"]))
         if not a.no_obstacle_node and ctrl["human.keypoint_count"]:
             start("human_node", node_cmd("human_node", files, ["use_sim_time:=true"]))
         time.sleep(2.0 if a.bag else 0.5)  # recorder subscribed before the first step
-        start("controller_node", node_cmd("controller_node", files, ["use_sim_time:=true"]))
+        if a.composed:
+            start("control_node", node_cmd("control_node", [composed], composed_extra))
+        else:
+            start("controller_node", node_cmd("controller_node", files, ["use_sim_time:=true"]))
         wall0 = time.monotonic()
         last = -1.0
         while sim_t[0] < duration and not interrupted[0]:
             time.sleep(PROGRESS_POLL_S)
             rclpy.spin_once(node, timeout_sec=0.0)
             dead = [n for n, p in procs.items() if p.poll() is not None]
+            if a.composed and "control_node" in dead and procs["control_node"].returncode == 0:
+                sim_t[0] = max(sim_t[0], duration)   # it reached loop.duration_s: the run's end
+                break
             if dead:
                 failed += dead
                 print(f"[bringup] node(s) died: {', '.join(f'{n} (exit {procs[n].returncode})' for n in dead)}"
-                      + ("" if "sim_node" in dead else "; the others run on (a dead controller: the sim brakes)"),
+                      + ("" if robot in dead else "; the others run on (a dead controller: the sim brakes)"),
                       flush=True)
-                if "sim_node" in dead:
+                if robot in dead:
                     break                     # the robot itself is gone
                 for n in dead:
                     if n == "controller_node" and a.respawn:
@@ -130,7 +155,7 @@ def main(argv=None) -> int:
     finally:
         # the sim-time helpers while the sim still runs (no sample stamped after its last state),
         # then the plant, so that it does not brake for the controller's exit, then the rest
-        order = ["obstacle_node", "human_node", "sim_node", "controller_node", "bag_recorder"]
+        order = ["obstacle_node", "human_node", "sim_node", "control_node", "controller_node", "bag_recorder"]
         for name in order:
             p = procs.get(name)
             if p is not None and p.poll() is None:

@@ -16,8 +16,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..controller import SafetyController
 from ..failsafe import StatusWindow
 from ..params import CONTROLLER, answer_label, runtime_change_refused, safety_loosening
-from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaParameters,
-                         spin_node, stamp_to_s)
+from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaParameters, keypoint_array,
+                         pose_target, sample_stamp, spin_node, stamp_to_s)
 
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
                  "energy_limit_J", "zone", "slack_J", "robot_indicator_J", "robot_share_J", "yielding", "t_s"]
@@ -32,6 +32,50 @@ def multiarray(rows, labels, row_label) -> Float64MultiArray:
                     MultiArrayDimension(label=",".join(labels), size=len(labels), stride=len(labels))]
     m.data = data.ravel().tolist()
     return m
+
+
+def energy_message(tel, t: float) -> Float64MultiArray:
+    """~/energy: one row per pair of the tick at t (ENERGY_FIELDS), the pair names as row label."""
+    return multiarray([[p.distance_m, p.approach_speed_m_s, p.equivalent_mass_kg, p.indicator_J,
+                        p.energy_limit_J, p.zone, p.slack, p.robot_indicator_J, p.robot_share_J,
+                        float(p.yielding), t] for p in tel.pairs], ENERGY_FIELDS,
+                      ";".join(f"{p.frame}/{p.obstacle}" for p in tel.pairs))
+
+
+def solver_message(tel, t: float, tick_us: float) -> Float64MultiArray:
+    """~/solver: the tick's outcome and solver figures (SOLVER_FIELDS), its status as row label."""
+    return multiarray([[t, float(tel.outcome), tel.iterations, tel.linearisations, tel.solve_time_s * 1e6,
+                        tick_us, tel.joint_slack_max, tel.energy_slack_max, tel.position_error_m,
+                        tel.orientation_error_rad]], SOLVER_FIELDS, tel.status)
+
+
+def controller_diagnostic(name: str, status: StatusWindow, tel, startup, cfg, tracks) -> DiagnosticStatus:
+    """The controller's /diagnostics status: the ticks' window, loosened safety, obstacle counts,
+    the newest tick's pairs. Each node adds what only it knows."""
+    st = DiagnosticStatus(name=name, hardware_id="lwr4")
+    level, message, values = status.report()
+    st.level, st.message = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)[level], message
+    if tel is None:
+        st.level, st.message = DiagnosticStatus.WARN, "waiting for joint_states"
+    st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+    loose = safety_loosening(startup, cfg)
+    if loose:
+        st.values.append(KeyValue(key="safety loosened since start-up", value="; ".join(loose)))
+        if st.level == DiagnosticStatus.OK:
+            st.level = DiagnosticStatus.WARN
+        st.message = f"safety loosened beyond the start-up values ({'; '.join(loose)}); {st.message}"
+    for ob in tracks:   # rejections and re-acquisitions since start, per obstacle
+        st.values += [KeyValue(key=f"{ob.name} {k}", value=str(v)) for k, v in ob.counts.items() if v]
+    if tel is not None:
+        stale = [p.obstacle for p in tel.pairs if p.track != "tracking"]
+        if stale:
+            st.values += [KeyValue(key="obstacles_not_tracking", value=", ".join(sorted(set(stale))))]
+        st.values += [KeyValue(key="status", value=tel.status)]
+        for p in tel.pairs:
+            st.values += [KeyValue(key=f"{p.frame}/{p.obstacle} distance_m", value=f"{p.distance_m:.4f}"),
+                          KeyValue(key=f"{p.frame}/{p.obstacle} S_J", value=f"{p.indicator_J:.5f}"),
+                          KeyValue(key=f"{p.frame}/{p.obstacle} E_limit_J", value=f"{p.energy_limit_J:.5f}")]
+    return st
 
 
 RESTART_BACKSTEP_S = 0.5  # joint_states stamps this far back: the sim restarted (not reordering)
@@ -77,18 +121,12 @@ class ControllerNode(Node):
 
     def _sample_stamp(self, what: str, header):
         """The sample's stamp [s], or None (logged) if its frame or stamp cannot be taken."""
-        if header.frame_id != self.base_frame:
-            self.get_logger().error(f"{what}: frame '{header.frame_id}' rejected; "
-                                    f"publish points in '{self.base_frame}'", throttle_duration_sec=2.0)
-            return None
-        stamp = stamp_to_s(header.stamp)
         now = self.last_stamp if math.isfinite(self.last_stamp) else self.get_clock().now().nanoseconds * 1e-9
-        offset = stamp - now
-        if abs(offset) > self.params.config["obstacles.max_stamp_offset_s"]:
-            self.obstacle_rejections += 1
-            self.get_logger().error(f"{what}: stamp is {offset:+.3f} s off the controller clock; "
-                                    "publish with use_sim_time (sample rejected)", throttle_duration_sec=2.0)
-            return None
+        stamp, why = sample_stamp(what, header, self.base_frame, now,
+                                  self.params.config["obstacles.max_stamp_offset_s"])
+        if why is not None:
+            self.obstacle_rejections += header.frame_id == self.base_frame
+            self.get_logger().error(why, throttle_duration_sec=2.0)
         return stamp
 
     def _on_obstacle(self, name, msg: PointStamped):
@@ -105,16 +143,11 @@ class ControllerNode(Node):
         stamp = self._sample_stamp(f"person '{self.params.config['human.name']}'", msg.header)
         if stamp is None:
             return
-        kp = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses], float).reshape(-1, 3)
-        for why in self.core.set_keypoints(kp, stamp):
+        for why in self.core.set_keypoints(keypoint_array(msg), stamp):
             self.get_logger().warn(f"{why} (fail-safe: last valid sample kept)", throttle_duration_sec=2.0)
 
     def _on_target(self, msg: PoseStamped):
-        import pinocchio as pin
-        o = msg.pose.orientation
-        R = pin.Quaternion(o.w, o.x, o.y, o.z).normalized().toRotationMatrix()
-        p = msg.pose.position
-        self.core.set_target_pose(np.array([p.x, p.y, p.z]), R)
+        self.core.set_target_pose(*pose_target(msg))
 
     def _on_joint_state(self, msg: JointState):
         t = stamp_to_s(msg.header.stamp)
@@ -147,16 +180,9 @@ class ControllerNode(Node):
         self.last_tel = tel
         # per-tick telemetry is built and sent only while someone subscribes (a recorder, a plot)
         if self.energy_pub.get_subscription_count() > 0:
-            self.energy_pub.publish(multiarray(
-                [[p.distance_m, p.approach_speed_m_s, p.equivalent_mass_kg, p.indicator_J,
-                  p.energy_limit_J, p.zone, p.slack, p.robot_indicator_J, p.robot_share_J, float(p.yielding), t]
-                 for p in tel.pairs], ENERGY_FIELDS,
-                ";".join(f"{p.frame}/{p.obstacle}" for p in tel.pairs)))
+            self.energy_pub.publish(energy_message(tel, t))
         if self.solver_pub.get_subscription_count() > 0:
-            self.solver_pub.publish(multiarray(
-                [[t, float(tel.outcome), tel.iterations, tel.linearisations, tel.solve_time_s * 1e6, tick_us,
-                  tel.joint_slack_max, tel.energy_slack_max, tel.position_error_m,
-                  tel.orientation_error_rad]], SOLVER_FIELDS, tel.status))
+            self.solver_pub.publish(solver_message(tel, t, tick_us))
 
     def _check_obstacle_sources(self):
         cfg = self.params.config
@@ -178,24 +204,13 @@ class ControllerNode(Node):
     def _publish_diagnostics(self):
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        st = DiagnosticStatus(name="energy_safety_controller: controller", hardware_id="lwr4")
-        tel = self.last_tel
-        level, message, values = self.status.report()
-        st.level, st.message = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)[level], message
-        if tel is None:
-            st.level, st.message = DiagnosticStatus.WARN, "waiting for joint_states"
+        st = controller_diagnostic("energy_safety_controller: controller", self.status, self.last_tel,
+                                   self.startup, self.params.config, self.core.obstacles)
         if self.rejected_states > self._reported_rejections:
             st.level = DiagnosticStatus.ERROR
             st.message = (f"{self.rejected_states - self._reported_rejections} joint_states rejected "
                           f"(no command sent; the sim's watchdog brakes): {self.last_rejection}")
             self._reported_rejections = self.rejected_states
-        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        loose = safety_loosening(self.startup, self.params.config)
-        if loose:
-            st.values.append(KeyValue(key="safety loosened since start-up", value="; ".join(loose)))
-            if st.level == DiagnosticStatus.OK:
-                st.level = DiagnosticStatus.WARN
-            st.message = f"safety loosened beyond the start-up values ({'; '.join(loose)}); {st.message}"
         crowded = {k: v for k, v in self.obstacle_sources.items() if v > 1}
         if crowded:
             text = ", ".join(f"'{k}' has {v} publishers" for k, v in crowded.items())
@@ -210,18 +225,6 @@ class ControllerNode(Node):
             if st.level == DiagnosticStatus.OK:
                 st.level, st.message = DiagnosticStatus.WARN, (f"{self.obstacle_rejections} obstacle samples "
                                                                "rejected: stamps off the controller clock")
-        for ob in self.core.obstacles:   # rejections and re-acquisitions since start, per obstacle
-            st.values += [KeyValue(key=f"{ob.name} {k}", value=str(v)) for k, v in ob.counts.items() if v]
-        if tel is not None:
-            stale = [p.obstacle for p in tel.pairs if p.track != "tracking"]
-            if stale:
-                st.values += [KeyValue(key="obstacles_not_tracking", value=", ".join(sorted(set(stale))))]
-        if tel is not None:
-            st.values += [KeyValue(key="status", value=tel.status)]
-            for p in tel.pairs:
-                st.values += [KeyValue(key=f"{p.frame}/{p.obstacle} distance_m", value=f"{p.distance_m:.4f}"),
-                              KeyValue(key=f"{p.frame}/{p.obstacle} S_J", value=f"{p.indicator_J:.5f}"),
-                              KeyValue(key=f"{p.frame}/{p.obstacle} E_limit_J", value=f"{p.energy_limit_J:.5f}")]
         arr.status = [st]
         self.diag_pub.publish(arr)
 

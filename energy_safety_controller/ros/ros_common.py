@@ -1,6 +1,7 @@
 """ROS glue shared by the nodes: schema → declared parameters, message ↔ numpy, QoS."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -158,7 +159,8 @@ def spin_node(factory, args=None, cleanup=None, schema_node=None, doc="") -> int
     Returns the exit code. Ctrl-C and SIGTERM set a flag that the spin loop reads between
     callbacks (SPIN_PERIOD_S at most): a callback is never cut in half, nothing is raised inside
     the executor, and an rcl error raised while the context is already shutting down is not a
-    fault. The loop calls spin_once: EventsExecutor.spin() busy-waits in this Jazzy wheel."""
+    fault. The loop calls spin_once: EventsExecutor.spin() busy-waits in this Jazzy wheel. A node
+    whose `done` attribute turns true (its work ended) ends the spin too."""
     import sys
 
     import rclpy
@@ -184,30 +186,65 @@ def spin_node(factory, args=None, cleanup=None, schema_node=None, doc="") -> int
         kind = params.config["ros.executor"] if params is not None else "single_threaded"
         executor = make_executor(kind, node.context)
         executor.add_node(node)
-        while not stop and node.context.ok():
+        while not stop and node.context.ok() and not getattr(node, "done", False):
             executor.spin_once(timeout_sec=SPIN_PERIOD_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as e:  # noqa: BLE001 - report in one line, never a traceback on shutdown
         if rclpy.ok() and not stop:
             print(f"{prog}: error: {type(e).__name__}: {e}", file=sys.stderr)
+            if os.environ.get("ESC_TRACEBACK"):
+                import traceback
+                traceback.print_exc()
             return 1
     finally:
+        failed = None
         if node is not None:
             try:
                 if executor is not None:
                     executor.shutdown()
                 if cleanup is not None:
                     cleanup(node)
+            except Exception as e:  # noqa: BLE001 - the node's own clean-up (a log to write) failed: say so
+                failed = e
+            try:
                 node.destroy_node()
             except Exception:  # noqa: BLE001 - already shutting down
                 pass
         rclpy.try_shutdown()
+    if failed is not None:
+        print(f"{prog}: error at shutdown: {type(failed).__name__}: {failed}", file=sys.stderr)
+        return 1
     return 0
 
 
 def stamp_to_s(stamp) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
+
+
+def sample_stamp(what: str, header, base_frame: str, now_s: float, max_offset_s: float):
+    """(stamp [s], None) of an input sample, or (None, why) when its frame is not the base frame
+    or its stamp lies farther than `max_offset_s` from the consumer's clock `now_s`."""
+    if header.frame_id != base_frame:
+        return None, f"{what}: frame '{header.frame_id}' rejected; publish points in '{base_frame}'"
+    stamp = stamp_to_s(header.stamp)
+    if abs(stamp - now_s) > max_offset_s:
+        return None, (f"{what}: stamp is {stamp - now_s:+.3f} s off the controller clock; "
+                      "publish with use_sim_time (sample rejected)")
+    return stamp, None
+
+
+def keypoint_array(msg) -> np.ndarray:
+    """(K, 3) positions of a PoseArray's poses."""
+    return np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses], float).reshape(-1, 3)
+
+
+def pose_target(msg):
+    """(position, rotation matrix) of a PoseStamped; the quaternion normalised."""
+    import pinocchio as pin  # noqa: PLC0415
+    o, p = msg.pose.orientation, msg.pose.position
+    R = pin.Quaternion(o.w, o.x, o.y, o.z).normalized().toRotationMatrix()
+    return np.array([p.x, p.y, p.z]), R
 
 
 def s_to_stamp(t: float, msg_stamp) -> None:

@@ -1,0 +1,219 @@
+"""(h) The loop in the robot's process (control_node, bringup --composed), and (d') the DDS real-time
+path's held/braked steps by period. Figures only, never a pass/fail.
+
+- points mode at 1 kHz (nearby_constrained): missed periods, the longest run of misses, wake-up
+  lateness p99, cycle time (read + update + write) p99, energy excess on solved ticks judged in a
+  PyBullet replica from the plant log; the same with a CPU hog on one core;
+- the whole arm at 1 kHz (human_reaches_in): missed periods and the update's time;
+- each real-time setting switched off in turn (the others on), on shorter runs;
+- the fast mode's steps per second;
+- the DDS path (separate sim and controller) at 1, 2, 4 and 10 ms.
+
+Standalone: `python bench/bench_composed.py` merges its keys into bench/results.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 50))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+RESULTS = ROOT / "bench" / "results.json"
+SETTINGS_OFF = {"thread_priority": "thread_priority:=0", "lock_memory": "lock_memory:=false",
+                "gc_freeze": "loop.gc_freeze:=false", "switch_interval": "loop.switch_interval_s:=0.005"}
+
+
+def log(msg):
+    print(f"[bench_composed] {msg}", file=sys.stderr, flush=True)
+
+
+def _pct(a, q):
+    a = np.asarray(a, float)
+    a = a[np.isfinite(a)]
+    return float(np.percentile(a, q)) if a.size else None
+
+
+def loop_figures(run: dict) -> dict:
+    """Missed periods, runs of misses, lateness, cycle and update times from a plant log."""
+    kinds = np.asarray(run["kind"])
+    missed = kinds != "commanded"
+    longest, cur = 0, 0
+    for m in missed:
+        cur = cur + 1 if m else 0
+        longest = max(longest, cur)
+    st = run.get("loop_stats", {})
+    return {"periods": int(len(kinds)), "missed_fraction": float(missed.mean()) if len(kinds) else None,
+            "held": int(np.sum(kinds == "held")), "braked": int(np.sum(kinds == "braked")),
+            "max_consecutive_misses": int(longest), "overruns": st.get("overruns"),
+            "wakeup_lateness_us": {"p50": _pct(run["lateness_s"], 50) and _pct(run["lateness_s"], 50) * 1e6,
+                                   "p99": _pct(run["lateness_s"], 99) and _pct(run["lateness_s"], 99) * 1e6},
+            "cycle_us": {"p50": (_pct(run["cycle_s"], 50) or 0) * 1e6, "p99": (_pct(run["cycle_s"], 99) or 0) * 1e6},
+            "update_us": {"p50": (_pct(run["exec_s"], 50) or 0) * 1e6, "p99": (_pct(run["exec_s"], 99) or 0) * 1e6},
+            "wall_s": st.get("wall_s")}
+
+
+def composed(work: Path, scenario: str, seconds: float, realtime=True, extra=(), hog=False, judge=True) -> dict:
+    from energy_safety_controller.report import judge_plant_log  # noqa: PLC0415
+    from energy_safety_controller.run_log import load_run  # noqa: PLC0415
+    tag = f"{scenario}_{'rt' if realtime else 'fast'}_{abs(hash((extra, hog))) % 10**6}"
+    path = work / f"{tag}.npz"
+    params = []
+    if extra:
+        f = work / f"{tag}.yaml"
+        f.write_text("control_node:\n  ros__parameters:\n" + "".join(
+            f"    {e.split(':=')[0]}: {e.split(':=')[1]}\n" for e in extra))
+        params = ["--params", str(f)]
+    cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", scenario, "--composed",
+           "--duration", str(seconds), "--plant-log", str(path), "--timeout", str(seconds * 20 + 120), *params]
+    if realtime:
+        cmd.append("--realtime")
+    hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
+    try:
+        t0 = time.monotonic()
+        r = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        wall = time.monotonic() - t0
+    finally:
+        if hog_proc is not None:
+            hog_proc.kill()        # ours, by PID
+            hog_proc.wait()
+    if r.returncode != 0 or not path.exists():
+        return {"returncode": r.returncode}
+    run = load_run(path)
+    out = {"scenario": scenario, "seconds": seconds, "mode": "realtime" if realtime else "fast", "hog": hog,
+           "settings_off": [e for e in extra], "bringup_wall_s": wall, **loop_figures(run)}
+    if judge:
+        m = judge_plant_log(scenario, run, seconds)
+        out["max_energy_excess_solved_J"] = m.get("max_energy_excess_solved_J")
+        out["max_energy_excess_J"] = m.get("max_energy_excess_J")
+        out["ticks_solved"] = m.get("ticks_solved")
+    return out
+
+
+def dds_by_period(work: Path, seconds: float) -> dict:
+    from bench_perf import realtime_run  # noqa: PLC0415
+    out = {}
+    for ms in (1, 2, 4, 10):
+        log(f"(d') DDS real time at {ms} ms, {seconds} s, no recorder")
+        r = realtime_run(seconds, work, period_s=ms * 1e-3, record=False)
+        out[str(ms)] = r.get("held_or_braked_fraction")
+    return out
+
+
+def composed_section(seconds: float, short_s: float, dds_s: float, whole_arm_s: float) -> dict:
+    res = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        log(f"(h) composed, points mode, 1 kHz real time, nearby_constrained, {seconds} s")
+        res["points"] = composed(work, "nearby_constrained", seconds)
+        log(f"(h) the same with a CPU hog on one core, {seconds} s")
+        res["points_hog"] = composed(work, "nearby_constrained", seconds, hog=True)
+        log(f"(h) composed, whole arm, 1 kHz real time, human_reaches_in, {whole_arm_s} s")
+        res["whole_arm"] = composed(work, "human_reaches_in", whole_arm_s, judge=False)
+        log(f"(h) fast mode, nearby_constrained, {short_s} s")
+        res["fast"] = composed(work, "nearby_constrained", short_s, realtime=False, judge=False)
+        res["settings"] = {"all_on": composed(work, "nearby_constrained", short_s, judge=False)}
+        for name, off in SETTINGS_OFF.items():
+            log(f"(h) real-time settings: {name} off, {short_s} s")
+            res["settings"][f"{name}_off"] = composed(work, "nearby_constrained", short_s, extra=(off,), judge=False)
+        res["dds_realtime_held_fraction_by_period_ms"] = dds_by_period(work, dds_s)
+    return res
+
+
+def summary(res: dict) -> None:
+    """The issue's keys at the top level of results.json."""
+    c = res.get("composed")
+    if not c:
+        return
+    p, h, w, f = c["points"], c["points_hog"], c["whole_arm"], c["fast"]
+    res["composed_missed_fraction"] = p.get("missed_fraction")
+    res["composed_max_consecutive_misses"] = p.get("max_consecutive_misses")
+    res["composed_wakeup_p99_us"] = p.get("wakeup_lateness_us", {}).get("p99")
+    res["composed_cycle_p99_us"] = p.get("cycle_us", {}).get("p99")
+    res["composed_max_energy_excess_solved_J"] = p.get("max_energy_excess_solved_J")
+    res["composed_whole_arm_missed_fraction"] = w.get("missed_fraction")
+    res["composed_hog_missed_fraction"] = h.get("missed_fraction")
+    res["fast_mode_steps_per_s"] = (f["periods"] / f["wall_s"]) if f.get("wall_s") else None
+    res["dds_realtime_held_fraction_by_period_ms"] = c["dds_realtime_held_fraction_by_period_ms"]
+
+
+COMPOSED_TARGETS = [  # (key, label, target, met) — the real-time issue's table
+    ("composed_missed_fraction", "1 kHz, points mode (nearby_constrained): missed periods", "≤ 0.1 %", lambda v: v <= 1e-3),
+    ("composed_max_consecutive_misses", "the same: longest run of misses", "≤ 2", lambda v: v <= 2),
+    ("composed_wakeup_p99_us", "the same: wake-up lateness p99 [µs]", "≤ 100", lambda v: v <= 100),
+    ("composed_cycle_p99_us", "the same: cycle time (read + update + write) p99 [µs]", "≤ 600", lambda v: v <= 600),
+    ("composed_max_energy_excess_solved_J", "the same: energy excess on solved ticks, in the plant [J]", "≤ 1e-4",
+     lambda v: v <= 1e-4),
+    ("composed_whole_arm_missed_fraction", "1 kHz, whole arm (human_reaches_in): missed periods", "≤ 1 %", lambda v: v <= 0.01),
+    ("composed_hog_missed_fraction", "1 kHz, points mode, CPU hog on one core: missed periods", "≤ 2 %", lambda v: v <= 0.02),
+    ("fast_mode_steps_per_s", "fast mode, nearby_constrained [steps/s]", "≥ 2000", lambda v: v >= 2000),
+]
+
+
+def _shown(key, v):
+    if v is None:
+        return "not measured"
+    if key.endswith("fraction"):
+        return f"{100 * v:.2f} %"
+    return f"{v:.2g}" if abs(v) < 0.01 else f"{v:.0f}"
+
+
+def readme_table(res: dict) -> str:
+    """The Performance section's part for the robot's process, from results.json alone."""
+    c = res.get("composed")
+    if not c:
+        return "(h) not measured: `python bench/bench_composed.py`."
+    m = c["machine"]
+    L = [f"**(h) The loop in the robot's process** (`control_node`, `bringup --composed --realtime`, with its "
+         f"obstacle or human node), measured by `make bench` on {m['cpu']}, {m['cores']} cores, {m['date']}.", "",
+         "| metric | target | measured | met |", "|---|---|---|---|"]
+    for key, label, target, ok in COMPOSED_TARGETS:
+        v = res.get(key)
+        L.append(f"| {label} | {target} | {_shown(key, v)} | {'' if v is None else 'yes' if ok(v) else '**no**'} |")
+    L += ["", "| run | periods | missed | held / braked | longest miss run | wake-up p50 / p99 [µs] | "
+              "update p50 / p99 [µs] | cycle p50 / p99 [µs] |", "|---|---|---|---|---|---|---|---|"]
+    rows = [("points, 1 kHz", c["points"]), ("points, 1 kHz, CPU hog", c["points_hog"]),
+            ("whole arm, 1 kHz", c["whole_arm"])] + [(f"settings: {k.replace('_', ' ')}", v) for k, v in c["settings"].items()]
+    for name, r in rows:
+        if "periods" not in r:
+            L.append(f"| {name} | failed (exit {r.get('returncode')}) | | | | | | |")
+            continue
+        w, u, cy = r["wakeup_lateness_us"], r["update_us"], r["cycle_us"]
+        L.append(f"| {name} | {r['periods']} | {100 * r['missed_fraction']:.2f} % | {r['held']} / {r['braked']} | "
+                 f"{r['max_consecutive_misses']} | {w['p50'] or 0:.0f} / {w['p99'] or 0:.0f} | {u['p50']:.0f} / {u['p99']:.0f} | "
+                 f"{cy['p50']:.0f} / {cy['p99']:.0f} |")
+    d = res.get("dds_realtime_held_fraction_by_period_ms", {})
+    L += ["", "**(d') The DDS path in real time** (separate sim and controller processes, no recorder): held or "
+              "braked steps by period: " + ", ".join(f"{k} ms: {_shown('fraction', v)}" for k, v in d.items()) + "."]
+    return "\n".join(L)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="1 kHz points-mode runs, with and without the hog [s]")
+    ap.add_argument("--short-s", type=float, default=15.0, help="each settings run and the fast-mode run [s]")
+    ap.add_argument("--dds-s", type=float, default=20.0, help="each DDS period's run [s]")
+    ap.add_argument("--whole-arm-s", type=float, default=25.0, help="the whole-arm run [s]")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    a = ap.parse_args(argv)
+    res = json.loads(a.out.read_text()) if a.out.exists() else {}
+    from bench_perf import machine  # noqa: PLC0415
+    res["composed"] = {"machine": machine(), **composed_section(a.seconds, a.short_s, a.dds_s, a.whole_arm_s)}
+    summary(res)
+    a.out.write_text(json.dumps(res, indent=1) + "\n")
+    print(json.dumps({k: res[k] for k in res if k.startswith(("composed_", "fast_mode", "dds_realtime"))}, indent=1))
+    log(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

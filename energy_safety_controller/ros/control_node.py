@@ -1,0 +1,292 @@
+"""control_node: the robot's process — the PyBullet LWR4 and the SafetyController in one 1 kHz loop.
+
+As ros2_control_node (and the authors' Orocos deployer): a dedicated loop thread runs read →
+update → write against absolute deadlines (control_loop.ControlLoop); the executor thread serves
+ROS. Inputs (obstacles, keypoints, target poses, parameters) are validated here, in the executor,
+and reach the loop as closures appended to its inbox, taken between two ticks. The loop appends
+every period to a ring buffer; the executor drains it at loop.publish_rate_hz into joint_states,
+~/energy, ~/solver, /clock, the plant log (loop.plant_log_path) and the statistics on
+/diagnostics. Nothing the loop does waits on a lock or a publish. loop.mode fast: no sleeping.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from .. import realtime
+from ..control_loop import ControlLoop, SimulatedRobot
+from ..controller import SafetyController
+from ..failsafe import StatusWindow
+from ..params import COMPOSED, CONTROLLER, SIM, runtime_change_refused
+from ..run_log import RunRecorder
+from ..tracks import malformed_sample
+from .controller_node import controller_diagnostic, energy_message, solver_message
+from .ros_common import (OBSTACLE_SUB, RELIABLE, SchemaParameters, keypoint_array, pose_target, s_to_stamp,
+                         sample_stamp, spin_node)
+
+STATS_WINDOW = 10_000   # periods behind the /diagnostics statistics (10 s at 1 kHz)
+
+
+class ControlNode(Node):
+    def __init__(self):
+        super().__init__("control_node")
+        self.params = SchemaParameters(self, COMPOSED, self._on_config, runtime_change_refused)
+        cfg = self.startup = self.params.config
+        ctrl_cfg, self.sim_cfg = cfg.subset(CONTROLLER), cfg.subset(SIM)
+        from ..simulation import make_plant  # noqa: PLC0415 - pybullet prints a banner on import
+        self.plant = make_plant(self.sim_cfg, ctrl_cfg)
+        self.person = bool(cfg["human.keypoint_count"])
+        self.person_built = bool(cfg["human.initial_keypoints_m"]) or not self.person
+        self.core = SafetyController(ctrl_cfg)
+        self.robot = SimulatedRobot(self.plant, cfg["brake.gain_1_s"], link_contacts=self.person)
+        self.ring: deque = deque()            # Periods, loop → executor
+        self.loop_warnings: deque = deque()   # texts, loop → executor (logged there)
+        self.loop = ControlLoop(self.robot, self.core, cfg["sim.max_hold_steps"],
+                                realtime=cfg["loop.mode"] == "realtime", on_period=self.ring.append,
+                                warn=self.loop_warnings.append)
+        links = [self.plant.link_names[i] for i in sorted(self.plant.link_names)]
+        bodies = list(cfg["obstacles.names"]) + (list(cfg["human.segment_names"]) if self.person else [])
+        self.recorder = RunRecorder(self.plant.joint_names, bodies, links)   # the plant's bodies() once built
+        self.record = bool(cfg["loop.plant_log_path"])
+        self.status = StatusWindow()
+        self.last_tel, self.last_tel_t = None, math.nan
+        self.latest_t = 0.0                   # robot time of the newest period (the controller clock)
+        self.rejections = {"malformed": 0, "off_clock_or_frame": 0}
+        self.window = {k: deque(maxlen=STATS_WINDOW) for k in ("exec_s", "lateness_s", "cycle_s")}
+        self.max_backlog = 0
+        self.settings_warnings: list[str] = []
+        self.js_pub = self.create_publisher(JointState, "joint_states", RELIABLE)
+        self.clock_pub = self.create_publisher(ClockMsg, "/clock", RELIABLE)
+        self.energy_pub = self.create_publisher(Float64MultiArray, "~/energy", RELIABLE)
+        self.solver_pub = self.create_publisher(Float64MultiArray, "~/solver", RELIABLE)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
+            self.create_subscription(PointStamped, topic,
+                                     lambda msg, n=name, tp=topic: self._on_obstacle(n, tp, msg), OBSTACLE_SUB)
+        if self.person:
+            self.create_subscription(PoseArray, cfg["human.topic"], self._on_keypoints, OBSTACLE_SUB)
+        self.create_subscription(PoseStamped, "~/target_pose", self._on_target, 10)
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0 / cfg["loop.publish_rate_hz"], self._drain, clock=wall)
+        self.create_timer(1.0, self._publish_diagnostics, clock=wall)
+        self._stop = threading.Event()
+        self.done = False                     # the loop ended (loop.duration_s reached): spin_node exits
+        if cfg["loop.mode"] == "realtime" and cfg["thread_priority"] > 1:
+            # the executor thread holds the GIL the loop needs: one step below the loop, so that a
+            # process of ordinary priority cannot preempt it while it holds the GIL (the loop waiting)
+            realtime.set_thread_priority(cfg["thread_priority"] - 1)
+        self.thread = threading.Thread(target=self._run_loop, name="control_loop", daemon=True)
+        self.thread.start()
+        self.get_logger().info(f"control_node ready: {cfg['loop.mode']} at {1.0 / self.plant.dt:.0f} Hz, "
+                               f"{len(self.core.obstacles)} obstacle(s), safety "
+                               f"{'on' if cfg['safety.enabled'] else 'off'}")
+
+    # -- the loop thread -------------------------------------------------------------------------
+    def _run_loop(self):
+        cfg = self.startup
+        warnings = []
+        if cfg["loop.mode"] == "realtime":
+            warnings += [realtime.set_thread_priority(cfg["thread_priority"]),
+                         realtime.set_cpu_affinity(cfg["cpu_affinity"]),
+                         realtime.lock_memory() if cfg["lock_memory"] else None]
+            realtime.set_switch_interval(cfg["loop.switch_interval_s"])
+            realtime.keep_collector_out(cfg["loop.gc_freeze"])
+        self.settings_warnings = [w for w in warnings if w]
+        for w in self.settings_warnings:
+            self.loop_warnings.append(w)
+        duration = cfg["loop.duration_s"] or None
+        try:
+            self.loop.run(duration, stop=self._stop.is_set)
+        finally:
+            self.done = True
+
+    # -- inputs (executor thread): validated here, handed over between two ticks ------------------
+    def _on_config(self, cfg):
+        ctrl, changed = cfg.subset(CONTROLLER), cfg
+        brake, hold = cfg["brake.gain_1_s"], cfg["sim.max_hold_steps"]
+
+        def apply():
+            self.core.request_config(ctrl)          # applied at the start of the next tick
+            self.robot.brake_gain_1_s, self.loop.max_hold_steps = brake, hold
+        self.loop.inbox.append(apply)
+        if self.record:
+            self.recorder.add_parameters(self.latest_t + self.plant.dt, changed.as_dict())
+
+    def _stamp(self, what, header):
+        stamp, why = sample_stamp(what, header, self.startup["base_frame"], self.latest_t,
+                                  self.params.config["obstacles.max_stamp_offset_s"])
+        if why is not None:
+            self.rejections["off_clock_or_frame"] += 1
+            self.get_logger().error(why, throttle_duration_sec=2.0)
+        return stamp
+
+    def _on_obstacle(self, name, topic, msg: PointStamped):
+        stamp = self._stamp(f"obstacle '{name}'", msg.header)
+        if stamp is None:
+            return
+        p = np.array([msg.point.x, msg.point.y, msg.point.z], float)
+        why = malformed_sample(name, p, stamp)
+        if why is not None:
+            self.rejections["malformed"] += 1
+            self.get_logger().error(f"{why} (fail-safe: last valid sample kept)", throttle_duration_sec=2.0)
+            return
+
+        def apply():
+            self.plant.move_obstacle(name, p)        # the world: the body is where it was seen
+            why = self.core.set_obstacle(name, p, stamp)
+            if why is not None:
+                self.loop_warnings.append(f"{why} (fail-safe: last valid sample kept)")
+        self.loop.inbox.append(apply)
+        if self.record:
+            self.recorder.add_obstacle(topic, stamp, p)
+
+    def _on_keypoints(self, msg: PoseArray):
+        cfg = self.startup
+        stamp = self._stamp(f"person '{cfg['human.name']}'", msg.header)
+        if stamp is None:
+            return
+        kp = keypoint_array(msg)
+        if kp.shape != (cfg["human.keypoint_count"], 3) or np.any(np.isinf(kp)):
+            self.rejections["malformed"] += 1
+            self.get_logger().error(f"person: {len(kp)} keypoints (finite or NaN: occluded), expected "
+                                    f"{cfg['human.keypoint_count']}; frame ignored", throttle_duration_sec=2.0)
+            return
+        build = not self.person_built and bool(np.all(np.isfinite(kp)))
+        self.person_built = self.person_built or build
+
+        def apply():
+            from ..simulation import add_person, move_person  # noqa: PLC0415
+            if build:
+                add_person(self.plant, self.sim_cfg, kp)
+            for why in self.core.set_keypoints(kp, stamp):
+                self.loop_warnings.append(f"{why} (fail-safe: last valid sample kept)")
+            if self.person_built:
+                move_person(self.plant, self.sim_cfg, kp)
+        self.loop.inbox.append(apply)
+        if self.record:
+            self.recorder.add_keypoints(cfg["human.topic"], stamp, kp)
+
+    def _on_target(self, msg: PoseStamped):
+        p, R = pose_target(msg)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+            self.rejections["malformed"] += 1
+            self.get_logger().error("target pose: non-finite; ignored", throttle_duration_sec=2.0)
+            return
+        self.loop.inbox.append(lambda: self.core.set_target_pose(p, R))
+
+    # -- outputs (executor thread) ------------------------------------------------------------------
+    def _drain(self):
+        """Take every period the loop appended since the last call; publish the newest."""
+        self.max_backlog = max(self.max_backlog, len(self.ring))
+        newest = None
+        while self.ring:
+            p = self.ring.popleft()
+            newest = p
+            if self.record:
+                self.recorder.add(p)
+            self.window["exec_s"].append(p.exec_s)
+            self.window["cycle_s"].append(p.cycle_s)
+            self.window["lateness_s"].append(p.lateness_s)
+            if p.telemetry is not None:
+                self.status.add(p.telemetry)
+                self.last_tel, self.last_tel_t = p.telemetry, p.t_s
+        while self.loop_warnings:
+            self.get_logger().warn(self.loop_warnings.popleft(), throttle_duration_sec=1.0)
+        if newest is None:
+            return
+        self.latest_t = newest.t_s
+        js = JointState()
+        s_to_stamp(newest.t_s, js.header.stamp)
+        js.name = self.plant.joint_names
+        js.position, js.velocity = newest.q.tolist(), newest.qd.tolist()
+        if newest.tau_applied is not None:
+            js.effort = newest.tau_applied.tolist()
+        self.js_pub.publish(js)
+        clk = ClockMsg()
+        s_to_stamp(newest.t_s, clk.clock)
+        self.clock_pub.publish(clk)
+        tel = self.last_tel
+        if tel is not None and self.energy_pub.get_subscription_count() > 0:
+            self.energy_pub.publish(energy_message(tel, self.last_tel_t))
+        if tel is not None and self.solver_pub.get_subscription_count() > 0:
+            self.solver_pub.publish(solver_message(tel, self.last_tel_t, newest.exec_s * 1e6))
+
+    def loop_statistics(self) -> dict:
+        """ros2_control's figures over the last STATS_WINDOW periods, and the run's counts."""
+        s = self.loop.stats
+        out = {"periods": s.periods, "commanded": s.commanded, "held": s.held, "braked": s.braked,
+               "overruns": s.overruns, "missed_periods": s.missed_periods,
+               "max_consecutive_misses": s.max_consecutive_misses, "update_faults": s.update_faults,
+               "missed_fraction": (s.held + s.braked) / s.periods if s.periods else 0.0,
+               "ring_backlog_max": self.max_backlog}
+        for key in ("exec_s", "lateness_s", "cycle_s"):
+            a = np.asarray(self.window[key], float)
+            a = a[np.isfinite(a)]
+            if a.size:
+                out[f"{key[:-2]}_mean_us"] = float(a.mean()) * 1e6
+                out[f"{key[:-2]}_std_us"] = float(a.std()) * 1e6
+                out[f"{key[:-2]}_p99_us"] = float(np.percentile(a, 99)) * 1e6
+        return out
+
+    def _publish_diagnostics(self):
+        realtime.collect_young()
+        cfg = self.params.config
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        ctrl = controller_diagnostic("energy_safety_controller: controller", self.status, self.last_tel,
+                                     self.startup, cfg, self.core.obstacles)
+        if any(self.rejections.values()):
+            ctrl.values.append(KeyValue(key="inputs rejected", value=str(self.rejections)))
+        st = DiagnosticStatus(name="energy_safety_controller: control loop", hardware_id="lwr4")
+        stats = self.loop_statistics()
+        st.values = [KeyValue(key=k, value=f"{v:.1f}" if isinstance(v, float) else str(v)) for k, v in stats.items()]
+        st.values += [KeyValue(key="settings refused", value=w) for w in self.settings_warnings]
+        period_us = self.plant.dt * 1e6
+        missed, cycle = stats["missed_fraction"], stats.get("cycle_p99_us", stats.get("exec_p99_us", 0.0))
+        text = (f"{stats['periods']} periods, {missed:.2%} missed ({stats['overruns']} overruns, at most "
+                f"{stats['max_consecutive_misses']} in a row), cycle p99 {cycle:.0f} us of {period_us:.0f} us")
+        if missed > cfg["diagnostics.missed_fraction_error"] or cycle > cfg["diagnostics.cycle_time_error_fraction"] * period_us:
+            st.level = DiagnosticStatus.ERROR
+        elif missed > cfg["diagnostics.missed_fraction_warn"] or cycle > cfg["diagnostics.cycle_time_warn_fraction"] * period_us:
+            st.level = DiagnosticStatus.WARN
+        else:
+            st.level = DiagnosticStatus.OK
+        st.message = text
+        arr.status = [ctrl, st]
+        self.diag_pub.publish(arr)
+
+    # -- end ----------------------------------------------------------------------------------------
+    def shutdown(self):
+        """Stop the loop at its next period, take what it left in the ring, write the plant log."""
+        self._stop.set()
+        self.thread.join(timeout=1.0)
+        try:
+            self._drain()
+        except Exception:  # noqa: BLE001 - the context may be going down: the log still gets the periods
+            while self.ring:
+                self.recorder.add(self.ring.popleft())
+        path = self.startup["loop.plant_log_path"]
+        if path:
+            self.recorder.loop_stats = self.loop.stats.summary()
+            self.recorder.save(path)
+        self.plant.close()
+
+
+def main(args=None) -> int:
+    return spin_node(ControlNode, args, cleanup=lambda node: node.shutdown(), schema_node=COMPOSED, doc=__doc__)
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

@@ -1,0 +1,216 @@
+"""control_node: the controller in the robot's process, over real DDS for everything but the loop."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import PointStamped, PoseArray, Pose
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParametersAtomically
+from rosgraph_msgs.msg import Clock
+
+from energy_safety_controller.bag_io import plant_log
+from energy_safety_controller.experiments import load_scenario
+from energy_safety_controller.params import composed_yaml
+from energy_safety_controller.ros.ros_common import LATCHED, s_to_stamp
+from energy_safety_controller.run_log import load_run
+from energy_safety_controller.safety import EnergyLimitParams, energy_limit
+from energy_safety_controller.simulation import run
+
+from ros_helpers import CONFIG, ROOT, Listener, spin_until, stop
+
+pytestmark = pytest.mark.ros
+_DOMAINS = iter(range(1000))
+
+
+@pytest.fixture
+def ros():
+    base = int(os.environ["ROS_DOMAIN_ID"])
+    domain = 1 + (base + 11 * next(_DOMAINS) + 101) % 230
+    old = os.environ["ROS_DOMAIN_ID"]
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    rclpy.init(domain_id=domain)
+    yield
+    rclpy.try_shutdown()
+    os.environ["ROS_DOMAIN_ID"] = old
+
+
+def control_node(tmp_path, scenario, params=(), prefix=()):
+    files = [CONFIG / "defaults.yaml", CONFIG / f"{scenario}.yaml"]
+    yml = tmp_path / "control_node.yaml"
+    yml.write_text(composed_yaml(files))
+    cmd = [*prefix, sys.executable, "-m", "energy_safety_controller.ros.control_node", "--ros-args",
+           "--params-file", str(yml)]
+    for p in params:
+        cmd += ["-p", p]
+    log = tmp_path / "control_node.log"
+    return subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=open(log, "w"),
+                            stderr=subprocess.STDOUT), log
+
+
+def wait_ready(proc, log, timeout=60.0):
+    t0 = time.monotonic()
+    while "control_node ready" not in log.read_text():
+        assert proc.poll() is None, log.read_text()
+        assert time.monotonic() - t0 < timeout, log.read_text()
+        time.sleep(0.05)
+
+
+def _param(name, value):
+    return ParameterMsg(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value)))
+
+
+def test_fast_mode_equals_the_in_process_run(ros, tmp_path):
+    """loop.mode fast, static obstacle (nearby_constrained): the plant log's states equal
+    simulation.run's to 1e-9 rad; every period answered by its own tick."""
+    proc, log = control_node(tmp_path, "nearby_constrained",
+                             ["loop.mode:=fast", "loop.duration_s:=2.0", f"loop.plant_log_path:={tmp_path / 'run.npz'}"])
+    assert proc.wait(timeout=120) == 0, log.read_text()
+    r = load_run(tmp_path / "run.npz")
+    ref = run(load_scenario("nearby_constrained", 2.0), progress=False)["log"]
+    assert len(r["q"]) == len(ref["q"]) == 2000
+    assert np.max(np.abs(r["q"][1:] - ref["q"][:-1])) <= 1e-9      # plant log: state before each step
+    assert set(r["kind"]) == {"commanded"}
+
+
+def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ros, tmp_path):
+    """Real time. This process hammers three safety parameters between two consistent sets
+    (atomically) and publishes an obstacle far from where the node started it. Every tick's
+    E_limit(d) is that of one set, never a mix (a half-applied config would mix them); both sets
+    reach the loop; the obstacle does too, and the plant (the replica, from the recorded samples)
+    measures the distance the controller used."""
+    path = tmp_path / "run.npz"
+    proc, log = control_node(tmp_path, "nearby_constrained",
+                             ["loop.duration_s:=14.0", f"loop.plant_log_path:={path}",
+                              "obstacles.max_speed_m_s:=[2.0]", "obstacles.max_acceleration_m_s2:=[10.0]"])
+    node = rclpy.create_node("hammer")
+    now = [0.0]
+    node.create_subscription(Clock, "/clock", lambda m: now.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
+    pub = node.create_publisher(PointStamped, "obstacle", LATCHED)
+    cli = node.create_client(SetParametersAtomically, "/control_node/set_parameters_atomically")
+    sets = [(0.01, 0.44, 0.8), (0.03, 0.9, 0.7)]
+    try:
+        wait_ready(proc, log)
+        assert cli.wait_for_service(timeout_sec=30.0)
+        assert spin_until(node, lambda: now[0] > 0.2, 30.0)
+        obstacle = np.array([0.5, 0.0, 1.3])   # 0.8–1.1 m from the path: inside both sets' working zone
+        futures = []
+        for k in range(60):
+            E, kN, ds = sets[k % 2]
+            futures.append(cli.call_async(SetParametersAtomically.Request(parameters=[
+                _param("safety.E_safe_J", E), _param("safety.k_N", kN), _param("safety.d_safe_m", ds)])))
+            m = PointStamped()
+            m.header.frame_id = "lwr_base_link"
+            s_to_stamp(now[0], m.header.stamp)
+            m.point.x, m.point.y, m.point.z = map(float, obstacle)
+            pub.publish(m)
+            spin_until(node, lambda: futures[-1].done(), 5.0, step=0.02)
+            time.sleep(0.05)
+        assert all(f.done() for f in futures), [k for k, f in enumerate(futures) if not f.done()]
+        assert all(f.result().result.successful for f in futures), [f.result().result.reason for f in futures]
+        assert proc.wait(timeout=60) == 0, log.read_text()
+    finally:
+        stop(proc)
+        node.destroy_node()
+    r = load_run(path)
+    seen = set()
+    for e in r["energy_telemetry"]:
+        d, lim = np.asarray(e["distance_m"]), np.asarray(e["energy_limit_J"])
+        ok = [k for k, (E, kN, ds) in enumerate(sets)
+              if np.allclose(lim, energy_limit(d, EnergyLimitParams(E, kN, ds, 1.5)), rtol=0, atol=1e-12)]
+        assert ok, f"t = {e['t_s'][0]:.3f} s: E_limit {lim} at d {d} is no set's, a mix"
+        if len(ok) == 1:
+            seen.add(ok[0])
+    assert seen == {0, 1}
+    assert len(r["parameter_events"]) == 60
+    # the obstacle reached the loop: the controller's distance is the plant's, from the recorded samples
+    assert len(r["obstacles"]) >= 50
+    scn = load_scenario("nearby_constrained")
+    sim = scn.sim
+    log_p = plant_log(r, scn.controller, sim)
+    t_ctrl = np.array([e["t_s"][0] for e in r["energy_telemetry"]])
+    d_ctrl = np.array([e["distance_m"][0] for e in r["energy_telemetry"]])
+    late = t_ctrl > r["obstacles"][5][1]
+    i = np.searchsorted(log_p["t"], t_ctrl[late] + 1e-3 - 1e-9)
+    keep = i < len(log_p["t"])
+    gap = np.abs(log_p["distance"][i[keep], 0] - d_ctrl[late][keep])
+    assert np.median(gap) < 2e-3, np.median(gap)          # one step of motion apart
+    assert abs(np.median(d_ctrl[late]) - np.median(d_ctrl[~late][:200])) > 0.1   # it moved
+
+
+def test_malformed_inputs_are_refused_in_the_executor_and_never_reach_the_loop(ros, tmp_path):
+    """NaN and infinite points, a foreign frame, a stale stamp: refused with a reason in the executor
+    thread (the node's rejection count), never handed to the loop (its tracks count no rejection),
+    the loop runs on."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    path = tmp_path / "run.npz"
+    proc, log = control_node(tmp_path, "nearby_constrained", ["loop.duration_s:=6.0", f"loop.plant_log_path:={path}"])
+    node = Listener({"/diagnostics": DiagnosticArray, "/clock": Clock})
+    pub = node.create_publisher(PointStamped, "obstacle", 10)
+    try:
+        wait_ready(proc, log)
+        assert spin_until(node, lambda: len(node.msgs["/clock"]) > 10, 30.0)
+        t = node.msgs["/clock"][-1].clock
+        for xyz, frame, dt in (((float("nan"), 0.0, 0.3), "lwr_base_link", 0.0), ((float("inf"), 0.0, 0.3), "lwr_base_link", 0.0),
+                               ((0.6, 1.15, 0.3), "world", 0.0), ((0.6, 1.15, 0.3), "lwr_base_link", 50.0)):
+            m = PointStamped()
+            m.header.frame_id = frame
+            s_to_stamp(t.sec + t.nanosec * 1e-9 + dt, m.header.stamp)
+            m.point.x, m.point.y, m.point.z = xyz
+            pub.publish(m)
+        def refused():
+            for d in node.msgs["/diagnostics"]:
+                for st in d.status:
+                    kv = {v.key: v.value for v in st.values}
+                    if "inputs rejected" in kv:
+                        return kv
+            return None
+        assert spin_until(node, lambda: refused() is not None and refused()["inputs rejected"] ==
+                          "{'malformed': 2, 'off_clock_or_frame': 2}", 20.0), refused()
+        kv = refused()
+        assert "obstacle rejected_nonfinite" not in kv          # the loop's track never saw them
+        assert proc.wait(timeout=60) == 0, log.read_text()
+    finally:
+        stop(proc)
+        node.destroy_node()
+    text = log.read_text()
+    assert "non-finite sample" in text and "frame 'world' rejected" in text   # the next of each: throttled
+    r = load_run(path)
+    assert len(r["t"]) >= 5900 and np.all(np.isfinite(r["q"]))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_and_sigterm_end_the_loop_quietly_within_half_a_second(ros, tmp_path, sig):
+    proc, log = control_node(tmp_path, "nearby_constrained")
+    try:
+        wait_ready(proc, log)
+        time.sleep(1.5)
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        code = proc.wait(timeout=10.0)
+        elapsed = time.monotonic() - t0
+    finally:
+        stop(proc)
+    text = log.read_text()
+    assert code == 0, text
+    assert elapsed < 0.5, f"{sig.name}: {elapsed:.2f} s to exit"
+    assert "Traceback" not in text and "error" not in text.lower()
+
+
+def test_a_refused_sched_fifo_warns_once_and_the_loop_runs(ros, tmp_path):
+    """Without CAP_SYS_NICE (capsh drops it; RLIMIT_RTPRIO is 0) SCHED_FIFO is refused: one warning
+    naming thread_priority, and the loop runs its periods."""
+    if subprocess.run(["sh", "-c", "command -v capsh"], capture_output=True).returncode != 0:
+        pytest.fail("capsh is needed to drop CAP_SYS_NICE for this test (package libcap2-bin)")
+    path = tmp_path / "run.npz"
+    proc, log = control_node(tmp_path, "nearby_constrained",
+                             ["loop.duration_s:=2.0", f"loop.plant_log_path:={path}", "thread_priority:=60"],
+                             prefix=["capsh", "--drop=cap_sys_nice", "--", "-c", 'exec "$0" "$@"'])
+    assert proc.wait(timeout=60) == 0, log.read_text()
+    text = log.read_text()
+    assert text.count("SCHED_FIFO refused") == 1, text
+    assert len(load_run(path)["t"]) >= 1990
