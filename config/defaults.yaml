@@ -419,7 +419,7 @@ control_node:
     # obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm) [-] (read-only)
     sim.ghost_obstacles: []
     # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
-    ros.executor: "single_threaded"
+    ros.executor: "events"
     # realtime (absolute deadlines on the monotonic clock; the robot steps every period, answered or not) or fast (no sleeping: as fast as the tick and the step allow, deterministic) [-] (read-only)
     loop.mode: "realtime"
     # stop after this much robot time and exit (0: run until Ctrl-C/SIGTERM) [s] (read-only)

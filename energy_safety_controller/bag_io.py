@@ -15,6 +15,7 @@ from .failsafe import brake_decay
 from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples
 from .params import Config, answered_stamp_ns
+from .run_log import pad_rows
 from .safety import EnergyLimitParams
 from .simulation import PlantProbe, make_plant, safety_probes
 
@@ -91,8 +92,7 @@ def read_run(bag: Path) -> dict:
             "qd": np.array([states[k][3] for k in keys]), "tau": np.array([states[k][4] for k in keys]),
             "tau_cmd": tau_cmd, "commands_recorded": len(cmds), "obstacles": obstacles,
             # the person's bodies appear with the first keypoint frame: pad the rows before it
-            "contact_force": (np.array([np.pad(c, (0, max(map(len, contacts)) - len(c))) for c in contacts])
-                              if contacts else np.zeros((len(t), 1))),
+            "contact_force": pad_rows(contacts) if contacts else np.zeros((len(t), 1)),
             "energy_telemetry": energy, "solver": solver, "parameter_events": params,
             "keypoints": keypoints, "link_contacts": link_contacts, "answers": answers}
 

@@ -138,7 +138,7 @@ class ControlLoop:
         self._misses = 0
         self._last_warn = -math.inf
         self._wake = math.nan
-
+        self.busy = False            # between wake-up and write: other threads keep off the GIL
     def run(self, duration_s: float | None = None, stop=None) -> LoopStats:
         """Periods until the robot's time reaches `duration_s` or `stop()` is true."""
         state = self.robot.read()
@@ -163,7 +163,9 @@ class ControlLoop:
                 self.stats.wakeups_s.append(now)
                 self.stats.lateness_s.append(now - deadline)
                 self._wake = now
+            self.busy = True
             state, deadline = self._period(state, deadline)
+            self.busy = False
         self.stats.ended_s = self.clock()
         return self.stats
 

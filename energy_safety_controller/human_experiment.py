@@ -121,7 +121,7 @@ def comparison_table(metrics: dict) -> str:
     for k in COMPARE_KEYS:
         lines.append(f"| {k} | " + " | ".join(_fmt(metrics[v]["whole_arm"].get(k)) for v in variants) + " |")
     for k in ("ticks_solved", "ticks_yielding", "ticks_relaxed", "ticks_fallback", "ticks_without_telemetry",
-              "tick_p50_us", "tick_p99_us"):
+              "ticks_not_applied", "periods_missed_fraction", "tick_p50_us", "tick_p99_us"):
         lines.append(f"| {k} | " + " | ".join(_fmt(metrics[v].get(k)) for v in variants) + " |")
     regions = sorted({r for m in metrics.values() for r in m["whole_arm"]["per_region"]})
     for r in regions:
@@ -155,7 +155,40 @@ def ros_variant(out_dir: Path, duration_s=None) -> dict:
             "tick_p50_us": float(np.percentile(ticks, 50)), "tick_p99_us": float(np.percentile(ticks, 99))}
 
 
-def run_comparison(out_dir: Path, duration_s=None, progress=True, ros=False) -> dict:
+def composed_variant(out_dir: Path, realtime: bool, duration_s=None) -> dict:
+    """The whole-arm variant in the robot's process (bringup --composed: control_node, the person
+    from human_node over DDS), fast or at 1 kHz against the wall clock, judged from its plant
+    log in a PyBullet replica (bag_io.arm_log), every state."""
+    import subprocess  # noqa: PLC0415
+    import time  # noqa: PLC0415
+    from .bag_io import arm_log  # noqa: PLC0415
+    from .run_log import load_run  # noqa: PLC0415
+    path = out_dir / f"{SCENARIO}_{'realtime' if realtime else 'fast'}.npz"
+    path.unlink(missing_ok=True)   # an earlier run's log is never judged as this run's
+    cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", SCENARIO, "--composed",
+           "--plant-log", str(path)] + (["--realtime"] if realtime else []) + \
+        (["--duration", str(duration_s)] if duration_s else [])
+    print(f"[human_experiment] composed run: {' '.join(cmd[2:])}", file=sys.stderr, flush=True)
+    if subprocess.run(cmd, stderr=subprocess.DEVNULL if realtime else None).returncode != 0:
+        raise RuntimeError("bringup --composed failed")
+    scn = load_scenario(SCENARIO, duration_s)
+    run_ = load_run(path)
+    t0 = time.monotonic()
+    log = arm_log(run_, scn.controller, scn.sim, until_s=scn.duration_s)
+    print(f"[human_experiment] judged {len(log['t'])} states in {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
+    counts = {name: int(np.sum(log["outcome"] == code)) for name, code in
+              (("solved", 0), ("yielding", 4), ("relaxed", 1), ("fallback", 2), ("without_telemetry", -1),
+               ("not_applied", 3))}
+    ex = np.asarray(run_["exec_s"], float) * 1e6
+    ex = ex[np.isfinite(ex)]
+    kinds = np.asarray(run_["kind"])
+    return {"whole_arm": whole_arm_metrics(log, limit_params(scn.controller)), "duration_s": scn.duration_s,
+            **{f"ticks_{k}": v for k, v in counts.items()},
+            "periods_missed_fraction": float(np.mean(kinds != "commanded")) if len(kinds) else None,
+            "tick_p50_us": float(np.percentile(ex, 50)), "tick_p99_us": float(np.percentile(ex, 99))}
+
+
+def run_comparison(out_dir: Path, duration_s=None, progress=True, ros=False, composed=False) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics = {}
     for variant in VARIANTS:
@@ -168,6 +201,9 @@ def run_comparison(out_dir: Path, duration_s=None, progress=True, ros=False) -> 
         distance_map_figure(out_dir / f"{SCENARIO}_{variant}_distances.png",
                             f"{SCENARIO}, {variant}: closest distance per link × segment", out["log"], lim)
         metrics[variant] = m
+    if composed:
+        metrics["whole_arm_fast"] = composed_variant(out_dir, False, duration_s)
+        metrics["whole_arm_1khz"] = composed_variant(out_dir, True, duration_s)
     if ros:
         metrics["whole_arm_ros"] = ros_variant(out_dir, duration_s)
     region_bar_figure(out_dir / f"{SCENARIO}_regions.png", metrics)
@@ -182,21 +218,25 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="override the simulated duration [s]")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     ap.add_argument("--reuse", action="store_true", help="re-tabulate DIR's existing metrics instead of running")
-    ap.add_argument("--ros", action="store_true", help="also run whole-arm through bringup (lockstep, bag) and measure the bag")
+    ap.add_argument("--ros", action="store_true", help="also run whole-arm through bringup (DDS lockstep, bag) and measure the bag")
+    ap.add_argument("--composed", action="store_true",
+                    help="also run whole-arm in the robot's process (control_node), fast and at 1 kHz real time")
     ap.add_argument("--readme", action="store_true", help="write the table into README.md (source tree)")
     a = ap.parse_args(argv)
     if a.reuse:
         metrics = json.loads((a.out / f"{SCENARIO}_metrics.json").read_text())
     else:
-        metrics = run_comparison(a.out, a.duration, not a.quiet, a.ros)
+        metrics = run_comparison(a.out, a.duration, not a.quiet, a.ros, a.composed)
     table = comparison_table(metrics)
     print(table)
     if a.readme:
         from .params import replace_block  # noqa: PLC0415
         readme = Path(__file__).resolve().parents[1] / "README.md"
         note = (f"Measured by `human_experiment` ({SCENARIO}, {metrics['whole_arm'].get('duration_s', '')} s; "
-                "plant-side judge): `whole_arm` and `tip_only` in process, `whole_arm_ros` through bringup "
-                "(lockstep, separate processes, a bag replayed into a PyBullet replica). Every tick is judged: "
+                "plant-side judge): `whole_arm` and `tip_only` in process; `whole_arm_fast` and `whole_arm_1khz` in "
+                "the robot's process (control_node via bringup --composed, the person from human_node over DDS; "
+                "fast, and at 1 kHz against the wall clock), their plant logs replayed into a PyBullet replica; "
+                "`whole_arm_ros`, if present, through the DDS lockstep path (a bag). Every tick is judged: "
                 "solved ticks by S (the relative approach); yielding ticks (the person's own approach exceeds "
                 "E_limit) by S at the other pairs, and at the yielding pairs by the arm's share of S and by how much "
                 "its own approach speed along the true normal grew in one tick beyond the brake law's decay "

@@ -15,6 +15,9 @@ CONTROLLER, SIM, OBSTACLE, HUMAN = "controller_node", "sim_node", "obstacle_node
 # every controller and sim parameter but the DDS handshake's, plus its own (nodes=CONTROL).
 COMPOSED = "control_node"
 NOT_COMPOSED = frozenset({"sim.mode", "sim.command_timeout_s", "sim.clock_rate_hz"})
+# control_node's own defaults where they differ: its executor shares the GIL with the 1 kHz loop,
+# and rclpy's SingleThreadedExecutor spends ~6x the Python time per event (make bench, (h))
+COMPOSED_DEFAULTS = {"ros.executor": "events"}
 LWR_JOINTS = [f"lwr_joint_{i}" for i in range(1, 8)]
 STAMP_LABEL = "answers joint_states stamp_ns="   # a command's layout label: the state it answers
 
@@ -193,6 +196,11 @@ def belongs(spec: ParamSpec, node: str) -> bool:
     return node == COMPOSED and spec.name not in NOT_COMPOSED and (CONTROLLER in spec.nodes or SIM in spec.nodes)
 
 
+def default(spec: ParamSpec, node: str):
+    """The parameter's default for `node` (control_node overrides a few: COMPOSED_DEFAULTS)."""
+    return COMPOSED_DEFAULTS.get(spec.name, spec.default) if node == COMPOSED else spec.default
+
+
 def specs_for(node: str) -> list[ParamSpec]:
     return [p for p in SCHEMA if belongs(p, node)]
 
@@ -346,7 +354,7 @@ class Config:
 
     def __init__(self, node: str, values: dict | None = None):
         self.node = node
-        base = {p.name: p.default for p in specs_for(node)}
+        base = {p.name: default(p, node) for p in specs_for(node)}
         for k, val in (values or {}).items():
             if k not in base:
                 raise ParameterError(f"{k}: not a parameter of {node}")
@@ -436,7 +444,7 @@ def defaults_yaml() -> str:
         lines.append("  ros__parameters:")
         for p in specs_for(node):
             lines.append(f"    # {p.description} [{p.unit}]" + (" (read-only)" if p.read_only else ""))
-            lines.append(f"    {p.name}: {_fmt(p)}")
+            lines.append(f"    {p.name}: {_fmt(p, default(p, node))}")
         lines.append("")
     return "\n".join(lines)
 

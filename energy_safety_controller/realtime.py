@@ -26,6 +26,14 @@ def set_thread_priority(priority: int) -> str | None:
     return None
 
 
+def set_normal_priority() -> None:
+    """Back to SCHED_OTHER for the calling thread (a long clean-up must not run at real-time priority)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        pass
+
+
 def set_cpu_affinity(cpus) -> str | None:
     """Pin the calling thread to `cpus` (empty: any)."""
     cpus = set(int(c) for c in cpus)

@@ -52,6 +52,7 @@ def composed_run(name: str, out: Path, realtime: bool, duration=None) -> dict:
     control_node's plant log (every period's state and torque), with the loop's counts."""
     from .run_log import load_run  # noqa: PLC0415
     log_path = out / f"{name}_{'realtime' if realtime else 'fast'}.npz"
+    log_path.unlink(missing_ok=True)   # an earlier run's log is never judged as this run's
     cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", name, "--composed",
            "--plant-log", str(log_path)] + (["--realtime"] if realtime else [])
     if duration:
@@ -119,36 +120,51 @@ def _check(m: dict, scenario, key, pred):
     return "yes" if ok else "NO"
 
 
-def acceptance_table(in_proc: dict, ros: dict) -> str:
-    lines = ["| scenario | metric | acceptance | in-process | met | ROS (bag) | met |", "|---|---|---|---|---|---|---|"]
+def acceptance_table(columns: dict) -> str:
+    """Each acceptance row for each column (label → {scenario: metrics})."""
+    head = "| scenario | metric | acceptance | " + " | ".join(f"{c} | met" for c in columns) + " |"
+    lines = [head, "|---|---|---|" + "---|---|" * len(columns)]
     for scenario, key, rule, pred in ACCEPTANCE:
-        a, b = in_proc.get(scenario, {}), ros.get(scenario, {})
-        lines.append(f"| {scenario} | {key} | {rule} | {_fmt(a.get(key))} | {_check(in_proc, scenario, key, pred)} "
-                     f"| {_fmt(b.get(key))} | {_check(ros, scenario, key, pred)} |")
+        cells = [f"{_fmt(m.get(scenario, {}).get(key))} | {_check(m, scenario, key, pred)}" for m in columns.values()]
+        lines.append(f"| {scenario} | {key} | {rule} | " + " | ".join(cells) + " |")
     viol = lambda m: sum(m.get(k, 0) for k in ("joint_position_violations", "joint_velocity_violations", "torque_violations"))
     for scenario in ("free_motion", "nearby_constrained"):
-        lines.append(f"| {scenario} | limit violations | 0 | {viol(in_proc.get(scenario, {}))} | | "
-                     f"{viol(ros.get(scenario, {}))} | |")
+        lines.append(f"| {scenario} | limit violations | 0 | " +
+                     " | ".join(f"{viol(m.get(scenario, {}))} | " for m in columns.values()) + " |")
+    lines.append("| all | max_energy_excess_solved_J | ≤ 1e-4 | " + " | ".join(
+        f"{_fmt(max((v.get('max_energy_excess_solved_J') or 0.0) for v in m.values()) if m else None)} | "
+        for m in columns.values()) + " |")
     for key in ("ticks_relaxed", "ticks_fallback"):
-        lines.append(f"| all | {key} | 0 | {sum(m.get(key, 0) for m in in_proc.values())} | | "
-                     f"{sum(m.get(key, 0) for m in ros.values())} | |")
+        lines.append(f"| all | {key} | 0 | " + " | ".join(f"{sum(v.get(key, 0) for v in m.values())} | "
+                                                          for m in columns.values()) + " |")
+    for key, label in (("periods_missed_fraction", "periods missed (held or braked)"),
+                       ("fast_vs_in_process_max_dq_rad", "max |q − q_in-process| [rad]")):
+        if any(key in v for m in columns.values() for v in m.values()):
+            worst = [max((v[key] for v in m.values() if v.get(key) is not None), default=None) for m in columns.values()]
+            lines.append(f"| all (worst) | {label} | | " + " | ".join(f"{_fmt(w)} | " for w in worst) + " |")
     return "\n".join(lines)
 
 
-def report(in_proc: dict, ros: dict, out: Path) -> str:
+def report(columns: dict, out: Path) -> str:
     lines = ["# energy_safety_controller — results against Meguenani et al., IROS 2015", "",
-             "All values are measured in the plant (PyBullet state; for ROS runs, the recorded",
-             "/joint_states replayed into a PyBullet replica), never taken from the controller's prediction.",
-             "", "## Acceptance", "", acceptance_table(in_proc, ros), "",
-             "## All metrics", "", "| scenario | metric | paper | in-process | ROS (lockstep, bag) |", "|---|---|---|---|---|"]
+             "All values are measured in the plant (PyBullet state; for ROS runs, the recorded states",
+             "replayed into a PyBullet replica), never taken from the controller's prediction.",
+             "", "## Acceptance", "", acceptance_table(columns), "",
+             "## All metrics", "", "| scenario | metric | paper | " + " | ".join(columns) + " |",
+             "|---|---|---|" + "---|" * len(columns)]
     for name in SCENARIOS:
-        a, b = in_proc.get(name, {}), ros.get(name, {})
         paper = PAPER.get(name, {})
-        for k in TABLE_KEYS + ["joint_position_violations", "joint_velocity_violations", "torque_violations"]:
-            if k in a or k in b:
-                lines.append(f"| {name} | {k} | {paper.get(k, '')} | {_fmt(a.get(k))} | {_fmt(b.get(k))} |")
-    lines += ["", "Figures: `in_process/NAME.png` (in-process) and `ros/NAME_bag.png` (from the bag).", ""]
+        for k in TABLE_KEYS + ["joint_position_violations", "joint_velocity_violations", "torque_violations",
+                               "periods_missed_fraction", "fast_vs_in_process_max_dq_rad"]:
+            vals = [m.get(name, {}).get(k) for m in columns.values()]
+            if any(k in m.get(name, {}) for m in columns.values()):
+                lines.append(f"| {name} | {k} | {paper.get(k, '')} | " + " | ".join(_fmt(v) for v in vals) + " |")
+    lines += ["", "Figures: `in_process/NAME.png` (in-process) and `ros/NAME_bag.png` (from a DDS run's bag).", ""]
     return "\n".join(lines)
+
+
+COLUMNS = {"in_process": "in-process", "fast": "control_node, fast", "realtime": "control_node, 1 kHz real time",
+           "dds": "DDS lockstep (bag)"}
 
 
 def main(argv=None) -> int:
@@ -158,31 +174,53 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="override every scenario's duration [s]")
     ap.add_argument("--readme", action="store_true",
                     help="also write the acceptance table into README.md (source tree)")
+    ap.add_argument("--dds", action="store_true",
+                    help="add the DDS lockstep column (separate sim and controller processes, a bag): slow on 2 cores")
     ap.add_argument("--reuse", action="store_true",
                     help="re-measure existing results (in_process/metrics.json, ros/*_bag) instead of running")
     a = ap.parse_args(argv)
     names = a.scenario or SCENARIOS
     (a.out / "ros").mkdir(parents=True, exist_ok=True)
     done = a.out / "in_process" / "metrics.json"
+    t0 = time.monotonic()
     if a.reuse and done.exists():
         in_proc = {k: v for k, v in json.loads(done.read_text())["scenarios"].items() if k in names}
     else:
         print("[report] in-process runs", flush=True)
         in_proc = run_scenarios(names, a.out / "in_process", a.duration)
-    ros = {}
-    for name in names:
-        ros[name] = ros_run(name, a.out / "ros", a.duration, a.reuse)
-    (a.out / "ros" / "metrics.json").write_text(json.dumps({"scenarios": ros}, indent=2))
-    text = report(in_proc, ros, a.out)
+    columns = {COLUMNS["in_process"]: in_proc, COLUMNS["fast"]: {}, COLUMNS["realtime"]: {}}
+    for i, name in enumerate(names):
+        print(f"[report] {name} ({i + 1}/{len(names)}), {time.monotonic() - t0:.0f} s so far", flush=True)
+        fast = composed_run(name, a.out / "ros", realtime=False, duration=a.duration)
+        ref = a.out / "in_process" / name / "log.npz"
+        if ref.exists():   # the fast mode carries the lockstep column: shown equal, scenario by scenario
+            fast["fast_vs_in_process_max_dq_rad"] = fast_equality(a.out / "ros" / f"{name}_fast.npz", ref)
+        columns[COLUMNS["fast"]][name] = fast
+        columns[COLUMNS["realtime"]][name] = composed_run(name, a.out / "ros", realtime=True, duration=a.duration)
+        if a.dds:
+            columns.setdefault(COLUMNS["dds"], {})[name] = ros_run(name, a.out / "ros", a.duration, a.reuse)
+    (a.out / "ros" / "metrics.json").write_text(json.dumps({"columns": columns}, indent=2, default=str))
+    text = report(columns, a.out)
     (a.out / "REPORT.md").write_text(text)
     print(text)
-    print(f"[report] wrote {a.out / 'REPORT.md'}")
+    print(f"[report] wrote {a.out / 'REPORT.md'} ({time.monotonic() - t0:.0f} s)")
     if a.readme:
         from .params import replace_block  # noqa: PLC0415
         readme = Path(__file__).resolve().parents[1] / "README.md"
-        readme.write_text(replace_block(readme.read_text(), "acceptance", acceptance_table(in_proc, ros)))
+        readme.write_text(replace_block(readme.read_text(), "acceptance", acceptance_table(columns)))
         print(f"[report] wrote the acceptance table into {readme}")
     return 0
+
+
+def fast_equality(plant_log_path: Path, in_process_log: Path) -> float:
+    """max |q| difference between a fast control_node run (the state before each step) and the
+    in-process run (the state after each step), over their common steps."""
+    from .run_log import load_run  # noqa: PLC0415
+    q = load_run(plant_log_path)["q"][1:]
+    with np.load(in_process_log) as z:
+        ref = z["q"]
+    n = min(len(q), len(ref))
+    return float(np.max(np.abs(q[:n] - ref[:n]))) if n else float("nan")
 
 
 if __name__ == "__main__":

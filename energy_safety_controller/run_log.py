@@ -10,6 +10,16 @@ import numpy as np
 NOT_APPLIED = 3   # = bag_io.NOT_APPLIED: the step applied a held torque or the brake, not this tick's answer
 
 
+def pad_rows(rows) -> np.ndarray:
+    """Rows of growing length (the person's bodies appear with the first keypoint frame) as one
+    array, zero-padded on the right."""
+    width = max((len(r) for r in rows), default=0)
+    out = np.zeros((len(rows), width))
+    for i, r in enumerate(rows):
+        out[i, :len(r)] = r
+    return out
+
+
 class RunRecorder:
     """Fed from one thread (the executor's), with the loop's Periods taken off its ring buffer."""
 
@@ -74,13 +84,15 @@ class RunRecorder:
                 "tau": stack(self.tau), "tau_cmd": stack(self.tau_cmd), "kind": np.array(self.kind),
                 "commands_recorded": n, "obstacles": self.obstacles,
                 # the person's bodies appear with the first keypoint frame: pad the rows before it
-                "contact_force": (np.array([np.pad(c, (0, max(map(len, self.contact)) - len(c))) for c in self.contact])
-                                  if len(self.contact) == n and n else np.zeros((n, 1))),
+                "contact_force": self._contact_rows(n),
                 "energy_telemetry": self.energy, "solver": self.solver,
                 "parameter_events": self.parameter_events, "keypoints": self.keypoints,
                 "link_contacts": self.link_contacts, "answers": {},
                 "exec_s": np.array(self.exec_s, float), "lateness_s": np.array(self.lateness_s, float),
                 "cycle_s": np.array(self.cycle_s, float), "loop_stats": self.loop_stats}
+
+    def _contact_rows(self, n: int) -> np.ndarray:
+        return pad_rows(self.contact) if len(self.contact) == n and n else np.zeros((n, 1))
 
     def save(self, path) -> Path:
         path = Path(path)

@@ -43,3 +43,25 @@ def test_a_second_human_experiment_records_the_ros_run_again(tmp_path, monkeypat
     with pytest.raises(Recorded):
         human_experiment.ros_variant(tmp_path)
     assert seen == [False]
+
+
+def _bringup_sees_log(path, seen):
+    def fake_run(cmd, *a, **k):
+        assert "--composed" in cmd and cmd[cmd.index("--plant-log") + 1] == str(path)
+        seen.append(path.exists())
+        raise Recorded
+    return fake_run
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+def test_a_second_composed_run_never_judges_the_earlier_plant_log(tmp_path, monkeypatch, realtime):
+    """A composed run whose control_node writes nothing must not be judged on the last run's log."""
+    for name, runner in (("free_motion", lambda: report.composed_run("free_motion", tmp_path, realtime)),
+                         (human_experiment.SCENARIO, lambda: human_experiment.composed_variant(tmp_path, realtime))):
+        path = tmp_path / f"{name}_{'realtime' if realtime else 'fast'}.npz"
+        path.write_text("an earlier run")
+        seen = []
+        monkeypatch.setattr(subprocess, "run", _bringup_sees_log(path, seen))
+        with pytest.raises(Recorded):
+            runner()
+        assert seen == [False]

@@ -186,11 +186,13 @@ class ControlNode(Node):
         self.loop.inbox.append(lambda: self.core.set_target_pose(p, R))
 
     # -- outputs (executor thread) ------------------------------------------------------------------
-    def _drain(self):
-        """Take every period the loop appended since the last call; publish the newest."""
+    def _drain(self, everything=False):
+        """Take the periods the loop appended since the last call, while the loop is not in a
+        period (it and this thread share the GIL: the loop's update is not stretched by this
+        bookkeeping; what is left waits for the next call); publish the newest."""
         self.max_backlog = max(self.max_backlog, len(self.ring))
         newest = None
-        while self.ring:
+        while self.ring and (everything or not self.loop.busy):
             p = self.ring.popleft()
             newest = p
             if self.record:
@@ -271,8 +273,9 @@ class ControlNode(Node):
         """Stop the loop at its next period, take what it left in the ring, write the plant log."""
         self._stop.set()
         self.thread.join(timeout=1.0)
+        realtime.set_normal_priority()         # what follows (the log) is no real-time work
         try:
-            self._drain()
+            self._drain(everything=True)
         except Exception:  # noqa: BLE001 - the context may be going down: the log still gets the periods
             while self.ring:
                 self.recorder.add(self.ring.popleft())

@@ -10,7 +10,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..params import BY_NAME, Config, ParameterError, _check_value, answered_stamp_ns, specs_for
+from ..params import BY_NAME, Config, ParameterError, _check_value, answered_stamp_ns, default, specs_for
 
 _TYPES = {"double": (ParameterType.PARAMETER_DOUBLE, Parameter.Type.DOUBLE),
           "int": (ParameterType.PARAMETER_INTEGER, Parameter.Type.INTEGER),
@@ -67,14 +67,14 @@ class SchemaParameters:
     def __init__(self, node, schema_node: str, on_change=None, refuse=None):
         self.node, self.schema_node, self.on_change = node, schema_node, on_change
         self.refuse = refuse  # refuse(current Config, new Config) -> reason or None, for live changes
-        self.values = {p.name: p.default for p in specs_for(schema_node)}
+        self.values = {p.name: default(p, schema_node) for p in specs_for(schema_node)}
         self._declaring = True
         node.add_on_set_parameters_callback(self._on_set)
         for spec in specs_for(schema_node):
-            default = spec.default
-            if isinstance(default, list) and not default:
-                default = _TYPES[spec.type][1]  # typed, unset: rclpy cannot type an empty list
-            node.declare_parameter(spec.name, default, descriptor(spec))
+            value = default(spec, schema_node)
+            if isinstance(value, list) and not value:
+                value = _TYPES[spec.type][1]  # typed, unset: rclpy cannot type an empty list
+            node.declare_parameter(spec.name, value, descriptor(spec))
         self._declaring = False
         self.config = Config(schema_node, self.values)
 
@@ -119,7 +119,7 @@ def node_usage(prog: str, doc: str, schema_node: str) -> str:
              doc.strip().splitlines()[0], "", "parameters (name [unit] default: description):"]
     for spec in specs_for(schema_node):
         ro = " (read-only)" if spec.read_only else ""
-        lines.append(f"  {spec.name} [{spec.unit}] {spec.default!r}{ro}: {spec.description}")
+        lines.append(f"  {spec.name} [{spec.unit}] {default(spec, schema_node)!r}{ro}: {spec.description}")
     return "\n".join(lines)
 
 
