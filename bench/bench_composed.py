@@ -99,6 +99,42 @@ def composed(work: Path, scenario: str, seconds: float, realtime=True, extra=(),
     return out
 
 
+LOOP_ALONE = r"""
+import json, sys
+import numpy as np
+from energy_safety_controller import realtime
+from energy_safety_controller.control_loop import ControlLoop, SimulatedRobot
+from energy_safety_controller.controller import SafetyController
+from energy_safety_controller.experiments import load_scenario
+from energy_safety_controller.simulation import make_plant
+seconds = float(sys.argv[1])
+scn = load_scenario("nearby_constrained", seconds)
+plant = make_plant(scn.sim, scn.controller)
+kinds = []
+loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"]), SafetyController(scn.controller),
+                   scn.sim["sim.max_hold_steps"], on_period=lambda p: kinds.append(p.kind), warn=lambda s: None)
+realtime.set_thread_priority(50)
+realtime.set_switch_interval(1e-4)
+realtime.keep_collector_out(True)
+s = loop.run(seconds).summary()
+k = np.array(kinds)
+print(json.dumps({"periods": len(k), "missed_fraction": float(np.mean(k != "commanded")),
+                  "max_consecutive_misses": s["max_consecutive_misses"],
+                  "update_us": {"p50": s["execution_time_s"]["mean"] * 1e6, "p99": s["execution_time_s"]["p99"] * 1e6},
+                  "wakeup_lateness_us": {"p99": s["wakeup_lateness_s"]["p99"] * 1e6}}))
+"""
+
+
+def loop_alone(seconds: float) -> dict:
+    """The same loop (plant + controller, real time, SCHED_FIFO) in a process without ROS: what the
+    tick and the step leave when no executor shares the GIL."""
+    r = subprocess.run([sys.executable, "-c", LOOP_ALONE, str(seconds)], cwd=ROOT, capture_output=True, text=True)
+    try:
+        return json.loads(r.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        return {"returncode": r.returncode, "stderr": r.stderr[-500:]}
+
+
 def dds_by_period(work: Path, seconds: float) -> dict:
     from bench_perf import realtime_run  # noqa: PLC0415
     out = {}
@@ -119,6 +155,8 @@ def composed_section(seconds: float, short_s: float, dds_s: float, whole_arm_s: 
         res["points_hog"] = composed(work, "nearby_constrained", seconds, hog=True)
         log(f"(h) composed, whole arm, 1 kHz real time, human_reaches_in, {whole_arm_s} s")
         res["whole_arm"] = composed(work, "human_reaches_in", whole_arm_s, judge=False)
+        log(f"(h) the loop alone (no ROS in the process), nearby_constrained, {short_s} s")
+        res["loop_alone"] = loop_alone(short_s)
         log(f"(h) fast mode, nearby_constrained, {short_s} s")
         res["fast"] = composed(work, "nearby_constrained", short_s, realtime=False, judge=False)
         res["settings"] = {"all_on": composed(work, "nearby_constrained", short_s, judge=False)}
@@ -167,6 +205,15 @@ def _shown(key, v):
     return f"{v:.2g}" if abs(v) < 0.01 else f"{v:.0f}"
 
 
+def supported_period(held_by_ms: dict, tolerated: float = 0.01) -> str:
+    """The shortest measured period whose held-or-braked fraction stays within `tolerated`."""
+    ok = [int(k) for k, v in held_by_ms.items() if v is not None and v <= tolerated]
+    if not ok:
+        return f"No measured period keeps held or braked steps within {100 * tolerated:.0f} % on this machine."
+    return (f"The DDS path holds a {min(ok)} ms period on this machine (held or braked ≤ {100 * tolerated:.0f} %); "
+            "shorter periods need control_node.")
+
+
 def readme_table(res: dict) -> str:
     """The Performance section's part for the robot's process, from results.json alone."""
     c = res.get("composed")
@@ -182,7 +229,7 @@ def readme_table(res: dict) -> str:
     L += ["", "| run | periods | missed | held / braked | longest miss run | wake-up p50 / p99 [µs] | "
               "update p50 / p99 [µs] | cycle p50 / p99 [µs] |", "|---|---|---|---|---|---|---|---|"]
     rows = [("points, 1 kHz", c["points"]), ("points, 1 kHz, CPU hog", c["points_hog"]),
-            ("whole arm, 1 kHz", c["whole_arm"])] + [(f"settings: {k.replace('_', ' ')}", v) for k, v in c["settings"].items()]
+            ("whole arm, 1 kHz", c["whole_arm"]), ("fast mode", c["fast"])] + [(f"settings: {k.replace('_', ' ')}", v) for k, v in c["settings"].items()]
     for name, r in rows:
         if "periods" not in r:
             L.append(f"| {name} | failed (exit {r.get('returncode')}) | | | | | | |")
@@ -191,9 +238,22 @@ def readme_table(res: dict) -> str:
         L.append(f"| {name} | {r['periods']} | {100 * r['missed_fraction']:.2f} % | {r['held']} / {r['braked']} | "
                  f"{r['max_consecutive_misses']} | {w['p50'] or 0:.0f} / {w['p99'] or 0:.0f} | {u['p50']:.0f} / {u['p99']:.0f} | "
                  f"{cy['p50']:.0f} / {cy['p99']:.0f} |")
+    alone = c.get("loop_alone", {})
+    p, w = c["points"], c["whole_arm"]
+    if "periods" in p and "missed_fraction" in alone:
+        L += ["", f"Why: the loop alone (the same plant and controller in real time, SCHED_FIFO, no ROS in the "
+                  f"process) misses {100 * alone['missed_fraction']:.2f} % of its periods (update mean "
+                  f"{alone['update_us']['p50']:.0f} µs, p99 {alone['update_us']['p99']:.0f} µs, plus the plant's "
+                  f"step): the Python tick's tail reaches the 1 ms period. In control_node the executor thread "
+                  f"shares the GIL with it: {100 * p['missed_fraction']:.2f} % missed, update p50 "
+                  f"{p['update_us']['p50']:.0f} µs. The whole-arm update (p50 {w.get('update_us', {}).get('p50', 0):.0f} µs) "
+                  "and the step do not fit 1 ms: most periods are held or braked, safely (never a stale answer past "
+                  "`sim.max_hold_steps`), but the task cannot be tracked. A compiled tick, and the executor in "
+                  "another process, are the ways to 1 kHz; the DDS path's supported period on this machine is below."]
     d = res.get("dds_realtime_held_fraction_by_period_ms", {})
     L += ["", "**(d') The DDS path in real time** (separate sim and controller processes, no recorder): held or "
-              "braked steps by period: " + ", ".join(f"{k} ms: {_shown('fraction', v)}" for k, v in d.items()) + "."]
+              "braked steps by period: " + ", ".join(f"{k} ms: {_shown('fraction', v)}" for k, v in d.items()) + ". "
+          + supported_period(d)]
     return "\n".join(L)
 
 

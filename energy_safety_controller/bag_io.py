@@ -265,21 +265,64 @@ def keypoint_samples(run: dict, topic: str):
     return stamps, np.array(frames)
 
 
-def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = None) -> dict:
-    """Whole-arm pair logs of a bag with a person, measured in a PyBullet replica (ArmJudge):
-    the recorded joint states, the published keypoints interpolated between their stamps
-    (obstacle_motion.interpolate_samples, per keypoint), and the controller's outcome and PD
-    error from its /controller_node/solver telemetry (the time-scaled reference lives there)."""
+def _arm_states(run: dict, controller: Config, sim: Config, until_s, lo: int, hi: int) -> dict:
+    """ArmJudge rows (JUDGE_FIELDS) for the judged states lo..hi−1 of a run with a person, in a
+    replica of its own (one per worker process)."""
     from .controller import SafetyController  # noqa: PLC0415
     from .simulation import JUDGE_FIELDS, ArmJudge, move_person  # noqa: PLC0415
     stamps, frames = keypoint_samples(run, controller["human.topic"])
     complete = [i for i in range(len(frames)) if np.all(np.isfinite(frames[i]))]
-    if not complete:
-        raise ValueError(f"no complete keypoint frame on '{controller['human.topic']}' in the bag")
     plant = make_plant(sim, controller, frames[complete[0]])
     try:
-        ctrl = SafetyController(controller)
-        judge = ArmJudge(plant, ctrl, controller, controller["safety.indicator"] == "signed")
+        judge = ArmJudge(plant, SafetyController(controller), controller, controller["safety.indicator"] == "signed")
+        order = [run["names"].index(n) for n in plant.joint_names]
+        sel = _in_run(run["t"], until_s)
+        t, q, qd = run["t"][sel], run["q"][sel][:, order], run["qd"][sel][:, order]
+        yielding = run["_yielding"]
+        P = len(judge.pair_names)
+        out = {k: np.full((hi - lo, P), np.nan) for k in JUDGE_FIELDS}
+        out["distance"][:] = np.inf
+        sk = controller["human.skeleton"]
+        seen = [np.all(np.isfinite(frames[:, m]), axis=1) for m in range(frames.shape[1])]
+        tracks = [(stamps[ok], np.ascontiguousarray(frames[ok, m])) for m, ok in enumerate(seen)]
+        for i in range(lo, hi):
+            for j, qj, vj in zip(plant.joints, q[i], qd[i]):
+                pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
+            kp, kv = np.zeros(frames.shape[1:]), np.zeros(frames.shape[1:])
+            for m, (st, fr) in enumerate(tracks):
+                kp[m], kv[m] = interpolate_samples(st, fr, t[i])
+            move_person(plant, sim, kp)
+            ends = [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
+            previous = (q[i - 1], qd[i - 1]) if i else None
+            for key, row in zip(JUDGE_FIELDS, judge.measure(q[i], qd[i], ends, previous, yielding[i])):
+                out[key][i - lo] = row
+        return out
+    finally:
+        plant.close()
+
+
+def _arm_chunk(args):
+    return _arm_states(*args)
+
+
+def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = None, workers: int = 1) -> dict:
+    """Whole-arm pair logs of a run with a person, measured in a PyBullet replica (ArmJudge): the
+    recorded joint states, the published keypoints interpolated between their stamps
+    (obstacle_motion.interpolate_samples, per keypoint), and the controller's outcome and PD
+    error from its solver telemetry (the time-scaled reference lives there). Every state is
+    judged; `workers` > 1 splits the states among that many processes, each with its own replica
+    (the same rows: each state's judgement depends on it and the state before only)."""
+    from .controller import SafetyController  # noqa: PLC0415
+    from .simulation import JUDGE_FIELDS, ArmJudge  # noqa: PLC0415
+    stamps, frames = keypoint_samples(run, controller["human.topic"])
+    complete = [i for i in range(len(frames)) if np.all(np.isfinite(frames[i]))]
+    if not complete:
+        raise ValueError(f"no complete keypoint frame on '{controller['human.topic']}' in the run")
+    if controller["obstacles.names"]:
+        raise ValueError("arm_log: sphere obstacles and a person together are not replayed yet")
+    plant = make_plant(sim, controller, frames[complete[0]])
+    try:
+        judge = ArmJudge(plant, SafetyController(controller), controller, controller["safety.indicator"] == "signed")
         order = [run["names"].index(n) for n in plant.joint_names]
         sel = _in_run(run["t"], until_s)
         t, q, qd = run["t"][sel], run["q"][sel][:, order], run["qd"][sel][:, order]
@@ -301,35 +344,32 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
         log["position_error"] = np.array([float(solver.get(round(ti * 1e9), {}).get("position_error_m", np.nan))
                                           for ti in t])
         log["yielding"], log["predicted_excess"] = _pair_flags(run["energy_telemetry"], judge.pair_names, t, dt)
-        sk = controller["human.skeleton"]
-        n0 = len(controller["obstacles.names"])
-        for i in range(n):
-            for j, qj, vj in zip(plant.joints, q[i], qd[i]):
-                pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
-            kp, kv = np.zeros(frames.shape[1:]), np.zeros(frames.shape[1:])
-            for m in range(frames.shape[1]):
-                ok = np.all(np.isfinite(frames[:, m]), axis=1)
-                kp[m], kv[m] = interpolate_samples(stamps[ok], frames[ok, m], t[i])
-            move_person(plant, sim, kp)
-            ends = [None] * n0 + [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
-            if n0:
-                raise ValueError("arm_log: sphere obstacles and a person together are not replayed yet")
-            previous = (q[i - 1], qd[i - 1]) if i else None
-            for key, row in zip(JUDGE_FIELDS, judge.measure(q[i], qd[i], ends, previous, log["yielding"][i])):
-                log[key][i] = row
         lc = run["link_contacts"]
         tail = int(np.sum(run["t"] > t[-1])) if n else 0   # states after the run (shutdown): theirs too
         lc = lc[:len(lc) - tail] if tail else lc
-        if len(lc) >= n:
-            links = [plant.link_names[k] for k in sorted(plant.link_names)]
-            bodies = list(plant.bodies())
-            for i, arr in enumerate(lc[-n:]):
-                if arr.shape != (len(bodies), len(links)):
-                    continue           # before the person's bodies were built
-                for jp, part in enumerate(judge.parts):
-                    for kl, link in enumerate(judge.links):
-                        log["pair_contact_force"][i, kl * len(judge.parts) + jp] = \
-                            arr[bodies.index(part.name), links.index(link)]
-        return log
+        links = [plant.link_names[k] for k in sorted(plant.link_names)]
+        bodies = list(plant.bodies())
     finally:
         plant.close()
+    job = dict(run, _yielding=log["yielding"])
+    bounds = np.linspace(0, n, max(1, int(workers)) + 1).astype(int)
+    chunks = [(job, controller, sim, until_s, int(lo), int(hi)) for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
+    if len(chunks) > 1:
+        import multiprocessing  # noqa: PLC0415
+        # spawn: the caller may have threads (rclpy, DDS) that a fork would leave locked
+        with multiprocessing.get_context("spawn").Pool(len(chunks)) as pool:
+            parts = pool.map(_arm_chunk, chunks)
+    else:
+        parts = [_arm_chunk(c) for c in chunks]
+    for (_, _, _, _, lo, hi), part in zip(chunks, parts):
+        for key in JUDGE_FIELDS:
+            log[key][lo:hi] = part[key]
+    if len(lc) >= n:
+        for i, arr in enumerate(lc[-n:]):
+            if arr.shape != (len(bodies), len(links)):
+                continue           # before the person's bodies were built
+            for jp, part in enumerate(judge.parts):
+                for kl, link in enumerate(judge.links):
+                    log["pair_contact_force"][i, kl * len(judge.parts) + jp] = \
+                        arr[bodies.index(part.name), links.index(link)]
+    return log

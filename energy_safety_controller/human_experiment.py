@@ -174,7 +174,7 @@ def composed_variant(out_dir: Path, realtime: bool, duration_s=None) -> dict:
     scn = load_scenario(SCENARIO, duration_s)
     run_ = load_run(path)
     t0 = time.monotonic()
-    log = arm_log(run_, scn.controller, scn.sim, until_s=scn.duration_s)
+    log = arm_log(run_, scn.controller, scn.sim, until_s=scn.duration_s, workers=2)
     print(f"[human_experiment] judged {len(log['t'])} states in {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
     counts = {name: int(np.sum(log["outcome"] == code)) for name, code in
               (("solved", 0), ("yielding", 4), ("relaxed", 1), ("fallback", 2), ("without_telemetry", -1),

@@ -64,7 +64,8 @@ class RunRecorder:
                                 "pairs": [f"{x.frame}/{x.obstacle}" for x in tel.pairs],
                                 "yielding": np.array([float(x.yielding) for x in tel.pairs]),
                                 "slack_J": np.array([x.slack for x in tel.pairs]),
-                                "distance_m": np.array([x.distance_m for x in tel.pairs]),
+                                "distance_m": np.array([x.distance_m for x in tel.pairs]),   # less the margin
+                                "position_margin_m": np.array([x.position_margin_m for x in tel.pairs]),
                                 "energy_limit_J": np.array([x.energy_limit_J for x in tel.pairs])})
 
     def add_obstacle(self, topic: str, stamp_s: float, position) -> None:

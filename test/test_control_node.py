@@ -214,3 +214,67 @@ def test_a_refused_sched_fifo_warns_once_and_the_loop_runs(ros, tmp_path):
     text = log.read_text()
     assert text.count("SCHED_FIFO refused") == 1, text
     assert len(load_run(path)["t"]) >= 1990
+
+
+def test_a_keypoint_frame_from_another_process_reaches_the_loop(ros, tmp_path):
+    """human_reaches_in's person, one frame (standing beside the arm) published from this process
+    at 30 Hz (wall clock, stamped with the node's /clock): the loop builds the person's capsules in the plant and the controller's pairs from it;
+    the replica (bag_io.arm_log, from the recorded frames) measures the distances the controller used."""
+    from energy_safety_controller.bag_io import arm_log
+    from energy_safety_controller.human_motion import ScriptedPerson
+    scn = load_scenario("human_reaches_in")
+    kp = ScriptedPerson(_human_cfg()).keypoints(6.0)      # reaching in beside the arm
+    path = tmp_path / "run.npz"
+    # fast: at 1 kHz this machine's whole-arm tick misses most periods (Performance (h)), and a
+    # missed period's answer, with its telemetry, is dropped
+    proc, log = control_node(tmp_path, "human_reaches_in", ["loop.mode:=fast", "loop.duration_s:=2.0",
+                                                            f"loop.plant_log_path:={path}"])
+    node = rclpy.create_node("person")
+    now = [0.0]
+    node.create_subscription(Clock, "/clock", lambda m: now.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
+    pub = node.create_publisher(PoseArray, "human/keypoints", 10)
+    try:
+        wait_ready(proc, log)
+        t0 = time.monotonic()
+        while proc.poll() is None and time.monotonic() - t0 < 30.0:
+            rclpy.spin_once(node, timeout_sec=1 / 30)
+            if now[0] <= 0.0:
+                continue
+            m = PoseArray()
+            m.header.frame_id = "lwr_base_link"
+            s_to_stamp(now[0], m.header.stamp)
+            for p in kp:
+                pose = Pose()
+                pose.position.x, pose.position.y, pose.position.z = map(float, p)
+                m.poses.append(pose)
+            pub.publish(m)
+        assert proc.wait(timeout=30) == 0, log.read_text()
+    finally:
+        stop(proc)
+        node.destroy_node()
+    r = load_run(path)
+    assert len(r["keypoints"]) >= 30
+    seen = [e for e in r["energy_telemetry"] if any("/" in n and n.split("/")[1] in _segments() for n in e["pairs"])
+            and np.all(np.isfinite(e["distance_m"]))]
+    assert len(seen) > 500, len(seen)
+    judged = arm_log(r, scn.controller, scn.sim, workers=2)
+    index = {n: k for k, n in enumerate(judged["pair_names"])}
+    gaps = []
+    for e in seen[::25]:
+        i = int(np.searchsorted(judged["t"], e["t_s"][0] + 1e-3 - 1e-9))
+        if i >= len(judged["t"]):
+            continue
+        for name, d, margin in zip(e["pairs"], e["distance_m"], e["position_margin_m"]):
+            k = index.get(name)      # the controller's distance is shrunk by the track's position margin
+            if k is not None and np.isfinite(judged["distance"][i, k]):
+                gaps.append(abs(judged["distance"][i, k] - (d + margin)))
+    assert len(gaps) > 20 and np.median(gaps) < 2e-3, (len(gaps), np.median(gaps) if gaps else None)
+
+
+def _human_cfg():
+    from energy_safety_controller.params import HUMAN, config_from_yaml
+    return config_from_yaml([CONFIG / "defaults.yaml", CONFIG / "human_reaches_in.yaml"], HUMAN)
+
+
+def _segments():
+    return set(load_scenario("human_reaches_in").controller["human.segment_names"])

@@ -1,7 +1,8 @@
 """Nodes on two hosts: the sim and the controller in two network namespaces joined by a veth pair,
 with addresses that exist only there (198.18.0.0/15, the benchmarking range), discovery by
-ROS_STATIC_PEERS with automatic discovery off (no multicast), UDP only (no shared memory across
-the namespaces: FASTDDS_BUILTIN_TRANSPORTS=UDPv4). Lockstep across them equals the in-process run.
+ROS_STATIC_PEERS (automatic discovery on localhost only, which sends no multicast: the veths count
+none), UDP only (no shared memory across the namespaces: FASTDDS_BUILTIN_TRANSPORTS=UDPv4).
+Lockstep across them equals the in-process run.
 
 Where namespaces cannot be made (not root, no `ip`), the test fails and says why."""
 import os
@@ -67,14 +68,14 @@ def two_hosts():
             _ip("-n", ns, "addr", "add", f"{addr[ns]}/24", "dev", dev)
             _ip("-n", ns, "link", "set", dev, "up")
             _ip("-n", ns, "link", "set", "lo", "up")
-        yield {"a": a, "b": b, "addr_a": addr[a], "addr_b": addr[b], "dev_a": va}
+        yield {"a": a, "b": b, "addr_a": addr[a], "addr_b": addr[b], "dev_a": va, "dev_b": vb}
     finally:
         _ip("netns", "del", a, check=False)
         _ip("netns", "del", b, check=False)
 
 
 def _in_ns(ns, peer, cmd, log):
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="OFF", ROS_STATIC_PEERS=peer,
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_STATIC_PEERS=peer,
                FASTDDS_BUILTIN_TRANSPORTS="UDPv4", ROS_DOMAIN_ID=os.environ["ROS_DOMAIN_ID"])
     return subprocess.Popen(["ip", "netns", "exec", ns, *cmd], cwd=ROOT, env=env, stdin=subprocess.DEVNULL,
                             stdout=open(log, "w"), stderr=subprocess.STDOUT)
@@ -89,10 +90,12 @@ def _node(module, files, params=()):
     return cmd
 
 
-def _rx_bytes(ns, dev):
+def _rx(ns, dev):
+    """(bytes, multicast packets) received on a link (`ip -s link`: RX bytes packets errors dropped missed mcast)."""
     out = subprocess.run(["ip", "-n", ns, "-s", "link", "show", dev], capture_output=True, text=True).stdout.split("\n")
     i = next(k for k, line in enumerate(out) if line.strip().startswith("RX:"))
-    return int(out[i + 1].split()[0])
+    head, row = out[i].split()[1:], out[i + 1].split()
+    return int(row[head.index("bytes")]), int(row[head.index("mcast")])
 
 
 def test_sim_and_controller_on_two_hosts_lockstep_equals_the_in_process_run(two_hosts, tmp_path):
@@ -104,7 +107,7 @@ def test_sim_and_controller_on_two_hosts_lockstep_equals_the_in_process_run(two_
     procs = []
     try:
         # host A: the robot (sim) and a listener; host B: the controller, peer A only
-        peers_a = f"{h['addr_b']};127.0.0.1"      # the other host, and this one's listener
+        peers_a = h["addr_b"]
         procs.append(_in_ns(h["a"], peers_a, _node("sim_node", files), tmp_path / "sim.log"))
         procs.append(_in_ns(h["a"], peers_a, [sys.executable, str(listener_py), str(states), str(DURATION_S)],
                             tmp_path / "listener.log"))
@@ -116,7 +119,8 @@ def test_sim_and_controller_on_two_hosts_lockstep_equals_the_in_process_run(two_
         except subprocess.TimeoutExpired:
             pytest.fail("the two-host lockstep run did not reach 2 s of sim time in 240 s; logs: " +
                         " | ".join((tmp_path / f).read_text()[-400:] for f in ("sim.log", "controller.log")))
-        rx = _rx_bytes(h["a"], h["dev_a"])
+        rx, mcast = _rx(h["a"], h["dev_a"])
+        mcast += _rx(h["b"], h["dev_b"])[1]
     finally:
         for p in procs:
             if p.poll() is None:
@@ -140,3 +144,4 @@ def test_sim_and_controller_on_two_hosts_lockstep_equals_the_in_process_run(two_
     assert worst <= 1e-9, f"max |q_two_hosts − q_in_process| = {worst:.3e} rad"
     # the commands came over the veth: host A received at least one UDP datagram per step
     assert rx > 2000 * 100, f"only {rx} bytes arrived on {h['dev_a']}"
+    assert mcast == 0, f"{mcast} multicast packets crossed the veth pair"

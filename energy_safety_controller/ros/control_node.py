@@ -36,6 +36,8 @@ from .ros_common import (OBSTACLE_SUB, RELIABLE, SchemaParameters, keypoint_arra
                          sample_stamp, spin_node)
 
 STATS_WINDOW = 10_000   # periods behind the /diagnostics statistics (10 s at 1 kHz)
+MAX_BACKLOG = 200       # periods the drain may leave for later while the loop is busy (a loop always
+#                         busy, overrunning, still has its periods published and logged)
 
 
 class ControlNode(Node):
@@ -189,10 +191,10 @@ class ControlNode(Node):
     def _drain(self, everything=False):
         """Take the periods the loop appended since the last call, while the loop is not in a
         period (it and this thread share the GIL: the loop's update is not stretched by this
-        bookkeeping; what is left waits for the next call); publish the newest."""
+        bookkeeping; what is left waits for the next call, up to MAX_BACKLOG periods); publish the newest."""
         self.max_backlog = max(self.max_backlog, len(self.ring))
         newest = None
-        while self.ring and (everything or not self.loop.busy):
+        while self.ring and (everything or not self.loop.busy or len(self.ring) > MAX_BACKLOG):
             p = self.ring.popleft()
             newest = p
             if self.record:
