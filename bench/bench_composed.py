@@ -241,15 +241,29 @@ def readme_table(res: dict) -> str:
     alone = c.get("loop_alone", {})
     p, w = c["points"], c["whole_arm"]
     if "periods" in p and "missed_fraction" in alone:
+        fits = alone["missed_fraction"] <= 1e-3
         L += ["", f"Why: the loop alone (the same plant and controller in real time, SCHED_FIFO, no ROS in the "
                   f"process) misses {100 * alone['missed_fraction']:.2f} % of its periods (update mean "
-                  f"{alone['update_us']['p50']:.0f} µs, p99 {alone['update_us']['p99']:.0f} µs, plus the plant's "
-                  f"step): the Python tick's tail reaches the 1 ms period. In control_node the executor thread "
-                  f"shares the GIL with it: {100 * p['missed_fraction']:.2f} % missed, update p50 "
-                  f"{p['update_us']['p50']:.0f} µs. The whole-arm update (p50 {w.get('update_us', {}).get('p50', 0):.0f} µs) "
-                  "and the step do not fit 1 ms: most periods are held or braked, safely (never a stale answer past "
-                  "`sim.max_hold_steps`), but the task cannot be tracked. A compiled tick, and the executor in "
-                  "another process, are the ways to 1 kHz; the DDS path's supported period on this machine is below."]
+                  f"{alone['update_us']['p50']:.0f} µs, p99 {alone['update_us']['p99']:.0f} µs, plus the plant's step)"
+                  + (": the tick fits the period; " if fits else ": the Python tick's tail reaches the period; ")
+                  + f"in control_node, whose executor thread shares the GIL with the loop, "
+                  f"{100 * p['missed_fraction']:.2f} % are missed. The whole-arm update (p50 "
+                  f"{w.get('update_us', {}).get('p50', 0):.0f} µs) and the step do not fit 1 ms: nearly every period "
+                  "is held or braked (a stale answer never outlives `sim.max_hold_steps`, then the brake law; the energy "
+                  "bound holds on solved ticks only: make demo's 1 kHz column measures the held and braked steps' "
+                  "excess) and the task cannot be tracked. The ways to 1 kHz: the executor in a second process (the GIL no longer "
+                  "shared), and the compiled tick for the whole arm."]
+        st = c.get("settings", {})
+        base = st.get("all_on", {}).get("missed_fraction")
+        if base is not None:
+            helps = [k[:-4].replace("_", " ") for k, v in st.items() if k != "all_on" and
+                     v.get("missed_fraction") is not None and v["missed_fraction"] > 2 * base + 2e-3]
+            rest = [k[:-4].replace("_", " ") for k, v in st.items() if k != "all_on" and
+                    k[:-4].replace("_", " ") not in helps]
+            L += ["", "Settings, one run each (15 s): switching off " + (", ".join(helps) or "none of them") +
+                  " more than doubles the missed periods: " + ("they are kept. " if helps else "")
+                  + ("The others (" + ", ".join(rest) + ") are within the run-to-run spread of these short runs; "
+                     "they stay on, as in ros2_control, and are not claimed to help." if rest else "")]
     d = res.get("dds_realtime_held_fraction_by_period_ms", {})
     L += ["", "**(d') The DDS path in real time** (separate sim and controller processes, no recorder): held or "
               "braked steps by period: " + ", ".join(f"{k} ms: {_shown('fraction', v)}" for k, v in d.items()) + ". "

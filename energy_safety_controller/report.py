@@ -138,7 +138,7 @@ def acceptance_table(columns: dict) -> str:
         lines.append(f"| all | {key} | 0 | " + " | ".join(f"{sum(v.get(key, 0) for v in m.values())} | "
                                                           for m in columns.values()) + " |")
     for key, label in (("periods_missed_fraction", "periods missed (held or braked)"),
-                       ("fast_vs_in_process_max_dq_rad", "max |q − q_in-process| [rad]")):
+                       ("fast_vs_in_process_max_dq_rad", "max abs(q − q_in-process) [rad]")):
         if any(key in v for m in columns.values() for v in m.values()):
             worst = [max((v[key] for v in m.values() if v.get(key) is not None), default=None) for m in columns.values()]
             lines.append(f"| all (worst) | {label} | | " + " | ".join(f"{_fmt(w)} | " for w in worst) + " |")
