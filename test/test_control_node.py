@@ -139,7 +139,11 @@ def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ro
     keep = i < len(log_p["t"])
     gap = np.abs(log_p["distance"][i[keep], 0] - d_ctrl[late][keep])
     assert np.median(gap) < 2e-3, np.median(gap)          # one step of motion apart
-    assert abs(np.median(d_ctrl[late]) - np.median(d_ctrl[~late][:200])) > 0.1   # it moved
+    # and not where the node started it: the replica with the obstacle left at its initial position
+    # measures other distances than the controller used
+    still = plant_log(dict(r, obstacles=[(r["obstacles"][0][0], r["obstacles"][0][1], np.array([0.6, 1.15, 0.3]))]),
+                      scn.controller, sim)
+    assert np.median(np.abs(still["distance"][i[keep], 0] - d_ctrl[late][keep])) > 0.1
 
 
 def test_malformed_inputs_are_refused_in_the_executor_and_never_reach_the_loop(ros, tmp_path):
