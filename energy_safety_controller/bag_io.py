@@ -265,19 +265,32 @@ def keypoint_samples(run: dict, topic: str):
     return stamps, np.array(frames)
 
 
-def _arm_states(run: dict, controller: Config, sim: Config, until_s, lo: int, hi: int) -> dict:
-    """ArmJudge rows (JUDGE_FIELDS) for the judged states lo..hi−1 of a run with a person, in a
-    replica of its own (one per worker process)."""
+def _arm_replica(run: dict, controller: Config, sim: Config, until_s):
+    """A replica with the person (sized by the first complete keypoint frame), its ArmJudge, and the
+    judged states (t, q, q̇ in the plant's joint order). The caller closes the plant."""
     from .controller import SafetyController  # noqa: PLC0415
-    from .simulation import JUDGE_FIELDS, ArmJudge, move_person  # noqa: PLC0415
+    from .simulation import ArmJudge  # noqa: PLC0415
     stamps, frames = keypoint_samples(run, controller["human.topic"])
     complete = [i for i in range(len(frames)) if np.all(np.isfinite(frames[i]))]
+    if not complete:
+        raise ValueError(f"no complete keypoint frame on '{controller['human.topic']}' in the run")
     plant = make_plant(sim, controller, frames[complete[0]])
     try:
         judge = ArmJudge(plant, SafetyController(controller), controller, controller["safety.indicator"] == "signed")
-        order = [run["names"].index(n) for n in plant.joint_names]
-        sel = _in_run(run["t"], until_s)
-        t, q, qd = run["t"][sel], run["q"][sel][:, order], run["qd"][sel][:, order]
+    except Exception:
+        plant.close()
+        raise
+    order = [run["names"].index(n) for n in plant.joint_names]
+    sel = _in_run(run["t"], until_s)
+    return plant, judge, (stamps, frames), sel, (run["t"][sel], run["q"][sel][:, order], run["qd"][sel][:, order])
+
+
+def _arm_states(run: dict, controller: Config, sim: Config, until_s, lo: int, hi: int) -> dict:
+    """ArmJudge rows (JUDGE_FIELDS) for the judged states lo..hi−1 of a run with a person, in a
+    replica of its own (one per worker process)."""
+    from .simulation import JUDGE_FIELDS, move_person  # noqa: PLC0415
+    plant, judge, (stamps, frames), _, (t, q, qd) = _arm_replica(run, controller, sim, until_s)
+    try:
         yielding = run["_yielding"]
         P = len(judge.pair_names)
         out = {k: np.full((hi - lo, P), np.nan) for k in JUDGE_FIELDS}
@@ -312,20 +325,12 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
     error from its solver telemetry (the time-scaled reference lives there). Every state is
     judged; `workers` > 1 splits the states among that many processes, each with its own replica
     (the same rows: each state's judgement depends on it and the state before only)."""
-    from .controller import SafetyController  # noqa: PLC0415
-    from .simulation import JUDGE_FIELDS, ArmJudge  # noqa: PLC0415
-    stamps, frames = keypoint_samples(run, controller["human.topic"])
-    complete = [i for i in range(len(frames)) if np.all(np.isfinite(frames[i]))]
-    if not complete:
-        raise ValueError(f"no complete keypoint frame on '{controller['human.topic']}' in the run")
+    from .simulation import JUDGE_FIELDS  # noqa: PLC0415
     if controller["obstacles.names"]:
         raise ValueError("arm_log: sphere obstacles and a person together are not replayed yet")
-    plant = make_plant(sim, controller, frames[complete[0]])
+    plant, judge, _, sel, (t, q, qd) = _arm_replica(run, controller, sim, until_s)
+    order = [run["names"].index(n) for n in plant.joint_names]
     try:
-        judge = ArmJudge(plant, SafetyController(controller), controller, controller["safety.indicator"] == "signed")
-        order = [run["names"].index(n) for n in plant.joint_names]
-        sel = _in_run(run["t"], until_s)
-        t, q, qd = run["t"][sel], run["q"][sel][:, order], run["qd"][sel][:, order]
         n, P = len(t), len(judge.pair_names)
         dt = controller["control_period_s"]
         log = {k: np.full((n, P), np.nan) for k in JUDGE_FIELDS[1:]}

@@ -57,3 +57,29 @@ class Listener(Node):
         self.msgs = {t: [] for t in topics}
         for topic, msg_type in topics.items():
             self.create_subscription(msg_type, topic, lambda m, t=topic: self.msgs[t].append(m), qos or keep_all)
+
+
+def isolated_domain(offset: int, counter):
+    """A DDS domain of its own for one test (and the node processes it starts): a SIGKILLed node
+    stays in its domain's graph until its lease expires, and must not leak into the next."""
+    import os
+    base = int(os.environ["ROS_DOMAIN_ID"])
+    domain = 1 + (base + 7 * next(counter) + offset) % 230
+    old = os.environ["ROS_DOMAIN_ID"]
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    rclpy.init(domain_id=domain)
+    yield
+    rclpy.try_shutdown()
+    os.environ["ROS_DOMAIN_ID"] = old
+
+
+def max_q_difference(ros_q: dict, log: dict):
+    """(max |q_ros − q_in_process| over the states both have, how many) — ros_q: stamp [ns] → q."""
+    import numpy as np
+    worst, compared = 0.0, 0
+    for t, q in zip(log["t"], log["q"]):
+        key = int(round(t * 1e9))
+        if key in ros_q:
+            worst = max(worst, float(np.max(np.abs(ros_q[key] - q))))
+            compared += 1
+    return worst, compared

@@ -1,5 +1,4 @@
 """control_node: the controller in the robot's process, over real DDS for everything but the loop."""
-import os
 import signal
 import subprocess
 import sys
@@ -21,7 +20,7 @@ from energy_safety_controller.run_log import load_run
 from energy_safety_controller.safety import EnergyLimitParams, energy_limit
 from energy_safety_controller.simulation import run
 
-from ros_helpers import CONFIG, ROOT, Listener, spin_until, stop
+from ros_helpers import CONFIG, ROOT, Listener, isolated_domain, spin_until, stop
 
 pytestmark = pytest.mark.ros
 _DOMAINS = iter(range(1000))
@@ -29,14 +28,7 @@ _DOMAINS = iter(range(1000))
 
 @pytest.fixture
 def ros():
-    base = int(os.environ["ROS_DOMAIN_ID"])
-    domain = 1 + (base + 11 * next(_DOMAINS) + 101) % 230
-    old = os.environ["ROS_DOMAIN_ID"]
-    os.environ["ROS_DOMAIN_ID"] = str(domain)
-    rclpy.init(domain_id=domain)
-    yield
-    rclpy.try_shutdown()
-    os.environ["ROS_DOMAIN_ID"] = old
+    yield from isolated_domain(101, _DOMAINS)
 
 
 def control_node(tmp_path, scenario, params=(), prefix=()):

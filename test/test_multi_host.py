@@ -18,7 +18,9 @@ import pytest
 from energy_safety_controller.experiments import load_scenario
 from energy_safety_controller.simulation import run
 
-from ros_helpers import CONFIG, ROOT
+from energy_safety_controller.ros.bringup import node_cmd
+
+from ros_helpers import CONFIG, ROOT, max_q_difference
 
 pytestmark = pytest.mark.ros
 DURATION_S = 2.0
@@ -81,13 +83,6 @@ def _in_ns(ns, peer, cmd, log):
                             stdout=open(log, "w"), stderr=subprocess.STDOUT)
 
 
-def _node(module, files, params=()):
-    cmd = [sys.executable, "-m", f"energy_safety_controller.ros.{module}", "--ros-args"]
-    for f in files:
-        cmd += ["--params-file", str(f)]
-    for p in params:
-        cmd += ["-p", p]
-    return cmd
 
 
 def _rx(ns, dev):
@@ -108,11 +103,11 @@ def test_sim_and_controller_on_two_hosts_lockstep_equals_the_in_process_run(two_
     try:
         # host A: the robot (sim) and a listener; host B: the controller, peer A only
         peers_a = h["addr_b"]
-        procs.append(_in_ns(h["a"], peers_a, _node("sim_node", files), tmp_path / "sim.log"))
+        procs.append(_in_ns(h["a"], peers_a, node_cmd("sim_node", files), tmp_path / "sim.log"))
         procs.append(_in_ns(h["a"], peers_a, [sys.executable, str(listener_py), str(states), str(DURATION_S)],
                             tmp_path / "listener.log"))
         time.sleep(3.0)   # the listener matched before the first step (the sim re-announces state 0)
-        procs.append(_in_ns(h["b"], h["addr_a"], _node("controller_node", files, ["use_sim_time:=true"]),
+        procs.append(_in_ns(h["b"], h["addr_a"], node_cmd("controller_node", files, ["use_sim_time:=true"]),
                             tmp_path / "controller.log"))
         try:
             procs[1].wait(timeout=240)
@@ -134,12 +129,7 @@ def test_sim_and_controller_on_two_hosts_lockstep_equals_the_in_process_run(two_
     z = np.load(states)
     ros_q = dict(zip(z["t_ns"].tolist(), z["q"]))
     log = run(load_scenario("nearby_constrained", DURATION_S), progress=False)["log"]
-    worst, compared = 0.0, 0
-    for t, q in zip(log["t"], log["q"]):
-        key = int(round(t * 1e9))
-        if key in ros_q:
-            worst = max(worst, float(np.max(np.abs(ros_q[key] - q))))
-            compared += 1
+    worst, compared = max_q_difference(ros_q, log)
     assert compared >= 1990, compared
     assert worst <= 1e-9, f"max |q_two_hosts − q_in_process| = {worst:.3e} rad"
     # the commands came over the veth: host A received at least one UDP datagram per step

@@ -15,7 +15,7 @@ from energy_safety_controller.ros.ros_common import LATCHED, stamp_to_s
 from energy_safety_controller.safety import EnergyLimitParams, energy_limit
 from energy_safety_controller.simulation import run
 
-from ros_helpers import CONFIG, Listener, node_process, spin_until, stop
+from ros_helpers import CONFIG, Listener, isolated_domain, max_q_difference, node_process, spin_until, stop
 
 pytestmark = pytest.mark.ros
 DEFAULTS = CONFIG / "defaults.yaml"
@@ -26,17 +26,7 @@ _DOMAINS = iter(range(1000))
 
 @pytest.fixture
 def ros():
-    """A DDS domain of its own for each test (and the node processes it starts): a SIGKILLed
-    node stays in its domain's graph until its lease expires, and must not leak into the next."""
-    import os
-    base = int(os.environ["ROS_DOMAIN_ID"])
-    domain = 1 + (base + 7 * next(_DOMAINS)) % 230
-    old = os.environ["ROS_DOMAIN_ID"]
-    os.environ["ROS_DOMAIN_ID"] = str(domain)
-    rclpy.init(domain_id=domain)
-    yield
-    rclpy.try_shutdown()
-    os.environ["ROS_DOMAIN_ID"] = old
+    yield from isolated_domain(0, _DOMAINS)
 
 
 def _files(scenario):
@@ -72,12 +62,7 @@ def test_lockstep_ros_run_equals_the_in_process_run(ros, tmp_path):
         ros_q[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = np.array(m.position)
     scn = load_scenario("nearby_constrained", duration)
     log = run(scn, progress=False)["log"]
-    worst, compared = 0.0, 0
-    for t, q in zip(log["t"], log["q"]):
-        key = int(round(t * 1e9))
-        if key in ros_q:
-            worst = max(worst, float(np.max(np.abs(ros_q[key] - q))))
-            compared += 1
+    worst, compared = max_q_difference(ros_q, log)
     assert compared >= 2000, compared
     assert worst <= 1e-9, f"max |q_ros − q_in_process| = {worst:.3e} rad"
     assert np.max(np.abs(log["q"][-1] - log["q"][0])) > 0.1  # the arm really moved
