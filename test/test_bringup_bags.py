@@ -262,4 +262,8 @@ def test_with_respawn_a_killed_controller_is_started_again_and_the_task_resumes(
         miss.append(float(np.linalg.norm(robot.frame_kinematics(robot.frame_id("lwr_ee")).position - waypoint)))
     print(f"after the respawn: closest to waypoint 0 {min(miss) * 1e3:.1f} mm (first {miss[0] * 1e3:.0f} mm), "
           f"max |q̇| {np.max(np.abs(qd[after])):.3f} rad/s")
-    assert miss[0] > 0.02 and min(miss) <= 0.01
+    # the kill is sent from bringup's progress lines (every 2 s of wall time): on a slow run it lands
+    # late in the first leg, the arm already near the waypoint; only an early kill leaves it far
+    assert min(miss) <= 0.01
+    assert miss[0] > 0.02 or t_kill > 0.8, (miss[0], t_kill)
+    assert np.max(np.abs(qd[after])) > 0.05             # the new controller drives the arm, not the brake
