@@ -149,8 +149,7 @@ class ControlLoop:
             # clock starts when it has its first answer, as a controller is activated, then runs
             tau, tel, exec_s = self._update(state)
             self.stats.exec_s.append(exec_s)
-            self._held, self._age = (tau, 0) if tel is not None else (None, 0)
-            state = self._write(state, tau, "commanded" if tel is not None else "braked", tel, exec_s)
+            state = self._answer(state, tau, tel, exec_s)
             deadline = self.clock() + self.period_s
         else:
             deadline = self.clock()
@@ -192,9 +191,7 @@ class ControlLoop:
         late = self.realtime and self.clock() > deadline + self.period_s
         if not late:
             self._misses = 0
-            self._held, self._age = (tau, 0) if tel is not None else (None, 0)   # a fault: braked, nothing to hold
-            nxt = self._write(state, tau, "commanded" if tel is not None else "braked", tel, exec_s)
-            return nxt, deadline + self.period_s
+            return self._answer(state, tau, tel, exec_s), deadline + self.period_s
         # overrun: the periods since `deadline` passed without a fresh answer; the robot applied
         # what it had. The answer is for a state that is gone: dropped. Skip to the next period.
         steps = max(2, math.ceil((self.clock() - deadline) / self.period_s))
@@ -215,6 +212,12 @@ class ControlLoop:
             else:
                 state = self._write(state, self.robot.brake(state), "braked")
         return state, deadline + steps * self.period_s
+
+    def _answer(self, state, tau, tel, exec_s):
+        """Apply an update's answer in its own period (held from here on); an update that failed
+        (no telemetry) gave the brake: applied, nothing to hold."""
+        self._held, self._age = (tau, 0) if tel is not None else (None, 0)
+        return self._write(state, tau, "commanded" if tel is not None else "braked", tel, exec_s)
 
     def _write(self, state, tau, kind, tel=None, exec_s=math.nan):
         self.stats.periods += 1

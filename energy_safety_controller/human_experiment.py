@@ -159,18 +159,11 @@ def composed_variant(out_dir: Path, realtime: bool, duration_s=None) -> dict:
     """The whole-arm variant in the robot's process (bringup --composed: control_node, the person
     from human_node over DDS), fast or at 1 kHz against the wall clock, judged from its plant
     log in a PyBullet replica (bag_io.arm_log), every state."""
-    import subprocess  # noqa: PLC0415
     import time  # noqa: PLC0415
     from .bag_io import arm_log  # noqa: PLC0415
+    from .report import bringup_composed  # noqa: PLC0415
     from .run_log import load_run  # noqa: PLC0415
-    path = out_dir / f"{SCENARIO}_{'realtime' if realtime else 'fast'}.npz"
-    path.unlink(missing_ok=True)   # an earlier run's log is never judged as this run's
-    cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", SCENARIO, "--composed",
-           "--plant-log", str(path)] + (["--realtime"] if realtime else []) + \
-        (["--duration", str(duration_s)] if duration_s else [])
-    print(f"[human_experiment] composed run: {' '.join(cmd[2:])}", file=sys.stderr, flush=True)
-    if subprocess.run(cmd, stderr=subprocess.DEVNULL if realtime else None).returncode != 0:
-        raise RuntimeError("bringup --composed failed")
+    path = bringup_composed(SCENARIO, out_dir, realtime, duration_s, who="human_experiment")
     scn = load_scenario(SCENARIO, duration_s)
     run_ = load_run(path)
     t0 = time.monotonic()

@@ -47,23 +47,30 @@ def ros_run(name: str, out: Path, duration=None, reuse=False) -> dict:
     return metrics
 
 
-def composed_run(name: str, out: Path, realtime: bool, duration=None) -> dict:
-    """The scenario in the robot's process (bringup --composed): judged in a PyBullet replica from
-    control_node's plant log (every period's state and torque), with the loop's counts."""
-    from .run_log import load_run  # noqa: PLC0415
+def bringup_composed(name: str, out: Path, realtime: bool, duration=None, who: str = "report") -> Path:
+    """bringup --composed for one scenario; returns its fresh plant log (an earlier run's log there
+    is removed first, never judged as this run's). Raises if bringup fails."""
     log_path = out / f"{name}_{'realtime' if realtime else 'fast'}.npz"
-    log_path.unlink(missing_ok=True)   # an earlier run's log is never judged as this run's
+    log_path.unlink(missing_ok=True)
     cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", name, "--composed",
            "--plant-log", str(log_path)] + (["--realtime"] if realtime else [])
     if duration:
         cmd += ["--duration", str(duration)]
-    print(f"[report] composed run: {' '.join(cmd[2:])}", flush=True)
+    print(f"[{who}] composed run: {' '.join(cmd[2:])}", file=sys.stderr, flush=True)
     t0 = time.monotonic()
     r = subprocess.run(cmd, stderr=subprocess.DEVNULL if realtime else None)   # realtime: the overrun warnings
     if r.returncode != 0:
         raise RuntimeError(f"bringup --composed for {name} exited with {r.returncode}")
-    print(f"[report] {name}: composed run done in {time.monotonic() - t0:.0f} s; measuring {log_path}", flush=True)
-    return judge_plant_log(name, load_run(log_path), duration)
+    print(f"[{who}] {name}: composed run done in {time.monotonic() - t0:.0f} s; measuring {log_path}",
+          file=sys.stderr, flush=True)
+    return log_path
+
+
+def composed_run(name: str, out: Path, realtime: bool, duration=None) -> dict:
+    """The scenario in the robot's process (bringup --composed): judged in a PyBullet replica from
+    control_node's plant log (every period's state and torque), with the loop's counts."""
+    from .run_log import load_run  # noqa: PLC0415
+    return judge_plant_log(name, load_run(bringup_composed(name, out, realtime, duration)), duration)
 
 
 def judge_plant_log(name: str, run: dict, duration=None) -> dict:

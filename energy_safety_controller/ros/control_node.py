@@ -114,7 +114,7 @@ class ControlNode(Node):
 
     # -- inputs (executor thread): validated here, handed over between two ticks ------------------
     def _on_config(self, cfg):
-        ctrl, changed = cfg.subset(CONTROLLER), cfg
+        ctrl = cfg.subset(CONTROLLER)
         brake, hold = cfg["brake.gain_1_s"], cfg["sim.max_hold_steps"]
 
         def apply():
@@ -122,7 +122,7 @@ class ControlNode(Node):
             self.robot.brake_gain_1_s, self.loop.max_hold_steps = brake, hold
         self.loop.inbox.append(apply)
         if self.record:
-            self.recorder.add_parameters(self.latest_t + self.plant.dt, changed.as_dict())
+            self.recorder.add_parameters(self.latest_t + self.plant.dt, cfg.as_dict())
 
     def _stamp(self, what, header):
         stamp, why = sample_stamp(what, header, self.startup["base_frame"], self.latest_t,
