@@ -19,6 +19,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 demo: install
 	$(BIN)/python -m energy_safety_controller.report --out $(OUT) --readme
 	$(BIN)/python -m energy_safety_controller.human_experiment --out $(OUT)/human --composed --readme
+	$(BIN)/python -m energy_safety_controller.contact_experiment --out $(OUT)/contact --readme
 
 test: install
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -31,6 +31,7 @@ setup(
             "obstacle_node = energy_safety_controller.ros.obstacle_node:main",
             "human_node = energy_safety_controller.ros.human_node:main",
             "human_experiment = energy_safety_controller.human_experiment:main",
+            "contact_experiment = energy_safety_controller.contact_experiment:main",
             "bag_recorder = energy_safety_controller.ros.bag_recorder:main",
             "plot_bag = energy_safety_controller.plot_bag:main",
             "bringup = energy_safety_controller.ros.bringup:main",

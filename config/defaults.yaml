@@ -138,6 +138,28 @@ controller_node:
     solver.max_linearisations: 20
     # accepted energy excess of a linearised pass [J]
     solver.linearisation_tolerance_J: 1.0e-07
+    # watch the momentum observer's residual and react to a contact [-]
+    contact.enabled: true
+    # K_O: the residual r follows τ_ext as a first-order filter of this bandwidth (K_O·δt < 2) [1/s]
+    contact.observer_gain_1_s: 100.0
+    # per joint: |r_i| above this is a contact (tuned against sim mismatch: README, Contact) [N.m]
+    contact.threshold_N_m: [4.0, 14.0, 4.0, 7.0, 1.0, 1.0, 0.5]
+    # hysteresis: the contact is gone once every |r_i| < this × its threshold [-]
+    contact.release_ratio: 0.6
+    # the task stays paused (the reaction held) until the contact has been gone this long, then resumes without a jump [s]
+    contact.release_s: 1.0
+    # within the tick of detection: comply (gravity and Coriolis compensation, damping, a torque reflex along r: the arm yields), retract (back off along the path the arm came by, contact.retract_m of it), stop (the brake law) or report (detect and report only) [-]
+    contact.reaction: "comply"
+    # comply: τ = b − K M q̇ + k_R r, K this gain [1/s]
+    contact.comply_damping_1_s: 5.0
+    # comply: k_R, the torque reflex along the residual (0: gravity compensation and damping only) [-]
+    contact.reflex_gain: 0.5
+    # retract: arc length of the tip's recent path backed off along [m]
+    contact.retract_m: 0.05
+    # retract: speed bound of the back-off [m/s]
+    contact.retract_speed_m_s: 0.1
+    # identification: a perceived pair at the contact link this close gives F̂ its direction (the pair's normal); else the least-squares force [m]
+    contact.distance_m: 0.01
     # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
     ros.executor: "single_threaded"
 
@@ -199,6 +221,24 @@ sim_node:
     sim.ghost_human: false
     # obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm) [-] (read-only)
     sim.ghost_obstacles: []
+    # plant mismatch: an unmodelled point mass at lwr_ee (the controller's model does not know it) [kg] (read-only)
+    sim.payload_kg: 0.0
+    # plant mismatch: each moving link's mass and inertia times this (one per joint; empty: the model's) [-] (read-only)
+    sim.link_mass_scale: []
+    # plant mismatch: unmodelled viscous joint friction (one per joint; empty: none) [N.m.s/rad] (read-only)
+    sim.viscous_friction_N_m_s_rad: []
+    # plant mismatch: unmodelled Coulomb joint friction, smoothed over ±1e-3 rad/s (one per joint; empty: none) [N.m] (read-only)
+    sim.coulomb_friction_N_m: []
+    # bodies in the plant that nobody publishes (an unseen hand): kinematic spheres the arm can hit [-] (read-only)
+    sim.unseen_names: []
+    # centre of each unseen body (3 per body) [m] (read-only)
+    sim.unseen_positions_m: []
+    # radius of each unseen body [m] (read-only)
+    sim.unseen_radii_m: []
+    # ISO/TS 15066 body region of each unseen body (its F_qs judges the contact force): skull_forehead, face, neck, back_shoulders, chest, abdomen, pelvis, upper_arm_elbow, lower_arm_wrist, hand_fingers, thigh_knee, lower_leg [-] (read-only)
+    sim.unseen_regions: []
+    # contact stiffness of the unseen bodies (default: ISO/TS 15066's hand, 75 N/mm) [N/m] (read-only)
+    sim.unseen_stiffness_N_m: 75000.0
     # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
     ros.executor: "single_threaded"
 
@@ -418,6 +458,46 @@ control_node:
     sim.ghost_human: false
     # obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm) [-] (read-only)
     sim.ghost_obstacles: []
+    # plant mismatch: an unmodelled point mass at lwr_ee (the controller's model does not know it) [kg] (read-only)
+    sim.payload_kg: 0.0
+    # plant mismatch: each moving link's mass and inertia times this (one per joint; empty: the model's) [-] (read-only)
+    sim.link_mass_scale: []
+    # plant mismatch: unmodelled viscous joint friction (one per joint; empty: none) [N.m.s/rad] (read-only)
+    sim.viscous_friction_N_m_s_rad: []
+    # plant mismatch: unmodelled Coulomb joint friction, smoothed over ±1e-3 rad/s (one per joint; empty: none) [N.m] (read-only)
+    sim.coulomb_friction_N_m: []
+    # bodies in the plant that nobody publishes (an unseen hand): kinematic spheres the arm can hit [-] (read-only)
+    sim.unseen_names: []
+    # centre of each unseen body (3 per body) [m] (read-only)
+    sim.unseen_positions_m: []
+    # radius of each unseen body [m] (read-only)
+    sim.unseen_radii_m: []
+    # ISO/TS 15066 body region of each unseen body (its F_qs judges the contact force): skull_forehead, face, neck, back_shoulders, chest, abdomen, pelvis, upper_arm_elbow, lower_arm_wrist, hand_fingers, thigh_knee, lower_leg [-] (read-only)
+    sim.unseen_regions: []
+    # contact stiffness of the unseen bodies (default: ISO/TS 15066's hand, 75 N/mm) [N/m] (read-only)
+    sim.unseen_stiffness_N_m: 75000.0
+    # watch the momentum observer's residual and react to a contact [-]
+    contact.enabled: true
+    # K_O: the residual r follows τ_ext as a first-order filter of this bandwidth (K_O·δt < 2) [1/s]
+    contact.observer_gain_1_s: 100.0
+    # per joint: |r_i| above this is a contact (tuned against sim mismatch: README, Contact) [N.m]
+    contact.threshold_N_m: [4.0, 14.0, 4.0, 7.0, 1.0, 1.0, 0.5]
+    # hysteresis: the contact is gone once every |r_i| < this × its threshold [-]
+    contact.release_ratio: 0.6
+    # the task stays paused (the reaction held) until the contact has been gone this long, then resumes without a jump [s]
+    contact.release_s: 1.0
+    # within the tick of detection: comply (gravity and Coriolis compensation, damping, a torque reflex along r: the arm yields), retract (back off along the path the arm came by, contact.retract_m of it), stop (the brake law) or report (detect and report only) [-]
+    contact.reaction: "comply"
+    # comply: τ = b − K M q̇ + k_R r, K this gain [1/s]
+    contact.comply_damping_1_s: 5.0
+    # comply: k_R, the torque reflex along the residual (0: gravity compensation and damping only) [-]
+    contact.reflex_gain: 0.5
+    # retract: arc length of the tip's recent path backed off along [m]
+    contact.retract_m: 0.05
+    # retract: speed bound of the back-off [m/s]
+    contact.retract_speed_m_s: 0.1
+    # identification: a perceived pair at the contact link this close gives F̂ its direction (the pair's normal); else the least-squares force [m]
+    contact.distance_m: 0.01
     # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
     ros.executor: "events"
     # realtime (absolute deadlines on the monotonic clock; the robot steps every period, answered or not) or fast (no sleeping: as fast as the tick and the step allow, deterministic) [-] (read-only)

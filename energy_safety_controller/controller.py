@@ -20,6 +20,7 @@ from .trajectory import PickAndPlace, rpy_to_matrix
 from .body_regions import package_file, presets
 from .collision import RobotGeometry
 from .whole_arm import ArmProtection, PartSpec
+from .contact import ContactMonitor, ContactParams, ContactState
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -78,6 +79,7 @@ class Telemetry:
     conservative_points_m: np.ndarray | None = None  # whole arm, conservative: each object's bounded point, in its frame
     obstacle_faults: list = field(default_factory=list)     # reasons this tick cannot be SOLVED
     yielding: str = ""             # why the tick yields (pairs whose obstacle's own approach exceeds E_limit)
+    contact: ContactState | None = None   # the momentum observer's residual and the contact, if any
     pairs_with_rows: int = -1      # whole_arm: pairs[:n] have rows (the rest were dropped); -1: all
     dropped_pairs: int = 0
 
@@ -191,6 +193,8 @@ class SafetyController:
         self.paused_s = 0.0   # task time lost to gaps in the state stream (see compute)
         self.task_rate = 1.0  # d(task time)/dt: falls to 0 while the arm is held back
         self._q_home = None
+        self.contact = ContactMonitor(self.robot, self.dt, config["contact.observer_gain_1_s"], self.task_frame)
+        self._reacting = False   # the last tick was the contact reaction's: the task is paused
 
     # -- configuration ----------------------------------------------------------------------------
     @staticmethod
@@ -216,6 +220,7 @@ class SafetyController:
         cfg, self._pending = self._pending, None
         old = self.config
         self.config = cfg
+        self.contact_params = ContactParams.from_config(cfg)
         self.weights = QPWeights(
             task=np.array([cfg["task.weight_position"]] * 3 + [cfg["task.weight_orientation"]] * 3),
             epsilon=cfg["regularization.epsilon"],
@@ -312,7 +317,7 @@ class SafetyController:
         if self._last_t is not None:
             not_applied = (tau_applied is not None and self._last_tau is not None
                            and not float(np.max(np.abs(tau_applied - self._last_tau))) <= 1e-9)   # NaN: not
-            if not_applied:
+            if not_applied or self._reacting:   # the arm did not follow the task's command
                 self.paused_s += t - self._last_t
             elif self.task_rate < 1.0:
                 # time scaling: the reference runs at task_rate (see below)
@@ -336,6 +341,12 @@ class SafetyController:
         self.last_telemetry = tel
         # dynamics at the current state
         M, b = robot.state_terms(q, qd)
+        self._q = q
+        tel.contact = self._observe_contact(t, M, b, qd, tau_applied)
+        if tel.contact.reacting and self.contact_params.reaction != "report":
+            return self._react(t, q, qd, M, b, tel, t_start)
+        if self._reacting:   # the contact was released: resume without a jump
+            self._resume(t_task)
         fk = robot.frame_kinematics(self.task_frame)
         ref = self.trajectory.sample(t_task)
         if self._target_override is not None:
@@ -393,6 +404,54 @@ class SafetyController:
             tel.outcome, tel.status = Outcome.YIELDING, f"yielding: {tel.yielding} (QP {res.status})"
         elif res.outcome is Outcome.RELAXED:
             tel.status = f"{res.status}{self._relaxed_rows(res, tel)}"
+        self._fill_result(tel, res)
+        backend = self.qp.formulation.backend_time_s
+        self.last_timing_s = TickTiming(t_model - t_start, t_rows - t_model, t_qp - t_rows - backend,
+                                        backend, time.perf_counter() - t_qp)
+        return res.tau, tel
+
+    # -- contact ----------------------------------------------------------------------------------------
+    def _observe_contact(self, t, M, b, qd, tau_applied) -> ContactState:
+        """The observer at this state. Without the plant's torque (tau_applied None), the
+        command we sent is taken as applied."""
+        applied = tau_applied if tau_applied is not None else self._last_tau
+        return self.contact.update(t, self._q, M, b, qd, applied, self.contact_params)
+
+    def _react(self, t, q, qd, M, b, tel, t_start) -> tuple[np.ndarray, Telemetry]:
+        """A reacting tick (from the tick that detects the contact until it has been gone for
+        contact.release_s; the task paused meanwhile). The reaction's torque τ_r is projected on
+        the constraints: the QP's cost is ‖τ − τ_r‖² with the task asking for τ_r's own
+        acceleration, and its prediction adds the observed τ_ext (r) to the dynamics, so the
+        joint-limit and energy rows hold against the contact's push as far as the torques allow."""
+        p, robot, cfg = self.contact_params, self.robot, self.config
+        c = tel.contact
+        tau_r = self.contact.reaction_torque(t, q, qd, M, b, robot.torque_limit, p)
+        b_seen = b - c.residual_N_m * c.active         # the dynamics with the contact in them
+        fk = robot.frame_kinematics(self.task_frame)
+        acc = fk.jacobian @ np.linalg.solve(M, tau_r - b_seen) + fk.bias_acceleration
+        lower, upper = joint_acceleration_bounds(q, qd, self.dt, robot.position_lower, robot.position_upper,
+                                                 robot.velocity_limit, self._braking)
+        t_model = time.perf_counter()
+        rows = self._energy_rows(t, q, qd, M, b, tel)
+        pb = QPProblem(M, b_seen, fk.jacobian, fk.bias_acceleration, acc, qd, lower, upper,
+                       robot.torque_limit, rows, cfg["brake.gain_1_s"], tau_r, 1.0, None)
+        t_rows = time.perf_counter()
+        res = self.qp.solve(pb, self.weights)
+        t_qp = time.perf_counter()
+        tau = res.tau
+        tel.outcome = Outcome.CONTACT
+        tel.status = c.describe(p.reaction) + ("" if res.outcome is Outcome.SOLVED else
+                                               f"; the reaction's QP: {res.outcome.name.lower()} ({res.status})")
+        self._fill_result(tel, res)
+        self._reacting = True
+        self.task_rate = 0.0 if cfg["task.pause_when_blocked"] else 1.0
+        backend = self.qp.formulation.backend_time_s
+        self.last_timing_s = TickTiming(t_model - t_start, t_rows - t_model, t_qp - t_rows - backend,
+                                        backend, time.perf_counter() - t_qp)
+        return tau, tel
+
+    def _fill_result(self, tel, res) -> None:
+        """The QP's answer into the telemetry; it becomes the last command."""
         tel.iterations, tel.linearisations, tel.solve_time_s = res.iterations, res.linearisations, res.solve_time_s
         tel.joint_slack_max = float(res.joint_slack.max(initial=0.0))
         tel.energy_slack_max = float(res.energy_slack.max(initial=0.0))
@@ -402,10 +461,13 @@ class SafetyController:
             pt.slack = slack
         self.last_result = res
         self._last_tau = res.tau
-        backend = self.qp.formulation.backend_time_s
-        self.last_timing_s = TickTiming(t_model - t_start, t_rows - t_model, t_qp - t_rows - backend,
-                                        backend, time.perf_counter() - t_qp)
-        return res.tau, tel
+
+    def _resume(self, t_task) -> None:
+        """After a reaction: the reference restarts from rest where it paused (task_rate ramps
+        from 0), and the QP's cost asks for continuity with the reaction's torque over task.takeover_s."""
+        self._reacting = False
+        self.task_rate = 0.0 if self.config["task.pause_when_blocked"] else 1.0
+        self._takeover_t0 = t_task
 
     def _energy_rows(self, t, q, qd, M, b, tel) -> list[EnergyRow] | StackedRows:
         """Energy rows at the predicted state q̂ = q + δt q̇ (also fills pair telemetry).

@@ -16,13 +16,16 @@ class Outcome(IntEnum):
     FALLBACK = 2   # no QP answer could be verified: the brake
     YIELDING = 4   # every row met, but at some pair the obstacle's own approach exceeds E_limit:
                    # that row only asks the arm's own approach to decay as under the brake law
+    CONTACT = 5    # the momentum observer sees a contact: the reaction's torque (contact.reaction),
+                   # not the QP's
 
     @property
     def severity(self) -> int:
         return _SEVERITY[self]
 
 
-_SEVERITY = {Outcome.SOLVED: 0, Outcome.YIELDING: 1, Outcome.RELAXED: 2, Outcome.FALLBACK: 3}
+_SEVERITY = {Outcome.SOLVED: 0, Outcome.YIELDING: 1, Outcome.RELAXED: 2, Outcome.CONTACT: 3,
+             Outcome.FALLBACK: 4}
 
 
 def brake_torque(M: np.ndarray, b: np.ndarray, qd: np.ndarray, gain_1_s: float,
@@ -85,6 +88,8 @@ class StatusWindow:
             level, msg = 1, "no tick since the last report (waiting for joint_states?)"
         elif self.worst is Outcome.FALLBACK:
             level, msg = 2, f"{w['fallback']} of {n} ticks braked (fallback): {self.worst_status}"
+        elif self.worst is Outcome.CONTACT:
+            level, msg = 1, f"{w['contact']} of {n} ticks reacting to a contact: {self.worst_status}"
         elif self.worst is Outcome.RELAXED:
             level, msg = 1, f"{w['relaxed']} of {n} ticks relaxed: {self.worst_status}"
         elif self.safety_off:

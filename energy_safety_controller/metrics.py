@@ -231,3 +231,52 @@ def judge_robot_share(log, outcome, own_excess, yielding, slack, inside, speed_t
 
 def rotation_error(R_ref, R) -> float:
     return float(np.linalg.norm(pin.log3(R_ref.T @ R)))
+
+
+CONTACT = 5          # log outcome: the contact reaction's tick (failsafe.Outcome.CONTACT)
+EPISODE_GAP_S = 0.05  # contact force at zero this long ends one contact episode
+
+
+def contact_metrics(log: dict, body: int, force_qs_N: float, qd_limit, release_force_N: float = 20.0) -> dict:
+    """A contact with plant body `body`, judged from PyBullet's contact force on it (row i: after
+    the step of the tick at t_i − δt) and the controller's contact view of each tick.
+
+    Detection delay: from the first state in contact to the state of the first tick that saw it.
+    'For good': the last state at or above `release_force_N`; the first episode alone too (a later
+    episode is a new touch, the task having resumed). Quasi-static: from 0.5 s after first contact.
+    F̂ error: |‖F̂‖ − ‖F‖| / ‖F‖ of each tick in contact against the force on the state it saw."""
+    t, f = np.asarray(log["t"]), np.asarray(log["contact_force"])[:, body]
+    hit = np.flatnonzero(f > 0.0)
+    if not hit.size:
+        return {"first_contact_time_s": None}
+    i0 = hit[0]
+    t_c = float(t[i0])
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1e-3
+    gaps = np.flatnonzero(np.diff(hit) * dt > EPISODE_GAP_S)
+    first_end = hit[gaps[0]] if gaps.size else hit[-1]
+    above = np.flatnonzero(f >= release_force_N)
+    above_first = above[above <= first_end]
+    active = np.asarray(log["contact_active"], bool)
+    seen = np.flatnonzero(active[i0 + 1:])        # row j's tick ran at the state of row j − 1
+    detect_row = i0 + 1 + seen[0] if seen.size else None
+    qs = t >= t_c + 0.5
+    est = np.linalg.norm(np.asarray(log["contact_force_hat"], float), axis=1)
+    rows = np.flatnonzero(active[1:] & (f[:-1] > release_force_N)) + 1
+    err = np.abs(est[rows] - f[rows - 1]) / f[rows - 1]
+    qd = np.abs(np.asarray(log["qd"])[i0:]) / np.asarray(qd_limit)
+    out = {
+        "first_contact_time_s": t_c,
+        "detection_delay_s": None if detect_row is None else float(t[detect_row - 1] - t_c),
+        "reaction_same_tick": None if detect_row is None else bool(log["outcome"][detect_row] == CONTACT),
+        "detected_joint": None if detect_row is None else int(log["contact_joint"][detect_row]) + 1,
+        "peak_force_N": float(f.max()),
+        "force_over_20N_first_episode_s": float(t[above_first[-1]] - t_c) if above_first.size else 0.0,
+        "force_over_20N_for_good_s": float(t[above[-1]] - t_c) if above.size else 0.0,
+        "contact_episodes": int(gaps.size + 1),
+        "quasi_static_force_N": float(f[qs].max()) if qs.any() else None,
+        "F_qs_N": force_qs_N,
+        "max_joint_speed_over_limit": float(qd.max()),
+        "force_estimate_error_median": float(np.median(err)) if err.size else None,
+        "ticks_in_contact": int(active.sum()),
+    }
+    return out

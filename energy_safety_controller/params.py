@@ -150,6 +150,27 @@ SCHEMA: list[ParamSpec] = [
     _p("sim.publish_contacts", "bool", True, "-", "publish contact forces (~/contact_forces, ~/link_contacts), each while it has a subscriber", S),
     _p("sim.ghost_human", "bool", False, "-", "the person's capsules are seen but do not collide", S, read_only=True),
     _p("sim.ghost_obstacles", "string_array", [], "-", "obstacles whose bodies are seen but do not collide (tell controller failures from a body shoving the arm)", S, read_only=True),
+    _p("sim.payload_kg", "double", 0.0, "kg", "plant mismatch: an unmodelled point mass at lwr_ee (the controller's model does not know it)", S, range=(0.0, 20.0), read_only=True),
+    _p("sim.link_mass_scale", "double_array", [], "-", "plant mismatch: each moving link's mass and inertia times this (one per joint; empty: the model's)", S, range=(0.1, 10.0), read_only=True),
+    _p("sim.viscous_friction_N_m_s_rad", "double_array", [], "N.m.s/rad", "plant mismatch: unmodelled viscous joint friction (one per joint; empty: none)", S, range=(0.0, 100.0), read_only=True),
+    _p("sim.coulomb_friction_N_m", "double_array", [], "N.m", "plant mismatch: unmodelled Coulomb joint friction, smoothed over ±1e-3 rad/s (one per joint; empty: none)", S, range=(0.0, 100.0), read_only=True),
+    _p("sim.unseen_names", "string_array", [], "-", "bodies in the plant that nobody publishes (an unseen hand): kinematic spheres the arm can hit", S, read_only=True),
+    _p("sim.unseen_positions_m", "double_array", [], "m", "centre of each unseen body (3 per body)", S, multiple_of=3, range=(-100.0, 100.0), read_only=True),
+    _p("sim.unseen_radii_m", "double_array", [], "m", "radius of each unseen body", S, range=(0.001, 1.0), read_only=True),
+    _p("sim.unseen_regions", "string_array", [], "-", "ISO/TS 15066 body region of each unseen body (its F_qs judges the contact force): " + ", ".join(REGION_NAMES), S, read_only=True),
+    _p("sim.unseen_stiffness_N_m", "double", 7.5e4, "N/m", "contact stiffness of the unseen bodies (default: ISO/TS 15066's hand, 75 N/mm)", S, range=(1.0, 1e9), read_only=True),
+    # contact: detection from the joints alone (momentum observer), isolation, reaction
+    _p("contact.enabled", "bool", True, "-", "watch the momentum observer's residual and react to a contact", C),
+    _p("contact.observer_gain_1_s", "double", 100.0, "1/s", "K_O: the residual r follows τ_ext as a first-order filter of this bandwidth (K_O·δt < 2)", C, range=(0.1, 1e4)),
+    _p("contact.threshold_N_m", "double_array", [4.0, 14.0, 4.0, 7.0, 1.0, 1.0, 0.5], "N.m", "per joint: |r_i| above this is a contact (tuned against sim mismatch: README, Contact)", C, length=7, range=(1e-3, 1e4)),
+    _p("contact.release_ratio", "double", 0.6, "-", "hysteresis: the contact is gone once every |r_i| < this × its threshold", C, range=(0.0, 1.0)),
+    _p("contact.release_s", "double", 1.0, "s", "the task stays paused (the reaction held) until the contact has been gone this long, then resumes without a jump", C, range=(0.0, 1e4)),
+    _p("contact.reaction", "string", "comply", "-", "within the tick of detection: comply (gravity and Coriolis compensation, damping, a torque reflex along r: the arm yields), retract (back off along the path the arm came by, contact.retract_m of it), stop (the brake law) or report (detect and report only)", C, choices=("comply", "retract", "stop", "report")),
+    _p("contact.comply_damping_1_s", "double", 5.0, "1/s", "comply: τ = b − K M q̇ + k_R r, K this gain", C, range=(0.0, 1000.0)),
+    _p("contact.reflex_gain", "double", 0.5, "-", "comply: k_R, the torque reflex along the residual (0: gravity compensation and damping only)", C, range=(0.0, 0.95)),
+    _p("contact.retract_m", "double", 0.05, "m", "retract: arc length of the tip's recent path backed off along", C, range=(0.0, 1.0)),
+    _p("contact.retract_speed_m_s", "double", 0.1, "m/s", "retract: speed bound of the back-off", C, range=(0.001, 2.0)),
+    _p("contact.distance_m", "double", 0.01, "m", "identification: a perceived pair at the contact link this close gives F̂ its direction (the pair's normal); else the least-squares force", C, range=(0.0, 1.0)),
     # every node
     _p("ros.executor", "string", "single_threaded", "-", "what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states)", (CONTROLLER, SIM, OBSTACLE, HUMAN), choices=("events", "single_threaded"), read_only=True),
     # the robot's process (control_node): the loop, its real-time settings (ros2_control's names), its outputs
@@ -324,6 +345,22 @@ def _cross_check(v: dict) -> None:
     if has("diagnostics.cycle_time_warn_fraction", "diagnostics.cycle_time_error_fraction") and \
             v["diagnostics.cycle_time_warn_fraction"] > v["diagnostics.cycle_time_error_fraction"]:
         raise ParameterError("diagnostics.cycle_time_warn_fraction must be <= diagnostics.cycle_time_error_fraction")
+    if has("sim.unseen_names", "sim.unseen_positions_m", "sim.unseen_radii_m", "sim.unseen_regions"):
+        n = len(v["sim.unseen_names"])
+        if len(v["sim.unseen_positions_m"]) != 3 * n or len(v["sim.unseen_radii_m"]) != n or \
+                len(v["sim.unseen_regions"]) != n:
+            raise ParameterError(f"sim.unseen_positions_m (3 each), sim.unseen_radii_m and sim.unseen_regions "
+                                 f"need one entry per unseen body ({n})")
+        bad = [r for r in v["sim.unseen_regions"] if r not in REGION_NAMES]
+        if bad:
+            raise ParameterError(f"sim.unseen_regions: {bad} not among {list(REGION_NAMES)}")
+    for key in ("sim.link_mass_scale", "sim.viscous_friction_N_m_s_rad", "sim.coulomb_friction_N_m"):
+        if has("joint_names", key) and v[key] and len(v[key]) != len(v["joint_names"]):
+            raise ParameterError(f"{key} needs one value per joint or none")
+    if has("contact.observer_gain_1_s", "control_period_s") and \
+            not v["contact.observer_gain_1_s"] * v["control_period_s"] < 2.0:
+        raise ParameterError(f"contact.observer_gain_1_s ({v['contact.observer_gain_1_s']}) times control_period_s "
+                             f"must be < 2 (the discrete observer is unstable beyond)")
     if has("joint_names", "initial_positions_rad") and len(v["initial_positions_rad"]) != len(v["joint_names"]):
         raise ParameterError("initial_positions_rad needs one value per joint")
 
@@ -343,9 +380,10 @@ def safety_loosening(startup: "Config", cfg: "Config") -> list[str]:
 
 def runtime_change_refused(current: "Config", new: "Config") -> str | None:
     """Why a live change is refused beyond the schema's rules (None: allowed)."""
-    if current["safety.enabled"] and not new["safety.enabled"] and not new["safety.allow_runtime_disable"]:
-        return ("safety.enabled: switching the energy constraint off at run time is refused; start the "
-                "node with safety.allow_runtime_disable:=true to allow it")
+    for key, what in (("safety.enabled", "the energy constraint"), ("contact.enabled", "contact detection")):
+        if current[key] and not new[key] and not new["safety.allow_runtime_disable"]:
+            return (f"{key}: switching {what} off at run time is refused; start the "
+                    "node with safety.allow_runtime_disable:=true to allow it")
     return None
 
 

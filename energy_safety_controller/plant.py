@@ -1,12 +1,34 @@
 """PyBullet stand-in for the LWR4 under pure torque control, fixed step, semi-implicit Euler."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import math
 
 import numpy as np
 import pybullet as pb
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """How the plant departs from the controller's model (all off by default: model = plant)."""
+
+    payload_kg: float = 0.0                  # point mass at payload_link
+    payload_link: str = "lwr_ee"
+    link_mass_scale: tuple = ()              # per joint's child link: mass and inertia ×
+    viscous_N_m_s_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    coulomb_N_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @classmethod
+    def from_config(cls, sim) -> "Mismatch":
+        return cls(sim["sim.payload_kg"], "lwr_ee", tuple(sim["sim.link_mass_scale"]),
+                   np.asarray(sim["sim.viscous_friction_N_m_s_rad"], float),
+                   np.asarray(sim["sim.coulomb_friction_N_m"], float))
+
+    @property
+    def any(self) -> bool:
+        return bool(self.payload_kg > 0 or any(x != 1.0 for x in self.link_mass_scale)
+                    or np.any(self.viscous_N_m_s_rad) or np.any(self.coulomb_N_m))
 
 
 @dataclass
@@ -21,7 +43,8 @@ class PlantState:
 
 class LWRPlant:
     def __init__(self, urdf_path: str, joint_names: list[str], dt: float, q0,
-                 gui: bool = False, contact_stiffness: float = 1e4, contact_damping: float = 100.0):
+                 gui: bool = False, contact_stiffness: float = 1e4, contact_damping: float = 100.0,
+                 mismatch: "Mismatch | None" = None):
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         c = self.client
         pb.resetSimulation(physicsClientId=c)
@@ -69,20 +92,54 @@ class LWRPlant:
         self.segments: dict[str, int] = {}     # a person's capsules
         self._segment_ends: dict[str, tuple] = {}
         self.link_contacts: dict[str, np.ndarray] = {}   # body → normal force per robot link index + 1
+        self.unseen: dict[str, int] = {}       # bodies nobody publishes
+        self.contact_vectors: dict[str, np.ndarray] = {}  # unseen body → (links + 1, 3) force on the arm [N]
+        self.mismatch = mismatch or Mismatch()
+        self._apply_mismatch()
         self.steps = 0
         self._tau_cmd = np.zeros(n)
         self._tau = np.zeros(n)
         self._contacts: dict[str, float] = {}
 
+    def _apply_mismatch(self) -> None:
+        """The plant's departures from the controller's model (Mismatch)."""
+        mm, c = self.mismatch, self.client
+        for j, scale in zip(self.joints, mm.link_mass_scale):
+            info = pb.getDynamicsInfo(self.robot, j, physicsClientId=c)
+            pb.changeDynamics(self.robot, j, mass=info[0] * scale,
+                              localInertiaDiagonal=[x * scale for x in info[2]], physicsClientId=c)
+        if mm.payload_kg > 0.0:
+            tip = self.link_index[mm.payload_link]
+            info = pb.getDynamicsInfo(self.robot, tip, physicsClientId=c)
+            pb.changeDynamics(self.robot, tip, mass=info[0] + mm.payload_kg, physicsClientId=c)
+        if np.any(mm.coulomb_N_m):   # a velocity motor at 0 with the friction as its force bound: implicit, no chatter
+            pb.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
+                                         targetVelocities=[0.0] * len(self.joints),
+                                         forces=list(map(float, mm.coulomb_N_m)), physicsClientId=c)
+
+    def _sphere(self, radius: float, position, rgba) -> int:
+        """A kinematic (massless) sphere body at `position`."""
+        c = self.client
+        col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=radius, rgbaColor=rgba, physicsClientId=c)
+        return pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
+                                  basePosition=list(map(float, position)), physicsClientId=c)
+
+    def add_unseen(self, name: str, radius: float, position, stiffness_N_m: float) -> None:
+        """A kinematic sphere that nobody publishes (an unseen hand), frictionless so that the
+        force it puts on the arm is its normal force alone (contact_vectors)."""
+        c = self.client
+        body = self._sphere(radius, position, [0.95, 0.75, 0.55, 1.0])
+        pb.changeDynamics(body, -1, restitution=0.0, lateralFriction=0.0, contactStiffness=stiffness_N_m,
+                          contactDamping=self.contact_damping, collisionMargin=0.0, physicsClientId=c)
+        self.unseen[name] = body
+        self._contacts[name] = 0.0
+
     # -- obstacles ----------------------------------------------------------------------------------
     def add_obstacle(self, name: str, radius: float, position, ghost: bool = False) -> None:
         """A kinematic sphere; a ghost is seen (and measured) but collides with nothing."""
         c = self.client
-        col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=c)
-        vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=radius, rgbaColor=[0.9, 0.2, 0.2, 0.6],
-                                   physicsClientId=c)
-        body = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
-                                  basePosition=list(map(float, position)), physicsClientId=c)
+        body = self._sphere(radius, position, [0.9, 0.2, 0.2, 0.6])
         pb.changeDynamics(body, -1, restitution=0.0, contactStiffness=self.contact_stiffness,
                           contactDamping=self.contact_damping, physicsClientId=c)
         if ghost:
@@ -128,7 +185,7 @@ class LWRPlant:
 
     def bodies(self) -> dict[str, int]:
         """Every obstacle part's body: the spheres, then the person's segments."""
-        return {**self.obstacles, **self.segments}
+        return {**self.obstacles, **self.segments, **self.unseen}
 
     def closest_points(self, body_name: str, max_distance_m: float) -> dict:
         """PyBullet's closest points between each robot link and a part, within max_distance_m:
@@ -171,7 +228,7 @@ class LWRPlant:
     def state(self) -> PlantState:
         js = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
         return PlantState(self.t, np.array([s[0] for s in js]), np.array([s[1] for s in js]),
-                          self._tau.copy(), self._tau_cmd.copy(), np.array(list(self._contacts.values())))
+                          self._tau.copy(), self._tau_cmd.copy(), np.array([self._contacts[n] for n in self.bodies()]))
 
     def step(self, tau_cmd) -> PlantState:
         """Apply clip(τ_cmd) for one step; PyBullet ignores URDF effort limits, so we clip here."""
@@ -180,8 +237,12 @@ class LWRPlant:
             raise ValueError(f"torque command must be {len(self.joints)} finite values, got {tau_cmd}")
         self._tau_cmd = tau_cmd.copy()
         self._tau = np.clip(tau_cmd, -self.torque_limit, self.torque_limit)
+        tau = self._tau
+        if np.any(self.mismatch.viscous_N_m_s_rad):   # unmodelled: not in the torque reported applied
+            qd = np.array([s[1] for s in pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)])
+            tau = tau - self.mismatch.viscous_N_m_s_rad * qd
         pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL,
-                                     forces=self._tau.tolist(), physicsClientId=self.client)
+                                     forces=tau.tolist(), physicsClientId=self.client)
         pb.stepSimulation(physicsClientId=self.client)
         self.steps += 1
         nl = len(self.link_names)
@@ -192,6 +253,11 @@ class LWRPlant:
             for p in pts:
                 per_link[p[3] + 1] += p[9]
             self.link_contacts[name] = per_link
+            if name in self.unseen:
+                vec = np.zeros((nl, 3))
+                for p in pts:
+                    vec[p[3] + 1] += p[9] * np.asarray(p[7])   # normal on B, towards the arm
+                self.contact_vectors[name] = vec
         return self.state()
 
     # -- plant-side measurements (independent of the controller's Pinocchio model) -----------------------

@@ -70,7 +70,8 @@ def shade_outcomes(axes, t, outcome) -> None:
     """Shade the yielding (blue), relaxed (orange) and fallback (red) ticks on every axis; legend
     entries on the first."""
     outcome = np.asarray(outcome)
-    for code, color, name in ((4, "tab:blue", "yielding"), (1, "orange", "relaxed"), (2, "red", "fallback")):
+    for code, color, name in ((4, "tab:blue", "yielding"), (1, "orange", "relaxed"), (2, "red", "fallback"),
+                              (5, "tab:purple", "contact reaction")):
         sel = outcome == code
         if sel.any():
             for a in axes:

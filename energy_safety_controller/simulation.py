@@ -15,7 +15,7 @@ from .human_motion import ScriptedPerson
 from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
-from .plant import LWRPlant
+from .plant import LWRPlant, Mismatch
 from .safety import reduced_mass, robot_share_speed, signed_indicator, unsigned_indicator
 
 
@@ -106,7 +106,10 @@ def make_plant(sim: Config, controller: Config, keypoints=None) -> LWRPlant:
     plant = LWRPlant(urdf_path(sim), sim["joint_names"], sim["control_period_s"],
                      sim["initial_positions_rad"], gui=sim["sim.gui"],
                      contact_stiffness=sim["sim.contact_stiffness_N_m"],
-                     contact_damping=sim["sim.contact_damping_N_s_m"])
+                     contact_damping=sim["sim.contact_damping_N_s_m"], mismatch=Mismatch.from_config(sim))
+    where = np.asarray(sim["sim.unseen_positions_m"], float).reshape(-1, 3)
+    for name, r, p in zip(sim["sim.unseen_names"], sim["sim.unseen_radii_m"], where):
+        plant.add_unseen(name, r, p, sim["sim.unseen_stiffness_N_m"])
     init = np.asarray(sim["obstacles.initial_positions_m"], float).reshape(-1, 3)
     for i, (name, r) in enumerate(zip(sim["obstacles.names"], sim["obstacles.radii_m"])):
         plant.add_obstacle(name, r, init[i] if i < len(init) else [100.0 + 10 * i, 0.0, 0.0],
@@ -137,6 +140,14 @@ def move_person(plant: LWRPlant, sim: Config, keypoints) -> None:
         a, b = keypoints[sk[2 * j]], keypoints[sk[2 * j + 1]]
         if np.all(np.isfinite(a)) and np.all(np.isfinite(b)):
             plant.move_segment(name, a, b)
+
+
+def log_contact(log: dict, i: int, c) -> None:
+    """The tick's contact view (controller.Telemetry.contact) into row i of a run log."""
+    log["contact_residual"][i] = c.residual_N_m
+    log["contact_active"][i] = c.active
+    log["contact_joint"][i] = c.joint
+    log["contact_force_hat"][i] = c.force_N
 
 
 JUDGE_FIELDS = ("distance", "approach_speed", "equivalent_mass", "reduced_mass", "indicator",
@@ -286,7 +297,9 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                energy_slack=np.zeros(steps), joint_slack=np.zeros(steps),
                outcome=np.zeros(steps, int), conservative=np.zeros(steps, bool),
                cartesian_energy=np.zeros((steps, len(probes))),
-               obstacle_fault=np.zeros(steps, bool))
+               obstacle_fault=np.zeros(steps, bool),
+               contact_residual=np.zeros((steps, nj)), contact_active=np.zeros(steps, bool),
+               contact_joint=np.full(steps, -1), contact_force_hat=np.full((steps, 3), np.nan))
     if judge is not None:
         log.update({k: np.zeros((steps, npairs)) for k in JUDGE_FIELDS[3:]})
         log.update(yielding=np.zeros((steps, npairs), bool), arm_cartesian_energy=np.zeros((steps, len(ctrl.arm.geometry))),
@@ -323,11 +336,12 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 rejected += len(ctrl.set_keypoints(smp[1], smp[0]))
             move_person(plant, scn.sim, human.true_keypoints(t))
         t0 = time.perf_counter()
-        tau, tel = ctrl.compute(t, state.q, state.qd)
+        tau, tel = ctrl.compute(t, state.q, state.qd, state.tau_applied)
         tick_us[i] = (time.perf_counter() - t0) * 1e6
         log["outcome"][i] = int(tel.outcome)
         log["conservative"][i] = tel.conservative
         log["obstacle_fault"][i] = bool(tel.obstacle_faults)
+        log_contact(log, i, tel.contact)
         if tel.outcome is not Outcome.SOLVED:
             statuses.append((t, tel.outcome.name.lower(), tel.status))
         if judge is None:
@@ -346,6 +360,11 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
         log["q"][i], log["qd"][i] = state.q, state.qd
         log["tau"][i], log["tau_cmd"][i] = state.tau_applied, state.tau_commanded
         log["contact_force"][i] = state.contact_force_N
+        if plant.unseen:
+            log.setdefault("unseen_force_vector", np.zeros((steps, len(plant.unseen), 3)))[i] = \
+                [plant.contact_vectors[n].sum(axis=0) for n in plant.unseen]
+            log.setdefault("unseen_link_force", np.zeros((steps, len(plant.unseen), len(plant.link_names))))[i] = \
+                [np.linalg.norm(plant.contact_vectors[n], axis=1) for n in plant.unseen]
         pe, ve, Re, _, _ = task_probe.measure(state.q, state.qd)
         log["ee_position"][i], log["ee_velocity"][i] = pe, ve
         centres, vels = zip(*(src.measured(t1, dt) for src in sources)) if sources else ((), ())

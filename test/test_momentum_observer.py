@@ -19,7 +19,8 @@ def _run(steps, force=None, link="lwr_link_5", gain=50.0, start=0):
     link's origin from step `start` on. Returns residuals, the plant's J_linkᵀF and the observer."""
     scn = load_scenario("free_motion", steps * DT)
     plant = make_plant(scn.sim, scn.controller)
-    ctrl = SafetyController(scn.controller)
+    # the controller only moves the arm here: it detects the applied force but must not react to it
+    ctrl = SafetyController(scn.controller.replace({"contact.reaction": "report"}))
     robot = ctrl.robot
     obs = MomentumObserver(gain, DT)
     li = plant.link_index[link]

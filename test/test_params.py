@@ -119,6 +119,9 @@ def test_switching_safety_off_live_is_refused_unless_allowed_at_start_up():
     allowed = Config(CONTROLLER, {"safety.allow_runtime_disable": True})
     assert runtime_change_refused(allowed, allowed.replace({"safety.enabled": False})) is None
     assert runtime_change_refused(cfg, cfg.replace({"safety.E_safe_J": 0.05})) is None
+    why = runtime_change_refused(cfg, cfg.replace({"contact.enabled": False}))
+    assert why and why.startswith("contact.enabled") and "allow_runtime_disable" in why
+    assert runtime_change_refused(allowed, allowed.replace({"contact.enabled": False})) is None
 
 
 def test_loosening_is_named_in_words_with_units():
@@ -140,3 +143,16 @@ def test_a_commands_answer_label_reads_back_as_the_states_stamp():
     assert answered_stamp_ns(dims) == 12_345_000_001
     assert answered_stamp_ns([SimpleNamespace(label="other")]) is None
     assert answered_stamp_ns([SimpleNamespace(label=answer_label(stamp) + "x")]) is None
+
+
+def test_contact_and_mismatch_parameters_are_checked_together():
+    with pytest.raises(ParameterError, match="observer_gain_1_s"):
+        Config(CONTROLLER, {"contact.observer_gain_1_s": 2500.0})        # K_O·δt = 2.5: unstable
+    with pytest.raises(ParameterError, match="one entry per unseen body"):
+        Config(SIM, {"sim.unseen_names": ["hand"], "sim.unseen_positions_m": [0.5, 0.0, 0.3, 0.5, 0.0, 0.3],
+                     "sim.unseen_radii_m": [0.04], "sim.unseen_regions": ["hand_fingers"]})
+    with pytest.raises(ParameterError, match="sim.unseen_regions"):
+        Config(SIM, {"sim.unseen_names": ["hand"], "sim.unseen_positions_m": [0.5, 0.0, 0.3],
+                     "sim.unseen_radii_m": [0.04], "sim.unseen_regions": ["paw"]})
+    with pytest.raises(ParameterError, match="sim.coulomb_friction_N_m"):
+        Config(SIM, {"sim.coulomb_friction_N_m": [0.5, 0.5]})

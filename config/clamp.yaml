@@ -1,0 +1,30 @@
+# clamp: a hand (region hand_fingers, 75 N/mm) lies on the workpiece at the pick location under the
+# descending tool, never published, and the task is stiffer (task.kp_* ×5, as an integrator tuning
+# for accuracy would): the arm would press it at the task gain × error × m_eq (issue 18).
+bringup:
+  ros__parameters:
+    duration_s: 8.0
+controller_node:
+  ros__parameters:
+    task:
+      kp_position: 2000.0
+      kp_orientation: 2000.0
+    obstacles:
+      initial_positions_m: [2.5, 0.0, 0.3]
+sim_node:
+  ros__parameters:
+    obstacles:
+      initial_positions_m: [2.5, 0.0, 0.3]
+    sim:
+      payload_kg: 0.5
+      link_mass_scale: [1.1, 1.1, 1.1, 1.1, 1.1, 1.1, 1.1]
+      viscous_friction_N_m_s_rad: [0.2, 0.2, 0.1, 0.1, 0.05, 0.05, 0.02]
+      coulomb_friction_N_m: [0.5, 0.5, 0.3, 0.3, 0.1, 0.1, 0.05]
+      unseen_names: ["hand"]
+      unseen_positions_m: [0.5, -0.4, 0.24]
+      unseen_radii_m: [0.04]
+      unseen_regions: ["hand_fingers"]
+obstacle_node:
+  ros__parameters:
+    motion: "static"
+    start_m: [2.5, 0.0, 0.3]

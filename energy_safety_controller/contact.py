@@ -1,0 +1,199 @@
+"""Contact from the joints alone: the momentum observer's residual r ≈ τ_ext gives detection (per
+joint thresholds, release hysteresis), isolation (the link), identification (F̂) and the reaction
+torque of the tick that detects it. Pure: no ROS, no plant."""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .dynamics import RobotModel
+from .failsafe import brake_torque
+from .momentum_observer import MomentumObserver
+
+REACTIONS = ("comply", "retract", "stop", "report")
+RETRACT_KP_1_S2, RETRACT_KD_1_S = 400.0, 40.0   # the back-off's joint-space PD along the path
+PATH_STEP_M = 1e-3                              # the tip's path is remembered at this spacing
+PATH_POINTS = 1000                              # ... this many points (1 m of path at most)
+IDENTIFY_RCOND = 1e-2                           # least squares: singular values below this × the largest are dropped
+IDENTIFY_TIE = 0.02                             # fits within this fraction of ‖r‖ are a tie
+WRENCH_JOINTS = 6                               # from this many joints above the contact, r fixes the whole wrench
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    enabled: bool
+    gain_1_s: float
+    threshold_N_m: np.ndarray
+    release_ratio: float
+    release_s: float
+    reaction: str
+    comply_damping_1_s: float
+    reflex_gain: float
+    retract_m: float
+    retract_speed_m_s: float
+    brake_gain_1_s: float
+
+    @classmethod
+    def from_config(cls, cfg) -> "ContactParams":
+        return cls(cfg["contact.enabled"], cfg["contact.observer_gain_1_s"],
+                   np.asarray(cfg["contact.threshold_N_m"], float), cfg["contact.release_ratio"],
+                   cfg["contact.release_s"], cfg["contact.reaction"], cfg["contact.comply_damping_1_s"],
+                   cfg["contact.reflex_gain"], cfg["contact.retract_m"], cfg["contact.retract_speed_m_s"],
+                   cfg["brake.gain_1_s"])
+
+
+@dataclass
+class ContactState:
+    """One tick's view of contact. `active`: over threshold now or not yet released; `reacting`:
+    the reaction holds (active, or gone for less than release_s)."""
+
+    residual_N_m: np.ndarray
+    active: bool = False
+    reacting: bool = False
+    joint: int = -1              # isolation: the highest joint over its threshold
+    link: str = ""
+    force_N: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # F̂ on the arm, base frame
+    point_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # where F̂ is taken to act
+    method: str = ""             # "wrench" (r fixes it) or "force at link" (least squares, point assumed)
+    onset_s: float = math.nan    # when this contact was detected
+    released_s: float = math.nan  # when r fell under the release thresholds (NaN: still in contact)
+
+    @property
+    def force_norm_N(self) -> float:
+        return float(np.linalg.norm(self.force_N))
+
+    def describe(self, reaction: str) -> str:
+        f = self.force_N
+        state = "in contact" if self.active else f"released {self.released_s:.3f} s, holding"
+        return (f"contact at {self.link} (joint {self.joint + 1}): F̂ = {self.force_norm_N:.1f} N "
+                f"[{f[0]:+.1f}, {f[1]:+.1f}, {f[2]:+.1f}] ({self.method}), {state}; reaction {reaction}")
+
+
+def isolate(residual: np.ndarray, threshold: np.ndarray) -> int:
+    """The contact's joint: the highest index whose |r_i| exceeds its threshold (a force on link j
+    moves no torque onto joints after j), −1 if none."""
+    over = np.flatnonzero(np.abs(residual) > threshold)
+    return int(over[-1]) if over.size else -1
+
+
+def identify(robot: RobotModel, residual: np.ndarray, joint: int, link_frames, tip_frame: int):
+    """F̂ [N] on the arm from r, the point it is taken at, and how. With ≥ WRENCH_JOINTS joints up to
+    the contact and away from a singularity, r = J_6ᵀ w fixes the wrench w at the link's origin, and
+    its force is the contact force whatever the point. Otherwise, the least-squares force over every joint at each candidate
+    point (the middle of each link from the isolated one to the tip, and the tip): the best fit
+    wins, so a push that no wrist joint feels (along the tool, through the wrist centre) is still
+    placed beyond them. Needs robot.update() at the current state."""
+    n = joint + 1
+    if n >= WRENCH_JOINTS:
+        fid = link_frames[joint]
+        origin, _ = robot.point_jacobian(fid)
+        J6 = robot.frame_kinematics(fid).jacobian[:, :n]   # LOCAL_WORLD_ALIGNED at the link origin
+        sv = np.linalg.svd(J6, compute_uv=False)
+        if sv[-1] > IDENTIFY_RCOND * sv[0]:                # away from a wrist singularity
+            w = np.linalg.lstsq(J6.T, residual[:n], rcond=None)[0]
+            return w[:3], origin, "wrench"
+    ends = [robot.point_jacobian(f) for f in list(link_frames[joint:]) + [tip_frame]]
+    best, tie = None, IDENTIFY_TIE * float(np.linalg.norm(residual))
+    for (a, Ja), (b, Jb) in zip(ends[:-1], ends[1:]):
+        for point, J in (((a + b) / 2, (Ja + Jb) / 2), (b, Jb)):
+            # singular directions (a point on a joint axis) left out, not amplified
+            F, *_ = np.linalg.lstsq(J.T, residual, rcond=IDENTIFY_RCOND)
+            err = float(np.linalg.norm(J.T @ F - residual))
+            if best is None or err < best[0] - tie:   # a tie keeps the point nearer the isolated joint
+                best = (err, F, point)
+    return best[1], best[2], "force at the best-fitting point"
+
+
+class ContactMonitor:
+    """Observer + detection with hysteresis + isolation + identification, once per tick."""
+
+    def __init__(self, robot: RobotModel, dt: float, gain_1_s: float, tip_frame: int):
+        self.robot, self.dt, self.tip_frame = robot, dt, tip_frame
+        self.link_frames = [_child_body_frame(robot, j) for j in range(robot.nv)]
+        self.link_names = [robot.model.frames[f].name for f in self.link_frames]
+        self.observer = MomentumObserver(gain_1_s, dt)
+        self.state = ContactState(np.zeros(robot.nv))
+        self._retract = None
+        self.path: deque = deque(maxlen=PATH_POINTS)   # (q, tip position) of the path the arm came by
+
+    def set_gain(self, gain_1_s: float) -> None:
+        if gain_1_s != self.observer.gain_1_s:   # a new bandwidth: restart from this state
+            self.observer = MomentumObserver(gain_1_s, self.dt)
+
+    def update(self, t: float, q, M, b, qd, tau_applied, p: ContactParams) -> ContactState:
+        """The contact state at this tick (robot.update at the state done: state_terms).
+        `tau_applied`: the torque the step into this state applied."""
+        self.set_gain(p.gain_1_s)
+        if not self.state.reacting:
+            x = self.robot.data.oMf[self.tip_frame].translation
+            if not self.path or np.linalg.norm(x - self.path[-1][1]) >= PATH_STEP_M:
+                self.path.append((np.array(q, float), x.copy()))
+        r = self.observer.update(M, b, qd, tau_applied).copy()
+        prev = self.state
+        s = ContactState(r, onset_s=prev.onset_s)
+        if not p.enabled:
+            self.state = s
+            return s
+        joint = isolate(r, p.threshold_N_m)
+        held = prev.active and np.any(np.abs(r) >= p.release_ratio * p.threshold_N_m)
+        if joint >= 0 or held:
+            if joint < 0:   # under the thresholds, not yet released: the link with the most of them
+                joint = isolate(r, p.release_ratio * p.threshold_N_m)
+            s.active, s.joint = True, joint
+            if not prev.active:
+                s.onset_s = t
+            s.force_N, s.point_m, s.method = identify(self.robot, r, joint, self.link_frames, self.tip_frame)
+            s.link = self.link_names[joint]
+        elif prev.reacting:   # released: hold the reaction for release_s
+            s.released_s = prev.released_s if prev.released_s == prev.released_s else t
+            s.joint, s.link, s.force_N, s.point_m, s.method = prev.joint, prev.link, prev.force_N, prev.point_m, prev.method
+        s.reacting = s.active or (s.released_s == s.released_s and t - s.released_s < p.release_s)
+        if not s.reacting:
+            s.released_s = math.nan
+        self.state = s
+        return s
+
+    def reaction_torque(self, t, q, qd, M, b, torque_limit, p: ContactParams) -> np.ndarray:
+        """The torque of a reacting tick (robot.update at the state done)."""
+        s = self.state
+        if p.reaction == "stop":
+            return brake_torque(M, b, qd, p.brake_gain_1_s, torque_limit)
+        if p.reaction == "comply":
+            tau = brake_torque(M, b, qd, p.comply_damping_1_s, np.full_like(torque_limit, np.inf))
+            return np.clip(tau + p.reflex_gain * s.residual_N_m * s.active, -torque_limit, torque_limit)
+        return self._retract_torque(t, q, qd, M, b, torque_limit, p)
+
+    def _retract_torque(self, t, q, qd, M, b, torque_limit, p: ContactParams) -> np.ndarray:
+        """Back off along the path the arm came by (the tip's recent path, PATH_STEP_M apart: it was
+        free), by contact.retract_m of arc length at ≤ contact.retract_speed_m_s, then hold there;
+        a joint-space PD on that path segment. No path yet (a contact at start-up): the brake law."""
+        s = self.state
+        if self._retract is None or self._retract[0] != s.onset_s:
+            back, length = np.asarray(q, float), 0.0
+            x_prev = self.robot.data.oMf[self.tip_frame].translation.copy()
+            for q_k, x_k in reversed(self.path):
+                length += float(np.linalg.norm(x_prev - x_k))
+                back, x_prev = q_k, x_k
+                if length >= p.retract_m:
+                    break
+            self._retract = (s.onset_s, t, np.asarray(q, float).copy(), back, length)
+        _, t0, q0, back, length = self._retract
+        if length <= 0.0:
+            return brake_torque(M, b, qd, p.brake_gain_1_s, torque_limit)
+        frac = min(1.0, p.retract_speed_m_s * (t - t0) / length)
+        q_ref = q0 + frac * (back - q0)
+        qd_ref = (back - q0) * (p.retract_speed_m_s / length) if frac < 1.0 else np.zeros_like(q0)
+        qdd = RETRACT_KP_1_S2 * (q_ref - q) + RETRACT_KD_1_S * (qd_ref - qd)
+        return np.clip(M @ qdd + b, -torque_limit, torque_limit)
+
+
+def _child_body_frame(robot: RobotModel, j: int) -> int:
+    """The BODY frame of the link that joint j moves (the URDF's child link)."""
+    import pinocchio as pin  # noqa: PLC0415
+    for fid, f in enumerate(robot.model.frames):
+        if f.type == pin.FrameType.BODY and f.parentJoint == j + 1:
+            return fid
+    raise ValueError(f"no body frame for joint {j + 1}")

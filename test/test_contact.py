@@ -1,0 +1,128 @@
+"""contact.py and the contact scenarios, judged in the plant: PyBullet's contact force on the unseen
+hand, its joint velocities, never the controller's own view."""
+import numpy as np
+import pytest
+
+from energy_safety_controller.body_regions import presets
+from energy_safety_controller.contact import ContactMonitor, ContactParams, isolate
+from energy_safety_controller.contact_experiment import false_positives, judge, run_variant
+from energy_safety_controller.controller import default_urdf
+from energy_safety_controller.dynamics import RobotModel
+from energy_safety_controller.failsafe import Outcome
+from energy_safety_controller.params import CONTROLLER, LWR_JOINTS, Config
+from energy_safety_controller.plant import LWRPlant, Mismatch
+
+Q0 = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
+HAND_F_QS = presets()["hand_fingers"].quasi_static_force_N
+
+
+def test_isolation_is_the_highest_joint_over_its_threshold():
+    th = np.array([4.0, 14.0, 4.0, 7.0, 1.0, 1.0, 0.5])
+    assert isolate(np.zeros(7), th) == -1
+    assert isolate(np.array([5.0, 20.0, 0, 8.0, 0.5, 0, 0]), th) == 3
+    assert isolate(np.array([-5.0, 0, 0, 0, 0, 0, -0.6]), th) == 6
+
+
+def _monitor(release_s=0.05):
+    robot = RobotModel(default_urdf(), LWR_JOINTS)
+    cfg = Config(CONTROLLER).replace({"contact.release_s": release_s})
+    p = ContactParams.from_config(cfg)
+    return robot, ContactMonitor(robot, 1e-3, p.gain_1_s, robot.frame_id("lwr_ee")), p
+
+
+def test_detection_hysteresis_and_release_hold():
+    """An arm at rest whose motors balance a growing, then shrinking τ_ext on joint 4: active over
+    the threshold, still active above release_ratio × threshold, released below, and the
+    reaction held for release_s after."""
+    robot, mon, p = _monitor()
+    q, qd = Q0, np.zeros(7)
+    M, b = robot.state_terms(q, qd)
+    th4 = p.threshold_N_m[3]
+    t, seen = 0.0, []
+    for level, steps in ((0.0, 5), (1.3, 100), (0.8, 100), (0.3, 40), (0.3, 30)):
+        ext = np.zeros(7)
+        ext[3] = level * th4
+        for _ in range(steps):
+            s = mon.update(t, q, M, b, qd, b - ext, p)
+            t += 1e-3
+        seen.append((s.active, s.reacting, s.joint))
+    assert seen[0] == (False, False, -1)
+    assert seen[1] == (True, True, 3)           # over the threshold: joint 4
+    assert seen[2] == (True, True, 3)           # 0.8 × threshold > release (0.6 ×): held
+    assert seen[3][:2] == (False, True)         # released, reaction held for release_s (50 ms)
+    assert seen[4][:2] == (False, False)        # 70 ms after release: over
+
+
+def test_plant_mismatch_payload_and_coulomb_friction():
+    """The payload's gravity torque is J_eeᵀ m g in the plant; Coulomb friction holds a joint
+    under a torque below it and lets it go above."""
+    base = LWRPlant(default_urdf(), LWR_JOINTS, 1e-3, Q0)
+    heavy = LWRPlant(default_urdf(), LWR_JOINTS, 1e-3, Q0, mismatch=Mismatch(payload_kg=0.5))
+    try:
+        z = np.zeros(7)
+        extra = heavy.inverse_dynamics(Q0, z, z) - base.inverse_dynamics(Q0, z, z)
+        J = base.point_jacobian("lwr_ee", Q0)
+        assert np.allclose(extra, J.T @ np.array([0.0, 0.0, 0.5 * 9.81]), atol=1e-6)
+    finally:
+        base.close()
+        heavy.close()
+    for push, moves in ((0.3, False), (0.8, True)):
+        p = LWRPlant(default_urdf(), LWR_JOINTS, 1e-3, Q0, mismatch=Mismatch(coulomb_N_m=np.full(7, 0.5)))
+        try:
+            g = p.inverse_dynamics(Q0, np.zeros(7), np.zeros(7))
+            for _ in range(200):
+                s = p.step(g + np.array([0, 0, 0, 0, 0, 0, push]))
+            assert (abs(s.q[6]) > 1e-2) == moves, (push, s.q)
+        finally:
+            p.close()
+
+
+@pytest.fixture(scope="module")
+def unseen_hand():
+    """unseen_hand up to 1 s after the hit, contact off (today's controller) and comply."""
+    return {label: run_variant("unseen_hand", o, duration_s=7.6)
+            for label, o in (("off", {"contact.enabled": False}), ("comply", {"contact.reaction": "comply"}))}
+
+
+def test_unseen_hand_today_nothing_notices(unseen_hand):
+    m = judge(*unseen_hand["off"])
+    assert m["first_contact_time_s"] is not None and m["peak_force_N"] > 2 * HAND_F_QS
+    assert m["detection_delay_s"] is None          # today: never detected
+
+
+def test_unseen_hand_detected_within_10_ms_and_reacted_in_the_same_tick(unseen_hand):
+    scn, out = unseen_hand["comply"]
+    m = judge(scn, out)
+    assert m["detection_delay_s"] <= 0.010
+    assert m["reaction_same_tick"]
+    assert m["force_over_20N_first_episode_s"] <= 0.15
+    # the reaction keeps the joints near their limits against the hit (the energy and joint rows
+    # hold, the observed τ_ext in their prediction); today's controller lets them go further
+    off = judge(*unseen_hand["off"])
+    assert m["max_joint_speed_over_limit"] <= 1.1 < off["max_joint_speed_over_limit"] + 0.1
+    statuses = [s for _, kind, s in out["statuses"] if kind == Outcome.CONTACT.name.lower()]
+    assert statuses and "contact at lwr_" in statuses[0] and "reaction comply" in statuses[0]
+
+
+def test_clamp_force_held_under_the_hands_quasi_static_limit():
+    """clamp, task gains ×5: today the task presses the hand at about F_qs; with comply the force
+    from 0.5 s after first contact stays under it."""
+    off = judge(*run_variant("clamp", {"contact.enabled": False}, duration_s=5.0))
+    on = judge(*run_variant("clamp", {"contact.reaction": "comply"}, duration_s=5.0))
+    assert off["quasi_static_force_N"] >= 0.8 * HAND_F_QS
+    assert on["quasi_static_force_N"] <= 0.5 * HAND_F_QS
+    assert on["detection_delay_s"] <= 0.010
+
+
+def test_force_estimate_against_the_plants_contact_force():
+    """A steady press (clamp, reaction 'report': detected, not reacted to): ‖F̂‖ from the joints
+    against PyBullet's contact force on the hand, within 15 % (median over the ticks in contact)."""
+    m = judge(*run_variant("clamp", {"contact.reaction": "report"}, duration_s=5.0))
+    assert m["force_estimate_error_median"] <= 0.15, m
+
+
+def test_no_false_detection_in_free_motion_with_mismatch():
+    """A whole pick-and-place cycle (11.8 s) with 10 % mass error, 0.5 kg unmodelled payload and
+    joint friction, nothing to hit: no tick in contact."""
+    fp = false_positives(12.0, progress=False)
+    assert fp["ticks_in_contact"] == 0, fp
