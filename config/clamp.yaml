@@ -6,11 +6,14 @@ bringup:
     duration_s: 8.0
 controller_node:
   ros__parameters:
+    # the person, seen far away and standing still (known static: no tracker needed in any run)
     task:
       kp_position: 2000.0
       kp_orientation: 2000.0
     obstacles:
       initial_positions_m: [2.5, 0.0, 0.3]
+      max_speed_m_s: [0.0]
+      max_acceleration_m_s2: [0.0]
 sim_node:
   ros__parameters:
     obstacles:

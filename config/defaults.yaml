@@ -78,6 +78,8 @@ controller_node:
     obstacles.radii_m: [0.1]
     # m_H of each obstacle in the reduced mass μ = (1/m_eq + 1/m_H)⁻¹ (whole_arm); 0: rigid, m_H = ∞, μ = m_eq (the paper's indicator); empty: every obstacle rigid [kg]
     obstacles.effective_mass_kg: []
+    # whole arm: the quasi-static force each obstacle may take (its force row near contact, contact.distance_m); 0 or empty: no row (rigid, or not a person) [N]
+    obstacles.max_force_N: []
     # where each obstacle is before its first message (3 per obstacle; empty: unknown) [m] (read-only)
     obstacles.initial_positions_m: []
     # extrapolation horizon: an obstacle that can move (max_speed_m_s > 0) and is older than this is stale, held where last seen, and the controller bounds ½vᵀΛv ≤ E_safe at every safety point until fresh data [s]
@@ -149,7 +151,7 @@ controller_node:
     # the task stays paused (the reaction held) until the contact has been gone this long, then resumes without a jump [s]
     contact.release_s: 1.0
     # within the tick of detection: comply (gravity and Coriolis compensation, damping, a torque reflex along r: the arm yields), retract (back off along the path the arm came by, contact.retract_m of it), stop (the brake law) or report (detect and report only) [-]
-    contact.reaction: "comply"
+    contact.reaction: "retract"
     # comply: τ = b − K M q̇ + k_R r, K this gain [1/s]
     contact.comply_damping_1_s: 5.0
     # comply: k_R, the torque reflex along the residual (0: gravity compensation and damping only) [-]
@@ -158,8 +160,16 @@ controller_node:
     contact.retract_m: 0.05
     # retract: speed bound of the back-off [m/s]
     contact.retract_speed_m_s: 0.1
-    # identification: a perceived pair at the contact link this close gives F̂ its direction (the pair's normal); else the least-squares force [m]
+    # a contact is remembered this long: where the tip was at its onset (0: forgotten at once) [s]
+    contact.memory_s: 30.0
+    # within this distance of a remembered contact's tip position the task slows to contact.approach_speed_m_s (task.pause_when_blocked's time scaling) [m]
+    contact.memory_radius_m: 0.1
+    # the reference's speed near a remembered contact: a hand still there is touched again softly (at 75 N/mm, about v·√(K·m_eq) ≈ 15 N at 0.03 m/s) and detected at once [m/s]
+    contact.approach_speed_m_s: 0.03
+    # whole arm: a perceived (link, part) pair this close gets a quasi-static force row, m_eq·nᵀ(J q̈) ≤ F_qs of the part (its body region's, or obstacles.max_force_N) [m]
     contact.distance_m: 0.01
+    # whole arm: force rows per tick (the pairs nearest contact) [-] (read-only)
+    contact.max_force_rows: 4
     # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
     ros.executor: "single_threaded"
 
@@ -384,6 +394,8 @@ control_node:
     obstacles.radii_m: [0.1]
     # m_H of each obstacle in the reduced mass μ = (1/m_eq + 1/m_H)⁻¹ (whole_arm); 0: rigid, m_H = ∞, μ = m_eq (the paper's indicator); empty: every obstacle rigid [kg]
     obstacles.effective_mass_kg: []
+    # whole arm: the quasi-static force each obstacle may take (its force row near contact, contact.distance_m); 0 or empty: no row (rigid, or not a person) [N]
+    obstacles.max_force_N: []
     # where each obstacle is before its first message (3 per obstacle; empty: unknown) [m] (read-only)
     obstacles.initial_positions_m: []
     # extrapolation horizon: an obstacle that can move (max_speed_m_s > 0) and is older than this is stale, held where last seen, and the controller bounds ½vᵀΛv ≤ E_safe at every safety point until fresh data [s]
@@ -487,7 +499,7 @@ control_node:
     # the task stays paused (the reaction held) until the contact has been gone this long, then resumes without a jump [s]
     contact.release_s: 1.0
     # within the tick of detection: comply (gravity and Coriolis compensation, damping, a torque reflex along r: the arm yields), retract (back off along the path the arm came by, contact.retract_m of it), stop (the brake law) or report (detect and report only) [-]
-    contact.reaction: "comply"
+    contact.reaction: "retract"
     # comply: τ = b − K M q̇ + k_R r, K this gain [1/s]
     contact.comply_damping_1_s: 5.0
     # comply: k_R, the torque reflex along the residual (0: gravity compensation and damping only) [-]
@@ -496,8 +508,16 @@ control_node:
     contact.retract_m: 0.05
     # retract: speed bound of the back-off [m/s]
     contact.retract_speed_m_s: 0.1
-    # identification: a perceived pair at the contact link this close gives F̂ its direction (the pair's normal); else the least-squares force [m]
+    # a contact is remembered this long: where the tip was at its onset (0: forgotten at once) [s]
+    contact.memory_s: 30.0
+    # within this distance of a remembered contact's tip position the task slows to contact.approach_speed_m_s (task.pause_when_blocked's time scaling) [m]
+    contact.memory_radius_m: 0.1
+    # the reference's speed near a remembered contact: a hand still there is touched again softly (at 75 N/mm, about v·√(K·m_eq) ≈ 15 N at 0.03 m/s) and detected at once [m/s]
+    contact.approach_speed_m_s: 0.03
+    # whole arm: a perceived (link, part) pair this close gets a quasi-static force row, m_eq·nᵀ(J q̈) ≤ F_qs of the part (its body region's, or obstacles.max_force_N) [m]
     contact.distance_m: 0.01
+    # whole arm: force rows per tick (the pairs nearest contact) [-] (read-only)
+    contact.max_force_rows: 4
     # what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states) [-] (read-only)
     ros.executor: "events"
     # realtime (absolute deadlines on the monotonic clock; the robot steps every period, answered or not) or fast (no sleeping: as fast as the tick and the step allow, deterministic) [-] (read-only)

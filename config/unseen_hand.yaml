@@ -6,8 +6,11 @@ bringup:
     duration_s: 12.0
 controller_node:
   ros__parameters:
+    # the person, seen far away and standing still (known static: no tracker needed in any run)
     obstacles:
       initial_positions_m: [2.5, 0.0, 0.3]
+      max_speed_m_s: [0.0]
+      max_acceleration_m_s2: [0.0]
 sim_node:
   ros__parameters:
     obstacles:

@@ -35,6 +35,9 @@ class ContactParams:
     retract_m: float
     retract_speed_m_s: float
     brake_gain_1_s: float
+    memory_s: float = 0.0
+    memory_radius_m: float = 0.0
+    approach_speed_m_s: float = math.inf
 
     @classmethod
     def from_config(cls, cfg) -> "ContactParams":
@@ -42,7 +45,8 @@ class ContactParams:
                    np.asarray(cfg["contact.threshold_N_m"], float), cfg["contact.release_ratio"],
                    cfg["contact.release_s"], cfg["contact.reaction"], cfg["contact.comply_damping_1_s"],
                    cfg["contact.reflex_gain"], cfg["contact.retract_m"], cfg["contact.retract_speed_m_s"],
-                   cfg["brake.gain_1_s"])
+                   cfg["brake.gain_1_s"], cfg["contact.memory_s"], cfg["contact.memory_radius_m"],
+                   cfg["contact.approach_speed_m_s"])
 
 
 @dataclass
@@ -53,7 +57,7 @@ class ContactState:
     residual_N_m: np.ndarray
     active: bool = False
     reacting: bool = False
-    joint: int = -1              # isolation: the highest joint over its threshold
+    joint: int = -1              # isolation: the joint whose link the contact is on (identify)
     link: str = ""
     force_N: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # F̂ on the arm, base frame
     point_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # where F̂ is taken to act
@@ -72,6 +76,10 @@ class ContactState:
                 f"[{f[0]:+.1f}, {f[1]:+.1f}, {f[2]:+.1f}] ({self.method}), {state}; reaction {reaction}")
 
 
+_NAN3 = np.full(3, np.nan)
+_NAN3.flags.writeable = False   # shared: no contact's F̂ and point
+
+
 def isolate(residual: np.ndarray, threshold: np.ndarray) -> int:
     """The contact's joint: the highest index whose |r_i| exceeds its threshold (a force on link j
     moves no torque onto joints after j), −1 if none."""
@@ -80,31 +88,47 @@ def isolate(residual: np.ndarray, threshold: np.ndarray) -> int:
 
 
 def identify(robot: RobotModel, residual: np.ndarray, joint: int, link_frames, tip_frame: int):
-    """F̂ [N] on the arm from r, the point it is taken at, and how. With ≥ WRENCH_JOINTS joints up to
-    the contact and away from a singularity, r = J_6ᵀ w fixes the wrench w at the link's origin, and
-    its force is the contact force whatever the point. Otherwise, the least-squares force over every joint at each candidate
-    point (the middle of each link from the isolated one to the tip, and the tip): the best fit
-    wins, so a push that no wrist joint feels (along the tool, through the wrist centre) is still
-    placed beyond them. Needs robot.update() at the current state."""
+    """(F̂ [N] on the arm, the point it is taken at, how, the joint whose link it is on) from r.
+
+    The contact is on the link of the isolated joint or beyond it: a push whose line passes
+    through a joint's axis puts no torque on it (a radial push on a link coaxial with its joint).
+    Each candidate link is a segment from its origin to the next link's (the last: to the tip).
+    With ≥ WRENCH_JOINTS joints up to the contact and away from a singularity, r = J_6ᵀ w fixes the
+    wrench w at the link's origin: F̂ is its force whatever the point, and the link is the
+    candidate nearest its line of action. Otherwise, the least-squares force over every joint at
+    each candidate's middle and end: the best fit names the point and its link (a tie keeps the
+    one nearer the isolated joint). Needs robot.update() at the current state."""
     n = joint + 1
+    ends = [robot.point_jacobian(f) for f in list(link_frames[joint:]) + [tip_frame]]
     if n >= WRENCH_JOINTS:
         fid = link_frames[joint]
-        origin, _ = robot.point_jacobian(fid)
         J6 = robot.frame_kinematics(fid).jacobian[:, :n]   # LOCAL_WORLD_ALIGNED at the link origin
         sv = np.linalg.svd(J6, compute_uv=False)
         if sv[-1] > IDENTIFY_RCOND * sv[0]:                # away from a wrist singularity
             w = np.linalg.lstsq(J6.T, residual[:n], rcond=None)[0]
-            return w[:3], origin, "wrench"
-    ends = [robot.point_jacobian(f) for f in list(link_frames[joint:]) + [tip_frame]]
+            F, m, origin = w[:3], w[3:], ends[0][0]
+            f2 = float(F @ F)
+            if f2 < 1e-12:
+                return F, origin, "wrench", joint
+            on_line, u = origin + np.cross(F, m) / f2, F / math.sqrt(f2)
+            gaps = [_segment_to_line(a, b, on_line, u) for (a, _), (b, _) in zip(ends[:-1], ends[1:])]
+            k = int(np.argmin(gaps))
+            return F, 0.5 * (ends[k][0] + ends[k + 1][0]), "wrench", joint + k
     best, tie = None, IDENTIFY_TIE * float(np.linalg.norm(residual))
-    for (a, Ja), (b, Jb) in zip(ends[:-1], ends[1:]):
+    for k, ((a, Ja), (b, Jb)) in enumerate(zip(ends[:-1], ends[1:])):
         for point, J in (((a + b) / 2, (Ja + Jb) / 2), (b, Jb)):
             # singular directions (a point on a joint axis) left out, not amplified
             F, *_ = np.linalg.lstsq(J.T, residual, rcond=IDENTIFY_RCOND)
             err = float(np.linalg.norm(J.T @ F - residual))
-            if best is None or err < best[0] - tie:   # a tie keeps the point nearer the isolated joint
-                best = (err, F, point)
-    return best[1], best[2], "force at the best-fitting point"
+            if best is None or err < best[0] - tie:
+                best = (err, F, point, joint + k)
+    return best[1], best[2], "force at the best-fitting point", best[3]
+
+
+def _segment_to_line(a, b, p, u, samples: int = 11) -> float:
+    """Distance from segment ab to the line through p along unit u (sampled along ab)."""
+    x = a + np.linspace(0.0, 1.0, samples)[:, None] * (b - a) - p
+    return float(np.min(np.linalg.norm(x - np.outer(x @ u, u), axis=1)))
 
 
 class ContactMonitor:
@@ -118,6 +142,13 @@ class ContactMonitor:
         self.state = ContactState(np.zeros(robot.nv))
         self._retract = None
         self.path: deque = deque(maxlen=PATH_POINTS)   # (q, tip position) of the path the arm came by
+        self.memory = None    # (t, tip position) at the last contact's onset
+
+    def near_memory(self, t: float, tip, p: ContactParams) -> bool:
+        """Is the tip within memory_radius_m of where it was at a contact less than memory_s ago?"""
+        if self.memory is None or t - self.memory[0] > p.memory_s:
+            return False
+        return float(np.linalg.norm(np.asarray(tip) - self.memory[1])) <= p.memory_radius_m
 
     def set_gain(self, gain_1_s: float) -> None:
         if gain_1_s != self.observer.gain_1_s:   # a new bandwidth: restart from this state
@@ -129,30 +160,51 @@ class ContactMonitor:
         self.set_gain(p.gain_1_s)
         if not self.state.reacting:
             x = self.robot.data.oMf[self.tip_frame].translation
-            if not self.path or np.linalg.norm(x - self.path[-1][1]) >= PATH_STEP_M:
+            if not self.path:
                 self.path.append((np.array(q, float), x.copy()))
+            else:
+                d = x - self.path[-1][1]
+                if float(d @ d) >= PATH_STEP_M * PATH_STEP_M:
+                    self.path.append((np.array(q, float), x.copy()))
         r = self.observer.update(M, b, qd, tau_applied).copy()
         prev = self.state
-        s = ContactState(r, onset_s=prev.onset_s)
+        s = ContactState(r, force_N=_NAN3, point_m=_NAN3, onset_s=prev.onset_s)
         if not p.enabled:
             self.state = s
             return s
+        level = np.abs(r) / p.threshold_N_m          # per joint, in thresholds
+        if not prev.active and float(level.max()) <= 1.0:   # the common tick: nothing to see
+            s.released_s, s.joint, s.link = prev.released_s, prev.joint, prev.link
+            if prev.reacting:
+                return self._release(t, s, prev, p)
+            self.state = s
+            return s
         joint = isolate(r, p.threshold_N_m)
-        held = prev.active and np.any(np.abs(r) >= p.release_ratio * p.threshold_N_m)
+        held = prev.active and float(level.max()) >= p.release_ratio
         if joint >= 0 or held:
             if joint < 0:   # under the thresholds, not yet released: the link with the most of them
                 joint = isolate(r, p.release_ratio * p.threshold_N_m)
             s.active, s.joint = True, joint
             if not prev.active:
                 s.onset_s = t
-            s.force_N, s.point_m, s.method = identify(self.robot, r, joint, self.link_frames, self.tip_frame)
-            s.link = self.link_names[joint]
-        elif prev.reacting:   # released: hold the reaction for release_s
-            s.released_s = prev.released_s if prev.released_s == prev.released_s else t
-            s.joint, s.link, s.force_N, s.point_m, s.method = prev.joint, prev.link, prev.force_N, prev.point_m, prev.method
-        s.reacting = s.active or (s.released_s == s.released_s and t - s.released_s < p.release_s)
+                if p.reaction != "report":   # report only: nothing the arm does changes
+                    self.memory = (t, self.robot.data.oMf[self.tip_frame].translation.copy())
+            s.force_N, s.point_m, s.method, joint = identify(self.robot, r, joint, self.link_frames, self.tip_frame)
+            s.joint, s.link = joint, self.link_names[joint]
+        elif prev.reacting:
+            return self._release(t, s, prev, p)
+        s.reacting = s.active
+        self.state = s
+        return s
+
+    def _release(self, t, s: ContactState, prev: ContactState, p: ContactParams) -> ContactState:
+        """Released: the reaction holds for release_s after r fell under the release thresholds."""
+        s.released_s = prev.released_s if prev.released_s == prev.released_s else t
+        s.joint, s.link, s.force_N, s.point_m, s.method = prev.joint, prev.link, prev.force_N, prev.point_m, prev.method
+        s.reacting = t - s.released_s < p.release_s
         if not s.reacting:
-            s.released_s = math.nan
+            s.released_s, s.joint, s.link = math.nan, -1, ""
+            s.force_N = s.point_m = _NAN3
         self.state = s
         return s
 

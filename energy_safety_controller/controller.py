@@ -80,6 +80,7 @@ class Telemetry:
     obstacle_faults: list = field(default_factory=list)     # reasons this tick cannot be SOLVED
     yielding: str = ""             # why the tick yields (pairs whose obstacle's own approach exceeds E_limit)
     contact: ContactState | None = None   # the momentum observer's residual and the contact, if any
+    force_rows: list = field(default_factory=list)   # (pair, F [N]) of the quasi-static force rows
     pairs_with_rows: int = -1      # whole_arm: pairs[:n] have rows (the rest were dropped); -1: all
     dropped_pairs: int = 0
 
@@ -119,6 +120,7 @@ def trajectory_from_config(cfg: Config) -> PickAndPlace:
 
 
 TASK_RATE_TAU_S = 0.1   # time constant of the task's time scaling (task.pause_when_blocked)
+RESUME_REWIND_S, RESUME_REWIND_STEP_S = 3.0, 0.005   # after a contact: how far back the task may rewind
 GAP_PERIODS = 1.5       # states farther apart than this many control periods: a gap
 TAKEOVER_DECADES = 8.0  # the continuity weight falls from 1 to 1e-8 (N·m)⁻² over task.takeover_s
 
@@ -128,6 +130,15 @@ def takeover_weight(elapsed_s: float, duration_s: float) -> float:
     if duration_s <= 0.0 or elapsed_s >= duration_s:
         return 0.0
     return 10.0 ** (-TAKEOVER_DECADES * max(elapsed_s, 0.0) / duration_s)
+
+
+def part_force_limits(cfg: Config) -> np.ndarray:
+    """Per whole-arm part (the obstacles, then the person's segments): the quasi-static force it
+    may take [N], inf where none is given (a rigid obstacle without obstacles.max_force_N)."""
+    given = cfg["obstacles.max_force_N"] or [0.0] * len(cfg["obstacles.names"])
+    table = presets()
+    return np.array([f if f > 0 else math.inf for f in given]
+                    + [table[r].quasi_static_force_N for r in cfg["human.segment_regions"]])
 
 
 def obstacle_bounds(cfg: Config) -> list[ObstacleBounds]:
@@ -179,7 +190,9 @@ class SafetyController:
         # conservative rows: at the safety.frames points, and (whole arm) at every moving object's
         # point nearest to where an unseen or stale part may be
         self.n_conservative = len(self.safety_points) + (len(self.arm.geometry) if self.whole_arm else 0)
-        self.n_rows = self.n_pair_rows + CONSERVATIVE_ROWS * self.n_conservative
+        # quasi-static force rows (whole arm): the pairs closest to contact, after every other row
+        self.n_force_rows = config["contact.max_force_rows"] if self.whole_arm else 0
+        self.n_rows = self.n_pair_rows + CONSERVATIVE_ROWS * self.n_conservative + self.n_force_rows
         self.config = None
         self._pending = config
         self.trajectory: PickAndPlace | None = None
@@ -238,6 +251,7 @@ class SafetyController:
             kp.confirm_samples = cfg["obstacles.confirm_samples"]
         if self.arm is not None:
             self.arm.set_parts(self._parts(cfg))
+            self._part_force_N = part_force_limits(cfg)
         key = tuple(cfg[k] for k in ("safety.indicator", "solver.eps_abs", "solver.eps_rel",
                                      "solver.max_iter", "solver.polish", "solver.max_linearisations",
                                      "solver.linearisation_tolerance_J", "solver.backend"))
@@ -346,7 +360,7 @@ class SafetyController:
         if tel.contact.reacting and self.contact_params.reaction != "report":
             return self._react(t, q, qd, M, b, tel, t_start)
         if self._reacting:   # the contact was released: resume without a jump
-            self._resume(t_task)
+            t_task = self._resume(t_task)
         fk = robot.frame_kinematics(self.task_frame)
         ref = self.trajectory.sample(t_task)
         if self._target_override is not None:
@@ -366,7 +380,7 @@ class SafetyController:
         # resumes — time scaling with rate r (first order, TASK_RATE_TAU_S): the reference's
         # velocity scales by r and its acceleration by r².
         if cfg["task.pause_when_blocked"]:
-            target = 0.0 if tel.error_saturated else 1.0
+            target = 0.0 if tel.error_saturated else self._approach_rate(t, fk.position, ref.velocity)
             self.task_rate += (target - self.task_rate) * min(1.0, self.dt / TASK_RATE_TAU_S)
             if self.task_rate < 1.0:
                 r = self.task_rate
@@ -454,7 +468,8 @@ class SafetyController:
         """The QP's answer into the telemetry; it becomes the last command."""
         tel.iterations, tel.linearisations, tel.solve_time_s = res.iterations, res.linearisations, res.solve_time_s
         tel.joint_slack_max = float(res.joint_slack.max(initial=0.0))
-        tel.energy_slack_max = float(res.energy_slack.max(initial=0.0))
+        n_energy = self.n_rows - self.n_force_rows
+        tel.energy_slack_max = float(res.energy_slack[:n_energy].max(initial=0.0))   # [J]; force rows apart
         tel.torque_projection_N_m = res.torque_projection_N_m
         n_with_rows = len(tel.pairs) if tel.pairs_with_rows < 0 else tel.pairs_with_rows
         for pt, slack in zip(tel.pairs[:n_with_rows], res.energy_slack[:n_with_rows].tolist()):
@@ -462,12 +477,31 @@ class SafetyController:
         self.last_result = res
         self._last_tau = res.tau
 
-    def _resume(self, t_task) -> None:
-        """After a reaction: the reference restarts from rest where it paused (task_rate ramps
-        from 0), and the QP's cost asks for continuity with the reaction's torque over task.takeover_s."""
+    def _approach_rate(self, t, tip, v_ref) -> float:
+        """The task's rate near a remembered contact (contact.memory_s, contact.memory_radius_m):
+        the reference's speed capped at contact.approach_speed_m_s, so that a hand still there is
+        touched again softly; 1 elsewhere."""
+        p = self.contact_params
+        if not self.contact.near_memory(t, tip, p):
+            return 1.0
+        speed = math.sqrt(float(v_ref @ v_ref))
+        return 1.0 if speed <= p.approach_speed_m_s else p.approach_speed_m_s / speed
+
+    def _resume(self, t_task) -> float:
+        """After a reaction: the task time goes back (at most RESUME_REWIND_S) to where the
+        reference was nearest the tip (a retract followed the path back; a stop left it short of
+        where the reference paused, inside what it touched), the reference restarts from rest
+        there (task_rate ramps from 0), and the QP's cost asks for continuity with the reaction's
+        torque over task.takeover_s. Returns the new task time."""
+        tip = self.robot.frame_kinematics(self.task_frame).position
+        back = np.arange(0.0, RESUME_REWIND_S, RESUME_REWIND_STEP_S)
+        d = [float(np.linalg.norm(self.trajectory.sample(t_task - x).position - tip)) for x in back]
+        rewind = float(back[int(np.argmin(d))])
+        self.paused_s += rewind
         self._reacting = False
         self.task_rate = 0.0 if self.config["task.pause_when_blocked"] else 1.0
-        self._takeover_t0 = t_task
+        self._takeover_t0 = t_task - rewind
+        return t_task - rewind
 
     def _energy_rows(self, t, q, qd, M, b, tel) -> list[EnergyRow] | StackedRows:
         """Energy rows at the predicted state q̂ = q + δt q̇ (also fills pair telemetry).
@@ -506,11 +540,14 @@ class SafetyController:
         else:
             extra = [_INACTIVE_ROW(robot.nv)] * (CONSERVATIVE_ROWS * self.n_conservative)
         if self.whole_arm:   # stacked: the pairs' rows come as arrays; inactive ones to n_pair_rows
-            rows = self._arm_rows(qd, M, b, M_hat, nxt, tel) if enabled else _inactive_rows(0, robot.nv)
+            rows, force = self._arm_rows(qd, M, b, M_hat, nxt, tel) if enabled else \
+                (_inactive_rows(0, robot.nv), _inactive_rows(0, robot.nv))
             pad = self.n_pair_rows - len(rows)
+            force_pad = _inactive_rows(self.n_force_rows - len(force), robot.nv)
             if not tel.conservative:
-                return StackedRows.concatenate([rows, _inactive_rows(pad + len(extra), robot.nv)])
-            return StackedRows.concatenate([rows, _inactive_rows(pad, robot.nv), StackedRows(extra, robot.nv)])
+                return StackedRows.concatenate([rows, _inactive_rows(pad + len(extra), robot.nv), force, force_pad])
+            return StackedRows.concatenate([rows, _inactive_rows(pad, robot.nv), StackedRows(extra, robot.nv),
+                                            force, force_pad])
         return self._point_rows(qd, M, M_hat, current, now, nxt, tel) + extra
 
     def _arm_rows(self, qd, M, b, M_hat, nxt, tel) -> StackedRows:
@@ -547,10 +584,30 @@ class SafetyController:
             tel.obstacle_faults.append(f"{len(dropped)} pairs within d_max had no row "
                                        f"(safety.max_pairs = {self.arm.max_pairs})")
         tel.pairs_with_rows, tel.dropped_pairs = len(kept), len(dropped)
-        return pairs.rows(kept)
+        return pairs.rows(kept), self._force_rows(pairs, tel)
+
+    def _force_rows(self, pairs, tel) -> StackedRows:
+        """Quasi-static force rows: each pair within contact.distance_m whose part has a force
+        limit F (its body region's F_qs, or obstacles.max_force_N), nearest first, at most
+        contact.max_force_rows: what the arm can push with along n, m_eq·gᵀq̈ ≤ F (the centripetal
+        J̇q̇ term left out: quasi-static). Written as a signed row with E = 0 and a = −δt·F/m_eq,
+        whose bound is exactly gᵀq̈ ≤ F/m_eq."""
+        F = self._part_force_N[pairs.index % len(self.arm.parts)] if len(pairs) else np.zeros(0)
+        near = np.flatnonzero((pairs.distance_m <= self.config["contact.distance_m"]) & np.isfinite(F))
+        near = near[np.argsort(pairs.distance_m[near], kind="stable")][:self.n_force_rows]
+        tel.force_rows = [(self.pair_names[int(pairs.index[k])], float(F[k])) for k in near]
+        m = pairs.equivalent_mass_kg[near]
+        return StackedRows.from_arrays(pairs.g[near], -self.dt * F[near] / m, m, np.zeros(len(near)),
+                                       np.ones(len(near), bool))
 
     def _relaxed_rows(self, res, tel) -> str:
-        """The pairs whose rows were relaxed (slack > 1e-6 J), worst first, for the status."""
+        """The pairs whose rows were relaxed (slack > 1e-6 J), worst first, for the status; and
+        the force rows relaxed."""
+        force = res.energy_slack[self.n_rows - self.n_force_rows:][:len(tel.force_rows)]
+        held = ", ".join(f"'{name}' (F_qs {F:g} N)" for (name, F), x in zip(tel.force_rows, force) if x > 1e-9)
+        return self._relaxed_energy_rows(res, tel) + (f"; force rows relaxed: {held}" if held else "")
+
+    def _relaxed_energy_rows(self, res, tel) -> str:
         n = len(tel.pairs) if tel.pairs_with_rows < 0 else tel.pairs_with_rows
         slack = res.energy_slack[:n]
         over = np.flatnonzero(slack > 1e-6)

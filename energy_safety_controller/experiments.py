@@ -18,6 +18,7 @@ from .simulation import Scenario, run
 SCENARIOS = ["free_motion", "collision_unconstrained", "nearby_constrained",
              "collision_constrained", "stop_before_obstacle"]
 HUMAN_SCENARIOS = ["human_reaches_in"]
+CONTACT_SCENARIOS = ["unseen_hand", "clamp"]   # issue 18: contact_experiment
 
 
 def config_dir() -> Path:
@@ -35,7 +36,7 @@ def scenario_files(name: str, cdir: Path | None = None) -> list[Path]:
     cdir = cdir or config_dir()
     path = cdir / f"{name}.yaml"
     if not path.exists():
-        raise FileNotFoundError(f"no scenario '{name}' ({path}); known: {SCENARIOS + HUMAN_SCENARIOS}")
+        raise FileNotFoundError(f"no scenario '{name}' ({path}); known: {SCENARIOS + HUMAN_SCENARIOS + CONTACT_SCENARIOS}")
     return [path]
 
 

@@ -106,6 +106,7 @@ SCHEMA: list[ParamSpec] = [
     _p("obstacles.topics", "string_array", ["obstacle"], "-", "geometry_msgs/PointStamped topic of each obstacle", (CONTROLLER, SIM), read_only=True),
     _p("obstacles.radii_m", "double_array", [0.1], "m", "sphere radius of each obstacle", (CONTROLLER, SIM), range=(0.0, 5.0)),
     _p("obstacles.effective_mass_kg", "double_array", [], "kg", "m_H of each obstacle in the reduced mass μ = (1/m_eq + 1/m_H)⁻¹ (whole_arm); 0: rigid, m_H = ∞, μ = m_eq (the paper's indicator); empty: every obstacle rigid", C, range=(0.0, 1e6)),
+    _p("obstacles.max_force_N", "double_array", [], "N", "whole arm: the quasi-static force each obstacle may take (its force row near contact, contact.distance_m); 0 or empty: no row (rigid, or not a person)", C, range=(0.0, 1e5)),
     _p("obstacles.initial_positions_m", "double_array", [], "m", "where each obstacle is before its first message (3 per obstacle; empty: unknown)", (CONTROLLER, SIM), multiple_of=3, range=(-100.0, 100.0), read_only=True),
     _p("obstacles.timeout_s", "double", 0.5, "s", "extrapolation horizon: an obstacle that can move (max_speed_m_s > 0) and is older than this is stale, held where last seen, and the controller bounds ½vᵀΛv ≤ E_safe at every safety point until fresh data", C, range=(0.0, 1e6)),
     _p("obstacles.max_speed_m_s", "double_array", [2.0], "m/s", "speed bound of each obstacle (0: known static); a jump beyond it is a re-acquisition. Default: the hand/arm approach speed of ISO 13855 (K = 2000 mm/s)", C, range=(0.0, 100.0)),
@@ -165,12 +166,16 @@ SCHEMA: list[ParamSpec] = [
     _p("contact.threshold_N_m", "double_array", [4.0, 14.0, 4.0, 7.0, 1.0, 1.0, 0.5], "N.m", "per joint: |r_i| above this is a contact (tuned against sim mismatch: README, Contact)", C, length=7, range=(1e-3, 1e4)),
     _p("contact.release_ratio", "double", 0.6, "-", "hysteresis: the contact is gone once every |r_i| < this × its threshold", C, range=(0.0, 1.0)),
     _p("contact.release_s", "double", 1.0, "s", "the task stays paused (the reaction held) until the contact has been gone this long, then resumes without a jump", C, range=(0.0, 1e4)),
-    _p("contact.reaction", "string", "comply", "-", "within the tick of detection: comply (gravity and Coriolis compensation, damping, a torque reflex along r: the arm yields), retract (back off along the path the arm came by, contact.retract_m of it), stop (the brake law) or report (detect and report only)", C, choices=("comply", "retract", "stop", "report")),
+    _p("contact.reaction", "string", "retract", "-", "within the tick of detection: comply (gravity and Coriolis compensation, damping, a torque reflex along r: the arm yields), retract (back off along the path the arm came by, contact.retract_m of it), stop (the brake law) or report (detect and report only)", C, choices=("comply", "retract", "stop", "report")),
     _p("contact.comply_damping_1_s", "double", 5.0, "1/s", "comply: τ = b − K M q̇ + k_R r, K this gain", C, range=(0.0, 1000.0)),
     _p("contact.reflex_gain", "double", 0.5, "-", "comply: k_R, the torque reflex along the residual (0: gravity compensation and damping only)", C, range=(0.0, 0.95)),
     _p("contact.retract_m", "double", 0.05, "m", "retract: arc length of the tip's recent path backed off along", C, range=(0.0, 1.0)),
     _p("contact.retract_speed_m_s", "double", 0.1, "m/s", "retract: speed bound of the back-off", C, range=(0.001, 2.0)),
-    _p("contact.distance_m", "double", 0.01, "m", "identification: a perceived pair at the contact link this close gives F̂ its direction (the pair's normal); else the least-squares force", C, range=(0.0, 1.0)),
+    _p("contact.memory_s", "double", 30.0, "s", "a contact is remembered this long: where the tip was at its onset (0: forgotten at once)", C, range=(0.0, 1e6)),
+    _p("contact.memory_radius_m", "double", 0.1, "m", "within this distance of a remembered contact's tip position the task slows to contact.approach_speed_m_s (task.pause_when_blocked's time scaling)", C, range=(0.0, 10.0)),
+    _p("contact.approach_speed_m_s", "double", 0.03, "m/s", "the reference's speed near a remembered contact: a hand still there is touched again softly (at 75 N/mm, about v·√(K·m_eq) ≈ 15 N at 0.03 m/s) and detected at once", C, range=(0.001, 10.0)),
+    _p("contact.distance_m", "double", 0.01, "m", "whole arm: a perceived (link, part) pair this close gets a quasi-static force row, m_eq·nᵀ(J q̈) ≤ F_qs of the part (its body region's, or obstacles.max_force_N)", C, range=(0.0, 1.0)),
+    _p("contact.max_force_rows", "int", 4, "-", "whole arm: force rows per tick (the pairs nearest contact)", C, range=(0, 100), read_only=True),
     # every node
     _p("ros.executor", "string", "single_threaded", "-", "what runs the node's callbacks: single_threaded (rclpy's SingleThreadedExecutor: every ready topic served in turn; the default) or events (rclpy.experimental.EventsExecutor: dispatched from C++ in arrival order, faster on make bench, but a flood on any topic queues ahead of joint_states)", (CONTROLLER, SIM, OBSTACLE, HUMAN), choices=("events", "single_threaded"), read_only=True),
     # the robot's process (control_node): the loop, its real-time settings (ros2_control's names), its outputs
@@ -300,6 +305,9 @@ def _cross_check(v: dict) -> None:
         if init and len(init) != 3 * n:
             raise ParameterError(f"obstacles.initial_positions_m needs 3 values per obstacle ({3 * n}) "
                                  "or none")
+    if has("obstacles.names", "obstacles.max_force_N") and v["obstacles.max_force_N"] and \
+            len(v["obstacles.max_force_N"]) != len(v["obstacles.names"]):
+        raise ParameterError(f"obstacles.max_force_N needs one entry per obstacle or none ({len(v['obstacles.names'])})")
     if has("obstacles.names", "obstacles.effective_mass_kg") and v["obstacles.effective_mass_kg"] and \
             len(v["obstacles.effective_mass_kg"]) != len(v["obstacles.names"]):
         raise ParameterError(f"obstacles.effective_mass_kg needs one entry per obstacle or none "

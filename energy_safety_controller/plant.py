@@ -184,8 +184,8 @@ class LWRPlant:
                                            physicsClientId=self.client)
 
     def bodies(self) -> dict[str, int]:
-        """Every obstacle part's body: the spheres, then the person's segments."""
-        return {**self.obstacles, **self.segments, **self.unseen}
+        """Every body: the obstacle spheres, the unseen bodies, then the person's segments."""
+        return {**self.obstacles, **self.unseen, **self.segments}   # a person sized late: appended
 
     def closest_points(self, body_name: str, max_distance_m: float) -> dict:
         """PyBullet's closest points between each robot link and a part, within max_distance_m:

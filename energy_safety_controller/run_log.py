@@ -31,6 +31,7 @@ class RunRecorder:
         self.exec_s, self.lateness_s, self.cycle_s = [], [], []
         self.loop_stats = {}          # LoopStats.summary() at the end
         self.solver, self.energy = [], []
+        self.contact_view = []        # per period: the tick's contact view (residual, active, joint, F̂)
         self.obstacles, self.keypoints, self.parameter_events = [], [], []
 
     def __len__(self):
@@ -56,6 +57,9 @@ class RunRecorder:
                     arr[self.bodies.index(b)] = row
             self.link_contacts.append(arr)
         tel = p.telemetry
+        c = None if tel is None else tel.contact
+        self.contact_view.append(np.concatenate([c.residual_N_m, [float(c.active), float(c.joint)], c.force_N])
+                                 if c is not None else np.full(len(p.q) + 5, np.nan))
         applied = p.kind == "commanded" and tel is not None
         self.solver.append({"t_s": p.t_s, "outcome": float(int(tel.outcome)) if applied else float(NOT_APPLIED),
                             "position_error_m": tel.position_error_m if tel is not None else np.nan})
@@ -90,7 +94,9 @@ class RunRecorder:
                 "parameter_events": self.parameter_events, "keypoints": self.keypoints,
                 "link_contacts": self.link_contacts, "answers": {},
                 "exec_s": np.array(self.exec_s, float), "lateness_s": np.array(self.lateness_s, float),
-                "cycle_s": np.array(self.cycle_s, float), "loop_stats": self.loop_stats}
+                "cycle_s": np.array(self.cycle_s, float), "loop_stats": self.loop_stats,
+                "contact_view": np.array(self.contact_view, float).reshape(n, nj + 5),
+                "body_names": np.array(self.bodies)}
 
     def _contact_rows(self, n: int) -> np.ndarray:
         return pad_rows(self.contact) if len(self.contact) == n and n else np.zeros((n, 1))

@@ -5,7 +5,8 @@ import pytest
 
 from energy_safety_controller.body_regions import presets
 from energy_safety_controller.contact import ContactMonitor, ContactParams, isolate
-from energy_safety_controller.contact_experiment import false_positives, judge, run_variant
+from energy_safety_controller.contact_experiment import (false_positives, judge, randomised_contacts, run_variant,
+                                                           summarise_cases)
 from energy_safety_controller.controller import default_urdf
 from energy_safety_controller.dynamics import RobotModel
 from energy_safety_controller.failsafe import Outcome
@@ -79,9 +80,11 @@ def test_plant_mismatch_payload_and_coulomb_friction():
 
 @pytest.fixture(scope="module")
 def unseen_hand():
-    """unseen_hand up to 1 s after the hit, contact off (today's controller) and comply."""
-    return {label: run_variant("unseen_hand", o, duration_s=7.6)
-            for label, o in (("off", {"contact.enabled": False}), ("comply", {"contact.reaction": "comply"}))}
+    """unseen_hand: contact off (today's controller) up to 1 s after the hit, and the product
+    default (retract) for the whole scenario: the hit, the back-off, the task resumed into the
+    hand still there, slowly near the remembered contact, the second touch."""
+    return {"off": run_variant("unseen_hand", {"contact.enabled": False}, duration_s=7.6),
+            "default": run_variant("unseen_hand", {})}
 
 
 def test_unseen_hand_today_nothing_notices(unseen_hand):
@@ -91,25 +94,36 @@ def test_unseen_hand_today_nothing_notices(unseen_hand):
 
 
 def test_unseen_hand_detected_within_10_ms_and_reacted_in_the_same_tick(unseen_hand):
-    scn, out = unseen_hand["comply"]
+    scn, out = unseen_hand["default"]
     m = judge(scn, out)
     assert m["detection_delay_s"] <= 0.010
     assert m["reaction_same_tick"]
-    assert m["force_over_20N_first_episode_s"] <= 0.15
-    # the reaction keeps the joints near their limits against the hit (the energy and joint rows
-    # hold, the observed τ_ext in their prediction); today's controller lets them go further
+    # under 20 N for good within 0.15 s of the first contact: the touch after the task resumed
+    # is a second episode, and a soft one
+    assert m["contact_episodes"] >= 2 and m["force_over_20N_for_good_s"] <= 0.15, m
+    # the reaction keeps the joints at their limits against the hit (the joint rows hold with the
+    # observed τ_ext in their prediction); today's controller lets them go 17 % over
     off = judge(*unseen_hand["off"])
-    assert m["max_joint_speed_over_limit"] <= 1.1 < off["max_joint_speed_over_limit"] + 0.1
+    assert m["max_joint_speed_over_limit"] <= 1.06 and off["max_joint_speed_over_limit"] > 1.1
     statuses = [s for _, kind, s in out["statuses"] if kind == Outcome.CONTACT.name.lower()]
-    assert statuses and "contact at lwr_" in statuses[0] and "reaction comply" in statuses[0]
+    assert statuses and "contact at lwr_" in statuses[0] and "reaction retract" in statuses[0]
+
+
+def test_each_reaction_runs_in_the_tick_of_detection():
+    """comply and stop too (contact_experiment runs each in full): detected within 10 ms, their
+    torque in that tick, the first episode over 20 N for at most 0.15 s."""
+    for reaction in ("comply", "stop"):
+        m = judge(*run_variant("unseen_hand", {"contact.reaction": reaction}, duration_s=6.7))
+        assert m["detection_delay_s"] <= 0.010 and m["reaction_same_tick"], (reaction, m)
+        assert m["force_over_20N_first_episode_s"] <= 0.15, (reaction, m)
 
 
 def test_clamp_force_held_under_the_hands_quasi_static_limit():
-    """clamp, task gains ×5: today the task presses the hand at about F_qs; with comply the force
-    from 0.5 s after first contact stays under it."""
+    """clamp, task gains ×5: today the task presses the hand at F_qs; with the default reaction the
+    force from 0.5 s after first contact stays far under it."""
     off = judge(*run_variant("clamp", {"contact.enabled": False}, duration_s=5.0))
-    on = judge(*run_variant("clamp", {"contact.reaction": "comply"}, duration_s=5.0))
-    assert off["quasi_static_force_N"] >= 0.8 * HAND_F_QS
+    on = judge(*run_variant("clamp", {}))
+    assert off["quasi_static_force_N"] >= 0.95 * HAND_F_QS
     assert on["quasi_static_force_N"] <= 0.5 * HAND_F_QS
     assert on["detection_delay_s"] <= 0.010
 
@@ -126,3 +140,52 @@ def test_no_false_detection_in_free_motion_with_mismatch():
     joint friction, nothing to hit: no tick in contact."""
     fp = false_positives(12.0, progress=False)
     assert fp["ticks_in_contact"] == 0, fp
+
+
+def test_randomised_contacts_on_the_held_arm():
+    """Seeded contacts applied by PyBullet on random links (plant mismatch on): nothing detected
+    before a force is applied; the distal pushes (links 5 to the tool, ≥ 60 N) all detected; where
+    r fixes the wrench (six joints or more up to the contact), F̂ within 30 % of the applied force
+    (the ramp and the observer's lag included). Isolation is measured, not yet at target
+    (README, Contact)."""
+    cases = randomised_contacts(10, seed=3)
+    s = summarise_cases(cases)
+    assert s["detected_before_the_force"] == 0, s
+    distal = [c for c in cases if c["link"] in ("lwr_link_5", "lwr_link_6", "lwr_link_7", "lwr_tool")
+              and c["force_N"] >= 60.0]
+    assert distal and all(c["detected"] for c in distal), distal
+    wrench = [c["force_error"] for c in cases if c["detected"] and c["method"] == "wrench"]
+    assert wrench and max(wrench) <= 0.3, s
+
+
+def _seen_press(max_force, duration_s=6.0):
+    """clamp's task (gains ×5) pressing on a seen, static sphere at the pick (model = plant; the
+    reaction 'report' so that only the rows act): the plant's contact force on it."""
+    from energy_safety_controller.experiments import load_scenario
+    from energy_safety_controller.simulation import run
+    scn = load_scenario("clamp", duration_s)
+    where = [0.5, -0.4, 0.24]
+    scn.controller = scn.controller.replace({"obstacles.initial_positions_m": where, "obstacles.radii_m": [0.04],
+                                             "obstacles.max_force_N": max_force, "contact.reaction": "report"},
+                                            allow_read_only=True)
+    scn.sim = scn.sim.replace({"obstacles.initial_positions_m": where, "obstacles.radii_m": [0.04],
+                               "sim.unseen_names": [], "sim.unseen_positions_m": [], "sim.unseen_radii_m": [],
+                               "sim.unseen_regions": [], "sim.payload_kg": 0.0, "sim.link_mass_scale": [],
+                               "sim.viscous_friction_N_m_s_rad": [], "sim.coulomb_friction_N_m": []},
+                              allow_read_only=True)
+    scn.obstacles[0] = scn.obstacles[0].replace({"start_m": where})
+    out = run(scn, progress=False)
+    f, t = out["log"]["contact_force"][:, 0], out["log"]["t"]
+    t_c = t[np.argmax(f > 0)]
+    assert np.any(f > 0)
+    return float(np.max(f[t >= t_c + 0.5])), out
+
+
+def test_force_rows_hold_a_pressing_arm_at_the_parts_quasi_static_limit():
+    """A blocked arm's measured contact force: about the task gain × error × m_eq without the row
+    (over 4 × the limit here), within 10 % of F = 60 N with it (the rest: contact damping, the
+    dropped J̇q̇ term)."""
+    with_row, out = _seen_press([60.0])
+    without, _ = _seen_press([])
+    assert with_row <= 1.1 * 60.0 and without > 4 * 60.0, (with_row, without)
+    assert out["ticks_by_status"]["solved"] == len(out["log"]["t"])   # the rows held: every tick solved

@@ -274,3 +274,21 @@ def _human_cfg():
 
 def _segments():
     return set(load_scenario("human_reaches_in").controller["human.segment_names"])
+
+
+def test_unseen_hand_in_the_robots_process(ros, tmp_path):
+    """unseen_hand through control_node (fast mode): the same trajectory as in process to 1e-9 rad,
+    and judged from the plant log's contact forces, the hand found within 10 ms and reacted to in
+    that tick."""
+    from energy_safety_controller.contact_experiment import plant_log_contact
+    from energy_safety_controller.metrics import contact_metrics
+    proc, log = control_node(tmp_path, "unseen_hand",
+                             ["loop.mode:=fast", "loop.duration_s:=7.0", f"loop.plant_log_path:={tmp_path / 'run.npz'}"])
+    assert proc.wait(timeout=180) == 0, log.read_text()
+    r = load_run(tmp_path / "run.npz")
+    ref = run(load_scenario("unseen_hand", 7.0), progress=False)
+    assert np.max(np.abs(r["q"][1:] - ref["log"]["q"][:-1])) <= 1e-9
+    hand = list(r["body_names"]).index("hand")
+    m = contact_metrics(plant_log_contact(r), hand, 140.0, ref["controller"].robot.velocity_limit)
+    assert m["peak_force_N"] > 200.0 and m["detection_delay_s"] <= 0.010 and m["reaction_same_tick"], m
+    assert m["force_over_20N_first_episode_s"] <= 0.15, m

@@ -82,3 +82,21 @@ def test_an_empty_list_in_a_params_file_is_the_empty_list_and_related_values_loa
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_the_observer_residual_and_the_contact_go_out_with_units():
+    """~/external_torque carries r per joint as effort; /diagnostics names the contact's link, F̂
+    and how it was identified."""
+    from energy_safety_controller.contact import ContactState
+    from energy_safety_controller.controller import Telemetry
+    from energy_safety_controller.ros.controller_node import contact_values, external_torque_message
+    r = np.array([0.5, -12.0, 1.0, 3.0, 0.1, 0.0, 0.2])
+    tel = Telemetry(1.25, contact=ContactState(r, active=True, reacting=True, joint=3, link="lwr_link_4",
+                                               force_N=np.array([3.0, -40.0, 0.0]), method="wrench"))
+    msg = external_torque_message(tel, 1.25, [f"j{i}" for i in range(7)])
+    assert list(msg.effort) == r.tolist() and msg.name[6] == "j6"
+    assert msg.header.stamp.sec == 1 and msg.header.stamp.nanosec == 250_000_000
+    kv = {v.key: v.value for v in contact_values(tel)}
+    assert kv["contact"] == "yes" and kv["contact_link"] == "lwr_link_4" and kv["contact_identified_by"] == "wrench"
+    assert kv["contact_force_N"].startswith("40.1 [+3.0, -40.0, +0.0]")
+    assert {v.key: v.value for v in contact_values(Telemetry(0.0, contact=ContactState(np.zeros(7))))}["contact"] == "no"

@@ -31,7 +31,8 @@ def feed(ctrl, person, t0, t1, rate=100.0):
 def test_rows_are_bounded_and_a_dropped_pair_is_reported():
     ctrl = SafetyController(Config(CONTROLLER, {**PERSON, "safety.max_pairs": 3}))
     # pair rows + conservative rows of the 3 default points and of the 9 moving collision objects
-    assert ctrl.n_rows == 3 + 6 * (3 + 9)
+    # + the quasi-static force rows (contact.max_force_rows, 4)
+    assert ctrl.n_rows == 3 + 6 * (3 + 9) + 4
     person = standing_person((0.3, 0.3))
     feed(ctrl, person, 0.0, 0.05)
     qd = np.full(7, 0.3)

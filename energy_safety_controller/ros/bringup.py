@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..experiments import HUMAN_SCENARIOS, SCENARIOS, config_dir
+from ..experiments import CONTACT_SCENARIOS, HUMAN_SCENARIOS, SCENARIOS, config_dir
 from ..params import BY_NAME, CONTROLLER, composed_yaml, load_yaml
 
 
@@ -39,7 +39,7 @@ def node_cmd(module: str, param_files, extra=()) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bringup", description=__doc__)
-    ap.add_argument("--scenario", choices=SCENARIOS + HUMAN_SCENARIOS, help="scenario (config/NAME.yaml)")
+    ap.add_argument("--scenario", choices=SCENARIOS + HUMAN_SCENARIOS + CONTACT_SCENARIOS, help="scenario (config/NAME.yaml)")
     ap.add_argument("--params", action="append", default=[], type=Path, help="extra params file(s)")
     ap.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     ap.add_argument("--bag", type=Path, help="record a rosbag2 (MCAP) here")

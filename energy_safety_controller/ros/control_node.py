@@ -30,7 +30,7 @@ from ..failsafe import StatusWindow
 from ..params import COMPOSED, CONTROLLER, SIM, runtime_change_refused
 from ..run_log import RunRecorder
 from ..tracks import malformed_sample
-from .controller_node import controller_diagnostic, energy_message, solver_message
+from .controller_node import controller_diagnostic, energy_message, external_torque_message, solver_message
 from .ros_common import (OBSTACLE_SUB, RELIABLE, SchemaParameters, keypoint_array, pose_target, s_to_stamp,
                          sample_stamp, spin_node)
 
@@ -57,7 +57,8 @@ class ControlNode(Node):
                                 realtime=cfg["loop.mode"] == "realtime", on_period=self.ring.append,
                                 warn=self.loop_warnings.append)
         links = [self.plant.link_names[i] for i in sorted(self.plant.link_names)]
-        bodies = list(cfg["obstacles.names"]) + (list(cfg["human.segment_names"]) if self.person else [])
+        bodies = (list(cfg["obstacles.names"]) + list(cfg["sim.unseen_names"])
+                  + (list(cfg["human.segment_names"]) if self.person else []))
         self.recorder = RunRecorder(self.plant.joint_names, bodies, links)   # the plant's bodies() once built
         self.record = bool(cfg["loop.plant_log_path"])
         self.status = StatusWindow()
@@ -71,6 +72,7 @@ class ControlNode(Node):
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", RELIABLE)
         self.energy_pub = self.create_publisher(Float64MultiArray, "~/energy", RELIABLE)
         self.solver_pub = self.create_publisher(Float64MultiArray, "~/solver", RELIABLE)
+        self.external_torque_pub = self.create_publisher(JointState, "~/external_torque", RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
             self.create_subscription(PointStamped, topic,
@@ -224,6 +226,8 @@ class ControlNode(Node):
             self.energy_pub.publish(energy_message(tel, self.last_tel_t))
         if tel is not None and self.solver_pub.get_subscription_count() > 0:
             self.solver_pub.publish(solver_message(tel, self.last_tel_t, newest.exec_s * 1e6))
+        if tel is not None and tel.contact is not None and self.external_torque_pub.get_subscription_count() > 0:
+            self.external_torque_pub.publish(external_torque_message(tel, self.last_tel_t, self.plant.joint_names))
 
     def loop_statistics(self) -> dict:
         """ros2_control's figures over the last STATS_WINDOW periods, and the run's counts."""

@@ -17,7 +17,7 @@ from ..controller import SafetyController
 from ..failsafe import StatusWindow
 from ..params import CONTROLLER, answer_label, runtime_change_refused, safety_loosening
 from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaParameters, keypoint_array,
-                         pose_target, sample_stamp, spin_node, stamp_to_s)
+                         pose_target, s_to_stamp, sample_stamp, spin_node, stamp_to_s)
 
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
                  "energy_limit_J", "zone", "slack_J", "robot_indicator_J", "robot_share_J", "yielding", "t_s"]
@@ -32,6 +32,29 @@ def multiarray(rows, labels, row_label) -> Float64MultiArray:
                     MultiArrayDimension(label=",".join(labels), size=len(labels), stride=len(labels))]
     m.data = data.ravel().tolist()
     return m
+
+
+def external_torque_message(tel, t: float, names) -> JointState:
+    """~/external_torque: the momentum observer's residual r ≈ τ_ext [N·m] of the tick at t, as
+    effort (Franka's tau_ext_hat_filtered)."""
+    msg = JointState()
+    s_to_stamp(t, msg.header.stamp)
+    msg.name = list(names)
+    msg.effort = tel.contact.residual_N_m.tolist()
+    return msg
+
+
+def contact_values(tel) -> list:
+    """/diagnostics key-values of the tick's contact view."""
+    c = tel.contact
+    out = [KeyValue(key="contact", value="yes" if c.active else ("releasing" if c.reacting else "no")),
+           KeyValue(key="external_torque_N_m", value=", ".join(f"{x:.2f}" for x in c.residual_N_m))]
+    if c.link:
+        f = c.force_N
+        out += [KeyValue(key="contact_link", value=c.link),
+                KeyValue(key="contact_force_N", value=f"{c.force_norm_N:.1f} [{f[0]:+.1f}, {f[1]:+.1f}, {f[2]:+.1f}]"),
+                KeyValue(key="contact_identified_by", value=c.method)]
+    return out
 
 
 def energy_message(tel, t: float) -> Float64MultiArray:
@@ -71,6 +94,8 @@ def controller_diagnostic(name: str, status: StatusWindow, tel, startup, cfg, tr
         if stale:
             st.values += [KeyValue(key="obstacles_not_tracking", value=", ".join(sorted(set(stale))))]
         st.values += [KeyValue(key="status", value=tel.status)]
+        if tel.contact is not None:
+            st.values += contact_values(tel)
         for p in tel.pairs:
             st.values += [KeyValue(key=f"{p.frame}/{p.obstacle} distance_m", value=f"{p.distance_m:.4f}"),
                           KeyValue(key=f"{p.frame}/{p.obstacle} S_J", value=f"{p.indicator_J:.5f}"),
@@ -101,6 +126,7 @@ class ControllerNode(Node):
         self.solver_pub = self.create_publisher(Float64MultiArray, "~/solver", RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.marker_pub = self.create_publisher(MarkerArray, "~/markers", 10)
+        self.external_torque_pub = self.create_publisher(JointState, "~/external_torque", RELIABLE)
         self.create_subscription(JointState, "joint_states", self._on_joint_state, STATE_SUB)
         for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
             self.create_subscription(PointStamped, topic,
@@ -183,6 +209,8 @@ class ControllerNode(Node):
             self.energy_pub.publish(energy_message(tel, t))
         if self.solver_pub.get_subscription_count() > 0:
             self.solver_pub.publish(solver_message(tel, t, tick_us))
+        if tel.contact is not None and self.external_torque_pub.get_subscription_count() > 0:
+            self.external_torque_pub.publish(external_torque_message(tel, t, self.core.robot.joint_names))
 
     def _check_obstacle_sources(self):
         cfg = self.params.config
