@@ -13,7 +13,6 @@ from .dynamics import RobotModel
 from .failsafe import brake_torque
 from .momentum_observer import MomentumObserver
 
-REACTIONS = ("comply", "retract", "stop", "report")
 RETRACT_KP_1_S2, RETRACT_KD_1_S = 400.0, 40.0   # the back-off's joint-space PD along the path
 PATH_STEP_M = 1e-3                              # the tip's path is remembered at this spacing
 PATH_POINTS = 1000                              # ... this many points (1 m of path at most)
@@ -174,7 +173,6 @@ class ContactMonitor:
             return s
         level = np.abs(r) / p.threshold_N_m          # per joint, in thresholds
         if not prev.active and float(level.max()) <= 1.0:   # the common tick: nothing to see
-            s.released_s, s.joint, s.link = prev.released_s, prev.joint, prev.link
             if prev.reacting:
                 return self._release(t, s, prev, p)
             self.state = s

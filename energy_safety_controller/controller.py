@@ -355,8 +355,7 @@ class SafetyController:
         self.last_telemetry = tel
         # dynamics at the current state
         M, b = robot.state_terms(q, qd)
-        self._q = q
-        tel.contact = self._observe_contact(t, M, b, qd, tau_applied)
+        tel.contact = self._observe_contact(t, q, M, b, qd, tau_applied)
         if tel.contact.reacting and self.contact_params.reaction != "report":
             return self._react(t, q, qd, M, b, tel, t_start)
         if self._reacting:   # the contact was released: resume without a jump
@@ -425,11 +424,11 @@ class SafetyController:
         return res.tau, tel
 
     # -- contact ----------------------------------------------------------------------------------------
-    def _observe_contact(self, t, M, b, qd, tau_applied) -> ContactState:
+    def _observe_contact(self, t, q, M, b, qd, tau_applied) -> ContactState:
         """The observer at this state. Without the plant's torque (tau_applied None), the
         command we sent is taken as applied."""
         applied = tau_applied if tau_applied is not None else self._last_tau
-        return self.contact.update(t, self._q, M, b, qd, applied, self.contact_params)
+        return self.contact.update(t, q, M, b, qd, applied, self.contact_params)
 
     def _react(self, t, q, qd, M, b, tel, t_start) -> tuple[np.ndarray, Telemetry]:
         """A reacting tick (from the tick that detects the contact until it has been gone for
