@@ -1,6 +1,7 @@
 """Contact from the joints alone: the momentum observer's residual r ≈ τ_ext gives detection (per
-joint thresholds, release hysteresis), isolation (the link), identification (F̂) and the reaction
-torque of the tick that detects it. Pure: no ROS, no plant."""
+joint thresholds, release hysteresis), isolation (the link) and identification (F̂) from r less its
+contact-free baseline (the model error), and the reaction torque of the tick that detects it.
+Pure: no ROS, no plant."""
 from __future__ import annotations
 
 import math
@@ -19,6 +20,8 @@ PATH_POINTS = 1000                              # ... this many points (1 m of p
 IDENTIFY_RCOND = 1e-2                           # least squares: singular values below this × the largest are dropped
 IDENTIFY_TIE = 0.02                             # fits within this fraction of ‖r‖ are a tie
 WRENCH_JOINTS = 6                               # from this many joints above the contact, r fixes the whole wrench
+BASELINE_TAU_S = 0.1                            # the model error's residual: a low-pass of r over contact-free ticks
+ISOLATE_RATIO = 0.3                             # isolation: r − baseline over this fraction of the thresholds
 
 
 @dataclass(frozen=True)
@@ -142,6 +145,7 @@ class ContactMonitor:
         self._retract = None
         self.path: deque = deque(maxlen=PATH_POINTS)   # (q, tip position) of the path the arm came by
         self.memory = None    # (t, tip position) at the last contact's onset
+        self.baseline = np.zeros(robot.nv)   # r without contact (model error, payload), frozen in contact
 
     def near_memory(self, t: float, tip, p: ContactParams) -> bool:
         """Is the tip within memory_radius_m of where it was at a contact less than memory_s ago?"""
@@ -173,21 +177,26 @@ class ContactMonitor:
             return s
         level = np.abs(r) / p.threshold_N_m          # per joint, in thresholds
         if not prev.active and float(level.max()) <= 1.0:   # the common tick: nothing to see
-            if prev.reacting:
-                return self._release(t, s, prev, p)
-            self.state = s
-            return s
+            if not prev.reacting:
+                self.baseline += (r - self.baseline) * min(1.0, self.dt / BASELINE_TAU_S)
+                self.state = s
+                return s
+            return self._release(t, s, prev, p)
         joint = isolate(r, p.threshold_N_m)
         held = prev.active and float(level.max()) >= p.release_ratio
         if joint >= 0 or held:
-            if joint < 0:   # under the thresholds, not yet released: the link with the most of them
-                joint = isolate(r, p.release_ratio * p.threshold_N_m)
-            s.active, s.joint = True, joint
+            s.active = True
             if not prev.active:
                 s.onset_s = t
                 if p.reaction != "report":   # report only: nothing the arm does changes
                     self.memory = (t, self.robot.data.oMf[self.tip_frame].translation.copy())
-            s.force_N, s.point_m, s.method, joint = identify(self.robot, r, joint, self.link_frames, self.tip_frame)
+            # the contact's own torque: r less what the model error put in it before the contact
+            r_contact = r - self.baseline
+            joint = isolate(r_contact, ISOLATE_RATIO * p.threshold_N_m)
+            if joint < 0:   # under the thresholds, not yet released: the link with the most of them
+                joint = max(isolate(r, p.release_ratio * p.threshold_N_m), 0)
+            s.force_N, s.point_m, s.method, joint = identify(self.robot, r_contact, joint, self.link_frames,
+                                                             self.tip_frame)
             s.joint, s.link = joint, self.link_names[joint]
         elif prev.reacting:
             return self._release(t, s, prev, p)

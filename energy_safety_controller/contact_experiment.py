@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .body_regions import presets  # noqa: E402
+from .contact import ISOLATE_RATIO  # noqa: E402
 from .experiments import _fmt, load_scenario  # noqa: E402
 from .metrics import contact_metrics  # noqa: E402
 from .params import replace_block  # noqa: E402
@@ -111,7 +112,11 @@ def table(metrics: dict) -> str:
                      f"ramped in over 20–100 ms; `randomised_contacts`): {rc['detected']} detected "
                      f"(median delay from the force's onset {rc['delay_median_s'] * 1e3:.0f} ms, the ramp included; "
                      f"missed: {rc['missed_links']}), the link isolated right in {rc['isolated_right']} of them "
-                     f"({rc['isolated_right_fraction']:.0%}; per link, right/detected: {rc['per_link']}), "
+                     f"({rc['isolated_right_fraction']:.0%}; per link, right/detected: {rc['per_link']}); "
+                     f"of the {rc['observable']} whose push puts torque on the link's own joint (over "
+                     f"{ISOLATE_RATIO:g} of its threshold; otherwise no joint torque tells the link from the one "
+                     f"before it), {rc['isolated_right_observable']} right "
+                     f"({rc['isolated_right_observable'] / max(rc['observable'], 1):.0%}), "
                      f"median ‖F̂ − F‖/‖F‖ {rc['force_error_median']:.2f} ({rc['force_error_wrench_median']:.2f} "
                      f"where r fixes the wrench).")
         lines.append("")
@@ -192,11 +197,11 @@ def randomised_contacts(n: int, seed: int = 0, settle_s: float = 0.2, press_s: f
             link = CASE_LINKS[rng.integers(len(CASE_LINKS))]
             li = plant.link_index[link]
             shape = pb.getCollisionShapeData(plant.robot, li, physicsClientId=plant.client)[0]
-            length, radius, centre = shape[3][0], shape[3][1], np.array(shape[5])
+            length, radius = shape[3][0], shape[3][1]   # a cylinder along z of its collision frame
             theta, z = rng.uniform(0, 2 * np.pi), rng.uniform(-0.45, 0.45) * length
             radial = np.array([np.cos(theta), np.sin(theta), 0.0])
             tangent = np.cross([0.0, 0.0, 1.0], radial) * rng.uniform(-0.3, 0.3) + [0, 0, rng.uniform(-0.3, 0.3)]
-            local_point = centre + radius * radial + [0.0, 0.0, z]
+            local_point = radius * radial + [0.0, 0.0, z]
             local_force = -radial + tangent
             local_force *= rng.uniform(30.0, 150.0) / np.linalg.norm(local_force)
             ramp_s = rng.uniform(0.02, 0.1)
@@ -213,20 +218,27 @@ def randomised_contacts(n: int, seed: int = 0, settle_s: float = 0.2, press_s: f
                 if onset is None and k > steps_settle and tel.contact.active:
                     onset = (k - steps_settle - 1) * dt
                 if k >= steps_settle:
-                    origin, R = plant.link_pose(link)
-                    # the collision frame of a link is its URDF frame here (no rotation in the file)
+                    origin, R = collision_frame(plant, li)
                     world_point, force = origin + R @ local_point, R @ local_force
                     force = force * min(1.0, (k - steps_settle + 1) * dt / ramp_s)
                     pb.applyExternalForce(plant.robot, li, force.tolist(), world_point.tolist(), pb.WORLD_FRAME,
                                           physicsClientId=plant.client)
                 s = plant.step(tau)
             truth = 7 if link == "lwr_tool" else int(link.rsplit("_", 1)[1])   # the joint that moves it
+            # the force's torque on that joint, from the plant's own kinematics: none for a push
+            # through the joint's axis, and then no joint torque tells this link from the one before
+            o, R = plant.link_pose(f"lwr_link_{truth}")
+            axis = R @ np.array(pb.getJointInfo(plant.robot, plant.joints[truth - 1],
+                                                physicsClientId=plant.client)[13])
+            own = float(np.cross(world_point - o, force) @ axis)
             c = tel.contact
             out.append({"link": link, "force_N": float(np.linalg.norm(force)), "ramp_s": ramp_s,
                         "detected_before_the_force": early,
                         "detected": onset is not None, "delay_s": onset,
                         "isolated_joint": c.joint + 1, "true_joint": truth,
                         "isolated_right": c.joint + 1 == truth,
+                        "own_joint_torque_N_m": own,
+                        "observable": abs(own) > ISOLATE_RATIO * cfg["contact.threshold_N_m"][truth - 1],
                         "force_error": float(np.linalg.norm(c.force_N - force) / np.linalg.norm(force))
                         if c.active else None, "method": c.method})
         finally:
@@ -234,8 +246,20 @@ def randomised_contacts(n: int, seed: int = 0, settle_s: float = 0.2, press_s: f
     return out
 
 
+def collision_frame(plant, link_index: int):
+    """World origin and rotation of a link's (first) collision shape: PyBullet gives the shape's
+    frame relative to the link's inertial frame, not its URDF frame."""
+    import pybullet as pb  # noqa: PLC0415
+    c = plant.client
+    st = pb.getLinkState(plant.robot, link_index, computeForwardKinematics=1, physicsClientId=c)
+    shape = pb.getCollisionShapeData(plant.robot, link_index, physicsClientId=c)[0]
+    pos, orn = pb.multiplyTransforms(st[0], st[1], shape[5], shape[6])
+    return np.array(pos), np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+
+
 def summarise_cases(cases: list[dict]) -> dict:
     det = [c for c in cases if c["detected"]]
+    obs = [c for c in det if c["observable"]]
     per_link = {}
     for c in cases:
         right, n = per_link.get(c["link"], (0, 0))
@@ -248,6 +272,8 @@ def summarise_cases(cases: list[dict]) -> dict:
             "missed_links": sorted({c["link"] for c in cases if not c["detected"]}),
             "isolated_right": sum(c["isolated_right"] for c in det),
             "isolated_right_fraction": sum(c["isolated_right"] for c in det) / max(len(det), 1),
+            # the link's own joint feels the push: the link is observable from the joints at all
+            "observable": len(obs), "isolated_right_observable": sum(c["isolated_right"] for c in obs),
             "per_link": {k: f"{r}/{n}" for k, (r, n) in sorted(per_link.items())},
             "force_error_median": float(np.median(err)) if err else None,
             "force_error_wrench_median": float(np.median(wrench)) if wrench else None}

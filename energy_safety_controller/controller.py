@@ -494,7 +494,7 @@ class SafetyController:
         torque over task.takeover_s. Returns the new task time."""
         tip = self.robot.frame_kinematics(self.task_frame).position
         back = np.arange(0.0, RESUME_REWIND_S, RESUME_REWIND_STEP_S)
-        d = [float(np.linalg.norm(self.trajectory.sample(t_task - x).position - tip)) for x in back]
+        d = np.linalg.norm(self.trajectory.positions(t_task - back) - tip, axis=1)
         rewind = float(back[int(np.argmin(d))])
         self.paused_s += rewind
         self._reacting = False

@@ -25,8 +25,9 @@ def rpy_to_matrix(rpy) -> np.ndarray:
 
 
 def quintic(tau: float):
-    """s, ds/dτ, d²s/dτ² of 10τ³ − 15τ⁴ + 6τ⁵ on [0, 1] (zero velocity/acceleration at both ends)."""
-    tau = min(max(tau, 0.0), 1.0)
+    """s, ds/dτ, d²s/dτ² of 10τ³ − 15τ⁴ + 6τ⁵ on [0, 1] (zero velocity/acceleration at both ends);
+    τ a number or an array."""
+    tau = min(max(tau, 0.0), 1.0) if isinstance(tau, float) else np.clip(tau, 0.0, 1.0)
     s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
     ds = 30 * tau ** 2 * (1 - tau) ** 2
     dds = 60 * tau * (1 - tau) * (1 - 2 * tau)
@@ -78,6 +79,23 @@ class PickAndPlace:
 
     def n_legs(self) -> float:
         return np.inf if self.repeat else len(self.waypoints)
+
+    def positions(self, ts) -> np.ndarray:
+        """(len(ts), 3) reference positions at the times ts [s]: sample(t).position, vectorised."""
+        if self.start_position is None:
+            raise RuntimeError("PickAndPlace.start() must be called with the initial pose")
+        t = np.maximum(0.0, np.asarray(ts, float) - self.t0)
+        k = np.floor(t / self.leg_period_s)
+        last = self.n_legs() - 1
+        tl = np.where(k > last, self.leg_period_s, t - k * self.leg_period_s)
+        k = np.minimum(k, last).astype(int)
+        s = quintic(tl / self.T)[0]
+        out = np.empty((len(t), 3))
+        for leg in np.unique(k):
+            p0, _, to = self._leg(int(leg))
+            at = k == leg
+            out[at] = p0 + s[at, None] * (self.waypoints[to] - p0)
+        return out
 
     def sample(self, t_s: float) -> CartesianReference:
         if self.start_position is None:

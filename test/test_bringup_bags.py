@@ -203,13 +203,13 @@ def test_a_bringup_ends_without_the_sim_braking_for_a_missing_controller(stop_ba
     assert not any("braking" in s for s in status), status
 
 
-def _bringup_and_kill_the_controller(tmp_path, respawn: bool, kill_at_s: float = 2.0):
+def _bringup_and_kill_the_controller(tmp_path, respawn: bool, kill_at_s: float = 2.0, duration_s: float = 6.0):
     """bringup free_motion with a bag; SIGKILL the controller once the sim passed `kill_at_s`."""
     import re
     import signal
     bag = tmp_path / "kill_bag"
     cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", "free_motion",
-           "--duration", "6.0", "--bag", str(bag), "--timeout", "200"] + (["--respawn"] if respawn else [])
+           "--duration", str(duration_s), "--bag", str(bag), "--timeout", "200"] + (["--respawn"] if respawn else [])
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     out, pid, killed = [], None, None
     for line in p.stdout:
@@ -244,8 +244,10 @@ def test_a_killed_controller_leaves_the_sim_braking_the_arm_to_rest_and_bringup_
 
 def test_with_respawn_a_killed_controller_is_started_again_and_the_task_resumes(tmp_path):
     # killed in the first leg: the new controller starts its pick-and-place from where the
-    # brake left the arm, and drives it on
-    code, text, run, t_kill = _bringup_and_kill_the_controller(tmp_path, respawn=True, kill_at_s=0.4)
+    # brake left the arm, and drives it on. The sim brakes in real time while the new process
+    # starts (3–5 s of wall time on a loaded machine): 8 s leave it more than 2 s on task
+    code, text, run, t_kill = _bringup_and_kill_the_controller(tmp_path, respawn=True, kill_at_s=0.4,
+                                                               duration_s=8.0)
     assert code != 0 and text.count("started controller_node") == 2
     t, qd = run["t"], run["qd"]
     commanded = np.all(np.isfinite(run["tau_cmd"]), axis=1)

@@ -142,6 +142,36 @@ def test_no_false_detection_in_free_motion_with_mismatch():
     assert fp["ticks_in_contact"] == 0, fp
 
 
+def test_randomised_contact_forces_act_on_the_links_surface():
+    """The randomised contacts' point (the link's collision cylinder at its radius) lies on that
+    link's surface in the plant: PyBullet's own closest points to a 1 mm sphere there."""
+    import pybullet as pb
+    from energy_safety_controller.contact_experiment import CASE_LINKS, collision_frame
+    plant = LWRPlant(str(default_urdf()), LWR_JOINTS, 1e-3, Q0)
+    try:
+        for link in CASE_LINKS:
+            li = plant.link_index[link]
+            length, radius = pb.getCollisionShapeData(plant.robot, li, physicsClientId=plant.client)[0][3][:2]
+            origin, R = collision_frame(plant, li)
+            for theta, z in ((0.3, 0.2), (2.5, -0.4), (4.4, 0.0)):
+                point = origin + R @ np.array([radius * np.cos(theta), radius * np.sin(theta), z * length])
+                probe = plant._sphere(1e-3, point, [0, 0, 0, 1])
+                d = [p[8] for p in pb.getClosestPoints(plant.robot, probe, 0.05, linkIndexA=li,
+                                                       physicsClientId=plant.client)]
+                assert d and abs(min(d) + 1e-3) < 5e-4, (link, theta, z, d)
+    finally:
+        plant.close()
+
+
+def test_contact_force_estimate_against_the_applied_force_with_mismatch():
+    """Seeded steady pushes on the held arm with the plant's mismatch (10 % mass error, 0.5 kg
+    payload, friction): F̂ from r less its contact-free baseline, against the force PyBullet
+    applied, within 15 % (median of the detected). From r itself the payload's gravity error is
+    taken for contact (median 0.23 before the baseline)."""
+    s = summarise_cases(randomised_contacts(20, seed=4))
+    assert s["detected"] >= 14 and s["force_error_median"] <= 0.15, s
+
+
 def test_randomised_contacts_on_the_held_arm():
     """Seeded contacts applied by PyBullet on random links (plant mismatch on): nothing detected
     before a force is applied; the distal pushes (links 5 to the tool, ≥ 60 N) all detected; where

@@ -53,6 +53,15 @@ def test_dwell_holds_each_waypoint_and_cycles():
     assert tr.sample(8 * 3.0 + 1.6).cycle == 2
 
 
+@pytest.mark.parametrize("repeat", [True, False])
+def test_positions_are_the_samples_positions(rng, repeat):
+    """The vectorised positions (the rewind after a contact) equal sample(t).position, before the
+    start, across legs and dwells, and past the end of a non-repeating run."""
+    tr = make(repeat)
+    ts = np.concatenate([[-1.0, 0.0, 1.5, 3.0], rng.uniform(-1.0, 40.0, 300)])
+    assert np.allclose(tr.positions(ts), [tr.sample(t).position for t in ts], atol=1e-12, rtol=0)
+
+
 def test_no_repeat_holds_the_last_waypoint():
     tr = make(repeat=False)
     ref = tr.sample(1000.0)

@@ -26,6 +26,7 @@ from ..params import BY_NAME, CONTROLLER, composed_yaml, load_yaml
 
 
 PROGRESS_POLL_S = 0.05   # bringup reads the sim clock (progress, end of run) this often
+STALL_S = 5.0            # a dead controller and a sim clock standing still this long [s wall]: the run ends
 
 
 def node_cmd(module: str, param_files, extra=()) -> list[str]:
@@ -123,9 +124,16 @@ def main(argv=None) -> int:
             start("controller_node", node_cmd("controller_node", files, ["use_sim_time:=true"]))
         wall0 = time.monotonic()
         last = -1.0
+        moved = (sim_t[0], wall0)   # (sim t, wall time when it last changed)
         while sim_t[0] < duration and not interrupted[0]:
             time.sleep(PROGRESS_POLL_S)
             rclpy.spin_once(node, timeout_sec=0.0)
+            if sim_t[0] != moved[0]:
+                moved = (sim_t[0], time.monotonic())
+            elif failed and "controller_node" not in procs and time.monotonic() - moved[1] > STALL_S:
+                print(f"[bringup] sim time has not moved for {STALL_S:g} s and no controller runs "
+                      "(a lockstep sim waits for its first command): ending", flush=True)
+                break
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if a.composed and "control_node" in dead and procs["control_node"].returncode == 0:
                 sim_t[0] = max(sim_t[0], duration)   # it reached loop.duration_s: the run's end
