@@ -21,11 +21,16 @@ demo: install
 	$(BIN)/python -m energy_safety_controller.human_experiment --out $(OUT)/human --composed --readme
 	$(BIN)/python -m energy_safety_controller.contact_experiment --out $(OUT)/contact --readme
 
+# Two phases: the in-process tests (CPU-bound, deterministic) on both cores, a file per worker;
+# then the tests with real DDS between processes one at a time (their timing wants the machine).
+# Both phases run; the exit status is the first failure's.
 test: install
-	$(BIN)/python -m pytest -q -m "not slow"
+	@rc=0; $(BIN)/python -m pytest -q -m "not slow and not ros" -n 2 --dist loadfile || rc=$$?; \
+	$(BIN)/python -m pytest -q -m "not slow and ros" || rc=$$?; exit $$rc
 
 test-all: install
-	$(BIN)/python -m pytest -q
+	@rc=0; $(BIN)/python -m pytest -q -m "not ros" -n 2 --dist loadfile || rc=$$?; \
+	$(BIN)/python -m pytest -q -m "ros" || rc=$$?; exit $$rc
 
 bench: install
 	$(BIN)/python bench/bench_perf.py

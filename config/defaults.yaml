@@ -22,6 +22,8 @@ controller_node:
     task.kd_orientation: 40.0
     # PD position error saturation (bounds the commanded acceleration and the push when blocked) [m]
     task.max_position_error_m: 0.05
+    # bound on the force the PD asks of a blocked arm: both errors scale down so that the linear part of Λ·(kp e_p, kp_o e_o) at the task point stays under it, so that a stiff task held against an unseen body presses with at most this (0: off; e.g. ISO/TS 15066's quasi-static 140 N for the hand) [N]
+    task.max_push_N: 0.0
     # PD orientation error saturation [rad]
     task.max_orientation_error_rad: 0.5
     # hold the reference while the PD error is saturated (the arm held back by the energy rows or a contact): the task waits for the arm instead of running away from it [-]
@@ -338,6 +340,8 @@ control_node:
     task.kd_orientation: 40.0
     # PD position error saturation (bounds the commanded acceleration and the push when blocked) [m]
     task.max_position_error_m: 0.05
+    # bound on the force the PD asks of a blocked arm: both errors scale down so that the linear part of Λ·(kp e_p, kp_o e_o) at the task point stays under it, so that a stiff task held against an unseen body presses with at most this (0: off; e.g. ISO/TS 15066's quasi-static 140 N for the hand) [N]
+    task.max_push_N: 0.0
     # PD orientation error saturation [rad]
     task.max_orientation_error_rad: 0.5
     # hold the reference while the PD error is saturated (the arm held back by the energy rows or a contact): the task waits for the arm instead of running away from it [-]

@@ -39,9 +39,15 @@ ROWS = ("detection_delay_s", "reaction_same_tick", "detected_joint", "peak_force
 FREE_MOTION_S = 60.0
 
 
-def run_variant(scenario: str, overrides: dict, duration_s=None, progress=False):
+NO_MISMATCH = {"sim.payload_kg": 0.0, "sim.link_mass_scale": [], "sim.viscous_friction_N_m_s_rad": [],
+               "sim.coulomb_friction_N_m": []}   # the plant as the controller's model
+
+
+def run_variant(scenario: str, overrides: dict, duration_s=None, progress=False, sim_overrides=None):
     scn = load_scenario(scenario, duration_s)
     scn.controller = scn.controller.replace(overrides, allow_read_only=True)
+    if sim_overrides:
+        scn.sim = scn.sim.replace(sim_overrides, allow_read_only=True)
     out = run(scn, progress=progress)
     return scn, out
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .dynamics import RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along
+from .dynamics import RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along, solve_spd
 from .params import CONTROLLER, Config
 from .failsafe import Outcome, brake_decay
 from .qp import EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, joint_acceleration_bounds
@@ -374,6 +374,11 @@ class SafetyController:
         tel.orientation_error_rad = math.sqrt(float(e_o @ e_o))
         tel.error_saturated = (tel.position_error_m > cfg["task.max_position_error_m"]
                                or tel.orientation_error_rad > cfg["task.max_orientation_error_rad"])
+        e_p = _saturate(e_p, cfg["task.max_position_error_m"])
+        e_o = _saturate(e_o, cfg["task.max_orientation_error_rad"])
+        push = self._push_scale(M, fk, e_p, e_o)
+        if push < 1.0:
+            e_p, e_o, tel.error_saturated = push * e_p, push * e_o, True
         # Blocked (the PD error saturated: the arm held back by the energy rows, a contact): the
         # reference slows to a stop and waits for the arm instead of running away from it, then
         # resumes — time scaling with rate r (first order, TASK_RATE_TAU_S): the reference's
@@ -387,8 +392,6 @@ class SafetyController:
                 ref.acceleration, ref.angular_acceleration = r * r * ref.acceleration, r * r * ref.angular_acceleration
             if target == 1.0 and self.task_rate > 1.0 - 1e-6:
                 self.task_rate = 1.0
-        e_p = _saturate(e_p, cfg["task.max_position_error_m"])
-        e_o = _saturate(e_o, cfg["task.max_orientation_error_rad"])
         acc = np.concatenate([
             ref.acceleration + cfg["task.kd_position"] * (ref.velocity - twist[:3]) + cfg["task.kp_position"] * e_p,
             ref.angular_acceleration + cfg["task.kd_orientation"] * (ref.angular_velocity - twist[3:])
@@ -422,6 +425,21 @@ class SafetyController:
         self.last_timing_s = TickTiming(t_model - t_start, t_rows - t_model, t_qp - t_rows - backend,
                                         backend, time.perf_counter() - t_qp)
         return res.tau, tel
+
+    def _push_scale(self, M, fk, e_p, e_o) -> float:
+        """With task.max_push_N (F) set: the factor (≤ 1) on the PD's errors that keeps the force it
+        asks of a blocked arm at rest under F. At rest the PD asks a = (kp e_p, kp_o e_o), and the
+        arm pushes with the linear part of the operational-space wrench Λa, Λ = (J M⁻¹ Jᵀ)⁻¹ at
+        the task point (the Kd and reference terms gone at rest); 1 where F is 0 (off)."""
+        cfg = self.config
+        F = cfg["task.max_push_N"]
+        if not F > 0.0:
+            return 1.0
+        J = fk.jacobian
+        a = np.concatenate([cfg["task.kp_position"] * e_p, cfg["task.kp_orientation"] * e_o])
+        force = np.linalg.solve(J @ solve_spd(M, J.T), a)[:3]
+        f = math.sqrt(float(force @ force))
+        return 1.0 if f <= F else F / f
 
     # -- contact ----------------------------------------------------------------------------------------
     def _observe_contact(self, t, q, M, b, qd, tau_applied) -> ContactState:

@@ -76,6 +76,7 @@ SCHEMA: list[ParamSpec] = [
     _p("task.kp_orientation", "double", 400.0, "1/s^2", "Cartesian PD stiffness, orientation", C, range=(0.0, 1e5)),
     _p("task.kd_orientation", "double", 40.0, "1/s", "Cartesian PD damping, orientation", C, range=(0.0, 1e4)),
     _p("task.max_position_error_m", "double", 0.05, "m", "PD position error saturation (bounds the commanded acceleration and the push when blocked)", C, range=(1e-4, 10.0)),
+    _p("task.max_push_N", "double", 0.0, "N", "bound on the force the PD asks of a blocked arm: both errors scale down so that the linear part of Λ·(kp e_p, kp_o e_o) at the task point stays under it, so that a stiff task held against an unseen body presses with at most this (0: off; e.g. ISO/TS 15066's quasi-static 140 N for the hand)", C, range=(0.0, 1e4)),
     _p("task.max_orientation_error_rad", "double", 0.5, "rad", "PD orientation error saturation", C, range=(1e-4, 3.2)),
     _p("task.pause_when_blocked", "bool", True, "-", "hold the reference while the PD error is saturated (the arm held back by the energy rows or a contact): the task waits for the arm instead of running away from it", C),
     _p("task.takeover_s", "double", 0.5, "s", "taking over an arm already under torque (non-zero joint_states effort at the first tick): ramp from the applied torque over this time (0: off)", C, range=(0.0, 10.0)),

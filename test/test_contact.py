@@ -5,8 +5,8 @@ import pytest
 
 from energy_safety_controller.body_regions import presets
 from energy_safety_controller.contact import ContactMonitor, ContactParams, isolate
-from energy_safety_controller.contact_experiment import (false_positives, judge, randomised_contacts, run_variant,
-                                                           summarise_cases)
+from energy_safety_controller.contact_experiment import (NO_MISMATCH, false_positives, judge, randomised_contacts,
+                                                           run_variant, summarise_cases)
 from energy_safety_controller.controller import default_urdf
 from energy_safety_controller.dynamics import RobotModel
 from energy_safety_controller.failsafe import Outcome
@@ -188,6 +188,17 @@ def test_randomised_contacts_on_the_held_arm():
     assert wrench and max(wrench) <= 0.3, s
 
 
+def test_a_stiff_task_pushes_with_at_most_task_max_push_N():
+    """clamp (gains ×5) with contact detection off, judged on the hand in the plant: the task alone
+    presses it at F_qs (test above); with task.max_push_N = 60 N the PD's errors scale so that the
+    force they ask at rest is 60 N, and the hand feels at most that, within 10 % (contact damping),
+    with the plant as the model. (With clamp's mismatch the heavier plant adds its own weight:
+    71 N; an unmodelled payload is not the task's push.)"""
+    m = judge(*run_variant("clamp", {"contact.enabled": False, "task.max_push_N": 60.0}, duration_s=5.0,
+                           sim_overrides=NO_MISMATCH))
+    assert m["first_contact_time_s"] is not None and m["quasi_static_force_N"] <= 1.1 * 60.0, m
+
+
 def _seen_press(max_force, duration_s=6.0):
     """clamp's task (gains ×5) pressing on a seen, static sphere at the pick (model = plant; the
     reaction 'report' so that only the rows act): the plant's contact force on it."""
@@ -200,8 +211,7 @@ def _seen_press(max_force, duration_s=6.0):
                                             allow_read_only=True)
     scn.sim = scn.sim.replace({"obstacles.initial_positions_m": where, "obstacles.radii_m": [0.04],
                                "sim.unseen_names": [], "sim.unseen_positions_m": [], "sim.unseen_radii_m": [],
-                               "sim.unseen_regions": [], "sim.payload_kg": 0.0, "sim.link_mass_scale": [],
-                               "sim.viscous_friction_N_m_s_rad": [], "sim.coulomb_friction_N_m": []},
+                               "sim.unseen_regions": [], **NO_MISMATCH},
                               allow_read_only=True)
     scn.obstacles[0] = scn.obstacles[0].replace({"start_m": where})
     out = run(scn, progress=False)
