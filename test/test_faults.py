@@ -13,6 +13,10 @@ the timeout. Invariants, measured in PyBullet against the true motion:
     whose row held (the same exception); whole arm: yielding ticks as metrics.whole_arm_metrics
     judges them;
   - every other tick is `relaxed` or `fallback`, with a reason.
+
+The contact cases (issue 18) are the exception to ghosts: a link runs into a sphere, seen or
+unseen, at the speed it has there, the plant's mismatch on; and free runs with a random mismatch,
+where any detection is false (see their tests).
 """
 import math
 import os
@@ -298,3 +302,162 @@ def test_whole_arm_point_obstacle_case_is_judged_by_the_robot_share_on_every_tic
     assert counts["relaxed"] <= 0.05 * sum(counts.values())
     if isinstance(src, Still) and k % 2 == 0:                    # still, near the base links
         assert counts["relaxed"] == 0
+
+
+# -- contact cases (issue 18): the arm runs into a body, seen or not, with the plant's mismatch on --
+CONTACT_CASES = int(os.environ.get("FAULT_CONTACT_CASES", "6"))
+FREE_MISMATCH_CASES = int(os.environ.get("FAULT_FREE_MISMATCH_CASES", "2"))
+CONTACT_DURATION_S = 3.0
+CONTACT_LINKS = ("lwr_link_3", "lwr_link_4", "lwr_link_5", "lwr_link_6", "lwr_tool")
+HAND_F_QS_N = 140.0      # hand_fingers' quasi-static limit (body_regions), the bodies' region here
+MUST_DETECT_N = 60.0     # a plant force over this for 10 ms or more must be detected
+MIN_SPEED_M_S = 0.02     # the link runs into the body at least this fast
+
+
+def _contact_scenario(duration_s=CONTACT_DURATION_S):
+    """unseen_hand's task and plant mismatch, its hand out of reach."""
+    from energy_safety_controller.experiments import load_scenario
+    scn = load_scenario("unseen_hand", duration_s)
+    scn.sim = scn.sim.replace({"sim.unseen_positions_m": [5.0, 0.0, 0.3]}, allow_read_only=True)
+    return scn
+
+
+_nominal = {}
+
+
+def nominal_links():
+    """The free run of _contact_scenario: each moving object's collision centre [m] and velocity
+    [m/s] per tick (where to put a body so that a given link runs into it), and the radii."""
+    if not _nominal:
+        from energy_safety_controller.collision import RobotGeometry
+        from energy_safety_controller.controller import urdf_path
+        scn = _contact_scenario()
+        out = run(scn, progress=False)
+        robot = out["controller"].robot
+        geo = RobotGeometry(robot.model, urdf_path(scn.controller))
+        centres = []
+        for q in out["log"]["q"]:
+            robot.update(q, np.zeros(robot.nv))
+            geo.update(robot.data)
+            centres.append(geo.centres.copy())
+        centres = np.array(centres)
+        t = out["log"]["t"]
+        _nominal.update(t=t, q=out["log"]["q"], robot=robot, geometry=geo, names=geo.names, centres=centres,
+                        velocities=np.gradient(centres, t, axis=0),
+                        radii=[float(getattr(s, "radius", 0.0)) for s in geo.shapes])
+    return _nominal
+
+
+def _clear_until(nom, centre, radius, t_end, every=10) -> bool:
+    """Is a sphere at `centre` clear of every link of the free run up to t_end (coal, every
+    `every`-th tick)?"""
+    from energy_safety_controller.collision import ObstaclePart
+    part = ObstaclePart("probe", radius, capsule=False)
+    part.place(centre)
+    robot, geo = nom["robot"], nom["geometry"]
+    objects = list(range(len(geo)))
+    for q in nom["q"][nom["t"] <= t_end][::every]:
+        robot.update(q, np.zeros(robot.nv))
+        geo.update(robot.data)
+        if geo.closest_batch(objects, [part] * len(objects))[0].min() <= 0.0:
+            return False
+    return True
+
+
+def draw_contact_case(rng, k):
+    """A sphere (radius 3–6 cm, stiffness 2–75 N/mm) placed where a random link will be at a random
+    time of the free run, just ahead of it along its velocity: the link runs into it at that
+    speed. Odd cases publish it (a seen static obstacle with F_qs as its max force), even ones
+    do not (an unseen plant body)."""
+    nom = nominal_links()
+    speed = np.linalg.norm(nom["velocities"], axis=2)      # (ticks, objects)
+    window = (nom["t"] >= 0.4) & (nom["t"] <= 2.4)
+    moving = [n for n in CONTACT_LINKS if np.any(window & (speed[:, nom["names"].index(n)] >= MIN_SPEED_M_S))]
+    for _ in range(100):   # a placement clear of the whole arm until 0.2 s before the hit
+        link = moving[rng.integers(len(moving))]
+        obj = nom["names"].index(link)
+        i = int(rng.choice(np.flatnonzero(window & (speed[:, obj] >= MIN_SPEED_M_S))))
+        radius, stiffness = rng.uniform(0.03, 0.06), 10 ** rng.uniform(np.log10(2e3), np.log10(7.5e4))
+        ahead = nom["velocities"][i, obj] / speed[i, obj]
+        centre = nom["centres"][i, obj] + ahead * (radius + nom["radii"][obj] - 0.005)
+        if _clear_until(nom, centre, radius, nom["t"][i] - 0.2):
+            break
+    else:
+        raise RuntimeError("no clear placement found")
+    seen = k % 2 == 1
+    scn = _contact_scenario()
+    if seen:
+        where = centre.tolist()
+        scn.controller = scn.controller.replace({"obstacles.initial_positions_m": where, "obstacles.radii_m": [radius],
+                                                 "obstacles.max_force_N": [HAND_F_QS_N]}, allow_read_only=True)
+        scn.sim = scn.sim.replace({"obstacles.initial_positions_m": where, "obstacles.radii_m": [radius]},
+                                  allow_read_only=True)
+        scn.obstacles[0] = scn.obstacles[0].replace({"start_m": where})
+        body = scn.controller["obstacles.names"][0]
+    else:
+        scn.sim = scn.sim.replace({"sim.unseen_positions_m": centre.tolist(), "sim.unseen_radii_m": [radius],
+                                   "sim.unseen_stiffness_N_m": stiffness}, allow_read_only=True)
+        body = "hand"
+    info = {"link": link, "t_hit_s": float(nom["t"][i]), "speed_m_s": float(speed[i, obj]), "radius_m": radius,
+            "stiffness_N_m": stiffness, "seen": seen}
+    return scn, body, info
+
+
+def judge_contact(scn, out, body) -> dict:
+    from energy_safety_controller.metrics import contact_metrics
+    log, rob = out["log"], out["controller"].robot
+    b = list(log["body_names"]).index(body)
+    m = contact_metrics(log, b, HAND_F_QS_N, rob.velocity_limit)
+    f_all = np.max(log["contact_force"], axis=1) if log["contact_force"].size else np.zeros(len(log["t"]))
+    touched = np.flatnonzero(f_all > 0.0)
+    active = np.asarray(log["contact_active"], bool)
+    # row j's tick saw the state of row j − 1: nothing may be detected before a body touches the arm
+    first = touched[0] + 1 if touched.size else len(active)
+    dt = float(log["t"][1] - log["t"][0])
+    f = log["contact_force"][:, b]
+    hard = np.convolve(f > MUST_DETECT_N, np.ones(int(round(0.01 / dt))), "valid").max(initial=0) >= round(0.01 / dt)
+    return {**m, "finite": bool(np.all(np.isfinite(log["q"])) and np.all(np.isfinite(log["qd"]))),
+            "max_velocity_ratio": float(np.max(np.abs(log["qd"]) / rob.velocity_limit)),
+            "detected_before_contact": int(active[:first].sum()), "hard_hit": bool(hard),
+            "unexplained": sum(1 for _, o, why in out["statuses"] if not why)}
+
+
+@pytest.mark.parametrize("k", range(CONTACT_CASES))
+def test_contact_case_is_detected_held_under_the_regions_limit_and_never_early(k):
+    """Seeded: a link runs into a sphere at the free run's speed there, plant mismatch on. In the
+    plant: the state finite and the joints ≤ 1.2× their velocity limit; no detection before the
+    first touch; a hard hit (over 60 N for 10 ms) detected; from 0.5 s after the first touch the
+    force under the hand's F_qs; peak under 2·F_qs where the body is seen."""
+    rng = np.random.default_rng(SEED * 1000 + 500 + k)
+    scn, body, info = draw_contact_case(rng, k)
+    r = judge_contact(scn, run(scn, progress=False), body)
+    print(info, r)
+    assert r["finite"] and r["max_velocity_ratio"] <= 1.2, (info, r)
+    assert r["detected_before_contact"] == 0, (info, r)
+    assert r["unexplained"] == 0, (info, r)
+    if r["first_contact_time_s"] is None:
+        assert info["seen"], (info, r)   # unseen, in the path: it is touched
+        return
+    if r["hard_hit"] and not info["seen"]:
+        assert r["detection_delay_s"] is not None and r["detection_delay_s"] <= 0.02, (info, r)
+    assert r["quasi_static_force_N"] is None or r["quasi_static_force_N"] <= HAND_F_QS_N, (info, r)
+    if info["seen"]:
+        assert r["peak_force_N"] <= 2 * HAND_F_QS_N, (info, r)
+
+
+@pytest.mark.parametrize("k", range(FREE_MISMATCH_CASES))
+def test_free_motion_with_a_random_mismatch_detects_nothing(k):
+    """Seeded plant mismatch within what the thresholds are tuned for (masses ×0.9–1.1 per link, a
+    0–0.5 kg payload, friction up to unseen_hand's), nothing to hit: any detection is false."""
+    rng = np.random.default_rng(SEED * 1000 + 700 + k)
+    scn = _contact_scenario()
+    base_v = np.asarray(scn.sim["sim.viscous_friction_N_m_s_rad"], float)
+    base_c = np.asarray(scn.sim["sim.coulomb_friction_N_m"], float)
+    scn.sim = scn.sim.replace({"sim.payload_kg": rng.uniform(0.0, 0.5),
+                               "sim.link_mass_scale": rng.uniform(0.9, 1.1, 7).tolist(),
+                               "sim.viscous_friction_N_m_s_rad": (base_v * rng.uniform(0, 1, 7)).tolist(),
+                               "sim.coulomb_friction_N_m": (base_c * rng.uniform(0, 1, 7)).tolist()},
+                              allow_read_only=True)
+    log = run(scn, progress=False)["log"]
+    assert int(np.sum(log["contact_active"])) == 0, np.max(np.abs(log["contact_residual"]) /
+                                                           np.asarray(scn.controller["contact.threshold_N_m"]), axis=0)
