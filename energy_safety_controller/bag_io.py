@@ -1,6 +1,7 @@
 """Read a run back from a rosbag2 bag (rosbags) and measure it in a PyBullet replica of the plant."""
 from __future__ import annotations
 
+import math
 import shutil
 import sys
 from pathlib import Path
@@ -257,6 +258,31 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
         return log
     finally:
         plant.close()
+
+
+def contact_log(run: dict, controller: Config, sim: Config) -> dict:
+    """What metrics.contact_metrics judges, from a DDS run's bag: the plant's contact force per
+    body (/sim_node/contact_forces, the bodies in the plant's order), and per state the contact
+    view of the tick that led to it (~/solver: outcome, active, joint, ‖F̂‖; NaN-free rows only
+    where that tick's telemetry was recorded: the others count as no contact and fallback)."""
+    plant = make_plant(sim, controller)
+    try:
+        bodies = list(plant.bodies())
+    finally:
+        plant.close()
+    order = [run["names"].index(n) for n in controller["joint_names"]]
+    t, dt = run["t"], controller["control_period_s"]
+    solver = {round(s["t_s"] * 1e9): s for s in run["solver"] if "t_s" in s}
+    ticks = [solver.get(round((ti - dt) * 1e9), {}) for ti in t]
+    cf = run["contact_force"]   # one row per state published, as plant_log aligns them
+    force = np.zeros((len(t), max(len(bodies), cf.shape[1])))
+    rows = cf[-len(t):]
+    force[len(t) - len(rows):, :cf.shape[1]] = rows
+    return {"t": t, "qd": run["qd"][:, order], "contact_force": force, "body_names": np.array(bodies),
+            "outcome": np.array([int(s.get("outcome", 2)) for s in ticks]),
+            "contact_active": np.array([bool(s.get("contact_active", 0.0)) for s in ticks]),
+            "contact_joint": np.array([int(s.get("contact_joint", 0.0)) - 1 for s in ticks]),
+            "contact_force_hat": np.array([[s.get("contact_force_N", math.nan)] for s in ticks])}
 
 
 def keypoint_samples(run: dict, topic: str):

@@ -269,3 +269,27 @@ def test_with_respawn_a_killed_controller_is_started_again_and_the_task_resumes(
     assert min(miss) <= 0.01
     assert miss[0] > 0.02 or t_kill > 0.8, (miss[0], t_kill)
     assert np.max(np.abs(qd[after])) > 0.05             # the new controller drives the arm, not the brake
+
+
+@pytest.mark.slow   # ~2 min of wall time for 7 s of lockstep: make test-all
+def test_unseen_hand_over_dds_lockstep_is_judged_from_its_bag(tmp_path):
+    """unseen_hand with the sim and the controller as separate DDS nodes (lockstep), judged from
+    the bag alone: sim_node's contact force on the hand nobody publishes, and the contact view of
+    each tick in ~/solver. The same targets as in process: detected within 10 ms of the first
+    touch, reacted to in that tick, the first episode over 20 N for at most 0.15 s."""
+    from energy_safety_controller.bag_io import contact_log
+    from energy_safety_controller.experiments import load_scenario
+    from energy_safety_controller.metrics import contact_metrics
+    from energy_safety_controller.dynamics import RobotModel
+    bag = tmp_path / "hand_bag"
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", "unseen_hand",
+                        "--duration", "7.0", "--bag", str(bag), "--timeout", "300"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=360)
+    assert r.returncode == 0, r.stdout[-2000:]
+    scn = load_scenario("unseen_hand", 7.0)
+    log = contact_log(read_run(bag), scn.controller, scn.sim)
+    robot = RobotModel(CONFIG.parent / "urdf" / "kuka_lwr4.urdf", scn.controller["joint_names"])
+    m = contact_metrics(log, list(log["body_names"]).index("hand"), 140.0, robot.velocity_limit)
+    print(m)
+    assert m["peak_force_N"] > 100.0 and m["detection_delay_s"] <= 0.010 and m["reaction_same_tick"], m
+    assert m["force_over_20N_first_episode_s"] <= 0.15 and m["max_joint_speed_over_limit"] <= 1.06, m

@@ -22,7 +22,8 @@ from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaPa
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
                  "energy_limit_J", "zone", "slack_J", "robot_indicator_J", "robot_share_J", "yielding", "t_s"]
 SOLVER_FIELDS = ["t_s", "outcome", "iterations", "linearisations", "solve_time_us", "tick_time_us",
-                 "joint_slack_max", "energy_slack_max", "position_error_m", "orientation_error_rad"]
+                 "joint_slack_max", "energy_slack_max", "position_error_m", "orientation_error_rad",
+                 "contact_active", "contact_joint", "contact_force_N"]   # joint 1-based (0: none), ‖F̂‖ (NaN: none)
 
 
 def multiarray(rows, labels, row_label) -> Float64MultiArray:
@@ -67,9 +68,11 @@ def energy_message(tel, t: float) -> Float64MultiArray:
 
 def solver_message(tel, t: float, tick_us: float) -> Float64MultiArray:
     """~/solver: the tick's outcome and solver figures (SOLVER_FIELDS), its status as row label."""
+    c = tel.contact
+    contact = [0.0, 0.0, math.nan] if c is None else [float(c.active), c.joint + 1.0, c.force_norm_N]
     return multiarray([[t, float(tel.outcome), tel.iterations, tel.linearisations, tel.solve_time_s * 1e6,
                         tick_us, tel.joint_slack_max, tel.energy_slack_max, tel.position_error_m,
-                        tel.orientation_error_rad]], SOLVER_FIELDS, tel.status)
+                        tel.orientation_error_rad, *contact]], SOLVER_FIELDS, tel.status)
 
 
 def controller_diagnostic(name: str, status: StatusWindow, tel, startup, cfg, tracks) -> DiagnosticStatus:
