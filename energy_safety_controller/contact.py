@@ -20,6 +20,7 @@ PATH_POINTS = 1000                              # ... this many points (1 m of p
 IDENTIFY_RCOND = 1e-2                           # least squares: singular values below this × the largest are dropped
 IDENTIFY_TIE = 0.02                             # fits within this fraction of ‖r‖ are a tie
 WRENCH_JOINTS = 6                               # from this many joints above the contact, r fixes the whole wrench
+PERCEIVED_FIT = 0.3                             # a perceived pair explains r when ‖r + f g‖ ≤ this × ‖r‖
 BASELINE_TAU_S = 0.1                            # the model error's residual: a low-pass of r over contact-free ticks
 ISOLATE_RATIO = 0.3                             # isolation: r − baseline over this fraction of the thresholds
 
@@ -127,6 +128,35 @@ def identify(robot: RobotModel, residual: np.ndarray, joint: int, link_frames, t
     return best[1], best[2], "force at the best-fitting point", best[3]
 
 
+@dataclass(frozen=True)
+class PerceivedPairs:
+    """The perceived (link, part) pairs within contact distance: where a contact can be seen."""
+
+    links: tuple                 # the link's name, per pair
+    joints: np.ndarray           # the joint whose link it is (0-based), per pair
+    g: np.ndarray                # (P, n) J_Cᵀ n
+    normal: np.ndarray           # (P, 3) unit n, from the link's witness toward the part
+    witness_m: np.ndarray        # (P, 3) the link's witness point C
+
+    def __len__(self) -> int:
+        return len(self.links)
+
+
+def identify_perceived(residual: np.ndarray, pairs: PerceivedPairs):
+    """(F̂, point, joint, link) if a perceived pair explains r: the part pushes the arm along −n at
+    C, r = −f g with f ≥ 0 (least squares, one unknown per pair), within PERCEIVED_FIT of ‖r‖;
+    the best fit wins. None if none does."""
+    g = pairs.g
+    gg = np.maximum(np.einsum("ij,ij->i", g, g), 1e-12)
+    f = -(g @ residual) / gg
+    err = np.linalg.norm(residual[None] + f[:, None] * g, axis=1)
+    ok = (f > 0.0) & (err <= PERCEIVED_FIT * float(np.linalg.norm(residual)))
+    if not ok.any():
+        return None
+    k = int(np.argmin(np.where(ok, err, np.inf)))
+    return -f[k] * pairs.normal[k], pairs.witness_m[k].copy(), int(pairs.joints[k]), pairs.links[k]
+
+
 def _segment_to_line(a, b, p, u, samples: int = 11) -> float:
     """Distance from segment ab to the line through p along unit u (sampled along ab)."""
     x = a + np.linspace(0.0, 1.0, samples)[:, None] * (b - a) - p
@@ -157,9 +187,11 @@ class ContactMonitor:
         if gain_1_s != self.observer.gain_1_s:   # a new bandwidth: restart from this state
             self.observer = MomentumObserver(gain_1_s, self.dt)
 
-    def update(self, t: float, q, M, b, qd, tau_applied, p: ContactParams) -> ContactState:
+    def update(self, t: float, q, M, b, qd, tau_applied, p: ContactParams,
+               perceived: PerceivedPairs | None = None) -> ContactState:
         """The contact state at this tick (robot.update at the state done: state_terms).
-        `tau_applied`: the torque the step into this state applied."""
+        `tau_applied`: the torque the step into this state applied; `perceived`: the pairs within
+        contact distance (F̂ along the pair's normal where one explains r)."""
         self.set_gain(p.gain_1_s)
         if not self.state.reacting:
             x = self.robot.data.oMf[self.tip_frame].translation
@@ -195,9 +227,14 @@ class ContactMonitor:
             joint = isolate(r_contact, ISOLATE_RATIO * p.threshold_N_m)
             if joint < 0:   # under the thresholds, not yet released: the link with the most of them
                 joint = max(isolate(r, p.release_ratio * p.threshold_N_m), 0)
-            s.force_N, s.point_m, s.method, joint = identify(self.robot, r_contact, joint, self.link_frames,
-                                                             self.tip_frame)
-            s.joint, s.link = joint, self.link_names[joint]
+            seen = identify_perceived(r_contact, perceived) if perceived is not None and len(perceived) else None
+            if seen is not None:
+                s.force_N, s.point_m, s.joint, s.link = seen
+                s.method = "perceived pair"
+            else:
+                s.force_N, s.point_m, s.method, joint = identify(self.robot, r_contact, joint, self.link_frames,
+                                                                 self.tip_frame)
+                s.joint, s.link = joint, self.link_names[joint]
         elif prev.reacting:
             return self._release(t, s, prev, p)
         s.reacting = s.active

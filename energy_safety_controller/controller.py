@@ -20,7 +20,7 @@ from .trajectory import PickAndPlace, rpy_to_matrix
 from .body_regions import package_file, presets
 from .collision import RobotGeometry
 from .whole_arm import ArmProtection, PartSpec
-from .contact import ContactMonitor, ContactParams, ContactState
+from .contact import ContactMonitor, ContactParams, ContactState, PerceivedPairs
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -208,6 +208,7 @@ class SafetyController:
         self._q_home = None
         self.contact = ContactMonitor(self.robot, self.dt, config["contact.observer_gain_1_s"], self.task_frame)
         self._reacting = False   # the last tick was the contact reaction's: the task is paused
+        self._perceived = None   # whole arm: the pairs within contact distance at the last tick
 
     # -- configuration ----------------------------------------------------------------------------
     @staticmethod
@@ -446,7 +447,7 @@ class SafetyController:
         """The observer at this state. Without the plant's torque (tau_applied None), the
         command we sent is taken as applied."""
         applied = tau_applied if tau_applied is not None else self._last_tau
-        return self.contact.update(t, q, M, b, qd, applied, self.contact_params)
+        return self.contact.update(t, q, M, b, qd, applied, self.contact_params, self._perceived)
 
     def _react(self, t, q, qd, M, b, tel, t_start) -> tuple[np.ndarray, Telemetry]:
         """A reacting tick (from the tick that detects the contact until it has been gone for
@@ -574,6 +575,7 @@ class SafetyController:
                                   cfg["safety.indicator"] == "signed", brake_decay(cfg["brake.gain_1_s"], self.dt),
                                   M, b, self.robot.torque_limit, self.dt)
         kept, dropped = self.arm.select(pairs)
+        self._perceived = self._perceived_pairs(pairs)
         # telemetry: the pairs that can bind (with a row, then dropped), then those that yield
         # without a row; the others were shown unable to exceed their limit whatever τ
         order = np.concatenate([kept, dropped, np.flatnonzero(pairs.yielding & ~pairs.can_bind)])
@@ -602,6 +604,14 @@ class SafetyController:
                                        f"(safety.max_pairs = {self.arm.max_pairs})")
         tel.pairs_with_rows, tel.dropped_pairs = len(kept), len(dropped)
         return pairs.rows(kept), self._force_rows(pairs, tel)
+
+    def _perceived_pairs(self, pairs) -> PerceivedPairs:
+        """The pairs within contact.distance_m, for the next tick's contact identification."""
+        near = np.flatnonzero(pairs.distance_m <= self.config["contact.distance_m"])
+        geo, n_parts = self.arm.geometry, len(self.arm.parts)
+        objects = pairs.index[near] // n_parts
+        return PerceivedPairs(tuple(geo.names[k] for k in objects), np.array([geo.joints[k] - 1 for k in objects]),
+                              pairs.g[near], pairs.normal[near], pairs.witness_m[near])
 
     def _force_rows(self, pairs, tel) -> StackedRows:
         """Quasi-static force rows: each pair within contact.distance_m whose part has a force

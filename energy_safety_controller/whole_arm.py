@@ -57,6 +57,8 @@ class PairBatch:
     can_bind: np.ndarray             # some τ within the torque limits violates the row
     speed_margin_m_s: np.ndarray
     position_margin_m: np.ndarray
+    normal: np.ndarray | None = None    # (P, 3) unit n, from the link's witness toward the part's
+    witness_m: np.ndarray | None = None  # (P, 3) the link's witness point C
 
     def __len__(self) -> int:
         return len(self.index)
@@ -64,7 +66,8 @@ class PairBatch:
     @classmethod
     def empty(cls, nv: int) -> "PairBatch":
         z, f = np.zeros(0), np.zeros(0, bool)
-        return cls(np.zeros(0, int), z, z, z, z, z, z, z, z, z, np.zeros((0, nv)), f, f, f, z, z)
+        return cls(np.zeros(0, int), z, z, z, z, z, z, z, z, z, np.zeros((0, nv)), f, f, f, z, z,
+                   normal=np.zeros((0, 3)), witness_m=np.zeros((0, 3)))
 
     def rows(self, selected) -> StackedRows:
         """The energy rows of the selected pairs, in their order."""
@@ -164,7 +167,8 @@ class ArmProtection:
         row_limit = np.where(loose, signed_indicator(mu, v_floor), E)
         can_bind = (ind(mu, v_hi) > row_limit) | (ind(mu, v_lo) > row_limit)
         return PairBatch(ks * len(self.parts) + parts, d, v_rel, v_robot, m_eq, mu, ind(mu, v_rel),
-                         ind(mu, v_robot), E, row_limit, G, floored, yielding, can_bind, dv_s, dp_s)
+                         ind(mu, v_robot), E, row_limit, G, floored, yielding, can_bind, dv_s, dp_s,
+                         normal=N, witness_m=C)
 
     def conservative_points(self, data, estimates) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Conservative mode: each moving object's point nearest to where an unseen or stale part

@@ -229,3 +229,8 @@ def test_force_rows_hold_a_pressing_arm_at_the_parts_quasi_static_limit():
     without, _ = _seen_press([])
     assert with_row <= 1.1 * 60.0 and without > 4 * 60.0, (with_row, without)
     assert out["ticks_by_status"]["solved"] == len(out["log"]["t"])   # the rows held: every tick solved
+    # the contact is seen: F̂ along the perceived pair's normal names the pressing link, the tool on
+    # joint 7 (from r alone: joint 6), and its force against the plant's within 15 %
+    from energy_safety_controller.metrics import contact_metrics
+    m = contact_metrics(out["log"], 0, 60.0, out["controller"].robot.velocity_limit)
+    assert m["detected_joint"] == 7 and m["force_estimate_error_median"] <= 0.15, m
