@@ -191,7 +191,7 @@ class SafetyController:
         # point nearest to where an unseen or stale part may be
         self.n_conservative = len(self.safety_points) + (len(self.arm.geometry) if self.whole_arm else 0)
         # quasi-static force rows (whole arm): the pairs closest to contact, after every other row
-        self.n_force_rows = config["contact.max_force_rows"] if self.whole_arm else 0
+        self.n_force_rows = config["contact.max_force_rows"]
         self.n_rows = self.n_pair_rows + CONSERVATIVE_ROWS * self.n_conservative + self.n_force_rows
         self.config = None
         self._pending = config
@@ -250,9 +250,9 @@ class SafetyController:
         for kp in self.keypoints:
             kp.bounds, kp.timeout_s = kb, cfg["obstacles.timeout_s"]
             kp.confirm_samples = cfg["obstacles.confirm_samples"]
+        self._part_force_N = part_force_limits(cfg)
         if self.arm is not None:
             self.arm.set_parts(self._parts(cfg))
-            self._part_force_N = part_force_limits(cfg)
         key = tuple(cfg[k] for k in ("safety.indicator", "solver.eps_abs", "solver.eps_rel",
                                      "solver.max_iter", "solver.polish", "solver.max_linearisations",
                                      "solver.linearisation_tolerance_J", "solver.backend"))
@@ -566,7 +566,43 @@ class SafetyController:
                 return StackedRows.concatenate([rows, _inactive_rows(pad + len(extra), robot.nv), force, force_pad])
             return StackedRows.concatenate([rows, _inactive_rows(pad, robot.nv), StackedRows(extra, robot.nv),
                                             force, force_pad])
-        return self._point_rows(qd, M, M_hat, current, now, nxt, tel) + extra
+        rows = self._point_rows(qd, M, M_hat, current, now, nxt, tel) + extra
+        force = self._point_force_rows(qd, M_hat, nxt, tel) if enabled else []
+        return rows + force + [_INACTIVE_ROW(robot.nv)] * (self.n_force_rows - len(force))
+
+    def _point_force_rows(self, qd, M_hat, nxt, tel) -> list[EnergyRow]:
+        """Points mode: the quasi-static force rows (as _force_rows) of the (point, obstacle) pairs
+        within contact.distance_m at q̂, for obstacles with obstacles.max_force_N; and those pairs
+        for the next tick's contact identification (_perceived)."""
+        robot, cfg = self.robot, self.config
+        reach, near = cfg["contact.distance_m"], []
+        points = {}
+        for k, (f, j) in enumerate(self._pair_fj):
+            e, ob = nxt[j], self.obstacles[j]
+            # far at this state (tel.pairs[k], NaN unseen): not within reach at q̂ either
+            if e.state is not TrackState.TRACKING or not tel.pairs[k].distance_m <= reach + NEAR_MARGIN_M:
+                continue
+            name, fid, off = self.safety_points[f]
+            if f not in points:
+                points[f] = robot.point_jacobian(fid, off)
+            p_hat, Jv = points[f]
+            g = pair_geometry(p_hat, Jv @ qd, e.position, ob.radius_m, e.velocity)
+            if g.distance_m <= reach:
+                near.append((g.distance_m, name, robot.model.frames[fid].parentJoint - 1, Jv.T @ g.direction,
+                             g.direction, p_hat, j))
+        near.sort(key=lambda x: x[0])
+        self._perceived = PerceivedPairs(tuple(x[1] for x in near), np.array([x[2] for x in near], int),
+                                         np.array([x[3] for x in near]).reshape(-1, robot.nv),
+                                         np.array([x[4] for x in near]).reshape(-1, 3),
+                                         np.array([x[5] for x in near]).reshape(-1, 3))
+        rows = []
+        for d, name, _, g, n, _, j in near:
+            F = self._part_force_N[j]
+            if math.isfinite(F) and len(rows) < self.n_force_rows:
+                m = equivalent_mass_along(M_hat, g)
+                tel.force_rows.append((f"{name}/{self.obstacles[j].name}", float(F)))
+                rows.append(EnergyRow(g, -self.dt * F / m, m, 0.0, linear=True))
+        return rows
 
     def _arm_rows(self, qd, M, b, M_hat, nxt, tel) -> StackedRows:
         """Whole arm: the max_pairs pairs with the least margin (whole_arm.ArmProtection)."""
@@ -738,6 +774,7 @@ def _unseen_pair(frame: str, obstacle: str, estimate, index: int) -> PairTelemet
 
 _NOWHERE = np.zeros(3)   # stands in for an unseen obstacle's position (its pairs are not used)
 BATCH_MIN_PAIRS = 4      # points mode: from this many pairs on, evaluated all at once
+NEAR_MARGIN_M = 0.05     # points mode: pairs this much beyond contact.distance_m now are not near at q̂
 
 
 _INACTIVE = {}

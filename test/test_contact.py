@@ -199,7 +199,7 @@ def test_a_stiff_task_pushes_with_at_most_task_max_push_N():
     assert m["first_contact_time_s"] is not None and m["quasi_static_force_N"] <= 1.1 * 60.0, m
 
 
-def _seen_press(max_force, duration_s=6.0):
+def _seen_press(max_force, duration_s=6.0, coverage="whole_arm", extra=None):
     """clamp's task (gains ×5) pressing on a seen, static sphere at the pick (model = plant; the
     reaction 'report' so that only the rows act): the plant's contact force on it."""
     from energy_safety_controller.experiments import load_scenario
@@ -207,7 +207,8 @@ def _seen_press(max_force, duration_s=6.0):
     scn = load_scenario("clamp", duration_s)
     where = [0.5, -0.4, 0.24]
     scn.controller = scn.controller.replace({"obstacles.initial_positions_m": where, "obstacles.radii_m": [0.04],
-                                             "obstacles.max_force_N": max_force, "contact.reaction": "report"},
+                                             "obstacles.max_force_N": max_force, "contact.reaction": "report",
+                                             "safety.coverage": coverage, **(extra or {})},
                                             allow_read_only=True)
     scn.sim = scn.sim.replace({"obstacles.initial_positions_m": where, "obstacles.radii_m": [0.04],
                                "sim.unseen_names": [], "sim.unseen_positions_m": [], "sim.unseen_radii_m": [],
@@ -232,5 +233,17 @@ def test_force_rows_hold_a_pressing_arm_at_the_parts_quasi_static_limit():
     # the contact is seen: F̂ along the perceived pair's normal names the pressing link, the tool on
     # joint 7 (from r alone: joint 6), and its force against the plant's within 15 %
     from energy_safety_controller.metrics import contact_metrics
+    m = contact_metrics(out["log"], 0, 60.0, out["controller"].robot.velocity_limit)
+    assert m["detected_joint"] == 7 and m["force_estimate_error_median"] <= 0.15, m
+
+
+def test_force_rows_in_points_mode():
+    """The paper's coverage (safety.frames against the sphere, the tip's control point on the
+    surface of its collision sphere, where it presses): the same press held at F = 60 N by the
+    (point, obstacle) pair's force row, F̂ along the pair's normal within 15 %."""
+    from energy_safety_controller.metrics import contact_metrics
+    tip_on_surface = {"safety.control_points_m": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.03]}
+    with_row, out = _seen_press([60.0], coverage="points", extra=tip_on_surface)
+    assert with_row <= 1.1 * 60.0, with_row
     m = contact_metrics(out["log"], 0, 60.0, out["controller"].robot.velocity_limit)
     assert m["detected_joint"] == 7 and m["force_estimate_error_median"] <= 0.15, m
