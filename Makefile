@@ -21,8 +21,8 @@ demo: install
 	$(BIN)/python -m energy_safety_controller.human_experiment --out $(OUT)/human --composed --readme
 	$(BIN)/python -m energy_safety_controller.contact_experiment --out $(OUT)/contact --readme
 
-# Two phases: the in-process tests (CPU-bound, deterministic) on both cores, a file per worker;
-# then the tests with real DDS between processes one at a time (their timing wants the machine).
+# Two phases: the tests that do not race the wall clock (in process, and DDS lockstep runs) on
+# both cores, a file per worker; then the `ros` ones (real time, watchdogs) one at a time.
 # Both phases run; the exit status is the first failure's.
 test: install
 	@rc=0; $(BIN)/python -m pytest -q -m "not slow and not ros" -n 2 --dist loadfile || rc=$$?; \

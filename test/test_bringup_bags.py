@@ -17,7 +17,7 @@ from ros_helpers import CONFIG, ROOT
 
 MOVING = Path(__file__).resolve().parent / "moving_obstacle.yaml"
 
-pytestmark = pytest.mark.ros
+# lockstep runs (they wait for each other): with the in-process tests; the real-time ones: `ros`
 SCENARIO_FILES = [CONFIG / "defaults.yaml", CONFIG / "stop_before_obstacle.yaml"]
 
 
@@ -203,24 +203,34 @@ def test_a_bringup_ends_without_the_sim_braking_for_a_missing_controller(stop_ba
     assert not any("braking" in s for s in status), status
 
 
-def _bringup_and_kill_the_controller(tmp_path, respawn: bool, kill_at_s: float = 2.0, duration_s: float = 6.0):
-    """bringup free_motion with a bag; SIGKILL the controller once the sim passed `kill_at_s`."""
+def _bringup_and_kill_the_controller(tmp_path, respawn: bool, kill_at_s: float = 2.0, duration_s: float = 6.0,
+                                     stop_after_takeover_s: float | None = None):
+    """bringup free_motion with a bag; SIGKILL the controller once the sim passed `kill_at_s`.
+    `stop_after_takeover_s`: end the run (SIGINT to bringup) once the sim ran that long after a
+    new controller took over from the brake (sim_node's "brake released")."""
     import re
     import signal
     bag = tmp_path / "kill_bag"
     cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", "free_motion",
            "--duration", str(duration_s), "--bag", str(bag), "--timeout", "200"] + (["--respawn"] if respawn else [])
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    out, pid, killed = [], None, None
+    out, pid, killed, released, t_takeover, stopped = [], None, None, False, None, False
     for line in p.stdout:
         out.append(line)
         m = re.search(r"started controller_node \(pid (\d+)\)", line)
         if m and pid is None:
             pid = int(m.group(1))
+        released |= killed is not None and "brake released" in line
         m = re.search(r"sim t =\s+([\d.]+)", line)
         if m and float(m.group(1)) >= kill_at_s and killed is None and pid is not None:
             os.kill(pid, signal.SIGKILL)
             killed = float(m.group(1))        # sim time when the kill was sent
+        elif m and released and stop_after_takeover_s is not None and not stopped:
+            if t_takeover is None:
+                t_takeover = float(m.group(1))    # the first progress line after the takeover
+            elif float(m.group(1)) >= t_takeover + stop_after_takeover_s:
+                p.send_signal(signal.SIGINT)
+                stopped = True
     p.wait(timeout=60)
     text = "".join(out)
     print(text[-3000:])
@@ -228,6 +238,7 @@ def _bringup_and_kill_the_controller(tmp_path, respawn: bool, kill_at_s: float =
     return p.returncode, text, read_run(bag), killed
 
 
+@pytest.mark.ros   # the sim brakes against the wall clock
 def test_a_killed_controller_leaves_the_sim_braking_the_arm_to_rest_and_bringup_reports_it(tmp_path):
     """launch's default: a node that dies does not take the robot down. The sim keeps publishing
     to the end of the run, its watchdog brakes the arm to rest within sim.command_timeout_s +
@@ -242,12 +253,13 @@ def test_a_killed_controller_leaves_the_sim_braking_the_arm_to_rest_and_bringup_
     assert np.max(np.abs(qd[rest])) <= 1e-2, np.max(np.abs(qd[rest]))
 
 
+@pytest.mark.ros   # the sim brakes against the wall clock
 def test_with_respawn_a_killed_controller_is_started_again_and_the_task_resumes(tmp_path):
     # killed in the first leg: the new controller starts its pick-and-place from where the
     # brake left the arm, and drives it on. The sim brakes in real time while the new process
-    # starts (3–5 s of wall time on a loaded machine): 8 s leave it more than 2 s on task
+    # starts (3–8 s of wall time on a loaded machine): the run ends 3 s of sim after the takeover
     code, text, run, t_kill = _bringup_and_kill_the_controller(tmp_path, respawn=True, kill_at_s=0.4,
-                                                               duration_s=8.0)
+                                                               duration_s=40.0, stop_after_takeover_s=3.0)
     assert code != 0 and text.count("started controller_node") == 2
     t, qd = run["t"], run["qd"]
     commanded = np.all(np.isfinite(run["tau_cmd"]), axis=1)
