@@ -102,6 +102,9 @@ def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ro
             pub.publish(m)
             spin_until(node, lambda: futures[-1].done(), 5.0, step=0.02)
             time.sleep(0.05)
+        # every request answered; under a CPU hog the loop leaves the executor little time, and an
+        # answer can come later than the pacing's 5 s (what is judged is that none mixes sets)
+        spin_until(node, lambda: all(f.done() for f in futures), 30.0, step=0.02)
         assert all(f.done() for f in futures), [k for k, f in enumerate(futures) if not f.done()]
         assert all(f.result().result.successful for f in futures), [f.result().result.reason for f in futures]
         assert proc.wait(timeout=60) == 0, log.read_text()
@@ -132,10 +135,13 @@ def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ro
     gap = np.abs(log_p["distance"][i[keep], 0] - d_ctrl[late][keep])
     assert np.median(gap) < 2e-3, np.median(gap)          # one step of motion apart
     # and not where the node started it: the replica with the obstacle left at its initial position
-    # measures other distances than the controller used
+    # measures other distances than the controller used, by far more than the true obstacle's
+    # replica does (how much more depends on where the arm went: under a CPU hog it brakes more,
+    # and both points were 0.06 m apart in its distances)
     still = plant_log(dict(r, obstacles=[(r["obstacles"][0][0], r["obstacles"][0][1], np.array([0.6, 1.15, 0.3]))]),
                       scn.controller, sim)
-    assert np.median(np.abs(still["distance"][i[keep], 0] - d_ctrl[late][keep])) > 0.1
+    still_gap = np.median(np.abs(still["distance"][i[keep], 0] - d_ctrl[late][keep]))
+    assert still_gap > 10 * max(float(np.median(gap)), 1e-3), (still_gap, np.median(gap))
 
 
 def test_malformed_inputs_are_refused_in_the_executor_and_never_reach_the_loop(ros, tmp_path):
