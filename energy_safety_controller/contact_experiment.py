@@ -224,7 +224,7 @@ def randomised_contacts(n: int, seed: int = 0, settle_s: float = 0.2, press_s: f
                 if onset is None and k > steps_settle and tel.contact.active:
                     onset = (k - steps_settle - 1) * dt
                 if k >= steps_settle:
-                    origin, R = collision_frame(plant, li)
+                    origin, R = plant.collision_frame(link)
                     world_point, force = origin + R @ local_point, R @ local_force
                     force = force * min(1.0, (k - steps_settle + 1) * dt / ramp_s)
                     pb.applyExternalForce(plant.robot, li, force.tolist(), world_point.tolist(), pb.WORLD_FRAME,
@@ -250,17 +250,6 @@ def randomised_contacts(n: int, seed: int = 0, settle_s: float = 0.2, press_s: f
         finally:
             plant.close()
     return out
-
-
-def collision_frame(plant, link_index: int):
-    """World origin and rotation of a link's (first) collision shape: PyBullet gives the shape's
-    frame relative to the link's inertial frame, not its URDF frame."""
-    import pybullet as pb  # noqa: PLC0415
-    c = plant.client
-    st = pb.getLinkState(plant.robot, link_index, computeForwardKinematics=1, physicsClientId=c)
-    shape = pb.getCollisionShapeData(plant.robot, link_index, physicsClientId=c)[0]
-    pos, orn = pb.multiplyTransforms(st[0], st[1], shape[5], shape[6])
-    return np.array(pos), np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
 
 
 def summarise_cases(cases: list[dict]) -> dict:

@@ -190,7 +190,7 @@ class SafetyController:
         # conservative rows: at the safety.frames points, and (whole arm) at every moving object's
         # point nearest to where an unseen or stale part may be
         self.n_conservative = len(self.safety_points) + (len(self.arm.geometry) if self.whole_arm else 0)
-        # quasi-static force rows (whole arm): the pairs closest to contact, after every other row
+        # quasi-static force rows: the pairs closest to contact, after every other row
         self.n_force_rows = config["contact.max_force_rows"]
         self.n_rows = self.n_pair_rows + CONSERVATIVE_ROWS * self.n_conservative + self.n_force_rows
         self.config = None
@@ -208,7 +208,7 @@ class SafetyController:
         self._q_home = None
         self.contact = ContactMonitor(self.robot, self.dt, config["contact.observer_gain_1_s"], self.task_frame)
         self._reacting = False   # the last tick was the contact reaction's: the task is paused
-        self._perceived = None   # whole arm: the pairs within contact distance at the last tick
+        self._perceived = None   # the pairs within contact distance at the last tick's q̂ (None: no rows made)
 
     # -- configuration ----------------------------------------------------------------------------
     @staticmethod
@@ -530,6 +530,7 @@ class SafetyController:
         on the conservative rows of every safety point instead, and in whole-arm coverage those of
         every moving object at its point nearest to where the part may be (safety.cartesian_energy_rows).
         """
+        self._perceived = None   # made anew with this tick's rows (none while safety is off)
         robot, dt, cfg = self.robot, self.dt, self.config
         enabled = cfg["safety.enabled"]
         nxt = [ob.estimate(t + dt) for ob in self.tracks]

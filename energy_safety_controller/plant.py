@@ -208,6 +208,15 @@ class LWRPlant:
             pos, orn = st[4], st[5]
         return np.array(pos), np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
 
+    def collision_frame(self, link: str):
+        """World origin and rotation of a link's (first) collision shape: PyBullet gives the shape's
+        frame relative to the link's inertial frame, not its URDF frame (link_pose)."""
+        c, i = self.client, self.link_index[link]
+        st = pb.getLinkState(self.robot, i, computeForwardKinematics=1, physicsClientId=c)
+        shape = pb.getCollisionShapeData(self.robot, i, physicsClientId=c)[0]
+        pos, orn = pb.multiplyTransforms(st[0], st[1], shape[5], shape[6])
+        return np.array(pos), np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+
     def move_obstacle(self, name: str, position) -> None:
         position = np.asarray(position, float)
         if position.shape != (3,) or not np.all(np.isfinite(position)):

@@ -146,13 +146,13 @@ def test_randomised_contact_forces_act_on_the_links_surface():
     """The randomised contacts' point (the link's collision cylinder at its radius) lies on that
     link's surface in the plant: PyBullet's own closest points to a 1 mm sphere there."""
     import pybullet as pb
-    from energy_safety_controller.contact_experiment import CASE_LINKS, collision_frame
+    from energy_safety_controller.contact_experiment import CASE_LINKS
     plant = LWRPlant(str(default_urdf()), LWR_JOINTS, 1e-3, Q0)
     try:
         for link in CASE_LINKS:
             li = plant.link_index[link]
             length, radius = pb.getCollisionShapeData(plant.robot, li, physicsClientId=plant.client)[0][3][:2]
-            origin, R = collision_frame(plant, li)
+            origin, R = plant.collision_frame(link)
             for theta, z in ((0.3, 0.2), (2.5, -0.4), (4.4, 0.0)):
                 point = origin + R @ np.array([radius * np.cos(theta), radius * np.sin(theta), z * length])
                 probe = plant._sphere(1e-3, point, [0, 0, 0, 1])
