@@ -312,30 +312,60 @@ class SafetyController:
     # -- the tick -------------------------------------------------------------------------------------
     def compute(self, t: float, q: np.ndarray, qd: np.ndarray,
                 tau_applied: np.ndarray | None = None) -> tuple[np.ndarray, Telemetry]:
-        """One tick. `tau_applied`: the torque the plant applies now, if known (joint_states
-        effort). If it is non-zero at the first tick, the controller takes over an arm already
-        under torque (a brake, another controller): for task.takeover_s its cost also asks for
-        continuity with the applied torque, with a weight falling from 1 to 1e-8 (N·m)⁻² —
+        """One tick: the state checked, the task time, the dynamics and the contact observer at
+        (q, q̇); then the task's acceleration (or the contact's reaction), the rows and the QP
+        (`_solve`), and the outcome. `tau_applied`: the torque the plant applies now, if known
+        (joint_states effort). If it is non-zero at the first tick, the controller takes over an
+        arm already under torque (a brake, another controller): for task.takeover_s its cost also
+        asks for continuity with the applied torque, with a weight falling from 1 to 1e-8 (N·m)⁻² —
         no torque step at the handover. The constraints stay hard and verified."""
         t_start = time.perf_counter()
+        q, qd = self._checked_state(q, qd, t)
+        t_task = self._task_time(t, q, tau_applied)
+        continuity = takeover_weight(t_task - self._takeover_t0, self.config["task.takeover_s"]) \
+            if self._takeover_t0 is not None else 0.0
+        tel = Telemetry(t, safety_enabled=self.config["safety.enabled"])
+        self.last_telemetry = tel
+        M, b = self.robot.state_terms(q, qd)
+        tel.contact = self._observe_contact(t, q, M, b, qd, tau_applied)
+        if tel.contact.reacting and self.contact_params.reaction != "report":
+            return self._react(t, q, qd, M, b, tel, t_start)
+        if self._reacting:   # the contact was released: resume without a jump
+            t_task = self._resume(t_task)
+        fk = self.robot.frame_kinematics(self.task_frame)
+        acc = self._task_acceleration(t, t_task, fk, M, qd, tel)
+        tau_ref = None if tau_applied is None else np.asarray(tau_applied, float)
+        posture = None
+        if self.config["joint_damping.posture_gain_1_s2"] > 0.0:
+            posture = self.config["joint_damping.posture_gain_1_s2"] * (self._posture(q) - q)
+        res = self._solve(t, q, qd, M, b, b, fk, acc, tau_ref, continuity, posture, tel, t_start)
+        self._outcome(tel, res)
+        return self._finish(tel, res)
+
+    # -- the tick's stages --------------------------------------------------------------------------
+    def _checked_state(self, q, qd, t) -> tuple[np.ndarray, np.ndarray]:
         q = np.asarray(q, float)
         qd = np.asarray(qd, float)
         if q.shape != (self.robot.nv,) or qd.shape != (self.robot.nv,):
             raise ValueError(f"joint state needs {self.robot.nv} positions and velocities")
         if not math.isfinite(float(q @ q) + float(qd @ qd) + t):   # NaN/inf propagate
             raise ValueError("joint state contains NaN or inf")
-        # Task time: states should come one period apart. A gap (a stalled or restarted link, a
-        # late real-time sim) pauses the reference instead of letting it run ahead of an arm that
-        # did not follow: the task resumes where it was, with no jump in the PD error.
-        # The same when the plant shows that our last command was not applied (joint_states
-        # effort ≠ that command: a brake, a dropped command): the arm did not follow it.
+        return q, qd
+
+    def _task_time(self, t, q, tau_applied) -> float:
+        """The reference's time. States should come one period apart. A gap (a stalled or
+        restarted link, a late real-time sim) pauses the reference instead of letting it run
+        ahead of an arm that did not follow: the task resumes where it was, with no jump in the
+        PD error. The same when the plant shows that our last command was not applied
+        (joint_states effort ≠ that command: a brake, a dropped command), or while reacting to a
+        contact. Also applies a pending configuration, and notes a takeover at the first tick."""
         if self._last_t is not None:
             not_applied = (tau_applied is not None and self._last_tau is not None
                            and not float(np.max(np.abs(tau_applied - self._last_tau))) <= 1e-9)   # NaN: not
             if not_applied or self._reacting:   # the arm did not follow the task's command
                 self.paused_s += t - self._last_t
             elif self.task_rate < 1.0:
-                # time scaling: the reference runs at task_rate (see below)
+                # time scaling: the reference runs at task_rate (_task_acceleration)
                 self.paused_s += (1.0 - self.task_rate) * (t - self._last_t)
             elif t - self._last_t > GAP_PERIODS * self.dt:
                 self.paused_s += t - self._last_t - self.dt
@@ -349,19 +379,12 @@ class SafetyController:
                 ob.start(t)
             if tau_applied is not None and np.all(np.isfinite(tau_applied)) and np.any(tau_applied != 0.0):
                 self._takeover_t0 = t_task
-        continuity = takeover_weight(t_task - self._takeover_t0, self.config["task.takeover_s"]) \
-            if self._takeover_t0 is not None else 0.0
-        cfg, robot, dt = self.config, self.robot, self.dt
-        tel = Telemetry(t, safety_enabled=cfg["safety.enabled"])
-        self.last_telemetry = tel
-        # dynamics at the current state
-        M, b = robot.state_terms(q, qd)
-        tel.contact = self._observe_contact(t, q, M, b, qd, tau_applied)
-        if tel.contact.reacting and self.contact_params.reaction != "report":
-            return self._react(t, q, qd, M, b, tel, t_start)
-        if self._reacting:   # the contact was released: resume without a jump
-            t_task = self._resume(t_task)
-        fk = robot.frame_kinematics(self.task_frame)
+        return t_task
+
+    def _task_acceleration(self, t, t_task, fk, M, qd, tel) -> np.ndarray:
+        """The Cartesian task: the reference at t_task (or the target pose), the PD on the
+        saturated errors (and task.max_push_N), the task acceleration (linear, angular)."""
+        cfg = self.config
         ref = self.trajectory.sample(t_task)
         if self._target_override is not None:
             p_ref, R_ref = self._target_override
@@ -393,26 +416,34 @@ class SafetyController:
                 ref.acceleration, ref.angular_acceleration = r * r * ref.acceleration, r * r * ref.angular_acceleration
             if target == 1.0 and self.task_rate > 1.0 - 1e-6:
                 self.task_rate = 1.0
-        acc = np.concatenate([
+        tel.waypoint, tel.dwelling = ref.waypoint, ref.dwelling
+        return np.concatenate([
             ref.acceleration + cfg["task.kd_position"] * (ref.velocity - twist[:3]) + cfg["task.kp_position"] * e_p,
             ref.angular_acceleration + cfg["task.kd_orientation"] * (ref.angular_velocity - twist[3:])
             + cfg["task.kp_orientation"] * e_o])
-        tel.waypoint, tel.dwelling = ref.waypoint, ref.dwelling
-        lower, upper = joint_acceleration_bounds(
-            q, qd, dt, robot.position_lower, robot.position_upper, robot.velocity_limit,
-            self._braking)
+
+    def _solve(self, t, q, qd, M, b, b_predicted, fk, acc, tau_ref, continuity, posture, tel, t_start):
+        """The rows (joint limits one step ahead, energy and force rows at the predicted state)
+        and the QP. `b_predicted`: the bias the prediction uses (b, or b with the observed
+        contact's torque in it); `tau_ref`, `continuity`: the torque the cost stays near, with
+        its weight; `posture`: the null-space posture acceleration, or None. Notes the stage
+        times for `_finish`."""
+        cfg, robot = self.config, self.robot
+        lower, upper = joint_acceleration_bounds(q, qd, self.dt, robot.position_lower, robot.position_upper,
+                                                 robot.velocity_limit, self._braking)
         t_model = time.perf_counter()
         rows = self._energy_rows(t, q, qd, M, b, tel)
-        posture = None
-        if cfg["joint_damping.posture_gain_1_s2"] > 0.0:
-            posture = cfg["joint_damping.posture_gain_1_s2"] * (self._posture(q) - q)
-        pb = QPProblem(M, b, fk.jacobian, fk.bias_acceleration, acc, qd, lower, upper,
-                       robot.torque_limit, rows, cfg["brake.gain_1_s"],
-                       None if tau_applied is None else np.asarray(tau_applied, float), continuity,
-                       posture)
+        pb = QPProblem(M, b_predicted, fk.jacobian, fk.bias_acceleration, acc, qd, lower, upper,
+                       robot.torque_limit, rows, cfg["brake.gain_1_s"], tau_ref, continuity, posture)
         t_rows = time.perf_counter()
         res = self.qp.solve(pb, self.weights)
-        t_qp = time.perf_counter()
+        self._stage_times = (t_start, t_model, t_rows, time.perf_counter())
+        return res
+
+    def _outcome(self, tel, res) -> None:
+        """The tick's outcome and status: the QP's, or RELAXED where an obstacle input was at
+        fault, YIELDING where a part's own approach exceeds E_limit; a relaxed tick names the
+        rows it relaxed."""
         tel.outcome, tel.status = res.outcome, res.status
         if tel.obstacle_faults and res.outcome is Outcome.SOLVED:
             tel.outcome = Outcome.RELAXED
@@ -421,7 +452,11 @@ class SafetyController:
             tel.outcome, tel.status = Outcome.YIELDING, f"yielding: {tel.yielding} (QP {res.status})"
         elif res.outcome is Outcome.RELAXED:
             tel.status = f"{res.status}{self._relaxed_rows(res, tel)}"
+
+    def _finish(self, tel, res) -> tuple[np.ndarray, Telemetry]:
+        """The answer into the telemetry (it becomes the last command) and the tick's timing."""
         self._fill_result(tel, res)
+        t_start, t_model, t_rows, t_qp = self._stage_times
         backend = self.qp.formulation.backend_time_s
         self.last_timing_s = TickTiming(t_model - t_start, t_rows - t_model, t_qp - t_rows - backend,
                                         backend, time.perf_counter() - t_qp)
@@ -455,32 +490,18 @@ class SafetyController:
         the constraints: the QP's cost is ‖τ − τ_r‖² with the task asking for τ_r's own
         acceleration, and its prediction adds the observed τ_ext (r) to the dynamics, so the
         joint-limit and energy rows hold against the contact's push as far as the torques allow."""
-        p, robot, cfg = self.contact_params, self.robot, self.config
-        c = tel.contact
-        tau_r = self.contact.reaction_torque(t, q, qd, M, b, robot.torque_limit, p)
+        p, c = self.contact_params, tel.contact
+        tau_r = self.contact.reaction_torque(t, q, qd, M, b, self.robot.torque_limit, p)
         b_seen = b - c.residual_N_m * c.active         # the dynamics with the contact in them
-        fk = robot.frame_kinematics(self.task_frame)
+        fk = self.robot.frame_kinematics(self.task_frame)
         acc = fk.jacobian @ np.linalg.solve(M, tau_r - b_seen) + fk.bias_acceleration
-        lower, upper = joint_acceleration_bounds(q, qd, self.dt, robot.position_lower, robot.position_upper,
-                                                 robot.velocity_limit, self._braking)
-        t_model = time.perf_counter()
-        rows = self._energy_rows(t, q, qd, M, b, tel)
-        pb = QPProblem(M, b_seen, fk.jacobian, fk.bias_acceleration, acc, qd, lower, upper,
-                       robot.torque_limit, rows, cfg["brake.gain_1_s"], tau_r, 1.0, None)
-        t_rows = time.perf_counter()
-        res = self.qp.solve(pb, self.weights)
-        t_qp = time.perf_counter()
-        tau = res.tau
+        res = self._solve(t, q, qd, M, b, b_seen, fk, acc, tau_r, 1.0, None, tel, t_start)
         tel.outcome = Outcome.CONTACT
         tel.status = c.describe(p.reaction) + ("" if res.outcome is Outcome.SOLVED else
                                                f"; the reaction's QP: {res.outcome.name.lower()} ({res.status})")
-        self._fill_result(tel, res)
         self._reacting = True
-        self.task_rate = 0.0 if cfg["task.pause_when_blocked"] else 1.0
-        backend = self.qp.formulation.backend_time_s
-        self.last_timing_s = TickTiming(t_model - t_start, t_rows - t_model, t_qp - t_rows - backend,
-                                        backend, time.perf_counter() - t_qp)
-        return tau, tel
+        self.task_rate = 0.0 if self.config["task.pause_when_blocked"] else 1.0
+        return self._finish(tel, res)
 
     def _fill_result(self, tel, res) -> None:
         """The QP's answer into the telemetry; it becomes the last command."""
