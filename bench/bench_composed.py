@@ -29,8 +29,9 @@ sys.path.insert(0, str(ROOT))
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 50))
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 RESULTS = ROOT / "bench" / "results.json"
-SETTINGS_OFF = {"thread_priority": "thread_priority:=0", "lock_memory": "lock_memory:=false",
-                "gc_freeze": "loop.gc_freeze:=false", "switch_interval": "loop.switch_interval_s:=0.005"}
+SETTINGS_OFF = {"process_host": "loop.host:=thread", "thread_priority": "thread_priority:=0",
+                "lock_memory": "lock_memory:=false", "gc_freeze": "loop.gc_freeze:=false",
+                "switch_interval": "loop.switch_interval_s:=0.005"}
 
 
 def log(msg):
@@ -120,7 +121,7 @@ s = loop.run(seconds).summary()
 k = np.array(kinds)
 print(json.dumps({"periods": len(k), "missed_fraction": float(np.mean(k != "commanded")),
                   "max_consecutive_misses": s["max_consecutive_misses"],
-                  "update_us": {"p50": s["execution_time_s"]["mean"] * 1e6, "p99": s["execution_time_s"]["p99"] * 1e6},
+                  "update_us": {"mean": s["execution_time_s"]["mean"] * 1e6, "p99": s["execution_time_s"]["p99"] * 1e6},
                   "wakeup_lateness_us": {"p99": s["wakeup_lateness_s"]["p99"] * 1e6}}))
 """
 
@@ -242,18 +243,22 @@ def readme_table(res: dict) -> str:
     p, w = c["points"], c["whole_arm"]
     if "periods" in p and "missed_fraction" in alone:
         fits = alone["missed_fraction"] <= 1e-3
+        st = c.get("settings", {})
+        thread = st.get("process_host_off", {}).get("missed_fraction")
         L += ["", f"Why: the loop alone (the same plant and controller in real time, SCHED_FIFO, no ROS in the "
                   f"process) misses {100 * alone['missed_fraction']:.2f} % of its periods (update mean "
-                  f"{alone['update_us']['p50']:.0f} µs, p99 {alone['update_us']['p99']:.0f} µs, plus the plant's step)"
+                  f"{alone['update_us'].get('mean', alone['update_us'].get('p50', 0)):.0f} µs, p99 "
+                  f"{alone['update_us']['p99']:.0f} µs, plus the plant's step)"
                   + (": the tick fits the period; " if fits else ": the Python tick's tail reaches the period; ")
-                  + f"in control_node, whose executor thread shares the GIL with the loop, "
-                  f"{100 * p['missed_fraction']:.2f} % are missed. The whole-arm update (p50 "
-                  f"{w.get('update_us', {}).get('p50', 0):.0f} µs) and the step do not fit 1 ms: nearly every period "
-                  "is held or braked (a stale answer never outlives `sim.max_hold_steps`, then the brake law; the energy "
-                  "bound holds on solved ticks only: make demo's 1 kHz column measures the held and braked steps' "
-                  "excess) and the task cannot be tracked. The ways to 1 kHz: the executor in a second process (the GIL no longer "
-                  "shared), and the compiled tick for the whole arm."]
-        st = c.get("settings", {})
+                  + f"control_node, its loop in a process of its own (`loop.host: process`, the default), misses "
+                  f"{100 * p['missed_fraction']:.2f} %"
+                  + (f"; with the loop in a thread beside the executor (`loop.host: thread`, sharing its GIL), "
+                     f"{100 * thread:.2f} % (the settings rows: 15 s runs)" if thread is not None else "")
+                  + f". The whole-arm update (p50 {w.get('update_us', {}).get('p50', 0):.0f} µs) and the step do not "
+                  "fit 1 ms: most periods are held or braked (a stale answer never outlives `sim.max_hold_steps`, "
+                  "then the brake law; the energy bound holds on solved ticks only: make demo's 1 kHz column "
+                  "measures the held and braked steps' excess) and the task cannot be tracked. The way to 1 kHz "
+                  "from here is a compiled tick."]
         base = st.get("all_on", {}).get("missed_fraction")
         if base is not None:
             helps = [k[:-4].replace("_", " ") for k, v in st.items() if k != "all_on" and

@@ -534,6 +534,8 @@ control_node:
     loop.plant_log_path: ""
     # sys.setswitchinterval: how long another Python thread (a ROS callback) may hold the GIL before the loop gets it (Python's default 5e-3 s) [s] (read-only)
     loop.switch_interval_s: 0.0001
+    # where the loop runs: process (a process of its own, spawned by control_node, with an interpreter to itself; inputs and periods cross two pipes) or thread (a thread beside the executor, sharing its GIL: each ROS callback stretches the update it runs beside) [-] (read-only)
+    loop.host: "process"
     # freeze the objects built at start-up out of the collector and turn automatic collection off; the executor thread collects the young generation once a second instead of the loop at random [-] (read-only)
     loop.gc_freeze: true
     # SCHED_FIFO priority of the loop thread (ros2_control's name; 0: leave it SCHED_OTHER); refused by the OS: one warning, the loop runs on [-] (read-only)

@@ -1,4 +1,5 @@
 """control_node: the controller in the robot's process, over real DDS for everything but the loop."""
+import os
 import signal
 import subprocess
 import sys
@@ -298,3 +299,66 @@ def test_unseen_hand_in_the_robots_process(ros, tmp_path):
     m = contact_metrics(plant_log_contact(r), hand, 140.0, ref["controller"].robot.velocity_limit)
     assert m["peak_force_N"] > 200.0 and m["detection_delay_s"] <= 0.010 and m["reaction_same_tick"], m
     assert m["force_over_20N_first_episode_s"] <= 0.15, m
+
+
+def _robot_process(pid):
+    """The pid of control_node's robot process (its child running robot_process)."""
+    for _ in range(200):
+        try:
+            kids = open(f"/proc/{pid}/task/{pid}/children").read().split()
+        except FileNotFoundError:
+            kids = []
+        for k in kids:
+            try:
+                if "energy_safety_controller.robot_process" in open(f"/proc/{k}/cmdline").read():
+                    return int(k)
+            except FileNotFoundError:
+                pass
+        time.sleep(0.05)
+    raise AssertionError(f"control_node {pid} has no robot process")
+
+
+def _gone(pid, timeout_s):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        try:
+            state = open(f"/proc/{pid}/stat").read().split(")")[-1].split()[0]
+        except FileNotFoundError:
+            return True
+        if state == "Z":          # exited, not yet reaped by its parent
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_the_robot_process_goes_with_a_sigkilled_control_node(ros, tmp_path):
+    """loop.host process: SIGKILL control_node and its robot process does not run on as an orphan
+    (PR_SET_PDEATHSIG; its input pipe closing ends it too)."""
+    proc, log = control_node(tmp_path, "nearby_constrained")
+    try:
+        wait_ready(proc, log)
+        child = _robot_process(proc.pid)
+        proc.kill()
+        proc.wait(timeout=10)
+        assert _gone(child, 2.0), f"robot process {child} still runs after its control_node was killed"
+    finally:
+        stop(proc)
+
+
+def test_a_robot_process_that_dies_is_reported_and_control_node_exits_non_zero(ros, tmp_path):
+    """SIGKILL the robot process: control_node names the fault in one line and ends with exit 1,
+    after writing the plant log of the periods it had."""
+    path = tmp_path / "run.npz"
+    proc, log = control_node(tmp_path, "nearby_constrained", [f"loop.plant_log_path:={path}"])
+    try:
+        wait_ready(proc, log)
+        time.sleep(1.0)
+        os.kill(_robot_process(proc.pid), signal.SIGKILL)
+        code = proc.wait(timeout=20)
+    finally:
+        stop(proc)
+    text = log.read_text()
+    assert code == 1, text
+    assert "the robot side failed: the robot's process ended without a word (exit code -9)" in text, text
+    assert "Traceback" not in text
+    assert len(load_run(path)["t"]) > 100

@@ -1,17 +1,18 @@
 """control_node: the robot's process — the PyBullet LWR4 and the SafetyController in one 1 kHz loop.
 
-As ros2_control_node (and the authors' Orocos deployer): a dedicated loop thread runs read →
-update → write against absolute deadlines (control_loop.ControlLoop); the executor thread serves
-ROS. Inputs (obstacles, keypoints, target poses, parameters) are validated here, in the executor,
-and reach the loop as closures appended to its inbox, taken between two ticks. The loop appends
-every period to a ring buffer; the executor drains it at loop.publish_rate_hz into joint_states,
-~/energy, ~/solver, /clock, the plant log (loop.plant_log_path) and the statistics on
-/diagnostics. Nothing the loop does waits on a lock or a publish. loop.mode fast: no sleeping.
+As ros2_control_node (and the authors' Orocos deployer): a dedicated loop runs read → update →
+write against absolute deadlines (control_loop.ControlLoop); the executor serves ROS. The loop
+runs in a process of its own that this node spawns and owns (loop.host process: an interpreter
+to itself, no GIL shared with a callback; robot_process.py) or in a thread here (loop.host
+thread). Inputs (obstacles, keypoints, target poses, parameters) are validated here, in the
+executor, and reach the loop between two ticks. The loop hands every period over; the executor
+takes them at loop.publish_rate_hz into joint_states, ~/energy, ~/solver, /clock, the plant log
+(loop.plant_log_path) and the statistics on /diagnostics. Nothing the loop does waits on a lock,
+a reader or a publish. loop.mode fast: no sleeping.
 """
 from __future__ import annotations
 
 import math
-import threading
 from collections import deque
 
 import numpy as np
@@ -24,10 +25,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from .. import realtime
-from ..control_loop import ControlLoop, SimulatedRobot
-from ..controller import SafetyController
 from ..failsafe import StatusWindow
-from ..params import COMPOSED, CONTROLLER, SIM, runtime_change_refused
+from ..params import COMPOSED, runtime_change_refused
+from ..robot_process import make_host
 from ..run_log import RunRecorder
 from ..tracks import malformed_sample
 from .controller_node import controller_diagnostic, energy_message, external_torque_message, solver_message
@@ -35,8 +35,6 @@ from .ros_common import (OBSTACLE_SUB, RELIABLE, SchemaParameters, keypoint_arra
                          sample_stamp, spin_node)
 
 STATS_WINDOW = 10_000   # periods behind the /diagnostics statistics (10 s at 1 kHz)
-MAX_BACKLOG = 200       # periods the drain may leave for later while the loop is busy (a loop always
-#                         busy, overrunning, still has its periods published and logged)
 
 
 class ControlNode(Node):
@@ -44,22 +42,14 @@ class ControlNode(Node):
         super().__init__("control_node")
         self.params = SchemaParameters(self, COMPOSED, self._on_config, runtime_change_refused)
         cfg = self.startup = self.params.config
-        ctrl_cfg, self.sim_cfg = cfg.subset(CONTROLLER), cfg.subset(SIM)
-        from ..simulation import make_plant  # noqa: PLC0415 - pybullet prints a banner on import
-        self.plant = make_plant(self.sim_cfg, ctrl_cfg)
         self.person = bool(cfg["human.keypoint_count"])
         self.person_built = bool(cfg["human.initial_keypoints_m"]) or not self.person
-        self.core = SafetyController(ctrl_cfg)
-        self.robot = SimulatedRobot(self.plant, cfg["brake.gain_1_s"], link_contacts=self.person)
-        self.ring: deque = deque()            # Periods, loop → executor
-        self.loop_warnings: deque = deque()   # texts, loop → executor (logged there)
-        self.loop = ControlLoop(self.robot, self.core, cfg["sim.max_hold_steps"],
-                                realtime=cfg["loop.mode"] == "realtime", on_period=self.ring.append,
-                                warn=self.loop_warnings.append)
-        links = [self.plant.link_names[i] for i in sorted(self.plant.link_names)]
+        self.host = make_host(cfg)            # the robot side: its own process, or a thread here
+        info = self.host.info
+        self.joint_names, self.dt = info["joint_names"], info["dt"]
         bodies = (list(cfg["obstacles.names"]) + list(cfg["sim.unseen_names"])
                   + (list(cfg["human.segment_names"]) if self.person else []))
-        self.recorder = RunRecorder(self.plant.joint_names, bodies, links)   # the plant's bodies() once built
+        self.recorder = RunRecorder(self.joint_names, bodies, info["links"])
         self.record = bool(cfg["loop.plant_log_path"])
         self.status = StatusWindow()
         self.last_tel, self.last_tel_t = None, math.nan
@@ -67,7 +57,7 @@ class ControlNode(Node):
         self.rejections = {"malformed": 0, "off_clock_or_frame": 0}
         self.window = {k: deque(maxlen=STATS_WINDOW) for k in ("exec_s", "lateness_s", "cycle_s")}
         self.max_backlog = 0
-        self.settings_warnings: list[str] = []
+        self.failure = None                   # the robot side's fault, if it failed
         self.js_pub = self.create_publisher(JointState, "joint_states", RELIABLE)
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", RELIABLE)
         self.energy_pub = self.create_publisher(Float64MultiArray, "~/energy", RELIABLE)
@@ -83,48 +73,20 @@ class ControlNode(Node):
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0 / cfg["loop.publish_rate_hz"], self._drain, clock=wall)
         self.create_timer(1.0, self._publish_diagnostics, clock=wall)
-        self._stop = threading.Event()
-        self.done = False                     # the loop ended (loop.duration_s reached): spin_node exits
-        if cfg["loop.mode"] == "realtime" and cfg["thread_priority"] > 1:
-            # the executor thread holds the GIL the loop needs: one step below the loop, so that a
-            # process of ordinary priority cannot preempt it while it holds the GIL (the loop waiting)
-            realtime.set_thread_priority(cfg["thread_priority"] - 1)
-        self.thread = threading.Thread(target=self._run_loop, name="control_loop", daemon=True)
-        self.thread.start()
-        self.get_logger().info(f"control_node ready: {cfg['loop.mode']} at {1.0 / self.plant.dt:.0f} Hz, "
-                               f"{len(self.core.obstacles)} obstacle(s), safety "
-                               f"{'on' if cfg['safety.enabled'] else 'off'}")
+        self.get_logger().info(f"control_node ready: {cfg['loop.mode']} at {1.0 / self.dt:.0f} Hz, "
+                               f"{info['obstacles']} obstacle(s), safety "
+                               f"{'on' if cfg['safety.enabled'] else 'off'}, the loop in a {self.host.kind}")
 
-    # -- the loop thread -------------------------------------------------------------------------
-    def _run_loop(self):
-        cfg = self.startup
-        warnings = []
-        if cfg["loop.mode"] == "realtime":
-            warnings += [realtime.set_thread_priority(cfg["thread_priority"]),
-                         realtime.set_cpu_affinity(cfg["cpu_affinity"]),
-                         realtime.lock_memory() if cfg["lock_memory"] else None]
-            realtime.set_switch_interval(cfg["loop.switch_interval_s"])
-            realtime.keep_collector_out(cfg["loop.gc_freeze"])
-        self.settings_warnings = [w for w in warnings if w]
-        for w in self.settings_warnings:
-            self.loop_warnings.append(w)
-        duration = cfg["loop.duration_s"] or None
-        try:
-            self.loop.run(duration, stop=self._stop.is_set)
-        finally:
-            self.done = True
+    @property
+    def done(self) -> bool:
+        """The loop ended (loop.duration_s reached, or a fault): spin_node exits."""
+        return self.host.done
 
     # -- inputs (executor thread): validated here, handed over between two ticks ------------------
     def _on_config(self, cfg):
-        ctrl = cfg.subset(CONTROLLER)
-        brake, hold = cfg["brake.gain_1_s"], cfg["sim.max_hold_steps"]
-
-        def apply():
-            self.core.request_config(ctrl)          # applied at the start of the next tick
-            self.robot.brake_gain_1_s, self.loop.max_hold_steps = brake, hold
-        self.loop.inbox.append(apply)
+        self.host.send(("config", cfg))        # applied at the start of the next tick
         if self.record:
-            self.recorder.add_parameters(self.latest_t + self.plant.dt, cfg.as_dict())
+            self.recorder.add_parameters(self.latest_t + self.dt, cfg.as_dict())
 
     def _stamp(self, what, header):
         stamp, why = sample_stamp(what, header, self.startup["base_frame"], self.latest_t,
@@ -144,13 +106,7 @@ class ControlNode(Node):
             self.rejections["malformed"] += 1
             self.get_logger().error(f"{why} (fail-safe: last valid sample kept)", throttle_duration_sec=2.0)
             return
-
-        def apply():
-            self.plant.move_obstacle(name, p)        # the world: the body is where it was seen
-            why = self.core.set_obstacle(name, p, stamp)
-            if why is not None:
-                self.loop_warnings.append(f"{why} (fail-safe: last valid sample kept)")
-        self.loop.inbox.append(apply)
+        self.host.send(("obstacle", name, p, stamp))
         if self.record:
             self.recorder.add_obstacle(topic, stamp, p)
 
@@ -167,16 +123,7 @@ class ControlNode(Node):
             return
         build = not self.person_built and bool(np.all(np.isfinite(kp)))
         self.person_built = self.person_built or build
-
-        def apply():
-            from ..simulation import add_person, move_person  # noqa: PLC0415
-            if build:
-                add_person(self.plant, self.sim_cfg, kp)
-            for why in self.core.set_keypoints(kp, stamp):
-                self.loop_warnings.append(f"{why} (fail-safe: last valid sample kept)")
-            if self.person_built:
-                move_person(self.plant, self.sim_cfg, kp)
-        self.loop.inbox.append(apply)
+        self.host.send(("keypoints", kp, stamp, build))
         if self.record:
             self.recorder.add_keypoints(cfg["human.topic"], stamp, kp)
 
@@ -186,17 +133,16 @@ class ControlNode(Node):
             self.rejections["malformed"] += 1
             self.get_logger().error("target pose: non-finite; ignored", throttle_duration_sec=2.0)
             return
-        self.loop.inbox.append(lambda: self.core.set_target_pose(p, R))
+        self.host.send(("target", p, R))
 
     # -- outputs (executor thread) ------------------------------------------------------------------
     def _drain(self, everything=False):
-        """Take the periods the loop appended since the last call, while the loop is not in a
-        period (it and this thread share the GIL: the loop's update is not stretched by this
-        bookkeeping; what is left waits for the next call, up to MAX_BACKLOG periods); publish the newest."""
-        self.max_backlog = max(self.max_backlog, len(self.ring))
+        """Take the periods the loop handed over since the last call (a thread host: while the
+        loop is not in a period, as they share the GIL); publish the newest."""
+        periods = self.host.take(everything)
+        self.max_backlog = max(self.max_backlog, len(periods))
         newest = None
-        while self.ring and (everything or not self.loop.busy or len(self.ring) > MAX_BACKLOG):
-            p = self.ring.popleft()
+        for p in periods:
             newest = p
             if self.record:
                 self.recorder.add(p)
@@ -206,14 +152,17 @@ class ControlNode(Node):
             if p.telemetry is not None:
                 self.status.add(p.telemetry)
                 self.last_tel, self.last_tel_t = p.telemetry, p.t_s
-        while self.loop_warnings:
-            self.get_logger().warn(self.loop_warnings.popleft(), throttle_duration_sec=1.0)
+        while self.host.warnings:
+            self.get_logger().warn(self.host.warnings.popleft(), throttle_duration_sec=1.0)
+        if self.host.failed and self.failure is None:
+            self.failure = self.host.failed
+            self.get_logger().error(f"the robot side failed: {self.failure}")
         if newest is None:
             return
         self.latest_t = newest.t_s
         js = JointState()
         s_to_stamp(newest.t_s, js.header.stamp)
-        js.name = self.plant.joint_names
+        js.name = self.joint_names
         js.position, js.velocity = newest.q.tolist(), newest.qd.tolist()
         if newest.tau_applied is not None:
             js.effort = newest.tau_applied.tolist()
@@ -227,16 +176,16 @@ class ControlNode(Node):
         if tel is not None and self.solver_pub.get_subscription_count() > 0:
             self.solver_pub.publish(solver_message(tel, self.last_tel_t, newest.exec_s * 1e6))
         if tel is not None and tel.contact is not None and self.external_torque_pub.get_subscription_count() > 0:
-            self.external_torque_pub.publish(external_torque_message(tel, self.last_tel_t, self.plant.joint_names))
+            self.external_torque_pub.publish(external_torque_message(tel, self.last_tel_t, self.joint_names))
 
     def loop_statistics(self) -> dict:
         """ros2_control's figures over the last STATS_WINDOW periods, and the run's counts."""
-        s = self.loop.stats
-        out = {"periods": s.periods, "commanded": s.commanded, "held": s.held, "braked": s.braked,
-               "overruns": s.overruns, "missed_periods": s.missed_periods,
-               "max_consecutive_misses": s.max_consecutive_misses, "update_faults": s.update_faults,
-               "missed_fraction": (s.held + s.braked) / s.periods if s.periods else 0.0,
-               "ring_backlog_max": self.max_backlog}
+        s = self.host.counts()
+        periods = s.get("periods", 0)
+        out = {k: s.get(k, 0) for k in ("periods", "commanded", "held", "braked", "overruns", "missed_periods",
+                                        "max_consecutive_misses", "update_faults")}
+        out["missed_fraction"] = (out["held"] + out["braked"]) / periods if periods else 0.0
+        out["ring_backlog_max"] = self.max_backlog
         for key in ("exec_s", "lateness_s", "cycle_s"):
             a = np.asarray(self.window[key], float)
             a = a[np.isfinite(a)]
@@ -252,14 +201,16 @@ class ControlNode(Node):
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         ctrl = controller_diagnostic("energy_safety_controller: controller", self.status, self.last_tel,
-                                     self.startup, cfg, self.core.obstacles)
+                                     self.startup, cfg, self.host.track_counts())
         if any(self.rejections.values()):
             ctrl.values.append(KeyValue(key="inputs rejected", value=str(self.rejections)))
         st = DiagnosticStatus(name="energy_safety_controller: control loop", hardware_id="lwr4")
         stats = self.loop_statistics()
         st.values = [KeyValue(key=k, value=f"{v:.1f}" if isinstance(v, float) else str(v)) for k, v in stats.items()]
-        st.values += [KeyValue(key="settings refused", value=w) for w in self.settings_warnings]
-        period_us = self.plant.dt * 1e6
+        st.values += [KeyValue(key="settings refused", value=w) for w in self.host.settings_warnings]
+        if self.failure:
+            st.values.append(KeyValue(key="robot side failed", value=self.failure))
+        period_us = self.dt * 1e6
         missed, cycle = stats["missed_fraction"], stats.get("cycle_p99_us", stats.get("exec_p99_us", 0.0))
         text = (f"{stats['periods']} periods, {missed:.2%} missed ({stats['overruns']} overruns, at most "
                 f"{stats['max_consecutive_misses']} in a row), cycle p99 {cycle:.0f} us of {period_us:.0f} us")
@@ -275,20 +226,20 @@ class ControlNode(Node):
 
     # -- end ----------------------------------------------------------------------------------------
     def shutdown(self):
-        """Stop the loop at its next period, take what it left in the ring, write the plant log."""
-        self._stop.set()
-        self.thread.join(timeout=1.0)
-        realtime.set_normal_priority()         # what follows (the log) is no real-time work
+        """Stop the loop at its next period, take what it left, write the plant log."""
+        summary = self.host.stop()
         try:
             self._drain(everything=True)
         except Exception:  # noqa: BLE001 - the context may be going down: the log still gets the periods
-            while self.ring:
-                self.recorder.add(self.ring.popleft())
+            for p in self.host.take(everything=True):
+                self.recorder.add(p)
         path = self.startup["loop.plant_log_path"]
         if path:
-            self.recorder.loop_stats = self.loop.stats.summary()
+            self.recorder.loop_stats = summary or {}
             self.recorder.save(path)
-        self.plant.close()
+        self.host.close()
+        if self.host.failed:
+            raise RuntimeError(f"the robot side failed: {self.host.failed}")
 
 
 def main(args=None) -> int:

@@ -75,7 +75,7 @@ def solver_message(tel, t: float, tick_us: float) -> Float64MultiArray:
                         tel.orientation_error_rad, *contact]], SOLVER_FIELDS, tel.status)
 
 
-def controller_diagnostic(name: str, status: StatusWindow, tel, startup, cfg, tracks) -> DiagnosticStatus:
+def controller_diagnostic(name: str, status: StatusWindow, tel, startup, cfg, track_counts: dict) -> DiagnosticStatus:
     """The controller's /diagnostics status: the ticks' window, loosened safety, obstacle counts,
     the newest tick's pairs. Each node adds what only it knows."""
     st = DiagnosticStatus(name=name, hardware_id="lwr4")
@@ -90,8 +90,8 @@ def controller_diagnostic(name: str, status: StatusWindow, tel, startup, cfg, tr
         if st.level == DiagnosticStatus.OK:
             st.level = DiagnosticStatus.WARN
         st.message = f"safety loosened beyond the start-up values ({'; '.join(loose)}); {st.message}"
-    for ob in tracks:   # rejections and re-acquisitions since start, per obstacle
-        st.values += [KeyValue(key=f"{ob.name} {k}", value=str(v)) for k, v in ob.counts.items() if v]
+    for name, counts in track_counts.items():   # rejections and re-acquisitions since start, per obstacle
+        st.values += [KeyValue(key=f"{name} {k}", value=str(v)) for k, v in counts.items() if v]
     if tel is not None:
         stale = [p.obstacle for p in tel.pairs if p.track != "tracking"]
         if stale:
@@ -236,7 +236,7 @@ class ControllerNode(Node):
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         st = controller_diagnostic("energy_safety_controller: controller", self.status, self.last_tel,
-                                   self.startup, self.params.config, self.core.obstacles)
+                                   self.startup, self.params.config, {ob.name: ob.counts for ob in self.core.obstacles})
         if self.rejected_states > self._reported_rejections:
             st.level = DiagnosticStatus.ERROR
             st.message = (f"{self.rejected_states - self._reported_rejections} joint_states rejected "

@@ -1,0 +1,74 @@
+"""robot_process: the frames between control_node and the robot's process, and the robot side's
+inputs (the process itself is run by test_control_node)."""
+import os
+
+import numpy as np
+
+from energy_safety_controller.robot_process import FrameReader, FrameWriter, RobotSide
+from energy_safety_controller.params import COMPOSED, Config, load_yaml
+
+from ros_helpers import CONFIG
+
+
+def test_frames_cross_a_full_pipe_without_blocking_and_arrive_whole_and_in_order():
+    """A writer that outruns its reader never blocks: what the pipe cannot take stays pending,
+    goes out as the reader drains, and every frame arrives once, whole, in order."""
+    r, w = os.pipe()
+    out, inp = FrameWriter(w), FrameReader(r)
+    rng = np.random.default_rng(0)
+    sent = [("periods", rng.normal(size=int(n))) for n in rng.integers(1, 20_000, 60)]   # ~5 MB > a pipe
+    got = []
+    for f in sent:
+        out.send(f)                        # returns at once, pipe full or not
+    assert out.pending, "the test must fill the pipe"
+    while len(got) < len(sent):
+        got += inp.read()
+        out.flush()
+    assert [g[0] for g in got] == [s[0] for s in sent]
+    assert all(np.array_equal(g[1], s[1]) for g, s in zip(got, sent))
+    assert not out.pending and inp.read() == []
+    os.close(w)
+    inp.read()
+    assert inp.eof
+    os.close(r)
+
+
+def test_a_reader_keeps_a_partial_frame_until_its_rest_arrives():
+    r, w = os.pipe()
+    inp = FrameReader(r)
+    other = FrameWriter(os.dup(w))
+    other.send(("warn", "x" * 1000), flush=False)
+    data = bytes(other.pending)
+    os.write(w, data[:7])
+    assert inp.read() == []
+    os.write(w, data[7:])
+    assert inp.read() == [("warn", "x" * 1000)]
+    for fd in (r, w, other.fd):
+        os.close(fd)
+
+
+def _composed(scenario, tmp_path):
+    from energy_safety_controller.params import composed_yaml  # noqa: PLC0415
+    f = tmp_path / "control_node.yaml"
+    f.write_text(composed_yaml([CONFIG / "defaults.yaml", CONFIG / f"{scenario}.yaml"]))
+    return Config(COMPOSED, load_yaml([f], COMPOSED))
+
+
+def test_the_robot_side_takes_inputs_as_messages_between_ticks(tmp_path):
+    """An obstacle message moves the plant's body and the controller's track, a bad sample warns
+    with the fail-safe named, and a config message reaches the controller at its next tick."""
+    cfg = _composed("nearby_constrained", tmp_path).replace({"loop.mode": "fast"}, allow_read_only=True)
+    periods, warnings = [], []
+    side = RobotSide(cfg, periods.append, warnings.append)
+    try:
+        name = cfg["obstacles.names"][0]
+        side.apply(("obstacle", name, np.array([0.5, 0.1, 0.6]), 0.02))
+        assert np.allclose(side.plant.obstacle_position(name), [0.5, 0.1, 0.6])
+        side.apply(("obstacle", name, np.array([0.5, 0.1, 0.6]), 0.01))   # before the last sample
+        assert len(warnings) == 1 and "not after the last one" in warnings[0] \
+            and "fail-safe: last valid sample kept" in warnings[0]
+        side.apply(("config", cfg.replace({"task.kp_position": 77.0})))
+        side.loop.run(0.002)
+        assert side.core.config["task.kp_position"] == 77.0 and len(periods) == 2
+    finally:
+        side.plant.close()
