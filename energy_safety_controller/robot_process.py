@@ -351,6 +351,29 @@ def make_host(cfg):
     return ProcessHost(cfg) if cfg["loop.host"] == "process" else ThreadHost(cfg)
 
 
+class Outbox:
+    """The robot process's periods, pickled one by one as the loop hands them over (after its
+    write) and sent every FLUSH_PERIODS with the loop's counters, whatever their kind: a loop that
+    only overruns still has its periods published (robot time on /clock)."""
+
+    def __init__(self, writer: FrameWriter, side: RobotSide | None = None):
+        self.writer, self.side = writer, side
+        self.batch: list[bytes] = []
+
+    def add(self, p) -> None:
+        self.batch.append(pickle.dumps(p, protocol=pickle.HIGHEST_PROTOCOL))
+        if len(self.batch) >= FLUSH_PERIODS:
+            self.send()
+            if self.side is not None and self.side.loop.stats.periods % COLLECT_EVERY_PERIODS < FLUSH_PERIODS:
+                realtime.collect_young()
+
+    def send(self) -> None:
+        self.writer.send(("periods", list(self.batch)), flush=self.side is None)
+        self.batch.clear()
+        if self.side is not None:
+            self.writer.send(("counts", loop_counts(self.side.loop.stats), self.side.track_counts()))
+
+
 # -- the robot's process -------------------------------------------------------------------------------
 def serve(in_fd: int, out_fd: int, parent_pid: int) -> int:
     """The process: wait for ("start", cfg), build the robot side, run the loop, report the end."""
@@ -367,7 +390,6 @@ def serve(in_fd: int, out_fd: int, parent_pid: int) -> int:
             return 0
         time.sleep(1e-3)
     stopping = []
-    batch: list[bytes] = []
 
     def take_inputs(_t):
         for f in reader.read():
@@ -378,24 +400,14 @@ def serve(in_fd: int, out_fd: int, parent_pid: int) -> int:
         if reader.eof:
             stopping.append(True)
 
-    def on_period(p):
-        batch.append(pickle.dumps(p, protocol=pickle.HIGHEST_PROTOCOL))
-        if p.kind == "commanded" and len(batch) >= FLUSH_PERIODS:
-            send_batch()
-            if side.loop.stats.periods % COLLECT_EVERY_PERIODS < FLUSH_PERIODS:
-                realtime.collect_young()
-
-    def send_batch():
-        out.send(("periods", list(batch)), flush=False)
-        batch.clear()
-        out.send(("counts", loop_counts(side.loop.stats), side.track_counts()))
-
+    outbox = Outbox(out)
     try:
-        side = RobotSide(cfg, on_period, lambda text: out.send(("warn", text)), world=take_inputs,
+        side = RobotSide(cfg, outbox.add, lambda text: out.send(("warn", text)), world=take_inputs,
                          on_settings=lambda texts: out.send(("settings", texts)))
+        outbox.side = side
         out.send(("ready", side.info()))
         side.run(stop=lambda: bool(stopping))
-        send_batch()
+        outbox.send()
         out.send(("done", side.loop.stats.summary()))
         code = 0
     except Exception as e:  # noqa: BLE001 - the ROS side reports it in one line

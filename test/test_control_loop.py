@@ -96,3 +96,41 @@ def test_a_negative_hold_is_refused():
     with pytest.raises(ValueError, match="max_hold_steps"):
         ControlLoop(SimulatedRobot(plant, 10.0), SafetyController(scn.controller), -1)
     plant.close()
+
+
+class SlowRobot:
+    """A robot interface whose every step costs virtual time (a simulated robot stepped by the
+    loop itself, as SimulatedRobot's PyBullet step is): `step_s` per write."""
+
+    def __init__(self, robot, clock, step_s):
+        self.robot, self.clock, self.step_s = robot, clock, step_s
+        self.period_s = robot.period_s
+
+    def read(self):
+        return self.robot.read()
+
+    def write(self, tau):
+        self.clock.sleep(self.step_s)
+        return self.robot.write(tau)
+
+    def brake(self, state):
+        return self.robot.brake(state)
+
+
+def test_after_an_overrun_the_loop_is_back_on_time_even_when_the_robots_steps_cost_time():
+    """Every update takes 0.6 ms and every step of the simulated robot 0.35 ms (0.95 ms of 1 ms):
+    one 1.5 ms stall, and the periods it covered are stepped by the loop, each costing time, so
+    the next period starts late. The lateness is not carried on: one overrun, the loop answers
+    every period again within five of the stall, and robot time stays the (virtual) wall time."""
+    scn = load_scenario("free_motion", 1.0)
+    clock = VirtualClock()
+    loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=lambda s: None)
+    loop.robot = SlowRobot(loop.robot, clock, 0.35e-3)
+    loop.stall = lambda k: clock.sleep(0.6e-3 + (1.5e-3 if k == 300 else 0.0))
+    loop.run(1.0)
+    plant.close()
+    kinds = [p.kind for p in periods]
+    assert kinds[:300] == ["commanded"] * 300 and kinds[300] != "commanded"
+    assert kinds[305:] == ["commanded"] * (len(kinds) - 305), kinds[300:330]
+    assert loop.stats.overruns == 1
+    assert abs(periods[-1].t_s + plant.dt - clock.t) <= 1.5e-3      # robot time = the virtual wall time

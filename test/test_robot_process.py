@@ -72,3 +72,19 @@ def test_the_robot_side_takes_inputs_as_messages_between_ticks(tmp_path):
         assert side.core.config["task.kp_position"] == 77.0 and len(periods) == 2
     finally:
         side.plant.close()
+
+
+def test_periods_go_out_whatever_their_kind():
+    """A loop that only overruns (every period held or braked) still hands its periods over: they
+    carry robot time to /clock, and the person's stamps are taken against it."""
+    from energy_safety_controller.control_loop import Period  # noqa: PLC0415
+    from energy_safety_controller.robot_process import FLUSH_PERIODS, Outbox  # noqa: PLC0415
+    r, w = os.pipe()
+    inp, box = FrameReader(r), Outbox(FrameWriter(w))
+    z = np.zeros(7)
+    for k in range(3 * FLUSH_PERIODS):
+        box.add(Period(k * 1e-3, z, z, z, "braked"))
+    got = [p for f in inp.read() if f[0] == "periods" for p in f[1]]
+    assert len(got) == 3 * FLUSH_PERIODS
+    os.close(r)
+    os.close(w)
