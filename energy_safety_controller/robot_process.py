@@ -65,7 +65,13 @@ class RobotSide:
 
     # -- inputs (taken by the loop between two ticks) ---------------------------------------------
     def apply(self, message) -> None:
-        getattr(self, "_" + message[0])(*message[1:])
+        """One input message. One that cannot be applied is dropped with a warning (fail-safe: the
+        controller keeps its last valid input); the loop goes on."""
+        try:
+            getattr(self, "_" + message[0])(*message[1:])
+        except Exception as e:  # noqa: BLE001 - a bad input must not end the loop
+            self.warn(f"input '{message[0]}' not applied ({type(e).__name__}: {e}); "
+                      "fail-safe: the last valid input kept")
 
     def _obstacle(self, name, p, stamp):
         self.plant.move_obstacle(name, p)        # the world: the body is where it was seen

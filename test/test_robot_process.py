@@ -88,3 +88,17 @@ def test_periods_go_out_whatever_their_kind():
     assert len(got) == 3 * FLUSH_PERIODS
     os.close(r)
     os.close(w)
+
+
+def test_an_input_that_cannot_be_applied_is_dropped_with_a_warning_and_the_loop_goes_on(tmp_path):
+    cfg = _composed("nearby_constrained", tmp_path).replace({"loop.mode": "fast"}, allow_read_only=True)
+    periods, warnings = [], []
+    side = RobotSide(cfg, periods.append, warnings.append)
+    try:
+        side.apply(("obstacle", "no_such_obstacle", np.zeros(3), 0.0))
+        side.apply(("teleport",))
+        assert len(warnings) == 2 and all("not applied" in w and "fail-safe" in w for w in warnings), warnings
+        side.loop.run(0.002)
+        assert [p.kind for p in periods] == ["commanded", "commanded"]
+    finally:
+        side.plant.close()
