@@ -24,16 +24,19 @@ DAQP_INFTY = 1e30
 DAQP_FLAGS = {1: "optimal", 2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
               -4: "iteration limit", -5: "non-convex", -6: "initial working set overdetermined"}
 REGULARISATION = 1e-9   # ½ε‖u‖² makes the slack QP strictly convex; it moves s by ~ε
+SLACK_PRIMAL_TOL = 1e-9  # DAQP's primal tolerance in the slack stage (its default, 1e-6, let the
+                        # stage's point miss its rows by up to 1e-6 m/s, over the verification's 1e-6 J)
 SLACK_MARGIN = 1e-9     # a relaxed row's bound: v_max + s + margin·max(1, |v_max|), so that the
                         # task stage is not infeasible by round-off where relaxed rows meet
 
 
-def daqp_solve(H, f, A, lower, upper, sense=None):
+def daqp_solve(H, f, A, lower, upper, sense=None, primal_tol=1e-6):
     """(x or None, iterations, status) of min ½xᵀHx + fᵀx, lower ≤ [x; A x] ≤ upper (bounds on x
     first where lower/upper are longer than A), infinities clamped to DAQP_INFTY."""
     if sense is None:
         sense = np.zeros(len(upper), dtype=np.intc)
-    x, _, flag, info = daqp.solve(H, f, A, np.minimum(upper, DAQP_INFTY), np.maximum(lower, -DAQP_INFTY), sense)
+    x, _, flag, info = daqp.solve(H, f, A, np.minimum(upper, DAQP_INFTY), np.maximum(lower, -DAQP_INFTY), sense,
+                                  primal_tol=primal_tol)
     iters = int(info.get("iterations", 0))
     if flag != 1 or not np.all(np.isfinite(x)):
         return None, iters, f"DAQP: exit flag {flag} ({DAQP_FLAGS.get(flag, 'unknown')})"
@@ -51,7 +54,7 @@ def least_violation(hard_A, hard_b, soft_A, soft_b):
     A[h:, n:] = -np.eye(m)
     upper = np.concatenate([np.ones(n), np.full(m, np.inf), hard_b, soft_b])
     lower = np.concatenate([-np.ones(n), np.zeros(m), np.full(h + m, -np.inf)])
-    x, iters, _ = daqp_solve(H, np.zeros(n + m), A, lower, upper)
+    x, iters, _ = daqp_solve(H, np.zeros(n + m), A, lower, upper, primal_tol=SLACK_PRIMAL_TOL)
     if x is None:
         return None
     return x[:n], np.maximum(x[n:], 0.0), iters

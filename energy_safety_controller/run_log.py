@@ -62,7 +62,9 @@ class RunRecorder:
                                  if c is not None else np.full(len(p.q) + 5, np.nan))
         applied = p.kind == "commanded" and tel is not None
         self.solver.append({"t_s": p.t_s, "outcome": float(int(tel.outcome)) if applied else float(NOT_APPLIED),
-                            "position_error_m": tel.position_error_m if tel is not None else np.nan})
+                            "position_error_m": tel.position_error_m if tel is not None else np.nan,
+                            # the tick's status where it was not solved (the reason it names)
+                            "status": tel.status if tel is not None and not tel.solved else ""})
         if applied and tel.pairs:
             self.energy.append({"t_s": np.array([p.t_s]),
                                 "pairs": [f"{x.frame}/{x.obstacle}" for x in tel.pairs],

@@ -9,7 +9,7 @@ import scipy.sparse as sp
 
 from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.params import Config
-from energy_safety_controller.qp import (EnergyRow, QPProblem, QPWeights, TorqueQP,
+from energy_safety_controller.qp import (EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP,
                                          joint_acceleration_bounds)
 from energy_safety_controller.failsafe import Outcome
 from energy_safety_controller.safety import Zone
@@ -539,3 +539,32 @@ def test_relaxed_ticks_match_a_lexicographic_reference_on_random_conflicting_row
     assert worst_s <= 1e-5
     assert worse <= 1e-6         # ours is never a worse least-squares violation beyond that
     assert worst_tau <= 1e-3
+
+
+def _recorded_tick(name):
+    """A QP recorded from a run (test/data/NAME.npz): the problem, its rows and weights."""
+    from pathlib import Path  # noqa: PLC0415
+    d = np.load(Path(__file__).parent / "data" / f"{name}.npz")
+    opt = (lambda a: None if np.all(np.isnan(a)) else a)
+    rows = StackedRows.from_arrays(d["G"], d["a"], d["mass"], d["E"], d["linear"])
+    pb = QPProblem(d["M"], d["b"], d["J"], d["task_bias"], d["task_acceleration"], d["qd"], d["joint_lower"],
+                   d["joint_upper"], d["torque_limit"], rows, float(d["brake_gain_1_s"]), opt(d["torque_previous"]),
+                   float(d["continuity_weight"]), opt(d["posture_acceleration"]))
+    w = QPWeights(d["w_task"], float(d["w_epsilon"]), d["w_torque"], float(d["w_damping_weight"]),
+                  float(d["w_damping_gain"]))
+    return pb, w, rows
+
+
+def test_rows_that_conflict_only_at_the_solvers_tolerance_are_relaxed_not_braked():
+    """A tick recorded in human_reaches_in (control_node, fast mode; 374 such ticks in a row):
+    16 active rows of the whole arm that conflict by 8e-8 m/s. The slack stage's point met its
+    rows only to DAQP's primal tolerance (1e-6 m/s), failed verification by 1.7e-6 J, and the
+    tick fell back to the brake, which exceeds the rows by 0.13 J. Solved to a tolerance below
+    the verification's, the slack stage gives a verified relaxed torque whose excess is the
+    conflict's own (≤ 1e-5 J)."""
+    pb, w, rows = _recorded_tick("relaxed_tick_at_daqp_tolerance")
+    qp = TorqueQP(7, len(rows.E), 1e-3, "signed", backend="daqp")
+    res = qp.solve(pb, w)
+    assert res.outcome is Outcome.RELAXED, res.status
+    assert res.energy_slack.max() <= 1e-5
+    assert np.all(np.abs(res.tau) <= pb.torque_limit + 1e-9)
