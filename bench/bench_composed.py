@@ -254,8 +254,9 @@ def readme_table(res: dict) -> str:
                   f"{100 * p['missed_fraction']:.2f} %"
                   + (f"; with the loop in a thread beside the executor (`loop.host: thread`, sharing its GIL), "
                      f"{100 * thread:.2f} % (the settings rows: 15 s runs)" if thread is not None else "")
-                  + f". The whole-arm update (p50 {w.get('update_us', {}).get('p50', 0):.0f} µs) and the step do not "
-                  "fit 1 ms: most periods are held or braked (a stale answer never outlives `sim.max_hold_steps`, "
+                  + f". The whole-arm update (p50 {w.get('update_us', {}).get('p50', 0):.0f} µs) and the step often do not "
+                  f"fit 1 ms: {100 * (w.get('missed_fraction') or 0):.0f} % of its periods are held or braked (a stale answer "
+                  "never outlives `sim.max_hold_steps`, "
                   "then the brake law; the energy bound holds on solved ticks only: make demo's 1 kHz column "
                   "measures the held and braked steps' excess) and the task cannot be tracked. The way to 1 kHz "
                   "from here is a compiled tick."]
@@ -268,7 +269,9 @@ def readme_table(res: dict) -> str:
             L += ["", "Settings, one run each (15 s): switching off " + (", ".join(helps) or "none of them") +
                   " more than doubles the missed periods: " + ("they are kept. " if helps else "")
                   + ("The others (" + ", ".join(rest) + ") are within the run-to-run spread of these short runs; "
-                     "they stay on, as in ros2_control, and are not claimed to help." if rest else "")]
+                     "they stay on, as in ros2_control, and are not claimed to help." if rest else "")
+                  + "With the process host the loop's process has one thread: the switch interval cannot act "
+                  "there, and its row shows these short runs' spread, not the setting's worth."]
     d = res.get("dds_realtime_held_fraction_by_period_ms", {})
     L += ["", "**(d') The DDS path in real time** (separate sim and controller processes, no recorder): held or "
               "braked steps by period: " + ", ".join(f"{k} ms: {_shown('fraction', v)}" for k, v in d.items()) + ". "
