@@ -10,7 +10,7 @@ pipes carry what realtime_tools hands over between ros2_control's threads:
        blocking: the loop never waits on its reader (what the pipe cannot take now waits in the
        loop's own buffer for the next period).
 Frames are length-prefixed pickles. In: ("start", Config), ("obstacle", name, p, stamp),
-("keypoints", kp, stamp, build), ("target", p, R), ("config", Config), ("stop",). Out:
+("keypoints", kp, stamp), ("target", p, R), ("config", Config), ("stop",). Out:
 ("ready", info), ("settings", [refused]), ("periods", [pickled Period]), ("counts", loop, tracks),
 ("warn", text), ("done", LoopStats.summary()), ("failed", text). The process ignores SIGINT/SIGTERM (control_node ends it with "stop") and ends
 when its input pipe closes (control_node gone).
@@ -26,6 +26,8 @@ import sys
 import threading
 import time
 from collections import deque
+
+import numpy as np
 
 from . import realtime
 from .control_loop import ControlLoop, SimulatedRobot
@@ -55,7 +57,6 @@ class RobotSide:
         self.loop = ControlLoop(self.robot, self.core, cfg["sim.max_hold_steps"],
                                 realtime=cfg["loop.mode"] == "realtime", on_period=on_period, warn=warn,
                                 world=world)
-        self.settings_warnings: list[str] = []
 
     def info(self) -> dict:
         """What the ROS side needs to know of the robot: names, period, bodies, obstacles."""
@@ -79,9 +80,9 @@ class RobotSide:
         if why is not None:
             self.warn(f"{why} (fail-safe: last valid sample kept)")
 
-    def _keypoints(self, kp, stamp, build):
+    def _keypoints(self, kp, stamp):
         from .simulation import add_person, move_person  # noqa: PLC0415
-        if build:
+        if not self.person_built and np.all(np.isfinite(kp)):   # the first complete frame builds the person
             add_person(self.plant, self.sim_cfg, kp)
             self.person_built = True
         for why in self.core.set_keypoints(kp, stamp):
@@ -109,11 +110,11 @@ class RobotSide:
                         realtime.lock_memory() if cfg["lock_memory"] else None]
             realtime.set_switch_interval(cfg["loop.switch_interval_s"])
             realtime.keep_collector_out(cfg["loop.gc_freeze"])
-            self.settings_warnings = [w for w in warnings if w]
-            for w in self.settings_warnings:
+            refused = [w for w in warnings if w]
+            for w in refused:
                 self.warn(w)
             if self.on_settings is not None:
-                self.on_settings(self.settings_warnings)
+                self.on_settings(refused)
         self.loop.run(cfg["loop.duration_s"] or None, stop=stop)
 
 
@@ -195,20 +196,19 @@ class ThreadHost:
 
     kind = "thread"
 
-    def __init__(self, cfg, executor_priority: bool = True):
+    def __init__(self, cfg):
         self.ring: deque = deque()            # Periods, loop → executor
         self.warnings: deque = deque()        # texts, loop → executor
-        self.side = RobotSide(cfg, self.ring.append, self.warnings.append)
-        self.info = self.side.info()
         self.settings_warnings: list[str] = []
+        self.side = RobotSide(cfg, self.ring.append, self.warnings.append, on_settings=self.settings_warnings.extend)
+        self.info = self.side.info()
         self.failed = None
         self.done = False
         self._stop = threading.Event()
-        if cfg["loop.mode"] == "realtime" and cfg["thread_priority"] > 1 and executor_priority:
+        if cfg["loop.mode"] == "realtime" and cfg["thread_priority"] > 1:
             # the executor thread holds the GIL the loop needs: one step below the loop, so that a
             # process of ordinary priority cannot preempt it while it holds the GIL (the loop waiting)
             realtime.set_thread_priority(cfg["thread_priority"] - 1)
-        self.side.on_settings = lambda texts: self.settings_warnings.extend(texts)
         self.thread = threading.Thread(target=self._run, name="control_loop", daemon=True)
         self.thread.start()
 
@@ -374,10 +374,11 @@ class Outbox:
                 realtime.collect_young()
 
     def send(self) -> None:
-        self.writer.send(("periods", list(self.batch)), flush=self.side is None)
+        self.writer.send(("periods", list(self.batch)), flush=False)
         self.batch.clear()
         if self.side is not None:
-            self.writer.send(("counts", loop_counts(self.side.loop.stats), self.side.track_counts()))
+            self.writer.send(("counts", loop_counts(self.side.loop.stats), self.side.track_counts()), flush=False)
+        self.writer.flush()
 
 
 # -- the robot's process -------------------------------------------------------------------------------

@@ -43,7 +43,6 @@ class ControlNode(Node):
         self.params = SchemaParameters(self, COMPOSED, self._on_config, runtime_change_refused)
         cfg = self.startup = self.params.config
         self.person = bool(cfg["human.keypoint_count"])
-        self.person_built = bool(cfg["human.initial_keypoints_m"]) or not self.person
         self.host = make_host(cfg)            # the robot side: its own process, or a thread here
         info = self.host.info
         self.joint_names, self.dt = info["joint_names"], info["dt"]
@@ -121,9 +120,7 @@ class ControlNode(Node):
             self.get_logger().error(f"person: {len(kp)} keypoints (finite or NaN: occluded), expected "
                                     f"{cfg['human.keypoint_count']}; frame ignored", throttle_duration_sec=2.0)
             return
-        build = not self.person_built and bool(np.all(np.isfinite(kp)))
-        self.person_built = self.person_built or build
-        self.host.send(("keypoints", kp, stamp, build))
+        self.host.send(("keypoints", kp, stamp))
         if self.record:
             self.recorder.add_keypoints(cfg["human.topic"], stamp, kp)
 
