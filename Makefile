@@ -5,15 +5,18 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= results
 
-.PHONY: install demo test test-all bench bench-composed bench-compare clean docs
+.PHONY: install demo test test-all bench bench-composed bench-kernels bench-compare clean docs
 
 install: $(STAMP)
 
-$(STAMP): requirements.txt setup.py setup.cfg package.xml
+# The package is installed in editable mode; its compiled kernels (src/tick_kernels.cpp, about a
+# minute of g++) are built in place against the venv's pybind11 and Eigen (no build isolation).
+$(STAMP): requirements.txt setup.py setup.cfg package.xml src/tick_kernels.cpp
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt
-	$(BIN)/python -m pip install --quiet --no-deps -e .
+	@echo "building the tick's compiled kernels (src/tick_kernels.cpp, about a minute)"
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
 demo: install
@@ -34,7 +37,12 @@ test-all: install
 
 bench: install
 	$(BIN)/python bench/bench_perf.py
+	$(BIN)/python bench/bench_kernels.py
 	$(BIN)/python bench/bench_perf.py --readme
+
+# (k) alone: the tick with the Python kernels against the compiled ones, merged into results.json
+bench-kernels: install
+	$(BIN)/python bench/bench_kernels.py
 
 # (h) and (d') alone: the loop in the robot's process and DDS real time by period, merged into results.json
 bench-composed: install

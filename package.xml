@@ -11,6 +11,10 @@
   <maintainer email="dev@energy-safety.example">energy_safety_controller developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- the tick's compiled kernels (src/tick_kernels.cpp, built by setup.py) -->
+  <build_depend>pybind11-dev</build_depend>
+  <build_depend>eigen</build_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

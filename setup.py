@@ -1,8 +1,37 @@
+import site
+import sys
+import sysconfig
 from glob import glob
+from pathlib import Path
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = "energy_safety_controller"
+
+
+def eigen_include() -> str:
+    """Eigen 3's headers: the cmeel-eigen wheel's (PyPI), else the system's (a ROS install's `eigen`)."""
+    sites = [sysconfig.get_paths()["purelib"], *site.getsitepackages(), *sys.path]   # colcon moves purelib
+    candidates = list(dict.fromkeys([Path(p) / "cmeel.prefix" / "include" / "eigen3" for p in sites if p]
+                                    + [Path(sys.prefix) / "include" / "eigen3", Path("/usr/include/eigen3"),
+                                       Path("/usr/local/include/eigen3")]))
+    for c in candidates:
+        if (c / "Eigen" / "Dense").exists():
+            return str(c)
+    sys.exit("energy_safety_controller: Eigen 3 headers not found (pip install cmeel-eigen, or the `eigen` rosdep key); "
+             "looked for cmeel.prefix/include/eigen3 on sys.path, then include/eigen3 in the prefix, /usr and /usr/local")
+
+
+def tick_kernels() -> Extension:
+    """The compiled kernels of the tick (src/tick_kernels.cpp; qp.py holds their Python references)."""
+    try:
+        import pybind11  # noqa: PLC0415
+    except ImportError:
+        sys.exit("energy_safety_controller: pybind11 is needed to build the tick's compiled kernels "
+                 "(pip install pybind11, or the `pybind11-dev` rosdep key)")
+    return Extension(f"{package_name}._tick_kernels", ["src/tick_kernels.cpp"],
+                     include_dirs=[pybind11.get_include(), eigen_include()], language="c++",
+                     extra_compile_args=["-std=c++17", "-fvisibility=hidden", "-DEIGEN_NO_DEBUG"])
 
 setup(
     name=package_name,
@@ -15,8 +44,9 @@ setup(
         ("share/" + package_name + "/config/body_regions", glob("config/body_regions/*.yaml")),
         ("share/" + package_name + "/urdf", glob("urdf/*.urdf")),
     ],
+    ext_modules=[tick_kernels()],
     install_requires=["setuptools"],
-    zip_safe=True,
+    zip_safe=False,
     maintainer="energy_safety_controller developers",
     maintainer_email="dev@energy-safety.example",
     description="Kinetic-energy safety QP controller for robots sharing their workspace with humans",

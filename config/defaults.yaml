@@ -130,6 +130,8 @@ controller_node:
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
     # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
     solver.backend: "daqp"
+    # the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification): compiled (C++ with Eigen, src/tick_kernels.cpp, built with the package) or python (qp.py, the reference they are tested equal to) [-]
+    solver.kernels: "compiled"
     # OSQP absolute tolerance [-]
     solver.eps_abs: 1.0e-07
     # OSQP relative tolerance [-]
@@ -448,6 +450,8 @@ control_node:
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
     # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
     solver.backend: "daqp"
+    # the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification): compiled (C++ with Eigen, src/tick_kernels.cpp, built with the package) or python (qp.py, the reference they are tested equal to) [-]
+    solver.kernels: "compiled"
     # OSQP absolute tolerance [-]
     solver.eps_abs: 1.0e-07
     # OSQP relative tolerance [-]

@@ -12,7 +12,7 @@ import pinocchio as pin
 from .dynamics import RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along, solve_spd
 from .params import CONTROLLER, Config
 from .failsafe import Outcome, brake_decay
-from .qp import EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, joint_acceleration_bounds
+from .qp import EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, load_kernels
 from .safety import (EnergyLimitParams, cartesian_energy_rows, energy_limit, pair_geometry, robot_share_speed,
                      signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackState
@@ -152,6 +152,7 @@ class SafetyController:
     def __init__(self, config: Config):
         if config.node != CONTROLLER:
             raise ValueError("SafetyController needs a controller_node Config")
+        load_kernels(config["solver.kernels"])     # refused now, not at the first tick, if not built
         self.robot = RobotModel(urdf_path(config), config["joint_names"])
         self.dt = config["control_period_s"]
         self.task_frame = self.robot.frame_id(config["control_frame"])
@@ -255,13 +256,13 @@ class SafetyController:
             self.arm.set_parts(self._parts(cfg))
         key = tuple(cfg[k] for k in ("safety.indicator", "solver.eps_abs", "solver.eps_rel",
                                      "solver.max_iter", "solver.polish", "solver.max_linearisations",
-                                     "solver.linearisation_tolerance_J", "solver.backend"))
+                                     "solver.linearisation_tolerance_J", "solver.backend", "solver.kernels"))
         if key != self._solver_key:
             self._solver_key = key
             self.qp = TorqueQP(self.robot.nv, self.n_rows, self.dt, indicator=key[0], eps_abs=key[1],
                                eps_rel=key[2], max_iter=key[3], polish=key[4],
                                max_linearisations=key[5], linearisation_tolerance_J=key[6],
-                               backend=key[7])
+                               backend=key[7], kernels=key[8])
         traj_keys = [k for k in cfg.as_dict() if k.startswith("trajectory.")]
         if old is None or any(old[k] != cfg[k] for k in traj_keys):
             self.trajectory = trajectory_from_config(cfg)
@@ -429,8 +430,9 @@ class SafetyController:
         its weight; `posture`: the null-space posture acceleration, or None. Notes the stage
         times for `_finish`."""
         cfg, robot = self.config, self.robot
-        lower, upper = joint_acceleration_bounds(q, qd, self.dt, robot.position_lower, robot.position_upper,
-                                                 robot.velocity_limit, self._braking)
+        lower, upper = self.qp.kernels.joint_acceleration_bounds(q, qd, self.dt, robot.position_lower,
+                                                                 robot.position_upper, robot.velocity_limit,
+                                                                 self._braking)
         t_model = time.perf_counter()
         rows = self._energy_rows(t, q, qd, M, b, tel)
         pb = QPProblem(M, b_predicted, fk.jacobian, fk.bias_acceleration, acc, qd, lower, upper,

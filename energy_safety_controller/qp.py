@@ -16,6 +16,7 @@ import math
 import operator
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 import osqp
@@ -31,6 +32,8 @@ INF = np.inf
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED.value
 _OSQP_INFTY = osqp.constant("OSQP_INFTY")
 BACKENDS = ("osqp", "daqp")
+KERNELS = ("compiled", "python")     # the tick's arithmetic stages: C++ (src/tick_kernels.cpp) or this module's
+ASSEMBLED, NOT_POSITIVE_DEFINITE, INVALID = 0, 1, 2     # assemble's outcomes
 # Verification tolerances of a returned τ against this tick's rows (solver round-off, far below
 # what the plant can resolve: the acceptance excess is 1e-4 J).
 VERIFY_ENERGY_J = 1e-6
@@ -213,13 +216,21 @@ def _finite(*arrays) -> bool:
     return math.isfinite(float(r @ r))
 
 
-def invalid_data(pb: QPProblem, stacked: StackedRows | None = None) -> str | None:
-    """Why this tick's QP data cannot be handed to a solver (None: it can)."""
-    rows = stacked if stacked is not None else StackedRows.of(pb.energy_rows, len(pb.b))
+def data_valid(pb: QPProblem, rows: StackedRows) -> bool:
+    """Every entry finite, l ≤ u, positive masses, no NaN limit (the reference of the compiled
+    `qp_data_valid`; an overflow of huge finite entries says False here, and invalid_data then
+    looks entry by entry)."""
     gap = pb.joint_upper - pb.joint_lower     # NaN (a NaN bound), < 0 (l > u)
-    if (_finite(pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, pb.torque_limit,
-                rows.G, rows.a) and gap.min(initial=0.0) >= 0.0
-            and rows.mass.min(initial=1.0) > 0.0 and not np.isnan(rows.E).any()):
+    return bool(_finite(pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, pb.torque_limit,
+                        rows.G, rows.a) and gap.min(initial=0.0) >= 0.0
+                and rows.mass.min(initial=1.0) > 0.0 and not np.isnan(rows.E).any())
+
+
+def invalid_data(pb: QPProblem, stacked: StackedRows | None = None, valid=data_valid) -> str | None:
+    """Why this tick's QP data cannot be handed to a solver (None: it can). `valid`: the fast
+    test (data_valid, or the compiled kernel's)."""
+    rows = stacked if stacked is not None else StackedRows.of(pb.energy_rows, len(pb.b))
+    if valid(pb, rows):
         return None
     for name in ("M", "b", "J", "task_bias", "task_acceleration", "qd", "torque_limit"):
         if not np.all(np.isfinite(getattr(pb, name))):
@@ -253,12 +264,13 @@ class TorqueQP:
                  eps_abs: float = 1e-7, eps_rel: float = 1e-7, max_iter: int = 20000,
                  polish: bool = True, max_linearisations: int = 20,
                  linearisation_tolerance_J: float = 1e-7, torque_margin_N_m: float = 1e-7,
-                 backend: str = "osqp"):
+                 backend: str = "osqp", kernels: str = "python"):
         self.n, self.m, self.dt, self.indicator = n, m, dt, indicator
         self.signed = indicator == "signed"
+        self.kernels = load_kernels(kernels)
         self.formulation = _Formulation(n, m, dt, indicator, eps_abs, eps_rel, max_iter, polish,
                                         max_linearisations, linearisation_tolerance_J,
-                                        torque_margin_N_m, backend)
+                                        torque_margin_N_m, backend, self.kernels)
         self._no_slack = np.zeros(m)
         self._no_slack.flags.writeable = False
 
@@ -271,13 +283,13 @@ class TorqueQP:
         t0 = time.perf_counter()
         self.formulation.backend_time_s = 0.0     # summed over this tick's backend calls
         rows = StackedRows.of(pb.energy_rows, self.n)
-        bad = invalid_data(pb, rows)
+        bad = invalid_data(pb, rows, self.kernels.data_valid)
         if bad is not None:
             return self._fallback(pb, f"invalid QP data ({bad})", 0, 0, t0)
         f = self.formulation
         tau, iters, passes, status = f.solve(pb, w, rows)
         if tau is not None:
-            qdd, joint, energy, torque = verify(pb, tau, self.dt, self.signed, rows)
+            qdd, joint, energy, torque = self.kernels.verify(pb, tau, self.dt, self.signed, rows)
             if _meets(pb.joint_lower, pb.joint_upper, joint, energy, torque):
                 return QPResult(tau, qdd, Outcome.SOLVED, status, iters, passes,
                                 time.perf_counter() - t0, joint, self._no_slack, f.torque_projection)
@@ -358,7 +370,8 @@ class _Formulation:
 
     def __init__(self, n: int, m: int, dt: float, indicator: str, eps_abs: float, eps_rel: float,
                  max_iter: int, polish: bool, max_linearisations: int,
-                 linearisation_tolerance_J: float, torque_margin_N_m: float, backend: str = "osqp"):
+                 linearisation_tolerance_J: float, torque_margin_N_m: float, backend: str = "osqp",
+                 kernels: Kernels | None = None):
         if indicator not in ("signed", "unsigned"):
             raise ValueError(f"indicator must be 'signed' or 'unsigned', got '{indicator}'")
         if backend not in BACKENDS:
@@ -393,6 +406,10 @@ class _Formulation:
         self._l = np.full(self.nc, -INF)
         self._u = np.full(self.nc, INF)
         self._l[self.r_z] = self._u[self.r_z] = 0.0
+        self.kernels = kernels or load_kernels("python")
+        self._T_buf = np.zeros((n, n))            # the compiled assembly's T
+        self._Ad_buf = np.zeros(len(rows))        # ... and its A data in CSC order
+        self._T, self._Ad = self._T_buf, self._Ad_buf
 
     def _cost(self, pb: QPProblem, w: QPWeights):
         """H and c of the q̈ block of ½q̈ᵀHq̈ + cᵀq̈ (the task, ε and damping terms of eq. 16)."""
@@ -439,34 +456,23 @@ class _Formulation:
         n = self.n
         rows = rows if rows is not None else StackedRows.of(pb.energy_rows, n)
         self.torque_projection = 0.0
-        H, c_q = self._cost(pb, w)
-        L, info = lapack.dpotrf(H, lower=1)   # H = L Lᵀ (other triangle zeroed)
-        if info != 0:
-            return None, 0, 0, "cost not positive definite"
-        Li, info = lapack.dtrtri(L, lower=1)
-        if info != 0:
-            return None, 0, 0, "cost not positive definite"
-        T = Li.T                               # q̈ = T y
-        c = self._c
-        c[:n] = T.T @ c_q
-        Aq = self._Aq
-        Aq[self.r_tau:self.r_E] = pb.M
-        l, u = self._l, self._u
-        l[:n] = pb.joint_lower
-        u[:n] = pb.joint_upper
-        tl = pb.torque_limit - self.torque_margin
-        l[self.r_tau:self.r_E] = -tl - pb.b
-        u[self.r_tau:self.r_E] = tl - pb.b
         use = rows.active & (rows.linear | (self.indicator == "signed"))
-        sigma, u[self.r_E:self.r_z] = self._energy_bounds(rows, use, None)
-        Aq[self.r_E:self.r_z] = rows.G
+        sigma, u_E = self._energy_bounds(rows, use, None)
+        code = self.kernels.assemble(self, pb, w, rows, u_E)
+        if code == 1:
+            return None, 0, 0, "cost not positive definite"
+        T, c, l, u, Aq = self._T, self._c, self._l, self._u, self._Aq
         iters, passes = 0, 0
         qdd = None
         while True:
             passes += 1
-            np.matmul(Aq, T, out=self._A[:, :n])
-            Ad = self._A[self._A_idx]
-            if not (_finite(Ad, c) and (u - l).min() >= 0.0):
+            if passes > 1:       # a linearisation pass: the energy rows changed
+                Aq[self.r_tau:self.r_E] = pb.M
+                np.matmul(Aq, T, out=self._A[:, :n])
+                self._Ad = self._A[self._A_idx]
+                code = ASSEMBLED if (_finite(self._Ad, c) and (u - l).min() >= 0.0) else INVALID
+            Ad = self._Ad
+            if code == INVALID:
                 self._solver = None
                 return None, iters, passes, "invalid QP data (non-finite or l > u)"
             t_b = time.perf_counter()
@@ -528,3 +534,92 @@ class _Formulation:
         if info.status_val != _SOLVED or not _finite(x):
             return None, info.iter, f"OSQP: {info.status}"
         return x, info.iter, info.status
+
+
+# -- the kernels: the tick's arithmetic stages, in Python (the reference) or compiled --------------
+def assemble(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows, u_energy: np.ndarray) -> int:
+    """The whitened QP of one tick into f's buffers: T (q̈ = T y, H = LLᵀ, T = L⁻ᵀ), c, A and its
+    CSC data Ad, l and u (u_energy: the energy rows' upper bounds). ASSEMBLED, NOT_POSITIVE_DEFINITE
+    (the cost), or INVALID (non-finite data, or l > u)."""
+    n = f.n
+    H, c_q = f._cost(pb, w)
+    L, info = lapack.dpotrf(H, lower=1)   # H = L Lᵀ (other triangle zeroed)
+    if info != 0:
+        return NOT_POSITIVE_DEFINITE
+    Li, info = lapack.dtrtri(L, lower=1)
+    if info != 0:
+        return NOT_POSITIVE_DEFINITE
+    T = f._T = Li.T
+    c = f._c
+    c[:n] = T.T @ c_q
+    Aq = f._Aq
+    Aq[f.r_tau:f.r_E] = pb.M
+    l, u = f._l, f._u
+    l[:n] = pb.joint_lower
+    u[:n] = pb.joint_upper
+    tl = pb.torque_limit - f.torque_margin
+    l[f.r_tau:f.r_E] = -tl - pb.b
+    u[f.r_tau:f.r_E] = tl - pb.b
+    u[f.r_E:f.r_z] = u_energy
+    Aq[f.r_E:f.r_z] = rows.G
+    np.matmul(Aq, T, out=f._A[:, :n])
+    f._Ad = f._A[f._A_idx]
+    return ASSEMBLED if (_finite(f._Ad, c) and (u - l).min() >= 0.0) else INVALID
+
+
+@dataclass(frozen=True)
+class Kernels:
+    """The tick's arithmetic stages with one signature each, whatever their implementation."""
+
+    name: str
+    joint_acceleration_bounds: object   # as joint_acceleration_bounds
+    data_valid: object                  # as data_valid
+    assemble: object                    # as assemble
+    verify: object                      # as verify
+
+
+PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify)
+
+
+def load_kernels(name: str) -> Kernels:
+    """`python` (this module's functions, the reference) or `compiled` (src/tick_kernels.cpp,
+    the same arithmetic in C++ with Eigen; test_kernels holds them equal)."""
+    if name == "python":
+        return PYTHON_KERNELS
+    if name != "compiled":
+        raise ValueError(f"tick kernels must be one of {KERNELS}, got '{name}'")
+    try:
+        from . import _tick_kernels as ck  # noqa: PLC0415
+    except ImportError as e:
+        raise RuntimeError(f"solver.kernels is 'compiled' but the extension energy_safety_controller._tick_kernels "
+                           f"is not built ({e}); build the package (make install, colcon build) or set "
+                           "solver.kernels: python") from None
+    return Kernels("compiled", partial(_compiled_joint_bounds, ck), partial(_compiled_data_valid, ck),
+                   partial(_compiled_assemble, ck), partial(_compiled_verify, ck))
+
+
+def _compiled_joint_bounds(ck, q, qd, dt, q_lower, q_upper, qd_limit, braking_acceleration):
+    a = braking_acceleration
+    if np.ndim(a) == 0:
+        a = np.full(len(q), float(a))
+    return ck.joint_acceleration_bounds(q, qd, dt, q_lower, q_upper, qd_limit, a)
+
+
+def _compiled_data_valid(ck, pb: QPProblem, rows: StackedRows) -> bool:
+    return ck.qp_data_valid(pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, pb.torque_limit,
+                            rows.G, rows.a, pb.joint_lower, pb.joint_upper, rows.mass, rows.E)
+
+
+def _compiled_assemble(ck, f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows, u_energy) -> int:
+    f._T, f._Ad = f._T_buf, f._Ad_buf
+    return ck.assemble(pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, w.task, w.epsilon,
+                       w.torque, w.damping_weight, w.damping_gain, pb.posture_acceleration,
+                       pb.continuity_weight, pb.torque_previous, pb.joint_lower, pb.joint_upper,
+                       pb.torque_limit, f.torque_margin, rows.G, u_energy,
+                       f._T_buf, f._c, f._A, f._Ad_buf, f._l, f._u)
+
+
+def _compiled_verify(ck, pb: QPProblem, tau: np.ndarray, dt: float, signed: bool, stacked: StackedRows | None = None):
+    rows = stacked if stacked is not None else StackedRows.of(pb.energy_rows, len(pb.b))
+    return ck.verify(pb.M, pb.b, pb.joint_lower, pb.joint_upper, pb.torque_limit, tau, rows.G, rows.a,
+                     rows.mass, rows.E, rows.linear, dt, signed)

@@ -89,7 +89,8 @@ def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path):
         pytest.skip("colcon not installed (make install brings it)")
     src = tmp_path / "src"
     shutil.copytree(ROOT, src / "energy_safety_controller",
-                    ignore=shutil.ignore_patterns(".venv", ".git", "results", "*.egg-info", "build", "install", "log"))
+                    ignore=shutil.ignore_patterns(".venv", ".git", "results", "*.egg-info", "build", "install", "log",
+                                                  "*.so"))   # the kernels: built by colcon, not copied
     r = subprocess.run([str(colcon), "build", "--base-paths", str(src), "--build-base", str(tmp_path / "build"),
                         "--install-base", str(tmp_path / "install")], cwd=tmp_path, capture_output=True,
                        text=True, timeout=600)
@@ -105,6 +106,7 @@ def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path):
     assert all(os.access(lib / e, os.X_OK) for e in exes)
     # what `ros2 run energy_safety_controller paper_experiments` runs, from the install space
     site = next((prefix / "lib").glob("python3*/site-packages"))
+    assert list(site.glob("energy_safety_controller/_tick_kernels*.so")), "the compiled kernels were not built"
     env = dict(os.environ, PYTHONPATH=str(site), AMENT_PREFIX_PATH=str(prefix))
     r = subprocess.run([str(lib / "paper_experiments"), "--help"], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=120)

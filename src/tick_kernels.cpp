@@ -1,0 +1,196 @@
+// The compiled kernels of the tick: the arithmetic stages of qp.py, compiled with Eigen.
+// Each mirrors one Python function, which stays the reference (kernels.py, test_kernels.py):
+//   joint_acceleration_bounds  qp.joint_acceleration_bounds
+//   qp_data_valid              qp.invalid_data's test (the reasons stay in Python)
+//   assemble                   qp._Formulation.assemble (cost, whitening, constraint matrix, bounds)
+//   verify                     qp.verify (the excesses of a torque against the tick's rows)
+// NaN propagates through min/max as in numpy, so a NaN input gives the same answer in both.
+#include <pybind11/eigen.h>
+#include <pybind11/pybind11.h>
+
+#include <Eigen/Dense>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+namespace py = pybind11;
+
+using Vec = Eigen::VectorXd;
+using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using BoolVec = Eigen::Array<bool, Eigen::Dynamic, 1>;
+using CVec = Eigen::Ref<const Vec>;
+using CMat = Eigen::Ref<const RowMat>;
+using OutVec = Eigen::Ref<Vec>;
+using OutMat = Eigen::Ref<RowMat>;
+
+namespace {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+struct NotPositiveDefinite : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+// numpy's minimum/maximum: NaN if either is NaN
+inline double nmin(double a, double b) { return (std::isnan(a) || std::isnan(b)) ? kNaN : (a < b ? a : b); }
+inline double nmax(double a, double b) { return (std::isnan(a) || std::isnan(b)) ? kNaN : (a > b ? a : b); }
+
+// a shape mismatch is a ValueError, never a read out of bounds
+void require(bool ok, const char* what) {
+  if (!ok) throw std::invalid_argument(std::string("tick kernel: ") + what);
+}
+
+py::tuple joint_acceleration_bounds(const CVec& q, const CVec& qd, double dt, const CVec& q_lower,
+                                    const CVec& q_upper, const CVec& qd_limit, const CVec& a) {
+  const Eigen::Index n = q.size();
+  require(qd.size() == n && q_lower.size() == n && q_upper.size() == n && qd_limit.size() == n && a.size() == n,
+          "joint_acceleration_bounds: every vector needs one entry per joint");
+  Vec lower(n), upper(n);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const double d_up = nmax(q_upper[i] - q[i], 0.0);
+    const double d_lo = nmax(q[i] - q_lower[i], 0.0);
+    const double v_up = nmin(qd_limit[i], a[i] * (-dt + std::sqrt(dt * dt + 2.0 * d_up / a[i])));
+    const double v_lo = nmin(qd_limit[i], a[i] * (-dt + std::sqrt(dt * dt + 2.0 * d_lo / a[i])));
+    upper[i] = nmin((v_up - qd[i]) / dt, (q_upper[i] - q[i] - dt * qd[i]) / (dt * dt));
+    lower[i] = nmax((-v_lo - qd[i]) / dt, (q_lower[i] - q[i] - dt * qd[i]) / (dt * dt));
+    if (lower[i] > upper[i]) {  // the brake-back box (see the Python reference)
+      const double v_hi = q[i] > q_upper[i] ? 0.0 : qd_limit[i];
+      const double v_lo_ = q[i] < q_lower[i] ? 0.0 : -qd_limit[i];
+      upper[i] = (nmax(v_hi, v_lo_) - qd[i]) / dt;
+      lower[i] = (nmin(v_lo_, v_hi) - qd[i]) / dt;
+    }
+  }
+  return py::make_tuple(lower, upper);
+}
+
+bool qp_data_valid(const CMat& M, const CVec& b, const CMat& J, const CVec& task_bias, const CVec& task_acc,
+                   const CVec& qd, const CVec& torque_limit, const CMat& G, const CVec& a, const CVec& lower,
+                   const CVec& upper, const CVec& mass, const CVec& E) {
+  require(upper.size() == lower.size() && E.size() == mass.size(), "qp_data_valid: mismatched bounds or rows");
+  if (!(M.allFinite() && b.allFinite() && J.allFinite() && task_bias.allFinite() && task_acc.allFinite() &&
+        qd.allFinite() && torque_limit.allFinite() && G.allFinite() && a.allFinite()))
+    return false;
+  for (Eigen::Index i = 0; i < lower.size(); ++i)
+    if (!(upper[i] - lower[i] >= 0.0)) return false;
+  for (Eigen::Index i = 0; i < mass.size(); ++i)
+    if (!(mass[i] > 0.0) || std::isnan(E[i])) return false;
+  return true;
+}
+
+// The whitened QP of one tick into the caller's buffers (qp._Formulation):
+// H = JᵀQtJ + εMQrM + w_d I (+ s MM), c_q = −(QtJ)ᵀ(Ẍc − J̇q̇) + εMQr b + w_d K_d q̇ (− w_d posture)
+// (+ s M(b − τ_prev)); H = LLᵀ, T = L⁻ᵀ (q̈ = T y), c = Tᵀc_q; A's q̈ columns = [I; M; G] T, row
+// r_z pins z; Ad = A's pattern in CSC order; l, u = [q̈ box; −τ' − b, τ' − b; −inf, u_E; 0, 0]
+// with τ' = τmax − margin. Returns 0, 1 (H not positive definite) or 2 (non-finite, or l > u).
+int assemble(const CMat& M, const CVec& b, const CMat& J, const CVec& task_bias, const CVec& task_acc,
+             const CVec& qd, const CVec& w_task, double epsilon, const CVec& w_torque, double damping_weight,
+             double damping_gain, py::object posture, double continuity_weight, py::object torque_previous,
+             const CVec& joint_lower, const CVec& joint_upper, const CVec& torque_limit, double torque_margin,
+             const CMat& G, const CVec& u_energy, OutMat T, OutVec c, OutMat A, OutVec Ad, OutVec l, OutVec u) {
+  const Eigen::Index n = b.size(), m = G.rows(), r_tau = n, r_E = 2 * n, r_z = 2 * n + m;
+  require(M.rows() == n && M.cols() == n && J.cols() == n && J.rows() == task_bias.size() &&
+              J.rows() == task_acc.size() && J.rows() == w_task.size() && qd.size() == n && w_torque.size() == n &&
+              joint_lower.size() == n && joint_upper.size() == n && torque_limit.size() == n &&
+              (m == 0 || G.cols() == n) && u_energy.size() == m,
+          "assemble: inputs of mismatched sizes");
+  require(T.rows() == n && T.cols() == n && c.size() == n + 1 && A.rows() == r_z + 1 && A.cols() == n + 1 &&
+              Ad.size() == r_z * n + 1 && l.size() == r_z + 1 && u.size() == r_z + 1,
+          "assemble: output buffers of the wrong sizes");
+  const RowMat QtJ = w_task.asDiagonal() * J;
+  const RowMat MQr = M * w_torque.asDiagonal();
+  RowMat H = J.transpose() * QtJ + epsilon * (MQr * M);
+  H.diagonal().array() += damping_weight;
+  Vec cq = -QtJ.transpose() * (task_acc - task_bias) + epsilon * (MQr * b) + damping_weight * damping_gain * qd;
+  if (!posture.is_none()) {
+    const Vec p = posture.cast<Vec>();
+    require(p.size() == n, "assemble: posture acceleration needs one entry per joint");
+    cq -= damping_weight * p;
+  }
+  if (continuity_weight > 0.0 && !torque_previous.is_none()) {
+    const Vec tp = torque_previous.cast<Vec>();
+    require(tp.size() == n, "assemble: previous torque needs one entry per joint");
+    H += continuity_weight * (M * M);
+    cq += continuity_weight * (M * (b - tp));
+  }
+  if (!H.allFinite()) return 1;  // as LAPACK's dpotrf, which stops at a NaN pivot
+  Eigen::LLT<Eigen::MatrixXd> llt(H);
+  if (llt.info() != Eigen::Success) return 1;
+  const Eigen::MatrixXd Li = llt.matrixL().solve(Eigen::MatrixXd::Identity(n, n));
+  T = Li.transpose();
+  c.setZero();
+  c.head(n) = Li * cq;
+  A.setZero();
+  A.block(0, 0, n, n) = T;
+  A.block(r_tau, 0, n, n) = M * T;
+  if (m) A.block(r_E, 0, m, n) = G * T;
+  A(r_z, n) = 1.0;
+  Eigen::Index k = 0;
+  for (Eigen::Index j = 0; j < n; ++j)
+    for (Eigen::Index i = 0; i < r_z; ++i) Ad[k++] = A(i, j);
+  Ad[k] = 1.0;
+  l.head(n) = joint_lower;
+  u.head(n) = joint_upper;
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const double tl = torque_limit[i] - torque_margin;
+    l[r_tau + i] = -tl - b[i];
+    u[r_tau + i] = tl - b[i];
+  }
+  l.segment(r_E, m).setConstant(-kInf);
+  u.segment(r_E, m) = u_energy;
+  l[r_z] = u[r_z] = 0.0;
+  if (!(Ad.allFinite() && c.allFinite())) return 2;
+  for (Eigen::Index i = 0; i <= r_z; ++i)
+    if (!(u[i] - l[i] >= 0.0)) return 2;
+  return 0;
+}
+
+py::tuple verify(const CMat& M, const CVec& b, const CVec& joint_lower, const CVec& joint_upper,
+                 const CVec& torque_limit, const CVec& tau, const CMat& G, const CVec& a, const CVec& mass,
+                 const CVec& E, const Eigen::Ref<const BoolVec>& linear, double dt, bool is_signed) {
+  const Eigen::Index n = b.size(), m = G.rows();
+  require(M.rows() == n && M.cols() == n && joint_lower.size() == n && joint_upper.size() == n &&
+              torque_limit.size() == n && tau.size() == n && (m == 0 || G.cols() == n) && a.size() == m &&
+              mass.size() == m && E.size() == m && linear.size() == m,
+          "verify: inputs of mismatched sizes");
+  Eigen::LLT<Eigen::MatrixXd> llt(M);
+  if (!M.allFinite() || llt.info() != Eigen::Success) throw NotPositiveDefinite("matrix not positive definite (Eigen LLT)");
+  const Vec qdd = llt.solve(tau - b);
+  Vec joint(n);
+  for (Eigen::Index i = 0; i < n; ++i)
+    joint[i] = nmax(nmax(joint_lower[i] - qdd[i], qdd[i] - joint_upper[i]), 0.0);
+  double torque = -kInf;
+  for (Eigen::Index i = 0; i < n; ++i) torque = nmax(torque, std::abs(tau[i]) - torque_limit[i]);
+  torque = std::isnan(torque) ? torque : (torque > 0.0 ? torque : 0.0);
+  const Vec v = a + dt * (G * qdd);
+  Vec energy(m);
+  for (Eigen::Index i = 0; i < m; ++i) {
+    double S = 0.5 * mass[i] * v[i] * v[i];
+    if (linear[i] || is_signed) S = std::copysign(S, v[i]);
+    const double excess = std::isfinite(E[i]) ? S - E[i] : -kInf;
+    energy[i] = nmax(excess, 0.0);
+  }
+  return py::make_tuple(qdd, joint, energy, torque);
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_tick_kernels, mod) {
+  mod.doc() = "The tick's compiled kernels (Eigen); qp.py holds their Python references.";
+  // leaked on purpose: a static py::object would be destroyed after the interpreter
+  static py::object* lin_alg_error = new py::object(py::module_::import("numpy.linalg").attr("LinAlgError"));
+  py::register_exception_translator([](std::exception_ptr p) {
+    try {
+      if (p) std::rethrow_exception(p);
+    } catch (const NotPositiveDefinite& e) {
+      PyErr_SetString(lin_alg_error->ptr(), e.what());
+    }
+  });
+  mod.def("joint_acceleration_bounds", &joint_acceleration_bounds);
+  mod.def("qp_data_valid", &qp_data_valid);
+  mod.def("assemble", &assemble);
+  mod.def("verify", &verify);
+  mod.attr("EIGEN_VERSION") = std::to_string(EIGEN_WORLD_VERSION) + "." + std::to_string(EIGEN_MAJOR_VERSION) +
+                              "." + std::to_string(EIGEN_MINOR_VERSION);
+}

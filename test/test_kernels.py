@@ -1,0 +1,161 @@
+"""The compiled kernels (src/tick_kernels.cpp) against their Python references in qp.py: the same
+numbers on random ticks and on the edge cases (beyond the limits, NaN, l > u, a singular cost, a
+mass matrix that is not positive definite), and the same closed-loop trajectory in the plant."""
+import dataclasses
+import io
+import sys
+from contextlib import redirect_stdout
+
+import numpy as np
+import pytest
+
+from energy_safety_controller import qp as Q
+from energy_safety_controller.qp import QPWeights, StackedRows, TorqueQP, load_kernels
+from test_qp import DT, random_problems
+
+PY, CC = load_kernels("python"), load_kernels("compiled")
+
+
+def _close(a, b, rtol=1e-10):
+    """Equal to round-off: relative to the larger of the two arrays' scales (infinities equal)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert a.shape == b.shape
+    assert np.array_equal(np.isnan(a), np.isnan(b)) and np.array_equal(np.isinf(a), np.isinf(b))
+    fin = np.isfinite(a)
+    assert np.array_equal(a[~fin & ~np.isnan(a)], b[~fin & ~np.isnan(b)])
+    scale = max(1.0, float(np.abs(a[fin]).max(initial=0.0)))
+    np.testing.assert_allclose(a[fin], b[fin], rtol=0.0, atol=rtol * scale)
+
+
+def _assembled(kernels, pb, w, indicator):
+    qp = TorqueQP(len(pb.b), len(pb.energy_rows), DT, indicator, kernels=kernels.name)
+    f = qp.formulation
+    rows = StackedRows.of(pb.energy_rows, f.n)
+    use = rows.active & (rows.linear | (indicator == "signed"))
+    _, u_E = f._energy_bounds(rows, use, None)
+    code = kernels.assemble(f, pb, w, rows, u_E)
+    return code, f
+
+
+@pytest.mark.parametrize("indicator", ["signed", "unsigned"])
+def test_assembly_verification_and_data_check_equal_the_reference_on_random_ticks(robot, rng, indicator):
+    for pb, w, _ in random_problems(robot, rng, 150, indicator):
+        if rng.random() < 0.5:     # the optional terms: a posture task, a takeover's continuity
+            pb.posture_acceleration = rng.normal(0, 2.0, 7)
+            pb.continuity_weight, pb.torque_previous = float(rng.uniform(1e-6, 1.0)), rng.normal(0, 20.0, 7)
+        rows = StackedRows.of(pb.energy_rows, 7)
+        assert PY.data_valid(pb, rows) and CC.data_valid(pb, rows)
+        (cp, fp), (cc, fc) = _assembled(PY, pb, w, indicator), _assembled(CC, pb, w, indicator)
+        assert cp == cc == Q.ASSEMBLED
+        for name in ("_T", "_c", "_l", "_u", "_Ad"):
+            _close(getattr(fp, name), getattr(fc, name))
+        _close(fp._A[:, :7], fc._A[:, :7])
+        tau = rng.uniform(-1, 1, 7) * pb.torque_limit * 1.2
+        for got, ref in zip(CC.verify(pb, tau, DT, indicator == "signed", rows),
+                            PY.verify(pb, tau, DT, indicator == "signed", rows)):
+            _close(got, ref)
+
+
+def test_whole_solves_agree_to_the_solvers_round_off(robot, rng):
+    """A TorqueQP with each kernel set on the same ticks: the same outcome and τ (DAQP, exact)."""
+    problems = random_problems(robot, rng, 200, "signed")
+    m = len(problems[0][0].energy_rows)
+    qps = {k.name: TorqueQP(7, m, DT, backend="daqp", kernels=k.name) for k in (PY, CC)}
+    for pb, w, _ in problems:
+        rp, rc = qps["python"].solve(pb, w), qps["compiled"].solve(pb, w)
+        assert rp.outcome is rc.outcome
+        assert np.max(np.abs(rp.tau - rc.tau)) <= 1e-7
+
+
+def test_joint_bounds_equal_the_reference_beyond_the_limits_and_with_nan(robot, rng):
+    for _ in range(300):
+        q = rng.uniform(robot.position_lower - 0.3, robot.position_upper + 0.3)
+        qd = rng.uniform(-3, 3, 7) * robot.velocity_limit
+        if rng.random() < 0.1:
+            q[rng.integers(7)] = np.nan
+        a = rng.uniform(1.0, 20.0, 7)
+        args = (q, qd, DT, robot.position_lower, robot.position_upper, robot.velocity_limit, a)
+        for got, ref in zip(CC.joint_acceleration_bounds(*args), PY.joint_acceleration_bounds(*args)):
+            _close(got, ref)
+    lo_p, up_p = PY.joint_acceleration_bounds(q, qd, DT, robot.position_lower, robot.position_upper,
+                                              robot.velocity_limit, 10.0)   # a scalar braking acceleration
+    lo_c, up_c = CC.joint_acceleration_bounds(q, qd, DT, robot.position_lower, robot.position_upper,
+                                              robot.velocity_limit, 10.0)
+    _close(lo_p, lo_c)
+    _close(up_p, up_c)
+
+
+@pytest.mark.parametrize("fault", ["nan_G", "nan_E", "l_gt_u", "nan_bound", "zero_mass", "inf_M"])
+def test_invalid_data_is_refused_by_both(robot, rng, fault):
+    pb, w, _ = random_problems(robot, rng, 1, "signed")[0]
+    rows = StackedRows.of(pb.energy_rows, 7)
+    if fault == "nan_G":
+        rows.G[0, 2] = np.nan
+    elif fault == "nan_E":
+        rows.E[0] = np.nan
+    elif fault == "l_gt_u":
+        pb.joint_lower[3] = pb.joint_upper[3] + 1.0
+    elif fault == "nan_bound":
+        pb.joint_upper[1] = np.nan
+    elif fault == "zero_mass":
+        rows.mass[0] = 0.0
+    else:
+        pb.M[2, 2] = np.inf
+    assert not PY.data_valid(pb, rows) and not CC.data_valid(pb, rows)
+    assert Q.invalid_data(pb, rows, CC.data_valid) == Q.invalid_data(pb, rows, PY.data_valid) is not None
+
+
+def test_an_indefinite_cost_and_a_bad_mass_matrix_are_refused_by_both(robot, rng):
+    pb, w, _ = random_problems(robot, rng, 1, "signed")[0]
+    # JᵀQtJ (rank 6) − 1e-3 I: an eigenvalue of −1e-3, beyond round-off (an exactly singular
+    # cost is decided by round-off, in LAPACK as in Eigen)
+    indefinite = dataclasses.replace(w, epsilon=0.0, damping_weight=-1e-3)
+    assert _assembled(PY, pb, indefinite, "signed")[0] == _assembled(CC, pb, indefinite, "signed")[0] \
+        == Q.NOT_POSITIVE_DEFINITE
+    rows = StackedRows.of(pb.energy_rows, 7)
+    bad = dataclasses.replace(pb, M=-pb.M)
+    for k in (PY, CC):
+        with pytest.raises(np.linalg.LinAlgError):
+            k.verify(bad, pb.b, DT, True, rows)
+
+
+def test_mismatched_sizes_are_a_value_error_not_a_read_out_of_bounds(robot, rng):
+    pb, w, _ = random_problems(robot, rng, 1, "signed")[0]
+    rows = StackedRows.of(pb.energy_rows, 7)
+    with pytest.raises(ValueError, match="mismatched"):
+        CC.verify(dataclasses.replace(pb, joint_lower=pb.joint_lower[:5]), pb.b, DT, True, rows)
+    with pytest.raises(ValueError, match="one entry per joint"):
+        CC.joint_acceleration_bounds(np.zeros(7), np.zeros(6), DT, robot.position_lower, robot.position_upper,
+                                     robot.velocity_limit, np.full(7, 10.0))
+    f = TorqueQP(7, len(rows), DT, kernels="compiled").formulation
+    with pytest.raises(ValueError, match="posture"):
+        CC.assemble(f, dataclasses.replace(pb, posture_acceleration=np.zeros(3)), w, rows, rows.upper(DT))
+
+
+def test_unknown_or_unbuilt_kernels_are_refused_in_one_line(monkeypatch):
+    with pytest.raises(ValueError, match="one of"):
+        load_kernels("fortran")
+    import energy_safety_controller as pkg
+    monkeypatch.delattr(pkg, "_tick_kernels", raising=False)                           # as if not built
+    monkeypatch.setitem(sys.modules, "energy_safety_controller._tick_kernels", None)
+    with pytest.raises(RuntimeError, match="not built.*solver.kernels: python"):
+        load_kernels("compiled")
+    from energy_safety_controller.params import Config, ParameterError
+    with pytest.raises(ParameterError, match="not built.*set solver.kernels: python"):   # at start, and live
+        Config("controller_node", {"solver.kernels": "compiled"})
+    assert Config("controller_node", {"solver.kernels": "python"})["solver.kernels"] == "python"
+
+
+@pytest.mark.parametrize("name", ["nearby_constrained", "collision_constrained"])
+def test_closed_loop_runs_in_the_plant_are_the_same_with_either_kernels(name):
+    """In process, PyBullet's states: the compiled tick follows the Python tick to 1e-9 rad."""
+    from energy_safety_controller.experiments import load_scenario
+    from energy_safety_controller.simulation import run
+    q = {}
+    for kern in ("python", "compiled"):
+        scn = load_scenario(name, 2.5)
+        scn = dataclasses.replace(scn, controller=scn.controller.replace({"solver.kernels": kern}))
+        with redirect_stdout(io.StringIO()):
+            q[kern] = np.asarray(run(scn, progress=False)["log"]["q"])
+    assert q["python"].shape == q["compiled"].shape and len(q["python"]) >= 2000
+    assert float(np.max(np.abs(q["python"] - q["compiled"]))) <= 1e-9
