@@ -31,7 +31,7 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 RESULTS = ROOT / "bench" / "results.json"
 SETTINGS_OFF = {"process_host": "loop.host:=thread", "thread_priority": "thread_priority:=0",
                 "lock_memory": "lock_memory:=false", "gc_freeze": "loop.gc_freeze:=false",
-                "switch_interval": "loop.switch_interval_s:=0.005"}
+                "switch_interval": "loop.switch_interval_s:=0.005", "compiled_kernels": "solver.kernels:=python"}
 
 
 def log(msg):
@@ -112,7 +112,8 @@ seconds = float(sys.argv[1])
 scn = load_scenario("nearby_constrained", seconds)
 plant = make_plant(scn.sim, scn.controller)
 kinds = []
-loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"]), SafetyController(scn.controller),
+loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"],
+                                      scn.controller["limits.braking_acceleration_rad_s2"]), SafetyController(scn.controller),
                    scn.sim["sim.max_hold_steps"], on_period=lambda p: kinds.append(p.kind), warn=lambda s: None)
 realtime.set_thread_priority(50)
 realtime.set_switch_interval(1e-4)
@@ -160,6 +161,9 @@ def composed_section(seconds: float, short_s: float, dds_s: float, whole_arm_s: 
         res["loop_alone"] = loop_alone(short_s)
         log(f"(h) fast mode, nearby_constrained, {short_s} s")
         res["fast"] = composed(work, "nearby_constrained", short_s, realtime=False, judge=False)
+        log(f"(h) fast mode, python kernels (solver.kernels: python), nearby_constrained, {short_s} s")
+        res["fast_python_kernels"] = composed(work, "nearby_constrained", short_s, realtime=False, judge=False,
+                                              extra=("solver.kernels:=python",))
         res["settings"] = {"all_on": composed(work, "nearby_constrained", short_s, judge=False)}
         for name, off in SETTINGS_OFF.items():
             log(f"(h) real-time settings: {name} off, {short_s} s")
@@ -230,7 +234,8 @@ def readme_table(res: dict) -> str:
     L += ["", "| run | periods | missed | held / braked | longest miss run | wake-up p50 / p99 [µs] | "
               "update p50 / p99 [µs] | cycle p50 / p99 [µs] |", "|---|---|---|---|---|---|---|---|"]
     rows = [("points, 1 kHz", c["points"]), ("points, 1 kHz, CPU hog", c["points_hog"]),
-            ("whole arm, 1 kHz", c["whole_arm"]), ("fast mode", c["fast"])] + [(f"settings: {k.replace('_', ' ')}", v) for k, v in c["settings"].items()]
+            ("whole arm, 1 kHz", c["whole_arm"]), ("fast mode", c["fast"])] + \
+        ([("fast mode, python kernels", c["fast_python_kernels"])] if "fast_python_kernels" in c else []) + [(f"settings: {k.replace('_', ' ')}", v) for k, v in c["settings"].items()]
     for name, r in rows:
         if "periods" not in r:
             L.append(f"| {name} | failed (exit {r.get('returncode')}) | | | | | | |")
@@ -239,6 +244,11 @@ def readme_table(res: dict) -> str:
         L.append(f"| {name} | {r['periods']} | {100 * r['missed_fraction']:.2f} % | {r['held']} / {r['braked']} | "
                  f"{r['max_consecutive_misses']} | {w['p50'] or 0:.0f} / {w['p99'] or 0:.0f} | {u['p50']:.0f} / {u['p99']:.0f} | "
                  f"{cy['p50']:.0f} / {cy['p99']:.0f} |")
+    fp = c.get("fast_python_kernels", {})
+    if fp.get("wall_s") and c["fast"].get("wall_s"):
+        L += ["", f"Fast mode: {c['fast']['periods'] / c['fast']['wall_s']:.0f} steps/s with the compiled kernels, "
+                  f"{fp['periods'] / fp['wall_s']:.0f} with the Python ones (`solver.kernels: python`; one run each, "
+                  "one after the other)."]
     alone = c.get("loop_alone", {})
     p, w = c["points"], c["whole_arm"]
     if "periods" in p and "missed_fraction" in alone:
@@ -258,8 +268,9 @@ def readme_table(res: dict) -> str:
                   f"fit 1 ms: {100 * (w.get('missed_fraction') or 0):.0f} % of its periods are held or braked (a stale answer "
                   "never outlives `sim.max_hold_steps`, "
                   "then the brake law; the energy bound holds on solved ticks only: make demo's 1 kHz column "
-                  "measures the held and braked steps' excess) and the task cannot be tracked. The way to 1 kHz "
-                  "from here is a compiled tick."]
+                  "measures the held and braked steps' excess) and the task cannot be tracked. The tick's "
+                  "arithmetic kernels are compiled (`solver.kernels`, (k)); its dynamics calls, rows, task and "
+                  "contact observer are still Python, and compiling them is the way to 1 kHz from here."]
         base = st.get("all_on", {}).get("missed_fraction")
         if base is not None:
             helps = [k[:-4].replace("_", " ") for k, v in st.items() if k != "all_on" and

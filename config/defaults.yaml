@@ -126,7 +126,7 @@ controller_node:
     trajectory.dwell_s: 1.5
     # cycle through the waypoints; false: stop at the last [-]
     trajectory.repeat: true
-    # deceleration assumed available to brake before a position limit [rad/s^2]
+    # deceleration assumed available to brake before a position limit: the QP's joint rows, and the robot side's check of a held command (a late answer is held only while it keeps the joints within those one-step bounds) [rad/s^2]
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
     # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
     solver.backend: "daqp"
@@ -215,6 +215,8 @@ sim_node:
     human.initial_keypoints_m: []
     # brake law τ = b(q, q̇) − K M(q) q̇ (q̈ = −K q̇, stable for K·δt < 2): the QP fallback and the sim watchdog [1/s]
     brake.gain_1_s: 10.0
+    # deceleration assumed available to brake before a position limit: the QP's joint rows, and the robot side's check of a held command (a late answer is held only while it keeps the joints within those one-step bounds) [rad/s^2]
+    limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
     # lockstep (deterministic handshake) or realtime (wall clock, zero-order hold) [-] (read-only)
     sim.mode: "lockstep"
     # open the PyBullet GUI [-] (read-only)
@@ -223,7 +225,7 @@ sim_node:
     sim.command_timeout_s: 0.5
     # real time: /clock publications per second of sim time (the helpers' and the nodes' sim time; each costs every use_sim_time node a wake-up); lockstep publishes /clock with every state [Hz] (read-only)
     sim.clock_rate_hz: 100.0
-    # real time: a command is applied for at most this many steps (a late controller leaves it held), then the brake until a fresh one [-]
+    # real time: a command is applied for at most this many steps (a late controller leaves it held, while it keeps the joints within their one-step bounds), then the brake until a fresh one [-]
     sim.max_hold_steps: 2
     # obstacle contact stiffness [N/m] (read-only)
     sim.contact_stiffness_N_m: 50000.0
@@ -446,7 +448,7 @@ control_node:
     trajectory.dwell_s: 1.5
     # cycle through the waypoints; false: stop at the last [-]
     trajectory.repeat: true
-    # deceleration assumed available to brake before a position limit [rad/s^2]
+    # deceleration assumed available to brake before a position limit: the QP's joint rows, and the robot side's check of a held command (a late answer is held only while it keeps the joints within those one-step bounds) [rad/s^2]
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
     # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
     solver.backend: "daqp"
@@ -466,7 +468,7 @@ control_node:
     solver.linearisation_tolerance_J: 1.0e-07
     # open the PyBullet GUI [-] (read-only)
     sim.gui: false
-    # real time: a command is applied for at most this many steps (a late controller leaves it held), then the brake until a fresh one [-]
+    # real time: a command is applied for at most this many steps (a late controller leaves it held, while it keeps the joints within their one-step bounds), then the brake until a fresh one [-]
     sim.max_hold_steps: 2
     # obstacle contact stiffness [N/m] (read-only)
     sim.contact_stiffness_N_m: 50000.0

@@ -5,16 +5,19 @@ FRI component in one deployer, a 1 ms periodic activity), the loop owns the robo
 the SafetyController; inputs from other threads reach it only between two ticks.
 
 `RobotInterface` is the robot's boundary: `read()` gives the state, `write(τ)` applies τ and the
-robot takes its step; `brake(state)` is the robot side's brake law. `SimulatedRobot` puts the
-PyBullet plant behind it; an FRI driver would implement the same three calls.
+robot takes its step; `brake(state)` is the robot side's brake law; `keeps_limits(state, τ)`
+whether τ, held one more step from `state`, keeps every joint within the one-step bounds the QP
+gives its answers. `SimulatedRobot` puts the PyBullet plant behind it; an FRI driver would
+implement the same four calls.
 
 Modes:
   realtime  absolute deadlines on the monotonic clock (`time.sleep` to the deadline: Python
             3.11 sleeps with clock_nanosleep on an absolute deadline). The robot does not wait:
             the clock starts after the first update (its solvers' set-up); from then on, when an
             update finishes after its period, every period that passed without a fresh
-            answer is stepped with the held torque for at most `max_hold_steps`, then the brake
-            law (failsafe.brake_torque, as the sim's watchdog); the late answer is stale and
+            answer is stepped with the held torque for at most `max_hold_steps`, and only while
+            it keeps the joints within their one-step bounds; then the brake law
+            (failsafe.brake_torque, as the sim's watchdog); the late answer is stale and
             dropped, and the loop skips ahead to the next period (never catching up in bursts).
             Each overrun is counted and warned about in ros2_control's words.
   fast      no sleeping: as fast as the tick and the step allow, deterministic.
@@ -28,7 +31,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .dynamics import solve_spd
 from .failsafe import brake_torque, holds
+from .qp import VERIFY_JOINT_REL, joint_acceleration_bounds
+
+
+def keeps_joint_limits(plant, state, tau, braking_acceleration) -> bool:
+    """Whether τ (clipped as the plant clips it), applied for one step from `state`, keeps every
+    joint within the one-step bounds the QP gives its own answers (qp.joint_acceleration_bounds:
+    velocity and position at k+1, and room to brake), on the plant's model. A stale command
+    answered another state: held where this is true, else the brake law. Tolerance: the QP's
+    verification's (VERIFY_JOINT_REL of the bound)."""
+    tau = np.clip(np.asarray(tau, float), -plant.torque_limit, plant.torque_limit)
+    b = plant.inverse_dynamics(state.q, state.qd, np.zeros(len(state.q)))
+    qdd = solve_spd(plant.mass_matrix(state.q), tau - b)
+    lower, upper = joint_acceleration_bounds(state.q, state.qd, plant.dt, plant.position_lower,
+                                             plant.position_upper, plant.velocity_limit, braking_acceleration)
+    tol = VERIFY_JOINT_REL * np.maximum(1.0, np.maximum(np.abs(lower), np.abs(upper)))
+    return bool(np.all(qdd >= lower - tol) and np.all(qdd <= upper + tol))
 
 
 class SimulatedRobot:
@@ -36,8 +56,9 @@ class SimulatedRobot:
     copy of the contact forces per (body, robot link) when `link_contacts` is on (the plant's
     judge needs them; a real robot has no such sensor)."""
 
-    def __init__(self, plant, brake_gain_1_s: float, link_contacts: bool = False):
+    def __init__(self, plant, brake_gain_1_s: float, braking_acceleration, link_contacts: bool = False):
         self.plant, self.brake_gain_1_s = plant, brake_gain_1_s
+        self.braking_acceleration = np.asarray(braking_acceleration, float)
         self.period_s = plant.dt
         self.link_contacts = link_contacts
 
@@ -57,6 +78,9 @@ class SimulatedRobot:
         b = self.plant.inverse_dynamics(state.q, state.qd, np.zeros(len(state.q)))
         return brake_torque(self.plant.mass_matrix(state.q), b, state.qd, self.brake_gain_1_s,
                             self.plant.torque_limit)
+
+    def keeps_limits(self, state, tau) -> bool:
+        return keeps_joint_limits(self.plant, state, tau, self.braking_acceleration)
 
 
 @dataclass
@@ -207,7 +231,8 @@ class ControlLoop:
                       f"{self.period_s * 1e3:.3f} ms; missed cycles: {steps - 1}")
         for _ in range(steps):
             self._age += 1
-            if self._held is not None and holds(self._age, self.max_hold_steps):
+            if (self._held is not None and holds(self._age, self.max_hold_steps)
+                    and self.robot.keeps_limits(state, self._held)):
                 state = self._write(state, self._held, "held")
             else:
                 state = self._write(state, self.robot.brake(state), "braked")

@@ -133,7 +133,7 @@ SCHEMA: list[ParamSpec] = [
     _p("trajectory.dwell_s", "double", 1.5, "s", "hold time at each waypoint", C, range=(0.0, 1000.0)),
     _p("trajectory.repeat", "bool", True, "-", "cycle through the waypoints; false: stop at the last", C),
     # joint limits and solver
-    _p("limits.braking_acceleration_rad_s2", "double_array", [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0], "rad/s^2", "deceleration assumed available to brake before a position limit", C, length=7, range=(0.01, 1e4)),
+    _p("limits.braking_acceleration_rad_s2", "double_array", [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0], "rad/s^2", "deceleration assumed available to brake before a position limit: the QP's joint rows, and the robot side's check of a held command (a late answer is held only while it keeps the joints within those one-step bounds)", CS, length=7, range=(0.01, 1e4)),
     _p("solver.backend", "string", "daqp", "-", "QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP)", C, choices=("osqp", "daqp")),
     _p("solver.kernels", "string", "compiled", "-", "the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification): compiled (C++ with Eigen, src/tick_kernels.cpp, built with the package) or python (qp.py, the reference they are tested equal to)", C, choices=("compiled", "python")),
     _p("solver.eps_abs", "double", 1e-7, "-", "OSQP absolute tolerance", C, range=(1e-12, 1e-2)),
@@ -147,7 +147,7 @@ SCHEMA: list[ParamSpec] = [
     _p("sim.gui", "bool", False, "-", "open the PyBullet GUI", S, read_only=True),
     _p("sim.command_timeout_s", "double", 0.5, "s", "wall-clock time without a fresh command before the brake engages", S, range=(0.001, 60.0)),
     _p("sim.clock_rate_hz", "double", 100.0, "Hz", "real time: /clock publications per second of sim time (the helpers' and the nodes' sim time; each costs every use_sim_time node a wake-up); lockstep publishes /clock with every state", S, range=(1.0, 10000.0), read_only=True),
-    _p("sim.max_hold_steps", "int", 2, "-", "real time: a command is applied for at most this many steps (a late controller leaves it held), then the brake until a fresh one", S, range=(1, 1000)),
+    _p("sim.max_hold_steps", "int", 2, "-", "real time: a command is applied for at most this many steps (a late controller leaves it held, while it keeps the joints within their one-step bounds), then the brake until a fresh one", S, range=(1, 1000)),
     _p("sim.contact_stiffness_N_m", "double", 5e4, "N/m", "obstacle contact stiffness", S, range=(1.0, 1e9), read_only=True),
     _p("sim.contact_damping_N_s_m", "double", 100.0, "N.s/m", "obstacle contact damping", S, range=(0.0, 1e7), read_only=True),
     _p("sim.publish_contacts", "bool", True, "-", "publish contact forces (~/contact_forces, ~/link_contacts), each while it has a subscriber", S),

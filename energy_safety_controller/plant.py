@@ -58,11 +58,12 @@ class LWRPlant:
         self.robot = pb.loadURDF(str(urdf_path), useFixedBase=True,
                                  flags=pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_USE_IMPLICIT_CYLINDER,
                                  physicsClientId=c)
-        by_name = {}
+        by_name, urdf_limits = {}, {}
         self.link_index = {pb.getBodyInfo(self.robot, physicsClientId=c)[0].decode(): -1}
         for i in range(pb.getNumJoints(self.robot, physicsClientId=c)):
             info = pb.getJointInfo(self.robot, i, physicsClientId=c)
             by_name[info[1].decode()] = i
+            urdf_limits[i] = (info[8], info[9], info[11])    # position, velocity (before the release below)
             self.link_index[info[12].decode()] = i
             # zero damping; release the joint stops (jointLimitForce=0 alone still bounces the
             # joint back at the URDF limit in 3.2.7, so the stop is also moved out of reach)
@@ -82,6 +83,9 @@ class LWRPlant:
         n = len(self.joints)
         self.torque_limit = np.array([pb.getJointInfo(self.robot, j, physicsClientId=c)[10]
                                       for j in self.joints])
+        # the URDF's limits (the robot side's own check of a held command; PyBullet's stops are released)
+        self.position_lower, self.position_upper, self.velocity_limit = (
+            np.array(col, float) for col in zip(*(urdf_limits[j] for j in self.joints)))
         # release the default velocity motors: pure torque control from here on
         pb.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
                                      forces=[0.0] * n, physicsClientId=c)

@@ -52,7 +52,8 @@ class RobotSide:
         self.person_built = bool(cfg["human.initial_keypoints_m"]) or not self.person
         self.on_settings = on_settings
         self.core = SafetyController(ctrl_cfg)
-        self.robot = SimulatedRobot(self.plant, cfg["brake.gain_1_s"], link_contacts=self.person)
+        self.robot = SimulatedRobot(self.plant, cfg["brake.gain_1_s"], cfg["limits.braking_acceleration_rad_s2"],
+                                    link_contacts=self.person)
         self.warn = warn
         self.loop = ControlLoop(self.robot, self.core, cfg["sim.max_hold_steps"],
                                 realtime=cfg["loop.mode"] == "realtime", on_period=on_period, warn=warn,
@@ -96,6 +97,7 @@ class RobotSide:
     def _config(self, cfg):
         self.core.request_config(cfg.subset(CONTROLLER))          # applied at the start of the next tick
         self.robot.brake_gain_1_s, self.loop.max_hold_steps = cfg["brake.gain_1_s"], cfg["sim.max_hold_steps"]
+        self.robot.braking_acceleration = np.asarray(cfg["limits.braking_acceleration_rad_s2"], float)
 
     def track_counts(self) -> dict:
         return {ob.name: dict(ob.counts) for ob in self.core.obstacles}

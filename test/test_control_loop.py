@@ -1,5 +1,7 @@
 """The control loop in the robot's process (control_loop.py): fast mode against the in-process run,
 overruns on a virtual clock (deterministic: the injected stall is the only time that passes)."""
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -25,7 +27,8 @@ def _loop(scn, realtime=False, **kw):
             plant.move_obstacle(name, src.true_position(t))
 
     periods = []
-    loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"]), ctrl,
+    loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"],
+                                      scn.controller["limits.braking_acceleration_rad_s2"]), ctrl,
                        scn.sim["sim.max_hold_steps"], realtime=realtime, world=world,
                        on_period=periods.append, **kw)
     return loop, plant, periods
@@ -90,11 +93,54 @@ def test_an_overrun_holds_then_brakes_and_the_loop_skips_ahead(stall_ms):
     assert max(t.position_error_m for t in tel) < 0.01        # back on task
 
 
+def test_a_held_command_never_carries_a_joint_past_its_limits():
+    """Random overruns (seeded: 1.2–3.5 ms stalls on 10 % of the updates, virtual clock) over 12 s
+    of free_motion, whose joints reach their velocity limits: a held period applies the last
+    answer only while it keeps the joints within the one-step bounds the QP gave it, else the
+    brake law. Judged in the plant (PyBullet's state after every step): no joint past its
+    velocity or position limit. Before the check, holding took a joint to 1.03× its velocity limit."""
+    duration = 12.0
+    scn = load_scenario("free_motion", duration)
+    clock = VirtualClock()
+    rng = np.random.default_rng(20151001)
+    stalls = {int(k): float(rng.uniform(1.2e-3, 3.5e-3))
+              for k in rng.choice(int(duration * 1000), int(duration * 100), replace=False)}
+    loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=lambda s: None)
+    loop.stall = lambda k: clock.sleep(stalls.get(k, 0.0))
+    loop.run(duration)
+    end = plant.state()
+    plant.close()
+    robot = loop.controller.robot
+    kinds = [p.kind for p in periods]
+    assert kinds.count("held") > 500 and loop.stats.overruns > 1000
+    qd = np.array([p.qd for p in periods[1:]] + [end.qd])       # the plant's state after each step
+    q = np.array([p.q for p in periods[1:]] + [end.q])
+    assert np.max(np.abs(qd) / robot.velocity_limit) <= 1.0 + 1e-6
+    assert np.all(q >= robot.position_lower - 1e-9) and np.all(q <= robot.position_upper + 1e-9)
+
+
+def test_the_hold_check_refuses_a_torque_that_leaves_the_velocity_box_and_keeps_the_brake():
+    scn = load_scenario("free_motion", 0.1)
+    plant = make_plant(scn.sim, scn.controller)
+    robot = SimulatedRobot(plant, 10.0, scn.controller["limits.braking_acceleration_rad_s2"])
+    q = np.array([0.3, 0.5, -0.2, -1.0, 0.4, 0.6, 0.1])
+    qd = np.zeros(7)
+    qd[5] = plant.velocity_limit[5] * (1.0 - 1e-4)          # just under joint 6's velocity limit
+    state = SimpleNamespace(q=q, qd=qd)                       # keeps_limits reads q, q̇ and the plant's model
+    b = plant.inverse_dynamics(q, qd, np.zeros(7))
+    push = b.copy()
+    push[5] += 0.5 * plant.torque_limit[5]                    # accelerates joint 6 on, past its limit
+    assert not robot.keeps_limits(state, push)
+    assert robot.keeps_limits(state, robot.brake(state))     # the brake law decelerates: kept
+    assert robot.keeps_limits(state, b - 0.1 * (plant.mass_matrix(q) @ qd))
+    plant.close()
+
+
 def test_a_negative_hold_is_refused():
     scn = load_scenario("free_motion", 0.1)
     plant = make_plant(scn.sim, scn.controller)
     with pytest.raises(ValueError, match="max_hold_steps"):
-        ControlLoop(SimulatedRobot(plant, 10.0), SafetyController(scn.controller), -1)
+        ControlLoop(SimulatedRobot(plant, 10.0, np.full(7, 10.0)), SafetyController(scn.controller), -1)
     plant.close()
 
 
@@ -115,6 +161,9 @@ class SlowRobot:
 
     def brake(self, state):
         return self.robot.brake(state)
+
+    def keeps_limits(self, state, tau):
+        return self.robot.keeps_limits(state, tau)
 
 
 def test_after_an_overrun_the_loop_is_back_on_time_even_when_the_robots_steps_cost_time():

@@ -29,6 +29,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
+from ..control_loop import keeps_joint_limits
 from ..failsafe import brake_torque, holds
 from ..params import CONTROLLER, SIM, Config
 from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, answered_step, s_to_stamp, spin_node
@@ -193,13 +194,16 @@ class SimNode(Node):
         """Step as many times as wall time since `start` asks (at most 100 per call), publish once.
 
         Real time: a command is applied for at most sim.max_hold_steps steps (a late controller
-        leaves it held), then the brake until a fresh command arrives."""
+        leaves it held), and held only while it keeps the joints within their one-step bounds
+        (control_loop.keeps_joint_limits); then the brake until a fresh command arrives."""
         w0, k0 = start
         due = min(k0 + int((now - w0) / self.plant.dt) - self.plant.steps, 100)
         for _ in range(max(0, due)):
             age = self.plant.steps - self.command_step      # steps since the state it answers
             usable = (not self.braking and self.command is not None and self.command_sources <= 1
-                      and holds(age, self.cfg["sim.max_hold_steps"]))
+                      and holds(age, self.cfg["sim.max_hold_steps"])
+                      and (age == 0 or keeps_joint_limits(self.plant, self.state, self.command,
+                                                          self.cfg["limits.braking_acceleration_rad_s2"])))
             if usable:
                 tau, kind = self.command, ("steps_held" if age else "steps_commanded")
             else:
