@@ -9,13 +9,13 @@ OUT ?= results
 
 install: $(STAMP)
 
-# The package is installed in editable mode; its compiled kernels (src/tick_kernels.cpp, about a
-# minute of g++) are built in place against the venv's pybind11 and Eigen (no build isolation).
+# The package is installed in editable mode; its compiled kernels (src/tick_kernels.cpp, about 20 s
+# of g++) are built in place against the venv's pybind11 and Eigen (no build isolation).
 $(STAMP): requirements.txt setup.py setup.cfg package.xml src/tick_kernels.cpp
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt
-	@echo "building the tick's compiled kernels (src/tick_kernels.cpp, about a minute)"
+	@echo "building the tick's compiled kernels (src/tick_kernels.cpp, about 20 s)"
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
@@ -28,8 +28,8 @@ demo: install
 # both cores, a file per worker; then the `ros` ones (real time, watchdogs) one at a time.
 # Both phases run; the exit status is the first failure's.
 test: install
-	@rc=0; $(BIN)/python -m pytest -q -m "not slow and not ros" -n 2 --dist loadfile || rc=$$?; \
-	$(BIN)/python -m pytest -q -m "not slow and ros" || rc=$$?; exit $$rc
+	@rc=0; $(BIN)/python -m pytest -q --durations=8 -m "not slow and not ros" -n 2 --dist loadfile || rc=$$?; \
+	$(BIN)/python -m pytest -q --durations=8 -m "not slow and ros" || rc=$$?; exit $$rc
 
 test-all: install
 	@rc=0; $(BIN)/python -m pytest -q -m "not ros" -n 2 --dist loadfile || rc=$$?; \

@@ -31,7 +31,8 @@ def tick_kernels() -> Extension:
                  "(pip install pybind11, or the `pybind11-dev` rosdep key)")
     return Extension(f"{package_name}._tick_kernels", ["src/tick_kernels.cpp"],
                      include_dirs=[pybind11.get_include(), eigen_include()], language="c++",
-                     extra_compile_args=["-std=c++17", "-fvisibility=hidden", "-DEIGEN_NO_DEBUG"])
+                     extra_compile_args=["-std=c++17", "-fvisibility=hidden", "-DEIGEN_NO_DEBUG",
+                                         "-g0"])   # no debug info: 20 s of g++ instead of 57
 
 setup(
     name=package_name,

@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 
 from .body_regions import presets  # noqa: E402
 from .contact import ISOLATE_RATIO  # noqa: E402
-from .experiments import _fmt, load_scenario  # noqa: E402
+from .experiments import _fmt, in_parallel, load_scenario  # noqa: E402
 from .metrics import contact_metrics  # noqa: E402
 from .params import replace_block  # noqa: E402
 from .simulation import run  # noqa: E402
@@ -74,11 +74,21 @@ def false_positives(duration_s: float = FREE_MOTION_S, progress=True) -> dict:
             "max_residual_N_m": np.max(r, axis=0).round(2).tolist()}
 
 
+FIGURE_KEYS = ("t", "contact_force", "contact_force_hat", "body_names")   # what `figure` reads of a run's log
+
+
+def _variant_job(scenario: str, label: str):
+    """One reaction variant in process: (its metrics, the log's columns the figure needs)."""
+    print(f"[contact_experiment] {scenario}, {label}", file=sys.stderr, flush=True)
+    scn, out = run_variant(scenario, VARIANTS[label])
+    return judge(scn, out), {k: out["log"][k] for k in FIGURE_KEYS}
+
+
 def figure(path: Path, scenario: str, runs: dict, F_qs: float) -> None:
+    """`runs`: label → the run's log (FIGURE_KEYS at least)."""
     fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     t_c = None
-    for label, (scn, out) in runs.items():
-        log = out["log"]
+    for label, log in runs.items():
         body = list(log["body_names"]).index(JUDGED_BODY[scenario][0])
         f = log["contact_force"][:, body]
         if t_c is None and np.any(f > 0):
@@ -147,23 +157,40 @@ def main(argv=None) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     if a.from_json:
         return _write(json.loads(a.from_json.read_text()), a.readme)
+    # every run is an independent in-process run: side by side on the machine's cores
+    scenarios = a.scenario or SCENARIOS
+    jobs = [(_variant_job, (scenario, label)) for scenario in scenarios for label in VARIANTS]
+    if a.random_contacts > 0:
+        jobs.append((_random_contacts_job, (a.random_contacts,)))
+    if a.free_motion_s > 0:
+        jobs.append((_false_positives_job, (a.free_motion_s,)))
+    results = in_parallel(_call, jobs)
     metrics = {}
-    for scenario in a.scenario or SCENARIOS:
-        runs, metrics[scenario] = {}, {}
-        for label, overrides in VARIANTS.items():
-            print(f"[contact_experiment] {scenario}, {label}", file=sys.stderr, flush=True)
-            runs[label] = run_variant(scenario, overrides)
-            metrics[scenario][label] = judge(*runs[label])
-        scn = runs[next(iter(runs))][0]
+    for scenario in scenarios:
+        metrics[scenario], runs = {}, {}
+        for label in VARIANTS:
+            metrics[scenario][label], runs[label] = results.pop(0)
         figure(a.out / f"{scenario}.png", scenario, runs, presets()[JUDGED_BODY[scenario][1]].quasi_static_force_N)
     if a.random_contacts > 0:
-        print(f"[contact_experiment] {a.random_contacts} randomised contacts", file=sys.stderr, flush=True)
-        metrics["randomised_contacts"] = summarise_cases(randomised_contacts(a.random_contacts, seed=1))
+        metrics["randomised_contacts"] = results.pop(0)
     if a.free_motion_s > 0:
-        print(f"[contact_experiment] free motion with mismatch, {a.free_motion_s:g} s", file=sys.stderr, flush=True)
-        metrics["false_positives"] = false_positives(a.free_motion_s)
+        metrics["false_positives"] = results.pop(0)
     (a.out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return _write(metrics, a.readme)
+
+
+def _call(fn, args):
+    return fn(*args)
+
+
+def _random_contacts_job(n: int) -> dict:
+    print(f"[contact_experiment] {n} randomised contacts", file=sys.stderr, flush=True)
+    return summarise_cases(randomised_contacts(n, seed=1))
+
+
+def _false_positives_job(duration_s: float) -> dict:
+    print(f"[contact_experiment] free motion with mismatch, {duration_s:g} s", file=sys.stderr, flush=True)
+    return false_positives(duration_s, progress=False)
 
 
 def _write(metrics: dict, readme_too: bool) -> int:

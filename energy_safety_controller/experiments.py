@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
+import os
 import sys
 from pathlib import Path
 
@@ -150,17 +152,37 @@ def table(metrics: dict, label: str = "ours") -> str:
     return "\n".join(lines)
 
 
-def run_scenarios(names, out_dir: Path, duration_s=None, progress=True, extra_files=()) -> dict:
+def in_parallel(fn, jobs: list, workers: int | None = None) -> list:
+    """fn(*job) for every job, `workers` processes at once (default: one per core, at most one per
+    job). For independent in-process runs: each is deterministic in a process of its own, so
+    running them side by side changes no result, only the wall time. Results in job order; a
+    job's exception is raised here."""
+    workers = min(len(jobs), workers or os.cpu_count() or 1)
+    if workers <= 1:
+        return [fn(*job) for job in jobs]
+    from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(fn, *job) for job in jobs]
+        return [f.result() for f in futures]
+
+
+def _run_one(name: str, out_dir: Path, duration_s, progress: bool, extra_files) -> dict:
+    """One scenario in process: its metrics, log and figure (a job of run_scenarios)."""
+    scn = load_scenario(name, duration_s, extra_files=extra_files)
+    print(f"[paper_experiments] {name}: {scn.duration_s:.1f} s simulated", file=sys.stderr, flush=True)
+    out = run(scn, progress=progress)
+    metrics = evaluate(scn, out)
+    (out_dir / name).mkdir(exist_ok=True)
+    save_log(out_dir / name / "log.npz", scn, out["log"])
+    figure(out_dir / f"{name}.png", scn, out)
+    return metrics
+
+
+def run_scenarios(names, out_dir: Path, duration_s=None, progress=True, extra_files=(), workers=None) -> dict:
+    """The scenarios in process, side by side on the machine's cores (in_parallel)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    metrics = {}
-    for name in names:
-        scn = load_scenario(name, duration_s, extra_files=extra_files)
-        print(f"[paper_experiments] {name}: {scn.duration_s:.1f} s simulated", file=sys.stderr, flush=True)
-        out = run(scn, progress=progress)
-        metrics[name] = evaluate(scn, out)
-        (out_dir / name).mkdir(exist_ok=True)
-        save_log(out_dir / name / "log.npz", scn, out["log"])
-        figure(out_dir / f"{name}.png", scn, out)
+    results = in_parallel(_run_one, [(n, out_dir, duration_s, progress, tuple(extra_files)) for n in names], workers)
+    metrics = dict(zip(names, results))
     (out_dir / "metrics.json").write_text(json.dumps({"scenarios": metrics}, indent=2))
     (out_dir / "table.md").write_text(table(metrics) + "\n")
     return metrics

@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .experiments import _fmt, evaluate, limit_params, load_scenario  # noqa: E402
+from .experiments import _fmt, evaluate, in_parallel, limit_params, load_scenario  # noqa: E402
 from .metrics import pair_energy_limits, whole_arm_metrics  # noqa: E402
 from .plotting import shade_outcomes  # noqa: E402
 from .simulation import run  # noqa: E402
@@ -181,19 +181,24 @@ def composed_variant(out_dir: Path, realtime: bool, duration_s=None) -> dict:
             "tick_p50_us": float(np.percentile(ex, 50)), "tick_p99_us": float(np.percentile(ex, 99))}
 
 
+def _variant_job(variant: str, out_dir: Path, duration_s, progress: bool) -> dict:
+    """One in-process variant: its metrics and figures (a job of run_comparison)."""
+    print(f"[human_experiment] {SCENARIO}, {variant}", file=sys.stderr, flush=True)
+    scn, out, m = run_variant(variant, duration_s, progress)
+    lim = limit_params(scn.controller)
+    m["whole_arm"]["worst_pair"] = worst_pair_figure(
+        out_dir / f"{SCENARIO}_{variant}_worst_pair.png",
+        f"{SCENARIO}, {variant} protection: worst pair, plant", out["log"], lim)
+    distance_map_figure(out_dir / f"{SCENARIO}_{variant}_distances.png",
+                        f"{SCENARIO}, {variant}: closest distance per link × segment", out["log"], lim)
+    return m
+
+
 def run_comparison(out_dir: Path, duration_s=None, progress=True, ros=False, composed=False) -> dict:
+    """The in-process variants side by side on the machine's cores (experiments.in_parallel), then
+    the composed runs one at a time (the 1 kHz one must have the machine to itself)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    metrics = {}
-    for variant in VARIANTS:
-        print(f"[human_experiment] {SCENARIO}, {variant}", file=sys.stderr, flush=True)
-        scn, out, m = run_variant(variant, duration_s, progress)
-        lim = limit_params(scn.controller)
-        m["whole_arm"]["worst_pair"] = worst_pair_figure(
-            out_dir / f"{SCENARIO}_{variant}_worst_pair.png",
-            f"{SCENARIO}, {variant} protection: worst pair, plant", out["log"], lim)
-        distance_map_figure(out_dir / f"{SCENARIO}_{variant}_distances.png",
-                            f"{SCENARIO}, {variant}: closest distance per link × segment", out["log"], lim)
-        metrics[variant] = m
+    metrics = dict(zip(VARIANTS, in_parallel(_variant_job, [(v, out_dir, duration_s, progress) for v in VARIANTS])))
     if composed:
         metrics["whole_arm_fast"] = composed_variant(out_dir, False, duration_s)
         metrics["whole_arm_1khz"] = composed_variant(out_dir, True, duration_s)

@@ -92,3 +92,14 @@ obstacle_b:
     assert m["ticks_solved"] > 0.9 * 4000 and m["ticks_fallback"] == 0
     # the wrist pair against b is the one that comes close: it is judged, not only pair 0
     assert np.min(log["distance"][:, 3]) < np.min(log["distance"][:, 0])
+
+
+def test_in_parallel_keeps_the_job_order_and_raises_a_jobs_failure():
+    """make demo's in-process runs go side by side (experiments.in_parallel): results in job order,
+    whatever finishes first; a failing job fails the call, never a silent gap."""
+    import pytest
+    from energy_safety_controller.experiments import in_parallel
+    assert in_parallel(pow, [(2, 10), (3, 2), (5, 3)], workers=2) == [1024, 9, 125]
+    assert in_parallel(pow, [(2, 3)], workers=2) == [8]           # one job: no pool
+    with pytest.raises(ValueError):
+        in_parallel(int, [("7",), ("seven",)], workers=2)
