@@ -66,11 +66,17 @@ def bringup_composed(name: str, out: Path, realtime: bool, duration=None, who: s
     return log_path
 
 
-def composed_run(name: str, out: Path, realtime: bool, duration=None) -> dict:
+def composed_run(name: str, out: Path, realtime: bool, duration=None, reuse=False) -> dict:
     """The scenario in the robot's process (bringup --composed): judged in a PyBullet replica from
-    control_node's plant log (every period's state and torque), with the loop's counts."""
+    control_node's plant log (every period's state and torque), with the loop's counts. `reuse`:
+    judge the plant log an earlier run left in `out`, if there is one, instead of running."""
     from .run_log import load_run  # noqa: PLC0415
-    return judge_plant_log(name, load_run(bringup_composed(name, out, realtime, duration)), duration)
+    log_path = out / f"{name}_{'realtime' if realtime else 'fast'}.npz"
+    if not (reuse and log_path.exists()):
+        log_path = bringup_composed(name, out, realtime, duration)
+    else:
+        print(f"[report] {name}: re-measuring {log_path}", file=sys.stderr, flush=True)
+    return judge_plant_log(name, load_run(log_path), duration)
 
 
 def judge_plant_log(name: str, run: dict, duration=None) -> dict:
@@ -86,6 +92,12 @@ def judge_plant_log(name: str, run: dict, duration=None) -> dict:
                              "ticks_by_status": counts})
     kinds = np.asarray(run["kind"])
     metrics["periods_missed_fraction"] = float(np.mean(kinds != "commanded")) if len(kinds) else None
+    # the machine's state during the run: the update's time, and how late the loop woke (real time)
+    late_us = np.asarray(run.get("lateness_s", []), float) * 1e6
+    late_us = late_us[np.isfinite(late_us)]
+    ex = exec_us[np.isfinite(exec_us)]
+    metrics["update_p50_us"] = float(np.percentile(ex, 50)) if ex.size else None
+    metrics["wakeup_lateness_p99_us"] = float(np.percentile(late_us, 99)) if late_us.size else None
     return metrics
 
 
@@ -145,6 +157,8 @@ def acceptance_table(columns: dict) -> str:
         lines.append(f"| all | {key} | 0 | " + " | ".join(f"{sum(v.get(key, 0) for v in m.values())} | "
                                                           for m in columns.values()) + " |")
     for key, label in (("periods_missed_fraction", "periods missed (held or braked)"),
+                       ("update_p50_us", "update p50 (the tick) [µs]"),
+                       ("wakeup_lateness_p99_us", "wake-up lateness p99 [µs]"),
                        ("fast_vs_in_process_max_dq_rad", "max abs(q − q_in-process) [rad]")):
         if any(key in v for m in columns.values() for v in m.values()):
             worst = [max((v[key] for v in m.values() if v.get(key) is not None), default=None) for m in columns.values()]
@@ -184,7 +198,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dds", action="store_true",
                     help="add the DDS lockstep column (separate sim and controller processes, a bag): slow on 2 cores")
     ap.add_argument("--reuse", action="store_true",
-                    help="re-measure existing results (in_process/metrics.json, ros/*_bag) instead of running")
+                    help="re-measure existing results (in_process/metrics.json, ros/*_bag, ros/*_fast.npz and "
+                         "*_realtime.npz plant logs) instead of running")
     a = ap.parse_args(argv)
     names = a.scenario or SCENARIOS
     (a.out / "ros").mkdir(parents=True, exist_ok=True)
@@ -198,12 +213,13 @@ def main(argv=None) -> int:
     columns = {COLUMNS["in_process"]: in_proc, COLUMNS["fast"]: {}, COLUMNS["realtime"]: {}}
     for i, name in enumerate(names):
         print(f"[report] {name} ({i + 1}/{len(names)}), {time.monotonic() - t0:.0f} s so far", flush=True)
-        fast = composed_run(name, a.out / "ros", realtime=False, duration=a.duration)
+        fast = composed_run(name, a.out / "ros", realtime=False, duration=a.duration, reuse=a.reuse)
         ref = a.out / "in_process" / name / "log.npz"
         if ref.exists():   # the fast mode carries the lockstep column: shown equal, scenario by scenario
             fast["fast_vs_in_process_max_dq_rad"] = fast_equality(a.out / "ros" / f"{name}_fast.npz", ref)
         columns[COLUMNS["fast"]][name] = fast
-        columns[COLUMNS["realtime"]][name] = composed_run(name, a.out / "ros", realtime=True, duration=a.duration)
+        columns[COLUMNS["realtime"]][name] = composed_run(name, a.out / "ros", realtime=True, duration=a.duration,
+                                                          reuse=a.reuse)
         if a.dds:
             columns.setdefault(COLUMNS["dds"], {})[name] = ros_run(name, a.out / "ros", a.duration, a.reuse)
     (a.out / "ros" / "metrics.json").write_text(json.dumps({"columns": columns}, indent=2, default=str))
