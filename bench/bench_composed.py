@@ -259,7 +259,7 @@ def readme_table(res: dict) -> str:
                   f"process) misses {100 * alone['missed_fraction']:.2f} % of its periods (update mean "
                   f"{alone['update_us'].get('mean', alone['update_us'].get('p50', 0)):.0f} µs, p99 "
                   f"{alone['update_us']['p99']:.0f} µs, plus the plant's step)"
-                  + (": the tick fits the period; " if fits else ": the Python tick's tail reaches the period; ")
+                  + (": the tick fits the period; " if fits else ": the tick's tail reaches the period; ")
                   + f"control_node, its loop in a process of its own (`loop.host: process`, the default), misses "
                   f"{100 * p['missed_fraction']:.2f} %"
                   + (f"; with the loop in a thread beside the executor (`loop.host: thread`, sharing its GIL), "
@@ -278,9 +278,9 @@ def readme_table(res: dict) -> str:
             rest = [k[:-4].replace("_", " ") for k, v in st.items() if k != "all_on" and
                     k[:-4].replace("_", " ") not in helps]
             L += ["", "Settings, one run each (15 s): switching off " + (", ".join(helps) or "none of them") +
-                  " more than doubles the missed periods: " + ("they are kept. " if helps else "")
+                  " more than doubles the missed periods" + (": they are kept. " if helps else ". ")
                   + ("The others (" + ", ".join(rest) + ") are within the run-to-run spread of these short runs; "
-                     "they stay on, as in ros2_control, and are not claimed to help." if rest else "")
+                     "they stay on, as in ros2_control, and are not claimed to help. " if rest else "")
                   + "With the process host the loop's process has one thread: the switch interval cannot act "
                   "there, and its row shows these short runs' spread, not the setting's worth."]
     d = res.get("dds_realtime_held_fraction_by_period_ms", {})
