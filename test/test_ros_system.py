@@ -735,9 +735,13 @@ def test_an_obstacle_flood_and_duplicated_joint_states_do_not_hurt_the_loop(ros,
                                          or flood.publish(msg) or energy[-1].data[0] > 0.9), 30.0)
         print(f"flood: {rate:.0f} samples/s, controller RSS {rss0} -> {rss1} kB")
         assert rss1 - rss0 < 50_000
-        spin_until(node, lambda: False, 2.0)
-        sim_diag = [d.status[0] for d in diags if d.status[0].name.endswith(": sim")][-1]
-        c = {kv.key: int(kv.value) for kv in sim_diag.values}
+        def sim_counts():
+            d = [d.status[0] for d in diags if d.status[0].name.endswith(": sim")]
+            return {kv.key: int(kv.value) for kv in d[-1].values} if d else {}
+        # enough steps to judge the answers by: waited for, not timed (a slow hour of this machine
+        # under a CPU hog made 478 in a fixed 2 s)
+        spin_until(node, lambda: sim_counts().get("steps", 0) > 500, 60.0)
+        c = sim_counts()
         # one answer per state: a second answer to a duplicated state would be dropped, hundreds of
         # them; the only drops allowed are late answers to states the sim had already left by
         # braking (a controller stalled > sim.command_timeout_s under the load: the fail-safe)
