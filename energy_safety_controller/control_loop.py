@@ -31,24 +31,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dynamics import solve_spd
 from .failsafe import brake_torque, holds
-from .qp import VERIFY_JOINT_REL, joint_acceleration_bounds
+from .qp import joint_acceleration_bounds, joint_bounds_met
 
 
 def keeps_joint_limits(plant, state, tau, braking_acceleration) -> bool:
     """Whether τ (clipped as the plant clips it), applied for one step from `state`, keeps every
     joint within the one-step bounds the QP gives its own answers (qp.joint_acceleration_bounds:
     velocity and position at k+1, and room to brake), on the plant's model. A stale command
-    answered another state: held where this is true, else the brake law. Tolerance: the QP's
-    verification's (VERIFY_JOINT_REL of the bound)."""
+    answered another state: held where this is true, else the brake law. Tolerances: the QP's
+    verification's (qp.joint_bounds_met)."""
     tau = np.clip(np.asarray(tau, float), -plant.torque_limit, plant.torque_limit)
     b = plant.inverse_dynamics(state.q, state.qd, np.zeros(len(state.q)))
-    qdd = solve_spd(plant.mass_matrix(state.q), tau - b)
     lower, upper = joint_acceleration_bounds(state.q, state.qd, plant.dt, plant.position_lower,
                                              plant.position_upper, plant.velocity_limit, braking_acceleration)
-    tol = VERIFY_JOINT_REL * np.maximum(1.0, np.maximum(np.abs(lower), np.abs(upper)))
-    return bool(np.all(qdd >= lower - tol) and np.all(qdd <= upper + tol))
+    return joint_bounds_met(plant.mass_matrix(state.q), b, lower, upper, plant.torque_limit, tau)
 
 
 class SimulatedRobot:

@@ -209,6 +209,16 @@ def _meets(lower, upper, joint, energy, torque) -> bool:
     return bool(np.all(joint <= VERIFY_JOINT_REL * scale))
 
 
+def joint_bounds_met(M, b, lower, upper, torque_limit, tau) -> bool:
+    """Whether τ meets a q̈ box and the torque limits to the verification's tolerances (the joint
+    and torque part of what a SOLVED answer meets)."""
+    _, joint, torque = _joint_torque_excess(M, b, lower, upper, torque_limit, tau)
+    return _meets(lower, upper, joint, _NO_ENERGY_ROWS, torque)
+
+
+_NO_ENERGY_ROWS = np.zeros(0)
+
+
 def _finite(*arrays) -> bool:
     """All entries finite (one dot product per array: NaN and inf propagate; an overflow of
     huge finite entries also says False, and the caller then looks entry by entry)."""
