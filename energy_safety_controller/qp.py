@@ -469,7 +469,7 @@ class _Formulation:
         use = rows.active & (rows.linear | (self.indicator == "signed"))
         sigma, u_E = self._energy_bounds(rows, use, None)
         code = self.kernels.assemble(self, pb, w, rows, u_E)
-        if code == 1:
+        if code == NOT_POSITIVE_DEFINITE:
             return None, 0, 0, "cost not positive definite"
         T, c, l, u, Aq = self._T, self._c, self._l, self._u, self._Aq
         iters, passes = 0, 0
