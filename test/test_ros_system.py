@@ -534,8 +534,11 @@ def test_live_parameter_changes_are_in_the_bag_and_drawn_as_in_force(ros, tmp_pa
     try:
         energy = node.msgs["/controller_node/energy"]
         assert spin_until(node, lambda: len(energy) > 300, 60.0)
-        # the recorder (slow to start under load) records the controller's topics before the change
-        assert spin_until(node, lambda: node.count_subscribers("/controller_node/energy") >= 2, 30.0)
+        # the recorder (slow to start and to match under load) has written states and the
+        # controller's energy before the change: a subscription in the graph is not yet a match
+        written = lambda: all(f"first message on {t} written" in (tmp_path / "rec.log").read_text()
+                              for t in ("/joint_states", "/controller_node/energy"))
+        assert spin_until(node, written, 60.0), (tmp_path / "rec.log").read_text()[-1500:]
         atomic = node.create_client(SetParametersAtomically, "/controller_node/set_parameters_atomically")
         r = _call(node, atomic, SetParametersAtomically.Request(parameters=[_param("safety.E_safe_J", 0.02)]))
         assert r.result.successful
@@ -553,7 +556,8 @@ def test_live_parameter_changes_are_in_the_bag_and_drawn_as_in_force(ros, tmp_pa
     lims = limits_in_force(run, startup, run["t"])
     before = [p.E_safe_J for ti, p in zip(run["t"], lims) if ti < t_change]
     after = [p.E_safe_J for ti, p in zip(run["t"], lims) if ti >= t_change]
-    assert before and after and set(before) == {0.0} and set(after) == {0.02}
+    assert before and after and set(before) == {0.0} and set(after) == {0.02}, \
+        (t_change, len(before), len(after), run["t"][:1], run["t"][-1:])
     r = subprocess.run([sys.executable, "-m", "energy_safety_controller.plot_bag", str(bag), "--out", str(tmp_path),
                         "--params", str(CONFIG / "stop_before_obstacle.yaml")], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr

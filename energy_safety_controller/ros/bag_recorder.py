@@ -101,6 +101,8 @@ class Recorder(Node):
     def _write(self, topic, stamp, data: bytes):
         self.writer.write(self.connections[topic], stamp, data)
         self.counts[topic] += 1
+        if self.counts[topic] == 1:   # what a user (or a test) waits for before acting on the run
+            self.get_logger().info(f"first message on {topic} written")
 
     def drain(self, executor, idle_s: float, max_s: float) -> int:
         """Write what is already queued: spin until a wait of idle_s finds nothing ready (or max_s)."""
