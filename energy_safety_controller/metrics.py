@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from .dynamics import solve_spd
 from .safety import EnergyLimitParams, energy_limit, robot_share_speed, signed_indicator, unsigned_indicator
 
 NEARBY = EnergyLimitParams(E_safe_J=0.01, k_N=0.44, d_safe_m=0.8, d_max_m=1.5)
@@ -20,7 +21,7 @@ def pair_energy(point, point_velocity, J_lin, M, centre, radius, obstacle_veloci
     n = delta / dist if dist > 1e-12 else np.array([0, 0, 1.0])
     v = float(n @ (point_velocity - obstacle_velocity))
     Jn = n @ J_lin
-    m_eq = 1.0 / float(Jn @ np.linalg.solve(M, Jn))
+    m_eq = 1.0 / float(Jn @ solve_spd(M, Jn))
     share = float(robot_share_speed(v, float(n @ point_velocity)))
     ind = signed_indicator if signed else unsigned_indicator
     return dist - radius, v, m_eq, ind(m_eq, v), ind(m_eq, share)

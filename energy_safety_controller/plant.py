@@ -47,6 +47,7 @@ class LWRPlant:
                  mismatch: "Mismatch | None" = None):
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         c = self.client
+        self._mass_cache, self._inertial_rotation = None, {}   # M(q) of the last q; R_in per link
         pb.resetSimulation(physicsClientId=c)
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
         pb.setTimeStep(dt, physicsClientId=c)
@@ -120,6 +121,7 @@ class LWRPlant:
             pb.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
                                          targetVelocities=[0.0] * len(self.joints),
                                          forces=list(map(float, mm.coulomb_N_m)), physicsClientId=c)
+        self._mass_cache, self._inertial_rotation = None, {}   # the masses changed
 
     def _sphere(self, radius: float, position, rgba) -> int:
         """A kinematic (massless) sphere body at `position`."""
@@ -284,12 +286,16 @@ class LWRPlant:
         com, pos, orn = np.array(st[0]), np.array(st[4]), st[5]
         R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         p = pos + R @ np.asarray(offset, float)
-        v, w = np.array(st[6]), np.array(st[7])
-        return p, v + np.cross(w, p - com), R
+        (wx, wy, wz), (rx, ry, rz) = st[7], p - com       # ω × r written out: np.cross costs 20 µs
+        return p, np.array(st[6]) + np.array([wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx]), R
 
     def mass_matrix(self, q) -> np.ndarray:
-        return np.array(pb.calculateMassMatrix(self.robot, [float(x) for x in q],
-                                               physicsClientId=self.client))
+        """M(q) from PyBullet; the last one is kept (several plant-side measures per state ask)."""
+        key = np.asarray(q, float).tobytes()
+        if self._mass_cache is None or self._mass_cache[0] != key:
+            self._mass_cache = (key, np.array(pb.calculateMassMatrix(self.robot, [float(x) for x in q],
+                                                                     physicsClientId=self.client)))
+        return self._mass_cache[1].copy()
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         return np.array(pb.calculateInverseDynamics(self.robot, [float(x) for x in q],
@@ -302,8 +308,10 @@ class LWRPlant:
         calculateJacobian's localPosition is taken from the link frame's origin but along the
         axes of the link's inertial frame (found against the model): offset rotated by R_inᵀ."""
         i = self.link_index[link]
-        R_in = np.array(pb.getMatrixFromQuaternion(
-            pb.getDynamicsInfo(self.robot, i, physicsClientId=self.client)[4])).reshape(3, 3)
+        R_in = self._inertial_rotation.get(i)
+        if R_in is None:   # fixed once the plant (and its mismatch) is built
+            R_in = self._inertial_rotation[i] = np.array(pb.getMatrixFromQuaternion(
+                pb.getDynamicsInfo(self.robot, i, physicsClientId=self.client)[4])).reshape(3, 3)
         n = len(self.joints)
         zeros = [0.0] * n
         Jl, _ = pb.calculateJacobian(self.robot, i, (R_in.T @ np.asarray(offset, float)).tolist(),

@@ -193,7 +193,7 @@ class ArmJudge:
         P = len(self.links) * len(self.parts)
         out = np.full((len(JUDGE_FIELDS), P), np.nan)
         out[0] = np.inf
-        M = None
+        M_inv = None
         ind = signed_indicator if self.signed else unsigned_indicator
         poses = {}
         for j, part in enumerate(self.parts):
@@ -208,8 +208,8 @@ class ArmJudge:
             for link in self.plant.closest_points(part.name, self.d_max + 0.01):
                 if link not in self.links:
                     continue             # the fixed base
-                if M is None:
-                    M = self.plant.mass_matrix(q)
+                if M_inv is None:   # once per state: m_eq of every pair from it
+                    M_inv = np.linalg.inv(self.plant.mass_matrix(q))
                 if link not in poses:
                     origin, R = self.plant.link_pose(link)
                     poses[link] = (origin, R, pin.SE3(R, origin))
@@ -226,7 +226,7 @@ class ArmJudge:
                 v_robot = float(n @ (J @ qd))
                 v_rel = v_robot - float(n @ v_part)
                 Jn = n @ J
-                m_eq = 1.0 / max(float(Jn @ np.linalg.solve(M, Jn)), 1e-12)
+                m_eq = 1.0 / max(float(Jn @ M_inv @ Jn), 1e-12)
                 mu = reduced_mass(m_eq, part.body_mass_kg)
                 before = np.nan
                 if previous is not None and (before_for is None or before_for[k]):

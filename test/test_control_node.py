@@ -257,7 +257,8 @@ def test_a_keypoint_frame_from_another_process_reaches_the_loop(ros, tmp_path):
         node.destroy_node()
     r = load_run(path)
     assert len(r["keypoints"]) >= 30
-    seen = [e for e in r["energy_telemetry"] if any("/" in n and n.split("/")[1] in _segments() for n in e["pairs"])
+    segments = set(scn.controller["human.segment_names"])
+    seen = [e for e in r["energy_telemetry"] if any("/" in n and n.split("/")[1] in segments for n in e["pairs"])
             and np.all(np.isfinite(e["distance_m"]))]
     assert len(seen) > 500, len(seen)
     judged = arm_log(r, scn.controller, scn.sim, workers=2)
@@ -277,10 +278,6 @@ def test_a_keypoint_frame_from_another_process_reaches_the_loop(ros, tmp_path):
 def _human_cfg():
     from energy_safety_controller.params import HUMAN, config_from_yaml
     return config_from_yaml([CONFIG / "defaults.yaml", CONFIG / "human_reaches_in.yaml"], HUMAN)
-
-
-def _segments():
-    return set(load_scenario("human_reaches_in").controller["human.segment_names"])
 
 
 def test_unseen_hand_in_the_robots_process(ros, tmp_path):
