@@ -24,16 +24,17 @@ demo: install
 	$(BIN)/python -m energy_safety_controller.human_experiment --out $(OUT)/human --composed --readme
 	$(BIN)/python -m energy_safety_controller.contact_experiment --out $(OUT)/contact --readme
 
-# Two phases: the tests that do not race the wall clock (in process, and DDS lockstep runs) on
-# both cores, a file per worker; then the `ros` ones (real time, watchdogs) one at a time.
+# Two phases: the tests that do not race the wall clock (in process, and DDS runs on sim time) on
+# both cores, a file per worker, each worker with DDS domains of its own (test/conftest.py); then
+# the `wall_clock` ones (real time, watchdogs, rates) one at a time.
 # Both phases run; the exit status is the first failure's.
 test: install
-	@rc=0; $(BIN)/python -m pytest -q --durations=8 -m "not slow and not ros" -n 2 --dist loadfile || rc=$$?; \
-	$(BIN)/python -m pytest -q --durations=8 -m "not slow and ros" || rc=$$?; exit $$rc
+	@rc=0; $(BIN)/python -m pytest -q --durations=8 -m "not slow and not wall_clock" -n 2 --dist loadfile || rc=$$?; \
+	$(BIN)/python -m pytest -q --durations=8 -m "not slow and wall_clock" || rc=$$?; exit $$rc
 
 test-all: install
-	@rc=0; $(BIN)/python -m pytest -q -m "not ros" -n 2 --dist loadfile || rc=$$?; \
-	$(BIN)/python -m pytest -q -m "ros" || rc=$$?; exit $$rc
+	@rc=0; $(BIN)/python -m pytest -q -m "not wall_clock" -n 2 --dist loadfile || rc=$$?; \
+	$(BIN)/python -m pytest -q -m "wall_clock" || rc=$$?; exit $$rc
 
 bench: install
 	$(BIN)/python bench/bench_perf.py

@@ -63,8 +63,9 @@ def isolated_domain(offset: int, counter):
     """A DDS domain of its own for one test (and the node processes it starts): a SIGKILLed node
     stays in its domain's graph until its lease expires, and must not leak into the next."""
     import os
-    base = int(os.environ["ROS_DOMAIN_ID"])
-    domain = 1 + (base + 7 * next(counter) + offset) % 230
+    from conftest import DOMAINS_PER_WORKER
+    base = int(os.environ["ROS_DOMAIN_ID"])     # the first of this worker's domains (conftest)
+    domain = base + 1 + (7 * next(counter) + offset) % (DOMAINS_PER_WORKER - 1)
     old = os.environ["ROS_DOMAIN_ID"]
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     rclpy.init(domain_id=domain)

@@ -240,7 +240,7 @@ def _bringup_and_kill_the_controller(tmp_path, respawn: bool, kill_at_s: float =
     return p.returncode, text, read_run(bag), killed
 
 
-@pytest.mark.ros   # the sim brakes against the wall clock
+@pytest.mark.wall_clock   # the sim brakes against the wall clock
 def test_a_killed_controller_leaves_the_sim_braking_the_arm_to_rest_and_bringup_reports_it(tmp_path):
     """launch's default: a node that dies does not take the robot down. The sim keeps publishing
     to the end of the run, its watchdog brakes the arm to rest within sim.command_timeout_s +
@@ -255,7 +255,7 @@ def test_a_killed_controller_leaves_the_sim_braking_the_arm_to_rest_and_bringup_
     assert np.max(np.abs(qd[rest])) <= 1e-2, np.max(np.abs(qd[rest]))
 
 
-@pytest.mark.ros   # the sim brakes against the wall clock
+@pytest.mark.wall_clock   # the sim brakes against the wall clock
 def test_with_respawn_a_killed_controller_is_started_again_and_the_task_resumes(tmp_path):
     # killed in the first leg: the new controller starts its pick-and-place from where the
     # brake left the arm, and drives it on. The sim brakes in real time while the new process

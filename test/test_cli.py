@@ -46,7 +46,7 @@ def test_plot_bag_on_a_missing_bag_is_one_line():
     assert r.returncode == 2 and "Traceback" not in r.stderr and "no such bag" in r.stderr
 
 
-@pytest.mark.ros
+@pytest.mark.wall_clock
 @pytest.mark.parametrize("node", ["controller_node", "sim_node"])
 def test_ctrl_c_exits_cleanly_without_a_traceback(node, tmp_path):
     """SIGINT while running (the sim stepping under commands, the controller with timers)."""
@@ -68,7 +68,7 @@ def test_ctrl_c_exits_cleanly_without_a_traceback(node, tmp_path):
     assert "Traceback" not in log and "RCLError" not in log, log[-2000:]
 
 
-@pytest.mark.ros
+@pytest.mark.wall_clock
 def test_bag_recorder_stops_cleanly_on_ctrl_c(tmp_path):
     bag = tmp_path / "bag"
     p = subprocess.Popen([sys.executable, "-m", "energy_safety_controller.ros.bag_recorder", "--output", str(bag)],

@@ -23,7 +23,6 @@ from energy_safety_controller.simulation import run
 
 from ros_helpers import CONFIG, ROOT, Listener, isolated_domain, spin_until, stop
 
-pytestmark = pytest.mark.ros
 _DOMAINS = iter(range(1000))
 
 
@@ -70,6 +69,7 @@ def test_fast_mode_equals_the_in_process_run(ros, tmp_path):
     assert set(r["kind"]) == {"commanded"}
 
 
+@pytest.mark.wall_clock
 def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ros, tmp_path):
     """Real time. This process hammers three safety parameters between two consistent sets
     (atomically) and publishes an obstacle far from where the node started it. Every tick's
@@ -145,6 +145,7 @@ def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ro
     assert still_gap > 10 * max(float(np.median(gap)), 1e-3), (still_gap, np.median(gap))
 
 
+@pytest.mark.wall_clock
 def test_malformed_inputs_are_refused_in_the_executor_and_never_reach_the_loop(ros, tmp_path):
     """NaN and infinite points, a foreign frame, a stale stamp: refused with a reason in the executor
     thread (the node's rejection count), never handed to the loop (its tracks count no rejection),
@@ -186,6 +187,7 @@ def test_malformed_inputs_are_refused_in_the_executor_and_never_reach_the_loop(r
     assert len(r["t"]) >= 5900 and np.all(np.isfinite(r["q"]))
 
 
+@pytest.mark.wall_clock
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_ctrl_c_and_sigterm_end_the_loop_quietly_within_half_a_second(ros, tmp_path, sig):
     proc, log = control_node(tmp_path, "nearby_constrained")
@@ -204,6 +206,7 @@ def test_ctrl_c_and_sigterm_end_the_loop_quietly_within_half_a_second(ros, tmp_p
     assert "Traceback" not in text and "error" not in text.lower()
 
 
+@pytest.mark.wall_clock
 def test_a_refused_sched_fifo_warns_once_and_the_loop_runs(ros, tmp_path):
     """Without CAP_SYS_NICE (capsh drops it; RLIMIT_RTPRIO is 0) SCHED_FIFO is refused: one warning
     naming thread_priority, and the loop runs its periods."""
@@ -328,6 +331,7 @@ def _gone(pid, timeout_s):
     return False
 
 
+@pytest.mark.wall_clock
 def test_the_robot_process_goes_with_a_sigkilled_control_node(ros, tmp_path):
     """loop.host process: SIGKILL control_node and its robot process does not run on as an orphan
     (PR_SET_PDEATHSIG; its input pipe closing ends it too)."""
@@ -342,6 +346,7 @@ def test_the_robot_process_goes_with_a_sigkilled_control_node(ros, tmp_path):
         stop(proc)
 
 
+@pytest.mark.wall_clock
 def test_a_robot_process_that_dies_is_reported_and_control_node_exits_non_zero(ros, tmp_path):
     """SIGKILL the robot process: control_node names the fault in one line and ends with exit 1,
     after writing the plant log of the periods it had."""

@@ -22,7 +22,6 @@ from energy_safety_controller.ros.bringup import node_cmd
 
 from ros_helpers import CONFIG, ROOT, max_q_difference
 
-pytestmark = pytest.mark.ros
 DURATION_S = 2.0
 
 LISTENER = r'''

@@ -17,7 +17,6 @@ from energy_safety_controller.simulation import run
 
 from ros_helpers import CONFIG, Listener, isolated_domain, max_q_difference, node_process, spin_until, stop
 
-pytestmark = pytest.mark.ros
 DEFAULTS = CONFIG / "defaults.yaml"
 
 
@@ -196,6 +195,7 @@ def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_rea
         node.destroy_node()
 
 
+@pytest.mark.wall_clock
 def test_watchdog_brakes_the_arm_to_rest_when_the_controller_dies(ros, tmp_path):
     node = Listener({"/joint_states": JointState, "/sim_node/status": String})
     sim, ctrl = _system("free_motion", tmp_path, sim_params=["sim.command_timeout_s:=0.2"])
@@ -224,6 +224,7 @@ def _sim_diag(diags):
     return out[-1] if out else None
 
 
+@pytest.mark.wall_clock
 @pytest.mark.parametrize("period,hog", [(0.004, False), (0.004, True), (0.001, True)])
 def test_realtime_never_runs_away_late_commands_end_in_the_brake(ros, tmp_path, period, hog):
     """Real time, with and without a CPU hog on one core: a command is used at most
@@ -261,6 +262,7 @@ def test_realtime_never_runs_away_late_commands_end_in_the_brake(ros, tmp_path, 
         node.destroy_node()
 
 
+@pytest.mark.wall_clock
 def test_at_1_khz_the_controller_answers_the_newest_state_not_a_backlog(ros, tmp_path):
     """Real time at 1 ms: a controller slower than the sim must answer the newest state, never
     work through a queue of old ones (each answer then seconds late, every step braked). /clock
@@ -291,6 +293,7 @@ def test_at_1_khz_the_controller_answers_the_newest_state_not_a_backlog(ros, tmp
         node.destroy_node()
 
 
+@pytest.mark.wall_clock
 def test_a_second_command_publisher_cannot_step_the_arm(ros, tmp_path):
     """Lockstep: a rogue publisher of (unlabelled) zero torques beside the controller: its
     commands are refused and never applied, /diagnostics says why, the controller drives on."""
@@ -321,6 +324,7 @@ def test_a_second_command_publisher_cannot_step_the_arm(ros, tmp_path):
         node.destroy_node()
 
 
+@pytest.mark.wall_clock
 def test_the_sim_survives_commands_resuming_after_a_watchdog_brake(ros, tmp_path):
     """SIGSTOP the controller past the command timeout, then SIGCONT: the sim brakes, then resumes."""
     import signal
@@ -461,6 +465,7 @@ def test_obstacle_node_started_late_waits_for_the_clock_and_does_not_teleport(ro
         node.destroy_node()
 
 
+@pytest.mark.wall_clock
 def test_a_restarted_sim_is_detected_and_driven_again(ros, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
     node = Listener({"/joint_states": JointState})
@@ -701,6 +706,7 @@ def _rss_kb(pid):
     return 0
 
 
+@pytest.mark.wall_clock
 def test_an_obstacle_flood_and_duplicated_joint_states_do_not_hurt_the_loop(ros, tmp_path):
     """30 000 obstacle samples as fast as one Python process sends them (tens of kHz), every
     joint_states message published twice: nothing crashes, memory stays bounded, every state is
@@ -765,6 +771,7 @@ TORQUE_LIMIT = np.array([176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])   # URD
 RESUME_JUMP_SHARE = 0.05
 
 
+@pytest.mark.wall_clock
 def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(ros, tmp_path):
     node = Listener({"/joint_states": JointState, "/sim_node/status": String,
                      "/effort_controller/commands": Float64MultiArray})
@@ -787,7 +794,10 @@ def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(
         n0 = len(js)
         ctrl2 = node_process("controller_node", files, ["use_sim_time:=true"], tmp_path)
         assert spin_until(node, lambda: any("brake released" in m.data for m in status), 60.0)
-        assert spin_until(node, lambda: len(js) > n0 + 3000, 60.0)
+        # the brake keeps stepping the arm at rest while the new process starts (seconds under
+        # load): the task is judged from the release on, not from a count of states after n0
+        n1 = len(js)
+        assert spin_until(node, lambda: len(js) > n1 + 600, 60.0)
         effort = np.array([m.effort for m in js[n0 - 10:]])
         steps = np.max(np.abs(np.diff(effort, axis=0)) / TORQUE_LIMIT, axis=1)
         k0 = int(np.argmax(steps > 1e-6))            # the brake at rest holds a constant torque
@@ -797,7 +807,8 @@ def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(
         print(f"resume: handover at step {k0}; largest torque step in the next 0.5 s {jump:.3f} of τmax "
               f"(first steps {np.round(window[:5], 4).tolist()})")
         assert jump <= RESUME_JUMP_SHARE
-        assert np.max(np.abs([m.velocity for m in js[n0:]])) > 0.1  # and it drives the task again
+        # and it drives the task again
+        assert spin_until(node, lambda: np.max(np.abs([m.velocity for m in js[n1:]])) > 0.1, 60.0)
     finally:
         stop(*[p for p in (ctrl2, sim) if p is not None])
         node.destroy_node()
@@ -843,6 +854,7 @@ def _cpu_s(pid):
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+@pytest.mark.wall_clock
 @pytest.mark.parametrize("executor", ["events", "single_threaded"])
 def test_an_idle_node_sleeps_and_ctrl_c_ends_it_at_once(ros, tmp_path, executor):
     """No joint_states yet: the controller waits without burning a core (EventsExecutor.spin()
