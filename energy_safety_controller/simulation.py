@@ -15,6 +15,7 @@ from .human_motion import ScriptedPerson
 from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
+from .collision import shifted_linear_jacobians
 from .plant import LWRPlant, Mismatch
 from .safety import reduced_mass, robot_share_speed, signed_indicator, unsigned_indicator
 
@@ -195,7 +196,7 @@ class ArmJudge:
         out[0] = np.inf
         M_inv = None
         ind = signed_indicator if self.signed else unsigned_indicator
-        poses = {}
+        poses, jacobians = {}, {}   # per link, at this state
         for j, part in enumerate(self.parts):
             (a, va), (b, vb) = ends[j]
             shape = self.shapes[j]
@@ -220,7 +221,9 @@ class ArmJudge:
                     continue
                 d, on_link, on_part, n = w.distance_m, w.on_link, w.on_part, w.normal
                 k = kl * len(self.parts) + j
-                J = self.plant.point_jacobian(link, q, R.T @ (on_link - origin))
+                if link not in jacobians:
+                    jacobians[link] = np.vstack(self.plant.link_jacobians(link, q))[None]
+                J = shifted_linear_jacobians(jacobians[link], (on_link - origin)[None])[0]
                 s = 0.0 if L2 < 1e-24 else min(max(float((on_part - a) @ ab) / L2, 0.0), 1.0)
                 v_part = (1.0 - s) * va + s * vb
                 v_robot = float(n @ (J @ qd))

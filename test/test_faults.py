@@ -31,6 +31,17 @@ from energy_safety_controller.simulation import ObstacleSource, Scenario, run
 
 SEED = int(os.environ.get("FAULT_SEED", "6"))
 CASES = int(os.environ.get("FAULT_CASES", "24"))
+# make test runs the first QUICK_SHARE of each family of cases (every kind of case is among
+# them: the kinds cycle with k); the rest are `slow`, run by make test-all
+QUICK_SHARE = 0.5
+
+
+def cases(n: int, share: float = QUICK_SHARE) -> list:
+    """range(n) as parameters; k ≥ ⌈share·n⌉ marked slow."""
+    quick = math.ceil(share * n)
+    return [k if k < quick else pytest.param(k, marks=pytest.mark.slow) for k in range(n)]
+
+
 # The 24 cases run the paper's coverage (the tip, and the wrist in odd cases, against spheres) —
 # the robustness checks as written; WHOLE_ARM_CASES of them again with whole-arm coverage
 # (every link, coal closest points, judged per (link, obstacle) pair in the plant).
@@ -201,7 +212,7 @@ def case_result(k, coverage="points"):
     return _results[(k, coverage)]
 
 
-@pytest.mark.parametrize("k", range(CASES))
+@pytest.mark.parametrize("k", cases(CASES))
 def test_fault_case_stays_bounded_and_honest(k):
     check_case(k, *case_result(k))
 
@@ -275,7 +286,7 @@ def draw_point_case(rng, k):
     return Scenario(f"point{k}", Config(CONTROLLER, params), sim, [src], DURATION_S)
 
 
-@pytest.mark.parametrize("k", range(POINT_CASES))
+@pytest.mark.parametrize("k", cases(POINT_CASES))
 def test_whole_arm_point_obstacle_case_is_judged_by_the_robot_share_on_every_tick(k):
     from energy_safety_controller.metrics import whole_arm_metrics
     scn = draw_point_case(np.random.default_rng(SEED * 1000 + 500 + k), k)
@@ -422,7 +433,7 @@ def judge_contact(scn, out, body) -> dict:
             "unexplained": sum(1 for _, o, why in out["statuses"] if not why)}
 
 
-@pytest.mark.parametrize("k", range(CONTACT_CASES))
+@pytest.mark.parametrize("k", cases(CONTACT_CASES, 4 / 6))
 def test_contact_case_is_detected_held_under_the_regions_limit_and_never_early(k):
     """Seeded: a link runs into a sphere at the free run's speed there, plant mismatch on. In the
     plant: the state finite and the joints ≤ 1.2× their velocity limit; no detection before the

@@ -101,3 +101,24 @@ def test_plant_probes_of_every_link_agree_with_the_model_at_random_states(robot,
                 assert np.allclose(v, k.jacobian[:3] @ qd, atol=1e-7), (link, v - k.jacobian[:3] @ qd)
     finally:
         plant.close()
+
+
+def test_a_links_jacobians_shifted_to_a_point_are_that_points_jacobian(robot, rng):
+    """plant.link_jacobians (one PyBullet call per link) shifted by collision.shifted_linear_jacobians
+    equals plant.point_jacobian (one call per point) at any point of the link."""
+    from energy_safety_controller.collision import shifted_linear_jacobians
+    plant = LWRPlant(URDF, robot.joint_names, 1e-3, np.zeros(7))
+    try:
+        for _ in range(10):
+            q = rng.uniform(robot.position_lower, robot.position_upper)
+            for j, x in zip(plant.joints, q):
+                pb.resetJointState(plant.robot, j, x, 0.0, physicsClientId=plant.client)
+            for link in [f"lwr_link_{i}" for i in range(1, 8)] + ["lwr_ee"]:
+                origin, R = plant.link_pose(link)
+                r = R @ rng.uniform(-0.1, 0.1, 3)             # a point of the link, world axes
+                J6 = np.vstack(plant.link_jacobians(link, q))[None]
+                J = shifted_linear_jacobians(J6, r[None])[0]
+                # PyBullet's link origins are kept to ~1e-8 m: the shift carries that into J
+                assert np.allclose(J, plant.point_jacobian(link, q, R.T @ r), atol=1e-7), link
+    finally:
+        plant.close()
