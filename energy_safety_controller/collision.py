@@ -63,11 +63,12 @@ def place_parts(parts, a: np.ndarray, b: np.ndarray) -> None:
 
 def shifted_linear_jacobians(J6: np.ndarray, r: np.ndarray) -> np.ndarray:
     """(P, 3, n) linear Jacobians of points offset by r (P, 3) from the points whose 6D Jacobians
-    are J6 (P, 6, n), linear first, world axes: J_v − [r]× J_ω (v_C = v_o + ω × r)."""
-    Jv, Jw = J6[:, :3], J6[:, 3:]
-    rx, ry, rz = r[:, 0, None], r[:, 1, None], r[:, 2, None]
-    cross = np.stack([ry * Jw[:, 2] - rz * Jw[:, 1], rz * Jw[:, 0] - rx * Jw[:, 2],
-                      rx * Jw[:, 1] - ry * Jw[:, 0]], axis=1)      # [r]× J_ω
+    are J6 (P, 6, n), linear first, world axes: J_v − [r]× J_ω (v_C = v_o + ω × r); one point:
+    J6 (6, n), r (3,) → (3, n)."""
+    Jv, Jw = J6[..., :3, :], J6[..., 3:, :]
+    rx, ry, rz = r[..., 0, None], r[..., 1, None], r[..., 2, None]
+    wx, wy, wz = Jw[..., 0, :], Jw[..., 1, :], Jw[..., 2, :]
+    cross = np.stack([ry * wz - rz * wy, rz * wx - rx * wz, rx * wy - ry * wx], axis=-2)   # [r]× J_ω
     return Jv - cross
 
 

@@ -318,14 +318,15 @@ class LWRPlant:
                                      [float(x) for x in q], zeros, zeros, physicsClientId=self.client)
         return np.array(Jl)
 
-    def link_jacobians(self, link: str, q):
-        """(J_v at the link frame's origin, J_ω), world axes (3, n) each, from PyBullet: one call
-        for every point of the link: J_v(o + r) = J_v − [r]× J_ω (collision.shifted_linear_jacobians)."""
+    def link_jacobian(self, link: str, q) -> np.ndarray:
+        """(6, n) Jacobian of the link frame's origin, linear then angular, world axes, from
+        PyBullet: one call for every point of the link, J_v(o + r) = J_v − [r]× J_ω
+        (collision.shifted_linear_jacobians)."""
         n = len(self.joints)
         zeros = [0.0] * n
         Jl, Ja = pb.calculateJacobian(self.robot, self.link_index[link], [0.0, 0.0, 0.0],
                                       [float(x) for x in q], zeros, zeros, physicsClientId=self.client)
-        return np.array(Jl), np.array(Ja)
+        return np.array(Jl + Ja)
 
     def close(self) -> None:
         try:

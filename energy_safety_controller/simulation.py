@@ -222,8 +222,8 @@ class ArmJudge:
                 d, on_link, on_part, n = w.distance_m, w.on_link, w.on_part, w.normal
                 k = kl * len(self.parts) + j
                 if link not in jacobians:
-                    jacobians[link] = np.vstack(self.plant.link_jacobians(link, q))[None]
-                J = shifted_linear_jacobians(jacobians[link], (on_link - origin)[None])[0]
+                    jacobians[link] = self.plant.link_jacobian(link, q)
+                J = shifted_linear_jacobians(jacobians[link], on_link - origin)
                 s = 0.0 if L2 < 1e-24 else min(max(float((on_part - a) @ ab) / L2, 0.0), 1.0)
                 v_part = (1.0 - s) * va + s * vb
                 v_robot = float(n @ (J @ qd))

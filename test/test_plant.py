@@ -104,7 +104,7 @@ def test_plant_probes_of_every_link_agree_with_the_model_at_random_states(robot,
 
 
 def test_a_links_jacobians_shifted_to_a_point_are_that_points_jacobian(robot, rng):
-    """plant.link_jacobians (one PyBullet call per link) shifted by collision.shifted_linear_jacobians
+    """plant.link_jacobian (one PyBullet call per link) shifted by collision.shifted_linear_jacobians
     equals plant.point_jacobian (one call per point) at any point of the link."""
     from energy_safety_controller.collision import shifted_linear_jacobians
     plant = LWRPlant(URDF, robot.joint_names, 1e-3, np.zeros(7))
@@ -116,8 +116,7 @@ def test_a_links_jacobians_shifted_to_a_point_are_that_points_jacobian(robot, rn
             for link in [f"lwr_link_{i}" for i in range(1, 8)] + ["lwr_ee"]:
                 origin, R = plant.link_pose(link)
                 r = R @ rng.uniform(-0.1, 0.1, 3)             # a point of the link, world axes
-                J6 = np.vstack(plant.link_jacobians(link, q))[None]
-                J = shifted_linear_jacobians(J6, r[None])[0]
+                J = shifted_linear_jacobians(plant.link_jacobian(link, q), r)
                 # PyBullet's link origins are kept to ~1e-8 m: the shift carries that into J
                 assert np.allclose(J, plant.point_jacobian(link, q, R.T @ r), atol=1e-7), link
     finally:
