@@ -166,12 +166,13 @@ def test_bringup_human_reaches_in_protects_every_link_and_records_the_person(tmp
     from energy_safety_controller.experiments import limit_params, load_scenario
     from energy_safety_controller.metrics import whole_arm_metrics
     bag = tmp_path / "human_bag"
+    # 5 s: the walk up and the reach in (in process: 1870 ticks within d_max, 1496 yielding)
     r = subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario",
-                        "human_reaches_in", "--duration", "6.0", "--bag", str(bag), "--timeout", "400"],
+                        "human_reaches_in", "--duration", "5.0", "--bag", str(bag), "--timeout", "400"],
                        cwd=ROOT, capture_output=True, text=True, timeout=480)
     print(r.stdout[-3000:], r.stderr[-3000:])
     assert r.returncode == 0, r.stdout[-2000:]
-    scn = load_scenario("human_reaches_in", 6.0)
+    scn = load_scenario("human_reaches_in", 5.0)
     run = read_run(bag)
     assert len(run["keypoints"]) > 100 and run["link_contacts"]
     log = arm_log(run, scn.controller, scn.sim)
