@@ -153,6 +153,12 @@ def acceptance_table(columns: dict) -> str:
     lines.append("| all | max_energy_excess_solved_J | ≤ 1e-4 | " + " | ".join(
         f"{_fmt(max((v.get('max_energy_excess_solved_J') or 0.0) for v in m.values()) if m else None)} | "
         for m in columns.values()) + " |")
+    # every step judged: the periods a real-time loop missed (a held torque, then the brake) are
+    # no tick's answer, and nothing bounds their energy: shown, not hidden in the solved row
+    lines.append("| all | max_energy_excess_J, every step (held and braked ones too) | reported | " + " | ".join(
+        f"{_fmt(max((v.get('max_energy_excess_J') or 0.0) for v in m.values()) if m else None)} "
+        f"({sum(v.get('ticks_in_excess', 0) - v.get('ticks_in_excess_solved', 0) for v in m.values())} "
+        f"unsolved steps over) | " for m in columns.values()) + " |")
     for key in ("ticks_relaxed", "ticks_fallback"):
         lines.append(f"| all | {key} | 0 | " + " | ".join(f"{sum(v.get(key, 0) for v in m.values())} | "
                                                           for m in columns.values()) + " |")
