@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from .collision import shifted_linear_jacobians
 from .controller import SafetyController, urdf_path
 from .dynamics import cartesian_energy
 from .failsafe import Outcome, brake_decay
@@ -15,7 +16,6 @@ from .human_motion import ScriptedPerson
 from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
-from .collision import shifted_linear_jacobians
 from .plant import LWRPlant, Mismatch
 from .safety import reduced_mass, robot_share_speed, signed_indicator, unsigned_indicator
 
