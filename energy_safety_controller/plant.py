@@ -47,7 +47,6 @@ class LWRPlant:
                  mismatch: "Mismatch | None" = None):
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         c = self.client
-        self._mass_cache, self._inertial_rotation = None, {}   # M(q) of the last q; R_in per link
         pb.resetSimulation(physicsClientId=c)
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
         pb.setTimeStep(dt, physicsClientId=c)
@@ -101,6 +100,8 @@ class LWRPlant:
         self.contact_vectors: dict[str, np.ndarray] = {}  # unseen body → (links + 1, 3) force on the arm [N]
         self.mismatch = mismatch or Mismatch()
         self._apply_mismatch()
+        # kept once the masses are final: M(q) of the last q asked, each link's inertial rotation
+        self._mass_cache, self._inertial_rotation = None, {}
         self.steps = 0
         self._tau_cmd = np.zeros(n)
         self._tau = np.zeros(n)
@@ -121,7 +122,6 @@ class LWRPlant:
             pb.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
                                          targetVelocities=[0.0] * len(self.joints),
                                          forces=list(map(float, mm.coulomb_N_m)), physicsClientId=c)
-        self._mass_cache, self._inertial_rotation = None, {}   # the masses changed
 
     def _sphere(self, radius: float, position, rgba) -> int:
         """A kinematic (massless) sphere body at `position`."""
