@@ -267,8 +267,9 @@ def readme_table(res: dict) -> str:
                   + f". The whole-arm update (p50 {w.get('update_us', {}).get('p50', 0):.0f} µs) and the step often do not "
                   f"fit 1 ms: {100 * (w.get('missed_fraction') or 0):.0f} % of its periods are held or braked (a stale answer "
                   "never outlives `sim.max_hold_steps`, "
-                  "then the brake law; the energy bound holds on solved ticks only: make demo's 1 kHz column "
-                  "measures the held and braked steps' excess) and the task cannot be tracked. The tick's "
+                  "then the brake law; held only while the joints stay within their bounds and the energy rows "
+                  "of the state it is held at are met; make demo's 1 kHz column judges every step) and the task "
+                  "cannot be tracked. The tick's "
                   "arithmetic kernels are compiled (`solver.kernels`, (k)); its dynamics calls, rows, task and "
                   "contact observer are still Python, and compiling them is the way to 1 kHz from here."]
         base = st.get("all_on", {}).get("missed_fraction")

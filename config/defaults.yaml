@@ -225,7 +225,7 @@ sim_node:
     sim.command_timeout_s: 0.5
     # real time: /clock publications per second of sim time (the helpers' and the nodes' sim time; each costs every use_sim_time node a wake-up); lockstep publishes /clock with every state [Hz] (read-only)
     sim.clock_rate_hz: 100.0
-    # real time: a command is applied for at most this many steps (a late controller leaves it held, while it keeps the joints within their one-step bounds), then the brake until a fresh one [-]
+    # real time: a command is applied for at most this many steps (a late controller leaves it held, while it keeps the joints within their one-step bounds and, in the robot's process, meets the energy rows of the state it is held at), then the brake until a fresh one [-]
     sim.max_hold_steps: 2
     # obstacle contact stiffness [N/m] (read-only)
     sim.contact_stiffness_N_m: 50000.0
@@ -468,7 +468,7 @@ control_node:
     solver.linearisation_tolerance_J: 1.0e-07
     # open the PyBullet GUI [-] (read-only)
     sim.gui: false
-    # real time: a command is applied for at most this many steps (a late controller leaves it held, while it keeps the joints within their one-step bounds), then the brake until a fresh one [-]
+    # real time: a command is applied for at most this many steps (a late controller leaves it held, while it keeps the joints within their one-step bounds and, in the robot's process, meets the energy rows of the state it is held at), then the brake until a fresh one [-]
     sim.max_hold_steps: 2
     # obstacle contact stiffness [N/m] (read-only)
     sim.contact_stiffness_N_m: 50000.0

@@ -8,7 +8,8 @@ the SafetyController; inputs from other threads reach it only between two ticks.
 robot takes its step; `brake(state)` is the robot side's brake law; `keeps_limits(state, τ)`
 whether τ, held one more step from `state`, keeps every joint within the one-step bounds the QP
 gives its answers. `SimulatedRobot` puts the PyBullet plant behind it; an FRI driver would
-implement the same four calls.
+implement the same four calls. What the robot cannot know, the obstacles, the controller checks:
+`meets_energy_rows(t, q, q̇, τ)`, the rows of the state a held τ would be applied at.
 
 Modes:
   realtime  absolute deadlines on the monotonic clock (`time.sleep` to the deadline: Python
@@ -16,7 +17,9 @@ Modes:
             the clock starts after the first update (its solvers' set-up); from then on, when an
             update finishes after its period, every period that passed without a fresh
             answer is stepped with the held torque for at most `max_hold_steps`, and only while
-            it keeps the joints within their one-step bounds; then the brake law
+            it keeps the joints within their one-step bounds and meets the energy rows of the
+            state it is held at (an answer that rode its row would carry S over E_limit as
+            the distance closes); then the brake law
             (failsafe.brake_torque, as the sim's watchdog); the late answer is stale and
             dropped, and the loop skips ahead to the next period (never catching up in bursts).
             Each overrun is counted and warned about in ros2_control's words.
@@ -228,12 +231,19 @@ class ControlLoop:
                       f"{self.period_s * 1e3:.3f} ms; missed cycles: {steps - 1}")
         for _ in range(steps):
             self._age += 1
-            if (self._held is not None and holds(self._age, self.max_hold_steps)
-                    and self.robot.keeps_limits(state, self._held)):
+            if self._held is not None and self._holds(state):
                 state = self._write(state, self._held, "held")
             else:
+                self._held = None          # braked once: not held again
                 state = self._write(state, self.robot.brake(state), "braked")
         return state, deadline + steps * self.period_s
+
+    def _holds(self, state) -> bool:
+        """The robot holds the last answer one more step while it is young enough
+        (failsafe.holds), keeps the joints within their one-step bounds (robot.keeps_limits) and
+        meets the energy rows of the state it is held at (controller.meets_energy_rows)."""
+        return (holds(self._age, self.max_hold_steps) and self.robot.keeps_limits(state, self._held)
+                and self.controller.meets_energy_rows(state.t_s, state.q, state.qd, self._held))
 
     def _answer(self, state, tau, tel, exec_s):
         """Apply an update's answer in its own period (held from here on); an update that failed

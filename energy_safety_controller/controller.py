@@ -12,7 +12,8 @@ import pinocchio as pin
 from .dynamics import RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along, solve_spd
 from .params import CONTROLLER, Config
 from .failsafe import Outcome, brake_decay
-from .qp import EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, load_kernels
+from .qp import (VERIFY_ENERGY_J, EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, energy_excess,
+                 load_kernels)
 from .safety import (EnergyLimitParams, cartesian_energy_rows, energy_limit, pair_geometry, robot_share_speed,
                      signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackState
@@ -342,6 +343,25 @@ class SafetyController:
         res = self._solve(t, q, qd, M, b, b, fk, acc, tau_ref, continuity, posture, tel, t_start)
         self._outcome(tel, res)
         return self._finish(tel, res)
+
+    def meets_energy_rows(self, t: float, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> bool:
+        """Whether τ, applied at (t, q, q̇), meets the energy and force rows this state has, to the
+        verification's tolerance: the rows a tick would build here (the tracks' estimates as they
+        are), no QP. For a robot that holds an answer when the next one is late (control_loop): a
+        held step is verified as a solved tick's answer is. An answer that rode its row
+        (S_{k+1} = E_limit) fails here once the distance has closed. Leaves the next tick as it was."""
+        q, qd = self._checked_state(q, qd, t)
+        if self.config is None:
+            return False
+        M, b = self.robot.state_terms(q, qd)
+        kept = self._perceived
+        try:
+            rows = self._energy_rows(t, q, qd, M, b, Telemetry(t))
+        finally:
+            self._perceived = kept
+        qdd = solve_spd(M, np.clip(np.asarray(tau, float), -self.robot.torque_limit, self.robot.torque_limit) - b)
+        excess = energy_excess(rows, qdd, self.dt, self.config["safety.indicator"] == "signed")
+        return not excess.max(initial=-math.inf) > VERIFY_ENERGY_J
 
     # -- the tick's stages --------------------------------------------------------------------------
     def _checked_state(self, q, qd, t) -> tuple[np.ndarray, np.ndarray]:

@@ -112,7 +112,8 @@ def region_bar_figure(path, metrics: dict) -> None:
 
 COMPARE_KEYS = ["max_energy_excess_solved_J", "ticks_in_excess_solved", "max_energy_excess_yielding_J",
                 "max_robot_share_excess_yielding_J", "yielding_speed_growth_m_s", "max_energy_excess_relaxed_J",
-                "ticks_in_excess_relaxed", "max_robot_share_excess_relaxed_J", "relaxed_pairs", "resume_delay_s"]
+                "ticks_in_excess_relaxed", "max_robot_share_excess_relaxed_J", "relaxed_pairs",
+                "max_energy_excess_not_applied_J", "max_robot_share_excess_not_applied_J", "resume_delay_s"]
 
 
 def comparison_table(metrics: dict) -> str:

@@ -160,12 +160,16 @@ def whole_arm_metrics(log: dict, limit: EnergyLimitParams, resume_tolerance_m: f
     worst = np.max(excess, axis=1) if excess.size else np.full(len(t), -np.inf)
     outcome = np.asarray(log["outcome"])
     out = {}
-    for name, code in (("solved", 0), ("yielding", 4), ("relaxed", 1), ("fallback", 2)):
+    for name, code in (("solved", 0), ("yielding", 4), ("relaxed", 1), ("fallback", 2), ("not_applied", 3)):
         sel = outcome == code
         # a yielding pair's row only keeps the arm from approaching: judged below, by the arm's share
         w = np.max(np.where(yielding, -np.inf, excess), axis=1) if name == "yielding" else worst
         out[f"max_energy_excess_{name}_J"] = float(max(np.max(w[sel]), 0.0)) if sel.any() else None
         out[f"ticks_in_excess_{name}"] = int(np.sum((w > 1e-4) & sel))
+    # held and braked steps (the robot's, not a tick's answer: bag_io.NOT_APPLIED): S, and the arm's share
+    held = outcome == 3
+    own_worst = np.max(own, axis=1) if own.size else np.full(len(t), -np.inf)
+    out["max_robot_share_excess_not_applied_J"] = float(max(np.max(own_worst[held]), 0.0)) if held.any() else None
     out.update(judge_robot_share(log, outcome, own, yielding, slack, inside))
     names = [str(x) for x in log["pair_names"]]
     if np.any(outcome == 0) and np.any(np.isfinite(excess[outcome == 0])):

@@ -3,12 +3,18 @@ overruns on a virtual clock (deterministic: the injected stall is the only time 
 from types import SimpleNamespace
 
 import numpy as np
+import pybullet as pb
 import pytest
 
 from energy_safety_controller.control_loop import ControlLoop, SimulatedRobot
 from energy_safety_controller.controller import SafetyController
-from energy_safety_controller.experiments import load_scenario
-from energy_safety_controller.simulation import make_plant, run
+from energy_safety_controller.bag_io import arm_log
+from energy_safety_controller.experiments import limit_params, load_scenario
+from energy_safety_controller.metrics import pair_energy, whole_arm_metrics
+from energy_safety_controller.report import judge_plant_log
+from energy_safety_controller.run_log import RunRecorder
+from energy_safety_controller.safety import EnergyLimitParams, energy_limit
+from energy_safety_controller.simulation import HumanSource, make_plant, move_person, run, safety_probes
 
 DURATION_S = 2.0
 
@@ -117,6 +123,160 @@ def test_a_held_command_never_carries_a_joint_past_its_limits():
     q = np.array([p.q for p in periods[1:]] + [end.q])
     assert np.max(np.abs(qd) / robot.velocity_limit) <= 1.0 + 1e-6
     assert np.all(q >= robot.position_lower - 1e-9) and np.all(q <= robot.position_upper + 1e-9)
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_a_held_command_never_takes_a_pair_over_its_energy_limit(seed):
+    """Random overruns (seeded: 1.2–3.5 ms stalls on 10 % of the updates, virtual clock) over 10 s
+    of collision_constrained, whose obstacle comes at the arm, judged in the plant (a PyBullet
+    replica of every state, report.judge_plant_log) on every step, held and braked ones too. A
+    solved answer that rides its energy row (S_{k+1} = E_limit) gains another δt·gᵀq̈ of approach
+    speed if held, while the distance closes: before the hold checked the energy rows, held steps
+    went 1.2–2.0 mJ over E_limit."""
+    duration = 10.0
+    scn = load_scenario("collision_constrained", duration)
+    clock = VirtualClock()
+    rng = np.random.default_rng(seed)
+    stalls = {int(k): float(rng.uniform(1.2e-3, 3.5e-3))
+              for k in rng.choice(int(duration * 1000), int(duration * 100), replace=False)}
+    loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=lambda s: None)
+    recorder = RunRecorder(plant.joint_names)
+    loop.on_period = recorder.add
+    world, sources = loop.world, scn.sources()
+
+    def recorded_world(t):
+        world(t)
+        for topic, src in zip(scn.controller["obstacles.topics"], sources):
+            smp = src.sample(t)
+            if smp is not None:
+                recorder.add_obstacle(topic, smp[0], smp[1])
+
+    loop.world = recorded_world
+    loop.stall = lambda k: clock.sleep(stalls.get(k, 0.0))
+    loop.run(duration)
+    plant.close()
+    run = recorder.run()
+    kinds = list(run["kind"])
+    assert kinds.count("held") > 200 and kinds.count("braked") > 500
+    m = judge_plant_log("collision_constrained", run, duration)
+    assert m["max_energy_excess_J"] <= 1e-4, m
+    assert m["joint_velocity_violations"] == 0 and m["joint_position_violations"] == 0
+
+
+def _plant_excess(plant, scn, state) -> float:
+    """max over pairs of S − E_limit(d) [J] at `state`, measured in the plant (PyBullet's state
+    after resetting it there) against the obstacles' true motion at state.t_s."""
+    c = scn.controller
+    for j, qj, vj in zip(plant.joints, state.q, state.qd):
+        pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
+    lim = EnergyLimitParams(c["safety.E_safe_J"], c["safety.k_N"], c["safety.d_safe_m"], c["safety.d_max_m"])
+    out = []
+    for probe in safety_probes(plant, c):
+        p, v, _, J, M = probe.measure(state.q, state.qd)
+        for src, radius in zip(scn.sources(), c["obstacles.radii_m"]):
+            centre, velocity = src.measured(state.t_s, plant.dt)
+            d, _, _, S, _ = pair_energy(p, v, J, M, centre, radius, velocity)
+            out.append(S - energy_limit(d, lim))
+    return max(out)
+
+
+def _step_from(plant, state, tau):
+    for j, qj, vj in zip(plant.joints, state.q, state.qd):
+        pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
+    return plant.step(tau)
+
+
+def test_an_answer_that_regains_its_energy_row_is_not_held_into_the_next_state():
+    """collision_constrained at 8.9 s, the obstacle coming at the arm: two braked steps (an
+    overrun) leave S under E_limit, and the next solved answer accelerates the arm back onto its
+    energy row (S_{k+1} = E_limit). It meets its own state's rows; held into the next state, it
+    fails them (SafetyController.meets_energy_rows). The plant agrees: applied there again, τ
+    carries S over E_limit, where the brake law stays under."""
+    scn = load_scenario("collision_constrained", 10.0)
+    loop, plant, periods = _loop(scn)
+    loop.run(8.9)
+    ctrl, robot = loop.controller, loop.robot
+    for _ in range(2):
+        loop.world(plant.t)
+        plant.step(robot.brake(plant.state()))
+    s0 = plant.state()
+    loop.world(s0.t_s)
+    tau, tel = ctrl.compute(s0.t_s, s0.q, s0.qd, s0.tau_applied)
+    assert tel.solved and min(p.slack for p in tel.pairs) == 0.0
+    assert ctrl.meets_energy_rows(s0.t_s, s0.q, s0.qd, tau)
+    s1 = _step_from(plant, s0, tau)
+    assert _plant_excess(plant, scn, s1) <= 1e-5                                # its own step: met
+    assert not ctrl.meets_energy_rows(s1.t_s, s1.q, s1.qd, tau)
+    assert _plant_excess(plant, scn, _step_from(plant, s1, tau)) > 1e-4        # held: over E_limit
+    assert _plant_excess(plant, scn, _step_from(plant, s1, robot.brake(s1))) <= 0.0
+    plant.close()
+
+
+def test_the_hold_check_leaves_the_next_tick_as_it_was():
+    """meets_energy_rows at every tick, at a state it did not come from (a perturbed one), of 2 s of
+    nearby_constrained: the run's states equal the in-process run's to 1e-12 rad."""
+    scn = load_scenario("nearby_constrained", DURATION_S)
+    ref = run(scn, progress=False)["log"]
+    loop, plant, periods = _loop(scn)
+    ctrl = loop.controller
+    compute = ctrl.compute
+    rng = np.random.default_rng(7)
+
+    def checked_compute(t, q, qd, tau_applied=None):
+        if ctrl.config is not None:
+            ctrl.meets_energy_rows(t, q + rng.normal(0, 0.01, 7), qd + rng.normal(0, 0.1, 7), rng.normal(0, 5, 7))
+        return compute(t, q, qd, tau_applied)
+
+    ctrl.compute = checked_compute
+    loop.run(DURATION_S)
+    end = plant.state()
+    plant.close()
+    q = np.array([p.q for p in periods[1:]] + [end.q])
+    assert np.max(np.abs(q - ref["q"])) <= 1e-12
+
+
+def test_a_held_command_keeps_the_arms_share_under_every_limit_with_a_person():
+    """human_reaches_in, whole arm, 5 s (the walk up and the reach in), random overruns as above:
+    every step judged in a replica with the person (bag_io.arm_log), the held and braked ones by
+    the arm's share of S (the person's own approach is not the arm's to undo; S itself is over
+    E_limit on them by up to 9 J, the person pushing in). This held before the hold checked the
+    energy rows too (the pairs near the person mostly ride floors, not E_limit(d)); it is here so
+    that the whole arm's held and braked steps stay judged."""
+    duration = 5.0
+    scn = load_scenario("human_reaches_in", duration)
+    human = HumanSource(scn.human)
+    plant = make_plant(scn.sim, scn.controller, human.true_keypoints(0.0))
+    ctrl = SafetyController(scn.controller)
+    recorder = RunRecorder(plant.joint_names, list(plant.bodies()),
+                           [plant.link_names[i] for i in sorted(plant.link_names)])
+    topic = scn.controller["human.topic"]
+
+    def world(t):
+        smp = human.sample(t)
+        if smp is not None:
+            ctrl.set_keypoints(smp[1], smp[0])
+            recorder.add_keypoints(topic, smp[0], smp[1])
+            move_person(plant, scn.sim, smp[1])
+
+    clock = VirtualClock()
+    rng = np.random.default_rng(11)
+    stalls = {int(k): float(rng.uniform(1.2e-3, 3.5e-3))
+              for k in rng.choice(int(duration * 1000), int(duration * 100), replace=False)}
+    loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"],
+                                      scn.controller["limits.braking_acceleration_rad_s2"], link_contacts=True),
+                       ctrl, scn.sim["sim.max_hold_steps"], realtime=True, clock=clock, sleep=clock.sleep,
+                       world=world, on_period=recorder.add, warn=lambda s: None)
+    loop.stall = lambda k: clock.sleep(stalls.get(k, 0.0))
+    loop.run(duration)
+    plant.close()
+    run_ = recorder.run()
+    log = arm_log(run_, scn.controller, scn.sim, until_s=duration)
+    m = whole_arm_metrics(log, limit_params(scn.controller))
+    near = np.any(np.isfinite(log["distance"]) & (log["distance"] <= scn.controller["safety.d_max_m"]), axis=1)
+    held = np.asarray(log["outcome"]) == 3
+    assert (near & held).sum() > 200
+    assert m["max_robot_share_excess_not_applied_J"] <= 1e-4
+    assert m["max_energy_excess_solved_J"] <= 1e-4
 
 
 def test_the_hold_check_refuses_a_torque_that_leaves_the_velocity_box_and_keeps_the_brake():
