@@ -26,6 +26,8 @@ controller_node:
     task.max_push_N: 0.0
     # PD orientation error saturation [rad]
     task.max_orientation_error_rad: 0.5
+    # controller_node over DDS: label each command with whether a real-time sim_node may hold it one step more (the energy and force rows of the state it leads to, predicted on the model: SafetyController.meets_energy_rows); the sim holds it no longer. One more rows evaluation per tick; bringup turns it off for a lockstep sim, which never holds. control_node checks its holds itself [-]
+    command.hold_check: true
     # hold the reference while the PD error is saturated (the arm held back by the energy rows or a contact): the task waits for the arm instead of running away from it [-]
     task.pause_when_blocked: true
     # taking over an arm already under torque (non-zero joint_states effort at the first tick): ramp from the applied torque over this time (0: off) [s]
@@ -348,6 +350,8 @@ control_node:
     task.max_push_N: 0.0
     # PD orientation error saturation [rad]
     task.max_orientation_error_rad: 0.5
+    # controller_node over DDS: label each command with whether a real-time sim_node may hold it one step more (the energy and force rows of the state it leads to, predicted on the model: SafetyController.meets_energy_rows); the sim holds it no longer. One more rows evaluation per tick; bringup turns it off for a lockstep sim, which never holds. control_node checks its holds itself [-]
+    command.hold_check: true
     # hold the reference while the PD error is saturated (the arm held back by the energy rows or a contact): the task waits for the arm instead of running away from it [-]
     task.pause_when_blocked: true
     # taking over an arm already under torque (non-zero joint_states effort at the first tick): ramp from the applied torque over this time (0: off) [s]

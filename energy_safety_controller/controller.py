@@ -363,6 +363,16 @@ class SafetyController:
         excess = energy_excess(rows, qdd, self.dt, self.config["safety.indicator"] == "signed")
         return not excess.max(initial=-math.inf) > VERIFY_ENERGY_J
 
+    def holds_into_next_state(self, t: float, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> bool:
+        """Whether τ, the answer for (t, q, q̇), may be held one step more: meets_energy_rows at
+        the state it leads to, predicted on the model (the plant's semi-implicit Euler step) —
+        for a robot that cannot check the rows itself (sim_node over DDS)."""
+        q, qd = self._checked_state(q, qd, t)
+        M, b = self.robot.state_terms(q, qd)
+        tau = np.clip(np.asarray(tau, float), -self.robot.torque_limit, self.robot.torque_limit)
+        qd_next = qd + self.dt * solve_spd(M, tau - b)
+        return self.meets_energy_rows(t + self.dt, q + self.dt * qd_next, qd_next, tau)
+
     # -- the tick's stages --------------------------------------------------------------------------
     def _checked_state(self, q, qd, t) -> tuple[np.ndarray, np.ndarray]:
         q = np.asarray(q, float)

@@ -39,10 +39,11 @@ def brake_torque(M: np.ndarray, b: np.ndarray, qd: np.ndarray, gain_1_s: float,
     return np.clip(b - gain_1_s * (M @ qd), -torque_limit, torque_limit)
 
 
-def holds(age_steps: int, max_hold_steps: int) -> bool:
+def holds(age_steps: int, max_hold_steps: int, allowed_steps: int | None = None) -> bool:
     """Whether the robot still applies a command `age_steps` steps after the state it answers
-    (0: its own step), or brakes: a command is used for at most `max_hold_steps` steps (sim.max_hold_steps)."""
-    return age_steps < max_hold_steps
+    (0: its own step), or brakes: a command is used for at most `max_hold_steps` steps (sim.max_hold_steps),
+    and held for at most the `allowed_steps` after its own that its controller allows (None: it did not say)."""
+    return age_steps < max_hold_steps and (allowed_steps is None or age_steps <= allowed_steps)
 
 
 def brake_decay(gain_1_s: float, dt: float) -> float:

@@ -20,11 +20,29 @@ NOT_COMPOSED = frozenset({"sim.mode", "sim.command_timeout_s", "sim.clock_rate_h
 COMPOSED_DEFAULTS = {"ros.executor": "events"}
 LWR_JOINTS = [f"lwr_joint_{i}" for i in range(1, 8)]
 STAMP_LABEL = "answers joint_states stamp_ns="   # a command's layout label: the state it answers
+HOLD_LABEL = "holdable steps="   # its second dimension's (size 1): steps it may be held after its own
 
 
 def answer_label(stamp) -> str:
     """The layout label of the command that answers the state stamped `stamp` (.sec, .nanosec)."""
     return f"{STAMP_LABEL}{stamp.sec * 10**9 + stamp.nanosec}"
+
+
+def hold_label(steps: int) -> str:
+    """The layout label that says for how many steps after its own a command may be held."""
+    return f"{HOLD_LABEL}{int(steps)}"
+
+
+def holdable_steps(layout_dims) -> int | None:
+    """How many steps after its own a command may be held, from its layout labels (None: it
+    does not say: a controller of your own)."""
+    for d in layout_dims:
+        if d.label.startswith(HOLD_LABEL):
+            try:
+                return max(int(d.label[len(HOLD_LABEL):]), 0)
+            except ValueError:
+                return 0      # unreadable: not held
+    return None
 
 
 def answered_stamp_ns(layout_dims) -> int | None:
@@ -78,6 +96,7 @@ SCHEMA: list[ParamSpec] = [
     _p("task.max_position_error_m", "double", 0.05, "m", "PD position error saturation (bounds the commanded acceleration and the push when blocked)", C, range=(1e-4, 10.0)),
     _p("task.max_push_N", "double", 0.0, "N", "bound on the force the PD asks of a blocked arm: both errors scale down so that the linear part of Λ·(kp e_p, kp_o e_o) at the task point stays under it, so that a stiff task held against an unseen body presses with at most this (0: off; e.g. ISO/TS 15066's quasi-static 140 N for the hand)", C, range=(0.0, 1e4)),
     _p("task.max_orientation_error_rad", "double", 0.5, "rad", "PD orientation error saturation", C, range=(1e-4, 3.2)),
+    _p("command.hold_check", "bool", True, "-", "controller_node over DDS: label each command with whether a real-time sim_node may hold it one step more (the energy and force rows of the state it leads to, predicted on the model: SafetyController.meets_energy_rows); the sim holds it no longer. One more rows evaluation per tick; bringup turns it off for a lockstep sim, which never holds. control_node checks its holds itself", C),
     _p("task.pause_when_blocked", "bool", True, "-", "hold the reference while the PD error is saturated (the arm held back by the energy rows or a contact): the task waits for the arm instead of running away from it", C),
     _p("task.takeover_s", "double", 0.5, "s", "taking over an arm already under torque (non-zero joint_states effort at the first tick): ramp from the applied torque over this time (0: off)", C, range=(0.0, 10.0)),
     _p("task.weight_position", "double", 1.0, "s^4/m^2", "Q_t diagonal on the linear acceleration error", C, range=(0.0, 1e6)),

@@ -190,12 +190,17 @@ def test_an_answer_that_regains_its_energy_row_is_not_held_into_the_next_state()
     """collision_constrained at 8.9 s, the obstacle coming at the arm: two braked steps (an
     overrun) leave S under E_limit, and the next solved answer accelerates the arm back onto its
     energy row (S_{k+1} = E_limit). It meets its own state's rows; held into the next state, it
-    fails them (SafetyController.meets_energy_rows). The plant agrees: applied there again, τ
-    carries S over E_limit, where the brake law stays under."""
+    fails them (SafetyController.meets_energy_rows; holds_into_next_state, which predicts that
+    state on the model for controller_node's label, says so before). The plant agrees: applied
+    there again, τ carries S over E_limit, where the brake law stays under. Far from the obstacle
+    (0.5 s), an answer may be held."""
     scn = load_scenario("collision_constrained", 10.0)
     loop, plant, periods = _loop(scn)
-    loop.run(8.9)
+    loop.run(0.5)
     ctrl, robot = loop.controller, loop.robot
+    last = periods[-1]                # its answer, applied
+    assert ctrl.holds_into_next_state(last.t_s, last.q, last.qd, last.tau)
+    loop.run(8.4)
     for _ in range(2):
         loop.world(plant.t)
         plant.step(robot.brake(plant.state()))
@@ -204,6 +209,7 @@ def test_an_answer_that_regains_its_energy_row_is_not_held_into_the_next_state()
     tau, tel = ctrl.compute(s0.t_s, s0.q, s0.qd, s0.tau_applied)
     assert tel.solved and min(p.slack for p in tel.pairs) == 0.0
     assert ctrl.meets_energy_rows(s0.t_s, s0.q, s0.qd, tau)
+    assert not ctrl.holds_into_next_state(s0.t_s, s0.q, s0.qd, tau)   # the label controller_node sends
     s1 = _step_from(plant, s0, tau)
     assert _plant_excess(plant, scn, s1) <= 1e-5                                # its own step: met
     assert not ctrl.meets_energy_rows(s1.t_s, s1.q, s1.qd, tau)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from energy_safety_controller.controller import Telemetry
-from energy_safety_controller.failsafe import Outcome, StatusWindow, brake_torque
+from energy_safety_controller.failsafe import Outcome, StatusWindow, brake_torque, holds
 from energy_safety_controller.plant import LWRPlant
 
 from conftest import URDF
@@ -76,3 +76,10 @@ def test_yielding_is_reported_ok_and_apart_from_relaxed_which_warns():
     level, msg, values = w.report()
     assert level == 1 and "relaxed" in msg and "lwr_link_5" in msg
     assert values["total_yielding"] == "3" and values["total_relaxed"] == "1"
+
+
+def test_a_command_is_held_within_max_hold_steps_and_its_own_allowance():
+    assert [holds(a, 3) for a in range(4)] == [True, True, True, False]
+    assert [holds(a, 3, 1) for a in range(4)] == [True, True, False, False]
+    assert [holds(a, 3, 0) for a in range(4)] == [True, False, False, False]
+    assert [holds(a, 1, 5) for a in range(3)] == [True, False, False]

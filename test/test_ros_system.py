@@ -225,6 +225,54 @@ def _sim_diag(diags):
 
 
 @pytest.mark.wall_clock
+@pytest.mark.parametrize("allowed", [0, 1])
+def test_the_realtime_sim_holds_a_command_no_longer_than_its_label_allows(ros, tmp_path, allowed):
+    """Real time at 10 ms: a controller of the test's answers every other state with gravity
+    compensation (which keeps the joints within their bounds), labelled "holdable steps=N" as
+    controller_node labels its commands (command.hold_check). The unanswered states are held
+    where N = 1 and braked where N = 0: never held (the sim's /diagnostics counts)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import MultiArrayDimension
+    from energy_safety_controller.dynamics import RobotModel
+    from energy_safety_controller.controller import default_urdf
+    from energy_safety_controller.params import LWR_JOINTS, answer_label, hold_label
+    model = RobotModel(default_urdf(), LWR_JOINTS)
+    node = Listener({})
+    diags = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    pub = node.create_publisher(Float64MultiArray, "effort_controller/commands", 10)
+    seen = [0]
+
+    def answer(msg):
+        seen[0] += 1
+        if seen[0] % 2:
+            return
+        _, b = model.state_terms(np.array(msg.position), np.array(msg.velocity))
+        cmd = Float64MultiArray()
+        cmd.layout.dim = [MultiArrayDimension(label=answer_label(msg.header.stamp), size=7, stride=7),
+                          MultiArrayDimension(label=hold_label(allowed), size=1, stride=1)]
+        cmd.data = b.tolist()
+        pub.publish(cmd)
+
+    node.create_subscription(JointState, "/joint_states", answer, 10)
+    sim = node_process("sim_node", _files("free_motion"),
+                       ["sim.mode:=realtime", "control_period_s:=0.01", "sim.max_hold_steps:=3"], tmp_path)
+    try:
+        assert spin_until(node, lambda: seen[0] > 400, 60.0)
+        assert spin_until(node, lambda: _sim_diag(diags) is not None, 5.0)
+        c = {kv.key: int(kv.value) for kv in _sim_diag(diags).values}
+        print(f"holdable steps={allowed}: {c}")
+        assert c["steps_commanded"] > 100
+        if allowed:
+            assert c["steps_held"] > 50
+        else:
+            assert c["steps_held"] == 0 and c["steps_braked"] > 50
+    finally:
+        stop(sim)
+        node.destroy_node()
+
+
+@pytest.mark.wall_clock
 @pytest.mark.parametrize("period,hog", [(0.004, False), (0.004, True), (0.001, True)])
 def test_realtime_never_runs_away_late_commands_end_in_the_brake(ros, tmp_path, period, hog):
     """Real time, with and without a CPU hog on one core: a command is used at most

@@ -121,7 +121,9 @@ def main(argv=None) -> int:
         if a.composed:
             start("control_node", node_cmd("control_node", [composed], composed_extra))
         else:
-            start("controller_node", node_cmd("controller_node", files, ["use_sim_time:=true"]))
+            # a lockstep sim never holds a command: no hold check to label it with
+            start("controller_node", node_cmd("controller_node", files, ["use_sim_time:=true"] +
+                                              ([] if a.realtime else ["command.hold_check:=false"])))
         wall0 = time.monotonic()
         last = -1.0
         moved = (sim_t[0], wall0)   # (sim t, wall time when it last changed)

@@ -15,7 +15,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..controller import SafetyController
 from ..failsafe import StatusWindow
-from ..params import CONTROLLER, answer_label, runtime_change_refused, safety_loosening
+from ..params import CONTROLLER, answer_label, hold_label, runtime_change_refused, safety_loosening
 from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaParameters, keypoint_array,
                          pose_target, s_to_stamp, sample_stamp, spin_node, stamp_to_s)
 
@@ -204,6 +204,9 @@ class ControllerNode(Node):
         cmd.layout.dim = [MultiArrayDimension(label=answer_label(msg.header.stamp),
                                               size=len(tau), stride=len(tau))]
         cmd.data = tau.tolist()
+        if self.core.config["command.hold_check"]:   # (7 × 1): whether a real-time sim may hold it
+            steps = int(self.core.holds_into_next_state(t, q, qd, tau))
+            cmd.layout.dim.append(MultiArrayDimension(label=hold_label(steps), size=1, stride=1))
         self.cmd_pub.publish(cmd)
         self.status.add(tel)
         self.last_tel = tel

@@ -31,7 +31,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from ..control_loop import keeps_joint_limits
 from ..failsafe import brake_torque, holds
-from ..params import CONTROLLER, SIM, Config
+from ..params import CONTROLLER, SIM, Config, holdable_steps
 from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, answered_step, s_to_stamp, spin_node
 
 LATENCY_WINDOW = 4096      # states remembered for pairing a command with its state's publish time
@@ -50,6 +50,7 @@ class SimNode(Node):
         self.state = self.plant.state()
         self.command = None            # last command (zero-order hold in real-time mode)
         self.command_step = 0          # the state (step index) the current command answers
+        self.command_hold = None       # steps it may be held after its own, as its label says (None: unsaid)
         self.waiting = True            # lockstep: state published, command pending
         self.first_command = False
         self.braking = False
@@ -145,6 +146,7 @@ class SimNode(Node):
         if self.plant.steps - answered < LATENCY_WINDOW and sent == sent:   # not NaN
             self.latencies_s.append(time.perf_counter() - sent)
         self.command, self.command_step = tau, answered
+        self.command_hold = holdable_steps(msg.layout.dim)   # None: the command does not say
         self.last_cmd_wall = time.monotonic()
         self.first_command = True
         if self.braking:
@@ -195,13 +197,15 @@ class SimNode(Node):
 
         Real time: a command is applied for at most sim.max_hold_steps steps (a late controller
         leaves it held), and held only while it keeps the joints within their one-step bounds
-        (control_loop.keeps_joint_limits); then the brake until a fresh command arrives."""
+        (control_loop.keeps_joint_limits) and for no more steps than its label allows
+        (controller_node's command.hold_check: the energy rows); then the brake until a fresh
+        command arrives."""
         w0, k0 = start
         due = min(k0 + int((now - w0) / self.plant.dt) - self.plant.steps, 100)
         for _ in range(max(0, due)):
             age = self.plant.steps - self.command_step      # steps since the state it answers
             usable = (not self.braking and self.command is not None and self.command_sources <= 1
-                      and holds(age, self.cfg["sim.max_hold_steps"])
+                      and holds(age, self.cfg["sim.max_hold_steps"], self.command_hold)
                       and (age == 0 or keeps_joint_limits(self.plant, self.state, self.command,
                                                           self.cfg["limits.braking_acceleration_rad_s2"])))
             if usable:
