@@ -246,7 +246,11 @@ def main(argv=None) -> int:
                 "(`yielding_speed_growth_m_s`; the controller applies the decay along its 30 Hz tracker's normal, "
                 "which is not the true one); relaxed ticks by the arm's share at every pair whose row held, the "
                 "relaxed rows counted per pair (`relaxed_pairs`). Relaxed here mostly for the input's own faults "
-                "(keypoints beyond their bounds, more pairs than rows).")
+                "(keypoints beyond their bounds, more pairs than rows). The held and braked steps of the 1 kHz "
+                "run (`ticks_not_applied`: no tick's answer, so nothing says which pairs yield) by the arm's share "
+                "of S (`max_robot_share_excess_not_applied_J`); S itself on them "
+                "(`max_energy_excess_not_applied_J`) includes the person's own approach, the hand pushing into "
+                "an arm that brakes.")
         readme.write_text(replace_block(readme.read_text(), SCENARIO, note + "\n\n" + table))
         print(f"wrote the table into {readme}")
     print(f"\nwrote {a.out}/{SCENARIO}_*.png, _metrics.json, _table.md")
