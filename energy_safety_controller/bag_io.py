@@ -33,12 +33,46 @@ def _pair_rows(msg) -> dict:
     return {"pairs": names, **{f: data[:, i] for i, f in enumerate(fields)}}
 
 
+def _led_to(c: np.ndarray, effort: np.ndarray) -> bool:
+    """Whether the command c led to a state whose applied torque is `effort` (clip(c), exactly)."""
+    return len(c) == len(effort) and bool(np.all((c == effort) | ((np.abs(c) > np.abs(effort))
+                                                                  & (np.sign(c) == np.sign(effort)))))
+
+
+def match_commands(state_ns, efforts, cmds, labels, window: int = 20) -> np.ndarray:
+    """τ_cmd per state: the command applied in the step from it (NaN: none, or the sim held or
+    braked). The state after step k carries clip(τ_cmd,k) as effort. A command labelled with the
+    state's stamp whose values give that effort is it; otherwise the next of the next `window`
+    commands in the stream (receive order) that gives it (unlabelled commands). The label comes
+    first: a recorder that matched the command topic before /joint_states has commands for states
+    it never saw ahead of the stream, and the window alone never reached past them."""
+    nj = len(efforts[0]) if efforts else 0
+    first = {}
+    for j, ns in enumerate(labels):
+        if ns is not None:
+            first.setdefault(ns, j)
+    tau_cmd = np.full((len(state_ns), nj), np.nan)
+    ci = 0
+    for k in range(len(state_ns) - 1):
+        e = efforts[k + 1]
+        j = first.get(state_ns[k])
+        if j is not None and _led_to(cmds[j], e):
+            tau_cmd[k], ci = cmds[j], max(ci, j + 1)
+            continue
+        for j in range(ci, min(ci + window, len(cmds))):
+            if _led_to(cmds[j], e):
+                tau_cmd[k], ci = cmds[j], j + 1
+                break
+    return tau_cmd
+
+
 def read_run(bag: Path) -> dict:
     """Arrays from the bag: states (deduplicated by stamp), commands, obstacle points, contacts."""
     store = get_typestore(Stores.ROS2_JAZZY)
     states, cmds, obstacles, contacts, energy, solver, params = {}, [], [], [], [], [], []
     keypoints, link_contacts = [], []
     answers = {}   # stamp [ns] of a state -> the first command labelled as answering it
+    labels = []    # per command: the stamp [ns] it answers (None: unlabelled)
     with AnyReader([Path(bag)], default_typestore=store) as reader:
         for conn, t_rx, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
@@ -49,6 +83,7 @@ def read_run(bag: Path) -> dict:
             elif conn.topic == "/effort_controller/commands":
                 cmds.append((t_rx, np.array(msg.data)))
                 stamp_ns = answered_stamp_ns(msg.layout.dim)
+                labels.append(stamp_ns)
                 if stamp_ns is not None:
                     answers.setdefault(stamp_ns, cmds[-1][1])
             elif conn.msgtype == "geometry_msgs/msg/PointStamped":
@@ -75,20 +110,9 @@ def read_run(bag: Path) -> dict:
     if not keys:
         raise ValueError(f"{bag}: no /joint_states")
     t = np.array([states[k][0] for k in keys])
-    # Float64MultiArray has no stamp, and receive order across topics is not publication order.
-    # The state after step k carries the applied torque clip(τ_cmd,k) as effort: command k is the
-    # next one in the command stream whose unclipped components equal that effort exactly.
-    effort = [states[k][4] for k in keys]
-    nj = len(states[keys[0]][2])
-    tau_cmd = np.full((len(keys), nj), np.nan)
-    ci = 0
-    for k in range(len(keys) - 1):
-        e = effort[k + 1]
-        for j in range(ci, min(ci + 20, len(cmds))):
-            c = cmds[j][1]
-            if len(c) == nj and np.all((c == e) | ((np.abs(c) > np.abs(e)) & (np.sign(c) == np.sign(e)))):
-                tau_cmd[k], ci = c, j + 1
-                break
+    # Float64MultiArray has no stamp, and receive order across topics is not publication order:
+    # commands are paired with states by their label and the effort they led to (match_commands)
+    tau_cmd = match_commands(keys, [states[k][4] for k in keys], [c for _, c in cmds], labels)
     return {"t": t, "names": states[keys[0]][1], "q": np.array([states[k][2] for k in keys]),
             "qd": np.array([states[k][3] for k in keys]), "tau": np.array([states[k][4] for k in keys]),
             "tau_cmd": tau_cmd, "commands_recorded": len(cmds), "obstacles": obstacles,

@@ -3,7 +3,7 @@ from pathlib import Path
 
 import numpy as np
 
-from energy_safety_controller.bag_io import plant_log
+from energy_safety_controller.bag_io import match_commands, plant_log
 from energy_safety_controller.experiments import load_scenario
 from energy_safety_controller.obstacle_motion import interpolate_samples, obstacle_position
 from energy_safety_controller.simulation import run
@@ -68,3 +68,25 @@ def test_a_state_after_a_held_or_braked_step_is_not_judged_as_the_ticks_result()
     marked = np.flatnonzero(out == NOT_APPLIED) + 1          # the log starts after the first state
     assert sorted(marked) == held
     assert np.all(np.delete(out, np.array(held) - 1) == 0)
+
+
+def test_commands_recorded_before_the_first_recorded_state_do_not_hide_the_rest():
+    """A recorder that matched the command topic before /joint_states (a fresh-clone make test,
+    the respawn test's bag: no τ_cmd paired at all): here 460 commands answer states the bag
+    never saw, then the run. Each recorded state's
+    command is found by its label (before, the 20-command window never got past the first ones:
+    every τ_cmd NaN). An unlabelled stream is still paired by the window, and a state whose step
+    applied something else (a held or braked step) gets none."""
+    rng = np.random.default_rng(3)
+    n_lost, n = 460, 300
+    cmds = [rng.normal(0, 10, 7) for _ in range(n_lost + n)]
+    labels = [k * 1_000_000 for k in range(n_lost + n)]          # command k answers state k (1 ms)
+    state_ns = labels[n_lost:]
+    efforts = [np.zeros(7)] + [np.clip(c, -5, 5) for c in cmds[n_lost:-1]]   # state k+1: clip(command k)
+    efforts[150] = np.full(7, 0.123)           # step 149 applied something else (braked)
+    tau = match_commands(state_ns, efforts, cmds, labels)
+    ok = np.all(np.isfinite(tau), axis=1)
+    assert ok[:-1].sum() == n - 2 and not ok[149] and not ok[-1]
+    assert np.array_equal(tau[10], cmds[n_lost + 10])
+    tau_unlabelled = match_commands(state_ns, efforts, cmds[n_lost:], [None] * n)
+    assert np.array_equal(np.isfinite(tau_unlabelled), np.isfinite(tau))
