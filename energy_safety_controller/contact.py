@@ -18,7 +18,7 @@ RETRACT_KP_1_S2, RETRACT_KD_1_S = 400.0, 40.0   # the back-off's joint-space PD 
 PATH_STEP_M = 1e-3                              # the tip's path is remembered at this spacing
 PATH_POINTS = 1000                              # ... this many points (1 m of path at most)
 IDENTIFY_RCOND = 1e-2                           # least squares: singular values below this × the largest are dropped
-IDENTIFY_TIE = 0.02                             # fits within this fraction of ‖r‖ are a tie
+IDENTIFY_TIE_THRESHOLDS = 0.8                   # least squares: misfits (in thresholds) this close are a tie
 WRENCH_JOINTS = 6                               # from this many joints above the contact, r fixes the whole wrench
 PERCEIVED_FIT = 0.3                             # a perceived pair explains r when ‖r + f g‖ ≤ this × ‖r‖
 BASELINE_TAU_S = 0.1                            # the model error's residual: a low-pass of r over contact-free ticks
@@ -90,7 +90,8 @@ def isolate(residual: np.ndarray, threshold: np.ndarray) -> int:
     return int(over[-1]) if over.size else -1
 
 
-def identify(robot: RobotModel, residual: np.ndarray, joint: int, link_frames, tip_frame: int):
+def identify(robot: RobotModel, residual: np.ndarray, joint: int, link_frames, tip_frame: int,
+             threshold: np.ndarray):
     """(F̂ [N] on the arm, the point it is taken at, how, the joint whose link it is on) from r.
 
     The contact is on the link of the isolated joint or beyond it: a push whose line passes
@@ -98,9 +99,11 @@ def identify(robot: RobotModel, residual: np.ndarray, joint: int, link_frames, t
     Each candidate link is a segment from its origin to the next link's (the last: to the tip).
     With ≥ WRENCH_JOINTS joints up to the contact and away from a singularity, r = J_6ᵀ w fixes the
     wrench w at the link's origin: F̂ is its force whatever the point, and the link is the
-    candidate nearest its line of action. Otherwise, the least-squares force over every joint at
-    each candidate's middle and end: the best fit names the point and its link (a tie keeps the
-    one nearer the isolated joint). Needs robot.update() at the current state."""
+    candidate nearest its line of action. Otherwise, the least-squares force at each candidate's
+    middle and end, each joint's misfit in its `threshold` (the model error's scale): the
+    candidate nearest the isolated joint whose misfit is within IDENTIFY_TIE_THRESHOLDS of the
+    best names the point and its link (a later link's fit of the model error on its joints is no
+    evidence). Needs robot.update() at the current state."""
     n = joint + 1
     ends = [robot.point_jacobian(f) for f in list(link_frames[joint:]) + [tip_frame]]
     if n >= WRENCH_JOINTS:
@@ -117,15 +120,17 @@ def identify(robot: RobotModel, residual: np.ndarray, joint: int, link_frames, t
             gaps = [_segment_to_line(a, b, on_line, u) for (a, _), (b, _) in zip(ends[:-1], ends[1:])]
             k = int(np.argmin(gaps))
             return F, 0.5 * (ends[k][0] + ends[k + 1][0]), "wrench", joint + k
-    best, tie = None, IDENTIFY_TIE * float(np.linalg.norm(residual))
+    scale = 1.0 / np.asarray(threshold, float)
+    fits = []
     for k, ((a, Ja), (b, Jb)) in enumerate(zip(ends[:-1], ends[1:])):
         for point, J in (((a + b) / 2, (Ja + Jb) / 2), (b, Jb)):
+            A = J.T * scale[:, None]
             # singular directions (a point on a joint axis) left out, not amplified
-            F, *_ = np.linalg.lstsq(J.T, residual, rcond=IDENTIFY_RCOND)
-            err = float(np.linalg.norm(J.T @ F - residual))
-            if best is None or err < best[0] - tie:
-                best = (err, F, point, joint + k)
-    return best[1], best[2], "force at the best-fitting point", best[3]
+            F, *_ = np.linalg.lstsq(A, residual * scale, rcond=IDENTIFY_RCOND)
+            fits.append((float(np.linalg.norm(A @ F - residual * scale)), F, point, joint + k))
+    best = min(f[0] for f in fits) + IDENTIFY_TIE_THRESHOLDS
+    _, F, point, j = next(f for f in fits if f[0] <= best)
+    return F, point, "force at the best-fitting point", j
 
 
 @dataclass(frozen=True)
@@ -233,7 +238,7 @@ class ContactMonitor:
                 s.method = "perceived pair"
             else:
                 s.force_N, s.point_m, s.method, joint = identify(self.robot, r_contact, joint, self.link_frames,
-                                                                 self.tip_frame)
+                                                                 self.tip_frame, p.threshold_N_m)
                 s.joint, s.link = joint, self.link_names[joint]
         elif prev.reacting:
             return self._release(t, s, prev, p)

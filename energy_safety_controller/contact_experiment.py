@@ -258,12 +258,7 @@ def randomised_contacts(n: int, seed: int = 0, settle_s: float = 0.2, press_s: f
                                           physicsClientId=plant.client)
                 s = plant.step(tau)
             truth = 7 if link == "lwr_tool" else int(link.rsplit("_", 1)[1])   # the joint that moves it
-            # the force's torque on that joint, from the plant's own kinematics: none for a push
-            # through the joint's axis, and then no joint torque tells this link from the one before
-            o, R = plant.link_pose(f"lwr_link_{truth}")
-            axis = R @ np.array(pb.getJointInfo(plant.robot, plant.joints[truth - 1],
-                                                physicsClientId=plant.client)[13])
-            own = float(np.cross(world_point - o, force) @ axis)
+            own = own_joint_torque(plant, truth, world_point, force)
             c = tel.contact
             out.append({"link": link, "force_N": float(np.linalg.norm(force)), "ramp_s": ramp_s,
                         "detected_before_the_force": early,
@@ -277,6 +272,14 @@ def randomised_contacts(n: int, seed: int = 0, settle_s: float = 0.2, press_s: f
         finally:
             plant.close()
     return out
+
+
+def own_joint_torque(plant, joint: int, point, force) -> float:
+    """The torque [N·m] a force at a world point puts on joint `joint` (1-based), from the plant's
+    own kinematics: none for a push through the joint's axis, and then no joint torque tells that
+    joint's link from the one before."""
+    o, axis = plant.joint_axis(joint - 1)
+    return float(np.cross(np.asarray(point) - o, force) @ axis)
 
 
 def summarise_cases(cases: list[dict]) -> dict:

@@ -223,6 +223,14 @@ class LWRPlant:
         pos, orn = pb.multiplyTransforms(st[0], st[1], shape[5], shape[6])
         return np.array(pos), np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
 
+    def joint_axis(self, j: int):
+        """(a world point on joint j's axis, its world unit axis), j 0-based. PyBullet gives the axis
+        in the child link's inertial frame, not its URDF frame (link_pose); the URDF origin is on it."""
+        c, li = self.client, self.joints[j]
+        st = pb.getLinkState(self.robot, li, computeForwardKinematics=1, physicsClientId=c)
+        R = np.array(pb.getMatrixFromQuaternion(st[1])).reshape(3, 3)
+        return np.array(st[4]), R @ np.array(pb.getJointInfo(self.robot, li, physicsClientId=c)[13])
+
     def move_obstacle(self, name: str, position) -> None:
         position = np.asarray(position, float)
         if position.shape != (3,) or not np.all(np.isfinite(position)):

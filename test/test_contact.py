@@ -24,6 +24,38 @@ def test_isolation_is_the_highest_joint_over_its_threshold():
     assert isolate(np.array([-5.0, 0, 0, 0, 0, 0, -0.6]), th) == 6
 
 
+def test_a_push_on_a_proximal_link_is_not_named_beyond_the_isolated_joint():
+    """A push on link 2 or 4 (over half its own joint's threshold) with model error on the later
+    joints under the isolation ratio: r up to that link fixes no wrench, and a later link's fit of
+    that error is no evidence; identify keeps the isolated link (the unweighted best fit named
+    link 4 for one of the ten pushes on link 2 before)."""
+    from energy_safety_controller.contact import ISOLATE_RATIO, identify
+    rng = np.random.default_rng(11)
+    robot, mon, p = _monitor()
+    th = p.threshold_N_m
+    named = []
+    for k in range(20):
+        q = Q0 + rng.uniform(-0.3, 0.3, 7)
+        robot.update(q, np.zeros(7))
+        joint = 1 if k % 2 else 3                    # links 2 and 4
+        a, _ = robot.point_jacobian(mon.link_frames[joint])
+        b, _ = robot.point_jacobian(mon.link_frames[joint + 1])
+        fid = mon.link_frames[joint]
+        for _ in range(1000):                        # a push its own joint feels
+            point = a + rng.uniform(0.3, 1.0) * (b - a)
+            _, J = robot.point_jacobian(fid, robot.data.oMf[fid].rotation.T @ (point - a))
+            F = rng.normal(size=3)
+            F *= 150.0 / np.linalg.norm(F)
+            r = J.T @ F
+            if abs(r[joint]) > 0.5 * th[joint]:
+                break
+        assert abs(r[joint]) > 0.5 * th[joint]
+        r[joint + 1:] += rng.uniform(-0.8, 0.8, 6 - joint) * ISOLATE_RATIO * th[joint + 1:]
+        assert isolate(r, ISOLATE_RATIO * th) == joint
+        named.append(identify(robot, r, joint, mon.link_frames, mon.tip_frame, th)[3])
+    assert named == [1 if k % 2 else 3 for k in range(20)], str(named)
+
+
 def _monitor(release_s=0.05):
     robot = RobotModel(default_urdf(), LWR_JOINTS)
     cfg = Config(CONTROLLER).replace({"contact.release_s": release_s})
@@ -231,7 +263,7 @@ def test_force_rows_hold_a_pressing_arm_at_the_parts_quasi_static_limit():
     assert with_row <= 1.1 * 60.0 and without > 4 * 60.0, (with_row, without)
     assert out["ticks_by_status"]["solved"] == len(out["log"]["t"])   # the rows held: every tick solved
     # the contact is seen: F̂ along the perceived pair's normal names the pressing link, the tool on
-    # joint 7 (from r alone: joint 6), and its force against the plant's within 15 %
+    # joint 7 (from r alone: joint 4 at the first tick), and its force against the plant's within 15 %
     from energy_safety_controller.metrics import contact_metrics
     m = contact_metrics(out["log"], 0, 60.0, out["controller"].robot.velocity_limit)
     assert m["detected_joint"] == 7 and m["force_estimate_error_median"] <= 0.15, m
@@ -247,3 +279,74 @@ def test_force_rows_in_points_mode():
     assert with_row <= 1.1 * 60.0, with_row
     m = contact_metrics(out["log"], 0, 60.0, out["controller"].robot.velocity_limit)
     assert m["detected_joint"] == 7 and m["force_estimate_error_median"] <= 0.15, m
+
+
+def test_a_pushes_torque_on_its_links_own_joint_is_the_models_at_random_states():
+    """The randomised contacts' "observable" (the push's torque on its link's own joint, from the
+    plant) against the model's J_Cᵀ F at that point, at random states and points."""
+    import pinocchio as pin
+    from energy_safety_controller.contact_experiment import own_joint_torque
+    rng = np.random.default_rng(7)
+    robot = RobotModel(str(default_urdf()), LWR_JOINTS)
+    for _ in range(4):
+        q = rng.uniform(-1.5, 1.5, 7)
+        plant = LWRPlant(str(default_urdf()), LWR_JOINTS, 1e-3, q)
+        try:
+            pin.forwardKinematics(robot.model, robot.data, q)
+            pin.computeJointJacobians(robot.model, robot.data, q)
+            pin.updateFramePlacements(robot.model, robot.data)
+            for j in range(1, 8):
+                fid = robot.model.getFrameId(f"lwr_link_{j}")
+                o = robot.data.oMf[fid].translation
+                point, force = o + rng.uniform(-0.1, 0.1, 3), rng.uniform(-50.0, 50.0, 3)
+                J = pin.getFrameJacobian(robot.model, robot.data, fid, pin.LOCAL_WORLD_ALIGNED)
+                Jp = J[:3] - pin.skew(point - o) @ J[3:]
+                assert own_joint_torque(plant, j, point, force) == pytest.approx(float(Jp[:, j - 1] @ force),
+                                                                                 rel=1e-5, abs=1e-5), j
+        finally:
+            plant.close()
+
+
+def test_a_radial_push_on_link_3_puts_the_torques_of_a_push_on_link_2_on_every_joint():
+    """Why isolation from the joints alone stays under 95 % (README, Contact): a push on link 3
+    through joint 3's axis (radial: the link is coaxial with its joint) puts on every joint the
+    torque of a push on link 2's surface, inward within the randomised contacts' friction cone;
+    from the plant's own kinematics (PyBullet), so no rule on r can tell the two links apart."""
+    import pybullet as pb
+    from energy_safety_controller.collision import shifted_linear_jacobians
+    plant = LWRPlant(str(default_urdf()), LWR_JOINTS, 1e-3, Q0)
+    try:
+        q = plant.state().q
+
+        def surface(link, theta, z):
+            origin, R = plant.collision_frame(link)
+            length, radius = pb.getCollisionShapeData(plant.robot, plant.link_index[link],
+                                                      physicsClientId=plant.client)[0][3][:2]
+            radial = R @ np.array([np.cos(theta), np.sin(theta), 0.0])
+            return origin + R @ np.array([0.0, 0.0, z * length]) + radius * radial, radial, R[:, 2]
+
+        def torque_jacobian(link, point):   # the point's linear Jacobian, from the plant
+            return shifted_linear_jacobians(plant.link_jacobian(link, q), point - plant.link_pose(link)[0])
+
+        a, radial_a, _ = surface("lwr_link_3", 1.0, 0.2)
+        tau_a = torque_jacobian("lwr_link_3", a).T @ (-80.0 * radial_a)
+        assert abs(tau_a[2]) < 1e-6 and np.all(tau_a[3:] == 0.0)
+        assert abs(tau_a[1]) > 0.3 * 14.0                    # detected on joint 2 (0.3 of its threshold)
+        found = 0
+        for theta in np.linspace(0.0, 2 * np.pi, 24, endpoint=False):
+            for z in (-0.3, 0.0, 0.3):
+                b, radial_b, axis_b = surface("lwr_link_2", theta, z)
+                J = torque_jacobian("lwr_link_2", b)[:, :2]
+                F0 = np.linalg.lstsq(J.T, tau_a[:2], rcond=None)[0]
+                null = np.cross(J[:, 0], J[:, 1])
+                null /= np.linalg.norm(null)
+                for lam in np.linspace(-200.0, 200.0, 81):   # the forces that give tau_a's torques
+                    F = F0 + lam * null
+                    inward = -float(F @ radial_b)
+                    if inward > 0 and np.linalg.norm(F + inward * radial_b) <= 0.3 * np.sqrt(2) * inward:
+                        tau_b = torque_jacobian("lwr_link_2", b).T @ F
+                        np.testing.assert_allclose(tau_b, tau_a, rtol=0, atol=1e-6)   # PyBullet: float32 poses
+                        found += 1
+        assert found, "no push on link 2 gives link 3's torques"
+    finally:
+        plant.close()
