@@ -310,8 +310,9 @@ def test_a_pushes_torque_on_its_links_own_joint_is_the_models_at_random_states()
 def test_a_radial_push_on_link_3_puts_the_torques_of_a_push_on_link_2_on_every_joint():
     """Why isolation from the joints alone stays under 95 % (README, Contact): a push on link 3
     through joint 3's axis (radial: the link is coaxial with its joint) puts on every joint the
-    torque of a push on link 2's surface, inward within the randomised contacts' friction cone;
-    from the plant's own kinematics (PyBullet), so no rule on r can tell the two links apart."""
+    torque of a push on link 2's surface, inward within the randomised contacts' friction cone and
+    force range; from the plant's own kinematics (PyBullet), so no rule on r can tell the two
+    links apart."""
     import pybullet as pb
     from energy_safety_controller.collision import shifted_linear_jacobians
     plant = LWRPlant(str(default_urdf()), LWR_JOINTS, 1e-3, Q0)
@@ -343,7 +344,8 @@ def test_a_radial_push_on_link_3_puts_the_torques_of_a_push_on_link_2_on_every_j
                 for lam in np.linspace(-200.0, 200.0, 81):   # the forces that give tau_a's torques
                     F = F0 + lam * null
                     inward = -float(F @ radial_b)
-                    if inward > 0 and np.linalg.norm(F + inward * radial_b) <= 0.3 * np.sqrt(2) * inward:
+                    if inward > 0 and np.linalg.norm(F + inward * radial_b) <= 0.3 * np.sqrt(2) * inward \
+                            and 30.0 <= np.linalg.norm(F) <= 150.0:   # as the randomised contacts
                         tau_b = torque_jacobian("lwr_link_2", b).T @ F
                         np.testing.assert_allclose(tau_b, tau_a, rtol=0, atol=1e-6)   # PyBullet: float32 poses
                         found += 1
