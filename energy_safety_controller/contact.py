@@ -60,8 +60,10 @@ class ContactState:
     residual_N_m: np.ndarray
     active: bool = False
     reacting: bool = False
-    joint: int = -1              # isolation: the joint whose link the contact is on (identify)
+    joint: int = -1              # the joint whose link the contact is estimated on (identify)
     link: str = ""
+    loaded_joint: int = -1       # isolation: the last joint r shows loaded; the contact is on its link or beyond
+    loaded_link: str = ""
     force_N: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # F̂ on the arm, base frame
     point_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # where F̂ is taken to act
     method: str = ""             # "wrench" (r fixes it) or "force at link" (least squares, point assumed)
@@ -73,10 +75,16 @@ class ContactState:
         return float(np.linalg.norm(self.force_N))
 
     def describe(self, reaction: str) -> str:
+        """One line: what is known (a seen pair, or the last loaded joint) apart from what is estimated."""
         f = self.force_N
         state = "in contact" if self.active else f"released {self.released_s:.3f} s, holding"
-        return (f"contact at {self.link} (joint {self.joint + 1}): F̂ = {self.force_norm_N:.1f} N "
-                f"[{f[0]:+.1f}, {f[1]:+.1f}, {f[2]:+.1f}] ({self.method}), {state}; reaction {reaction}")
+        force = f"F̂ = {self.force_norm_N:.1f} N [{f[0]:+.1f}, {f[1]:+.1f}, {f[2]:+.1f}]"
+        if self.method == "perceived pair":
+            where = f"contact at {self.link} (joint {self.joint + 1}, a pair perception sees): {force}"
+        else:
+            where = (f"contact from the joint torques: joint {self.loaded_joint + 1} the last loaded, so on "
+                     f"{self.loaded_link} or beyond; {force} estimated at {self.link} ({self.method})")
+        return f"{where}, {state}; reaction {reaction}"
 
 
 _NAN3 = np.full(3, np.nan)
@@ -232,6 +240,7 @@ class ContactMonitor:
             joint = isolate(r_contact, ISOLATE_RATIO * p.threshold_N_m)
             if joint < 0:   # under the thresholds, not yet released: the link with the most of them
                 joint = max(isolate(r, p.release_ratio * p.threshold_N_m), 0)
+            s.loaded_joint, s.loaded_link = joint, self.link_names[joint]
             seen = identify_perceived(r_contact, perceived) if perceived is not None and len(perceived) else None
             if seen is not None:
                 s.force_N, s.point_m, s.joint, s.link = seen
@@ -250,9 +259,10 @@ class ContactMonitor:
         """Released: the reaction holds for release_s after r fell under the release thresholds."""
         s.released_s = prev.released_s if prev.released_s == prev.released_s else t
         s.joint, s.link, s.force_N, s.point_m, s.method = prev.joint, prev.link, prev.force_N, prev.point_m, prev.method
+        s.loaded_joint, s.loaded_link = prev.loaded_joint, prev.loaded_link
         s.reacting = t - s.released_s < p.release_s
         if not s.reacting:
-            s.released_s, s.joint, s.link = math.nan, -1, ""
+            s.released_s, s.joint, s.link, s.loaded_joint, s.loaded_link = math.nan, -1, "", -1, ""
             s.force_N = s.point_m = _NAN3
         self.state = s
         return s

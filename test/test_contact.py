@@ -138,7 +138,31 @@ def test_unseen_hand_detected_within_10_ms_and_reacted_in_the_same_tick(unseen_h
     off = judge(*unseen_hand["off"])
     assert m["max_joint_speed_over_limit"] <= 1.06 and off["max_joint_speed_over_limit"] > 1.1
     statuses = [s for _, kind, s in out["statuses"] if kind == Outcome.CONTACT.name.lower()]
-    assert statuses and "contact at lwr_" in statuses[0] and "reaction retract" in statuses[0]
+    assert statuses and "contact from the joint torques" in statuses[0] and "reaction retract" in statuses[0]
+
+
+def test_a_contact_status_from_the_joints_states_what_r_shows_and_no_more(unseen_hand):
+    """Every contact status of the unseen hit (the tool and link 6 press the hand; nothing is seen)
+    names the last joint r shows loaded, which the plant's pressed link never precedes, and says
+    the contact lies on its link or beyond: the link it names for F̂ is an estimate."""
+    import re
+    scn, out = unseen_hand["default"]
+    log = out["log"]
+    per_link = np.asarray(log["unseen_link_force"])[:, 0, :]   # base, links 1-7, tool, ee
+    moved_by = np.array([0, 1, 2, 3, 4, 5, 6, 7, 7, 7])       # the joint that moves each
+    checked = 0
+    for t, kind, status in out["statuses"]:
+        if kind != "contact" or "in contact" not in status:
+            continue
+        row = int(np.searchsorted(log["t"], t - 1e-9))          # the tick at row j saw row j − 1
+        f = per_link[row - 1]
+        if f.sum() < 20.0:
+            continue
+        m = re.search(r"joint (\d) the last loaded, so on (\w+) or beyond", status)
+        assert m, status
+        assert moved_by[int(np.argmax(f))] >= int(m.group(1)), (status, f)
+        checked += 1
+    assert checked >= 10, checked
 
 
 def test_each_reaction_runs_in_the_tick_of_detection():
