@@ -92,11 +92,13 @@ def test_the_observer_residual_and_the_contact_go_out_with_units():
     from energy_safety_controller.ros.controller_node import contact_values, external_torque_message
     r = np.array([0.5, -12.0, 1.0, 3.0, 0.1, 0.0, 0.2])
     tel = Telemetry(1.25, contact=ContactState(r, active=True, reacting=True, joint=3, link="lwr_link_4",
-                                               force_N=np.array([3.0, -40.0, 0.0]), method="wrench"))
+                                               force_N=np.array([3.0, -40.0, 0.0]), method="wrench",
+                                               loaded_joint=2, loaded_link="lwr_link_3"))
     msg = external_torque_message(tel, 1.25, [f"j{i}" for i in range(7)])
     assert list(msg.effort) == r.tolist() and msg.name[6] == "j6"
     assert msg.header.stamp.sec == 1 and msg.header.stamp.nanosec == 250_000_000
     kv = {v.key: v.value for v in contact_values(tel)}
     assert kv["contact"] == "yes" and kv["contact_link"] == "lwr_link_4" and kv["contact_identified_by"] == "wrench"
     assert kv["contact_force_N"].startswith("40.1 [+3.0, -40.0, +0.0]")
+    assert kv["contact_on_or_beyond_link"] == "lwr_link_3"   # what r shows; contact_link is the estimate
     assert {v.key: v.value for v in contact_values(Telemetry(0.0, contact=ContactState(np.zeros(7))))}["contact"] == "no"

@@ -52,7 +52,8 @@ def contact_values(tel) -> list:
            KeyValue(key="external_torque_N_m", value=", ".join(f"{x:.2f}" for x in c.residual_N_m))]
     if c.link:
         f = c.force_N
-        out += [KeyValue(key="contact_link", value=c.link),
+        out += [KeyValue(key="contact_link", value=c.link),   # F̂'s link, estimated unless a pair is seen
+                KeyValue(key="contact_on_or_beyond_link", value=c.loaded_link or c.link),
                 KeyValue(key="contact_force_N", value=f"{c.force_norm_N:.1f} [{f[0]:+.1f}, {f[1]:+.1f}, {f[2]:+.1f}]"),
                 KeyValue(key="contact_identified_by", value=c.method)]
     return out
