@@ -39,6 +39,15 @@ def _led_to(c: np.ndarray, effort: np.ndarray) -> bool:
                                                                   & (np.sign(c) == np.sign(effort)))))
 
 
+def first_labelled(labels) -> dict:
+    """stamp [ns] of a state → the index of the first command labelled as answering it."""
+    first = {}
+    for j, ns in enumerate(labels):
+        if ns is not None:
+            first.setdefault(ns, j)
+    return first
+
+
 def match_commands(state_ns, efforts, cmds, labels, window: int = 20) -> np.ndarray:
     """τ_cmd per state: the command applied in the step from it (NaN: none, or the sim held or
     braked). The state after step k carries clip(τ_cmd,k) as effort. A command labelled with the
@@ -47,10 +56,7 @@ def match_commands(state_ns, efforts, cmds, labels, window: int = 20) -> np.ndar
     first: a recorder that matched the command topic before /joint_states has commands for states
     it never saw ahead of the stream, and the window alone never reached past them."""
     nj = len(efforts[0]) if efforts else 0
-    first = {}
-    for j, ns in enumerate(labels):
-        if ns is not None:
-            first.setdefault(ns, j)
+    first = first_labelled(labels)
     tau_cmd = np.full((len(state_ns), nj), np.nan)
     ci = 0
     for k in range(len(state_ns) - 1):
@@ -71,7 +77,6 @@ def read_run(bag: Path) -> dict:
     store = get_typestore(Stores.ROS2_JAZZY)
     states, cmds, obstacles, contacts, energy, solver, params = {}, [], [], [], [], [], []
     keypoints, link_contacts = [], []
-    answers = {}   # stamp [ns] of a state -> the first command labelled as answering it
     labels = []    # per command: the stamp [ns] it answers (None: unlabelled)
     with AnyReader([Path(bag)], default_typestore=store) as reader:
         for conn, t_rx, raw in reader.messages():
@@ -82,10 +87,7 @@ def read_run(bag: Path) -> dict:
                                                    np.array(msg.velocity), np.array(msg.effort), t_rx))
             elif conn.topic == "/effort_controller/commands":
                 cmds.append((t_rx, np.array(msg.data)))
-                stamp_ns = answered_stamp_ns(msg.layout.dim)
-                labels.append(stamp_ns)
-                if stamp_ns is not None:
-                    answers.setdefault(stamp_ns, cmds[-1][1])
+                labels.append(answered_stamp_ns(msg.layout.dim))
             elif conn.msgtype == "geometry_msgs/msg/PointStamped":
                 obstacles.append((conn.topic, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
                                   np.array([msg.point.x, msg.point.y, msg.point.z])))
@@ -113,6 +115,7 @@ def read_run(bag: Path) -> dict:
     # Float64MultiArray has no stamp, and receive order across topics is not publication order:
     # commands are paired with states by their label and the effort they led to (match_commands)
     tau_cmd = match_commands(keys, [states[k][4] for k in keys], [c for _, c in cmds], labels)
+    answers = {ns: cmds[j][1] for ns, j in first_labelled(labels).items()}   # stamp [ns] -> its first answer
     return {"t": t, "names": states[keys[0]][1], "q": np.array([states[k][2] for k in keys]),
             "qd": np.array([states[k][3] for k in keys]), "tau": np.array([states[k][4] for k in keys]),
             "tau_cmd": tau_cmd, "commands_recorded": len(cmds), "obstacles": obstacles,

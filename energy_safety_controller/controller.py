@@ -368,7 +368,7 @@ class SafetyController:
         the state it leads to, predicted on the model (the plant's semi-implicit Euler step) —
         for a robot that cannot check the rows itself (sim_node over DDS)."""
         q, qd = self._checked_state(q, qd, t)
-        M, b = self.robot.state_terms(q, qd)
+        M, b = self.robot.mass_matrix(q), self.robot.nonlinear_effects(q, qd)   # no kinematics: not used here
         tau = np.clip(np.asarray(tau, float), -self.robot.torque_limit, self.robot.torque_limit)
         qd_next = qd + self.dt * solve_spd(M, tau - b)
         return self.meets_energy_rows(t + self.dt, q + self.dt * qd_next, qd_next, tau)

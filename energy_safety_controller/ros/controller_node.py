@@ -53,7 +53,7 @@ def contact_values(tel) -> list:
     if c.link:
         f = c.force_N
         out += [KeyValue(key="contact_link", value=c.link),   # F̂'s link, estimated unless a pair is seen
-                KeyValue(key="contact_on_or_beyond_link", value=c.loaded_link or c.link),
+                KeyValue(key="contact_on_or_beyond_link", value=c.loaded_link),
                 KeyValue(key="contact_force_N", value=f"{c.force_norm_N:.1f} [{f[0]:+.1f}, {f[1]:+.1f}, {f[2]:+.1f}]"),
                 KeyValue(key="contact_identified_by", value=c.method)]
     return out
