@@ -108,9 +108,7 @@ def test_a_held_command_never_carries_a_joint_past_its_limits():
     duration = 12.0
     scn = load_scenario("free_motion", duration)
     clock = VirtualClock()
-    rng = np.random.default_rng(20151001)
-    stalls = {int(k): float(rng.uniform(1.2e-3, 3.5e-3))
-              for k in rng.choice(int(duration * 1000), int(duration * 100), replace=False)}
+    stalls = _random_stalls(20151001, duration)
     loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=lambda s: None)
     loop.stall = lambda k: clock.sleep(stalls.get(k, 0.0))
     loop.run(duration)
@@ -136,9 +134,7 @@ def test_a_held_command_never_takes_a_pair_over_its_energy_limit(seed):
     duration = 10.0
     scn = load_scenario("collision_constrained", duration)
     clock = VirtualClock()
-    rng = np.random.default_rng(seed)
-    stalls = {int(k): float(rng.uniform(1.2e-3, 3.5e-3))
-              for k in rng.choice(int(duration * 1000), int(duration * 100), replace=False)}
+    stalls = _random_stalls(seed, duration)
     loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=lambda s: None)
     recorder = RunRecorder(plant.joint_names)
     loop.on_period = recorder.add
@@ -163,12 +159,23 @@ def test_a_held_command_never_takes_a_pair_over_its_energy_limit(seed):
     assert m["joint_velocity_violations"] == 0 and m["joint_position_violations"] == 0
 
 
+def _random_stalls(seed, duration_s) -> dict:
+    """Update index → stall [s]: 1.2–3.5 ms on 10 % of the updates, seeded."""
+    rng = np.random.default_rng(seed)
+    return {int(k): float(rng.uniform(1.2e-3, 3.5e-3))
+            for k in rng.choice(int(duration_s * 1000), int(duration_s * 100), replace=False)}
+
+
+def _reset(plant, state) -> None:
+    for j, qj, vj in zip(plant.joints, state.q, state.qd):
+        pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
+
+
 def _plant_excess(plant, scn, state) -> float:
     """max over pairs of S − E_limit(d) [J] at `state`, measured in the plant (PyBullet's state
     after resetting it there) against the obstacles' true motion at state.t_s."""
     c = scn.controller
-    for j, qj, vj in zip(plant.joints, state.q, state.qd):
-        pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
+    _reset(plant, state)
     lim = EnergyLimitParams(c["safety.E_safe_J"], c["safety.k_N"], c["safety.d_safe_m"], c["safety.d_max_m"])
     out = []
     for probe in safety_probes(plant, c):
@@ -181,8 +188,7 @@ def _plant_excess(plant, scn, state) -> float:
 
 
 def _step_from(plant, state, tau):
-    for j, qj, vj in zip(plant.joints, state.q, state.qd):
-        pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
+    _reset(plant, state)
     return plant.step(tau)
 
 
@@ -265,9 +271,7 @@ def test_a_held_command_keeps_the_arms_share_under_every_limit_with_a_person():
             move_person(plant, scn.sim, smp[1])
 
     clock = VirtualClock()
-    rng = np.random.default_rng(11)
-    stalls = {int(k): float(rng.uniform(1.2e-3, 3.5e-3))
-              for k in rng.choice(int(duration * 1000), int(duration * 100), replace=False)}
+    stalls = _random_stalls(11, duration)
     loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"],
                                       scn.controller["limits.braking_acceleration_rad_s2"], link_contacts=True),
                        ctrl, scn.sim["sim.max_hold_steps"], realtime=True, clock=clock, sleep=clock.sleep,
