@@ -22,6 +22,36 @@ def eigen_include() -> str:
              "looked for cmeel.prefix/include/eigen3 on sys.path, then include/eigen3 in the prefix, /usr and /usr/local")
 
 
+def pinocchio_prefix() -> Path:
+    """The prefix of Pinocchio's C++ headers and library: the pin wheel's cmeel prefix (PyPI), else
+    a ROS install's (ros-jazzy-pinocchio)."""
+    sites = [sysconfig.get_paths()["purelib"], *site.getsitepackages(), *sys.path]
+    candidates = [Path(p) / "cmeel.prefix" for p in sites if p] + [Path(sys.prefix), Path("/opt/ros/jazzy"), Path("/usr")]
+    for c in dict.fromkeys(candidates):
+        if (c / "include" / "pinocchio" / "algorithm" / "crba.hpp").exists() and \
+                any((c / lib / "libpinocchio_default.so").exists() for lib in ("lib", "lib64")):
+            return c
+    sys.exit("energy_safety_controller: Pinocchio's C++ headers and libpinocchio_default not found (pip install pin, "
+             "or the `pinocchio` rosdep key); looked in cmeel.prefix on sys.path, the prefix, /opt/ros/jazzy and /usr")
+
+
+def arm_model() -> Extension:
+    """The tick's compiled model stage (src/arm_model.cpp; dynamics.RobotModel is its reference),
+    against the Pinocchio that pinocchio's Python bindings load."""
+    import pybind11  # noqa: PLC0415 - tick_kernels() has checked it
+    prefix = pinocchio_prefix()
+    lib = next(str(prefix / d) for d in ("lib", "lib64") if (prefix / d / "libpinocchio_default.so").exists())
+    # the compile definitions of pinocchio's CMake target (lib/cmake/pinocchio/pinocchioTargets.cmake)
+    defs = [("BOOST_MPL_LIMIT_LIST_SIZE", "30"), ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
+            ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", None), ("BOOST_FUSION_INVOKE_MAX_ARITY", "12"),
+            ("PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", None), ("EIGEN_NO_DEBUG", None)]
+    return Extension(f"{package_name}._arm_model", ["src/arm_model.cpp"],
+                     include_dirs=[pybind11.get_include(), str(prefix / "include"), eigen_include()],
+                     define_macros=defs, library_dirs=[lib], libraries=["pinocchio_default"],
+                     runtime_library_dirs=[lib], language="c++",
+                     extra_compile_args=["-std=c++17", "-fvisibility=hidden", "-g0"])
+
+
 def tick_kernels() -> Extension:
     """The compiled kernels of the tick (src/tick_kernels.cpp; qp.py holds their Python references)."""
     try:
@@ -45,7 +75,7 @@ setup(
         ("share/" + package_name + "/config/body_regions", glob("config/body_regions/*.yaml")),
         ("share/" + package_name + "/urdf", glob("urdf/*.urdf")),
     ],
-    ext_modules=[tick_kernels()],
+    ext_modules=[tick_kernels(), arm_model()],
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="energy_safety_controller developers",

@@ -207,7 +207,7 @@ class ContactMonitor:
         contact distance (F̂ along the pair's normal where one explains r)."""
         self.set_gain(p.gain_1_s)
         if not self.state.reacting:
-            x = self.robot.data.oMf[self.tip_frame].translation
+            x = self.robot.frame_position(self.tip_frame)
             if not self.path:
                 self.path.append((np.array(q, float), x.copy()))
             else:
@@ -234,7 +234,7 @@ class ContactMonitor:
             if not prev.active:
                 s.onset_s = t
                 if p.reaction != "report":   # report only: nothing the arm does changes
-                    self.memory = (t, self.robot.data.oMf[self.tip_frame].translation.copy())
+                    self.memory = (t, self.robot.frame_position(self.tip_frame))
             # the contact's own torque: r less what the model error put in it before the contact
             r_contact = r - self.baseline
             joint = isolate(r_contact, ISOLATE_RATIO * p.threshold_N_m)
@@ -284,7 +284,7 @@ class ContactMonitor:
         s = self.state
         if self._retract is None or self._retract[0] != s.onset_s:
             back, length = np.asarray(q, float), 0.0
-            x_prev = self.robot.data.oMf[self.tip_frame].translation.copy()
+            x_prev = self.robot.frame_position(self.tip_frame)
             for q_k, x_k in reversed(self.path):
                 length += float(np.linalg.norm(x_prev - x_k))
                 back, x_prev = q_k, x_k

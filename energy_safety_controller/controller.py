@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .dynamics import RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along, solve_spd
+from .dynamics import CompiledRobotModel, RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along, solve_spd
 from .params import CONTROLLER, Config
 from .failsafe import Outcome, brake_decay
 from .qp import (VERIFY_ENERGY_J, EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, energy_excess,
@@ -155,6 +155,11 @@ class SafetyController:
             raise ValueError("SafetyController needs a controller_node Config")
         load_kernels(config["solver.kernels"])     # refused now, not at the first tick, if not built
         self.robot = RobotModel(urdf_path(config), config["joint_names"])
+        self.whole_arm = config["safety.coverage"] == "whole_arm"
+        # the model stage by solver.kernels: Pinocchio's C++ (points mode), or its Python bindings,
+        # the reference; the whole arm's geometry reads Pinocchio's Python data, so it keeps them
+        self._models = {"python": self.robot, "compiled": self.robot if self.whole_arm else
+                        CompiledRobotModel(urdf_path(config), config["joint_names"])}
         self.dt = config["control_period_s"]
         self.task_frame = self.robot.frame_id(config["control_frame"])
         frames = config["safety.frames"]
@@ -176,7 +181,6 @@ class SafetyController:
                                         config["obstacles.confirm_samples"])
                           for i in range(config["human.keypoint_count"])]
         self.tracks = self.obstacles + self.keypoints
-        self.whole_arm = config["safety.coverage"] == "whole_arm"
         if self.whole_arm:
             self.arm = ArmProtection(RobotGeometry(self.robot.model, urdf_path(config), config["safety.links"]),
                                      self._parts(config), config["safety.max_pairs"])
@@ -236,6 +240,7 @@ class SafetyController:
         cfg, self._pending = self._pending, None
         old = self.config
         self.config = cfg
+        self.robot = self.contact.robot = self._models[cfg["solver.kernels"]]   # each tick starts with state_terms
         self.contact_params = ContactParams.from_config(cfg)
         self.weights = QPWeights(
             task=np.array([cfg["task.weight_position"]] * 3 + [cfg["task.weight_orientation"]] * 3),

@@ -89,31 +89,108 @@ class RobotModel:
         J = pin.getFrameJacobian(self.model, self.data, frame_id, _LWA).copy()
         acc = pin.getFrameClassicalAcceleration(self.model, self.data, frame_id, _LWA)
         a = np.concatenate([acc.linear, acc.angular])
-        p = oMf.translation.copy()
-        if offset is not None and (offset[0] or offset[1] or offset[2]):
-            r = oMf.rotation @ offset
-            w = pin.getFrameVelocity(self.model, self.data, frame_id, _LWA).angular
-            J[:3] -= pin.skew(r) @ J[3:]
-            W = pin.skew(w)
-            a[:3] += pin.skew(a[3:]) @ r + W @ (W @ r)   # α×r + ω×(ω×r)
-            p = p + r
-        return FrameKinematics(p, oMf.rotation.copy(), J, a)
+        w = pin.getFrameVelocity(self.model, self.data, frame_id, _LWA).angular if _is_offset(offset) else None
+        return _offset_kinematics(oMf.translation.copy(), oMf.rotation.copy(), J, a, w, offset)
 
     def point_jacobian(self, frame_id: int, offset: np.ndarray | None = None):
         """(position, linear Jacobian (3, n)) of a frame's point from placements and joint
         Jacobians alone (predicted_terms is enough)."""
         oMf = self.data.oMf[frame_id]
         J = pin.getFrameJacobian(self.model, self.data, frame_id, _LWA)
-        Jv = J[:3].copy()
-        p = oMf.translation.copy()
-        if offset is not None and (offset[0] or offset[1] or offset[2]):
-            r = oMf.rotation @ offset
-            Jv -= pin.skew(r) @ J[3:]
-            p += r
-        return p, Jv
+        return _offset_point(oMf.translation.copy(), oMf.rotation, J, offset)
+
+    def frame_position(self, frame_id: int) -> np.ndarray:
+        """A frame's origin in the world (a copy); call update() or predicted_terms() first."""
+        return self.data.oMf[frame_id].translation.copy()
 
     def point_velocity(self, frame_id: int, qd: np.ndarray, offset=None) -> np.ndarray:
         return self.frame_kinematics(frame_id, offset).jacobian[:3] @ qd
+
+
+class CompiledRobotModel(RobotModel):
+    """RobotModel with its model stage in C++ (src/arm_model.cpp: Pinocchio's algorithms, one call
+    per state): the same model, handed over as numbers from the reference's pinocchio.Model, and
+    the same interface. Pinocchio's Python `data` is not updated; reading it is refused."""
+
+    def __init__(self, urdf_path: str, joint_names: list[str] | None = None):
+        super().__init__(urdf_path, joint_names)
+        try:
+            from . import _arm_model  # noqa: PLC0415
+        except ImportError:
+            raise RuntimeError("the compiled model stage energy_safety_controller._arm_model is not built "
+                               "(make install, colcon build); set solver.kernels: python") from None
+        self._arm = _arm_model.ArmModel(**model_numbers(self.model))
+        self.mass_matrix = self._arm.mass_matrix
+        self.nonlinear_effects = self._arm.nonlinear_effects
+        self.state_terms = self._arm.state_terms
+        self.predicted_terms = self._arm.predicted_terms
+        self.update = self._arm.update
+
+    @property
+    def data(self):
+        raise RuntimeError("CompiledRobotModel keeps no Pinocchio Python data (its state is in C++); "
+                           "use RobotModel where data is read")
+
+    @data.setter
+    def data(self, value) -> None:
+        self._reference_data = value
+
+    def frame_kinematics(self, frame_id: int, offset: np.ndarray | None = None) -> FrameKinematics:
+        p, R, J, a, w = self._arm.frame_kinematics(frame_id)
+        return _offset_kinematics(p, R, J, a, w, offset)
+
+    def point_jacobian(self, frame_id: int, offset: np.ndarray | None = None):
+        p, Jv = self._arm.point_jacobian(frame_id)
+        if not _is_offset(offset):
+            return p, Jv
+        p, R, J, _, _ = self._arm.frame_kinematics(frame_id)
+        return _offset_point(p, R, J, offset)
+
+    def frame_position(self, frame_id: int) -> np.ndarray:
+        return self._arm.point_jacobian(frame_id)[0]
+
+
+def model_numbers(model) -> dict:
+    """A revolute arm's pinocchio.Model as the numbers _arm_model.ArmModel is built from."""
+    joints = list(model.joints)[1:]
+    types = [j.shortname() for j in joints]
+    axes = [np.asarray(j.extract().axis, float) if t == "JointModelRevoluteUnaligned" else np.zeros(3)
+            for j, t in zip(joints, types)]
+    inertias = list(model.inertias)[1:]
+    frames = list(model.frames)[1:]
+    return {"types": types, "axes": axes, "parents": list(model.parents)[1:],
+            "placements": [p.homogeneous for p in list(model.jointPlacements)[1:]],
+            "masses": [float(i.mass) for i in inertias], "levers": [np.asarray(i.lever) for i in inertias],
+            "inertias": [np.asarray(i.inertia) for i in inertias], "armature": np.asarray(model.armature, float),
+            "frame_names": [f.name for f in frames], "frame_parents": [int(f.parentJoint) for f in frames],
+            "frame_placements": [f.placement.homogeneous for f in frames],
+            "gravity": np.asarray(model.gravity.linear, float)}
+
+
+def _is_offset(offset) -> bool:
+    return offset is not None and bool(offset[0] or offset[1] or offset[2])
+
+
+def _offset_kinematics(p, R, J, a, w, offset) -> FrameKinematics:
+    """A frame's kinematics moved to its point `offset` (frame coordinates): r = R·offset,
+    J_v −= [r]× J_ω, a += α×r + ω×(ω×r) (`w`: the frame's angular velocity)."""
+    if _is_offset(offset):
+        r = R @ offset
+        J[:3] -= pin.skew(r) @ J[3:]
+        W = pin.skew(w)
+        a[:3] += pin.skew(a[3:]) @ r + W @ (W @ r)
+        p = p + r
+    return FrameKinematics(p, R, J, a)
+
+
+def _offset_point(p, R, J, offset):
+    """(position, linear Jacobian) of a frame's point `offset`: J_v − [r]× J_ω, r = R·offset."""
+    Jv = J[:3].copy()
+    if _is_offset(offset):
+        r = R @ offset
+        Jv -= pin.skew(r) @ J[3:]
+        p = p + r
+    return p, Jv
 
 
 def solve_spd(A: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -154,7 +154,7 @@ SCHEMA: list[ParamSpec] = [
     # joint limits and solver
     _p("limits.braking_acceleration_rad_s2", "double_array", [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0], "rad/s^2", "deceleration assumed available to brake before a position limit: the QP's joint rows, and the robot side's check of a held command (a late answer is held only while it keeps the joints within those one-step bounds)", CS, length=7, range=(0.01, 1e4)),
     _p("solver.backend", "string", "daqp", "-", "QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP)", C, choices=("osqp", "daqp")),
-    _p("solver.kernels", "string", "compiled", "-", "the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification): compiled (C++ with Eigen, src/tick_kernels.cpp, built with the package) or python (qp.py, the reference they are tested equal to)", C, choices=("compiled", "python")),
+    _p("solver.kernels", "string", "compiled", "-", "the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification) and, in points mode, its model stage (M, b, placements, Jacobians, J̇q̇): compiled (C++: src/tick_kernels.cpp with Eigen, src/arm_model.cpp with Pinocchio's C++, built with the package) or python (qp.py, and Pinocchio's Python bindings: the reference they are tested equal to)", C, choices=("compiled", "python")),
     _p("solver.eps_abs", "double", 1e-7, "-", "OSQP absolute tolerance", C, range=(1e-12, 1e-2)),
     _p("solver.eps_rel", "double", 1e-7, "-", "OSQP relative tolerance", C, range=(1e-12, 1e-2)),
     _p("solver.max_iter", "int", 20000, "-", "OSQP iteration cap per solve", C, range=(10, 1000000)),
@@ -301,18 +301,25 @@ def _check_value(spec: ParamSpec, value) -> Any:
     return value
 
 
-def compiled_kernels_built() -> bool:
-    """Whether the tick's compiled kernels (src/tick_kernels.cpp) were built with the package."""
+COMPILED_EXTENSIONS = ("_tick_kernels", "_arm_model")   # src/tick_kernels.cpp, src/arm_model.cpp
+
+
+def compiled_kernels_built() -> str | None:
+    """None if the tick's compiled parts were built with the package, else the first one missing."""
     import importlib.util  # noqa: PLC0415
-    return importlib.util.find_spec("energy_safety_controller._tick_kernels") is not None
+    for name in COMPILED_EXTENSIONS:
+        if importlib.util.find_spec(f"energy_safety_controller.{name}") is None:
+            return f"energy_safety_controller.{name}"
+    return None
 
 
 def _cross_check(v: dict) -> None:
     """Rules that involve several parameters; `v` holds current values plus candidates."""
     def has(*names):
         return all(n in v for n in names)
-    if v.get("solver.kernels") == "compiled" and not compiled_kernels_built():
-        raise ParameterError("solver.kernels is 'compiled' but the extension energy_safety_controller._tick_kernels "
+    missing = compiled_kernels_built() if v.get("solver.kernels") == "compiled" else None
+    if missing:
+        raise ParameterError(f"solver.kernels is 'compiled' but the extension {missing} "
                              "is not built (make install, colcon build); set solver.kernels: python")
     if has("safety.d_safe_m", "safety.d_max_m") and not v["safety.d_safe_m"] < v["safety.d_max_m"]:
         raise ParameterError(f"safety.d_safe_m ({v['safety.d_safe_m']}) must be < safety.d_max_m "

@@ -102,3 +102,52 @@ def test_urdf_limits_and_mass_are_the_datasheet_values(robot):
     assert np.allclose(robot.torque_limit, [176, 176, 100, 100, 100, 38, 38])
     total = sum(i.mass for i in robot.model.inertias)
     assert 12.0 < total < 18.0
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    from energy_safety_controller.dynamics import CompiledRobotModel
+    return CompiledRobotModel(URDF)
+
+
+def test_the_compiled_model_stage_equals_pinocchios_python_bindings_at_random_states(robot, compiled, rng):
+    """src/arm_model.cpp against the reference: M, b, and every frame's placement, Jacobian, J̇q̇
+    and point Jacobian (at offsets too), at the state (q, q̇) and at a predicted q̂."""
+    worst = 0.0
+    for _ in range(30):
+        q, qd = random_state(robot, rng)
+        for a, b in zip(robot.state_terms(q, qd), compiled.state_terms(q, qd)):
+            worst = max(worst, float(np.max(np.abs(a - b))))
+        for f in range(robot.model.nframes):
+            off = rng.normal(size=3) * 0.1 if f % 2 else None
+            A, B = robot.frame_kinematics(f, off), compiled.frame_kinematics(f, off)
+            for x, y in zip((A.position, A.rotation, A.jacobian, A.bias_acceleration),
+                            (B.position, B.rotation, B.jacobian, B.bias_acceleration)):
+                worst = max(worst, float(np.max(np.abs(x - y))))
+        q_hat = q + 1e-3 * qd
+        worst = max(worst, float(np.max(np.abs(robot.predicted_terms(q_hat) - compiled.predicted_terms(q_hat)))))
+        for f in range(robot.model.nframes):
+            off = rng.normal(size=3) * 0.1
+            for x, y in zip(robot.point_jacobian(f, off), compiled.point_jacobian(f, off)):
+                worst = max(worst, float(np.max(np.abs(x - y))))
+            worst = max(worst, float(np.max(np.abs(robot.frame_position(f) - compiled.frame_position(f)))))
+        worst = max(worst, float(np.max(np.abs(robot.mass_matrix(q) - compiled.mass_matrix(q)))),
+                    float(np.max(np.abs(robot.nonlinear_effects(q, qd) - compiled.nonlinear_effects(q, qd)))))
+    assert worst <= 1e-12
+
+
+def test_the_compiled_model_refuses_bad_sizes_frames_joints_and_stale_reads(compiled):
+    from energy_safety_controller._arm_model import ArmModel
+    from energy_safety_controller.dynamics import model_numbers
+    with pytest.raises(ValueError, match="q needs one entry per joint"):
+        compiled.mass_matrix(np.zeros(6))
+    with pytest.raises(ValueError, match="qd needs one entry per joint"):
+        compiled.state_terms(np.zeros(7), np.zeros(8))
+    with pytest.raises(ValueError, match="frame index out of range"):
+        compiled.point_jacobian(compiled.model.nframes)
+    numbers = model_numbers(compiled.model)
+    numbers["types"] = ["JointModelPZ"] + numbers["types"][1:]
+    with pytest.raises(ValueError, match="JointModelPZ is not supported.*solver.kernels: python"):
+        ArmModel(**numbers)
+    with pytest.raises(RuntimeError, match="keeps no Pinocchio Python data"):
+        compiled.data   # noqa: B018 - the read is the test

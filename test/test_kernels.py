@@ -11,6 +11,7 @@ import pytest
 
 from energy_safety_controller import qp as Q
 from energy_safety_controller.qp import QPWeights, StackedRows, TorqueQP, load_kernels
+from conftest import URDF
 from test_qp import DT, random_problems
 
 PY, CC = load_kernels("python"), load_kernels("compiled")
@@ -144,6 +145,18 @@ def test_unknown_or_unbuilt_kernels_are_refused_in_one_line(monkeypatch):
     with pytest.raises(ParameterError, match="not built.*set solver.kernels: python"):   # at start, and live
         Config("controller_node", {"solver.kernels": "compiled"})
     assert Config("controller_node", {"solver.kernels": "python"})["solver.kernels"] == "python"
+
+
+def test_an_unbuilt_compiled_model_stage_is_refused_in_one_line(monkeypatch):
+    import energy_safety_controller as pkg
+    from energy_safety_controller.dynamics import CompiledRobotModel
+    from energy_safety_controller.params import Config, ParameterError
+    monkeypatch.delattr(pkg, "_arm_model", raising=False)
+    monkeypatch.setitem(sys.modules, "energy_safety_controller._arm_model", None)
+    with pytest.raises(RuntimeError, match="_arm_model is not built.*solver.kernels: python"):
+        CompiledRobotModel(URDF)
+    with pytest.raises(ParameterError, match="_arm_model is not built.*set solver.kernels: python"):
+        Config("controller_node", {"solver.kernels": "compiled"})
 
 
 @pytest.mark.parametrize("name", ["nearby_constrained", "collision_constrained"])
