@@ -13,6 +13,7 @@ import numpy as np
 from .dynamics import RobotModel
 from .failsafe import brake_torque
 from .momentum_observer import MomentumObserver
+from .packing import pack_vectors, unpack_vectors
 
 RETRACT_KP_1_S2, RETRACT_KD_1_S = 400.0, 40.0   # the back-off's joint-space PD along the path
 PATH_STEP_M = 1e-3                              # the tip's path is remembered at this spacing
@@ -52,6 +53,13 @@ class ContactParams:
                    cfg["contact.approach_speed_m_s"])
 
 
+def _unpickle_contact_state(data, lengths, active, reacting, joint, link, loaded_joint, loaded_link, method,
+                            onset_s, released_s) -> ContactState:
+    residual, force, point = unpack_vectors(data, lengths)
+    return ContactState(residual, active, reacting, joint, link, loaded_joint, loaded_link, force, point, method,
+                        onset_s, released_s)
+
+
 @dataclass
 class ContactState:
     """One tick's view of contact. `active`: over threshold now or not yet released; `reacting`:
@@ -69,6 +77,13 @@ class ContactState:
     method: str = ""             # "wrench" (r fixes it) or "force at link" (least squares, point assumed)
     onset_s: float = math.nan    # when this contact was detected
     released_s: float = math.nan  # when r fell under the release thresholds (NaN: still in contact)
+
+    def __reduce__(self):
+        """Pickled with its vectors packed (packing.py): it rides in every period's telemetry."""
+        data, lengths = pack_vectors((self.residual_N_m, self.force_N, self.point_m))
+        return _unpickle_contact_state, (data, lengths, self.active, self.reacting, self.joint, self.link,
+                                         self.loaded_joint, self.loaded_link, self.method, self.onset_s,
+                                         self.released_s)
 
     @property
     def force_norm_N(self) -> float:

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .failsafe import brake_torque, holds
+from .packing import pack_vectors, unpack_vectors
 from .qp import joint_acceleration_bounds, joint_bounds_met
 
 
@@ -99,6 +100,18 @@ class Period:
     exec_s: float = math.nan   # update()'s run time
     lateness_s: float = math.nan  # wake-up after the period's deadline
     cycle_s: float = math.nan     # wake-up → torque written (read + update + write), periods answered in time
+
+    def __reduce__(self):
+        """Pickled with its vectors packed (packing.py): the robot process sends every period."""
+        data, lengths = pack_vectors((self.q, self.qd, self.tau, self.tau_applied, self.contact_force_N))
+        return _unpickle_period, (data, lengths, self.t_s, self.kind, self.link_contacts, self.telemetry,
+                                  self.exec_s, self.lateness_s, self.cycle_s)
+
+
+def _unpickle_period(data, lengths, t_s, kind, link_contacts, telemetry, exec_s, lateness_s, cycle_s) -> Period:
+    q, qd, tau, tau_applied, contact_force_N = unpack_vectors(data, lengths)
+    return Period(t_s, q, qd, tau, kind, tau_applied, contact_force_N, link_contacts, telemetry, exec_s,
+                  lateness_s, cycle_s)
 
 
 @dataclass

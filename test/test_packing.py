@@ -1,0 +1,45 @@
+"""The robot process's records pickled compactly (packing.py) come back exactly as they were."""
+import math
+import pickle
+
+import numpy as np
+
+from energy_safety_controller.contact import ContactState
+from energy_safety_controller.control_loop import Period
+from energy_safety_controller.packing import pack_vectors, unpack_vectors
+
+
+def _same(a, b) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def test_vectors_come_back_bit_for_bit_with_nones_nan_and_empty_ones(rng):
+    vecs = [rng.normal(size=7), None, np.array([np.nan, np.inf, -0.0, 5e-324]), np.zeros(0), None]
+    back = unpack_vectors(*pack_vectors(vecs))
+    assert all(_same(a, b) for a, b in zip(vecs, back)) and len(back) == len(vecs)
+    back[0][0] = 1.0   # writable, as the arrays they stand for
+    assert unpack_vectors(*pack_vectors([None])) == [None]
+
+
+def test_a_period_and_its_contact_state_survive_the_pipe_exactly(rng):
+    c = ContactState(rng.normal(size=7), True, True, 3, "lwr_link_4", 4, "lwr_link_5", rng.normal(size=3),
+                     np.full(3, np.nan), "force at link", 1.25, math.nan)
+    for p in (Period(0.123, rng.normal(size=7), rng.normal(size=7), rng.normal(size=7), "held",
+                     tau_applied=rng.normal(size=7), contact_force_N=np.array([0.0, 12.5]),
+                     link_contacts={"hand": [0.0, 1.0]}, telemetry=None, exec_s=3e-4, lateness_s=2e-5, cycle_s=6e-4),
+              Period(0.124, rng.normal(size=7), rng.normal(size=7), rng.normal(size=7), "braked")):
+        back = pickle.loads(pickle.dumps(p, protocol=pickle.HIGHEST_PROTOCOL))
+        for f in ("q", "qd", "tau", "tau_applied", "contact_force_N"):
+            assert _same(getattr(p, f), getattr(back, f)), f
+        for f in ("t_s", "kind", "link_contacts", "telemetry"):
+            assert getattr(p, f) == getattr(back, f), f
+        for f in ("exec_s", "lateness_s", "cycle_s"):
+            assert _same(getattr(p, f), getattr(back, f)), f
+    back = pickle.loads(pickle.dumps(c, protocol=pickle.HIGHEST_PROTOCOL))
+    for f in ("residual_N_m", "force_N", "point_m", "onset_s", "released_s"):
+        assert _same(getattr(c, f), getattr(back, f)), f
+    for f in ("active", "reacting", "joint", "link", "loaded_joint", "loaded_link", "method"):
+        assert getattr(c, f) == getattr(back, f), f
