@@ -270,8 +270,9 @@ def readme_table(res: dict) -> str:
                   "then the brake law; held only while the joints stay within their bounds and the energy rows "
                   "of the state it is held at are met; make demo's 1 kHz column judges every step) and the task "
                   "cannot be tracked. The tick's "
-                  "arithmetic kernels are compiled (`solver.kernels`, (k)); its dynamics calls, rows, task and "
-                  "contact observer are still Python, and compiling them is the way to 1 kHz from here."]
+                  "arithmetic kernels and, in points mode, its model stage are compiled (`solver.kernels`, (k)); "
+                  "its rows, task, contact observer and solver calls are still Python, and compiling them is the "
+                  "way to 1 kHz from here."]
         base = st.get("all_on", {}).get("missed_fraction")
         if base is not None:
             helps = [k[:-4].replace("_", " ") for k, v in st.items() if k != "all_on" and
