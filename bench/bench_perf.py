@@ -149,6 +149,13 @@ def _replay(config, calls, idle_s: float = 0.0) -> _Timer:
     return timer
 
 
+def random_state_config(config):
+    """The configuration for a replay of independent random states: contact detection off, since
+    no dynamics join one state to the next and the momentum observer would see a contact at every
+    tick (its residual is still computed: the observer's cost stays in the tick)."""
+    return config.replace({"contact.enabled": False})
+
+
 def random_zone_inputs(config, n: int, seed: int, speed_fraction: float = 0.3,
                        sample_interval_s: float = 0.01, zone_set=("stop", "working", "free")) -> list:
     """n random viable states (within the joint limits, |q̇| ≤ speed_fraction of the velocity
@@ -551,7 +558,7 @@ PAIRS_ZONES = ("working", "free")   # most ticks are feasible: the nominal path'
 def pairs_scaling(base, ticks: int, seed: int) -> dict:
     out = {}
     for n, (f, o) in PAIR_LAYOUTS.items():
-        cfg = pairs_config(base, f, o).replace({"solver.backend": DEFAULT_BACKEND})
+        cfg = random_state_config(pairs_config(base, f, o).replace({"solver.backend": DEFAULT_BACKEND}))
         log(f"(e) {n} pairs ({f} points × {o} obstacles), {ticks} random states")
         out[str(n)] = replay(cfg, random_zone_inputs(cfg, ticks, seed, PAIRS_SPEED_FRACTION,
                                                      zone_set=PAIRS_ZONES))
@@ -611,13 +618,14 @@ def main(argv=None) -> int:
     scn = load_scenario("nearby_constrained", a.ticks * dt)
     log(f"(a) closed loop nearby_constrained, {a.ticks} ticks (recording the controller's inputs)")
     calls, _ = record_inputs(scn)
-    rnd_cfg = scn.controller
+    rnd_cfg = random_state_config(scn.controller)
     rnd = random_zone_inputs(rnd_cfg, a.ticks, a.seed)
     res["tick"] = {}
     for backend in ("osqp", "daqp"):
         cfg = scn.controller.replace({"solver.backend": backend})
         log(f"(a) replay, {backend}")
-        res["tick"][backend] = {"nearby_constrained": replay(cfg, calls), "random_zones": replay(cfg, rnd)}
+        res["tick"][backend] = {"nearby_constrained": replay(cfg, calls),
+                                "random_zones": replay(random_state_config(cfg), rnd)}
     computes = np.cumsum([kind == "compute" for kind, _ in calls])
     n_idle = int(np.searchsorted(computes, IDLE_TICKS)) + 1      # the calls up to the IDLE_TICKS-th tick
     log(f"(a) replay, {DEFAULT_BACKEND}, sleeping {IDLE_S * 1e6:.0f} µs before each tick (as in a node)")

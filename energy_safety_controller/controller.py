@@ -253,6 +253,7 @@ class SafetyController:
         for ob, r, b in zip(self.obstacles, cfg["obstacles.radii_m"], obstacle_bounds(cfg)):
             ob.radius_m, ob.bounds, ob.timeout_s = r, b, cfg["obstacles.timeout_s"]
             ob.confirm_samples = cfg["obstacles.confirm_samples"]
+        self._radii = np.array([ob.radius_m for ob in self.obstacles], float)
         kb = ObstacleBounds(cfg["human.max_speed_m_s"], cfg["human.max_acceleration_m_s2"])
         for kp in self.keypoints:
             kp.bounds, kp.timeout_s = kb, cfg["obstacles.timeout_s"]
@@ -741,10 +742,11 @@ class SafetyController:
 
     def _point_rows(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow]:
         """Points mode (the paper): each safety point against each sphere obstacle (pair k =
-        point f, obstacle j: k = f·O + j). From BATCH_MIN_PAIRS pairs on, all pairs at once
-        (_point_rows_batch, the same values); below, pair by pair: numpy's per-call cost exceeds
-        the work on a few 3-vectors."""
-        if len(self._pair_fj) >= BATCH_MIN_PAIRS:
+        point f, obstacle j: k = f·O + j). With the compiled kernels, or from BATCH_MIN_PAIRS
+        pairs on, all pairs at once (_point_rows_batch, the kernels' point_pairs: the same
+        values); below, with the Python kernels, pair by pair: numpy's per-call cost exceeds the
+        work on a few 3-vectors."""
+        if len(self._pair_fj) >= BATCH_MIN_PAIRS or self.qp.kernels.name == "compiled":
             return self._point_rows_batch(qd, M, M_hat, current, now, nxt, tel)
         robot, cfg = self.robot, self.config
         enabled = cfg["safety.enabled"]
@@ -777,53 +779,43 @@ class SafetyController:
         return rows
 
     def _point_rows_batch(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow]:
-        """_point_rows, every pair at once."""
-        robot, cfg, lp = self.robot, self.config, self.limit_params
+        """_point_rows, every pair at once (the kernels' point_pairs)."""
+        robot, cfg = self.robot, self.config
         enabled = cfg["safety.enabled"]
-        indicator = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
-        obstacles, pts, f_of, j_of = self.obstacles, self.safety_points, self._pair_point, self._pair_obstacle
+        obstacles, pts = self.obstacles, self.safety_points
         no = len(obstacles)
         now, nxt = now[:no], nxt[:no]
-        radius = np.array([ob.radius_m for ob in obstacles])[j_of]
+        seen = np.array([e.state is not TrackState.UNSEEN for e in now])
+        live = np.array([enabled and e.state is TrackState.TRACKING for e in nxt], bool)
+        hat = [robot.point_jacobian(fid, off) for _, fid, off in pts] if live.any() else current
 
-        def geometry(points, estimates):
-            c = np.array([_NOWHERE if e is None else e.position for e in estimates])[j_of]
-            v = np.array([_NOWHERE if e is None else e.velocity for e in estimates])[j_of]
-            J = np.array([Jv for _, Jv in points])
-            w = (J @ qd)[f_of]
-            J = J[f_of]
-            g = pair_geometry(np.array([p for p, _ in points])[f_of], w, c, radius, v)
-            return g, w, np.vecmat(g.direction, J)
+        def stacked(points):
+            return np.array([p for p, _ in points]), np.array([J for _, J in points])
 
-        seen = [e.state is not TrackState.UNSEEN for e in now]
-        if any(seen):    # at the current state: telemetry
-            g, w, G = geometry(current, [e if s else None for e, s in zip(now, seen)])
-            m = equivalent_mass_along(M, G)
-            cols = (g.distance_m, g.approach_speed_m_s, m, indicator(m, g.approach_speed_m_s),
-                    energy_limit(g.distance_m, lp), zone(g.distance_m, lp), indicator(m, np.vecdot(g.direction, w)))
-            vals = list(zip(*(col.tolist() for col in cols)))
+        def where(estimates, ok):
+            return (np.array([e.position if k else _NOWHERE for e, k in zip(estimates, ok)]).reshape(-1, 3),
+                    np.array([e.velocity if k else _NOWHERE for e, k in zip(estimates, ok)]).reshape(-1, 3))
+
+        cols, G, a, m, E, _, _ = self.qp.kernels.point_pairs(
+            *stacked(current), *stacked(hat), qd, M, M if M_hat is None else M_hat, *where(now, seen),
+            *where(nxt, live), self._radii, np.array([e.speed_margin_m_s for e in nxt]),
+            np.array([e.position_margin_m for e in nxt]), seen, live, self.limit_params,
+            cfg["safety.indicator"] == "signed")
+        vals = cols.tolist()
         for k, (f, j) in enumerate(self._pair_fj):
             e_now, e = now[j], nxt[j]
             if seen[j]:
-                d, v, m_k, S, E, z, S_robot = vals[k]
-                tel.pairs.append(PairTelemetry(pts[f][0], obstacles[j].name, d, v, m_k, S, E, z, 0.0,
+                d, v, m_k, S, E_k, z, S_robot = vals[k]
+                tel.pairs.append(PairTelemetry(pts[f][0], obstacles[j].name, d, v, m_k, S, E_k, int(z), 0.0,
                                                e_now.state.value, e.speed_margin_m_s, e.position_margin_m,
                                                k, m_k, S_robot))
             else:
                 tel.pairs.append(_unseen_pair(pts[f][0], obstacles[j].name, e_now, k))
-        live = [enabled and e.state is TrackState.TRACKING for e in nxt]
         inactive = _INACTIVE_ROW(robot.nv)
-        if not any(live):
+        if not live.any():
             return [inactive] * len(self._pair_fj)
-        # at q̂ (predicted_terms): the rows, with the estimates' margins
-        g, _, G = geometry([robot.point_jacobian(fid, off) for _, fid, off in pts],
-                           [e if k else None for e, k in zip(nxt, live)])
-        dv = np.array([e.speed_margin_m_s for e in nxt])[j_of]
-        dp = np.array([e.position_margin_m for e in nxt])[j_of]
-        E = energy_limit(g.distance_m - dp, lp).tolist()
-        m = equivalent_mass_along(M_hat, G).tolist()
-        a = (g.approach_speed_m_s + dv).tolist()
-        return [EnergyRow(G[k], a[k], m[k], E[k]) if live[j] else inactive for k, j in enumerate(j_of.tolist())]
+        a, m, E = a.tolist(), m.tolist(), E.tolist()
+        return [EnergyRow(G[k], a[k], m[k], E[k]) if live[j] else inactive for k, j in enumerate(self._pair_obstacle.tolist())]
 
 
 def _unseen_pair(frame: str, obstacle: str, estimate, index: int) -> PairTelemetry:

@@ -26,7 +26,7 @@ from scipy.linalg import lapack
 from .dynamics import solve_spd
 from .failsafe import Outcome, brake_torque
 from .relaxation import daqp_solve, relax
-from .safety import EnergyRow, max_approach_speed, signed_indicator  # noqa: F401 - EnergyRow is part of the QP API
+from .safety import EnergyRow, max_approach_speed, point_pairs, signed_indicator  # noqa: F401 - EnergyRow is part of the QP API
 
 INF = np.inf
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED.value
@@ -586,9 +586,10 @@ class Kernels:
     data_valid: object                  # as data_valid
     assemble: object                    # as assemble
     verify: object                      # as verify
+    point_pairs: object                 # as safety.point_pairs
 
 
-PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify)
+PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify, point_pairs)
 
 
 def load_kernels(name: str) -> Kernels:
@@ -605,7 +606,7 @@ def load_kernels(name: str) -> Kernels:
                            f"is not built ({e}); build the package (make install, colcon build) or set "
                            "solver.kernels: python") from None
     return Kernels("compiled", partial(_compiled_joint_bounds, ck), partial(_compiled_data_valid, ck),
-                   partial(_compiled_assemble, ck), partial(_compiled_verify, ck))
+                   partial(_compiled_assemble, ck), partial(_compiled_verify, ck), partial(_compiled_point_pairs, ck))
 
 
 def _compiled_joint_bounds(ck, q, qd, dt, q_lower, q_upper, qd_limit, braking_acceleration):
@@ -627,6 +628,14 @@ def _compiled_assemble(ck, f: _Formulation, pb: QPProblem, w: QPWeights, rows: S
                        pb.continuity_weight, pb.torque_previous, pb.joint_lower, pb.joint_upper,
                        pb.torque_limit, f.torque_margin, rows.G, u_energy,
                        f._T_buf, f._c, f._A, f._Ad_buf, f._l, f._u)
+
+
+def _compiled_point_pairs(ck, p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_now, velocity_now, centre_next,
+                          velocity_next, radius, speed_margin, position_margin, seen, live, lp, signed):
+    n = len(qd)
+    return ck.point_pairs(p_now, J_now.reshape(-1, n), p_hat, J_hat.reshape(-1, n), qd, M, M_hat, centre_now,
+                          velocity_now, centre_next, velocity_next, radius, speed_margin, position_margin, seen, live,
+                          lp.E_safe_J, lp.k_N, lp.d_safe_m, lp.d_max_m, signed)
 
 
 def _compiled_verify(ck, pb: QPProblem, tau: np.ndarray, dt: float, signed: bool, stacked: StackedRows | None = None):

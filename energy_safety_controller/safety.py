@@ -134,6 +134,49 @@ def pair_geometry(point: np.ndarray, point_velocity: np.ndarray, centre: np.ndar
 _UP = np.array([0.0, 0.0, 1.0])
 
 
+POINT_PAIR_COLUMNS = ("distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J", "energy_limit_J",
+                      "zone", "robot_indicator_J")
+
+
+def point_pairs(p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_now, velocity_now, centre_next, velocity_next,
+                radius, speed_margin, position_margin, seen, live, lp: EnergyLimitParams, signed: bool):
+    """Points mode, every (safety point f, sphere obstacle j) pair at once, k = f·O + j: the
+    reference of the compiled kernel (tick_kernels.point_pairs; test_kernels holds them equal).
+
+    Points: positions (P, 3) and linear Jacobians (P, 3, n), at the state (p_now, J_now) and at
+    q̂ (p_hat, J_hat). Obstacles (O): centres and velocities now and at k+1, radii, the estimate's
+    speed and position margins; `seen` (O): not unseen now; `live` (O): a row at q̂ (tracking,
+    safety on). Returns (K, 7) telemetry columns at the state (POINT_PAIR_COLUMNS; zone as a
+    float), then at q̂ the rows' g = J_hatᵀn (K, n), a = v + δv, m_eq(M̂), E_limit(d − δp), and d
+    and n (K, 3). A pair's entries are NaN where its obstacle is not seen (telemetry) or not live
+    (rows)."""
+    from .dynamics import equivalent_mass_along  # noqa: PLC0415 - dynamics imports pinocchio
+    n_obs = len(radius)
+    f_of, j_of = np.divmod(np.arange(len(p_now) * n_obs), n_obs)
+    indicator = signed_indicator if signed else unsigned_indicator
+
+    def geometry(p, J, centre, velocity):
+        w = (J @ qd)[f_of]
+        g = pair_geometry(p[f_of], w, centre[j_of], radius[j_of], velocity[j_of])
+        return g, w, np.vecmat(g.direction, J[f_of])
+
+    g, w, G = geometry(p_now, J_now, centre_now, velocity_now)
+    m = equivalent_mass_along(M, G)
+    tel = np.column_stack([g.distance_m, g.approach_speed_m_s, m, indicator(m, g.approach_speed_m_s),
+                           energy_limit(g.distance_m, lp), zone(g.distance_m, lp).astype(float),
+                           indicator(m, np.vecdot(g.direction, w))])
+    tel[~seen[j_of]] = np.nan
+    g, _, G = geometry(p_hat, J_hat, centre_next, velocity_next)
+    m = equivalent_mass_along(M_hat, G)
+    a = g.approach_speed_m_s + speed_margin[j_of]
+    E = energy_limit(g.distance_m - position_margin[j_of], lp)
+    d, n = g.distance_m, g.direction
+    off = ~live[j_of]
+    for x in (G, m, a, E, d, n):
+        x[off] = np.nan
+    return tel, G, a, m, E, d, n
+
+
 @dataclass
 class EnergyRow:
     """One energy row, linear in q̈ at the predicted state: v_{k+1} = a + δt·gᵀq̈ along n̂.

@@ -4,6 +4,7 @@
 //   qp_data_valid              qp.invalid_data's test (the reasons stay in Python)
 //   assemble                   qp._Formulation.assemble (cost, whitening, constraint matrix, bounds)
 //   verify                     qp.verify (the excesses of a torque against the tick's rows)
+//   point_pairs                safety.point_pairs (points mode: every pair's telemetry and energy row)
 // NaN propagates through min/max as in numpy, so a NaN input gives the same answer in both.
 #include <pybind11/eigen.h>
 #include <pybind11/pybind11.h>
@@ -174,6 +175,89 @@ py::tuple verify(const CMat& M, const CVec& b, const CVec& joint_lower, const CV
   return py::make_tuple(qdd, joint, energy, torque);
 }
 
+// safety.energy_limit, safety.zone, safety.signed_indicator / unsigned_indicator (array forms)
+struct LimitParams {
+  double E_safe, k, d_safe, d_max;
+  double limit(double d) const { return d <= d_max ? (d <= d_safe ? E_safe : E_safe + k * (d - d_safe)) : kInf; }
+  double zone(double d) const { return d <= d_safe ? 0.0 : (d <= d_max ? 1.0 : 2.0); }
+};
+
+inline double npsign(double v) { return std::isnan(v) ? kNaN : (v > 0.0 ? 1.0 : (v < 0.0 ? -1.0 : 0.0)); }
+
+inline double indicator(double m, double v, bool is_signed) {
+  return is_signed ? 0.5 * npsign(v) * m * v * v : 0.5 * m * v * v;
+}
+
+constexpr double kMaxMassKg = 1e12;  // dynamics.MAX_MASS_KG
+
+// One pair's geometry (safety.pair_geometry, array form): distance to the sphere, unit direction
+// (+z for a coincident centre), approach speed.
+struct Pair {
+  double d, v;
+  Eigen::Vector3d n;
+};
+
+Pair pair_geometry(const Eigen::Vector3d& p, const Eigen::Vector3d& w, const Eigen::Vector3d& c, double r,
+                   const Eigen::Vector3d& vc) {
+  const Eigen::Vector3d delta = c - p;
+  const double norm = std::sqrt(delta.dot(delta));
+  Pair g;
+  g.n = norm <= 1e-9 ? Eigen::Vector3d(0.0, 0.0, 1.0) : Eigen::Vector3d(delta / norm);
+  g.v = g.n.dot(w) - g.n.dot(vc);
+  g.d = norm - r;
+  return g;
+}
+
+// safety.point_pairs: J_now, J_hat stack the points' linear Jacobians (3P × n).
+py::tuple point_pairs(const CMat& p_now, const CMat& J_now, const CMat& p_hat, const CMat& J_hat, const CVec& qd,
+                      const CMat& M, const CMat& M_hat, const CMat& centre_now, const CMat& velocity_now,
+                      const CMat& centre_next, const CMat& velocity_next, const CVec& radius,
+                      const CVec& speed_margin, const CVec& position_margin, const Eigen::Ref<const BoolVec>& seen,
+                      const Eigen::Ref<const BoolVec>& live, double E_safe, double k, double d_safe, double d_max,
+                      bool is_signed) {
+  const Eigen::Index P = p_now.rows(), O = radius.size(), n = qd.size(), K = P * O;
+  require(p_now.cols() == 3 && p_hat.rows() == P && p_hat.cols() == 3 && J_now.rows() == 3 * P &&
+              J_now.cols() == n && J_hat.rows() == 3 * P && J_hat.cols() == n && M.rows() == n && M.cols() == n &&
+              M_hat.rows() == n && M_hat.cols() == n && centre_now.rows() == O && centre_now.cols() == 3 &&
+              velocity_now.rows() == O && velocity_now.cols() == 3 && centre_next.rows() == O &&
+              centre_next.cols() == 3 && velocity_next.rows() == O && velocity_next.cols() == 3 &&
+              speed_margin.size() == O && position_margin.size() == O && seen.size() == O && live.size() == O,
+          "point_pairs: inputs of mismatched sizes");
+  const LimitParams lp{E_safe, k, d_safe, d_max};
+  // M⁻¹ and M̂⁻¹ (dynamics.solve_spd, which refuses a matrix that is not positive definite)
+  Eigen::LLT<Eigen::MatrixXd> llt(M), llt_hat(M_hat);
+  if (!M.allFinite() || llt.info() != Eigen::Success || !M_hat.allFinite() || llt_hat.info() != Eigen::Success)
+    throw NotPositiveDefinite("matrix not positive definite (Eigen LLT)");
+  RowMat tel = RowMat::Constant(K, 7, kNaN), G = RowMat::Constant(K, n, kNaN), dir = RowMat::Constant(K, 3, kNaN);
+  Vec a = Vec::Constant(K, kNaN), m = Vec::Constant(K, kNaN), E = Vec::Constant(K, kNaN), d = Vec::Constant(K, kNaN);
+  for (Eigen::Index f = 0; f < P; ++f) {
+    const Eigen::Vector3d w_now = J_now.middleRows(3 * f, 3) * qd, w_hat = J_hat.middleRows(3 * f, 3) * qd;
+    for (Eigen::Index j = 0; j < O; ++j) {
+      const Eigen::Index pk = f * O + j;
+      if (seen[j]) {
+        const Pair g = pair_geometry(p_now.row(f).transpose(), w_now, centre_now.row(j).transpose(), radius[j],
+                                     velocity_now.row(j).transpose());
+        const Vec gq = J_now.middleRows(3 * f, 3).transpose() * g.n;
+        const double mk = 1.0 / nmax(gq.dot(llt.solve(gq)), 1.0 / kMaxMassKg);
+        tel.row(pk) << g.d, g.v, mk, indicator(mk, g.v, is_signed), lp.limit(g.d), lp.zone(g.d),
+            indicator(mk, g.n.dot(w_now), is_signed);
+      }
+      if (live[j]) {
+        const Pair g = pair_geometry(p_hat.row(f).transpose(), w_hat, centre_next.row(j).transpose(), radius[j],
+                                     velocity_next.row(j).transpose());
+        const Vec gq = J_hat.middleRows(3 * f, 3).transpose() * g.n;
+        G.row(pk) = gq.transpose();
+        m[pk] = 1.0 / nmax(gq.dot(llt_hat.solve(gq)), 1.0 / kMaxMassKg);
+        a[pk] = g.v + speed_margin[j];
+        E[pk] = lp.limit(g.d - position_margin[j]);
+        d[pk] = g.d;
+        dir.row(pk) = g.n.transpose();
+      }
+    }
+  }
+  return py::make_tuple(tel, G, a, m, E, d, dir);
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_tick_kernels, mod) {
@@ -191,6 +275,7 @@ PYBIND11_MODULE(_tick_kernels, mod) {
   mod.def("qp_data_valid", &qp_data_valid);
   mod.def("assemble", &assemble);
   mod.def("verify", &verify);
+  mod.def("point_pairs", &point_pairs);
   mod.attr("EIGEN_VERSION") = std::to_string(EIGEN_WORLD_VERSION) + "." + std::to_string(EIGEN_MAJOR_VERSION) +
                               "." + std::to_string(EIGEN_MINOR_VERSION);
 }

@@ -56,9 +56,11 @@ def test_unknown_obstacle_name_is_refused():
         ctrl.set_obstacle("ghost", [0, 0, 0], 0.0)
 
 
-def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch):
-    """Points mode evaluates pairs all at once from controller.BATCH_MIN_PAIRS on: the same rows
-    and telemetry as pair by pair, with tracked, unseen and stale obstacles (random states)."""
+@pytest.mark.parametrize("kernels", ["python", "compiled"])
+def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch, kernels):
+    """Points mode evaluates pairs all at once (the kernels' point_pairs) from
+    controller.BATCH_MIN_PAIRS on, and always with the compiled kernels: the same rows and
+    telemetry as pair by pair, with tracked, unseen and stale obstacles (random states)."""
     import energy_safety_controller.controller as ctl
     from energy_safety_controller.qp import TorqueQP
     names = ["a", "b", "c"]
@@ -66,7 +68,8 @@ def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch
                               "safety.control_points_m": [0.0, 0.0, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0],
                               "obstacles.names": names, "obstacles.topics": names,
                               "obstacles.radii_m": [0.05, 0.1, 0.0], "obstacles.max_speed_m_s": [2.0] * 3,
-                              "obstacles.max_acceleration_m_s2": [10.0] * 3, "obstacles.timeout_s": 0.05})
+                              "obstacles.max_acceleration_m_s2": [10.0] * 3, "obstacles.timeout_s": 0.05,
+                              "solver.kernels": "python"})
     assert 9 >= ctl.BATCH_MIN_PAIRS
     rows = {}
     solve = TorqueQP.solve
@@ -75,7 +78,7 @@ def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch
         rows[id(self)] = pb.energy_rows
         return solve(self, pb, w)
     monkeypatch.setattr(TorqueQP, "solve", spy)
-    batch, single = SafetyController(cfg), SafetyController(cfg)
+    batch, single = SafetyController(cfg.replace({"solver.kernels": kernels})), SafetyController(cfg)
     rng = np.random.default_rng(3)
     lo, hi = batch.robot.position_lower, batch.robot.position_upper
     compared = {"tracking": 0, "unseen": 0, "stale": 0}
@@ -93,7 +96,8 @@ def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch
             monkeypatch.setattr(ctl, "BATCH_MIN_PAIRS", threshold)
             out[threshold] = c.compute(t, q, qd)
         (tau_b, tel_b), (tau_s, tel_s) = out[1], out[10 ** 9]
-        assert np.array_equal(tau_b, tau_s) or np.max(np.abs(tau_b - tau_s)) < 1e-9
+        # the compiled kernels' whole solve differs by the QP's round-off (test_kernels: 1e-7 N·m)
+        assert np.array_equal(tau_b, tau_s) or np.max(np.abs(tau_b - tau_s)) < (1e-9 if kernels == "python" else 1e-7)
         assert tel_b.outcome == tel_s.outcome and tel_b.status == tel_s.status
         for pb_, ps_ in zip(tel_b.pairs, tel_s.pairs, strict=True):
             assert (pb_.frame, pb_.obstacle, pb_.track, pb_.zone, pb_.index) == (ps_.frame, ps_.obstacle, ps_.track, ps_.zone, ps_.index)

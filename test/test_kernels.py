@@ -172,3 +172,51 @@ def test_closed_loop_runs_in_the_plant_are_the_same_with_either_kernels(name):
             q[kern] = np.asarray(run(scn, progress=False)["log"]["q"])
     assert q["python"].shape == q["compiled"].shape and len(q["python"]) >= 2000
     assert float(np.max(np.abs(q["python"] - q["compiled"]))) <= 1e-9
+
+
+def _point_pair_inputs(robot, rng, n_points, n_obstacles):
+    """A random state's safety points (at q and at q̂) against random spheres, some unseen, some not live."""
+    from energy_safety_controller.safety import EnergyLimitParams
+    q = rng.uniform(robot.position_lower, robot.position_upper)
+    qd = rng.uniform(-1, 1, 7) * robot.velocity_limit
+    frames = rng.choice(robot.model.nframes, n_points)
+    M = robot.state_terms(q, qd)[0]
+    now = [robot.point_jacobian(int(f), rng.normal(0, 0.05, 3)) for f in frames]
+    M_hat = robot.predicted_terms(q + DT * qd)
+    hat = [robot.point_jacobian(int(f), rng.normal(0, 0.05, 3)) for f in frames]
+    centre = rng.normal([0.4, 0.0, 0.6], 0.4, (n_obstacles, 3))
+    if n_obstacles:
+        centre[0] = now[0][0]                                # a centre at the point: direction +z
+    vel = rng.normal(0, 1.0, (n_obstacles, 3))
+    lp = EnergyLimitParams(0.2, 2.0, 0.1, 0.6)
+    return (np.array([p for p, _ in now]), np.array([J for _, J in now]), np.array([p for p, _ in hat]),
+            np.array([J for _, J in hat]), qd, M, M_hat, centre, vel, centre + DT * vel, vel,
+            rng.uniform(0.0, 0.2, n_obstacles), rng.uniform(0.0, 0.5, n_obstacles), rng.uniform(0.0, 0.05, n_obstacles),
+            rng.random(n_obstacles) < 0.8, rng.random(n_obstacles) < 0.7, lp)
+
+
+@pytest.mark.parametrize("signed", [True, False])
+def test_point_pairs_equal_the_reference_with_unseen_and_dead_obstacles(robot, rng, signed):
+    """Every pair's telemetry and energy row, NaN where the obstacle is unseen or not live."""
+    zones = set()
+    for trial in range(200):
+        args = _point_pair_inputs(robot, rng, 1 + trial % 4, trial % 5)
+        got, ref = CC.point_pairs(*args, signed), PY.point_pairs(*args, signed)
+        assert len(got) == len(ref) == 7
+        for x, y in zip(got, ref):
+            _close(x, y)
+        zones |= set(ref[0][:, 5][np.isfinite(ref[0][:, 5])].tolist())
+    assert zones == {0.0, 1.0, 2.0}     # safe, working and free pairs were all compared
+
+
+def test_point_pairs_refuse_a_bad_mass_matrix_and_mismatched_sizes_as_the_reference(robot, rng):
+    args = list(_point_pair_inputs(robot, rng, 2, 3))
+    bad = list(args)
+    bad[5] = -np.eye(7)
+    for k in (PY, CC):
+        with pytest.raises(np.linalg.LinAlgError):
+            k.point_pairs(*bad, True)
+    short = list(args)
+    short[11] = short[11][:2]           # two radii for three obstacles
+    with pytest.raises(ValueError, match="point_pairs: inputs of mismatched sizes"):
+        CC.point_pairs(*short, True)
