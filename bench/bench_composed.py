@@ -5,7 +5,8 @@ path's held/braked steps by period. Figures only, never a pass/fail.
   lateness p99, cycle time (read + update + write) p99, energy excess on solved ticks judged in a
   PyBullet replica from the plant log; the same with a CPU hog on one core;
 - the whole arm at 1 kHz (human_reaches_in): missed periods and the update's time;
-- each real-time setting switched off in turn (the others on), on shorter runs;
+- each real-time setting away from its default in turn, on shorter runs; the loop alone with and
+  without lock_memory, a few runs each (its stalls are rare and long: one run does not show them);
 - the fast mode's steps per second;
 - the DDS path (separate sim and controller) at 1, 2, 4 and 10 ms.
 
@@ -29,9 +30,12 @@ sys.path.insert(0, str(ROOT))
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 50))
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 RESULTS = ROOT / "bench" / "results.json"
-SETTINGS_OFF = {"process_host": "loop.host:=thread", "thread_priority": "thread_priority:=0",
-                "lock_memory": "lock_memory:=false", "gc_freeze": "loop.gc_freeze:=false",
-                "switch_interval": "loop.switch_interval_s:=0.005", "compiled_kernels": "solver.kernels:=python"}
+# each real-time setting set away from its default in turn: (what the row does, the override)
+SETTINGS_CHANGED = {"process_host": ("off", "loop.host:=thread"), "thread_priority": ("off", "thread_priority:=0"),
+                    "lock_memory": ("on", "lock_memory:=true"), "gc_freeze": ("off", "loop.gc_freeze:=false"),
+                    "switch_interval": ("off", "loop.switch_interval_s:=0.005"),
+                    "compiled_kernels": ("off", "solver.kernels:=python")}
+LOCK_MEMORY_RUNS = 3   # the loop alone, with and without mlockall, this many runs each, interleaved
 
 
 def log(msg):
@@ -118,19 +122,23 @@ loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"],
 realtime.set_thread_priority(50)
 realtime.set_switch_interval(1e-4)
 realtime.keep_collector_out(True)
+refused = realtime.lock_memory() if sys.argv[2] == "1" else None
 s = loop.run(seconds).summary()
 k = np.array(kinds)
 print(json.dumps({"periods": len(k), "missed_fraction": float(np.mean(k != "commanded")),
                   "max_consecutive_misses": s["max_consecutive_misses"],
                   "update_us": {"mean": s["execution_time_s"]["mean"] * 1e6, "p99": s["execution_time_s"]["p99"] * 1e6},
-                  "wakeup_lateness_us": {"p99": s["wakeup_lateness_s"]["p99"] * 1e6}}))
+                  "wakeup_lateness_us": {"p99": s["wakeup_lateness_s"]["p99"] * 1e6,
+                                         "max": max(loop.stats.lateness_s) * 1e6},
+                  "lock_memory": sys.argv[2] == "1", "refused": refused}))
 """
 
 
-def loop_alone(seconds: float) -> dict:
+def loop_alone(seconds: float, lock: bool = False) -> dict:
     """The same loop (plant + controller, real time, SCHED_FIFO) in a process without ROS: what the
-    tick and the step leave when no executor shares the GIL."""
-    r = subprocess.run([sys.executable, "-c", LOOP_ALONE, str(seconds)], cwd=ROOT, capture_output=True, text=True)
+    tick and the step leave when no executor shares the GIL (`lock`: with lock_memory)."""
+    r = subprocess.run([sys.executable, "-c", LOOP_ALONE, str(seconds), str(int(lock))], cwd=ROOT,
+                       capture_output=True, text=True)
     try:
         return json.loads(r.stdout.strip().splitlines()[-1])
     except (IndexError, ValueError):
@@ -164,10 +172,16 @@ def composed_section(seconds: float, short_s: float, dds_s: float, whole_arm_s: 
         log(f"(h) fast mode, python kernels (solver.kernels: python), nearby_constrained, {short_s} s")
         res["fast_python_kernels"] = composed(work, "nearby_constrained", short_s, realtime=False, judge=False,
                                               extra=("solver.kernels:=python",))
-        res["settings"] = {"all_on": composed(work, "nearby_constrained", short_s, judge=False)}
-        for name, off in SETTINGS_OFF.items():
-            log(f"(h) real-time settings: {name} off, {short_s} s")
-            res["settings"][f"{name}_off"] = composed(work, "nearby_constrained", short_s, extra=(off,), judge=False)
+        res["settings"] = {"defaults": composed(work, "nearby_constrained", short_s, judge=False)}
+        for name, (way, override) in SETTINGS_CHANGED.items():
+            log(f"(h) real-time settings: {name} {way}, {short_s} s")
+            res["settings"][f"{name}_{way}"] = composed(work, "nearby_constrained", short_s, extra=(override,),
+                                                        judge=False)
+        log(f"(h) the loop alone, lock_memory on and off, {LOCK_MEMORY_RUNS} × {short_s} s each")
+        res["lock_memory_ab"] = {way: [] for way in ("on", "off")}
+        for _ in range(LOCK_MEMORY_RUNS):
+            for way in ("on", "off"):
+                res["lock_memory_ab"][way].append(loop_alone(short_s, lock=way == "on"))
         res["dds_realtime_held_fraction_by_period_ms"] = dds_by_period(work, dds_s)
     return res
 
@@ -217,6 +231,49 @@ def supported_period(held_by_ms: dict, tolerated: float = 0.01) -> str:
         return f"No measured period keeps held or braked steps within {100 * tolerated:.0f} % on this machine."
     return (f"The DDS path holds a {min(ok)} ms period on this machine (held or braked ≤ {100 * tolerated:.0f} %); "
             "shorter periods need control_node.")
+
+
+def _worse(row: dict, base: dict) -> bool:
+    """A row more than doubles the defaults' missed periods."""
+    return row.get("missed_fraction") is not None and row["missed_fraction"] > 2 * base["missed_fraction"] + 2e-3
+
+
+def _switching(keys) -> str:
+    """'switching off a, b and on c' from row keys such as 'gc_freeze_off'."""
+    by_way = {}
+    for k in keys:
+        name, way = k.rsplit("_", 1)
+        by_way.setdefault(way, []).append(name.replace("_", " "))
+    return "switching " + " and ".join(f"{way} {', '.join(names)}" for way, names in by_way.items())
+
+
+def settings_text(st: dict, lock_ab: dict | None) -> list:
+    """What the settings rows show (the defaults against each setting changed), and the loop-alone
+    lock_memory A/B."""
+    base = st.get("defaults", st.get("all_on", {}))
+    if base.get("missed_fraction") is None:
+        return []
+    changed = {k: v for k, v in st.items() if k not in ("defaults", "all_on")}
+    worse = [k for k, v in changed.items() if _worse(v, base)]
+    rest = [k for k in changed if k not in worse]
+    L = ["", "Settings, one run each (15 s), against the defaults: " + (_switching(worse) if worse else "no change")
+         + " more than doubles the missed periods" + (": those defaults are kept. " if worse else ". ")
+         + ("The others (" + _switching(rest) + ") stay within the run-to-run spread of these short runs; their "
+            "defaults are not claimed to help. " if rest else "")
+         + "With the process host the loop's process has one thread: the switch interval cannot act "
+         "there, and its row shows these short runs' spread, not the setting's worth."]
+    if lock_ab and all(lock_ab.get(w) for w in ("on", "off")):
+        def fig(way):
+            runs = [r for r in lock_ab[way] if "periods" in r]
+            late = [r["wakeup_lateness_us"]["max"] / 1e3 for r in runs]
+            return (f"{len(runs)} runs: longest miss runs {', '.join(str(r['max_consecutive_misses']) for r in runs)}, "
+                    f"longest wake-up lateness {', '.join(f'{x:.1f}' for x in late)} ms")
+        L += ["", "`lock_memory` (mlockall(MCL_CURRENT | MCL_FUTURE), as ros2_control locks), the loop alone: on, "
+              + fig("on") + "; off, " + fig("off") + ". On this VM the locked process is at times woken tens of "
+              "ms late (we did not pin down why; turning off malloc's trimming and mmap, as the RT wiki advises, "
+              "did not stop it), so `lock_memory` is off by default; on a robot PC with a real-time kernel, "
+              "measure it (this A/B) before switching it on."]
+    return L
 
 
 def readme_table(res: dict) -> str:
@@ -270,21 +327,10 @@ def readme_table(res: dict) -> str:
                   "then the brake law; held only while the joints stay within their bounds and the energy rows "
                   "of the state it is held at are met; make demo's 1 kHz column judges every step) and the task "
                   "cannot be tracked. The tick's "
-                  "arithmetic kernels and, in points mode, its model stage are compiled (`solver.kernels`, (k)); "
-                  "its rows, task, contact observer and solver calls are still Python, and compiling them is the "
-                  "way to 1 kHz from here."]
-        base = st.get("all_on", {}).get("missed_fraction")
-        if base is not None:
-            helps = [k[:-4].replace("_", " ") for k, v in st.items() if k != "all_on" and
-                     v.get("missed_fraction") is not None and v["missed_fraction"] > 2 * base + 2e-3]
-            rest = [k[:-4].replace("_", " ") for k, v in st.items() if k != "all_on" and
-                    k[:-4].replace("_", " ") not in helps]
-            L += ["", "Settings, one run each (15 s): switching off " + (", ".join(helps) or "none of them") +
-                  " more than doubles the missed periods" + (": they are kept. " if helps else ". ")
-                  + ("The others (" + ", ".join(rest) + ") are within the run-to-run spread of these short runs; "
-                     "they stay on, as in ros2_control, and are not claimed to help. " if rest else "")
-                  + "With the process host the loop's process has one thread: the switch interval cannot act "
-                  "there, and its row shows these short runs' spread, not the setting's worth."]
+                  "arithmetic kernels and, in points mode, its model stage and pairs are compiled (`solver.kernels`, "
+                  "(k)); its task, contact observer, the rows' bookkeeping and the solver calls are still Python, "
+                  "and compiling them is the way to 1 kHz from here."]
+        L += settings_text(st, c.get("lock_memory_ab"))
     d = res.get("dds_realtime_held_fraction_by_period_ms", {})
     L += ["", "**(d') The DDS path in real time** (separate sim and controller processes, no recorder): held or "
               "braked steps by period: " + ", ".join(f"{k} ms: {_shown('fraction', v)}" for k, v in d.items()) + ". "

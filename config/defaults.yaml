@@ -552,8 +552,8 @@ control_node:
     thread_priority: 50
     # CPUs the loop thread may run on (ros2_control's name; empty: any) [-] (read-only)
     cpu_affinity: []
-    # mlockall(MCL_CURRENT | MCL_FUTURE) at start (ros2_control's name): no page fault in the loop; refused: one warning [-] (read-only)
-    lock_memory: true
+    # mlockall(MCL_CURRENT | MCL_FUTURE) at start (ros2_control's name): no page fault in the loop; refused: one warning. Off by default: on this machine's VM the locked loop was at times woken tens of ms late (README, Performance (h)) [-] (read-only)
+    lock_memory: false
     # /diagnostics WARN when this fraction of periods missed its deadline (held or braked) [-]
     diagnostics.missed_fraction_warn: 0.001
     # /diagnostics ERROR above this fraction of missed periods [-]

@@ -209,7 +209,7 @@ SCHEMA: list[ParamSpec] = [
     _p("loop.gc_freeze", "bool", True, "-", "freeze the objects built at start-up out of the collector and turn automatic collection off; the executor thread collects the young generation once a second instead of the loop at random", L, read_only=True),
     _p("thread_priority", "int", 50, "-", "SCHED_FIFO priority of the loop thread (ros2_control's name; 0: leave it SCHED_OTHER); refused by the OS: one warning, the loop runs on", L, range=(0, 99), read_only=True),
     _p("cpu_affinity", "int_array", [], "-", "CPUs the loop thread may run on (ros2_control's name; empty: any)", L, range=(0, 1023), read_only=True),
-    _p("lock_memory", "bool", True, "-", "mlockall(MCL_CURRENT | MCL_FUTURE) at start (ros2_control's name): no page fault in the loop; refused: one warning", L, read_only=True),
+    _p("lock_memory", "bool", False, "-", "mlockall(MCL_CURRENT | MCL_FUTURE) at start (ros2_control's name): no page fault in the loop; refused: one warning. Off by default: on this machine's VM the locked loop was at times woken tens of ms late (README, Performance (h))", L, read_only=True),
     _p("diagnostics.missed_fraction_warn", "double", 1e-3, "-", "/diagnostics WARN when this fraction of periods missed its deadline (held or braked)", L, range=(0.0, 1.0)),
     _p("diagnostics.missed_fraction_error", "double", 1e-2, "-", "/diagnostics ERROR above this fraction of missed periods", L, range=(0.0, 1.0)),
     _p("diagnostics.cycle_time_warn_fraction", "double", 0.8, "-", "/diagnostics WARN when the cycle time's p99 (read + update + write) exceeds this fraction of the period", L, range=(0.0, 100.0)),
