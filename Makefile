@@ -9,13 +9,13 @@ OUT ?= results
 
 install: $(STAMP)
 
-# The package is installed in editable mode; its compiled kernels (src/tick_kernels.cpp, src/arm_model.cpp: about 60 s
-# of g++) are built in place against the venv's pybind11, Eigen and the pin wheel's Pinocchio (no build isolation).
-$(STAMP): requirements.txt setup.py setup.cfg package.xml src/tick_kernels.cpp src/arm_model.cpp
+# The package is installed in editable mode; its compiled kernels (src/tick_kernels.cpp with the vendored DAQP in
+# src/daqp, src/arm_model.cpp: about 70 s of gcc and g++) are built in place against the venv's pybind11, Eigen and the pin wheel's Pinocchio (no build isolation).
+$(STAMP): requirements.txt setup.py setup.cfg package.xml src/tick_kernels.cpp src/arm_model.cpp $(wildcard src/daqp/src/*.c)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt
-	@echo "building the tick's compiled kernels and model stage (src/tick_kernels.cpp, src/arm_model.cpp, about 60 s)"
+	@echo "building the tick's compiled kernels and model stage (src/tick_kernels.cpp, src/daqp, src/arm_model.cpp, about 70 s)"
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 

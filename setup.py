@@ -5,6 +5,7 @@ from glob import glob
 from pathlib import Path
 
 from setuptools import Extension, find_packages, setup
+from setuptools.command.build_ext import build_ext
 
 package_name = "energy_safety_controller"
 
@@ -60,9 +61,22 @@ def tick_kernels() -> Extension:
         sys.exit("energy_safety_controller: pybind11 is needed to build the tick's compiled kernels "
                  "(pip install pybind11, or the `pybind11-dev` rosdep key)")
     return Extension(f"{package_name}._tick_kernels", ["src/tick_kernels.cpp"],
-                     include_dirs=[pybind11.get_include(), eigen_include()], language="c++",
+                     include_dirs=[pybind11.get_include(), eigen_include(), "src/daqp/include"], language="c++",
                      extra_compile_args=["-std=c++17", "-fvisibility=hidden", "-DEIGEN_NO_DEBUG",
                                          "-g0"])   # no debug info: 20 s of g++ instead of 57
+
+# DAQP's C sources (src/daqp, MIT), the release of the daqp wheel, with the wheel's own flags; the
+# compiled kernels call it within the tick (qp.daqp_signed)
+DAQP = ("daqp", {"sources": sorted(glob("src/daqp/src/*.c")), "include_dirs": ["src/daqp/include"],
+                 "cflags": ["-O3", "-fPIC", "-fvisibility=hidden", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math"]})
+
+class BuildExt(build_ext):
+    """build_ext after build_clib (DAQP), whichever command asked for the extensions."""
+
+    def run(self):
+        self.run_command("build_clib")
+        super().run()
+
 
 setup(
     name=package_name,
@@ -75,6 +89,8 @@ setup(
         ("share/" + package_name + "/config/body_regions", glob("config/body_regions/*.yaml")),
         ("share/" + package_name + "/urdf", glob("urdf/*.urdf")),
     ],
+    libraries=[DAQP],
+    cmdclass={"build_ext": BuildExt},
     ext_modules=[tick_kernels(), arm_model()],
     install_requires=["setuptools"],
     zip_safe=False,

@@ -25,7 +25,7 @@ from scipy.linalg import lapack
 
 from .dynamics import solve_spd
 from .failsafe import Outcome, brake_torque
-from .relaxation import daqp_solve, relax
+from .relaxation import DAQP_FLAGS, daqp_solve, relax
 from .safety import EnergyRow, max_approach_speed, point_pairs, signed_indicator  # noqa: F401 - EnergyRow is part of the QP API
 
 INF = np.inf
@@ -297,9 +297,13 @@ class TorqueQP:
         if bad is not None:
             return self._fallback(pb, f"invalid QP data ({bad})", 0, 0, t0)
         f = self.formulation
-        tau, iters, passes, status = f.solve(pb, w, rows)
+        if self.signed and f.backend == "daqp":     # one pass, verified within the same call
+            tau, iters, passes, status, checked = self.kernels.daqp_signed(f, pb, w, rows)
+        else:
+            tau, iters, passes, status = f.solve(pb, w, rows)
+            checked = None if tau is None else self.kernels.verify(pb, tau, self.dt, self.signed, rows)
         if tau is not None:
-            qdd, joint, energy, torque = self.kernels.verify(pb, tau, self.dt, self.signed, rows)
+            qdd, joint, energy, torque = checked
             if _meets(pb.joint_lower, pb.joint_upper, joint, energy, torque):
                 return QPResult(tau, qdd, Outcome.SOLVED, status, iters, passes,
                                 time.perf_counter() - t0, joint, self._no_slack, f.torque_projection)
@@ -587,9 +591,18 @@ class Kernels:
     assemble: object                    # as assemble
     verify: object                      # as verify
     point_pairs: object                 # as safety.point_pairs
+    daqp_signed: object                 # as daqp_signed
 
 
-PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify, point_pairs)
+def daqp_signed(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows):
+    """The signed QP by DAQP (one pass) and the verification of its τ: (τ or None, iterations,
+    passes, status, (q̈, joint, energy, torque excess) or None). The reference of the compiled
+    kernel, which does it all in one call."""
+    tau, iters, passes, status = f.solve(pb, w, rows)
+    return tau, iters, passes, status, None if tau is None else verify(pb, tau, f.dt, True, rows)
+
+
+PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify, point_pairs, daqp_signed)
 
 
 def load_kernels(name: str) -> Kernels:
@@ -606,7 +619,8 @@ def load_kernels(name: str) -> Kernels:
                            f"is not built ({e}); build the package (make install, colcon build) or set "
                            "solver.kernels: python") from None
     return Kernels("compiled", partial(_compiled_joint_bounds, ck), partial(_compiled_data_valid, ck),
-                   partial(_compiled_assemble, ck), partial(_compiled_verify, ck), partial(_compiled_point_pairs, ck))
+                   partial(_compiled_assemble, ck), partial(_compiled_verify, ck), partial(_compiled_point_pairs, ck),
+                   partial(_compiled_daqp_signed, ck))
 
 
 def _compiled_joint_bounds(ck, q, qd, dt, q_lower, q_upper, qd_limit, braking_acceleration):
@@ -628,6 +642,26 @@ def _compiled_assemble(ck, f: _Formulation, pb: QPProblem, w: QPWeights, rows: S
                        pb.continuity_weight, pb.torque_previous, pb.joint_lower, pb.joint_upper,
                        pb.torque_limit, f.torque_margin, rows.G, u_energy,
                        f._T_buf, f._c, f._A, f._Ad_buf, f._l, f._u)
+
+
+def _compiled_daqp_signed(ck, f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows):
+    f._T, f._Ad = f._T_buf, f._Ad_buf
+    f.torque_projection = 0.0
+    code, flag, iters, backend_s, tau, projection, qdd, joint, energy, torque = ck.daqp_signed(
+        pb.M, pb.b, pb.J, pb.task_bias, pb.task_acceleration, pb.qd, w.task, w.epsilon, w.torque, w.damping_weight,
+        w.damping_gain, pb.posture_acceleration, pb.continuity_weight, pb.torque_previous, pb.joint_lower,
+        pb.joint_upper, pb.torque_limit, f.torque_margin, rows.G, rows.a, rows.mass, rows.E, rows.linear, f.dt,
+        f._T_buf, f._c, f._A, f._Ad_buf, f._l, f._u, f._sense)
+    f.backend_time_s += backend_s
+    if code == NOT_POSITIVE_DEFINITE:
+        return None, 0, 0, "cost not positive definite", None
+    if code == INVALID:
+        f._solver = None
+        return None, 0, 1, "invalid QP data (non-finite or l > u)", None
+    if tau is None:
+        return None, iters, 1, f"DAQP: exit flag {flag} ({DAQP_FLAGS.get(flag, 'unknown')})", None
+    f.torque_projection = projection
+    return tau, iters, 1, "solved (DAQP)", (qdd, joint, energy, torque)
 
 
 def _compiled_point_pairs(ck, p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_now, velocity_now, centre_next,

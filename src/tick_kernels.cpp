@@ -1,19 +1,25 @@
 // The compiled kernels of the tick: the arithmetic stages of qp.py, compiled with Eigen.
-// Each mirrors one Python function, which stays the reference (kernels.py, test_kernels.py):
+// Each mirrors one Python function, which stays the reference (qp.py, safety.py; test_kernels.py):
 //   joint_acceleration_bounds  qp.joint_acceleration_bounds
 //   qp_data_valid              qp.invalid_data's test (the reasons stay in Python)
 //   assemble                   qp._Formulation.assemble (cost, whitening, constraint matrix, bounds)
 //   verify                     qp.verify (the excesses of a torque against the tick's rows)
 //   point_pairs                safety.point_pairs (points mode: every pair's telemetry and energy row)
+//   daqp_signed                qp.daqp_signed (the signed QP by DAQP: bounds, assemble, solve, τ, verify)
 // NaN propagates through min/max as in numpy, so a NaN input gives the same answer in both.
 #include <pybind11/eigen.h>
 #include <pybind11/pybind11.h>
 
 #include <Eigen/Dense>
+#include <chrono>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
 #include <string>
+
+extern "C" {
+#include "api.h"   // DAQP (src/daqp, MIT), the same release as the daqp wheel qp.py calls
+}
 
 namespace py = pybind11;
 
@@ -260,6 +266,60 @@ py::tuple point_pairs(const CMat& p_now, const CMat& J_now, const CMat& p_hat, c
 
 }  // namespace
 
+// qp.daqp_signed: the signed rows' bounds u_E = (v_max(E, m) − a)/δt (+inf where inactive),
+// assemble, DAQP on the whitened QP (cost ½‖y‖² + cᵀy, rows [q̈ box; torque; energy], its
+// default tolerances; `sense` as qp.py hands it over), q̈ = T y, τ clipped to the limits, verify.
+// Returns (code, exit flag, iterations, backend time [s], τ, torque projection, q̈, joint, energy,
+// torque excess); code 1 or 2 (as assemble) stops before DAQP, a flag other than 1 after it.
+py::tuple daqp_signed(const CMat& M, const CVec& b, const CMat& J, const CVec& task_bias, const CVec& task_acc,
+                      const CVec& qd, const CVec& w_task, double epsilon, const CVec& w_torque, double damping_weight,
+                      double damping_gain, py::object posture, double continuity_weight, py::object torque_previous,
+                      const CVec& joint_lower, const CVec& joint_upper, const CVec& torque_limit, double torque_margin,
+                      const CMat& G, const CVec& a, const CVec& mass, const CVec& E,
+                      const Eigen::Ref<const BoolVec>& linear, double dt, OutMat T, OutVec c, OutMat A, OutVec Ad,
+                      OutVec l, OutVec u, Eigen::Ref<Eigen::VectorXi> sense) {
+  const Eigen::Index n = b.size(), m = G.rows(), r = 2 * n + m;
+  require(a.size() == m && mass.size() == m && E.size() == m && linear.size() == m && sense.size() == r,
+          "daqp_signed: inputs of mismatched sizes");
+  Vec u_E(m);
+  for (Eigen::Index i = 0; i < m; ++i) {
+    const double v_max = npsign(E[i]) * std::sqrt(2.0 * std::abs(E[i]) / mass[i]);   // safety.max_approach_speed
+    u_E[i] = std::isfinite(E[i]) ? (v_max - a[i]) / dt : kInf;
+  }
+  const Vec none = Vec::Constant(n, kNaN);
+  const int code = assemble(M, b, J, task_bias, task_acc, qd, w_task, epsilon, w_torque, damping_weight, damping_gain,
+                            posture, continuity_weight, torque_previous, joint_lower, joint_upper, torque_limit,
+                            torque_margin, G, u_E, T, c, A, Ad, l, u);
+  if (code != 0) return py::make_tuple(code, 0, 0, 0.0, py::none(), 0.0, none, none, Vec(), 0.0);
+  RowMat H = RowMat::Identity(n, n), A_r = A.block(0, 0, r, n);
+  Vec f = c.head(n), upper(r), lower(r), x(n), lam(r);
+  for (Eigen::Index i = 0; i < r; ++i) {
+    upper[i] = std::min(u[i], 1e30);    // relaxation.DAQP_INFTY
+    lower[i] = std::max(l[i], -1e30);
+  }
+  DAQPProblem qp = {static_cast<int>(n), static_cast<int>(r), 0, H.data(), f.data(), A_r.data(), upper.data(),
+                    lower.data(), sense.data(), nullptr, 0, 0};
+  DAQPSettings settings;
+  daqp_default_settings(&settings);
+  DAQPResult res = {x.data(), lam.data(), 0, 0, 0, 0, 0, 0, 0};
+  const auto t0 = std::chrono::steady_clock::now();
+  daqp_quadprog(&res, &qp, &settings);
+  const double backend_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  if (res.exitflag != 1 || !x.allFinite())
+    return py::make_tuple(code, res.exitflag, res.iter, backend_s, py::none(), 0.0, none, none, Vec(), 0.0);
+  const Vec qdd_qp = T * x;
+  const Vec tau_raw = M * qdd_qp + b;
+  Vec tau(n);
+  double projection = 0.0;
+  for (Eigen::Index i = 0; i < n; ++i) {
+    tau[i] = nmin(nmax(tau_raw[i], -torque_limit[i]), torque_limit[i]);
+    projection = std::max(projection, std::abs(tau_raw[i] - tau[i]));
+  }
+  py::tuple checked = verify(M, b, joint_lower, joint_upper, torque_limit, tau, G, a, mass, E, linear, dt, true);
+  return py::make_tuple(code, res.exitflag, res.iter, backend_s, tau, projection, checked[0], checked[1], checked[2],
+                        checked[3]);
+}
+
 PYBIND11_MODULE(_tick_kernels, mod) {
   mod.doc() = "The tick's compiled kernels (Eigen); qp.py holds their Python references.";
   // leaked on purpose: a static py::object would be destroyed after the interpreter
@@ -276,6 +336,7 @@ PYBIND11_MODULE(_tick_kernels, mod) {
   mod.def("assemble", &assemble);
   mod.def("verify", &verify);
   mod.def("point_pairs", &point_pairs);
+  mod.def("daqp_signed", &daqp_signed);
   mod.attr("EIGEN_VERSION") = std::to_string(EIGEN_WORLD_VERSION) + "." + std::to_string(EIGEN_MAJOR_VERSION) +
                               "." + std::to_string(EIGEN_MINOR_VERSION);
 }

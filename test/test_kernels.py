@@ -68,6 +68,50 @@ def test_whole_solves_agree_to_the_solvers_round_off(robot, rng):
         assert np.max(np.abs(rp.tau - rc.tau)) <= 1e-7
 
 
+def _daqp_pass(kernels, pb, w, rows):
+    f = TorqueQP(7, len(rows), DT, backend="daqp", kernels=kernels.name).formulation
+    return kernels.daqp_signed(f, pb, w, rows), f
+
+
+def test_the_signed_daqp_pass_equals_the_reference(robot, rng):
+    """Bounds, assembly, DAQP, τ and its verification in one compiled call: the same status,
+    iterations, τ, torque projection and excesses as the Python pass (qp.daqp_signed)."""
+    seen = set()
+    for pb, w, _ in random_problems(robot, rng, 150, "signed"):
+        if rng.random() < 0.5:
+            pb.posture_acceleration = rng.normal(0, 2.0, 7)
+            pb.continuity_weight, pb.torque_previous = float(rng.uniform(1e-6, 1.0)), rng.normal(0, 20.0, 7)
+        rows = StackedRows.of(pb.energy_rows, 7)
+        if rng.random() < 0.3:     # rows no torque can meet: DAQP's infeasible exit, in both
+            rows = rows.replace(E=np.where(rows.active, -50.0, rows.E))
+        (rp, fp), (rc, fc) = _daqp_pass(PY, pb, w, rows), _daqp_pass(CC, pb, w, rows)
+        assert rp[1:4] == rc[1:4]                       # iterations, passes, status
+        seen.add(rp[3].split(" (")[0])
+        assert (rp[0] is None) == (rc[0] is None) and (rp[4] is None) == (rc[4] is None)
+        if rp[0] is not None:
+            _close(rp[0], rc[0], 1e-9)
+            for got, ref in zip(rc[4], rp[4]):
+                _close(got, ref, 1e-9)
+            assert abs(fp.torque_projection - fc.torque_projection) <= 1e-9
+        for name in ("_c", "_l", "_u"):
+            _close(getattr(fp, name), getattr(fc, name))
+    assert {"solved", "DAQP: exit flag -1"} <= seen    # both branches were exercised
+
+
+def test_the_signed_daqp_pass_refuses_as_the_reference(robot, rng):
+    pb, w, _ = random_problems(robot, rng, 1, "signed")[0]
+    rows = StackedRows.of(pb.energy_rows, 7)
+    indefinite = dataclasses.replace(w, epsilon=0.0, damping_weight=-1e-3)
+    assert _daqp_pass(PY, pb, indefinite, rows)[0] == _daqp_pass(CC, pb, indefinite, rows)[0] \
+        == (None, 0, 0, "cost not positive definite", None)
+    crossed = dataclasses.replace(pb, joint_lower=pb.joint_upper + 1.0)     # l > u
+    assert _daqp_pass(PY, crossed, w, rows)[0] == _daqp_pass(CC, crossed, w, rows)[0] \
+        == (None, 0, 1, "invalid QP data (non-finite or l > u)", None)
+    f = TorqueQP(7, len(rows), DT, backend="daqp", kernels="compiled").formulation
+    with pytest.raises(ValueError, match="mismatched"):
+        CC.daqp_signed(f, pb, w, StackedRows.from_arrays(rows.G, rows.a, rows.mass[:0], rows.E, rows.linear))
+
+
 def test_joint_bounds_equal_the_reference_beyond_the_limits_and_with_nan(robot, rng):
     for _ in range(300):
         q = rng.uniform(robot.position_lower - 0.3, robot.position_upper + 0.3)
