@@ -529,11 +529,15 @@ def test_a_restarted_sim_is_detected_and_driven_again(ros, tmp_path):
         sim.wait()
         js.clear()
         sim2 = node_process("sim_node", files, (), tmp_path)
+
+        def restarted_and_driven():   # the new sim's stamps, from 0 past 1 s (the dead sim's last
+            starts = [k for k, m in enumerate(js) if m.header.stamp.sec == 0]   # samples may come in late)
+            return bool(starts) and any(m.header.stamp.sec >= 1 for m in js[starts[0]:])
         # stamps restart from 0; the controller must answer them, or lockstep never steps
-        assert spin_until(node, lambda: js and js[-1].header.stamp.sec >= 1, 60.0), \
-            "the controller did not drive the restarted sim"
+        assert spin_until(node, restarted_and_driven, 60.0), "the controller did not drive the restarted sim"
         assert spin_until(node, lambda: any(kv.key == "sim restarts detected" and kv.value == "1"
-                                            for d in diags for kv in d.status[0].values), 5.0)
+                                            for d in diags for kv in d.status[0].values), 20.0), \
+            f"restart not reported; controller diagnostics seen: {[d.status[0].message for d in diags][-5:]}"
         assert ctrl.poll() is None
     finally:
         stop(*[p for p in (ctrl, sim2, sim) if p is not None and p.poll() is None])
@@ -845,9 +849,16 @@ def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(
         # the brake keeps stepping the arm at rest while the new process starts (seconds under
         # load): the task is judged from the release on, not from a count of states after n0
         n1 = len(js)
-        assert spin_until(node, lambda: len(js) > n1 + 600, 60.0)
-        effort = np.array([m.effort for m in js[n0 - 10:]])
-        steps = np.max(np.abs(np.diff(effort, axis=0)) / TORQUE_LIMIT, axis=1)
+
+        def torque_steps():
+            effort = np.array([m.effort for m in js[n0 - 10:]])
+            return np.max(np.abs(np.diff(effort, axis=0)) / TORQUE_LIMIT, axis=1)
+
+        def handover_and_half_a_second():   # the first torque change comes hundreds of states after
+            s = torque_steps()              # the release (547, 735 seen): not a fixed count after n1
+            return len(js) > n1 + 600 and bool(np.any(s > 1e-6)) and len(s) > int(np.argmax(s > 1e-6)) + 500
+        assert spin_until(node, handover_and_half_a_second, 60.0), "the new controller never changed the torque"
+        steps = torque_steps()
         k0 = int(np.argmax(steps > 1e-6))            # the brake at rest holds a constant torque
         assert steps[:k0].max(initial=0.0) <= 1e-6 and k0 > 0
         window = steps[k0:k0 + 500]                  # the handover and the takeover ramp (0.5 s)
