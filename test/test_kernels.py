@@ -98,6 +98,22 @@ def test_the_signed_daqp_pass_equals_the_reference(robot, rng):
     assert {"solved", "DAQP: exit flag -1"} <= seen    # both branches were exercised
 
 
+def test_the_signed_daqp_pass_without_energy_rows_equals_the_reference(robot, rng):
+    """No obstacle (free_motion): zero energy rows, only the torque bounds; the compiled pass
+    must size its bounds and its verification to m = 0 as the reference does."""
+    for pb, w, _ in random_problems(robot, rng, 30, "signed"):
+        rows = StackedRows.of(pb.energy_rows, 7)
+        none = StackedRows.from_arrays(rows.G[:0], rows.a[:0], rows.mass[:0], rows.E[:0], rows.linear[:0])
+        pb.energy_rows = []
+        (rp, fp), (rc, fc) = _daqp_pass(PY, pb, w, none), _daqp_pass(CC, pb, w, none)
+        assert rp[1:4] == rc[1:4] and rp[3].startswith("solved")
+        _close(rp[0], rc[0], 1e-9)
+        for got, ref in zip(rc[4], rp[4]):
+            _close(got, ref, 1e-9)
+        assert len(rc[4][2]) == len(rp[4][2]) == 0     # no energy row, no energy excess
+        assert abs(fp.torque_projection - fc.torque_projection) <= 1e-9
+
+
 def test_the_signed_daqp_pass_refuses_as_the_reference(robot, rng):
     pb, w, _ = random_problems(robot, rng, 1, "signed")[0]
     rows = StackedRows.of(pb.energy_rows, 7)
