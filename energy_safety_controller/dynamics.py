@@ -140,9 +140,8 @@ class CompiledRobotModel(RobotModel):
         return _offset_kinematics(p, R, J, a, w, offset)
 
     def point_jacobian(self, frame_id: int, offset: np.ndarray | None = None):
-        p, Jv = self._arm.point_jacobian(frame_id)
         if not _is_offset(offset):
-            return p, Jv
+            return self._arm.point_jacobian(frame_id)
         p, R, J, _, _ = self._arm.frame_kinematics(frame_id)
         return _offset_point(p, R, J, offset)
 
