@@ -25,10 +25,12 @@ from scipy.linalg import lapack
 
 from .dynamics import solve_spd
 from .failsafe import Outcome, brake_torque
-from .relaxation import DAQP_FLAGS, daqp_solve, relax
+from .relaxation import DAQP_SOLVED, daqp_failure, daqp_solve, relax
 from .safety import EnergyRow, max_approach_speed, point_pairs, signed_indicator  # noqa: F401 - EnergyRow is part of the QP API
 
 INF = np.inf
+NOT_POSITIVE_DEFINITE_STATUS = "cost not positive definite"   # statuses of _Formulation.solve and
+INVALID_STATUS = "invalid QP data (non-finite or l > u)"        # of the compiled DAQP pass alike
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED.value
 _OSQP_INFTY = osqp.constant("OSQP_INFTY")
 BACKENDS = ("osqp", "daqp")
@@ -474,7 +476,7 @@ class _Formulation:
         sigma, u_E = self._energy_bounds(rows, use, None)
         code = self.kernels.assemble(self, pb, w, rows, u_E)
         if code == NOT_POSITIVE_DEFINITE:
-            return None, 0, 0, "cost not positive definite"
+            return None, 0, 0, NOT_POSITIVE_DEFINITE_STATUS
         T, c, l, u, Aq = self._T, self._c, self._l, self._u, self._Aq
         iters, passes = 0, 0
         qdd = None
@@ -488,7 +490,7 @@ class _Formulation:
             Ad = self._Ad
             if code == INVALID:
                 self._solver = None
-                return None, iters, passes, "invalid QP data (non-finite or l > u)"
+                return None, iters, passes, INVALID_STATUS
             t_b = time.perf_counter()
             if self.backend == "daqp":
                 x, info_iter, status = self._daqp(c, l, u)
@@ -654,14 +656,14 @@ def _compiled_daqp_signed(ck, f: _Formulation, pb: QPProblem, w: QPWeights, rows
         f._T_buf, f._c, f._A, f._Ad_buf, f._l, f._u, f._sense)
     f.backend_time_s += backend_s
     if code == NOT_POSITIVE_DEFINITE:
-        return None, 0, 0, "cost not positive definite", None
+        return None, 0, 0, NOT_POSITIVE_DEFINITE_STATUS, None
     if code == INVALID:
         f._solver = None
-        return None, 0, 1, "invalid QP data (non-finite or l > u)", None
+        return None, 0, 1, INVALID_STATUS, None
     if tau is None:
-        return None, iters, 1, f"DAQP: exit flag {flag} ({DAQP_FLAGS.get(flag, 'unknown')})", None
+        return None, iters, 1, daqp_failure(flag), None
     f.torque_projection = projection
-    return tau, iters, 1, "solved (DAQP)", (qdd, joint, energy, torque)
+    return tau, iters, 1, DAQP_SOLVED, (qdd, joint, energy, torque)
 
 
 def _compiled_point_pairs(ck, p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_now, velocity_now, centre_next,

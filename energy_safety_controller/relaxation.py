@@ -30,6 +30,14 @@ SLACK_MARGIN = 1e-9     # a relaxed row's bound: v_max + s + margin·max(1, |v_m
                         # task stage is not infeasible by round-off where relaxed rows meet
 
 
+DAQP_SOLVED = "solved (DAQP)"
+
+
+def daqp_failure(flag: int) -> str:
+    """The status of a DAQP exit that gave no solution."""
+    return f"DAQP: exit flag {flag} ({DAQP_FLAGS.get(flag, 'unknown')})"
+
+
 def daqp_solve(H, f, A, lower, upper, sense=None, primal_tol=1e-6):
     """(x or None, iterations, status) of min ½xᵀHx + fᵀx, lower ≤ [x; A x] ≤ upper (bounds on x
     first where lower/upper are longer than A), infinities clamped to DAQP_INFTY."""
@@ -39,8 +47,8 @@ def daqp_solve(H, f, A, lower, upper, sense=None, primal_tol=1e-6):
                                   primal_tol=primal_tol)
     iters = int(info.get("iterations", 0))
     if flag != 1 or not np.all(np.isfinite(x)):
-        return None, iters, f"DAQP: exit flag {flag} ({DAQP_FLAGS.get(flag, 'unknown')})"
-    return x, iters, "solved (DAQP)"
+        return None, iters, daqp_failure(flag)
+    return x, iters, DAQP_SOLVED
 
 
 def least_violation(hard_A, hard_b, soft_A, soft_b):
