@@ -153,6 +153,13 @@ int assemble(const CMat& M, const CVec& b, const CMat& J, const CVec& task_bias,
   return 0;
 }
 
+// dynamics.solve_spd's factorisation: refused unless M is finite and positive definite
+Eigen::LLT<Eigen::MatrixXd> spd_factor(const CMat& M) {
+  Eigen::LLT<Eigen::MatrixXd> llt(M);
+  if (!M.allFinite() || llt.info() != Eigen::Success) throw NotPositiveDefinite("matrix not positive definite (Eigen LLT)");
+  return llt;
+}
+
 py::tuple verify(const CMat& M, const CVec& b, const CVec& joint_lower, const CVec& joint_upper,
                  const CVec& torque_limit, const CVec& tau, const CMat& G, const CVec& a, const CVec& mass,
                  const CVec& E, const Eigen::Ref<const BoolVec>& linear, double dt, bool is_signed) {
@@ -161,9 +168,7 @@ py::tuple verify(const CMat& M, const CVec& b, const CVec& joint_lower, const CV
               torque_limit.size() == n && tau.size() == n && (m == 0 || G.cols() == n) && a.size() == m &&
               mass.size() == m && E.size() == m && linear.size() == m,
           "verify: inputs of mismatched sizes");
-  Eigen::LLT<Eigen::MatrixXd> llt(M);
-  if (!M.allFinite() || llt.info() != Eigen::Success) throw NotPositiveDefinite("matrix not positive definite (Eigen LLT)");
-  const Vec qdd = llt.solve(tau - b);
+  const Vec qdd = spd_factor(M).solve(tau - b);
   Vec joint(n);
   for (Eigen::Index i = 0; i < n; ++i)
     joint[i] = nmax(nmax(joint_lower[i] - qdd[i], qdd[i] - joint_upper[i]), 0.0);
@@ -195,6 +200,11 @@ inline double indicator(double m, double v, bool is_signed) {
 }
 
 constexpr double kMaxMassKg = 1e12;  // dynamics.MAX_MASS_KG
+
+// dynamics.equivalent_mass_along: m_eq = 1 / (gᵀM⁻¹g), at most MAX_MASS_KG (M by its factor)
+inline double equivalent_mass(const Eigen::LLT<Eigen::MatrixXd>& M, const Vec& g) {
+  return 1.0 / nmax(g.dot(M.solve(g)), 1.0 / kMaxMassKg);
+}
 
 // One pair's geometry (safety.pair_geometry, array form): distance to the sphere, unit direction
 // (+z for a coincident centre), approach speed.
@@ -231,9 +241,7 @@ py::tuple point_pairs(const CMat& p_now, const CMat& J_now, const CMat& p_hat, c
           "point_pairs: inputs of mismatched sizes");
   const LimitParams lp{E_safe, k, d_safe, d_max};
   // M⁻¹ and M̂⁻¹ (dynamics.solve_spd, which refuses a matrix that is not positive definite)
-  Eigen::LLT<Eigen::MatrixXd> llt(M), llt_hat(M_hat);
-  if (!M.allFinite() || llt.info() != Eigen::Success || !M_hat.allFinite() || llt_hat.info() != Eigen::Success)
-    throw NotPositiveDefinite("matrix not positive definite (Eigen LLT)");
+  const Eigen::LLT<Eigen::MatrixXd> llt = spd_factor(M), llt_hat = spd_factor(M_hat);
   RowMat tel = RowMat::Constant(K, 7, kNaN), G = RowMat::Constant(K, n, kNaN), dir = RowMat::Constant(K, 3, kNaN);
   Vec a = Vec::Constant(K, kNaN), m = Vec::Constant(K, kNaN), E = Vec::Constant(K, kNaN), d = Vec::Constant(K, kNaN);
   for (Eigen::Index f = 0; f < P; ++f) {
@@ -244,7 +252,7 @@ py::tuple point_pairs(const CMat& p_now, const CMat& J_now, const CMat& p_hat, c
         const Pair g = pair_geometry(p_now.row(f).transpose(), w_now, centre_now.row(j).transpose(), radius[j],
                                      velocity_now.row(j).transpose());
         const Vec gq = J_now.middleRows(3 * f, 3).transpose() * g.n;
-        const double mk = 1.0 / nmax(gq.dot(llt.solve(gq)), 1.0 / kMaxMassKg);
+        const double mk = equivalent_mass(llt, gq);
         tel.row(pk) << g.d, g.v, mk, indicator(mk, g.v, is_signed), lp.limit(g.d), lp.zone(g.d),
             indicator(mk, g.n.dot(w_now), is_signed);
       }
@@ -253,7 +261,7 @@ py::tuple point_pairs(const CMat& p_now, const CMat& J_now, const CMat& p_hat, c
                                      velocity_next.row(j).transpose());
         const Vec gq = J_hat.middleRows(3 * f, 3).transpose() * g.n;
         G.row(pk) = gq.transpose();
-        m[pk] = 1.0 / nmax(gq.dot(llt_hat.solve(gq)), 1.0 / kMaxMassKg);
+        m[pk] = equivalent_mass(llt_hat, gq);
         a[pk] = g.v + speed_margin[j];
         E[pk] = lp.limit(g.d - position_margin[j]);
         d[pk] = g.d;
