@@ -73,6 +73,20 @@ def _daqp_pass(kernels, pb, w, rows):
     return kernels.daqp_signed(f, pb, w, rows), f
 
 
+def _same_daqp_pass(pb, w, rows):
+    """Both passes on one QP, held equal: iterations, passes, status; τ, excesses and torque
+    projection (1e-9) where solved. Returns them, (result, formulation) each."""
+    (rp, fp), (rc, fc) = _daqp_pass(PY, pb, w, rows), _daqp_pass(CC, pb, w, rows)
+    assert rp[1:4] == rc[1:4]                       # iterations, passes, status
+    assert (rp[0] is None) == (rc[0] is None) and (rp[4] is None) == (rc[4] is None)
+    if rp[0] is not None:
+        _close(rp[0], rc[0], 1e-9)
+        for got, ref in zip(rc[4], rp[4]):
+            _close(got, ref, 1e-9)
+        assert abs(fp.torque_projection - fc.torque_projection) <= 1e-9
+    return (rp, fp), (rc, fc)
+
+
 def test_the_signed_daqp_pass_equals_the_reference(robot, rng):
     """Bounds, assembly, DAQP, τ and its verification in one compiled call: the same status,
     iterations, τ, torque projection and excesses as the Python pass (qp.daqp_signed)."""
@@ -84,15 +98,8 @@ def test_the_signed_daqp_pass_equals_the_reference(robot, rng):
         rows = StackedRows.of(pb.energy_rows, 7)
         if rng.random() < 0.3:     # rows no torque can meet: DAQP's infeasible exit, in both
             rows = rows.replace(E=np.where(rows.active, -50.0, rows.E))
-        (rp, fp), (rc, fc) = _daqp_pass(PY, pb, w, rows), _daqp_pass(CC, pb, w, rows)
-        assert rp[1:4] == rc[1:4]                       # iterations, passes, status
+        (rp, fp), (rc, fc) = _same_daqp_pass(pb, w, rows)
         seen.add(rp[3].split(" (")[0])
-        assert (rp[0] is None) == (rc[0] is None) and (rp[4] is None) == (rc[4] is None)
-        if rp[0] is not None:
-            _close(rp[0], rc[0], 1e-9)
-            for got, ref in zip(rc[4], rp[4]):
-                _close(got, ref, 1e-9)
-            assert abs(fp.torque_projection - fc.torque_projection) <= 1e-9
         for name in ("_c", "_l", "_u"):
             _close(getattr(fp, name), getattr(fc, name))
     assert {"solved", "DAQP: exit flag -1"} <= seen    # both branches were exercised
@@ -105,13 +112,9 @@ def test_the_signed_daqp_pass_without_energy_rows_equals_the_reference(robot, rn
         rows = StackedRows.of(pb.energy_rows, 7)
         none = StackedRows.from_arrays(rows.G[:0], rows.a[:0], rows.mass[:0], rows.E[:0], rows.linear[:0])
         pb.energy_rows = []
-        (rp, fp), (rc, fc) = _daqp_pass(PY, pb, w, none), _daqp_pass(CC, pb, w, none)
-        assert rp[1:4] == rc[1:4] and rp[3].startswith("solved")
-        _close(rp[0], rc[0], 1e-9)
-        for got, ref in zip(rc[4], rp[4]):
-            _close(got, ref, 1e-9)
+        (rp, _), (rc, _) = _same_daqp_pass(pb, w, none)
+        assert rp[3].startswith("solved")
         assert len(rc[4][2]) == len(rp[4][2]) == 0     # no energy row, no energy excess
-        assert abs(fp.torque_projection - fc.torque_projection) <= 1e-9
 
 
 def test_the_signed_daqp_pass_refuses_as_the_reference(robot, rng):
