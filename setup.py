@@ -24,31 +24,36 @@ def eigen_include() -> str:
 
 
 def pinocchio_prefix() -> Path:
-    """The prefix of Pinocchio's C++ headers and library: the pin wheel's cmeel prefix (PyPI), else
-    a ROS install's (ros-jazzy-pinocchio)."""
+    """The prefix of Pinocchio's and coal's C++ headers and libraries: the pin wheel's cmeel prefix
+    (PyPI), else a ROS install's (ros-jazzy-pinocchio, ros-jazzy-coal)."""
     sites = [sysconfig.get_paths()["purelib"], *site.getsitepackages(), *sys.path]
     candidates = [Path(p) / "cmeel.prefix" for p in sites if p] + [Path(sys.prefix), Path("/opt/ros/jazzy"), Path("/usr")]
     for c in dict.fromkeys(candidates):
         if (c / "include" / "pinocchio" / "algorithm" / "crba.hpp").exists() and \
-                any((c / lib / "libpinocchio_default.so").exists() for lib in ("lib", "lib64")):
+                (c / "include" / "coal" / "distance.h").exists() and \
+                any((c / lib / "libpinocchio_default.so").exists() and (c / lib / "libcoal.so").exists()
+                    for lib in ("lib", "lib64")):
             return c
-    sys.exit("energy_safety_controller: Pinocchio's C++ headers and libpinocchio_default not found (pip install pin, "
-             "or the `pinocchio` rosdep key); looked in cmeel.prefix on sys.path, the prefix, /opt/ros/jazzy and /usr")
+    sys.exit("energy_safety_controller: Pinocchio's and coal's C++ headers and libraries (libpinocchio_default, "
+             "libcoal) not found (pip install pin, or the `pinocchio` rosdep key); looked in cmeel.prefix on sys.path, "
+             "the prefix, /opt/ros/jazzy and /usr")
 
 
 def arm_model() -> Extension:
-    """The tick's compiled model stage (src/arm_model.cpp; dynamics.RobotModel is its reference),
-    against the Pinocchio that pinocchio's Python bindings load."""
+    """The tick's compiled model stage and the whole arm's pairs (src/arm_model.cpp; dynamics.RobotModel
+    and collision.PairQueries are its references), against the Pinocchio and coal that pinocchio's
+    Python bindings load."""
     import pybind11  # noqa: PLC0415 - tick_kernels() has checked it
     prefix = pinocchio_prefix()
     lib = next(str(prefix / d) for d in ("lib", "lib64") if (prefix / d / "libpinocchio_default.so").exists())
     # the compile definitions of pinocchio's CMake target (lib/cmake/pinocchio/pinocchioTargets.cmake)
     defs = [("BOOST_MPL_LIMIT_LIST_SIZE", "30"), ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
             ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", None), ("BOOST_FUSION_INVOKE_MAX_ARITY", "12"),
-            ("PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", None), ("EIGEN_NO_DEBUG", None)]
+            ("PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", None), ("EIGEN_NO_DEBUG", None),
+            ("COAL_BACKWARD_COMPATIBILITY_WITH_HPP_FCL", None)]   # coal's (its octree's left out: not used)
     return Extension(f"{package_name}._arm_model", ["src/arm_model.cpp"],
                      include_dirs=[pybind11.get_include(), str(prefix / "include"), eigen_include()],
-                     define_macros=defs, library_dirs=[lib], libraries=["pinocchio_default"],
+                     define_macros=defs, library_dirs=[lib], libraries=["pinocchio_default", "coal"],
                      runtime_library_dirs=[lib], language="c++",
                      extra_compile_args=["-std=c++17", "-fvisibility=hidden", "-g0"])
 

@@ -4,7 +4,8 @@ recorded inputs of its own code, so that the machine's drift hits both alike.
 
     python bench/compare_revisions.py REV [--rounds N] [--whole-arm-s S]
 
-REV is checked out into a temporary git worktree (removed afterwards). Prints p50 / p99 of the
+REV is checked out into a temporary git worktree (removed afterwards) and its compiled kernels
+are built there. Prints p50 / p99 of the
 tick within d_max per round and pooled, DAQP and OSQP, and their ratios work tree / REV.
 """
 from __future__ import annotations
@@ -52,6 +53,12 @@ def main(argv=None) -> int:
         subprocess.run(["git", "worktree", "add", "--detach", str(tree), a.rev], cwd=ROOT, check=True,
                        capture_output=True)
         try:
+            # the revision's compiled kernels, built in its tree against this venv (about 70 s)
+            print(f"[compare_revisions] building {a.rev}'s compiled kernels", file=sys.stderr, flush=True)
+            built = subprocess.run([sys.executable, "setup.py", "build_ext", "--inplace"], cwd=tree,
+                                   capture_output=True, text=True)
+            if built.returncode != 0:
+                raise RuntimeError(f"building {a.rev}'s extensions failed: {built.stderr.strip().splitlines()[-1:]}")
             res = {"rev": [], "work tree": []}
             for k in range(a.rounds):
                 for name, where in (("rev", tree), ("work tree", ROOT)):

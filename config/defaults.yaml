@@ -132,7 +132,7 @@ controller_node:
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
     # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
     solver.backend: "daqp"
-    # the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification; with DAQP, the whole QP pass) and, in points mode, its pairs (geometry, m_eq, E_limit) and model stage (M, b, placements, Jacobians, J̇q̇): compiled (C++: src/tick_kernels.cpp with Eigen, src/arm_model.cpp with Pinocchio's C++, built with the package) or python (qp.py, and Pinocchio's Python bindings: the reference they are tested equal to) [-]
+    # the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification; with DAQP, the whole QP pass), its model stage (M, b, placements, Jacobians, J̇q̇), and its pairs (points mode: geometry, m_eq, E_limit; whole arm: coal's distances, witnesses and g = J_Cᵀ n): compiled (C++: src/tick_kernels.cpp with Eigen, src/arm_model.cpp with Pinocchio's and coal's C++, built with the package) or python (qp.py, and Pinocchio's Python bindings: the reference they are tested equal to) [-]
     solver.kernels: "compiled"
     # OSQP absolute tolerance [-]
     solver.eps_abs: 1.0e-07
@@ -456,7 +456,7 @@ control_node:
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
     # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
     solver.backend: "daqp"
-    # the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification; with DAQP, the whole QP pass) and, in points mode, its pairs (geometry, m_eq, E_limit) and model stage (M, b, placements, Jacobians, J̇q̇): compiled (C++: src/tick_kernels.cpp with Eigen, src/arm_model.cpp with Pinocchio's C++, built with the package) or python (qp.py, and Pinocchio's Python bindings: the reference they are tested equal to) [-]
+    # the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification; with DAQP, the whole QP pass), its model stage (M, b, placements, Jacobians, J̇q̇), and its pairs (points mode: geometry, m_eq, E_limit; whole arm: coal's distances, witnesses and g = J_Cᵀ n): compiled (C++: src/tick_kernels.cpp with Eigen, src/arm_model.cpp with Pinocchio's and coal's C++, built with the package) or python (qp.py, and Pinocchio's Python bindings: the reference they are tested equal to) [-]
     solver.kernels: "compiled"
     # OSQP absolute tolerance [-]
     solver.eps_abs: 1.0e-07

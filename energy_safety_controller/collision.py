@@ -152,10 +152,10 @@ class RobotGeometry:
     def __len__(self) -> int:
         return len(self.shapes)
 
-    def update(self, data: pin.Data) -> None:
-        """World placements of every object from data.oMi (forward kinematics already done);
-        coal's poses follow when a query needs them."""
-        H = np.array([data.oMi[j].homogeneous for j in self._joint_ids])[self._slot]
+    def update(self, robot) -> None:
+        """World placements of every object from the joints' of `robot` (a dynamics.RobotModel,
+        kinematics done); coal's poses follow when a query needs them."""
+        H = robot.joint_placements(self._joint_ids)[self._slot]
         self.rotations = H[:, :3, :3] @ self._R_local
         self.centres = np.matvec(H[:, :3, :3], self._t_local) + H[:, :3, 3]
         self._posed[:] = False
@@ -208,28 +208,28 @@ class RobotGeometry:
 
         return (dist,) + _unit_normals(c1, nrm, dist, second_witness)
 
-    def joint_jacobians(self, data: pin.Data, objects) -> np.ndarray:
+    def joint_jacobians(self, robot, objects) -> np.ndarray:
         """(P, 6, n) Jacobians of the objects' joints in the world frame (linear part: the
-        velocity of the body point at the world origin; computeJointJacobians done). Shifted to
-        a point, their linear part is that point's LOCAL_WORLD_ALIGNED Jacobian."""
-        return np.asarray(data.J)[None] * self.support_masks[objects][:, None, :]
+        velocity of the body point at the world origin; robot.joint_jacobian). Shifted to a
+        point, their linear part is that point's LOCAL_WORLD_ALIGNED Jacobian."""
+        return robot.joint_jacobian()[None] * self.support_masks[objects][:, None, :]
 
-    def point_jacobians(self, data: pin.Data, objects, points: np.ndarray) -> np.ndarray:
+    def point_jacobians(self, robot, objects, points: np.ndarray) -> np.ndarray:
         """(P, 3, n) linear Jacobians (world axes) of points (P, 3) on the objects' links."""
-        return shifted_linear_jacobians(self.joint_jacobians(data, objects), points)
+        return shifted_linear_jacobians(self.joint_jacobians(robot, objects), points)
 
-    def normal_jacobians(self, data: pin.Data, objects, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    def normal_jacobians(self, robot, objects, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         """(P, n) rows g = J_Cᵀ n of points C (P, 3) on the objects' links along unit normals n
         (P, 3): nᵀ(J_v − [C]× J_ω) = nᵀJ_v + (C × n)ᵀJ_ω, from the world-frame Jacobian."""
-        J = np.asarray(data.J)
+        J = robot.joint_jacobian()
         cx, cy, cz = points[:, 0], points[:, 1], points[:, 2]
         nx, ny, nz = normals[:, 0], normals[:, 1], normals[:, 2]
         c_n = np.stack([cy * nz - cz * ny, cz * nx - cx * nz, cx * ny - cy * nx], axis=1)
         return (normals @ J[:3] + c_n @ J[3:]) * self.support_masks[objects]
 
-    def point_jacobian(self, data: pin.Data, k: int, point: np.ndarray) -> np.ndarray:
+    def point_jacobian(self, robot, k: int, point: np.ndarray) -> np.ndarray:
         """Linear Jacobian (3×n, world axes) of the point `point` of object k's link."""
-        return self.point_jacobians(data, [k], np.asarray(point, float)[None])[0]
+        return self.point_jacobians(robot, [k], np.asarray(point, float)[None])[0]
 
 
 def _unit_normals(c1: np.ndarray, nrm: np.ndarray, dist: np.ndarray, second_witness):
@@ -285,6 +285,18 @@ class PairQueries:
             self._live_pairs = [k * n + j for k in range(len(self.geometry)) for j in live]
         return self._live_pairs
 
+    def near_pairs(self, robot, live, a: np.ndarray, b: np.ndarray, position_margins: np.ndarray, d_max_m: float):
+        """The pairs of the objects, at the placements of `robot` (a dynamics.RobotModel,
+        kinematics done), and the live parts (end points a, b (L, 3), position margins δp (L,))
+        with d − δp ≤ d_max, object first: (object k (P,), slot in live (P,), d (P,), C on the
+        link (P, 3), witness on the part (P, 3), unit n from C (P, 3), g = J_Cᵀ n (P, n)).
+        CompiledRobotModel.arm_pairs computes the same in one compiled call."""
+        distances = self.distances(robot.data, live, a, b)
+        ks, slots = np.nonzero(distances - position_margins[None, :] <= d_max_m)
+        dist = distances[ks, slots]
+        C, on_part, N = self.witnesses(ks, live[slots], dist)
+        return ks, slots, dist, C, on_part, N, self.geometry.normal_jacobians(robot, ks, C, N)
+
     def distances(self, data: pin.Data, live, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(objects, len(live)) signed distances of the objects, at data's joint placements
         (forward kinematics done), to the live parts with end points a, b (L, 3) (b = a for a
@@ -313,3 +325,21 @@ class PairQueries:
             r = res[pair]
             c1[i], nrm[i] = r.getNearestPoint1(), r.normal
         return _unit_normals(c1, nrm, dist, lambda i: res[pairs[i]].getNearestPoint2())
+
+
+_SIZES = {"Cylinder": lambda g: (g.radius, g.halfLength, 0.0), "Capsule": lambda g: (g.radius, g.halfLength, 0.0),
+          "Sphere": lambda g: (g.radius, 0.0, 0.0), "Box": lambda g: tuple(g.halfSide)}
+
+
+def compiled_numbers(geometry: RobotGeometry, parts: list[ObstaclePart]) -> dict:
+    """The objects and parts of a PairQueries as the numbers of the compiled pass
+    (CompiledRobotModel.register_collision): the same shapes, placements and request."""
+    types = [type(s).__name__ for s in geometry.shapes]
+    unknown = sorted(set(types) - set(_SIZES))
+    if unknown:
+        raise ValueError(f"the compiled whole-arm pairs take {sorted(_SIZES)} collision shapes, not {unknown}; "
+                         "set solver.kernels: python")
+    return {"objects": {"joints": geometry.joints, "placements": [P.homogeneous for P in geometry.placements],
+                        "types": types, "sizes": [np.array(_SIZES[t](s), float) for t, s in zip(types, geometry.shapes)],
+                        "support_masks": geometry.support_masks, "gjk_tolerance": geometry.request.gjk_tolerance},
+            "parts": {"radii": [p.radius_m for p in parts], "capsule": [p.capsule for p in parts]}}

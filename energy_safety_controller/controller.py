@@ -156,10 +156,9 @@ class SafetyController:
         load_kernels(config["solver.kernels"])     # refused now, not at the first tick, if not built
         self.robot = RobotModel(urdf_path(config), config["joint_names"])
         self.whole_arm = config["safety.coverage"] == "whole_arm"
-        # the model stage by solver.kernels: Pinocchio's C++ (points mode), or its Python bindings,
-        # the reference; the whole arm's geometry reads Pinocchio's Python data, so it keeps them
-        self._models = {"python": self.robot, "compiled": self.robot if self.whole_arm else
-                        CompiledRobotModel(urdf_path(config), config["joint_names"])}
+        # the model stage by solver.kernels: Pinocchio's C++ (and the whole arm's pairs by coal's),
+        # or its Python bindings, the reference
+        self._models = {"python": self.robot, "compiled": CompiledRobotModel(urdf_path(config), config["joint_names"])}
         self.dt = config["control_period_s"]
         self.task_frame = self.robot.frame_id(config["control_frame"])
         frames = config["safety.frames"]
@@ -612,7 +611,7 @@ class SafetyController:
                 tel.cartesian_energy_J.append(cartesian_energy(M, Jv_now, qd))
                 extra += cartesian_energy_rows(M_hat, robot.point_jacobian(fid, off)[1], qd, cfg["safety.E_safe_J"])
             if self.whole_arm:
-                _, jacobians, tel.conservative_points_m = self.arm.conservative_points(robot.data, nxt)
+                _, jacobians, tel.conservative_points_m = self.arm.conservative_points(robot, nxt)
                 for J in jacobians:
                     extra += cartesian_energy_rows(M_hat, J, qd, cfg["safety.E_safe_J"])
         else:
@@ -667,7 +666,7 @@ class SafetyController:
     def _arm_rows(self, qd, M, b, M_hat, nxt, tel) -> StackedRows:
         """Whole arm: the max_pairs pairs with the least margin (whole_arm.ArmProtection)."""
         cfg = self.config
-        pairs = self.arm.evaluate(self.robot.data, M_hat, qd, nxt, self.limit_params,
+        pairs = self.arm.evaluate(self.robot, M_hat, qd, nxt, self.limit_params,
                                   cfg["safety.indicator"] == "signed", brake_decay(cfg["brake.gain_1_s"], self.dt),
                                   M, b, self.robot.torque_limit, self.dt)
         kept, dropped = self.arm.select(pairs)

@@ -106,6 +106,15 @@ class RobotModel:
     def point_velocity(self, frame_id: int, qd: np.ndarray, offset=None) -> np.ndarray:
         return self.frame_kinematics(frame_id, offset).jacobian[:3] @ qd
 
+    def joint_placements(self, joints) -> np.ndarray:
+        """(len(joints), 4, 4) world placements of the joints (update or predicted_terms done)."""
+        return np.array([self.data.oMi[j].homogeneous for j in joints])
+
+    def joint_jacobian(self) -> np.ndarray:
+        """(6, n) the joints' Jacobians in the world frame, linear first (data.J: each column the
+        velocity of the body point at the world origin; update or predicted_terms done)."""
+        return np.asarray(self.data.J)
+
 
 class CompiledRobotModel(RobotModel):
     """RobotModel with its model stage in C++ (src/arm_model.cpp: Pinocchio's algorithms, one call
@@ -147,6 +156,21 @@ class CompiledRobotModel(RobotModel):
 
     def frame_position(self, frame_id: int) -> np.ndarray:
         return self._arm.point_jacobian(frame_id)[0]
+
+    def joint_placements(self, joints) -> np.ndarray:
+        return np.array(self._arm.joint_placements(list(joints)))
+
+    def joint_jacobian(self) -> np.ndarray:
+        return self._arm.joint_jacobian()
+
+    def register_collision(self, numbers: dict) -> None:
+        """The whole arm's collision objects and parts (collision.compiled_numbers), for arm_pairs."""
+        self._arm.set_collision(**numbers["objects"])
+        self._arm.set_parts(**numbers["parts"])
+
+    def arm_pairs(self, live, a, b, position_margins, d_max: float):
+        """The compiled PairQueries pass at the last placements (collision.PairQueries.near_pairs)."""
+        return self._arm.arm_pairs(live, a, b, position_margins, d_max)
 
 
 def model_numbers(model) -> dict:

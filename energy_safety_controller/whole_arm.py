@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .collision import ObstaclePart, PairQueries, RobotGeometry
-from .dynamics import equivalent_mass_along, solve_spd
+from .collision import ObstaclePart, PairQueries, RobotGeometry, compiled_numbers
+from .dynamics import CompiledRobotModel, equivalent_mass_along, solve_spd
 from .qp import StackedRows
 from .safety import (EnergyLimitParams, energy_limit, max_approach_speed, reduced_mass, signed_indicator,
                      unsigned_indicator)
@@ -91,12 +91,15 @@ class ArmProtection:
         self.queries = PairQueries(self.geometry, self.shapes)
         self._track_a = np.array([p.tracks[0] for p in parts], int)
         self._track_b = np.array([p.tracks[-1] for p in parts], int)
+        self._compiled = None   # the CompiledRobotModel the shapes were handed to
         self._m_h = np.array([p.body_mass_kg for p in parts], float)
         self._e_safe = np.array([np.nan if p.E_safe_J is None else p.E_safe_J for p in parts], float)
 
-    def evaluate(self, data, M_hat, qd, estimates, limits: EnergyLimitParams, signed: bool,
+    def evaluate(self, robot, M_hat, qd, estimates, limits: EnergyLimitParams, signed: bool,
                  brake_decay: float, M, b, torque_limit, dt: float) -> PairBatch:
-        """Every pair within d_max at the predicted state (robot data at q̂ already computed).
+        """Every pair within d_max at the predicted state (`robot`: a dynamics.RobotModel whose
+        placements and Jacobians are at q̂; a CompiledRobotModel computes the pairs' geometry in
+        one compiled call, the reference PairQueries.near_pairs).
 
         `estimates`: one TrackEstimate per track at t + δt. Parts with a track not TRACKING are
         skipped (the conservative rows cover them). `brake_decay` = 1 − K δt of the brake law;
@@ -126,20 +129,15 @@ class ArmProtection:
                             if k else (0.0, 0.0, 0.0) for e, k in zip(estimates, seen)])
         end_a, end_b = X[ta, :3], X[tb, :3]         # the same for a sphere (one track)
         dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T   # a capsule's: the larger of its ends'
-        distances = self.queries.distances(data, live, end_a, end_b)
-        ks, slots = np.nonzero(distances - dps[None, :] <= limits.d_max_m)
+        ks, slots, dist, C, on_part, N, G = self._near_pairs(robot, live, end_a, end_b, dps, limits.d_max_m)
         if not len(ks):
             return PairBatch.empty(nv)
         parts = live[slots]
-        dist = distances[ks, slots]
-        C, on_part, N = self.queries.witnesses(ks, parts, dist)
         # the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere: a = b)
         a, ab = end_a[slots], end_b[slots] - end_a[slots]
         L2 = np.vecdot(ab, ab)
         axial = L2 >= 1e-24
         s = np.where(axial, np.clip(np.vecdot(on_part - a, ab) / np.where(axial, L2, 1.0), 0.0, 1.0), 0.0)
-        # g = J_Cᵀ n, J_C the link's point Jacobian at C
-        G = self.geometry.normal_jacobians(data, ks, C, N)
         v_part = (1.0 - s)[:, None] * X[ta[slots], 3:] + s[:, None] * X[tb[slots], 3:]
         v_part_n = np.vecdot(N, v_part)
         dp_s, dv_s, due = dps[slots], dvs[slots], dues[slots]
@@ -170,14 +168,23 @@ class ArmProtection:
                          ind(mu, v_robot), E, row_limit, G, floored, yielding, can_bind, dv_s, dp_s,
                          normal=N, witness_m=C)
 
-    def conservative_points(self, data, estimates) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _near_pairs(self, robot, live, end_a, end_b, dps, d_max_m):
+        """PairQueries.near_pairs, or its compiled pass on a CompiledRobotModel."""
+        if not isinstance(robot, CompiledRobotModel):
+            return self.queries.near_pairs(robot, live, end_a, end_b, dps, d_max_m)
+        if self._compiled is not robot:
+            robot.register_collision(compiled_numbers(self.geometry, self.shapes))
+            self._compiled = robot
+        return robot.arm_pairs(live.tolist(), end_a, end_b, dps, d_max_m)
+
+    def conservative_points(self, robot, estimates) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Conservative mode: each moving object's point nearest to where an unseen or stale part
         may be — the nearest of the held positions (last samples) of the tracks not TRACKING, or
         the object's centre while none has a position — and its linear Jacobian, at the state of
-        `data` (placements and joint Jacobians computed). (K, 3) points, (K, 3, n) Jacobians, and
+        `robot` (a dynamics.RobotModel; placements and joint Jacobians computed). (K, 3) points, (K, 3, n) Jacobians, and
         (K, 3) the points in their objects' frames (for a judge on another model's link poses)."""
         g = self.geometry
-        g.update(data)
+        g.update(robot)
         held = [e.position for e in estimates if e.state is not TrackState.TRACKING
                 and e.position is not None and np.all(np.isfinite(e.position))]
         objects = list(range(len(g)))
@@ -189,7 +196,7 @@ class ArmProtection:
             closer = d < best
             C[closer], best[closer] = on_link[closer], d[closer]
         local = np.matvec(np.swapaxes(g.rotations, 1, 2), C - g.centres)
-        return C, g.point_jacobians(data, objects, C), local
+        return C, g.point_jacobians(robot, objects, C), local
 
     def select(self, batch: PairBatch):
         """(kept, dropped): indices of the pairs that can bind, the max_pairs with the least

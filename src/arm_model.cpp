@@ -8,6 +8,10 @@
 //   predicted_terms(q)    M; placements and joint Jacobians, no velocities
 //   frame_kinematics(f)   position, rotation, Jacobian, classical J̇q̇, angular velocity
 //   point_jacobian(f)     position and linear Jacobian
+//   set_collision, set_parts, arm_pairs   the whole arm's pairs at the last placements: every
+//                         (collision object, live part) distance by coal, and for those within
+//                         d_max the witnesses, unit normal and g = J_Cᵀ n (the reference:
+//                         collision.PairQueries and RobotGeometry.normal_jacobians, in whole_arm)
 // (LOCAL_WORLD_ALIGNED throughout, as the reference.)
 #include <pinocchio/multibody.hpp>
 #include <pinocchio/algorithm/crba.hpp>
@@ -16,10 +20,15 @@
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 
+#include <coal/distance.h>
+#include <coal/shape/geometric_shapes.h>
+
 #include <pybind11/eigen.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <cmath>
+#include <memory>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -33,6 +42,8 @@ using Mat = Eigen::MatrixXd;
 using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;   // numpy's C order, as the reference's
 using Mat4 = Eigen::Matrix<double, 4, 4, Eigen::RowMajor>;
 using Mat3 = Eigen::Matrix<double, 3, 3, Eigen::RowMajor>;
+using Points = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
+using IntVec = Eigen::Matrix<long, Eigen::Dynamic, 1>;
 
 namespace {
 
@@ -51,6 +62,26 @@ pin::JointModel joint_model(const std::string& type, const Eigen::Vector3d& axis
   if (type == "JointModelRevoluteUnaligned") return pin::JointModelRevoluteUnaligned(axis);
   throw std::invalid_argument("compiled arm model: joint type " + type +
                               " is not supported (revolute joints only); set solver.kernels: python");
+}
+
+// collision.rotation_z_to: a rotation whose third column is unit u (Frisvad's basis, Duff et al.)
+Eigen::Matrix3d rotation_z_to(const Eigen::Vector3d& u) {
+  const double x = u.x(), y = u.y(), z = u.z();
+  const double sign = std::copysign(1.0, z);
+  const double a = -1.0 / (sign + z);
+  const double b = x * y * a;
+  Eigen::Matrix3d R;
+  R << 1.0 + sign * x * x * a, b, x, sign * b, sign + y * y * a, y, -sign * x, -y, z;
+  return R;
+}
+
+std::shared_ptr<coal::CollisionGeometry> link_shape(const std::string& type, const Eigen::Vector3d& size) {
+  if (type == "Cylinder") return std::make_shared<coal::Cylinder>(size[0], 2.0 * size[1]);
+  if (type == "Capsule") return std::make_shared<coal::Capsule>(size[0], 2.0 * size[1]);
+  if (type == "Sphere") return std::make_shared<coal::Sphere>(size[0]);
+  if (type == "Box") return std::make_shared<coal::Box>(2.0 * size[0], 2.0 * size[1], 2.0 * size[2]);
+  throw std::invalid_argument("compiled arm model: collision shape " + type +
+                              " is not supported (cylinder, capsule, sphere, box); set solver.kernels: python");
 }
 
 class ArmModel {
@@ -149,6 +180,125 @@ class ArmModel {
     return py::make_tuple(Eigen::Vector3d(data_.oMf[f].translation()), RowMat(J_.topRows<3>()));
   }
 
+  // joints' world placements (4×4 each) and the joint Jacobians in the world frame (6 × n), as
+  // the reference's data.oMi and data.J
+  std::vector<Mat4> joint_placements(const std::vector<int>& joints) const {
+    std::vector<Mat4> H;
+    for (int j : joints) {
+      require(j >= 0 && j < static_cast<int>(model_.njoints), "joint index out of range");
+      H.push_back(data_.oMi[j].toHomogeneousMatrix());
+    }
+    return H;
+  }
+
+  RowMat joint_jacobian() const { return data_.J; }
+
+  // the collision objects: parent joint, placement in it, shape (type; radius and half length, or
+  // half extents), the velocity columns of the joint's support (1/0); the request of the reference
+  void set_collision(const std::vector<int>& joints, const std::vector<Mat4>& placements,
+                     const std::vector<std::string>& types, const std::vector<Eigen::Vector3d>& sizes,
+                     const RowMat& support_masks, double gjk_tolerance) {
+    const size_t n = joints.size();
+    require(placements.size() == n && types.size() == n && sizes.size() == n &&
+                support_masks.rows() == static_cast<long>(n) && support_masks.cols() == model_.nv,
+            "one placement, shape and support mask per collision object");
+    objects_.clear();
+    for (size_t k = 0; k < n; ++k) {
+      require(joints[k] > 0 && joints[k] < static_cast<int>(model_.njoints), "a collision object's joint moves");
+      objects_.push_back({joints[k], placement(placements[k]), link_shape(types[k], sizes[k])});
+    }
+    masks_ = support_masks;
+    request_ = coal::DistanceRequest();
+    request_.gjk_tolerance = gjk_tolerance;
+    request_.enable_signed_distance = true;
+    queries_.clear();
+  }
+
+  // the obstacle parts: radius, capsule (a segment's; its half length follows its end points) or sphere
+  void set_parts(const std::vector<double>& radii, const std::vector<bool>& capsule) {
+    require(radii.size() == capsule.size(), "one radius and kind per part");
+    parts_.clear();
+    for (size_t j = 0; j < radii.size(); ++j) {
+      if (capsule[j])
+        parts_.push_back(std::make_shared<coal::Capsule>(radii[j], 0.0));
+      else
+        parts_.push_back(std::make_shared<coal::Sphere>(radii[j]));
+    }
+    capsule_.assign(capsule.begin(), capsule.end());
+    queries_.clear();
+  }
+
+  // every (object k, live part) pair at the last placements: the pairs with d − δp ≤ d_max, object
+  // first, as (k, slot in live, d, C on the link, witness on the part, unit n from C, g = J_Cᵀ n)
+  py::tuple arm_pairs(const std::vector<int>& live, const Points& a, const Points& b, const Vec& dps, double d_max) {
+    const long L = static_cast<long>(live.size()), K = static_cast<long>(objects_.size());
+    require(a.rows() == L && b.rows() == L && dps.size() == L, "one pair of end points and margin per live part");
+    if (queries_.empty()) {
+      queries_.reserve(objects_.size() * parts_.size());
+      for (const auto& o : objects_)
+        for (const auto& p : parts_) queries_.emplace_back(o.shape.get(), p.get());
+    }
+    std::vector<coal::Transform3s> part_pose(L);
+    for (long i = 0; i < L; ++i) {
+      const int j = live[i];
+      require(j >= 0 && j < static_cast<int>(parts_.size()), "live part index out of range");
+      const Eigen::Vector3d axis = b.row(i) - a.row(i);
+      const double length = std::sqrt(axis.x() * axis.x() + axis.y() * axis.y() + axis.z() * axis.z());
+      const Eigen::Matrix3d R = length > 1e-12 ? rotation_z_to(axis / length) : Eigen::Matrix3d::Identity();
+      part_pose[i].setTransform(R, 0.5 * (a.row(i) + b.row(i)).transpose());
+      if (capsule_[j]) static_cast<coal::Capsule*>(parts_[j].get())->halfLength = 0.5 * length;
+    }
+    std::vector<long> ks, slots;
+    std::vector<double> dist;
+    std::vector<Eigen::Vector3d> C, W, N;
+    coal::DistanceResult res;
+    for (long k = 0; k < K; ++k) {
+      const auto& o = objects_[k];
+      const pin::SE3 oMg = data_.oMi[o.joint] * o.placement;
+      const coal::Transform3s T(oMg.rotation(), oMg.translation());
+      for (long i = 0; i < L; ++i) {
+        res.clear();
+        const double d = queries_[k * parts_.size() + live[i]](T, part_pose[i], request_, res);
+        if (!(d - dps[i] <= d_max)) continue;
+        Eigen::Vector3d c1 = res.nearest_points[0], n = res.normal, c2;
+        const double nn = n.norm();
+        if (std::isfinite(nn) && nn >= 0.5) {   // coal gives a unit normal; guard anyway
+          n /= nn;
+          c2 = c1 + d * n;
+        } else {                               // the normal from the witnesses instead
+          c2 = res.nearest_points[1];
+          const Eigen::Vector3d delta = c2 - c1;
+          const double nd = delta.norm();
+          n = nd > 1e-12 ? Eigen::Vector3d(delta / nd) : Eigen::Vector3d::UnitZ();
+        }
+        ks.push_back(k);
+        slots.push_back(i);
+        dist.push_back(d);
+        C.push_back(c1);
+        W.push_back(c2);
+        N.push_back(n);
+      }
+    }
+    const long P = static_cast<long>(ks.size());
+    IntVec k_out(P), s_out(P);
+    Vec d_out(P);
+    Points C_out(P, 3), W_out(P, 3), N_out(P, 3);
+    RowMat G(P, model_.nv);
+    for (long p = 0; p < P; ++p) {
+      k_out[p] = ks[p];
+      s_out[p] = slots[p];
+      d_out[p] = dist[p];
+      C_out.row(p) = C[p];
+      W_out.row(p) = W[p];
+      N_out.row(p) = N[p];
+      // nᵀ(J_v − [C]× J_ω) = nᵀJ_v + (C × n)ᵀJ_ω, on the columns of the object's joint's support
+      const Eigen::Vector3d cn = C[p].cross(N[p]);
+      G.row(p) = ((N[p].transpose() * data_.J.topRows<3>() + cn.transpose() * data_.J.bottomRows<3>()).array() *
+                  masks_.row(ks[p]).array()).matrix();
+    }
+    return py::make_tuple(k_out, s_out, d_out, C_out, W_out, N_out, G);
+  }
+
  private:
   void check(const CVec& x, const char* what) const {
     require(x.size() == model_.nv, std::string(what) + " needs one entry per joint");
@@ -156,10 +306,22 @@ class ArmModel {
 
   void check_frame(int f) const { require(f >= 0 && f < model_.nframes, "frame index out of range"); }
 
+  struct CollisionObject {
+    int joint;
+    pin::SE3 placement;   // in the joint's frame
+    std::shared_ptr<coal::CollisionGeometry> shape;
+  };
+
   pin::Model model_;
   pin::Data data_;
   Vec zero_;
   Mat J_;
+  std::vector<CollisionObject> objects_;
+  std::vector<std::shared_ptr<coal::CollisionGeometry>> parts_;
+  std::vector<bool> capsule_;
+  RowMat masks_;
+  coal::DistanceRequest request_;
+  std::vector<coal::ComputeDistance> queries_;   // object-major, every part; they keep the shapes by pointer
 };
 
 }  // namespace
@@ -182,5 +344,12 @@ PYBIND11_MODULE(_arm_model, m) {
       .def("state_terms", &ArmModel::state_terms, py::arg("q"), py::arg("qd"))
       .def("predicted_terms", &ArmModel::predicted_terms, py::arg("q"))
       .def("frame_kinematics", &ArmModel::frame_kinematics, py::arg("frame"))
-      .def("point_jacobian", &ArmModel::point_jacobian, py::arg("frame"));
+      .def("point_jacobian", &ArmModel::point_jacobian, py::arg("frame"))
+      .def("joint_placements", &ArmModel::joint_placements, py::arg("joints"))
+      .def("joint_jacobian", &ArmModel::joint_jacobian)
+      .def("set_collision", &ArmModel::set_collision, py::arg("joints"), py::arg("placements"), py::arg("types"),
+           py::arg("sizes"), py::arg("support_masks"), py::arg("gjk_tolerance"))
+      .def("set_parts", &ArmModel::set_parts, py::arg("radii"), py::arg("capsule"))
+      .def("arm_pairs", &ArmModel::arm_pairs, py::arg("live"), py::arg("a"), py::arg("b"), py::arg("position_margins"),
+           py::arg("d_max"));
 }

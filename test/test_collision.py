@@ -57,7 +57,7 @@ def segment_shape_distance(geo, k, a, b):
 
 def place_robot(robot, geo, q):
     robot.update(q, np.zeros(robot.nv))
-    geo.update(robot.data)
+    geo.update(robot)
 
 
 def test_geometry_excludes_the_fixed_base(arm):
@@ -139,8 +139,8 @@ def test_point_jacobian_at_the_witness_matches_finite_differences(arm, seed):
         part.place(geo.world[k].translation + rng.normal(size=3) * 0.3)
         w = geo.closest(k, part)
         C = w.on_link
-        J = geo.point_jacobian(robot.data, k, C)
-        g = geo.normal_jacobians(robot.data, [k], C[None], w.normal[None])[0]   # the rows' J_Cᵀ n
+        J = geo.point_jacobian(robot, k, C)
+        g = geo.normal_jacobians(robot, [k], C[None], w.normal[None])[0]   # the rows' J_Cᵀ n
         j = geo.joints[k]
         local = robot.data.oMi[j].actInv(C)          # C, fixed in its link
         h = 1e-7
@@ -171,7 +171,7 @@ def test_equivalent_mass_is_the_least_energy_to_move_C_along_n(arm, seed):
         part = ObstaclePart("s", 0.05, capsule=False)
         part.place(geo.world[k].translation + rng.normal(size=3) * 0.3)
         w = geo.closest(k, part)
-        J = geo.point_jacobian(robot.data, k, w.on_link)
+        J = geo.point_jacobian(robot, k, w.on_link)
         row = w.normal @ J
         if np.linalg.norm(row) < 1e-3:
             continue
@@ -256,3 +256,56 @@ def test_placing_parts_in_a_batch_equals_placing_each(arm):
     sphere.place(a[2])
     for k in range(len(geo)):
         assert geo.closest(k, batch[2]).distance_m == pytest.approx(geo.closest(k, sphere).distance_m, abs=TOL)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_compiled_pair_pass_equals_near_pairs(seed):
+    """CompiledRobotModel.arm_pairs (coal's C++ in one call, src/arm_model.cpp) gives the pairs of
+    PairQueries.near_pairs, its reference: the same pairs within d_max − δp in the same order,
+    distance, witnesses, normal and g = J_Cᵀ n; with spheres and capsules, zero-length capsules,
+    penetration, parts not live and the live set changing between passes. A 0.1 % error in g, or
+    a pair let through past d_max, fails it."""
+    from energy_safety_controller.collision import compiled_numbers
+    from energy_safety_controller.dynamics import CompiledRobotModel
+    robot, compiled = RobotModel(default_urdf()), CompiledRobotModel(default_urdf())
+    geo = RobotGeometry(robot.model, default_urdf())
+    rng = np.random.default_rng(900 + seed)
+    shapes = [ObstaclePart(f"p{j}", rng.uniform(0.02, 0.15), capsule=j % 3 != 0) for j in range(7)]
+    queries = PairQueries(geo, shapes)
+    compiled.register_collision(compiled_numbers(geo, shapes))
+    seen = 0
+    for trial in range(15):
+        q = random_q(rng, robot)
+        robot.predicted_terms(q)
+        compiled.predicted_terms(q)
+        live = np.flatnonzero(rng.random(7) < 0.7) if trial % 3 else np.arange(7)
+        a = rng.uniform([-0.7, -0.7, -0.1], [0.7, 0.7, 1.2], size=(len(live), 3))
+        b = np.array([a_j + rng.normal(size=3) * 0.3 if shapes[j].capsule and trial % 4 else a_j
+                      for j, a_j in zip(live, a)])
+        dps = rng.uniform(0.0, 0.05, len(live))
+        d_max = rng.uniform(0.2, 0.6)
+        want = queries.near_pairs(robot, live, a, b, dps, d_max)
+        got = compiled.arm_pairs(live.tolist(), a, b, dps, d_max)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        for g, w in zip(got[2:], want[2:]):
+            np.testing.assert_allclose(g, w, rtol=0, atol=1e-12)
+        assert np.all(got[2] - dps[got[1]] <= d_max)
+        seen += len(got[0])
+    assert seen > 50
+    # penetration: a part through a link's centre
+    robot.predicted_terms(np.zeros(7))
+    compiled.predicted_terms(np.zeros(7))
+    geo.update(robot)
+    live = np.arange(7)
+    a = np.repeat(geo.centres[3][None], 7, axis=0)
+    b = a + [0.0, 0.0, 0.05]
+    dps = np.zeros(7)
+    want = queries.near_pairs(robot, live, a, b, dps, 0.6)
+    got = compiled.arm_pairs(live.tolist(), a, b, dps, 0.6)
+    assert np.min(got[2]) < 0
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-12)
+    # the check can fail: a pair too many past d_max, or g off by 0.1 %
+    assert not np.allclose(got[6] * 1.001, want[6], rtol=0, atol=1e-12)
+    assert len(compiled.arm_pairs(live.tolist(), a, b, dps, float(np.max(got[2])) - 1e-9)[0]) < len(want[0])

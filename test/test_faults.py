@@ -349,7 +349,7 @@ def nominal_links():
         centres = []
         for q in out["log"]["q"]:
             robot.update(q, np.zeros(robot.nv))
-            geo.update(robot.data)
+            geo.update(robot)
             centres.append(geo.centres.copy())
         centres = np.array(centres)
         t = out["log"]["t"]
@@ -369,7 +369,7 @@ def _clear_until(nom, centre, radius, t_end, every=10) -> bool:
     objects = list(range(len(geo)))
     for q in nom["q"][nom["t"] <= t_end][::every]:
         robot.update(q, np.zeros(robot.nv))
-        geo.update(robot.data)
+        geo.update(robot)
         if geo.closest_batch(objects, [part] * len(objects))[0].min() <= 0.0:
             return False
     return True

@@ -222,19 +222,25 @@ def test_an_unbuilt_compiled_model_stage_is_refused_in_one_line(monkeypatch):
         Config("controller_node", {"solver.kernels": "compiled"})
 
 
-@pytest.mark.parametrize("name", ["nearby_constrained", "collision_constrained"])
-def test_closed_loop_runs_in_the_plant_are_the_same_with_either_kernels(name):
-    """In process, PyBullet's states: the compiled tick follows the Python tick to 1e-9 rad."""
+@pytest.mark.parametrize("name, seconds", [("nearby_constrained", 2.5), ("collision_constrained", 2.5),
+                                           ("human_reaches_in", 4.0)])
+def test_closed_loop_runs_in_the_plant_are_the_same_with_either_kernels(name, seconds):
+    """In process, PyBullet's states: the compiled tick follows the Python tick to 1e-9 rad
+    (human_reaches_in: the whole arm, its pairs by coal's C++ against PairQueries, with the
+    person within d_max for part of the run)."""
     from energy_safety_controller.experiments import load_scenario
     from energy_safety_controller.simulation import run
-    q = {}
+    q, pairs = {}, {}
     for kern in ("python", "compiled"):
-        scn = load_scenario(name, 2.5)
+        scn = load_scenario(name, seconds)
         scn = dataclasses.replace(scn, controller=scn.controller.replace({"solver.kernels": kern}))
         with redirect_stdout(io.StringIO()):
-            q[kern] = np.asarray(run(scn, progress=False)["log"]["q"])
+            out = run(scn, progress=False)
+        q[kern] = np.asarray(out["log"]["q"])
+        pairs[kern] = np.isfinite(np.asarray(out["log"]["distance"], float)).any(axis=1)   # a pair within d_max
     assert q["python"].shape == q["compiled"].shape and len(q["python"]) >= 2000
     assert float(np.max(np.abs(q["python"] - q["compiled"]))) <= 1e-9
+    assert np.array_equal(pairs["python"], pairs["compiled"]) and (name != "human_reaches_in" or pairs["python"].sum() > 500)
 
 
 def _point_pair_inputs(robot, rng, n_points, n_obstacles):

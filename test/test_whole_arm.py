@@ -185,18 +185,18 @@ def test_the_batched_pairs_match_one_query_at_a_time():
         robot = ctrl.robot
         robot.update(q, qd)
         M = robot.mass_matrix(q)
-        batch = ctrl.arm.evaluate(robot.data, M, qd, est, EnergyLimitParams(0.01, 0.5, 0.1, 0.6), True, 0.99,
+        batch = ctrl.arm.evaluate(robot, M, qd, est, EnergyLimitParams(0.01, 0.5, 0.1, 0.6), True, 0.99,
                                   M, np.zeros(7), robot.torque_limit, 0.001)
         assert len(batch) > 5
         geo = ctrl.arm.geometry
-        geo.update(robot.data)   # the reference queries: one at a time, at the same placements
+        geo.update(robot)   # the reference queries: one at a time, at the same placements
         for i in range(len(batch)):
             k, j = divmod(int(batch.index[i]), len(ctrl.arm.parts))
             spec = ctrl.arm.parts[j]
             part = ObstaclePart("x", spec.radius_m, True)
             part.place(kp[spec.tracks[0]], kp[spec.tracks[1]])
             w = geo.closest(k, part)
-            J = geo.point_jacobian(robot.data, k, w.on_link)
+            J = geo.point_jacobian(robot, k, w.on_link)
             np.testing.assert_allclose(batch.g[i], w.normal @ J, atol=1e-12)
             assert batch.distance_m[i] == pytest.approx(w.distance_m - 0.01, abs=1e-12)
             assert batch.equivalent_mass_kg[i] == pytest.approx(equivalent_mass(M, J, w.normal), rel=1e-9)
