@@ -668,7 +668,7 @@ class SafetyController:
         cfg = self.config
         pairs = self.arm.evaluate(self.robot, M_hat, qd, nxt, self.limit_params,
                                   cfg["safety.indicator"] == "signed", brake_decay(cfg["brake.gain_1_s"], self.dt),
-                                  M, b, self.robot.torque_limit, self.dt)
+                                  M, b, self.robot.torque_limit, self.dt, self.qp.kernels)
         kept, dropped = self.arm.select(pairs)
         self._perceived = self._perceived_pairs(pairs)
         # telemetry: the pairs that can bind (with a row, then dropped), then those that yield

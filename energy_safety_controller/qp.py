@@ -26,7 +26,8 @@ from scipy.linalg import lapack
 from .dynamics import solve_spd
 from .failsafe import Outcome, brake_torque
 from .relaxation import DAQP_SOLVED, daqp_failure, daqp_solve, relax
-from .safety import EnergyRow, max_approach_speed, point_pairs, signed_indicator  # noqa: F401 - EnergyRow is part of the QP API
+from .safety import (AUTHORITY_M_S, FLOOR_SLACK_M_S, EnergyRow, arm_pairs, max_approach_speed,  # noqa: F401 - EnergyRow is part of the QP API
+                     point_pairs, signed_indicator)
 
 INF = np.inf
 NOT_POSITIVE_DEFINITE_STATUS = "cost not positive definite"   # statuses of _Formulation.solve and
@@ -594,6 +595,7 @@ class Kernels:
     verify: object                      # as verify
     point_pairs: object                 # as safety.point_pairs
     daqp_signed: object                 # as daqp_signed
+    arm_pairs: object                   # as safety.arm_pairs
 
 
 def daqp_signed(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows):
@@ -604,7 +606,8 @@ def daqp_signed(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows)
     return tau, iters, passes, status, None if tau is None else verify(pb, tau, f.dt, True, rows)
 
 
-PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify, point_pairs, daqp_signed)
+PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify, point_pairs, daqp_signed,
+                         arm_pairs)
 
 
 def load_kernels(name: str) -> Kernels:
@@ -622,7 +625,7 @@ def load_kernels(name: str) -> Kernels:
                            "solver.kernels: python") from None
     return Kernels("compiled", partial(_compiled_joint_bounds, ck), partial(_compiled_data_valid, ck),
                    partial(_compiled_assemble, ck), partial(_compiled_verify, ck), partial(_compiled_point_pairs, ck),
-                   partial(_compiled_daqp_signed, ck))
+                   partial(_compiled_daqp_signed, ck), partial(_compiled_arm_pairs, ck))
 
 
 def _compiled_joint_bounds(ck, q, qd, dt, q_lower, q_upper, qd_limit, braking_acceleration):
@@ -672,6 +675,15 @@ def _compiled_point_pairs(ck, p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_n
     return ck.point_pairs(p_now, J_now.reshape(-1, n), p_hat, J_hat.reshape(-1, n), qd, M, M_hat, centre_now,
                           velocity_now, centre_next, velocity_next, radius, speed_margin, position_margin, seen, live,
                           lp.E_safe_J, lp.k_N, lp.d_safe_m, lp.d_max_m, signed)
+
+
+def _compiled_arm_pairs(ck, slots, parts, distance, on_part, normal, G, end_a, end_b, velocity_a, velocity_b,
+                        position_margin, speed_margin, speed_margin_due, body_mass, E_safe_J, qd, M_hat, M, b,
+                        torque_limit, lp, signed, brake_decay, dt):
+    return ck.arm_pairs(np.asarray(slots, np.int64), np.asarray(parts, np.int64), distance, on_part, normal, G,
+                        end_a, end_b, velocity_a, velocity_b, position_margin, speed_margin, speed_margin_due,
+                        body_mass, E_safe_J, qd, M_hat, M, b, torque_limit, lp.E_safe_J, lp.k_N, lp.d_safe_m,
+                        lp.d_max_m, signed, brake_decay, dt, FLOOR_SLACK_M_S, AUTHORITY_M_S)
 
 
 def _compiled_verify(ck, pb: QPProblem, tau: np.ndarray, dt: float, signed: bool, stacked: StackedRows | None = None):

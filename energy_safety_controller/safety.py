@@ -177,6 +177,60 @@ def point_pairs(p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_now, velocity_n
     return tel, G, a, m, E, d, n
 
 
+FLOOR_SLACK_M_S = 1e-6  # floored rows kept off equality (a link with no authority along n: g ≈ 0)
+AUTHORITY_M_S = 1e-6    # below this change of its speed along n in one tick, a link has no authority
+ARM_PAIR_COLUMNS = ("distance_m", "approach_speed_m_s", "robot_speed_m_s", "equivalent_mass_kg", "reduced_mass_kg",
+                    "indicator_J", "robot_indicator_J", "energy_limit_J", "row_limit_J", "speed_margin_m_s",
+                    "position_margin_m")
+
+
+def arm_pairs(slots, parts, distance, on_part, normal, G, end_a, end_b, velocity_a, velocity_b, position_margin,
+              speed_margin, speed_margin_due, body_mass, E_safe_J, qd, M_hat, M, b, torque_limit,
+              lp: EnergyLimitParams, signed: bool, brake_decay: float, dt: float):
+    """Whole arm, the values of the pairs within d_max (whole_arm.ArmProtection.evaluate): the
+    reference of the compiled kernel (tick_kernels.arm_pairs; test_kernels holds them equal).
+
+    Pair i: `slots[i]` a live part's slot (its end points a, b and end velocities (L, 3); its
+    margins δp, δv, and δv once the next sample is due (L,)), `parts[i]` its part (m_H and E_safe
+    per part, E_safe NaN: lp.E_safe_J); its coal distance, witness on the part, unit normal n and
+    g = J_Cᵀn at q̂. qd; M̂ for m_eq; M, b, the torque limits and δt for the rows no τ can bind;
+    `brake_decay` = 1 − K δt of the brake law. Returns the ARM_PAIR_COLUMNS (P, 11), then the
+    masks floored, yielding and can_bind (P,) (whole_arm.PairBatch says what they mean)."""
+    from .dynamics import equivalent_mass_along, solve_spd  # noqa: PLC0415 - dynamics imports pinocchio
+    # the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere: a = b)
+    a, ab = end_a[slots], end_b[slots] - end_a[slots]
+    L2 = np.vecdot(ab, ab)
+    axial = L2 >= 1e-24
+    s = np.where(axial, np.clip(np.vecdot(on_part - a, ab) / np.where(axial, L2, 1.0), 0.0, 1.0), 0.0)
+    v_part = (1.0 - s)[:, None] * velocity_a[slots] + s[:, None] * velocity_b[slots]
+    v_part_n = np.vecdot(normal, v_part)
+    dp_s, dv_s, due = position_margin[slots], speed_margin[slots], speed_margin_due[slots]
+    d = distance - dp_s
+    E = energy_limit(d, lp, np.where(np.isnan(E_safe_J), lp.E_safe_J, E_safe_J)[parts])
+    v_robot = G @ qd
+    v_rel = v_robot - v_part_n + dv_s
+    # m_eq at q̂, and the torque box's reach gᵀ M⁻¹(τ − b) at q
+    m_eq = equivalent_mass_along(M_hat, G)
+    mu = reduced_mass(m_eq, body_mass[parts])
+    gM = solve_spd(M, G.T).T
+    span, drift = np.abs(gM) @ torque_limit, gM @ b
+    v_lo, v_hi = v_rel + dt * (-span - drift), v_rel + dt * (span - drift)
+    ind = signed_indicator if signed else unsigned_indicator
+    v_max = max_approach_speed(E, mu)
+    own = v_rel - v_robot
+    floored = (ind(mu, own - dv_s + due) > E) | (own > v_max)
+    v_floor = own + np.maximum(0.0, brake_decay * v_robot) + FLOOR_SLACK_M_S
+    # a link without authority along n (no τ moves its witness point by 1 µm/s in a tick) is
+    # never asked to move; it yields only where the part itself, not its margins, comes on
+    authority = dt * span > AUTHORITY_M_S
+    loose = floored & (v_floor > v_max)
+    yielding = loose & (authority | (ind(mu, own - dv_s) > E))
+    row_limit = np.where(loose, signed_indicator(mu, v_floor), E)
+    can_bind = (ind(mu, v_hi) > row_limit) | (ind(mu, v_lo) > row_limit)
+    cols = np.column_stack([d, v_rel, v_robot, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot), E, row_limit, dv_s, dp_s])
+    return cols, floored, yielding, can_bind
+
+
 @dataclass
 class EnergyRow:
     """One energy row, linear in q̈ at the predicted state: v_{k+1} = a + δt·gᵀq̈ along n̂.

@@ -13,15 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .collision import ObstaclePart, PairQueries, RobotGeometry, compiled_numbers
-from .dynamics import CompiledRobotModel, equivalent_mass_along, solve_spd
-from .qp import StackedRows
-from .safety import (EnergyLimitParams, energy_limit, max_approach_speed, reduced_mass, signed_indicator,
-                     unsigned_indicator)
+from .dynamics import CompiledRobotModel
+from .qp import PYTHON_KERNELS, Kernels, StackedRows
+from .safety import EnergyLimitParams
 from .tracks import TrackState
 
 
-FLOOR_SLACK_M_S = 1e-6  # floored rows kept off equality (a link with no authority along n: g ≈ 0)
-AUTHORITY_M_S = 1e-6    # below this change of its speed along n in one tick, a link has no authority
 
 
 @dataclass
@@ -96,7 +93,7 @@ class ArmProtection:
         self._e_safe = np.array([np.nan if p.E_safe_J is None else p.E_safe_J for p in parts], float)
 
     def evaluate(self, robot, M_hat, qd, estimates, limits: EnergyLimitParams, signed: bool,
-                 brake_decay: float, M, b, torque_limit, dt: float) -> PairBatch:
+                 brake_decay: float, M, b, torque_limit, dt: float, kernels: Kernels | None = None) -> PairBatch:
         """Every pair within d_max at the predicted state (`robot`: a dynamics.RobotModel whose
         placements and Jacobians are at q̂; a CompiledRobotModel computes the pairs' geometry in
         one compiled call, the reference PairQueries.near_pairs).
@@ -114,6 +111,7 @@ class ArmProtection:
         (no lunge away). Such a pair is `floored`; it is decided with the part's worst approach
         until its next sample is due, so that it does not flip with the margin's sawtooth at
         every sample. Where the floor is looser than E_limit the pair is `yielding`.
+        The pairs' values are `kernels.arm_pairs` (default: the Python reference, safety.arm_pairs).
         """
         seen = [e.state is TrackState.TRACKING for e in estimates]
         tracking = np.array(seen, bool)
@@ -133,40 +131,12 @@ class ArmProtection:
         if not len(ks):
             return PairBatch.empty(nv)
         parts = live[slots]
-        # the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere: a = b)
-        a, ab = end_a[slots], end_b[slots] - end_a[slots]
-        L2 = np.vecdot(ab, ab)
-        axial = L2 >= 1e-24
-        s = np.where(axial, np.clip(np.vecdot(on_part - a, ab) / np.where(axial, L2, 1.0), 0.0, 1.0), 0.0)
-        v_part = (1.0 - s)[:, None] * X[ta[slots], 3:] + s[:, None] * X[tb[slots], 3:]
-        v_part_n = np.vecdot(N, v_part)
-        dp_s, dv_s, due = dps[slots], dvs[slots], dues[slots]
-        d = dist - dp_s
-        E = energy_limit(d, limits, np.where(np.isnan(self._e_safe), limits.E_safe_J, self._e_safe)[parts])
-        m_h = self._m_h[parts]
-        v_robot = G @ qd
-        v_rel = v_robot - v_part_n + dv_s
-        # m_eq at q̂, and the torque box's reach gᵀ M⁻¹(τ − b) at q
-        m_eq = equivalent_mass_along(M_hat, G)
-        mu = reduced_mass(m_eq, m_h)
-        gM = solve_spd(M, G.T).T
-        span, drift = np.abs(gM) @ torque_limit, gM @ b
-        v_lo, v_hi = v_rel + dt * (-span - drift), v_rel + dt * (span - drift)
-        ind = signed_indicator if signed else unsigned_indicator
-        v_max = max_approach_speed(E, mu)
-        own = v_rel - v_robot
-        floored = (ind(mu, own - dv_s + due) > E) | (own > v_max)
-        v_floor = own + np.maximum(0.0, brake_decay * v_robot) + FLOOR_SLACK_M_S
-        # a link without authority along n (no τ moves its witness point by 1 µm/s in a tick) is
-        # never asked to move; it yields only where the part itself, not its margins, comes on
-        authority = dt * span > AUTHORITY_M_S
-        loose = floored & (v_floor > v_max)
-        yielding = loose & (authority | (ind(mu, own - dv_s) > E))
-        row_limit = np.where(loose, signed_indicator(mu, v_floor), E)
-        can_bind = (ind(mu, v_hi) > row_limit) | (ind(mu, v_lo) > row_limit)
-        return PairBatch(ks * len(self.parts) + parts, d, v_rel, v_robot, m_eq, mu, ind(mu, v_rel),
-                         ind(mu, v_robot), E, row_limit, G, floored, yielding, can_bind, dv_s, dp_s,
-                         normal=N, witness_m=C)
+        cols, floored, yielding, can_bind = (kernels or PYTHON_KERNELS).arm_pairs(
+            slots, parts, dist, on_part, N, G, end_a, end_b, X[ta, 3:], X[tb, 3:], dps, dvs, dues, self._m_h,
+            self._e_safe, qd, M_hat, M, b, torque_limit, limits, signed, brake_decay, dt)
+        d, v_rel, v_robot, m_eq, mu, S, S_robot, E, row_limit, dv_s, dp_s = cols.T
+        return PairBatch(ks * len(self.parts) + parts, d, v_rel, v_robot, m_eq, mu, S, S_robot, E, row_limit, G,
+                         floored, yielding, can_bind, dv_s, dp_s, normal=N, witness_m=C)
 
     def _near_pairs(self, robot, live, end_a, end_b, dps, d_max_m):
         """PairQueries.near_pairs, or its compiled pass on a CompiledRobotModel."""

@@ -5,6 +5,7 @@
 //   assemble                   qp._Formulation.assemble (cost, whitening, constraint matrix, bounds)
 //   verify                     qp.verify (the excesses of a torque against the tick's rows)
 //   point_pairs                safety.point_pairs (points mode: every pair's telemetry and energy row)
+//   arm_pairs                  safety.arm_pairs (whole arm: the values of the pairs within d_max)
 //   daqp_signed                qp.daqp_signed (the signed QP by DAQP: bounds, assemble, solve, τ, verify)
 // NaN propagates through min/max as in numpy, so a NaN input gives the same answer in both.
 #include <pybind11/eigen.h>
@@ -13,6 +14,7 @@
 #include <Eigen/Dense>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -26,6 +28,7 @@ namespace py = pybind11;
 using Vec = Eigen::VectorXd;
 using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using BoolVec = Eigen::Array<bool, Eigen::Dynamic, 1>;
+using IndexVec = Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1>;
 using CVec = Eigen::Ref<const Vec>;
 using CMat = Eigen::Ref<const RowMat>;
 using OutVec = Eigen::Ref<Vec>;
@@ -272,6 +275,68 @@ py::tuple point_pairs(const CMat& p_now, const CMat& J_now, const CMat& p_hat, c
   return py::make_tuple(tel, G, a, m, E, d, dir);
 }
 
+// safety.arm_pairs: pair i on live slot slots[i] (end points, end velocities, margins δp, δv, δv
+// due) and part parts[i] (m_H; E_safe, NaN: the global one), with its coal distance, witness on the
+// part, unit normal and g at q̂. Returns the ARM_PAIR_COLUMNS (P × 11), floored, yielding, can_bind.
+py::tuple arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<const IndexVec>& parts,
+                    const CVec& distance, const CMat& on_part, const CMat& normal, const CMat& G, const CMat& end_a,
+                    const CMat& end_b, const CMat& velocity_a, const CMat& velocity_b, const CVec& position_margin,
+                    const CVec& speed_margin, const CVec& speed_margin_due, const CVec& body_mass,
+                    const CVec& E_safe_part, const CVec& qd, const CMat& M_hat, const CMat& M, const CVec& b,
+                    const CVec& torque_limit, double E_safe, double k, double d_safe, double d_max, bool is_signed,
+                    double brake_decay, double dt, double floor_slack, double authority_min) {
+  const Eigen::Index P = slots.size(), L = end_a.rows(), n = qd.size(), np = body_mass.size();
+  require(parts.size() == P && distance.size() == P && on_part.rows() == P && on_part.cols() == 3 &&
+              normal.rows() == P && normal.cols() == 3 && G.rows() == P && G.cols() == n && end_a.cols() == 3 &&
+              end_b.rows() == L && end_b.cols() == 3 && velocity_a.rows() == L && velocity_a.cols() == 3 &&
+              velocity_b.rows() == L && velocity_b.cols() == 3 && position_margin.size() == L &&
+              speed_margin.size() == L && speed_margin_due.size() == L && E_safe_part.size() == np &&
+              M_hat.rows() == n && M_hat.cols() == n && M.rows() == n && M.cols() == n && b.size() == n &&
+              torque_limit.size() == n,
+          "arm_pairs: inputs of mismatched sizes");
+  for (Eigen::Index i = 0; i < P; ++i)
+    require(slots[i] >= 0 && slots[i] < L && parts[i] >= 0 && parts[i] < np, "arm_pairs: slot or part out of range");
+  const Eigen::LLT<Eigen::MatrixXd> llt = spd_factor(M), llt_hat = spd_factor(M_hat);
+  RowMat cols(P, 11);
+  BoolVec floored(P), yielding(P), can_bind(P);
+  for (Eigen::Index i = 0; i < P; ++i) {
+    const Eigen::Index j = slots[i], part = parts[i];
+    // the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere)
+    const Eigen::Vector3d a = end_a.row(j).transpose(), ab = end_b.row(j).transpose() - a;
+    const double L2 = ab.dot(ab);
+    double s = 0.0;
+    if (L2 >= 1e-24) s = std::min(std::max((on_part.row(i).transpose() - a).dot(ab) / L2, 0.0), 1.0);
+    const Eigen::Vector3d v_part = (1.0 - s) * velocity_a.row(j).transpose() + s * velocity_b.row(j).transpose();
+    const Eigen::Vector3d nrm = normal.row(i).transpose();
+    const double dp = position_margin[j], dv = speed_margin[j], due = speed_margin_due[j];
+    const double d = distance[i] - dp;
+    const double e_safe = std::isnan(E_safe_part[part]) ? E_safe : E_safe_part[part];
+    const double E = LimitParams{e_safe, k, d_safe, d_max}.limit(d);
+    const Vec g = G.row(i).transpose();
+    const double v_robot = g.dot(qd);
+    const double v_rel = v_robot - nrm.dot(v_part) + dv;
+    const double m_eq = equivalent_mass(llt_hat, g);
+    const double m_h = body_mass[part];
+    const double mu = std::isinf(m_h) ? m_eq : 1.0 / (1.0 / m_eq + 1.0 / m_h);
+    // the torque box's reach gᵀM⁻¹(τ − b) at q
+    const Vec gM = llt.solve(g);
+    const double span = gM.cwiseAbs().dot(torque_limit), drift = gM.dot(b);
+    const double v_lo = v_rel + dt * (-span - drift), v_hi = v_rel + dt * (span - drift);
+    const double v_max = npsign(E) * std::sqrt(2.0 * std::abs(E) / mu);
+    const double own = v_rel - v_robot;
+    floored[i] = indicator(mu, own - dv + due, is_signed) > E || own > v_max;
+    const double v_floor = own + nmax(0.0, brake_decay * v_robot) + floor_slack;
+    const bool authority = dt * span > authority_min;
+    const bool loose = floored[i] && v_floor > v_max;
+    yielding[i] = loose && (authority || indicator(mu, own - dv, is_signed) > E);
+    const double row_limit = loose ? indicator(mu, v_floor, true) : E;
+    can_bind[i] = indicator(mu, v_hi, is_signed) > row_limit || indicator(mu, v_lo, is_signed) > row_limit;
+    cols.row(i) << d, v_rel, v_robot, m_eq, mu, indicator(mu, v_rel, is_signed), indicator(mu, v_robot, is_signed), E,
+        row_limit, dv, dp;
+  }
+  return py::make_tuple(cols, floored, yielding, can_bind);
+}
+
 }  // namespace
 
 // qp.daqp_signed: the signed rows' bounds u_E = (v_max(E, m) − a)/δt (+inf where inactive),
@@ -344,6 +409,7 @@ PYBIND11_MODULE(_tick_kernels, mod) {
   mod.def("assemble", &assemble);
   mod.def("verify", &verify);
   mod.def("point_pairs", &point_pairs);
+  mod.def("arm_pairs", &arm_pairs);
   mod.def("daqp_signed", &daqp_signed);
   mod.attr("EIGEN_VERSION") = std::to_string(EIGEN_WORLD_VERSION) + "." + std::to_string(EIGEN_MAJOR_VERSION) +
                               "." + std::to_string(EIGEN_MINOR_VERSION);

@@ -289,3 +289,70 @@ def test_point_pairs_refuse_a_bad_mass_matrix_and_mismatched_sizes_as_the_refere
     short[11] = short[11][:2]           # two radii for three obstacles
     with pytest.raises(ValueError, match="point_pairs: inputs of mismatched sizes"):
         CC.point_pairs(*short, True)
+
+
+def _arm_pair_inputs(robot, rng, n_pairs, n_slots=5, n_parts=6):
+    """Random whole-arm pairs: slots with capsule and sphere ends, parts with rigid and soft bodies
+    and their own or the global E_safe, rows of every size (g = 0 too: m_eq capped), distances
+    from penetration to beyond d_max − δp."""
+    from energy_safety_controller.safety import EnergyLimitParams
+    q = rng.uniform(robot.position_lower, robot.position_upper)
+    qd = rng.uniform(-1, 1, 7) * robot.velocity_limit
+    M, b = robot.state_terms(q, qd)
+    M_hat = robot.predicted_terms(q + DT * qd)
+    end_a = rng.normal([0.4, 0.0, 0.6], 0.3, (n_slots, 3))
+    end_b = end_a + rng.normal(0, 0.2, (n_slots, 3)) * (rng.random(n_slots) < 0.7)[:, None]   # some spheres
+    slots, parts = rng.integers(0, n_slots, n_pairs), rng.integers(0, n_parts, n_pairs)
+    s = rng.uniform(-0.2, 1.2, n_pairs)[:, None]
+    on_part = end_a[slots] + s * (end_b[slots] - end_a[slots]) + rng.normal(0, 0.01, (n_pairs, 3))
+    normal = rng.normal(size=(n_pairs, 3))
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    G = rng.normal(0, 0.4, (n_pairs, 7)) * (rng.random((n_pairs, 1)) < 0.9)
+    scale = 10.0 ** rng.uniform(-4, 0, n_pairs)[:, None]   # a weak row, a strong one
+    G *= scale
+    body = np.where(rng.random(n_parts) < 0.4, np.inf, rng.uniform(2.0, 40.0, n_parts))
+    E_safe = np.where(rng.random(n_parts) < 0.5, np.nan, rng.uniform(0.005, 0.5, n_parts))
+    lp = EnergyLimitParams(0.02, 0.5, 0.1, 0.6)
+    return (slots, parts, rng.uniform(-0.05, 0.7, n_pairs), on_part, normal, G, end_a, end_b,
+            rng.normal(0, 0.5, (n_slots, 3)), rng.normal(0, 0.5, (n_slots, 3)), rng.uniform(0, 0.05, n_slots),
+            rng.uniform(0, 0.3, n_slots), rng.uniform(0, 0.4, n_slots), body, E_safe, qd, M_hat, M, b,
+            robot.torque_limit, lp)
+
+
+@pytest.mark.parametrize("signed", [True, False])
+def test_arm_pairs_equal_the_reference(robot, rng, signed):
+    """Whole arm: every pair's values and its floored, yielding and can_bind masks, on random
+    pairs where each mask is seen both ways."""
+    seen = {k: set() for k in ("floored", "yielding", "can_bind")}
+    for trial in range(300):
+        args = _arm_pair_inputs(robot, rng, trial % 12)
+        brake = rng.uniform(0.9, 1.0)
+        got = CC.arm_pairs(*args, signed, brake, DT)
+        ref = PY.arm_pairs(*args, signed, brake, DT)
+        _close(got[0], ref[0], rtol=1e-12)
+        for name, x, y in zip(seen, got[1:], ref[1:]):
+            assert np.array_equal(x, y), name
+            seen[name] |= set(y.tolist())
+    assert all(v == {True, False} for v in seen.values()), seen
+    args = _arm_pair_inputs(robot, rng, 8)
+    bad = list(PY.arm_pairs(*args, signed, 0.99, DT)[0])
+    assert not np.allclose(np.asarray(bad) * 1.001, CC.arm_pairs(*args, signed, 0.99, DT)[0], rtol=1e-12)
+
+
+def test_arm_pairs_refuse_a_bad_mass_matrix_and_bad_indices_as_the_reference(robot, rng):
+    args = list(_arm_pair_inputs(robot, rng, 6))
+    bad = list(args)
+    bad[17] = -np.eye(7)
+    for k in (PY, CC):
+        with pytest.raises(np.linalg.LinAlgError):
+            k.arm_pairs(*bad, True, 0.99, DT)
+    wrong = list(args)
+    wrong[0] = wrong[0] + 5                 # a slot past the live parts
+    with pytest.raises(IndexError):
+        PY.arm_pairs(*wrong, True, 0.99, DT)
+    with pytest.raises(ValueError, match="arm_pairs: slot or part out of range"):
+        CC.arm_pairs(*wrong, True, 0.99, DT)
+    short = list(args)
+    short[2] = short[2][:3]                 # three distances for six pairs
+    with pytest.raises(ValueError, match="arm_pairs: inputs of mismatched sizes"):
+        CC.arm_pairs(*short, True, 0.99, DT)
