@@ -302,8 +302,9 @@ class SafetyController:
         if p.shape != (len(self.keypoints), 3):
             return [f"person: expected {len(self.keypoints)} keypoints, got shape {p.shape}"]
         out = []
-        for kp, row in zip(self.keypoints, p):
-            if np.any(np.isnan(row)):
+        occluded = np.isnan(p).any(axis=1).tolist()
+        for kp, row, hidden in zip(self.keypoints, p, occluded):
+            if hidden:
                 kp.counts["occluded"] = kp.counts.get("occluded", 0) + 1
                 continue
             why = kp.update(row, stamp_s)

@@ -171,23 +171,32 @@ class LWRPlant:
 
     def move_segment(self, name: str, a, b) -> None:
         """Centre the capsule between keypoints a and b, its axis along b − a."""
-        a, b = np.asarray(a, float), np.asarray(b, float)
+        self.move_segments([name], np.asarray(a, float)[None], np.asarray(b, float)[None])
+
+    def move_segments(self, names, a: np.ndarray, b: np.ndarray) -> None:
+        """move_segment for each of `names` with its ends a[i], b[i] ((S, 3) each), the poses in one
+        vector pass: the rotation of z onto u = (b − a)/|b − a| about z × u (about x where u = ±z;
+        z where a = b), by atan2(|z × u|, z·u)."""
+        a, b = np.asarray(a, float).reshape(-1, 3), np.asarray(b, float).reshape(-1, 3)
+        if len(a) != len(names) or len(b) != len(names):
+            raise ValueError(f"move_segments: {len(names)} segments, {len(a)} and {len(b)} end points")
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-            raise ValueError(f"segment '{name}': keypoints must be finite, got {a}, {b}")
+            bad = [n for n, x, y in zip(names, a, b) if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y)))]
+            raise ValueError(f"segments {bad}: keypoints must be finite")
         u = b - a
-        n = float(np.linalg.norm(u))
-        z = np.array([0.0, 0.0, 1.0])
-        u = u / n if n > 1e-12 else z
-        axis = np.cross(z, u)
-        s = float(np.linalg.norm(axis))
-        angle = math.atan2(s, float(z @ u))
-        if s < 1e-12:
-            axis = np.array([1.0, 0.0, 0.0])
-        else:
-            axis = axis / s
-        quat = pb.getQuaternionFromAxisAngle(axis.tolist(), angle)
-        pb.resetBasePositionAndOrientation(self.segments[name], (0.5 * (a + b)).tolist(), quat,
-                                           physicsClientId=self.client)
+        n = np.sqrt(np.vecdot(u, u))
+        along = n > 1e-12
+        u = np.where(along[:, None], u / np.where(along, n, 1.0)[:, None], [0.0, 0.0, 1.0])
+        axis = np.column_stack([-u[:, 1], u[:, 0], np.zeros(len(u))])   # z × u
+        s = np.sqrt(np.vecdot(axis, axis))
+        turned = s >= 1e-12
+        axis = np.where(turned[:, None], axis / np.where(turned, s, 1.0)[:, None], [1.0, 0.0, 0.0])
+        half = 0.5 * np.arctan2(s, u[:, 2])
+        quat = np.column_stack([axis * np.sin(half)[:, None], np.cos(half)]).tolist()
+        middle = (0.5 * (a + b)).tolist()
+        c = self.client
+        for name, m, qt in zip(names, middle, quat):
+            pb.resetBasePositionAndOrientation(self.segments[name], m, qt, physicsClientId=c)
 
     def bodies(self) -> dict[str, int]:
         """Every body: the obstacle spheres, the unseen bodies, then the person's segments."""

@@ -136,11 +136,15 @@ def add_person(plant: LWRPlant, sim: Config, keypoints=None) -> None:
 
 def move_person(plant: LWRPlant, sim: Config, keypoints) -> None:
     """Place each capsule on its keypoints; a segment with an occluded (NaN) end stays put."""
-    sk = sim["human.skeleton"]
-    for j, name in enumerate(sim["human.segment_names"]):
-        a, b = keypoints[sk[2 * j]], keypoints[sk[2 * j + 1]]
-        if np.all(np.isfinite(a)) and np.all(np.isfinite(b)):
-            plant.move_segment(name, a, b)
+    sk = np.asarray(sim["human.skeleton"], int).reshape(-1, 2)
+    kp = np.asarray(keypoints, float).reshape(-1, 3)
+    a, b = kp[sk[:, 0]], kp[sk[:, 1]]
+    seen = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
+    names = sim["human.segment_names"]
+    if seen.all():
+        plant.move_segments(names, a, b)
+    else:
+        plant.move_segments([n for n, k in zip(names, seen) if k], a[seen], b[seen])
 
 
 def log_contact(log: dict, i: int, c) -> None:

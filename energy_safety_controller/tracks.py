@@ -58,9 +58,15 @@ class TrackEstimate:
 def malformed_sample(name: str, position, stamp_s: float) -> str | None:
     """Why a sample cannot be taken at all (not a finite 3-vector, or a non-finite stamp), or None."""
     p = np.asarray(position, float)
-    if p.shape != (3,) or not np.all(np.isfinite(p)) or not math.isfinite(stamp_s):
+    if p.shape != (3,) or not math.isfinite(stamp_s) or not all(map(math.isfinite, p.tolist())):
         return f"obstacle '{name}': non-finite sample {p.tolist()} at {stamp_s}"
     return None
+
+
+def _norm3(v) -> float:
+    """|v| of a 3-vector (np.linalg.norm's per-call cost is most of a track update)."""
+    x, y, z = v.tolist()
+    return math.sqrt(x * x + y * y + z * z)
 
 
 def estimate_margins(b: ObstacleBounds, sample_interval_s: float, horizon_s: float,
@@ -141,7 +147,7 @@ class ObstacleTrack:
             self._restart(p, stamp_s, broken=False)
             return None
         h = stamp_s - self.stamp_s
-        if np.linalg.norm(p - self.position) > self.bounds.max_speed_m_s * h + POSITION_TOLERANCE_M:
+        if _norm3(p - self.position) > self.bounds.max_speed_m_s * h + POSITION_TOLERANCE_M:
             self.counts["reacquisitions"] += 1
             self._restart(p, stamp_s, broken=True)
             return None
@@ -150,7 +156,7 @@ class ObstacleTrack:
         if self.velocity_known:
             step = v_fd - self.velocity
             allowed = self.bounds.max_acceleration_m_s2 * 0.5 * (self.sample_interval_s + h)
-            n = float(np.linalg.norm(step))
+            n = _norm3(step)
             if n > allowed + POSITION_TOLERANCE_M / h:
                 step *= allowed / n
                 broken, residual = True, n - allowed
@@ -158,7 +164,7 @@ class ObstacleTrack:
             v = self.velocity + step
         else:
             v = v_fd
-        speed = float(np.linalg.norm(v))
+        speed = _norm3(v)
         if speed > self.bounds.max_speed_m_s:   # cannot happen after the jump test; kept as a bound
             v *= self.bounds.max_speed_m_s / speed
         self.unconfirmed = max(0, self.unconfirmed - 1)

@@ -121,3 +121,37 @@ def test_a_links_jacobians_shifted_to_a_point_are_that_points_jacobian(robot, rn
                 assert np.allclose(J, plant.point_jacobian(link, q, R.T @ r), atol=1e-7), link
     finally:
         plant.close()
+
+
+def test_segments_moved_in_one_pass_sit_on_their_keypoints(plant):
+    """move_segments: each capsule's centre at the middle of a–b and its axis (z) along b − a,
+    read back from PyBullet (1e-9); the pose of the axis-angle one segment at a time
+    (pb.getQuaternionFromAxisAngle, in single precision: 1e-7); straight up, straight down, a = b, and a non-finite end
+    refused with the segment's name."""
+    rng = np.random.default_rng(11)
+    names = [f"s{i}" for i in range(12)]
+    for n in names:
+        plant.add_segment(n, 0.05, 0.3)
+    a = rng.normal(0, 0.5, (12, 3))
+    b = a + rng.normal(0, 0.3, (12, 3))
+    b[0] = a[0]                                   # a = b: stays upright
+    b[1] = a[1] + [0, 0, 0.2]                     # along +z
+    b[2] = a[2] - [0, 0, 0.2]                     # along −z
+    b[3] = a[3] + [1e-7, 0, -0.3]                 # nearly −z
+    plant.move_segments(names, a, b)
+    z = np.array([0.0, 0.0, 1.0])
+    for i, n in enumerate(names):
+        p, quat = pb.getBasePositionAndOrientation(plant.segments[n], physicsClientId=plant.client)
+        np.testing.assert_allclose(p, 0.5 * (a[i] + b[i]), atol=1e-12)
+        axis = np.array(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)[:, 2]
+        u = (b[i] - a[i]) / np.linalg.norm(b[i] - a[i]) if i else z
+        np.testing.assert_allclose(axis, u, atol=1e-9)
+        w = np.cross(z, u)
+        s = np.linalg.norm(w)
+        ref = pb.getQuaternionFromAxisAngle(list(w / s) if s >= 1e-12 else [1.0, 0.0, 0.0], float(np.arctan2(s, u @ z)))
+        sign = 1.0 if np.dot(quat, ref) >= 0 else -1.0          # q and −q: the same rotation
+        np.testing.assert_allclose(sign * np.array(quat), ref, atol=1e-7)   # PyBullet's axis-angle is single precision
+    bad = b.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(ValueError, match=r"\['s5'\]: keypoints must be finite"):
+        plant.move_segments(names, a, bad)
