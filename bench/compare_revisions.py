@@ -2,10 +2,10 @@
 side by side in one run: the two alternate (A B A B ...), each in a fresh process on the same
 recorded inputs of its own code, so that the machine's drift hits both alike.
 
-    python bench/compare_revisions.py REV [--rounds N] [--whole-arm-s S]
+    python bench/compare_revisions.py REV [--against REV2] [--rounds N] [--whole-arm-s S]
 
-REV is checked out into a temporary git worktree (removed afterwards) and its compiled kernels
-are built there. Prints p50 / p99 of the
+REV (and REV2, if given, instead of the work tree) is checked out into a temporary git worktree
+(removed afterwards) and its compiled kernels are built there. Prints p50 / p99 of the
 tick within d_max per round and pooled, DAQP and OSQP, and their ratios work tree / REV.
 """
 from __future__ import annotations
@@ -39,6 +39,7 @@ def one_run(tree: Path, seconds: float) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="compare_revisions", description=__doc__.splitlines()[0])
     ap.add_argument("rev", help="git revision to compare the work tree against (e.g. HEAD~3)")
+    ap.add_argument("--against", metavar="REV2", help="a second revision in place of the work tree")
     ap.add_argument("--rounds", type=int, default=3, help="A/B rounds (default 3)")
     ap.add_argument("--whole-arm-s", type=float, default=10.0, help="simulated seconds of human_reaches_in (default 10)")
     a = ap.parse_args(argv)
@@ -48,25 +49,35 @@ def main(argv=None) -> int:
     sha = subprocess.run(["git", "rev-parse", "--short", a.rev], cwd=ROOT, capture_output=True, text=True)
     if sha.returncode != 0:
         ap.error(f"unknown revision '{a.rev}'")
+    if a.against and subprocess.run(["git", "rev-parse", "--verify", "--quiet", a.against], cwd=ROOT,
+                                    capture_output=True).returncode != 0:
+        ap.error(f"unknown revision '{a.against}'")
+    names = [a.rev] + ([a.against] if a.against else [])
     with tempfile.TemporaryDirectory(prefix="compare_rev_") as tmp:
-        tree = Path(tmp) / "rev"
-        subprocess.run(["git", "worktree", "add", "--detach", str(tree), a.rev], cwd=ROOT, check=True,
-                       capture_output=True)
+        trees = []
         try:
-            # the revision's compiled kernels, built in its tree against this venv (about 70 s)
-            print(f"[compare_revisions] building {a.rev}'s compiled kernels", file=sys.stderr, flush=True)
-            built = subprocess.run([sys.executable, "setup.py", "build_ext", "--inplace"], cwd=tree,
-                                   capture_output=True, text=True)
-            if built.returncode != 0:
-                raise RuntimeError(f"building {a.rev}'s extensions failed: {built.stderr.strip().splitlines()[-1:]}")
+            for i, rev in enumerate(names):
+                tree = Path(tmp) / f"rev{i}"
+                subprocess.run(["git", "worktree", "add", "--detach", str(tree), rev], cwd=ROOT, check=True,
+                               capture_output=True)
+                trees.append(tree)
+                # the revision's compiled kernels, built in its tree against this venv (about 70 s)
+                print(f"[compare_revisions] building {rev}'s compiled kernels", file=sys.stderr, flush=True)
+                built = subprocess.run([sys.executable, "setup.py", "build_ext", "--inplace"], cwd=tree,
+                                       capture_output=True, text=True)
+                if built.returncode != 0:
+                    raise RuntimeError(f"building {rev}'s extensions failed: {built.stderr.strip().splitlines()[-1:]}")
+            B = trees[1] if a.against else ROOT
             res = {"rev": [], "work tree": []}
             for k in range(a.rounds):
-                for name, where in (("rev", tree), ("work tree", ROOT)):
+                for name, where in (("rev", trees[0]), ("work tree", B)):
                     print(f"[compare_revisions] round {k + 1}/{a.rounds}: {name}", file=sys.stderr, flush=True)
                     res[name].append(one_run(where, a.whole_arm_s))
         finally:
-            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, capture_output=True)
-    print(f"whole-arm tick within d_max [µs], {sha.stdout.strip()} (A) against the work tree (B), "
+            for tree in trees:
+                subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, capture_output=True)
+    b_name = a.against or "the work tree"
+    print(f"whole-arm tick within d_max [µs], {sha.stdout.strip()} (A) against {b_name} (B), "
           f"{a.rounds} alternating rounds of {a.whole_arm_s:g} s")
     print("| backend | round | A p50 | A p99 | B p50 | B p99 | B/A p99 |")
     print("|---|---|---|---|---|---|---|")
