@@ -9,7 +9,8 @@
 //   frame_kinematics(f)   position, rotation, Jacobian, classical J̇q̇, angular velocity
 //   point_jacobian(f)     position and linear Jacobian
 //   set_collision, set_parts, arm_pairs   the whole arm's pairs at the last placements: every
-//                         (collision object, live part) distance by coal, and for those within
+//                         (collision object, live part) distance by coal (pairs whose bounding
+//                         spheres are farther apart than d_max + δp culled first), and for those within
 //                         d_max the witnesses, unit normal and g = J_Cᵀ n (the reference:
 //                         collision.PairQueries and RobotGeometry.normal_jacobians, in whole_arm)
 // (LOCAL_WORLD_ALIGNED throughout, as the reference.)
@@ -63,6 +64,8 @@ pin::JointModel joint_model(const std::string& type, const Eigen::Vector3d& axis
   throw std::invalid_argument("compiled arm model: joint type " + type +
                               " is not supported (revolute joints only); set solver.kernels: python");
 }
+
+constexpr double kCullMarginM = 1e-9;   // a pair is culled only this far past d_max (round-off)
 
 // collision.rotation_z_to: a rotation whose third column is unit u (Frisvad's basis, Duff et al.)
 Eigen::Matrix3d rotation_z_to(const Eigen::Vector3d& u) {
@@ -205,7 +208,12 @@ class ArmModel {
     objects_.clear();
     for (size_t k = 0; k < n; ++k) {
       require(joints[k] > 0 && joints[k] < static_cast<int>(model_.njoints), "a collision object's joint moves");
-      objects_.push_back({joints[k], placement(placements[k]), link_shape(types[k], sizes[k])});
+      const Eigen::Vector3d& z = sizes[k];   // the radius of a sphere about the shape's origin holding it
+      const double reach = types[k] == "Box"    ? z.norm()
+                           : types[k] == "Sphere" ? z[0]
+                           : types[k] == "Capsule" ? z[0] + z[1]
+                                                   : std::sqrt(z[0] * z[0] + z[1] * z[1]);
+      objects_.push_back({joints[k], placement(placements[k]), link_shape(types[k], sizes[k]), reach});
     }
     masks_ = support_masks;
     request_ = coal::DistanceRequest();
@@ -239,9 +247,12 @@ class ArmModel {
         for (const auto& p : parts_) queries_.emplace_back(o.shape.get(), p.get());
     }
     std::vector<coal::Transform3s> part_pose(L);
+    std::vector<double> part_radius(L);
     for (long i = 0; i < L; ++i) {
       const int j = live[i];
       require(j >= 0 && j < static_cast<int>(parts_.size()), "live part index out of range");
+      part_radius[i] = capsule_[j] ? static_cast<coal::Capsule*>(parts_[j].get())->radius
+                                   : static_cast<coal::Sphere*>(parts_[j].get())->radius;
       const Eigen::Vector3d axis = b.row(i) - a.row(i);
       const double length = std::sqrt(axis.x() * axis.x() + axis.y() * axis.y() + axis.z() * axis.z());
       const Eigen::Matrix3d R = length > 1e-12 ? rotation_z_to(axis / length) : Eigen::Matrix3d::Identity();
@@ -256,7 +267,14 @@ class ArmModel {
       const auto& o = objects_[k];
       const pin::SE3 oMg = data_.oMi[o.joint] * o.placement;
       const coal::Transform3s T(oMg.rotation(), oMg.translation());
+      const Eigen::Vector3d centre = oMg.translation();
       for (long i = 0; i < L; ++i) {
+        // culled: the bounding spheres' gap exceeds d_max + δp, so the pair's distance does too
+        const Eigen::Vector3d ai = a.row(i).transpose(), ab = b.row(i).transpose() - ai;
+        const double L2 = ab.squaredNorm();
+        const double s = L2 > 0.0 ? std::min(std::max((centre - ai).dot(ab) / L2, 0.0), 1.0) : 0.0;
+        const double gap = (centre - (ai + s * ab)).norm() - o.reach - part_radius[i];
+        if (gap - dps[i] > d_max + kCullMarginM) continue;
         res.clear();
         const double d = queries_[k * parts_.size() + live[i]](T, part_pose[i], request_, res);
         if (!(d - dps[i] <= d_max)) continue;
@@ -310,6 +328,7 @@ class ArmModel {
     int joint;
     pin::SE3 placement;   // in the joint's frame
     std::shared_ptr<coal::CollisionGeometry> shape;
+    double reach;         // the radius of a sphere about the shape's origin that holds it
   };
 
   pin::Model model_;

@@ -306,6 +306,22 @@ def test_the_compiled_pair_pass_equals_near_pairs(seed):
     assert np.min(got[2]) < 0
     for g, w in zip(got, want):
         np.testing.assert_allclose(g, w, rtol=0, atol=1e-12)
+    # culling by bounding spheres is tight at a cylinder's rim: a sphere out along the rim's
+    # diagonal, 1e-10 m inside d_max − δp, is a pair; 1e-6 m outside, it is not
+    k = 3
+    shape, M = geo.shapes[k], geo.world[k]
+    corner = np.array([shape.radius, 0.0, shape.halfLength])
+    out = M.rotation @ (corner / np.linalg.norm(corner))
+    rim = M.act(corner)
+    for inside, delta in ((True, -1e-10), (False, 1e-6)):
+        sphere = [ObstaclePart("probe", 0.05, capsule=False)]
+        q_one = PairQueries(geo, sphere)
+        compiled.register_collision(compiled_numbers(geo, sphere))
+        c = rim + (0.4 + 0.02 + delta + 0.05) * out      # d − δp = 0.4 + delta
+        args = ([0], c[None], c[None], np.array([0.02]), 0.4)
+        ref, one = q_one.near_pairs(robot, np.array([0]), *args[1:]), compiled.arm_pairs(*args)
+        assert (k in one[0].tolist()) is inside and np.array_equal(one[0], ref[0])
+    compiled.register_collision(compiled_numbers(geo, shapes))
     # the check can fail: a pair too many past d_max, or g off by 0.1 %
     assert not np.allclose(got[6] * 1.001, want[6], rtol=0, atol=1e-12)
     assert len(compiled.arm_pairs(live.tolist(), a, b, dps, float(np.max(got[2])) - 1e-9)[0]) < len(want[0])
