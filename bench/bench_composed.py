@@ -96,7 +96,19 @@ def composed(work: Path, scenario: str, seconds: float, realtime=True, extra=(),
     run = load_run(path)
     out = {"scenario": scenario, "seconds": seconds, "mode": "realtime" if realtime else "fast", "hog": hog,
            "settings_off": [e for e in extra], "bringup_wall_s": wall, **loop_figures(run)}
-    if judge:
+    if judge == "whole_arm":   # every state's (link, part) pairs in a PyBullet replica (bag_io.arm_log)
+        from energy_safety_controller.bag_io import arm_log  # noqa: PLC0415
+        from energy_safety_controller.experiments import limit_params, load_scenario  # noqa: PLC0415
+        from energy_safety_controller.metrics import whole_arm_metrics  # noqa: PLC0415
+        scn = load_scenario(scenario, seconds)
+        t0 = time.monotonic()
+        alog = arm_log(run, scn.controller, scn.sim, until_s=scn.duration_s, workers=2)
+        m = whole_arm_metrics(alog, limit_params(scn.controller))
+        out["judge_wall_s"] = time.monotonic() - t0
+        out["max_energy_excess_solved_J"] = m.get("max_energy_excess_solved_J")
+        out["max_energy_excess_relaxed_J"] = m.get("max_energy_excess_relaxed_J")
+        out["ticks_solved"] = int(np.sum(alog["outcome"] == 0))
+    elif judge:
         m = judge_plant_log(scenario, run, seconds)
         out["max_energy_excess_solved_J"] = m.get("max_energy_excess_solved_J")
         out["max_energy_excess_J"] = m.get("max_energy_excess_J")
@@ -164,7 +176,7 @@ def composed_section(seconds: float, short_s: float, dds_s: float, whole_arm_s: 
         log(f"(h) the same with a CPU hog on one core, {seconds} s")
         res["points_hog"] = composed(work, "nearby_constrained", seconds, hog=True)
         log(f"(h) composed, whole arm, 1 kHz real time, human_reaches_in, {whole_arm_s} s")
-        res["whole_arm"] = composed(work, "human_reaches_in", whole_arm_s, judge=False)
+        res["whole_arm"] = composed(work, "human_reaches_in", whole_arm_s, judge="whole_arm")
         log(f"(h) the loop alone (no ROS in the process), nearby_constrained, {short_s} s")
         res["loop_alone"] = loop_alone(short_s)
         log(f"(h) fast mode, nearby_constrained, {short_s} s")
@@ -198,6 +210,7 @@ def summary(res: dict) -> None:
     res["composed_cycle_p99_us"] = p.get("cycle_us", {}).get("p99")
     res["composed_max_energy_excess_solved_J"] = p.get("max_energy_excess_solved_J")
     res["composed_whole_arm_missed_fraction"] = w.get("missed_fraction")
+    res["composed_whole_arm_max_energy_excess_solved_J"] = w.get("max_energy_excess_solved_J")
     res["composed_hog_missed_fraction"] = h.get("missed_fraction")
     res["fast_mode_steps_per_s"] = (f["periods"] / f["wall_s"]) if f.get("wall_s") else None
     res["dds_realtime_held_fraction_by_period_ms"] = c["dds_realtime_held_fraction_by_period_ms"]
@@ -211,6 +224,8 @@ COMPOSED_TARGETS = [  # (key, label, target, met) — the real-time issue's tabl
     ("composed_max_energy_excess_solved_J", "the same: energy excess on solved ticks, in the plant [J]", "≤ 1e-4",
      lambda v: v <= 1e-4),
     ("composed_whole_arm_missed_fraction", "1 kHz, whole arm (human_reaches_in): missed periods", "≤ 1 %", lambda v: v <= 0.01),
+    ("composed_whole_arm_max_energy_excess_solved_J", "the same: energy excess on solved ticks, every (link, part) "
+     "pair in the plant [J]", "≤ 1e-4", lambda v: v <= 1e-4),
     ("composed_hog_missed_fraction", "1 kHz, points mode, CPU hog on one core: missed periods", "≤ 2 %", lambda v: v <= 0.02),
     ("fast_mode_steps_per_s", "fast mode, nearby_constrained [steps/s]", "≥ 2000", lambda v: v >= 2000),
 ]
@@ -326,10 +341,14 @@ def readme_table(res: dict) -> str:
                   "never outlives `sim.max_hold_steps`, "
                   "then the brake law; held only while the joints stay within their bounds and the energy rows "
                   "of the state it is held at are met; make demo's 1 kHz column judges every step) and the task "
-                  "cannot be tracked. The tick's "
-                  "arithmetic kernels and, in points mode, its model stage and pairs are compiled (`solver.kernels`, "
-                  "(k)); its task, contact observer, the rows' bookkeeping and the solver calls are still Python, "
-                  "and compiling them is the way to 1 kHz from here."]
+                  "cannot be tracked"
+                  + (f" (judged in a PyBullet replica, every state's (link, part) pairs, in "
+                     f"{w['judge_wall_s']:.0f} s for a {w['seconds']:g} s run: the largest energy excess on a solved "
+                     f"tick is {w['max_energy_excess_solved_J']:.2g} J)" if w.get("judge_wall_s") is not None
+                     and w.get("max_energy_excess_solved_J") is not None else "")
+                  + ". The tick's arithmetic kernels, its model stage and its pairs (points mode and whole arm: "
+                  "coal's distances too) are compiled (`solver.kernels`, (k)); its task, contact observer, the rows' "
+                  "bookkeeping and the telemetry are still Python, and compiling them is the way to 1 kHz from here."]
         L += settings_text(st, c.get("lock_memory_ab"))
     d = res.get("dds_realtime_held_fraction_by_period_ms", {})
     L += ["", "**(d') The DDS path in real time** (separate sim and controller processes, no recorder): held or "
