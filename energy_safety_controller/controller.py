@@ -670,6 +670,10 @@ class SafetyController:
         pairs = self.arm.evaluate(self.robot, M_hat, qd, nxt, self.limit_params,
                                   cfg["safety.indicator"] == "signed", brake_decay(cfg["brake.gain_1_s"], self.dt),
                                   M, b, self.robot.torque_limit, self.dt, self.qp.kernels)
+        if not len(pairs):   # nothing within d_max: no rows, no telemetry, no contact to perceive
+            self._perceived = _no_perceived_pairs(self.robot.nv)
+            tel.force_rows, tel.pairs_with_rows, tel.dropped_pairs = [], 0, 0
+            return _inactive_rows(0, self.robot.nv), _inactive_rows(0, self.robot.nv)
         kept, dropped = self.arm.select(pairs)
         self._perceived = self._perceived_pairs(pairs)
         # telemetry: the pairs that can bind (with a row, then dropped), then those that yield
@@ -704,6 +708,8 @@ class SafetyController:
     def _perceived_pairs(self, pairs) -> PerceivedPairs:
         """The pairs within contact.distance_m, for the next tick's contact identification."""
         near = np.flatnonzero(pairs.distance_m <= self.config["contact.distance_m"])
+        if not near.size:
+            return _no_perceived_pairs(pairs.g.shape[1])
         geo, n_parts = self.arm.geometry, len(self.arm.parts)
         objects = pairs.index[near] // n_parts
         return PerceivedPairs(tuple(geo.names[k] for k in objects), np.array([geo.joints[k] - 1 for k in objects]),
@@ -715,7 +721,10 @@ class SafetyController:
         contact.max_force_rows: what the arm can push with along n, m_eq·gᵀq̈ ≤ F (the centripetal
         J̇q̇ term left out: quasi-static). Written as a signed row with E = 0 and a = −δt·F/m_eq,
         whose bound is exactly gᵀq̈ ≤ F/m_eq."""
-        F = self._part_force_N[pairs.index % len(self.arm.parts)] if len(pairs) else np.zeros(0)
+        if not np.any(pairs.distance_m <= self.config["contact.distance_m"]):
+            tel.force_rows = []
+            return _inactive_rows(0, pairs.g.shape[1])
+        F = self._part_force_N[pairs.index % len(self.arm.parts)]
         near = np.flatnonzero((pairs.distance_m <= self.config["contact.distance_m"]) & np.isfinite(F))
         near = near[np.argsort(pairs.distance_m[near], kind="stable")][:self.n_force_rows]
         tel.force_rows = [(self.pair_names[int(pairs.index[k])], float(F[k])) for k in near]
@@ -830,6 +839,18 @@ NEAR_MARGIN_M = 0.05     # points mode: pairs this much beyond contact.distance_
 
 _INACTIVE = {}
 _INACTIVE_STACKS = {}
+
+
+def _no_perceived_pairs(nv: int) -> PerceivedPairs:
+    """No pair within contact distance (shared: never modified in place)."""
+    none = _NO_PERCEIVED.get(nv)
+    if none is None:
+        none = _NO_PERCEIVED[nv] = PerceivedPairs((), np.zeros(0, int), np.zeros((0, nv)), np.zeros((0, 3)),
+                                                  np.zeros((0, 3)))
+    return none
+
+
+_NO_PERCEIVED: dict = {}
 
 
 def _inactive_rows(m: int, nv: int) -> StackedRows:

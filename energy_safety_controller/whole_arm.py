@@ -62,9 +62,13 @@ class PairBatch:
 
     @classmethod
     def empty(cls, nv: int) -> "PairBatch":
-        z, f = np.zeros(0), np.zeros(0, bool)
-        return cls(np.zeros(0, int), z, z, z, z, z, z, z, z, z, np.zeros((0, nv)), f, f, f, z, z,
-                   normal=np.zeros((0, 3)), witness_m=np.zeros((0, 3)))
+        """No pair (shared: never modified in place)."""
+        batch = _EMPTY_BATCHES.get(nv)
+        if batch is None:
+            z, f = np.zeros(0), np.zeros(0, bool)
+            batch = _EMPTY_BATCHES[nv] = cls(np.zeros(0, int), z, z, z, z, z, z, z, z, z, np.zeros((0, nv)), f, f, f,
+                                             z, z, normal=np.zeros((0, 3)), witness_m=np.zeros((0, 3)))
+        return batch
 
     def rows(self, selected) -> StackedRows:
         """The energy rows of the selected pairs, in their order."""
@@ -88,6 +92,7 @@ class ArmProtection:
         self.queries = PairQueries(self.geometry, self.shapes)
         self._track_a = np.array([p.tracks[0] for p in parts], int)
         self._track_b = np.array([p.tracks[-1] for p in parts], int)
+        self._all_parts = np.arange(len(parts))
         self._compiled = None   # the CompiledRobotModel the shapes were handed to
         self._m_h = np.array([p.body_mass_kg for p in parts], float)
         self._e_safe = np.array([np.nan if p.E_safe_J is None else p.E_safe_J for p in parts], float)
@@ -114,25 +119,28 @@ class ArmProtection:
         The pairs' values are `kernels.arm_pairs` (default: the Python reference, safety.arm_pairs).
         """
         seen = [e.state is TrackState.TRACKING for e in estimates]
-        tracking = np.array(seen, bool)
-        live = np.flatnonzero(tracking[self._track_a] & tracking[self._track_b])
         nv = M.shape[0]
+        if all(seen):
+            live, ta, tb = self._all_parts, self._track_a, self._track_b
+        else:
+            tracking = np.array(seen, bool)
+            live = np.flatnonzero(tracking[self._track_a] & tracking[self._track_b])
+            ta, tb = self._track_a[live], self._track_b[live]
         if not live.size:
             return PairBatch.empty(nv)
-        ta, tb = self._track_a[live], self._track_b[live]
         # per track: position, velocity, then the margins (δp, δv, δv once the next sample is due)
-        X = np.array([np.concatenate((e.position, e.velocity)) if k else _NOWHERE
-                      for e, k in zip(estimates, seen)])
+        X = np.array([e.position if k else _NOWHERE for e, k in zip(estimates, seen)])
+        V = np.array([e.velocity if k else _NOWHERE for e, k in zip(estimates, seen)])
         margins = np.array([(e.position_margin_m, e.speed_margin_m_s, e.speed_margin_interval_m_s)
                             if k else (0.0, 0.0, 0.0) for e, k in zip(estimates, seen)])
-        end_a, end_b = X[ta, :3], X[tb, :3]         # the same for a sphere (one track)
+        end_a, end_b = X[ta], X[tb]         # the same for a sphere (one track)
         dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T   # a capsule's: the larger of its ends'
         ks, slots, dist, C, on_part, N, G = self._near_pairs(robot, live, end_a, end_b, dps, limits.d_max_m)
         if not len(ks):
             return PairBatch.empty(nv)
         parts = live[slots]
         cols, floored, yielding, can_bind = (kernels or PYTHON_KERNELS).arm_pairs(
-            slots, parts, dist, on_part, N, G, end_a, end_b, X[ta, 3:], X[tb, 3:], dps, dvs, dues, self._m_h,
+            slots, parts, dist, on_part, N, G, end_a, end_b, V[ta], V[tb], dps, dvs, dues, self._m_h,
             self._e_safe, qd, M_hat, M, b, torque_limit, limits, signed, brake_decay, dt)
         d, v_rel, v_robot, m_eq, mu, S, S_robot, E, row_limit, dv_s, dp_s = cols.T
         return PairBatch(ks * len(self.parts) + parts, d, v_rel, v_robot, m_eq, mu, S, S_robot, E, row_limit, G,
@@ -177,4 +185,5 @@ class ArmProtection:
 
 
 
-_NOWHERE = np.full(6, np.nan)   # position and velocity of a track without an estimate (never in a live part)
+_EMPTY_BATCHES: dict = {}
+_NOWHERE = np.full(3, np.nan)   # position or velocity of a track without an estimate (never in a live part)
