@@ -158,7 +158,7 @@ def loop_alone(seconds: float, lock: bool = False) -> dict:
 
 
 def dds_by_period(work: Path, seconds: float) -> dict:
-    from bench_perf import realtime_run  # noqa: PLC0415
+    from bench_ros import realtime_run  # noqa: PLC0415
     out = {}
     for ms in (1, 2, 4, 10):
         log(f"(d') DDS real time at {ms} ms, {seconds} s, no recorder")
@@ -366,7 +366,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     a = ap.parse_args(argv)
     res = json.loads(a.out.read_text()) if a.out.exists() else {}
-    from bench_perf import machine  # noqa: PLC0415
+    from bench_ros import machine  # noqa: PLC0415
     res["composed"] = {"machine": machine(), **composed_section(a.seconds, a.short_s, a.dds_s, a.whole_arm_s)}
     summary(res)
     a.out.write_text(json.dumps(res, indent=1) + "\n")
