@@ -336,8 +336,10 @@ def readme_table(res: dict) -> str:
                   f"{100 * p['missed_fraction']:.2f} %"
                   + (f"; with the loop in a thread beside the executor (`loop.host: thread`, sharing its GIL), "
                      f"{100 * thread:.2f} % (the settings rows: 15 s runs)" if thread is not None else "")
-                  + f". The whole-arm update (p50 {w.get('update_us', {}).get('p50', 0):.0f} µs) and the step often do not "
-                  f"fit 1 ms: {100 * (w.get('missed_fraction') or 0):.0f} % of its periods are held or braked (a stale answer "
+                  + f". The whole-arm update (p50 {w.get('update_us', {}).get('p50', 0):.0f} µs, p99 "
+                  f"{w.get('update_us', {}).get('p99', 0):.0f} µs) and the step do not always fit 1 ms: "
+                  f"{100 * (w.get('missed_fraction') or 0):.0f} % of its periods are held or braked, in runs of up to "
+                  f"{w.get('max_consecutive_misses', 0)} (a stale answer "
                   "never outlives `sim.max_hold_steps`, "
                   "then the brake law; held only while the joints stay within their bounds and the energy rows "
                   "of the state it is held at are met; make demo's 1 kHz column judges every step) and the task "
