@@ -78,11 +78,18 @@ Eigen::Matrix3d rotation_z_to(const Eigen::Vector3d& u) {
   return R;
 }
 
-std::shared_ptr<coal::CollisionGeometry> link_shape(const std::string& type, const Eigen::Vector3d& size) {
-  if (type == "Cylinder") return std::make_shared<coal::Cylinder>(size[0], 2.0 * size[1]);
-  if (type == "Capsule") return std::make_shared<coal::Capsule>(size[0], 2.0 * size[1]);
-  if (type == "Sphere") return std::make_shared<coal::Sphere>(size[0]);
-  if (type == "Box") return std::make_shared<coal::Box>(2.0 * size[0], 2.0 * size[1], 2.0 * size[2]);
+// a link's coal shape and the radius of a sphere about the shape's origin that holds it
+struct LinkShape {
+  std::shared_ptr<coal::CollisionGeometry> shape;
+  double reach;
+};
+
+LinkShape link_shape(const std::string& type, const Eigen::Vector3d& size) {
+  const double r = size[0], h = size[1];
+  if (type == "Cylinder") return {std::make_shared<coal::Cylinder>(r, 2.0 * h), std::sqrt(r * r + h * h)};
+  if (type == "Capsule") return {std::make_shared<coal::Capsule>(r, 2.0 * h), r + h};
+  if (type == "Sphere") return {std::make_shared<coal::Sphere>(r), r};
+  if (type == "Box") return {std::make_shared<coal::Box>(2.0 * size[0], 2.0 * size[1], 2.0 * size[2]), size.norm()};
   throw std::invalid_argument("compiled arm model: collision shape " + type +
                               " is not supported (cylinder, capsule, sphere, box); set solver.kernels: python");
 }
@@ -208,12 +215,7 @@ class ArmModel {
     objects_.clear();
     for (size_t k = 0; k < n; ++k) {
       require(joints[k] > 0 && joints[k] < static_cast<int>(model_.njoints), "a collision object's joint moves");
-      const Eigen::Vector3d& z = sizes[k];   // the radius of a sphere about the shape's origin holding it
-      const double reach = types[k] == "Box"    ? z.norm()
-                           : types[k] == "Sphere" ? z[0]
-                           : types[k] == "Capsule" ? z[0] + z[1]
-                                                   : std::sqrt(z[0] * z[0] + z[1] * z[1]);
-      objects_.push_back({joints[k], placement(placements[k]), link_shape(types[k], sizes[k]), reach});
+      objects_.push_back({joints[k], placement(placements[k]), link_shape(types[k], sizes[k])});
     }
     masks_ = support_masks;
     request_ = coal::DistanceRequest();
@@ -226,6 +228,7 @@ class ArmModel {
   void set_parts(const std::vector<double>& radii, const std::vector<bool>& capsule) {
     require(radii.size() == capsule.size(), "one radius and kind per part");
     parts_.clear();
+    part_radii_ = radii;
     for (size_t j = 0; j < radii.size(); ++j) {
       if (capsule[j])
         parts_.push_back(std::make_shared<coal::Capsule>(radii[j], 0.0));
@@ -244,16 +247,17 @@ class ArmModel {
     if (queries_.empty()) {
       queries_.reserve(objects_.size() * parts_.size());
       for (const auto& o : objects_)
-        for (const auto& p : parts_) queries_.emplace_back(o.shape.get(), p.get());
+        for (const auto& p : parts_) queries_.emplace_back(o.link.shape.get(), p.get());
     }
     std::vector<coal::Transform3s> part_pose(L);
-    std::vector<double> part_radius(L);
+    std::vector<Eigen::Vector3d> axes(L);   // b − a, and its squared length, for the culling
+    std::vector<double> axis2(L);
     for (long i = 0; i < L; ++i) {
       const int j = live[i];
       require(j >= 0 && j < static_cast<int>(parts_.size()), "live part index out of range");
-      part_radius[i] = capsule_[j] ? static_cast<coal::Capsule*>(parts_[j].get())->radius
-                                   : static_cast<coal::Sphere*>(parts_[j].get())->radius;
       const Eigen::Vector3d axis = b.row(i) - a.row(i);
+      axes[i] = axis;
+      axis2[i] = axis.squaredNorm();
       const double length = std::sqrt(axis.x() * axis.x() + axis.y() * axis.y() + axis.z() * axis.z());
       const Eigen::Matrix3d R = length > 1e-12 ? rotation_z_to(axis / length) : Eigen::Matrix3d::Identity();
       part_pose[i].setTransform(R, 0.5 * (a.row(i) + b.row(i)).transpose());
@@ -270,10 +274,9 @@ class ArmModel {
       const Eigen::Vector3d centre = oMg.translation();
       for (long i = 0; i < L; ++i) {
         // culled: the bounding spheres' gap exceeds d_max + δp, so the pair's distance does too
-        const Eigen::Vector3d ai = a.row(i).transpose(), ab = b.row(i).transpose() - ai;
-        const double L2 = ab.squaredNorm();
-        const double s = L2 > 0.0 ? std::min(std::max((centre - ai).dot(ab) / L2, 0.0), 1.0) : 0.0;
-        const double gap = (centre - (ai + s * ab)).norm() - o.reach - part_radius[i];
+        const Eigen::Vector3d ai = a.row(i).transpose();
+        const double s = axis2[i] > 0.0 ? std::min(std::max((centre - ai).dot(axes[i]) / axis2[i], 0.0), 1.0) : 0.0;
+        const double gap = (centre - (ai + s * axes[i])).norm() - o.link.reach - part_radii_[live[i]];
         if (gap - dps[i] > d_max + kCullMarginM) continue;
         res.clear();
         const double d = queries_[k * parts_.size() + live[i]](T, part_pose[i], request_, res);
@@ -327,8 +330,7 @@ class ArmModel {
   struct CollisionObject {
     int joint;
     pin::SE3 placement;   // in the joint's frame
-    std::shared_ptr<coal::CollisionGeometry> shape;
-    double reach;         // the radius of a sphere about the shape's origin that holds it
+    LinkShape link;
   };
 
   pin::Model model_;
@@ -338,6 +340,7 @@ class ArmModel {
   std::vector<CollisionObject> objects_;
   std::vector<std::shared_ptr<coal::CollisionGeometry>> parts_;
   std::vector<bool> capsule_;
+  std::vector<double> part_radii_;
   RowMat masks_;
   coal::DistanceRequest request_;
   std::vector<coal::ComputeDistance> queries_;   // object-major, every part; they keep the shapes by pointer

@@ -202,6 +202,9 @@ inline double indicator(double m, double v, bool is_signed) {
   return is_signed ? 0.5 * npsign(v) * m * v * v : 0.5 * m * v * v;
 }
 
+// safety.max_approach_speed: the largest v with ½ sign(v) m v² ≤ E (E = +inf gives +inf)
+inline double max_approach_speed(double E, double m) { return npsign(E) * std::sqrt(2.0 * std::abs(E) / m); }
+
 constexpr double kMaxMassKg = 1e12;  // dynamics.MAX_MASS_KG
 
 // dynamics.equivalent_mass_along: m_eq = 1 / (gᵀM⁻¹g), at most MAX_MASS_KG (M by its factor)
@@ -322,7 +325,7 @@ py::tuple arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<co
     const Vec gM = llt.solve(g);
     const double span = gM.cwiseAbs().dot(torque_limit), drift = gM.dot(b);
     const double v_lo = v_rel + dt * (-span - drift), v_hi = v_rel + dt * (span - drift);
-    const double v_max = npsign(E) * std::sqrt(2.0 * std::abs(E) / mu);
+    const double v_max = max_approach_speed(E, mu);
     const double own = v_rel - v_robot;
     floored[i] = indicator(mu, own - dv + due, is_signed) > E || own > v_max;
     const double v_floor = own + nmax(0.0, brake_decay * v_robot) + floor_slack;
@@ -356,8 +359,7 @@ py::tuple daqp_signed(const CMat& M, const CVec& b, const CMat& J, const CVec& t
           "daqp_signed: inputs of mismatched sizes");
   Vec u_E(m);
   for (Eigen::Index i = 0; i < m; ++i) {
-    const double v_max = npsign(E[i]) * std::sqrt(2.0 * std::abs(E[i]) / mass[i]);   // safety.max_approach_speed
-    u_E[i] = std::isfinite(E[i]) ? (v_max - a[i]) / dt : kInf;
+    u_E[i] = std::isfinite(E[i]) ? (max_approach_speed(E[i], mass[i]) - a[i]) / dt : kInf;
   }
   const Vec none = Vec::Constant(n, kNaN);
   const int code = assemble(M, b, J, task_bias, task_acc, qd, w_task, epsilon, w_torque, damping_weight, damping_gain,
