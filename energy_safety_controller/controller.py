@@ -721,11 +721,12 @@ class SafetyController:
         contact.max_force_rows: what the arm can push with along n, m_eq·gᵀq̈ ≤ F (the centripetal
         J̇q̇ term left out: quasi-static). Written as a signed row with E = 0 and a = −δt·F/m_eq,
         whose bound is exactly gᵀq̈ ≤ F/m_eq."""
-        if not np.any(pairs.distance_m <= self.config["contact.distance_m"]):
+        within = pairs.distance_m <= self.config["contact.distance_m"]
+        if not within.any():
             tel.force_rows = []
             return _inactive_rows(0, pairs.g.shape[1])
         F = self._part_force_N[pairs.index % len(self.arm.parts)]
-        near = np.flatnonzero((pairs.distance_m <= self.config["contact.distance_m"]) & np.isfinite(F))
+        near = np.flatnonzero(within & np.isfinite(F))
         near = near[np.argsort(pairs.distance_m[near], kind="stable")][:self.n_force_rows]
         tel.force_rows = [(self.pair_names[int(pairs.index[k])], float(F[k])) for k in near]
         m = pairs.equivalent_mass_kg[near]

@@ -140,11 +140,7 @@ def move_person(plant: LWRPlant, sim: Config, keypoints) -> None:
     kp = np.asarray(keypoints, float).reshape(-1, 3)
     a, b = kp[sk[:, 0]], kp[sk[:, 1]]
     seen = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
-    names = sim["human.segment_names"]
-    if seen.all():
-        plant.move_segments(names, a, b)
-    else:
-        plant.move_segments([n for n, k in zip(names, seen) if k], a[seen], b[seen])
+    plant.move_segments([n for n, k in zip(sim["human.segment_names"], seen) if k], a[seen], b[seen])
 
 
 def log_contact(log: dict, i: int, c) -> None:

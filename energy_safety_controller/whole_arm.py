@@ -19,8 +19,6 @@ from .safety import EnergyLimitParams
 from .tracks import TrackState
 
 
-
-
 @dataclass
 class PartSpec:
     """One obstacle part: a sphere on one track, or a capsule between two tracks."""
