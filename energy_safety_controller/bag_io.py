@@ -341,7 +341,7 @@ def _arm_replica(run: dict, controller: Config, sim: Config, until_s):
 def _arm_states(run: dict, controller: Config, sim: Config, until_s, lo: int, hi: int) -> dict:
     """ArmJudge rows (JUDGE_FIELDS) for the judged states lo..hi−1 of a run with a person, in a
     replica of its own (one per worker process)."""
-    from .simulation import JUDGE_FIELDS, move_person  # noqa: PLC0415
+    from .simulation import JUDGE_FIELDS  # noqa: PLC0415
     plant, judge, (stamps, frames), _, (t, q, qd) = _arm_replica(run, controller, sim, until_s)
     try:
         yielding = run["_yielding"]
@@ -350,14 +350,14 @@ def _arm_states(run: dict, controller: Config, sim: Config, until_s, lo: int, hi
         out["distance"][:] = np.inf
         sk = controller["human.skeleton"]
         seen = [np.all(np.isfinite(frames[:, m]), axis=1) for m in range(frames.shape[1])]
-        tracks = [(stamps[ok], np.ascontiguousarray(frames[ok, m])) for m, ok in enumerate(seen)]
+        # every keypoint at every judged state, (T, keypoints, 3) each
+        kps, kvs = zip(*(interpolate_samples(stamps[ok], np.ascontiguousarray(frames[ok, m]), t[lo:hi])
+                         for m, ok in enumerate(seen)))
+        KP, KV = np.stack(kps, axis=1), np.stack(kvs, axis=1)
         for i in range(lo, hi):
             for j, qj, vj in zip(plant.joints, q[i], qd[i]):
                 pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
-            kp, kv = np.zeros(frames.shape[1:]), np.zeros(frames.shape[1:])
-            for m, (st, fr) in enumerate(tracks):
-                kp[m], kv[m] = interpolate_samples(st, fr, t[i])
-            move_person(plant, sim, kp)
+            kp, kv = KP[i - lo], KV[i - lo]
             ends = [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
             previous = (q[i - 1], qd[i - 1]) if i else None
             for key, row in zip(JUDGE_FIELDS, judge.measure(q[i], qd[i], ends, previous, yielding[i])):
@@ -423,11 +423,10 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
         for key in JUDGE_FIELDS:
             log[key][lo:hi] = part[key]
     if len(lc) >= n:
+        # pair (link kl, part jp) = kl · parts + jp reads the recorded (body, link) force
+        rows = np.array([bodies.index(part.name) for _ in judge.links for part in judge.parts])
+        cols = np.array([links.index(link) for link in judge.links for _ in judge.parts])
         for i, arr in enumerate(lc[-n:]):
-            if arr.shape != (len(bodies), len(links)):
-                continue           # before the person's bodies were built
-            for jp, part in enumerate(judge.parts):
-                for kl, link in enumerate(judge.links):
-                    log["pair_contact_force"][i, kl * len(judge.parts) + jp] = \
-                        arr[bodies.index(part.name), links.index(link)]
+            if arr.shape == (len(bodies), len(links)):   # else: before the person's bodies were built
+                log["pair_contact_force"][i] = arr[rows, cols]
     return log

@@ -301,9 +301,19 @@ class PairQueries:
         """(objects, len(live)) signed distances of the objects, at data's joint placements
         (forward kinematics done), to the live parts with end points a, b (L, 3) (b = a for a
         sphere); the witnesses of a pair then come from `witnesses`."""
+        pin.updateGeometryPlacements(self.geometry.model, data, self.model, self.data)
+        return self._distances(live, a, b)
+
+    def distances_at(self, placements, live, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """`distances` with the objects at given world placements (pin.SE3 each, in object order:
+        another model's link poses, as the plant-side judge places them) instead of a pin.Data's."""
+        for k, M in enumerate(placements):
+            self.data.oMg[k] = M
+        return self._distances(live, a, b)
+
+    def _distances(self, live, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         pairs = self._activate(tuple(live.tolist()))
         gm, gd = self.model, self.data
-        pin.updateGeometryPlacements(self.geometry.model, data, gm, gd)
         R, middle, length = part_poses(a, b)
         for j, R_j, m_j, L_j in zip(live.tolist(), R, middle, length.tolist()):
             part, pose = self.parts[j], self._part_poses[j]

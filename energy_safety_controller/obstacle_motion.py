@@ -48,15 +48,24 @@ def latest_sample_time(rate_hz: float, t_s: float, t0_s: float = 0.0) -> float:
     return t0_s + max(k, 0) / rate_hz
 
 
-def interpolate_samples(stamps: np.ndarray, positions: np.ndarray, t_s: float):
+def interpolate_samples(stamps: np.ndarray, positions: np.ndarray, t_s):
     """(position, velocity) at t_s from stamped samples: linear between the two that bracket it,
     the velocity that segment's slope; held (velocity 0) outside them. The one function the
-    in-process measurement and the bag replay both use, so that both see the same obstacle."""
-    k = int(np.searchsorted(stamps, t_s, side="right"))
-    if k == 0:
-        return positions[0].copy(), np.zeros(3)
-    if k >= len(stamps):
-        return positions[-1].copy(), np.zeros(3)
-    t0, t1 = stamps[k - 1], stamps[k]
-    v = (positions[k] - positions[k - 1]) / (t1 - t0)
-    return positions[k - 1] + v * (t_s - t0), v
+    in-process measurement and the bag replay both use, so that both see the same obstacle.
+    t_s a scalar: (3,) each; an array (T,): (T, 3) each, the same numbers per time."""
+    t = np.asarray(t_s, float)
+    k = np.searchsorted(stamps, t, side="right")
+    if t.ndim == 0:
+        k = int(k)
+        if k == 0:
+            return positions[0].copy(), np.zeros(3)
+        if k >= len(stamps):
+            return positions[-1].copy(), np.zeros(3)
+        t0, t1 = stamps[k - 1], stamps[k]
+        v = (positions[k] - positions[k - 1]) / (t1 - t0)
+        return positions[k - 1] + v * (t_s - t0), v
+    lo, hi = np.maximum(k - 1, 0), np.minimum(k, len(stamps) - 1)
+    inside = ((k > 0) & (k < len(stamps)))[:, None]
+    t0 = stamps[lo]
+    v = np.where(inside, (positions[hi] - positions[lo]) / np.where(inside, (stamps[hi] - t0)[:, None], 1.0), 0.0)
+    return np.where(inside, positions[lo] + v * (t - t0)[:, None], positions[lo]), v

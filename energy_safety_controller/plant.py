@@ -101,7 +101,7 @@ class LWRPlant:
         self.mismatch = mismatch or Mismatch()
         self._apply_mismatch()
         # kept once the masses are final: M(q) of the last q asked, each link's inertial rotation
-        self._mass_cache, self._inertial_rotation = None, {}
+        self._mass_cache, self._inertial_frames = None, {}
         self.steps = 0
         self._tau_cmd = np.zeros(n)
         self._tau = np.zeros(n)
@@ -215,13 +215,35 @@ class LWRPlant:
 
     def link_pose(self, link: str):
         """World origin and rotation of a link's URDF frame."""
-        i = self.link_index[link]
-        if i < 0:
+        if self.link_index[link] < 0:
             pos, orn = pb.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)
-        else:
-            st = pb.getLinkState(self.robot, i, computeForwardKinematics=1, physicsClientId=self.client)
-            pos, orn = st[4], st[5]
-        return np.array(pos), np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+            return np.array(pos), np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        origins, rotations = self.link_poses([link])
+        return origins[0], rotations[0]
+
+    def link_poses(self, links):
+        """World origins (K, 3) and rotations (K, 3, 3) of moving links' URDF frames, in one call."""
+        idx = [self.link_index[n] for n in links]
+        states = pb.getLinkStates(self.robot, idx, computeForwardKinematics=1, physicsClientId=self.client)
+        return self._urdf_frames(idx, states)
+
+    def _inertial_frame(self, i: int):
+        """(position, rotation) of link i's inertial frame in its URDF frame (fixed once built)."""
+        frame = self._inertial_frames.get(i)
+        if frame is None:
+            info = pb.getDynamicsInfo(self.robot, i, physicsClientId=self.client)
+            frame = self._inertial_frames[i] = (np.array(info[3]),
+                                                np.array(pb.getMatrixFromQuaternion(info[4])).reshape(3, 3))
+        return frame
+
+    def _urdf_frames(self, idx, states):
+        """World (origins (K, 3), rotations (K, 3, 3)) of links idx's URDF frames from their
+        getLinkState results: the inertial frame's pose (exact) composed with the URDF's inertial
+        offset. getLinkState's own worldLinkFrame is float-rounded, ~1e-7 m and rad."""
+        R_com = np.array([pb.getMatrixFromQuaternion(st[1]) for st in states]).reshape(-1, 3, 3)
+        p_in, R_in = (np.array(x) for x in zip(*(self._inertial_frame(i) for i in idx)))
+        R = R_com @ np.swapaxes(R_in, 1, 2)
+        return np.array([st[0] for st in states]) - np.matvec(R, p_in), R
 
     def collision_frame(self, link: str):
         """World origin and rotation of a link's (first) collision shape: PyBullet gives the shape's
@@ -238,7 +260,8 @@ class LWRPlant:
         c, li = self.client, self.joints[j]
         st = pb.getLinkState(self.robot, li, computeForwardKinematics=1, physicsClientId=c)
         R = np.array(pb.getMatrixFromQuaternion(st[1])).reshape(3, 3)
-        return np.array(st[4]), R @ np.array(pb.getJointInfo(self.robot, li, physicsClientId=c)[13])
+        origin = self._urdf_frames([li], [st])[0][0]
+        return origin, R @ np.array(pb.getJointInfo(self.robot, li, physicsClientId=c)[13])
 
     def move_obstacle(self, name: str, position) -> None:
         position = np.asarray(position, float)
@@ -300,8 +323,8 @@ class LWRPlant:
         i = self.link_index[link]
         st = pb.getLinkState(self.robot, i, computeLinkVelocity=1, computeForwardKinematics=1,
                              physicsClientId=self.client)
-        com, pos, orn = np.array(st[0]), np.array(st[4]), st[5]
-        R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        (pos,), (R,) = self._urdf_frames([i], [st])
+        com = np.array(st[0])
         p = pos + R @ np.asarray(offset, float)
         (wx, wy, wz), (rx, ry, rz) = st[7], p - com       # ω × r written out: np.cross costs 20 µs
         return p, np.array(st[6]) + np.array([wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx]), R
@@ -325,10 +348,7 @@ class LWRPlant:
         calculateJacobian's localPosition is taken from the link frame's origin but along the
         axes of the link's inertial frame (found against the model): offset rotated by R_inᵀ."""
         i = self.link_index[link]
-        R_in = self._inertial_rotation.get(i)
-        if R_in is None:   # fixed once the plant (and its mismatch) is built
-            R_in = self._inertial_rotation[i] = np.array(pb.getMatrixFromQuaternion(
-                pb.getDynamicsInfo(self.robot, i, physicsClientId=self.client)[4])).reshape(3, 3)
+        R_in = self._inertial_frame(i)[1]
         n = len(self.joints)
         zeros = [0.0] * n
         Jl, _ = pb.calculateJacobian(self.robot, i, (R_in.T @ np.asarray(offset, float)).tolist(),

@@ -157,21 +157,28 @@ JUDGE_FIELDS = ("distance", "approach_speed", "equivalent_mass", "reduced_mass",
 
 class ArmJudge:
     """Whole-arm energy of every (link, part) pair measured in the plant, independently of the
-    controller: PyBullet's closest points between its bodies, its Jacobian at the link's witness
-    point, its mass matrix; the parts' true motion. Every moving link with collision geometry is
-    judged, whichever links the controller protects (safety.links). Pair order: `pair_names`."""
+    controller: coal's closest points between the arm's collision objects on PyBullet's link
+    poses and the parts, PyBullet's Jacobians and mass matrix, the parts' true motion. Every
+    moving link with collision geometry is judged, whichever links the controller protects
+    (safety.links). Pair order: `pair_names` (object k, part j: k · parts + j)."""
 
     def __init__(self, plant: LWRPlant, ctrl: SafetyController, cfg: Config, signed: bool):
-        from .collision import ObstaclePart, RobotGeometry  # noqa: PLC0415
+        from .collision import ObstaclePart, PairQueries, RobotGeometry  # noqa: PLC0415
         self.plant, self.signed = plant, signed
         self.geometry = RobotGeometry(ctrl.robot.model, urdf_path(cfg))
         self.links = self.geometry.names
         self.parts = list(ctrl.arm.parts)
         self.shapes = [ObstaclePart(p.name, p.radius_m, len(p.tracks) == 2) for p in self.parts]
+        # every (object, part) pair in one coal pass; PyBullet's own GJK distances are up to
+        # ~0.3 mm off the exact cylinders (1.5e-4 J of E_limit at k = 0.44 N)
+        self.queries = PairQueries(self.geometry, self.shapes)
         self.pair_names = [f"{link}/{p.name}" for link in self.links for p in self.parts]
         self.d_max = cfg["safety.d_max_m"]
         self.E_safe = np.array([cfg["safety.E_safe_J"] if p.E_safe_J is None else p.E_safe_J
                                 for link in self.links for p in self.parts])
+        self._body_mass = np.array([p.body_mass_kg for p in self.parts], float)
+        self._all_parts = np.arange(len(self.parts))
+        self._last = None   # the last measured state: (q bytes, link origins, rotations, {object: J6})
 
     def conservative_energy(self, q, qd, geometry, local_points) -> np.ndarray:
         """½vᵀΛv [J] in the plant at a point fixed on each of the controller's collision objects
@@ -185,59 +192,71 @@ class ArmJudge:
             out[i] = cartesian_energy(M, self.plant.point_jacobian(link, q, R.T @ (C - origin)), qd)
         return out
 
+    def _jacobian(self, state, k: int, q) -> np.ndarray:
+        """PyBullet's (6, n) Jacobian of object k's link origin at `state` (kept with it)."""
+        J6 = state[3].get(k)
+        if J6 is None:
+            J6 = state[3][k] = self.plant.link_jacobian(self.links[k], q)
+        return J6
+
     def measure(self, q, qd, ends, previous=None, before_for=None):
         """Per pair, one row per JUDGE_FIELDS; `ends[j]` = ((a, v_a), (b, v_b)) of part j.
         Pairs farther than d_max: d = inf, the rest NaN. `previous`: (q, q̇) of the state before,
         for robot_speed_before — the same link-fixed witness point's velocity then, along this
         state's normal (what the arm's own approach was, without the part's motion turning n), at
-        the pairs `before_for` marks (bool per pair; None: all)."""
-        P = len(self.links) * len(self.parts)
-        out = np.full((len(JUDGE_FIELDS), P), np.nan)
+        the pairs `before_for` marks (bool per pair; None: all). The plant must be at q."""
+        n_parts = len(self.parts)
+        out = np.full((len(JUDGE_FIELDS), len(self.links) * n_parts), np.nan)
         out[0] = np.inf
-        M_inv = None
+        (A, VA), (B, VB) = (np.array([[e[m][0] for e in ends], [e[m][1] for e in ends]], float) for m in (0, 1))
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+            raise ValueError("ArmJudge.measure: the parts' end points must be finite")
+        origins, rotations = self.plant.link_poses(self.links)
+        placements = [pin.SE3(R, o) * lp for R, o, lp in zip(rotations, origins, self.geometry.link_placements)]
+        d = self.queries.distances_at(placements, self._all_parts, A, B)
+        q = np.asarray(q, float)
+        state, last = (q.tobytes(), origins, rotations, {}), self._last
+        self._last = state
+        ks, js = np.nonzero(d <= self.d_max)
+        if not len(ks):
+            return out
+        dist = d[ks, js]
+        C, on_part, N = self.queries.witnesses(ks, js, dist)
+        r = C - origins[ks]
+        J = shifted_linear_jacobians(np.array([self._jacobian(state, k, q) for k in ks.tolist()]), r)
+        Jn = np.einsum("pi,pin->pn", N, J)
+        v_robot = Jn @ qd
+        ab = B[js] - A[js]
+        L2 = np.vecdot(ab, ab)
+        point = L2 >= 1e-24
+        s = np.where(point, np.clip(np.vecdot(on_part - A[js], ab) / np.where(point, L2, 1.0), 0.0, 1.0), 0.0)
+        v_rel = v_robot - np.vecdot(N, (1.0 - s)[:, None] * VA[js] + s[:, None] * VB[js])
+        M_inv = np.linalg.inv(self.plant.mass_matrix(q))
+        m_eq = 1.0 / np.maximum(np.einsum("pn,nm,pm->p", Jn, M_inv, Jn), 1e-12)
+        mu = reduced_mass(m_eq, self._body_mass[js])
+        pairs = ks * n_parts + js
+        before = np.full(len(pairs), np.nan)
+        if previous is not None:
+            want = np.ones(len(pairs), bool) if before_for is None else np.asarray(before_for, bool)[pairs]
+            if want.any():
+                before[want] = self._speed_before(last, previous, ks[want], np.einsum(
+                    "pji,pj->pi", rotations[ks[want]], r[want]), N[want])
         ind = signed_indicator if self.signed else unsigned_indicator
-        poses, jacobians = {}, {}   # per link, at this state
-        for j, part in enumerate(self.parts):
-            (a, va), (b, vb) = ends[j]
-            shape = self.shapes[j]
-            shape.place(a, b if shape.capsule else None)
-            ab = b - a
-            L2 = float(ab @ ab)
-            # PyBullet's closest points find the pairs within reach; its GJK distances are up to
-            # ~0.3 mm off the exact cylinders (1.5e-4 J of E_limit at k = 0.44 N), so the witness
-            # points come from coal, on PyBullet's own link poses
-            for link in self.plant.closest_points(part.name, self.d_max + 0.01):
-                if link not in self.links:
-                    continue             # the fixed base
-                if M_inv is None:   # once per state: m_eq of every pair from it
-                    M_inv = np.linalg.inv(self.plant.mass_matrix(q))
-                if link not in poses:
-                    origin, R = self.plant.link_pose(link)
-                    poses[link] = (origin, R, pin.SE3(R, origin))
-                origin, R, pose = poses[link]
-                kl = self.links.index(link)
-                w = self.geometry.closest(kl, shape, pose)
-                if w.distance_m > self.d_max:
-                    continue
-                d, on_link, on_part, n = w.distance_m, w.on_link, w.on_part, w.normal
-                k = kl * len(self.parts) + j
-                if link not in jacobians:
-                    jacobians[link] = self.plant.link_jacobian(link, q)
-                J = shifted_linear_jacobians(jacobians[link], on_link - origin)
-                s = 0.0 if L2 < 1e-24 else min(max(float((on_part - a) @ ab) / L2, 0.0), 1.0)
-                v_part = (1.0 - s) * va + s * vb
-                v_robot = float(n @ (J @ qd))
-                v_rel = v_robot - float(n @ v_part)
-                Jn = n @ J
-                m_eq = 1.0 / max(float(Jn @ M_inv @ Jn), 1e-12)
-                mu = reduced_mass(m_eq, part.body_mass_kg)
-                before = np.nan
-                if previous is not None and (before_for is None or before_for[k]):
-                    before = float(n @ (self.plant.point_jacobian(link, previous[0], R.T @ (on_link - origin))
-                                        @ previous[1]))
-                out[:, k] = (d, v_rel, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot),
-                             ind(mu, robot_share_speed(v_rel, v_robot)), v_robot, before)
+        out[:, pairs] = (dist, v_rel, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot),
+                         ind(mu, robot_share_speed(v_rel, v_robot)), v_robot, before)
         return out
+
+    def _speed_before(self, last, previous, ks, local, N) -> np.ndarray:
+        """n · v at the state before of points fixed on object ks's links (`local`: their offsets
+        from the link origins in the link frames): from the last measured state's poses when it is
+        that state, else one PyBullet point Jacobian per pair."""
+        q0, qd0 = np.asarray(previous[0], float), np.asarray(previous[1], float)
+        if last is None or last[0] != q0.tobytes():
+            return np.array([float(n @ (self.plant.point_jacobian(self.links[k], q0, p) @ qd0))
+                             for k, p, n in zip(ks.tolist(), local, N)])
+        r0 = np.matvec(last[2][ks], local)
+        J0 = shifted_linear_jacobians(np.array([self._jacobian(last, k, q0) for k in ks.tolist()]), r0)
+        return np.vecdot(N, J0 @ qd0)
 
 
 class PlantProbe:

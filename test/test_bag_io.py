@@ -20,6 +20,19 @@ def test_interpolation_is_linear_between_samples_and_held_outside():
     assert np.allclose(p, [0.03, 0, 0]) and np.allclose(v, 0)
 
 
+def test_interpolation_at_many_times_is_the_same_numbers_as_at_each():
+    """The replay interpolates a keypoint at every judged state in one call: equal to the bit to
+    one call per time, before, between, on and after the samples."""
+    rng = np.random.default_rng(3)
+    st = np.sort(rng.uniform(0.0, 1.0, 20))
+    ps = rng.normal(size=(20, 3))
+    ts = np.concatenate([rng.uniform(-0.2, 1.2, 300), st, [st[0] - 1e-9, st[-1] + 1e-9]])
+    P, V = interpolate_samples(st, ps, ts)
+    for t, p, v in zip(ts, P, V):
+        p1, v1 = interpolate_samples(st, ps, float(t))
+        assert np.array_equal(p, p1) and np.array_equal(v, v1), t
+
+
 def test_the_replay_of_a_moving_obstacle_run_agrees_with_the_in_process_log(tmp_path):
     """A 0.5 m/s obstacle_node approach published at 100 Hz: the replay's S agrees to 1e-4 J
     with the in-process log (today's bag figures showed 12 J where the run stayed at 0.1 J)."""

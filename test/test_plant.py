@@ -95,10 +95,14 @@ def test_plant_probes_of_every_link_agree_with_the_model_at_random_states(robot,
                 off = rng.uniform(-0.1, 0.1, 3)
                 p, v, _, J, _ = PlantProbe(plant, link, off).measure(q, qd)
                 k = robot.frame_kinematics(robot.frame_id(link), off)
-                assert np.allclose(p, k.position, atol=1e-7), link
-                assert np.allclose(J, k.jacobian[:3], atol=1e-9), link
-                # PyBullet keeps positions to ~1e-8 m: ω × (p − p_com) carries that into 1e-7 m/s
-                assert np.allclose(v, k.jacobian[:3] @ qd, atol=1e-7), (link, v - k.jacobian[:3] @ qd)
+                # PyBullet's own link frames (getLinkState's worldLinkFrame) are float-rounded, ~1e-7:
+                # the plant composes its exact inertial frame with the URDF's inertial offset instead
+                origin, R = plant.link_pose(link)
+                assert np.allclose(origin, robot.data.oMf[robot.frame_id(link)].translation, atol=1e-12), link
+                assert np.allclose(R, robot.data.oMf[robot.frame_id(link)].rotation, atol=1e-12), link
+                assert np.allclose(p, k.position, atol=1e-12), link
+                assert np.allclose(J, k.jacobian[:3], atol=1e-12), link
+                assert np.allclose(v, k.jacobian[:3] @ qd, atol=1e-12), (link, v - k.jacobian[:3] @ qd)
     finally:
         plant.close()
 
@@ -117,8 +121,7 @@ def test_a_links_jacobians_shifted_to_a_point_are_that_points_jacobian(robot, rn
                 origin, R = plant.link_pose(link)
                 r = R @ rng.uniform(-0.1, 0.1, 3)             # a point of the link, world axes
                 J = shifted_linear_jacobians(plant.link_jacobian(link, q), r)
-                # PyBullet's link origins are kept to ~1e-8 m: the shift carries that into J
-                assert np.allclose(J, plant.point_jacobian(link, q, R.T @ r), atol=1e-7), link
+                assert np.allclose(J, plant.point_jacobian(link, q, R.T @ r), atol=1e-12), link
     finally:
         plant.close()
 

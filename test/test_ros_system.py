@@ -386,7 +386,8 @@ def test_the_sim_survives_commands_resuming_after_a_watchdog_brake(ros, tmp_path
         assert spin_until(node, lambda: any("braking" in m.data for m in status), 10.0)
         spin_until(node, lambda: False, 1.0)
         ctrl.send_signal(signal.SIGCONT)
-        assert spin_until(node, lambda: any("brake released" in m.data for m in status), 20.0)
+        released = spin_until(node, lambda: any("brake released" in m.data for m in status), 20.0)
+        assert released, [m.data for m in status][-8:]   # what the sim said instead
         n0 = len(js)
         assert spin_until(node, lambda: len(js) > n0 + 200, 30.0)   # lockstep steps again
         assert sim.poll() is None and ctrl.poll() is None

@@ -310,3 +310,79 @@ def test_a_point_obstacle_beside_the_elbow_leaves_almost_no_tick_relaxed_and_eve
     assert m["yielding_speed_growth_m_s"] <= m["yielding_speed_tol_m_s"]
     near = np.isfinite(out["log"]["distance"]) & (out["log"]["distance"] <= 0.6)
     assert near[:, [k for k, n in enumerate(out["log"]["pair_names"]) if "link_5" in str(n)]].any()
+
+
+def test_the_plant_side_judge_matches_one_pair_at_a_time():
+    """ArmJudge.measure, one coal pass over every (link, part) pair, against each pair on its own:
+    PyBullet's closest points pick the pairs (its GJK within 1 mm of coal's), coal's closest
+    points on PyBullet's link pose, PyBullet's point Jacobian now and at the state before, its
+    mass matrix. At random states and a person nearby, with the state before measured first (its
+    poses reused) and not (one Jacobian per pair)."""
+    import pybullet as pb
+    import pinocchio as pin
+    from energy_safety_controller.collision import ObstaclePart
+    from energy_safety_controller.experiments import load_scenario
+    from energy_safety_controller.simulation import JUDGE_FIELDS, ArmJudge, make_plant, move_person
+    scn = load_scenario("human_reaches_in", 1.0)
+    person = standing_person((0.3, 0.35))
+    rng = np.random.default_rng(11)
+    sk = scn.sim["human.skeleton"]
+    plant = make_plant(scn.sim, scn.controller, person.keypoints(0.0))
+    try:
+        judge = ArmJudge(plant, SafetyController(scn.controller), scn.controller, True)
+        F = {f: i for i, f in enumerate(JUDGE_FIELDS)}
+        seen = 0
+        for trial in range(12):
+            q0 = Q0 + rng.normal(size=7) * 0.3
+            qd0 = rng.normal(size=7) * 0.5
+            q, qd = q0 + 0.001 * qd0, qd0 + rng.normal(size=7) * 0.01
+            # the person moved rigidly (PyBullet's capsules keep their first frame's lengths)
+            yaw = rng.uniform(-0.5, 0.5)
+            Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+            kp = person.keypoints(0.0) @ Rz.T + rng.normal(size=3) * 0.1
+            kv = rng.normal(size=(11, 3)) * 0.3
+            ends = [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
+            move_person(plant, scn.sim, kp)
+            if trial % 2:   # the state before measured first: its poses are reused
+                for j, x, v in zip(plant.joints, q0, qd0):
+                    pb.resetJointState(plant.robot, j, x, v, physicsClientId=plant.client)
+                judge.measure(q0, qd0, ends)
+            for j, x, v in zip(plant.joints, q, qd):
+                pb.resetJointState(plant.robot, j, x, v, physicsClientId=plant.client)
+            out = judge.measure(q, qd, ends, (q0, qd0))
+            M = plant.mass_matrix(q)
+            for jp, spec in enumerate(judge.parts):
+                near = plant.closest_points(spec.name, judge.d_max + 0.01)
+                for kl, link in enumerate(judge.links):
+                    k = kl * len(judge.parts) + jp
+                    if link not in near or near[link][0] > judge.d_max + 1e-3:
+                        assert out[F["distance"], k] == np.inf, (link, spec.name)
+                        continue
+                    part = ObstaclePart("x", spec.radius_m, len(spec.tracks) == 2)
+                    (a, va), (b, vb) = ends[jp]
+                    part.place(a, b if part.capsule else None)
+                    origin, R = plant.link_pose(link)
+                    w = judge.geometry.closest(kl, part, pin.SE3(R, origin))
+                    if w.distance_m > judge.d_max:
+                        assert out[F["distance"], k] == np.inf
+                        continue
+                    seen += 1
+                    local = R.T @ (w.on_link - origin)
+                    J = plant.point_jacobian(link, q, local)
+                    g = w.normal @ J
+                    m_eq = 1.0 / max(float(g @ np.linalg.solve(M, g)), 1e-12)
+                    s = w.part_parameter
+                    v_robot = float(g @ qd)
+                    v_rel = v_robot - float(w.normal @ ((1 - s) * va + s * vb))
+                    before = float(w.normal @ (plant.point_jacobian(link, q0, local) @ qd0))
+                    assert out[F["distance"], k] == pytest.approx(w.distance_m, abs=1e-12)
+                    # 1/m_eq = gᵀM⁻¹g compared as it is computed (g ≈ 0 near the base: m_eq → ∞)
+                    assert 1.0 / out[F["equivalent_mass"], k] == pytest.approx(1.0 / m_eq, rel=1e-9, abs=1e-12)
+                    assert out[F["robot_speed"], k] == pytest.approx(v_robot, abs=1e-12)
+                    assert out[F["approach_speed"], k] == pytest.approx(v_rel, abs=1e-12)
+                    assert out[F["robot_speed_before"], k] == pytest.approx(before, abs=1e-12)
+                    mu = out[F["reduced_mass"], k]
+                    assert out[F["indicator"], k] == pytest.approx(0.5 * np.sign(v_rel) * mu * v_rel ** 2, abs=1e-12)
+        assert seen > 30
+    finally:
+        plant.close()
