@@ -1,7 +1,8 @@
 """human_reaches_in: whole-arm against tip-only protection, same person, same plant, in process.
 
-Every (link, segment) pair is judged in the plant (simulation.ArmJudge: PyBullet's closest
-points, Jacobian and mass matrix; the person's true motion), never from the controller.
+Every (link, segment) pair is judged in the plant (simulation.ArmJudge: coal's closest points
+on PyBullet's link poses, PyBullet's Jacobians and mass matrix; the person's true motion),
+never from the controller.
 """
 from __future__ import annotations
 
