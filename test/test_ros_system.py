@@ -387,7 +387,8 @@ def test_the_sim_survives_commands_resuming_after_a_watchdog_brake(ros, tmp_path
         spin_until(node, lambda: False, 1.0)
         ctrl.send_signal(signal.SIGCONT)
         released = spin_until(node, lambda: any("brake released" in m.data for m in status), 20.0)
-        assert released, [m.data for m in status][-8:]   # what the sim said instead
+        # what the sim said instead, and whether the controller still lives
+        assert released, ([m.data for m in status][-8:], "controller exit code", ctrl.poll())
         n0 = len(js)
         assert spin_until(node, lambda: len(js) > n0 + 200, 30.0)   # lockstep steps again
         assert sim.poll() is None and ctrl.poll() is None
