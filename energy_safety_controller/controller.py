@@ -14,8 +14,8 @@ from .params import CONTROLLER, Config
 from .failsafe import Outcome, brake_decay
 from .qp import (VERIFY_ENERGY_J, EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, energy_excess,
                  load_kernels)
-from .safety import (EnergyLimitParams, cartesian_energy_rows, energy_limit, pair_geometry, robot_share_speed,
-                     signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
+from .safety import (EnergyLimitParams, cartesian_energy_row_arrays, cartesian_energy_rows, energy_limit,
+                     pair_geometry, robot_share_speed, signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackState
 from .trajectory import PickAndPlace, rpy_to_matrix
 from .body_regions import package_file, presets
@@ -606,15 +606,17 @@ class SafetyController:
         M_hat = None
         if enabled:
             M_hat = robot.predicted_terms(q_hat)
-        if tel.conservative:
-            extra = []
-            for (_, fid, off), (_, Jv_now) in zip(self.safety_points, current):
-                tel.cartesian_energy_J.append(cartesian_energy(M, Jv_now, qd))
-                extra += cartesian_energy_rows(M_hat, robot.point_jacobian(fid, off)[1], qd, cfg["safety.E_safe_J"])
+        if tel.conservative:   # every safety point's (and whole arm: every object's) rows in one call
+            tel.cartesian_energy_J = cartesian_energy(M, np.array([J for _, J in current]), qd).tolist()
+            J_hat = [robot.point_jacobian(fid, off)[1] for _, fid, off in self.safety_points]
             if self.whole_arm:
                 _, jacobians, tel.conservative_points_m = self.arm.conservative_points(robot, nxt)
-                for J in jacobians:
-                    extra += cartesian_energy_rows(M_hat, J, qd, cfg["safety.E_safe_J"])
+                J_hat += list(jacobians)
+            if self.whole_arm:
+                G, a, E = cartesian_energy_row_arrays(M_hat, np.array(J_hat), qd, cfg["safety.E_safe_J"])
+                extra = StackedRows.from_arrays(G, a, np.ones(len(a)), E, np.ones(len(a), bool))
+            else:
+                extra = cartesian_energy_rows(M_hat, np.array(J_hat), qd, cfg["safety.E_safe_J"])
         else:
             extra = [_INACTIVE_ROW(robot.nv)] * (CONSERVATIVE_ROWS * self.n_conservative)
         if self.whole_arm:   # stacked: the pairs' rows come as arrays; inactive ones to n_pair_rows
@@ -624,8 +626,7 @@ class SafetyController:
             force_pad = _inactive_rows(self.n_force_rows - len(force), robot.nv)
             if not tel.conservative:
                 return StackedRows.concatenate([rows, _inactive_rows(pad + len(extra), robot.nv), force, force_pad])
-            return StackedRows.concatenate([rows, _inactive_rows(pad, robot.nv), StackedRows(extra, robot.nv),
-                                            force, force_pad])
+            return StackedRows.concatenate([rows, _inactive_rows(pad, robot.nv), extra, force, force_pad])
         rows = self._point_rows(qd, M, M_hat, current, now, nxt, tel) + extra
         force = self._point_force_rows(qd, M_hat, nxt, tel) if enabled else []
         return rows + force + [_INACTIVE_ROW(robot.nv)] * (self.n_force_rows - len(force))

@@ -240,13 +240,18 @@ def equivalent_mass_along(M: np.ndarray, g: np.ndarray):
 
 
 def cartesian_inertia_sqrt(M: np.ndarray, J_linear: np.ndarray) -> np.ndarray:
-    """Λ^½ with Λ = (J M⁻¹ Jᵀ)⁻¹, the point's Cartesian inertia [√kg]; singular directions capped."""
-    K = J_linear @ solve_spd(M, J_linear.T)
-    k, U = np.linalg.eigh(0.5 * (K + K.T))
-    return (U / np.sqrt(np.maximum(k, 1.0 / MAX_MASS_KG))) @ U.T
+    """Λ^½ with Λ = (J M⁻¹ Jᵀ)⁻¹, the point's Cartesian inertia [√kg]; singular directions capped.
+    J_linear (3, n): (3, 3); (K, 3, n), K points: (K, 3, 3), one factorisation of M for all."""
+    J = np.asarray(J_linear, float)
+    X = solve_spd(M, J.reshape(-1, J.shape[-1]).T).T.reshape(J.shape)   # rows of (M⁻¹Jᵀ)ᵀ
+    K = J @ np.swapaxes(X, -1, -2)
+    k, U = np.linalg.eigh(0.5 * (K + np.swapaxes(K, -1, -2)))
+    return (U / np.sqrt(np.maximum(k, 1.0 / MAX_MASS_KG))[..., None, :]) @ np.swapaxes(U, -1, -2)
 
 
-def cartesian_energy(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray) -> float:
-    """½ vᵀΛv: the point's kinetic energy toward the worst direction, max over n of ½ m_eq(n)(nᵀv)² [J]."""
-    w = cartesian_inertia_sqrt(M, J_linear) @ (J_linear @ qd)
-    return 0.5 * float(w @ w)
+def cartesian_energy(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray):
+    """½ vᵀΛv: the point's kinetic energy toward the worst direction, max over n of ½ m_eq(n)(nᵀv)² [J].
+    J_linear (3, n): a float; (K, 3, n): one per point (K,)."""
+    J = np.asarray(J_linear, float)
+    w = np.matvec(cartesian_inertia_sqrt(M, J), J @ qd)
+    return 0.5 * float(w @ w) if J.ndim == 2 else 0.5 * np.vecdot(w, w)

@@ -262,20 +262,31 @@ CONSERVATIVE_SHARE = (0.78, 0.1, 0.1)
 
 def cartesian_energy_rows(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray,
                           E_safe_J: float) -> list[EnergyRow]:
-    """Linear rows that keep ½ vᵀΛv ≤ E_safe at k+1 (an obstacle unseen: every direction counts).
+    """cartesian_energy_row_arrays as EnergyRow objects: one point (J_linear (3, n)), or K (K, 3, n)."""
+    J = np.asarray(J_linear, float)
+    G, a, E = cartesian_energy_row_arrays(M, J[None] if J.ndim == 2 else J, qd, E_safe_J)
+    return [EnergyRow(g, a_i, 1.0, E_i, linear=True) for g, a_i, E_i in zip(G, a.tolist(), E.tolist())]
+
+
+def cartesian_energy_row_arrays(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray, E_safe_J: float):
+    """Linear rows that keep ½ vᵀΛv ≤ E_safe at k+1 at K points (an obstacle unseen: every
+    direction counts), J_linear (K, 3, n): (g (6K, n), a (6K,), E (6K,)), with m = 1 kg.
 
     In whitened velocity w = Λ^½ v the bound is the ball ½‖w‖² ≤ E. The rows are a box inside
     it, |eᵢᵀw| ≤ cᵢ with Σcᵢ² = 1.96E, on axes e₁ along the point's current w and e₂, e₃ across
     it: every τ that meets them meets the ball (an inner approximation, exact along e₁ to 0.78E).
+    Point k's rows are 6k … 6k + 5: e₁, −e₁, e₂, −e₂, e₃, −e₃.
     """
     from .dynamics import cartesian_inertia_sqrt  # noqa: PLC0415 - dynamics imports pinocchio
-    G = cartesian_inertia_sqrt(M, J_linear) @ J_linear     # w = G q̇
+    J = np.asarray(J_linear, float)
+    G = cartesian_inertia_sqrt(M, J) @ J          # w = G q̇, (K, 3, n)
     w0 = G @ qd
-    e1 = w0 / np.linalg.norm(w0) if np.linalg.norm(w0) > 1e-9 else np.array([1.0, 0.0, 0.0])
-    basis = np.linalg.qr(np.column_stack([e1, np.eye(3)]))[0][:, :3].T
-    rows = []
-    for e, share in zip(basis, CONSERVATIVE_SHARE):
-        E = share * E_safe_J   # ½ cᵢ² with m = 1 kg
-        for sign in (1.0, -1.0):
-            rows.append(EnergyRow(sign * (G.T @ e), sign * float(e @ w0), 1.0, E, linear=True))
-    return rows
+    speed = np.sqrt(np.vecdot(w0, w0))
+    moving = speed > 1e-9
+    e1 = np.where(moving[:, None], w0 / np.where(moving, speed, 1.0)[:, None], np.array([1.0, 0.0, 0.0]))
+    seeds = np.concatenate([e1[:, :, None], np.broadcast_to(np.eye(3), (len(J), 3, 3))], axis=2)
+    basis = np.swapaxes(np.linalg.qr(seeds)[0][:, :, :3], 1, 2)   # rows e₁, e₂, e₃
+    Ge, ae = basis @ G, np.matvec(basis, w0)                       # (K, 3, n), (K, 3)
+    n = J.shape[-1]
+    E = np.tile(np.repeat(np.asarray(CONSERVATIVE_SHARE) * E_safe_J, 2), len(J))   # ½ cᵢ² with m = 1 kg
+    return (np.stack([Ge, -Ge], axis=2).reshape(-1, n), np.stack([ae, -ae], axis=2).reshape(-1), E)

@@ -96,3 +96,47 @@ def test_the_array_forms_are_the_scalar_formulas_pair_by_pair(rng):
         assert mu[i] == reduced_mass(float(m[i]), float(m_h[i]))
         if math.isfinite(E[i]):
             assert v_max[i] == max_approach_speed(float(E[i]), float(m[i]))
+
+
+def test_conservative_rows_of_many_points_in_one_call_are_each_points_rows(robot, rng):
+    """cartesian_energy_row_arrays over K points (one factorisation of M, batched eigh and QR)
+    equals, row by row, each point's rows written out one at a time (Λ^½ from its own eigh, e₁
+    along w, QR for e₂, e₃, ±eᵢ in order), a point that cannot move (e₁ = x) among them; a
+    near-singular point in the batch (its capped direction is ill-conditioned either way) leaves
+    the others' rows as they are alone."""
+    from energy_safety_controller.dynamics import cartesian_energy, cartesian_inertia_sqrt
+    from energy_safety_controller.safety import (CONSERVATIVE_SHARE, cartesian_energy_row_arrays,
+                                                 cartesian_energy_rows)
+    for trial in range(10):
+        q = rng.uniform(robot.position_lower, robot.position_upper) * 0.9
+        M = robot.mass_matrix(q)
+        J = rng.normal(size=(5, 3, 7))
+        J[1, 2] = J[1, 1] * (1 + 1e-9)          # near-singular: two rows almost equal
+        qd = rng.normal(size=7)
+        J[3] = 0.0                               # a point that cannot move: w = 0
+        G, a, E = cartesian_energy_row_arrays(M, J, qd, 0.2)
+        assert G.shape == (30, 7) and a.shape == E.shape == (30,)
+        np.testing.assert_allclose(cartesian_energy_row_arrays(M, J[[0, 2, 3, 4]], qd, 0.2)[0],
+                                   np.delete(G, np.s_[6:12], axis=0), atol=1e-12)
+        assert np.all(np.isfinite(G[6:12])) and np.all(np.isfinite(a[6:12]))
+        for k in (0, 2, 3, 4):
+            K = J[k] @ np.linalg.solve(M, J[k].T)
+            lam, U = np.linalg.eigh(0.5 * (K + K.T))
+            L = (U / np.sqrt(np.maximum(lam, 1e-12))) @ U.T
+            np.testing.assert_allclose(cartesian_inertia_sqrt(M, J)[k], L, rtol=1e-9, atol=1e-9 * np.abs(L).max())
+            Gk = L @ J[k]
+            w0 = Gk @ qd
+            e1 = w0 / np.linalg.norm(w0) if np.linalg.norm(w0) > 1e-9 else np.array([1.0, 0.0, 0.0])
+            basis = np.linalg.qr(np.column_stack([e1, np.eye(3)]))[0][:, :3].T
+            i = 6 * k
+            for e, share in zip(basis, CONSERVATIVE_SHARE):
+                for sign in (1.0, -1.0):
+                    scale = 1e-9 * max(1.0, np.abs(Gk).max())
+                    np.testing.assert_allclose(G[i], sign * (Gk.T @ e), atol=scale)
+                    assert a[i] == pytest.approx(sign * float(e @ w0), abs=scale)
+                    assert E[i] == share * 0.2
+                    i += 1
+            single = cartesian_energy_rows(M, J[k], qd, 0.2)
+            np.testing.assert_allclose(np.array([r.g for r in single]), G[6 * k:6 * k + 6], atol=1e-12)
+            assert all(r.linear and r.equivalent_mass_kg == 1.0 for r in single)
+            assert cartesian_energy(M, J, qd)[k] == pytest.approx(0.5 * float(w0 @ w0), rel=1e-9, abs=1e-15)
