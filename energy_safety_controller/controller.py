@@ -611,9 +611,8 @@ class SafetyController:
             J_hat = [robot.point_jacobian(fid, off)[1] for _, fid, off in self.safety_points]
             if self.whole_arm:
                 _, jacobians, tel.conservative_points_m = self.arm.conservative_points(robot, nxt)
-                J_hat += list(jacobians)
-            if self.whole_arm:
-                G, a, E = cartesian_energy_row_arrays(M_hat, np.array(J_hat), qd, cfg["safety.E_safe_J"])
+                G, a, E = cartesian_energy_row_arrays(M_hat, np.array(J_hat + list(jacobians)), qd,
+                                                      cfg["safety.E_safe_J"])
                 extra = StackedRows.from_arrays(G, a, np.ones(len(a)), E, np.ones(len(a), bool))
             else:
                 extra = cartesian_energy_rows(M_hat, np.array(J_hat), qd, cfg["safety.E_safe_J"])

@@ -54,16 +54,10 @@ def interpolate_samples(stamps: np.ndarray, positions: np.ndarray, t_s):
     in-process measurement and the bag replay both use, so that both see the same obstacle.
     t_s a scalar: (3,) each; an array (T,): (T, 3) each, the same numbers per time."""
     t = np.asarray(t_s, float)
-    k = np.searchsorted(stamps, t, side="right")
     if t.ndim == 0:
-        k = int(k)
-        if k == 0:
-            return positions[0].copy(), np.zeros(3)
-        if k >= len(stamps):
-            return positions[-1].copy(), np.zeros(3)
-        t0, t1 = stamps[k - 1], stamps[k]
-        v = (positions[k] - positions[k - 1]) / (t1 - t0)
-        return positions[k - 1] + v * (t_s - t0), v
+        p, v = interpolate_samples(stamps, positions, t[None])
+        return p[0], v[0]
+    k = np.searchsorted(stamps, t, side="right")
     lo, hi = np.maximum(k - 1, 0), np.minimum(k, len(stamps) - 1)
     inside = ((k > 0) & (k < len(stamps)))[:, None]
     t0 = stamps[lo]

@@ -177,6 +177,16 @@ def point_pairs(p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_now, velocity_n
     return tel, G, a, m, E, d, n
 
 
+def witness_velocity(end_a, end_b, velocity_a, velocity_b, witness) -> np.ndarray:
+    """(P, 3) velocities of parts at their witness points (P, 3): along the axis a → b at s ∈ [0, 1],
+    v = (1 − s) v_a + s v_b (a sphere, a = b: v_a)."""
+    ab = end_b - end_a
+    L2 = np.vecdot(ab, ab)
+    axial = L2 >= 1e-24
+    s = np.where(axial, np.clip(np.vecdot(witness - end_a, ab) / np.where(axial, L2, 1.0), 0.0, 1.0), 0.0)
+    return (1.0 - s)[:, None] * velocity_a + s[:, None] * velocity_b
+
+
 FLOOR_SLACK_M_S = 1e-6  # floored rows kept off equality (a link with no authority along n: g ≈ 0)
 AUTHORITY_M_S = 1e-6    # below this change of its speed along n in one tick, a link has no authority
 ARM_PAIR_COLUMNS = ("distance_m", "approach_speed_m_s", "robot_speed_m_s", "equivalent_mass_kg", "reduced_mass_kg",
@@ -197,13 +207,8 @@ def arm_pairs(slots, parts, distance, on_part, normal, G, end_a, end_b, velocity
     `brake_decay` = 1 − K δt of the brake law. Returns the ARM_PAIR_COLUMNS (P, 11), then the
     masks floored, yielding and can_bind (P,) (whole_arm.PairBatch says what they mean)."""
     from .dynamics import equivalent_mass_along, solve_spd  # noqa: PLC0415 - dynamics imports pinocchio
-    # the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere: a = b)
-    a, ab = end_a[slots], end_b[slots] - end_a[slots]
-    L2 = np.vecdot(ab, ab)
-    axial = L2 >= 1e-24
-    s = np.where(axial, np.clip(np.vecdot(on_part - a, ab) / np.where(axial, L2, 1.0), 0.0, 1.0), 0.0)
-    v_part = (1.0 - s)[:, None] * velocity_a[slots] + s[:, None] * velocity_b[slots]
-    v_part_n = np.vecdot(normal, v_part)
+    v_part_n = np.vecdot(normal, witness_velocity(end_a[slots], end_b[slots], velocity_a[slots], velocity_b[slots],
+                                                  on_part))
     dp_s, dv_s, due = position_margin[slots], speed_margin[slots], speed_margin_due[slots]
     d = distance - dp_s
     E = energy_limit(d, lp, np.where(np.isnan(E_safe_J), lp.E_safe_J, E_safe_J)[parts])

@@ -10,14 +10,14 @@ import pinocchio as pin
 
 from .collision import shifted_linear_jacobians
 from .controller import SafetyController, urdf_path
-from .dynamics import cartesian_energy
+from .dynamics import cartesian_energy, equivalent_mass_along
 from .failsafe import Outcome, brake_decay
 from .human_motion import ScriptedPerson
 from .metrics import pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
 from .plant import LWRPlant, Mismatch
-from .safety import reduced_mass, robot_share_speed, signed_indicator, unsigned_indicator
+from .safety import reduced_mass, robot_share_speed, signed_indicator, unsigned_indicator, witness_velocity
 
 
 class ObstacleSource:
@@ -226,13 +226,8 @@ class ArmJudge:
         J = shifted_linear_jacobians(np.array([self._jacobian(state, k, q) for k in ks.tolist()]), r)
         Jn = np.einsum("pi,pin->pn", N, J)
         v_robot = Jn @ qd
-        ab = B[js] - A[js]
-        L2 = np.vecdot(ab, ab)
-        point = L2 >= 1e-24
-        s = np.where(point, np.clip(np.vecdot(on_part - A[js], ab) / np.where(point, L2, 1.0), 0.0, 1.0), 0.0)
-        v_rel = v_robot - np.vecdot(N, (1.0 - s)[:, None] * VA[js] + s[:, None] * VB[js])
-        M_inv = np.linalg.inv(self.plant.mass_matrix(q))
-        m_eq = 1.0 / np.maximum(np.einsum("pn,nm,pm->p", Jn, M_inv, Jn), 1e-12)
+        v_rel = v_robot - np.vecdot(N, witness_velocity(A[js], B[js], VA[js], VB[js], on_part))
+        m_eq = equivalent_mass_along(self.plant.mass_matrix(q), Jn)
         mu = reduced_mass(m_eq, self._body_mass[js])
         pairs = ks * n_parts + js
         before = np.full(len(pairs), np.nan)
