@@ -225,20 +225,24 @@ def test_a_refused_sched_fifo_warns_once_and_the_loop_runs(ros, tmp_path):
 def test_a_keypoint_frame_from_another_process_reaches_the_loop(ros, tmp_path):
     """human_reaches_in's person, one frame (standing beside the arm) published from this process
     at 30 Hz (wall clock, stamped with the node's /clock): the loop builds the person's capsules in the plant and the controller's pairs from it;
-    the replica (bag_io.arm_log, from the recorded frames) measures the distances the controller used."""
+    the replica (bag_io.arm_log, from the recorded frames) measures the distances the controller used.
+    The run lasts until 2 s of robot time after this process has discovered the loop's subscription:
+    Fast DDS's discovery of a process started beside it takes up to ~2 s when the first
+    announcements cross (measured), longer than a 2 s fast-mode run."""
     from energy_safety_controller.bag_io import arm_log
     from energy_safety_controller.human_motion import ScriptedPerson
     scn = load_scenario("human_reaches_in")
     kp = ScriptedPerson(_human_cfg()).keypoints(6.0)      # reaching in beside the arm
     path = tmp_path / "run.npz"
     # fast: at 1 kHz this machine's whole-arm tick misses most periods (Performance (h)), and a
-    # missed period's answer, with its telemetry, is dropped
-    proc, log = control_node(tmp_path, "human_reaches_in", ["loop.mode:=fast", "loop.duration_s:=2.0",
+    # missed period's answer, with its telemetry, is dropped; 60 s of robot time at most
+    proc, log = control_node(tmp_path, "human_reaches_in", ["loop.mode:=fast", "loop.duration_s:=60.0",
                                                             f"loop.plant_log_path:={path}"])
     node = rclpy.create_node("person")
     now = [0.0]
     node.create_subscription(Clock, "/clock", lambda m: now.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
     pub = node.create_publisher(PoseArray, "human/keypoints", 10)
+    matched_at = None                          # robot time when the loop's subscription was discovered
     try:
         wait_ready(proc, log)
         t0 = time.monotonic()
@@ -246,6 +250,10 @@ def test_a_keypoint_frame_from_another_process_reaches_the_loop(ros, tmp_path):
             rclpy.spin_once(node, timeout_sec=1 / 30)
             if now[0] <= 0.0:
                 continue
+            if matched_at is None and pub.get_subscription_count() > 0:
+                matched_at = now[0]
+            if matched_at is not None and now[0] - matched_at >= 2.0:
+                break
             m = PoseArray()
             m.header.frame_id = "lwr_base_link"
             s_to_stamp(now[0], m.header.stamp)
@@ -254,6 +262,8 @@ def test_a_keypoint_frame_from_another_process_reaches_the_loop(ros, tmp_path):
                 pose.position.x, pose.position.y, pose.position.z = map(float, p)
                 m.poses.append(pose)
             pub.publish(m)
+        assert matched_at is not None and proc.poll() is None, (matched_at, log.read_text())
+        proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=30) == 0, log.read_text()
     finally:
         stop(proc)
