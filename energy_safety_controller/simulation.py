@@ -4,6 +4,7 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -155,6 +156,16 @@ JUDGE_FIELDS = ("distance", "approach_speed", "equivalent_mass", "reduced_mass",
                 "robot_indicator", "robot_share", "robot_speed", "robot_speed_before")
 
 
+class _MeasuredState(NamedTuple):
+    """A state ArmJudge measured: its q (bytes, to recognise it), PyBullet's link origins and
+    rotations there, and the (6, n) link Jacobians asked for so far (object index → J6)."""
+
+    q_key: bytes
+    origins: np.ndarray
+    rotations: np.ndarray
+    jacobians: dict
+
+
 class ArmJudge:
     """Whole-arm energy of every (link, part) pair measured in the plant, independently of the
     controller: coal's closest points between the arm's collision objects on PyBullet's link
@@ -178,7 +189,7 @@ class ArmJudge:
                                 for link in self.links for p in self.parts])
         self._body_mass = np.array([p.body_mass_kg for p in self.parts], float)
         self._all_parts = np.arange(len(self.parts))
-        self._last = None   # the last measured state: (q bytes, link origins, rotations, {object: J6})
+        self._last: _MeasuredState | None = None
 
     def conservative_energy(self, q, qd, geometry, local_points) -> np.ndarray:
         """½vᵀΛv [J] in the plant at a point fixed on each of the controller's collision objects
@@ -192,11 +203,11 @@ class ArmJudge:
             out[i] = cartesian_energy(M, self.plant.point_jacobian(link, q, R.T @ (C - origin)), qd)
         return out
 
-    def _jacobian(self, state, k: int, q) -> np.ndarray:
+    def _jacobian(self, state: _MeasuredState, k: int, q) -> np.ndarray:
         """PyBullet's (6, n) Jacobian of object k's link origin at `state` (kept with it)."""
-        J6 = state[3].get(k)
+        J6 = state.jacobians.get(k)
         if J6 is None:
-            J6 = state[3][k] = self.plant.link_jacobian(self.links[k], q)
+            J6 = state.jacobians[k] = self.plant.link_jacobian(self.links[k], q)
         return J6
 
     def measure(self, q, qd, ends, previous=None, before_for=None):
@@ -215,7 +226,7 @@ class ArmJudge:
         placements = [pin.SE3(R, o) * lp for R, o, lp in zip(rotations, origins, self.geometry.link_placements)]
         d = self.queries.distances_at(placements, self._all_parts, A, B)
         q = np.asarray(q, float)
-        state, last = (q.tobytes(), origins, rotations, {}), self._last
+        state, last = _MeasuredState(q.tobytes(), origins, rotations, {}), self._last
         self._last = state
         ks, js = np.nonzero(d <= self.d_max)
         if not len(ks):
@@ -246,10 +257,10 @@ class ArmJudge:
         from the link origins in the link frames): from the last measured state's poses when it is
         that state, else one PyBullet point Jacobian per pair."""
         q0, qd0 = np.asarray(previous[0], float), np.asarray(previous[1], float)
-        if last is None or last[0] != q0.tobytes():
+        if last is None or last.q_key != q0.tobytes():
             return np.array([float(n @ (self.plant.point_jacobian(self.links[k], q0, p) @ qd0))
                              for k, p, n in zip(ks.tolist(), local, N)])
-        r0 = np.matvec(last[2][ks], local)
+        r0 = np.matvec(last.rotations[ks], local)
         J0 = shifted_linear_jacobians(np.array([self._jacobian(last, k, q0) for k in ks.tolist()]), r0)
         return np.vecdot(N, J0 @ qd0)
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from energy_safety_controller import qp as Q
-from energy_safety_controller.qp import QPWeights, StackedRows, TorqueQP, load_kernels
+from energy_safety_controller.qp import StackedRows, TorqueQP, load_kernels
 from conftest import URDF
 from test_qp import DT, random_problems
 
