@@ -6,12 +6,12 @@ callback's Python runs between the update's bytecodes and stretches it (make ben
 both hosts side by side). In its own process the loop has an interpreter to itself, and two
 pipes carry what realtime_tools hands over between ros2_control's threads:
   in   inputs, validated by control_node, taken between two ticks (never mid-tick);
-  out  every period, pickled in the loop's idle time after its write and written without
-       blocking: the loop never waits on its reader (what the pipe cannot take now waits in the
-       loop's own buffer for the next period).
+  out  every period, pickled in the loop's idle time after its write (real time: one by one;
+       fast mode: FLUSH_PERIODS at once) and written without blocking: the loop never waits on
+       its reader (what the pipe cannot take now waits in the loop's own buffer for the next period).
 Frames are length-prefixed pickles. In: ("start", Config), ("obstacle", name, p, stamp),
 ("keypoints", kp, stamp), ("target", p, R), ("config", Config), ("stop",). Out:
-("ready", info), ("settings", [refused]), ("periods", [pickled Period]), ("counts", loop, tracks),
+("ready", info), ("settings", [refused]), ("periods", [pickled [Period, ...]]), ("counts", loop, tracks),
 ("warn", text), ("done", LoopStats.summary()), ("failed", text). The process ignores SIGINT/SIGTERM (control_node ends it with "stop") and ends
 when its input pipe closes (control_node gone).
 """
@@ -288,7 +288,7 @@ class ProcessHost:
         for f in self.reader.read():
             kind = f[0]
             if kind == "periods":
-                self._periods.extend(f[1])
+                self._periods.extend(f[1])      # pickled lists of Periods, in order
             elif kind == "counts":
                 self._counts, self._tracks = f[1], f[2]
             elif kind == "warn":
@@ -314,7 +314,7 @@ class ProcessHost:
 
     def take(self, everything: bool = False) -> list:
         self._read()
-        out = [pickle.loads(b) for b in self._periods]
+        out = unpickle_periods(self._periods)
         self._periods = []
         return out
 
@@ -355,29 +355,44 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(0)
 
 
+def unpickle_periods(pickled: list[bytes]) -> list:
+    """The Periods of a "periods" frame's pickled lists, in order."""
+    return [p for b in pickled for p in pickle.loads(b)]
+
+
 def make_host(cfg):
     return ProcessHost(cfg) if cfg["loop.host"] == "process" else ThreadHost(cfg)
 
 
 class Outbox:
-    """The robot process's periods, pickled one by one as the loop hands them over (after its
-    write) and sent every FLUSH_PERIODS with the loop's counters, whatever their kind: a loop that
-    only overruns still has its periods published (robot time on /clock)."""
+    """The robot process's periods, sent every FLUSH_PERIODS with the loop's counters, whatever
+    their kind: a loop that only overruns still has its periods published (robot time on /clock).
+    In real time each period is pickled as the loop hands it over (after its write), so that no
+    period's idle time carries more than its own. `batched` (fast mode: no idle time to spread
+    over) pickles the FLUSH_PERIODS periods as one list: one pickler's memo for all of them
+    (make bench (h)). A kept Period is not changed by later ticks: every array in it is its own."""
 
-    def __init__(self, writer: FrameWriter, side: RobotSide | None = None):
-        self.writer, self.side = writer, side
-        self.batch: list[bytes] = []
+    def __init__(self, writer: FrameWriter, side: RobotSide | None = None, batched: bool = False):
+        self.writer, self.side, self.batched = writer, side, batched
+        self.batch: list = []           # Periods (batched), else their pickles
+        self.count = 0
 
     def add(self, p) -> None:
-        self.batch.append(pickle.dumps(p, protocol=pickle.HIGHEST_PROTOCOL))
-        if len(self.batch) >= FLUSH_PERIODS:
+        self.batch.append(p if self.batched else pickle.dumps([p], protocol=pickle.HIGHEST_PROTOCOL))
+        self.count += 1
+        if self.count >= FLUSH_PERIODS:
             self.send()
             if self.side is not None and self.side.loop.stats.periods % COLLECT_EVERY_PERIODS < FLUSH_PERIODS:
                 realtime.collect_young()
 
     def send(self) -> None:
-        self.writer.send(("periods", list(self.batch)), flush=False)
+        if self.batched:
+            pickled = [pickle.dumps(self.batch, protocol=pickle.HIGHEST_PROTOCOL)] if self.batch else []
+        else:
+            pickled = list(self.batch)
+        self.writer.send(("periods", pickled), flush=False)
         self.batch.clear()
+        self.count = 0
         if self.side is not None:
             self.writer.send(("counts", loop_counts(self.side.loop.stats), self.side.track_counts()), flush=False)
         self.writer.flush()
@@ -409,7 +424,7 @@ def serve(in_fd: int, out_fd: int, parent_pid: int) -> int:
         if reader.eof:
             stopping.append(True)
 
-    outbox = Outbox(out)
+    outbox = Outbox(out, batched=cfg["loop.mode"] == "fast")
     try:
         side = RobotSide(cfg, outbox.add, lambda text: out.send(("warn", text)), world=take_inputs,
                          on_settings=lambda texts: out.send(("settings", texts)))

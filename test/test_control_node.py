@@ -58,7 +58,9 @@ def _param(name, value):
 
 def test_fast_mode_equals_the_in_process_run(ros, tmp_path):
     """loop.mode fast, static obstacle (nearby_constrained): the plant log's states equal
-    simulation.run's to 1e-9 rad; every period answered by its own tick."""
+    simulation.run's to 1e-9 rad, and so do each period's torque and the tick's telemetry that
+    crossed the pipe with it (the pair's slack, the observer's residual: a period pickled after
+    later ticks ran must still carry its own); every period answered by its own tick."""
     proc, log = control_node(tmp_path, "nearby_constrained",
                              ["loop.mode:=fast", "loop.duration_s:=2.0", f"loop.plant_log_path:={tmp_path / 'run.npz'}"])
     assert proc.wait(timeout=120) == 0, log.read_text()
@@ -66,6 +68,10 @@ def test_fast_mode_equals_the_in_process_run(ros, tmp_path):
     ref = run(load_scenario("nearby_constrained", 2.0), progress=False)["log"]
     assert len(r["q"]) == len(ref["q"]) == 2000
     assert np.max(np.abs(r["q"][1:] - ref["q"][:-1])) <= 1e-9      # plant log: state before each step
+    assert np.max(np.abs(r["tau_cmd"] - ref["tau_cmd"])) <= 1e-9
+    slack = np.array([e["slack_J"] for e in r["energy_telemetry"]])
+    assert slack.shape == ref["predicted_excess"].shape and np.max(np.abs(slack - ref["predicted_excess"])) <= 1e-9
+    assert np.max(np.abs(r["contact_view"][:, :7] - ref["contact_residual"])) <= 1e-9
     assert set(r["kind"]) == {"commanded"}
 
 

@@ -3,6 +3,7 @@ inputs (the process itself is run by test_control_node)."""
 import os
 
 import numpy as np
+import pytest
 
 from energy_safety_controller.robot_process import FrameReader, FrameWriter, RobotSide
 from energy_safety_controller.params import COMPOSED, Config, load_yaml
@@ -74,18 +75,23 @@ def test_the_robot_side_takes_inputs_as_messages_between_ticks(tmp_path):
         side.plant.close()
 
 
-def test_periods_go_out_whatever_their_kind():
+@pytest.mark.parametrize("batched", [False, True])
+def test_periods_go_out_whatever_their_kind(batched):
     """A loop that only overruns (every period held or braked) still hands its periods over: they
-    carry robot time to /clock, and the person's stamps are taken against it."""
+    carry robot time to /clock, and the person's stamps are taken against it. Pickled one by one
+    (real time) or FLUSH_PERIODS at once (fast mode), they arrive whole and in order, the last
+    ones with the final send."""
     from energy_safety_controller.control_loop import Period  # noqa: PLC0415
-    from energy_safety_controller.robot_process import FLUSH_PERIODS, Outbox  # noqa: PLC0415
+    from energy_safety_controller.robot_process import FLUSH_PERIODS, Outbox, unpickle_periods  # noqa: PLC0415
     r, w = os.pipe()
-    inp, box = FrameReader(r), Outbox(FrameWriter(w))
-    z = np.zeros(7)
-    for k in range(3 * FLUSH_PERIODS):
-        box.add(Period(k * 1e-3, z, z, z, "braked"))
-    got = [p for f in inp.read() if f[0] == "periods" for p in f[1]]
-    assert len(got) == 3 * FLUSH_PERIODS
+    inp, box = FrameReader(r), Outbox(FrameWriter(w), batched=batched)
+    n = 3 * FLUSH_PERIODS + 3
+    for k in range(n):
+        box.add(Period(k * 1e-3, np.full(7, float(k)), np.zeros(7), np.zeros(7), "braked"))
+    box.send()
+    got = [p for f in inp.read() if f[0] == "periods" for p in unpickle_periods(f[1])]
+    assert [p.t_s for p in got] == [k * 1e-3 for k in range(n)]
+    assert all(p.kind == "braked" and np.all(p.q == k) for k, p in enumerate(got))
     os.close(r)
     os.close(w)
 
