@@ -102,14 +102,19 @@ class Period:
     cycle_s: float = math.nan     # wake-up → torque written (read + update + write), periods answered in time
 
     def __reduce__(self):
-        """Pickled with its vectors packed (packing.py): the robot process sends every period."""
-        data, lengths = pack_vectors((self.q, self.qd, self.tau, self.tau_applied, self.contact_force_N))
-        return _unpickle_period, (data, lengths, self.t_s, self.kind, self.link_contacts, self.telemetry,
+        """Pickled with its vectors packed (packing.py), the per-body link contacts' among them:
+        the robot process sends every period."""
+        contacts = self.link_contacts
+        bodies = None if contacts is None else tuple(contacts)
+        data, lengths = pack_vectors((self.q, self.qd, self.tau, self.tau_applied, self.contact_force_N,
+                                      *(() if contacts is None else contacts.values())))
+        return _unpickle_period, (data, lengths, self.t_s, self.kind, bodies, self.telemetry,
                                   self.exec_s, self.lateness_s, self.cycle_s)
 
 
-def _unpickle_period(data, lengths, t_s, kind, link_contacts, telemetry, exec_s, lateness_s, cycle_s) -> Period:
-    q, qd, tau, tau_applied, contact_force_N = unpack_vectors(data, lengths)
+def _unpickle_period(data, lengths, t_s, kind, bodies, telemetry, exec_s, lateness_s, cycle_s) -> Period:
+    q, qd, tau, tau_applied, contact_force_N, *per_body = unpack_vectors(data, lengths)
+    link_contacts = None if bodies is None else dict(zip(bodies, per_body))
     return Period(t_s, q, qd, tau, kind, tau_applied, contact_force_N, link_contacts, telemetry, exec_s,
                   lateness_s, cycle_s)
 

@@ -29,12 +29,21 @@ def test_a_period_and_its_contact_state_survive_the_pipe_exactly(rng):
                      np.full(3, np.nan), "force at link", 1.25, math.nan)
     for p in (Period(0.123, rng.normal(size=7), rng.normal(size=7), rng.normal(size=7), "held",
                      tau_applied=rng.normal(size=7), contact_force_N=np.array([0.0, 12.5]),
-                     link_contacts={"hand": [0.0, 1.0]}, telemetry=None, exec_s=3e-4, lateness_s=2e-5, cycle_s=6e-4),
-              Period(0.124, rng.normal(size=7), rng.normal(size=7), rng.normal(size=7), "braked")):
+                     link_contacts={"hand": np.array([0.0, 1.0, -0.0]), "person/forearm": rng.normal(size=3),
+                                    "empty": np.zeros(0)},
+                     telemetry=None, exec_s=3e-4, lateness_s=2e-5, cycle_s=6e-4),
+              Period(0.124, rng.normal(size=7), rng.normal(size=7), rng.normal(size=7), "braked",
+                     link_contacts={}),
+              Period(0.125, rng.normal(size=7), rng.normal(size=7), rng.normal(size=7), "braked")):
         back = pickle.loads(pickle.dumps(p, protocol=pickle.HIGHEST_PROTOCOL))
         for f in ("q", "qd", "tau", "tau_applied", "contact_force_N"):
             assert _same(getattr(p, f), getattr(back, f)), f
-        for f in ("t_s", "kind", "link_contacts", "telemetry"):
+        if p.link_contacts is None:
+            assert back.link_contacts is None
+        else:
+            assert list(back.link_contacts) == list(p.link_contacts)      # the bodies, in their order
+            assert all(_same(p.link_contacts[k], back.link_contacts[k]) for k in p.link_contacts)
+        for f in ("t_s", "kind", "telemetry"):
             assert getattr(p, f) == getattr(back, f), f
         for f in ("exec_s", "lateness_s", "cycle_s"):
             assert _same(getattr(p, f), getattr(back, f)), f
