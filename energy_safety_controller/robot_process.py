@@ -369,18 +369,17 @@ class Outbox:
     their kind: a loop that only overruns still has its periods published (robot time on /clock).
     In real time each period is pickled as the loop hands it over (after its write), so that no
     period's idle time carries more than its own. `batched` (fast mode: no idle time to spread
-    over) pickles the FLUSH_PERIODS periods as one list: one pickler's memo for all of them
-    (make bench (h)). A kept Period is not changed by later ticks: every array in it is its own."""
+    over) pickles the FLUSH_PERIODS periods as one list: one pickler's memo for all of them,
+    fewer µs per period. A kept Period is not changed by later ticks: every array in it is its own
+    (test_control_node holds a fast-mode run's torques and telemetry to the in-process run's)."""
 
     def __init__(self, writer: FrameWriter, side: RobotSide | None = None, batched: bool = False):
         self.writer, self.side, self.batched = writer, side, batched
         self.batch: list = []           # Periods (batched), else their pickles
-        self.count = 0
 
     def add(self, p) -> None:
         self.batch.append(p if self.batched else pickle.dumps([p], protocol=pickle.HIGHEST_PROTOCOL))
-        self.count += 1
-        if self.count >= FLUSH_PERIODS:
+        if len(self.batch) >= FLUSH_PERIODS:
             self.send()
             if self.side is not None and self.side.loop.stats.periods % COLLECT_EVERY_PERIODS < FLUSH_PERIODS:
                 realtime.collect_young()
@@ -392,7 +391,6 @@ class Outbox:
             pickled = list(self.batch)
         self.writer.send(("periods", pickled), flush=False)
         self.batch.clear()
-        self.count = 0
         if self.side is not None:
             self.writer.send(("counts", loop_counts(self.side.loop.stats), self.side.track_counts()), flush=False)
         self.writer.flush()
