@@ -25,7 +25,7 @@ from ros_helpers import CONFIG, ROOT, max_q_difference
 DURATION_S = 2.0
 
 LISTENER = r'''
-import sys, numpy as np, rclpy
+import pathlib, sys, numpy as np, rclpy
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 rclpy.init()
@@ -37,6 +37,8 @@ node.create_subscription(JointState, "joint_states",
 until_ns = int(float(sys.argv[2]) * 1e9)
 while rclpy.ok() and (not got or max(got) < until_ns):
     rclpy.spin_once(node, timeout_sec=0.1)
+    if got:
+        pathlib.Path(sys.argv[3]).touch()   # matched: the sim's state 0 arrived
 keys = sorted(got)
 np.savez(sys.argv[1], t_ns=np.array(keys), q=np.array([got[k] for k in keys]))
 '''
@@ -103,9 +105,17 @@ def test_sim_and_controller_on_two_hosts_lockstep_equals_the_in_process_run(two_
         # host A: the robot (sim) and a listener; host B: the controller, peer A only
         peers_a = h["addr_b"]
         procs.append(_in_ns(h["a"], peers_a, node_cmd("sim_node", files), tmp_path / "sim.log"))
-        procs.append(_in_ns(h["a"], peers_a, [sys.executable, str(listener_py), str(states), str(DURATION_S)],
-                            tmp_path / "listener.log"))
-        time.sleep(3.0)   # the listener matched before the first step (the sim re-announces state 0)
+        matched = tmp_path / "listener.matched"
+        procs.append(_in_ns(h["a"], peers_a, [sys.executable, str(listener_py), str(states), str(DURATION_S),
+                                              str(matched)], tmp_path / "listener.log"))
+        # the listener has the sim's state 0 (re-announced until the first command) before the
+        # controller starts: a fixed wait missed the first 23 steps once under a CPU hog
+        t0 = time.monotonic()
+        while not matched.exists():
+            assert procs[1].poll() is None, (tmp_path / "listener.log").read_text()
+            assert time.monotonic() - t0 < 60.0, "the listener got no joint_states in 60 s: " + \
+                (tmp_path / "sim.log").read_text()[-400:]
+            time.sleep(0.05)
         procs.append(_in_ns(h["b"], h["addr_a"], node_cmd("controller_node", files, ["use_sim_time:=true"]),
                             tmp_path / "controller.log"))
         try:
@@ -129,7 +139,8 @@ def test_sim_and_controller_on_two_hosts_lockstep_equals_the_in_process_run(two_
     ros_q = dict(zip(z["t_ns"].tolist(), z["q"]))
     log = run(load_scenario("nearby_constrained", DURATION_S), progress=False)["log"]
     worst, compared = max_q_difference(ros_q, log)
-    assert compared >= 1990, compared
+    missing = [k for k, t in enumerate(log["t"]) if int(round(t * 1e9)) not in ros_q]
+    assert compared >= 1990, (compared, "steps missing at the listener:", missing[:5], "…", missing[-5:])
     assert worst <= 1e-9, f"max |q_two_hosts − q_in_process| = {worst:.3e} rad"
     # the commands came over the veth: host A received at least one UDP datagram per step
     assert rx > 2000 * 100, f"only {rx} bytes arrived on {h['dev_a']}"
