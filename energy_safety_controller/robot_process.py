@@ -433,7 +433,12 @@ def serve(in_fd: int, out_fd: int, parent_pid: int) -> int:
         out.send(("done", side.loop.stats.summary()))
         code = 0
     except Exception as e:  # noqa: BLE001 - the ROS side reports it in one line
-        out.send(("failed", f"{type(e).__name__}: {e}"))
+        why = f"{type(e).__name__}: {e}"
+        try:
+            outbox.send()    # the periods stepped before the fault: the plant log keeps every step
+        except Exception as e2:  # noqa: BLE001 - the hand-over itself failed: say so with the fault
+            why += f" (and its last periods were lost: {type(e2).__name__}: {e2})"
+        out.send(("failed", why))
         code = 1
     out.flush(wait_s=5.0)
     return code

@@ -1,6 +1,9 @@
 """robot_process: the frames between control_node and the robot's process, and the robot side's
 inputs (the process itself is run by test_control_node)."""
 import os
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -8,7 +11,7 @@ import pytest
 from energy_safety_controller.robot_process import FrameReader, FrameWriter, RobotSide
 from energy_safety_controller.params import COMPOSED, Config, load_yaml
 
-from ros_helpers import CONFIG
+from ros_helpers import CONFIG, ROOT
 
 
 def test_frames_cross_a_full_pipe_without_blocking_and_arrive_whole_and_in_order():
@@ -108,3 +111,50 @@ def test_an_input_that_cannot_be_applied_is_dropped_with_a_warning_and_the_loop_
         assert [p.kind for p in periods] == ["commanded", "commanded"]
     finally:
         side.plant.close()
+
+
+FAILING_ROBOT = r"""
+import sys
+from energy_safety_controller import plant, robot_process
+step = plant.LWRPlant.step
+def failing(self, tau):
+    if self.steps == int(sys.argv[4]):
+        raise RuntimeError("injected: the robot interface failed")
+    return step(self, tau)
+plant.LWRPlant.step = failing
+sys.exit(robot_process.serve(int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])))
+"""
+
+
+@pytest.mark.parametrize("mode", ["fast", "realtime"])
+def test_a_robot_process_that_fails_hands_over_every_period_it_stepped_then_says_why(tmp_path, mode):
+    """The robot interface raises at its 26th step (not a fault of update(), which brakes): the
+    process sends the 25 periods it stepped, the last ones not yet a full batch among them, so
+    that the plant log holds every step; then "failed" with the reason, and exit code 1."""
+    from energy_safety_controller.robot_process import unpickle_periods  # noqa: PLC0415
+    cfg = _composed("nearby_constrained", tmp_path).replace({"loop.mode": mode}, allow_read_only=True)
+    to_robot, w_in = os.pipe()
+    r_out, from_robot = os.pipe()
+    proc = subprocess.Popen([sys.executable, "-c", FAILING_ROBOT, str(to_robot), str(from_robot), str(os.getpid()), "25"],
+                            pass_fds=(to_robot, from_robot), cwd=ROOT, stdin=subprocess.DEVNULL)
+    os.close(to_robot)
+    os.close(from_robot)
+    writer, reader = FrameWriter(w_in), FrameReader(r_out)
+    try:
+        writer.send(("start", cfg))
+        frames, give_up = [], time.monotonic() + 60.0
+        while not any(f[0] in ("failed", "done") for f in frames) and not reader.eof:
+            assert time.monotonic() < give_up, [f[0] for f in frames]
+            frames += reader.read()
+            time.sleep(0.01)
+        assert proc.wait(timeout=10) == 1
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(w_in)
+        os.close(r_out)
+    failed = [f[1] for f in frames if f[0] == "failed"]
+    assert len(failed) == 1 and "injected: the robot interface failed" in failed[0], failed
+    periods = [p for f in frames if f[0] == "periods" for p in unpickle_periods(f[1])]
+    assert [round(p.t_s * 1e3) for p in periods] == list(range(25))
