@@ -124,6 +124,7 @@ def failing(self, tau):
 plant.LWRPlant.step = failing
 sys.exit(robot_process.serve(int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])))
 """
+FAIL_AT_STEP = 25        # the robot interface raises at the step after this many
 
 
 @pytest.mark.parametrize("mode", ["fast", "realtime"])
@@ -135,7 +136,8 @@ def test_a_robot_process_that_fails_hands_over_every_period_it_stepped_then_says
     cfg = _composed("nearby_constrained", tmp_path).replace({"loop.mode": mode}, allow_read_only=True)
     to_robot, w_in = os.pipe()
     r_out, from_robot = os.pipe()
-    proc = subprocess.Popen([sys.executable, "-c", FAILING_ROBOT, str(to_robot), str(from_robot), str(os.getpid()), "25"],
+    proc = subprocess.Popen([sys.executable, "-c", FAILING_ROBOT, str(to_robot), str(from_robot), str(os.getpid()),
+                             str(FAIL_AT_STEP)],
                             pass_fds=(to_robot, from_robot), cwd=ROOT, stdin=subprocess.DEVNULL)
     os.close(to_robot)
     os.close(from_robot)
@@ -157,4 +159,4 @@ def test_a_robot_process_that_fails_hands_over_every_period_it_stepped_then_says
     failed = [f[1] for f in frames if f[0] == "failed"]
     assert len(failed) == 1 and "injected: the robot interface failed" in failed[0], failed
     periods = [p for f in frames if f[0] == "periods" for p in unpickle_periods(f[1])]
-    assert [round(p.t_s * 1e3) for p in periods] == list(range(25))
+    assert [round(p.t_s * 1e3) for p in periods] == list(range(FAIL_AT_STEP))
