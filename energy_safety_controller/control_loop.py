@@ -160,8 +160,10 @@ class ControlLoop:
 
     `inbox`: callables f() handed over by other threads (an obstacle sample, a keypoint frame, a
     target pose, a new configuration), each already validated there; deque appends and pops are
-    atomic, so the loop drains them between two ticks and never waits on a lock. `world(t)`, if given, runs at the start of each period (a
-    simulated world: the obstacles' motion). `on_period(Period)` sees every step (a plant log, a
+    atomic, so the loop drains them between two ticks and never waits on a lock. `world(t)`, if
+    given, runs once per period before its update (a simulated world: the obstacles' motion).
+    Both run after the previous period's write, in its idle time: what they cost is not taken
+    from the next update's period. `on_period(Period)` sees every step (a plant log, a
     ring buffer for the publishers). `warn(text)` gets the overrun warnings (throttled to 1/s)."""
 
     def __init__(self, robot, controller, max_hold_steps: int, realtime: bool = True,
@@ -189,6 +191,7 @@ class ControlLoop:
         if self.realtime and self.stats.periods == 0 and state.t_s < t_end:
             # start-up: the first update builds the solvers' workspaces (tens of ms); the robot's
             # clock starts when it has its first answer, as a controller is activated, then runs
+            self._take_inputs(state.t_s)
             tau, tel, exec_s = self._update(state)
             self.stats.exec_s.append(exec_s)
             state = self._answer(state, tau, tel, exec_s)
@@ -196,6 +199,7 @@ class ControlLoop:
         else:
             deadline = self.clock()
         while state.t_s < t_end and not (stop and stop()):
+            self._take_inputs(state.t_s)     # idle time: before the deadline, not in the period's budget
             if self.realtime:
                 now = self.clock()
                 if now < deadline:
@@ -210,11 +214,15 @@ class ControlLoop:
         self.stats.ended_s = self.clock()
         return self.stats
 
-    def _update(self, state):
+    def _take_inputs(self, t_s) -> None:
+        """The inputs handed over since the last period, then the world at `t_s`, for the next
+        update: after the write, in the time left before the next deadline."""
         while self.inbox:
             self.inbox.popleft()()
         if self.world is not None:
-            self.world(state.t_s)
+            self.world(t_s)
+
+    def _update(self, state):
         t0 = self.clock()
         try:
             tau, tel = self.controller.compute(state.t_s, state.q, state.qd, state.tau_applied)

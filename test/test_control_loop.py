@@ -353,3 +353,34 @@ def test_after_an_overrun_the_loop_is_back_on_time_even_when_the_robots_steps_co
     assert kinds[305:] == ["commanded"] * (len(kinds) - 305), kinds[300:330]
     assert loop.stats.overruns == 1
     assert abs(periods[-1].t_s + plant.dt - clock.t) <= 1.5e-3      # robot time = the virtual wall time
+
+
+def test_inputs_are_taken_in_the_idle_time_not_in_the_periods_budget():
+    """Every update takes 0.8 ms; every 10th period's inputs (a keypoint frame: tracks and the
+    person's bodies) 0.3 ms. Taken inside the period, 0.8 + 0.3 ms overruns it; taken after the
+    write, in the idle time before the next deadline, they fit: no overrun. The world still runs
+    once per period, for that period's time, before its update."""
+    scn = load_scenario("free_motion", 0.5)
+    clock = VirtualClock()
+    loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=lambda s: None)
+    world, seen, computed = loop.world, [], []
+
+    def slow_world(t):
+        seen.append(t)
+        world(t)
+        if len(seen) % 10 == 0:
+            clock.sleep(0.3e-3)
+
+    compute = loop.controller.compute
+
+    def recorded_compute(t, *a):
+        computed.append(t)
+        return compute(t, *a)
+
+    loop.world, loop.controller.compute = slow_world, recorded_compute
+    loop.stall = lambda k: clock.sleep(0.8e-3)
+    loop.run(0.5)
+    plant.close()
+    assert loop.stats.overruns == 0, [p.kind for p in periods][:30]
+    assert [p.kind for p in periods] == ["commanded"] * len(periods)
+    assert seen[:len(computed)] == computed and len(seen) <= len(computed) + 1
