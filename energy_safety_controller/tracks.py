@@ -126,7 +126,7 @@ class ObstacleTrack:
     # -- input --------------------------------------------------------------------------------------
     def update(self, position, stamp_s: float) -> str | None:
         """Take one sample; returns None if accepted, else the reason it was rejected."""
-        p = np.asarray(position, float)
+        p = np.array(position, float)          # its own copy: the caller may reuse its buffer
         why = malformed_sample(self.name, p, stamp_s)
         if why is not None:
             self.counts["rejected_nonfinite"] += 1

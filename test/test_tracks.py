@@ -180,3 +180,17 @@ def test_new_bounds_apply_to_the_next_estimate():
         assert (a.speed_margin_m_s, a.position_margin_m, a.speed_margin_interval_m_s) == \
             (b.speed_margin_m_s, b.position_margin_m, b.speed_margin_interval_m_s)
     assert changed.estimate(0.022).speed_margin_interval_m_s < before.speed_margin_interval_m_s
+
+
+def test_a_track_keeps_its_own_copy_of_a_sample():
+    """A sample handed over in the caller's buffer (a perception node that reuses its array): the
+    buffer's next contents do not move the track's last sample."""
+    buf = np.zeros(3)
+    t = track()
+    t.update(buf, 0.0)
+    buf[0] = 0.01
+    t.update(buf, 0.01)
+    buf[:] = 5.0                       # the caller's next frame, not yet handed over
+    e = t.estimate(0.01)
+    assert e.position.tolist() == [0.01, 0.0, 0.0]
+    assert e.velocity.tolist() == pytest.approx([1.0, 0.0, 0.0])
