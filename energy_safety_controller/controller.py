@@ -16,7 +16,7 @@ from .qp import (VERIFY_ENERGY_J, EnergyRow, QPProblem, QPWeights, StackedRows, 
                  load_kernels)
 from .safety import (EnergyLimitParams, cartesian_energy_row_arrays, cartesian_energy_rows, energy_limit,
                      pair_geometry, robot_share_speed, signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
-from .tracks import ObstacleBounds, ObstacleTrack, TrackState
+from .tracks import ObstacleBounds, ObstacleTrack, TrackSet, TrackState
 from .trajectory import PickAndPlace, rpy_to_matrix
 from .body_regions import package_file, presets
 from .collision import RobotGeometry
@@ -180,6 +180,7 @@ class SafetyController:
                                         config["obstacles.confirm_samples"])
                           for i in range(config["human.keypoint_count"])]
         self.tracks = self.obstacles + self.keypoints
+        self._track_set = TrackSet(self.tracks)      # every track estimated in one call per tick
         if self.whole_arm:
             self.arm = ArmProtection(RobotGeometry(self.robot.model, urdf_path(config), config["safety.links"]),
                                      self._parts(config), config["safety.max_pairs"])
@@ -592,12 +593,12 @@ class SafetyController:
         self._perceived = None   # made anew with this tick's rows (none while safety is off)
         robot, dt, cfg = self.robot, self.dt, self.config
         enabled = cfg["safety.enabled"]
-        nxt = [ob.estimate(t + dt) for ob in self.tracks]
-        now = None if self.whole_arm else [ob.estimate(t) for ob in self.obstacles]
-        for ob, e in zip(self.tracks, nxt):
-            if e.bounds_broken:
-                tel.obstacle_faults.append(f"'{ob.name}' broke its speed/acceleration bound")
-        tel.conservative = enabled and any(e.state is not TrackState.TRACKING for e in nxt)
+        estimate = self.qp.kernels.estimate_tracks
+        nxt = self._track_set.estimate(t + dt, estimate)
+        now = None if self.whole_arm else self._track_set.estimate(t, estimate)
+        for k in np.flatnonzero(nxt.bounds_broken).tolist():
+            tel.obstacle_faults.append(f"'{self.tracks[k].name}' broke its speed/acceleration bound")
+        tel.conservative = enabled and not nxt.all_tracking
         # the safety points at the current state (robot.update done): point-mode pairs and the
         # conservative rows' telemetry
         current = [robot.point_jacobian(fid, off) for _, fid, off in self.safety_points] \

@@ -28,6 +28,7 @@ from .failsafe import Outcome, brake_torque
 from .relaxation import DAQP_SOLVED, daqp_failure, daqp_solve, relax
 from .safety import (AUTHORITY_M_S, FLOOR_SLACK_M_S, EnergyRow, arm_pairs, max_approach_speed,  # noqa: F401 - EnergyRow is part of the QP API
                      point_pairs, signed_indicator)
+from .tracks import estimate_tracks
 
 INF = np.inf
 NOT_POSITIVE_DEFINITE_STATUS = "cost not positive definite"   # statuses of _Formulation.solve and
@@ -596,6 +597,7 @@ class Kernels:
     point_pairs: object                 # as safety.point_pairs
     daqp_signed: object                 # as daqp_signed
     arm_pairs: object                   # as safety.arm_pairs
+    estimate_tracks: object             # as tracks.estimate_tracks
 
 
 def daqp_signed(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows):
@@ -607,7 +609,7 @@ def daqp_signed(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows)
 
 
 PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify, point_pairs, daqp_signed,
-                         arm_pairs)
+                         arm_pairs, estimate_tracks)
 
 
 def load_kernels(name: str) -> Kernels:
@@ -625,7 +627,7 @@ def load_kernels(name: str) -> Kernels:
                            "solver.kernels: python") from None
     return Kernels("compiled", partial(_compiled_joint_bounds, ck), partial(_compiled_data_valid, ck),
                    partial(_compiled_assemble, ck), partial(_compiled_verify, ck), partial(_compiled_point_pairs, ck),
-                   partial(_compiled_daqp_signed, ck), partial(_compiled_arm_pairs, ck))
+                   partial(_compiled_daqp_signed, ck), partial(_compiled_arm_pairs, ck), ck.estimate_tracks)
 
 
 def _compiled_joint_bounds(ck, q, qd, dt, q_lower, q_upper, qd_limit, braking_acceleration):

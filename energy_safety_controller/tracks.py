@@ -18,6 +18,7 @@ Policy (README "Faults and what the system does"):
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from enum import Enum
@@ -25,6 +26,7 @@ from enum import Enum
 import numpy as np
 
 POSITION_TOLERANCE_M = 1e-9  # round-off allowed on top of the speed bound when judging a jump
+_VERSIONS = itertools.count(1)  # every change of a track's state gets a number no other change has
 
 
 class TrackState(str, Enum):
@@ -97,7 +99,7 @@ class ObstacleTrack:
         self.name = name
         self.radius_m = float(radius_m)
         self._bounds = bounds
-        self.timeout_s = float(timeout_s)
+        self._timeout_s = float(timeout_s)
         self.confirm_samples = int(confirm_samples)
         self.unconfirmed = 0              # consistent samples still owed after a re-acquisition
         self.prior = None if prior is None else np.asarray(prior, float)
@@ -121,6 +123,15 @@ class ObstacleTrack:
     @bounds.setter
     def bounds(self, b: ObstacleBounds) -> None:
         self._bounds = b
+        self._refresh()
+
+    @property
+    def timeout_s(self) -> float:
+        return self._timeout_s
+
+    @timeout_s.setter
+    def timeout_s(self, value: float) -> None:
+        self._timeout_s = float(value)
         self._refresh()
 
     # -- input --------------------------------------------------------------------------------------
@@ -184,7 +195,9 @@ class ObstacleTrack:
         self._refresh()
 
     def _refresh(self) -> None:
-        """What every estimate until the next sample shares: |v̂| and δv once the next sample is due."""
+        """What every estimate until the next sample shares: |v̂| and δv once the next sample is due;
+        a new `version` (TrackSet restacks)."""
+        self.version = next(_VERSIONS)
         self.speed_m_s = math.sqrt(float(self.velocity @ self.velocity))
         self.speed_margin_due_m_s = estimate_margins(self.bounds, self.sample_interval_s, self.sample_interval_s,
                                                      self.velocity_known, self.speed_m_s)[0] \
@@ -216,3 +229,110 @@ class ObstacleTrack:
         """Forget every sample (the prior stays; counters too)."""
         self.measured = False
         self._restart(None, None, broken=False)
+
+
+# -- every track at once (the tick's path; ObstacleTrack.estimate is the reference) -----------------
+# A track's state as one row of floats; an estimate as one row of floats.
+STATE_COLUMNS = ("has_position", "px", "py", "pz", "vx", "vy", "vz", "stamp_s", "velocity_known",
+                 "sample_interval_s", "velocity_residual_m_s", "speed_m_s", "speed_margin_due_m_s",
+                 "max_speed_m_s", "max_acceleration_m_s2", "timeout_s", "bounds_broken")
+ESTIMATE_COLUMNS = ("state", "px", "py", "pz", "vx", "vy", "vz", "position_margin_m", "speed_margin_m_s",
+                    "speed_margin_interval_m_s", "bounds_broken", "age_s")
+_STATES = (TrackState.UNSEEN, TrackState.TRACKING, TrackState.STALE)   # the `state` column's codes
+
+
+def track_state_row(tr: ObstacleTrack) -> list:
+    """One track's state as STATE_COLUMNS."""
+    b = tr.bounds
+    p = (0.0, 0.0, 0.0) if tr.position is None else tr.position.tolist()
+    return [float(tr.position is not None), *p, *tr.velocity.tolist(),
+            math.nan if tr.stamp_s is None else tr.stamp_s, float(tr.velocity_known), tr.sample_interval_s,
+            tr.velocity_residual_m_s, tr.speed_m_s, tr.speed_margin_due_m_s, b.max_speed_m_s,
+            b.max_acceleration_m_s2, tr.timeout_s, float(tr.bounds_broken)]
+
+
+def estimate_tracks(S: np.ndarray, t_s: float) -> np.ndarray:
+    """Every track's estimate at t_s (ESTIMATE_COLUMNS) from their states S (STATE_COLUMNS): what
+    ObstacleTrack.estimate gives, row by row, the same operations in the same order (the
+    reference of the compiled kernel; test_tracks holds the three equal)."""
+    has, P, V, stamp, known, h, resid, speed, due, v_h, a_h, timeout, broken = (
+        S[:, 0] > 0, S[:, 1:4], S[:, 4:7], S[:, 7], S[:, 8] > 0, S[:, 9], S[:, 10], S[:, 11], S[:, 12],
+        S[:, 13], S[:, 14], S[:, 15], S[:, 16])
+    with np.errstate(invalid="ignore"):
+        age = np.maximum(np.where(has, t_s - stamp, 0.0), 0.0)
+        stale = has & (age > timeout) & (v_h > 0.0)
+        tracking = has & ~stale
+        cap = v_h + speed
+        half_h = 0.5 * h
+        dv = np.where(known, np.minimum(a_h * (half_h + age), cap), v_h) + resid        # estimate_margins
+        dp = np.where(known, np.minimum(a_h * (half_h * age + 0.5 * age * age), cap * age), v_h * age) \
+            + resid * age
+        dv_due = np.where(age < h, due, dv)
+    out = np.empty((len(S), len(ESTIMATE_COLUMNS)))
+    out[:, 0] = np.where(tracking, 1.0, np.where(stale, 2.0, 0.0))
+    out[:, 1:4] = np.where(tracking[:, None], P + V * age[:, None], np.where(has[:, None], P, np.nan))
+    out[:, 4:7] = np.where(tracking[:, None], V, 0.0)
+    out[:, 7] = np.where(tracking, dp, np.inf)
+    out[:, 8] = np.where(tracking, dv, np.inf)
+    out[:, 9] = np.where(tracking, dv_due, np.inf)
+    out[:, 10] = np.where(has, broken, 0.0)
+    out[:, 11] = np.where(has, age, np.inf)
+    return out
+
+
+class TrackEstimates:
+    """Every track's estimate at one time as arrays (row k: track k, ESTIMATE_COLUMNS), and each as
+    a TrackEstimate on indexing or iteration."""
+
+    def __init__(self, rows: np.ndarray):
+        self.rows = rows
+        self.tracking = rows[:, 0] == 1.0
+        self.position, self.velocity = rows[:, 1:4], rows[:, 4:7]   # NaN position: never seen
+        self.margins = rows[:, 7:10]          # δp, δv, δv once the next sample is due
+        self.all_tracking = bool(self.tracking.all())
+        self.bounds_broken = rows[:, 10] > 0
+
+    @classmethod
+    def of(cls, estimates) -> "TrackEstimates":
+        """From TrackEstimate objects, in order."""
+        return cls(np.array([[float(_STATES.index(e.state)),
+                              *((math.nan,) * 3 if e.position is None else np.asarray(e.position, float).tolist()),
+                              *np.asarray(e.velocity, float).tolist(), e.position_margin_m, e.speed_margin_m_s,
+                              e.speed_margin_interval_m_s, float(e.bounds_broken), e.age_s] for e in estimates],
+                            float).reshape(-1, len(ESTIMATE_COLUMNS)))
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        code, px, py, pz, vx, vy, vz, dp, dv, due, broken, age = self.rows[k].tolist()
+        state = _STATES[int(code)]
+        if state is TrackState.UNSEEN:
+            return TrackEstimate(state, None, np.zeros(3), math.inf, math.inf, False, math.inf)
+        return TrackEstimate(state, np.array([px, py, pz]), np.array([vx, vy, vz]), dv, dp, bool(broken), age, due)
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
+
+
+class TrackSet:
+    """The tracks' states stacked (STATE_COLUMNS), restacked only when one of them changed (a sample,
+    a restart, new bounds or timeout): a tick estimates every track with one kernel call."""
+
+    def __init__(self, tracks):
+        self.tracks = list(tracks)
+        self._versions: tuple = ()
+        self._states = np.zeros((0, len(STATE_COLUMNS)))
+
+    def states(self) -> np.ndarray:
+        versions = tuple(tr.version for tr in self.tracks)
+        if versions != self._versions:
+            self._states = np.array([track_state_row(tr) for tr in self.tracks], float).reshape(
+                len(self.tracks), len(STATE_COLUMNS))
+            self._versions = versions
+        return self._states
+
+    def estimate(self, t_s: float, kernel=estimate_tracks) -> TrackEstimates:
+        return TrackEstimates(kernel(self.states(), t_s))

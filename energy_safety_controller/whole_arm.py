@@ -101,8 +101,8 @@ class ArmProtection:
         placements and Jacobians are at q̂; a CompiledRobotModel computes the pairs' geometry in
         one compiled call, the reference PairQueries.near_pairs).
 
-        `estimates`: one TrackEstimate per track at t + δt. Parts with a track not TRACKING are
-        skipped (the conservative rows cover them). `brake_decay` = 1 − K δt of the brake law;
+        `estimates`: every track's at t + δt (tracks.TrackEstimates). Parts with a track not
+        TRACKING are skipped (the conservative rows cover them). `brake_decay` = 1 − K δt of the brake law;
         M, b: the dynamics q̈ = M⁻¹(τ − b) the rows act through, to tell rows no τ within the
         torque limits can violate (they cannot bind: no row needed).
 
@@ -116,21 +116,17 @@ class ArmProtection:
         every sample. Where the floor is looser than E_limit the pair is `yielding`.
         The pairs' values are `kernels.arm_pairs` (default: the Python reference, safety.arm_pairs).
         """
-        seen = [e.state is TrackState.TRACKING for e in estimates]
         nv = M.shape[0]
-        if all(seen):
+        if estimates.all_tracking:
             live, ta, tb = self._all_parts, self._track_a, self._track_b
         else:
-            tracking = np.array(seen, bool)
+            tracking = estimates.tracking
             live = np.flatnonzero(tracking[self._track_a] & tracking[self._track_b])
             ta, tb = self._track_a[live], self._track_b[live]
         if not live.size:
             return PairBatch.empty(nv)
         # per track: position, velocity, then the margins (δp, δv, δv once the next sample is due)
-        X = np.array([e.position if k else _NOWHERE for e, k in zip(estimates, seen)])
-        V = np.array([e.velocity if k else _NOWHERE for e, k in zip(estimates, seen)])
-        margins = np.array([(e.position_margin_m, e.speed_margin_m_s, e.speed_margin_interval_m_s)
-                            if k else (0.0, 0.0, 0.0) for e, k in zip(estimates, seen)])
+        X, V, margins = estimates.position, estimates.velocity, estimates.margins
         end_a, end_b = X[ta], X[tb]         # the same for a sphere (one track)
         dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T   # a capsule's: the larger of its ends'
         ks, slots, dist, C, on_part, N, G = self._near_pairs(robot, live, end_a, end_b, dps, limits.d_max_m)
@@ -184,4 +180,3 @@ class ArmProtection:
 
 
 _EMPTY_BATCHES: dict = {}
-_NOWHERE = np.full(3, np.nan)   # position or velocity of a track without an estimate (never in a live part)

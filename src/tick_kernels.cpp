@@ -7,6 +7,7 @@
 //   point_pairs                safety.point_pairs (points mode: every pair's telemetry and energy row)
 //   arm_pairs                  safety.arm_pairs (whole arm: the values of the pairs within d_max)
 //   daqp_signed                qp.daqp_signed (the signed QP by DAQP: bounds, assemble, solve, τ, verify)
+//   estimate_tracks            tracks.estimate_tracks (every track's estimate at one time)
 // NaN propagates through min/max as in numpy, so a NaN input gives the same answer in both.
 #include <pybind11/eigen.h>
 #include <pybind11/pybind11.h>
@@ -395,6 +396,51 @@ py::tuple daqp_signed(const CMat& M, const CVec& b, const CMat& J, const CVec& t
                         checked[3]);
 }
 
+// tracks.estimate_tracks: S (K, 17) in STATE_COLUMNS' order -> (K, 12) in ESTIMATE_COLUMNS' order
+RowMat estimate_tracks(const CMat& S, double t) {
+  require(S.cols() == 17, "estimate_tracks: 17 state columns");
+  RowMat out(S.rows(), 12);
+  for (Eigen::Index k = 0; k < S.rows(); ++k) {
+    const auto s = S.row(k);
+    auto o = out.row(k);
+    const bool has = s(0) > 0.0, known = s(8) > 0.0;
+    const double h = s(9), resid = s(10), speed = s(11), due = s(12), v_h = s(13), a_h = s(14), timeout = s(15);
+    if (!has) {   // never seen: no position, every margin unbounded
+      o << 0.0, kNaN, kNaN, kNaN, 0.0, 0.0, 0.0, kInf, kInf, kInf, 0.0, kInf;
+      continue;
+    }
+    double age = t - s(7);
+    if (age < 0.0) age = 0.0;
+    o(10) = s(16);
+    o(11) = age;
+    if (age > timeout && v_h > 0.0) {   // stale: held where last seen
+      o(0) = 2.0;
+      o.segment(1, 3) = s.segment(1, 3);
+      o.segment(4, 3).setZero();
+      o(7) = o(8) = o(9) = kInf;
+      continue;
+    }
+    double dv, dp;   // tracks.estimate_margins
+    if (known) {
+      const double cap = v_h + speed, half_h = 0.5 * h;
+      dv = nmin(a_h * (half_h + age), cap);
+      dp = nmin(a_h * (half_h * age + 0.5 * age * age), cap * age);
+    } else {
+      dv = v_h;
+      dp = v_h * age;
+    }
+    dv += resid;
+    dp += resid * age;
+    o(0) = 1.0;
+    for (int i = 0; i < 3; ++i) o(1 + i) = s(1 + i) + s(4 + i) * age;
+    o.segment(4, 3) = s.segment(4, 3);
+    o(7) = dp;
+    o(8) = dv;
+    o(9) = age < h ? due : dv;
+  }
+  return out;
+}
+
 PYBIND11_MODULE(_tick_kernels, mod) {
   mod.doc() = "The tick's compiled kernels (Eigen); qp.py holds their Python references.";
   // leaked on purpose: a static py::object would be destroyed after the interpreter
@@ -413,6 +459,7 @@ PYBIND11_MODULE(_tick_kernels, mod) {
   mod.def("point_pairs", &point_pairs);
   mod.def("arm_pairs", &arm_pairs);
   mod.def("daqp_signed", &daqp_signed);
+  mod.def("estimate_tracks", &estimate_tracks);
   mod.attr("EIGEN_VERSION") = std::to_string(EIGEN_WORLD_VERSION) + "." + std::to_string(EIGEN_MAJOR_VERSION) +
                               "." + std::to_string(EIGEN_MINOR_VERSION);
 }

@@ -4,8 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from energy_safety_controller.tracks import (ObstacleBounds, ObstacleTrack, TrackState,
-                                             estimate_margins)
+from energy_safety_controller.qp import load_kernels
+from energy_safety_controller.tracks import (ObstacleBounds, ObstacleTrack, TrackEstimates, TrackSet, TrackState,
+                                             estimate_margins, estimate_tracks)
 
 HUMAN = ObstacleBounds(max_speed_m_s=2.0, max_acceleration_m_s2=10.0)
 
@@ -180,6 +181,74 @@ def test_new_bounds_apply_to_the_next_estimate():
         assert (a.speed_margin_m_s, a.position_margin_m, a.speed_margin_interval_m_s) == \
             (b.speed_margin_m_s, b.position_margin_m, b.speed_margin_interval_m_s)
     assert changed.estimate(0.022).speed_margin_interval_m_s < before.speed_margin_interval_m_s
+
+
+def _same_estimate(a, b):
+    """Two TrackEstimates equal field by field, bit for bit."""
+    assert a.state is b.state and a.bounds_broken == b.bounds_broken
+    assert (a.position is None) == (b.position is None)
+    close = np.array_equal
+    if a.position is not None:
+        assert close(a.position, b.position), (a, b)
+    assert close(a.velocity, b.velocity)
+    for f in ("speed_margin_m_s", "position_margin_m", "age_s", "speed_margin_interval_m_s"):
+        assert close(getattr(a, f), getattr(b, f)), (f, a, b)
+
+
+@pytest.mark.parametrize("kernels", ["python", "compiled"])
+def test_every_track_at_once_equals_each_track_alone(kernels):
+    """TrackSet.estimate (the tick's one call, python reference and compiled kernel) against each
+    ObstacleTrack.estimate, bit for bit, over seeded random histories of 12 tracks: priors and
+    none, a static one, smooth motion, jumps (re-acquisitions), acceleration limiting, NaN, stamps
+    going back, silences past the timeout (stale), and bounds and timeouts changed on the way, once
+    while every track is silent (the change alone must restack)."""
+    rng = np.random.default_rng(11)
+    kernel = load_kernels(kernels).estimate_tracks
+    tracks = [ObstacleTrack(f"t{k}", 0.1, ObstacleBounds(0.0, 0.0) if k == 0 else HUMAN, 0.2,
+                            prior=rng.normal(size=3) if k % 3 == 1 else None) for k in range(12)]
+    tracks[0].update(np.zeros(3), 0.0)
+    tset = TrackSet(tracks)
+    for tr in tracks:
+        tr.start(0.0)
+    p = rng.normal(size=(12, 3))
+    seen_states = set()
+    for k in range(1, 3000):
+        t = k * 1e-3
+        for i, tr in enumerate(tracks[1:], 1):
+            if i == 11 or rng.random() > 0.05 or (0.8 < t < 1.2 and i % 2) or 2.0 < t < 2.6:   # 11: never seen
+                continue
+            step = rng.normal(size=3) * (0.5 if rng.random() < 0.03 else 0.01)          # now and then a jump
+            p[i] = p[i] + step
+            sample = np.full(3, np.nan) if rng.random() < 0.02 else p[i]
+            tr.update(sample, t - (0.3 if rng.random() < 0.01 else 0.0))              # now and then a stamp back
+        if k % 700 == 0 and not 2.0 < t < 2.6:
+            tracks[k % 11 + 1].bounds = ObstacleBounds(1.0 + rng.random(), 5.0 + rng.random())
+            tracks[(k + 3) % 11 + 1].timeout_s = 0.1 + 0.3 * rng.random()
+        if k == 2050:              # all silent since 2.0 s: only the change itself can restack
+            for tr in tracks[1:6]:
+                tr.timeout_s = 0.35
+        if k % 500 == 0:
+            tracks[5].reset()
+        every = tset.estimate(t + 1e-3, kernel)
+        assert isinstance(every, TrackEstimates) and len(every) == 12
+        for tr, e in zip(tracks, every):
+            ref = tr.estimate(t + 1e-3)
+            _same_estimate(e, ref)
+            seen_states.add(ref.state)
+        assert np.array_equal(every.tracking, [tr.estimate(t + 1e-3).state is TrackState.TRACKING for tr in tracks])
+    assert seen_states == set(TrackState)
+
+
+def test_estimates_from_objects_come_back_as_they_were():
+    tracks = [track(), track(prior=[1.0, 2.0, 3.0]), track()]
+    tracks[0].update([0.0, 0.0, 0.0], 0.0)
+    tracks[0].update([0.01, 0.0, 0.0], 0.01)
+    tracks[1].start(0.0)
+    ref = [tr.estimate(0.015) for tr in tracks]
+    for a, b in zip(TrackEstimates.of(ref), ref):
+        _same_estimate(a, b)
+    assert np.array_equal(estimate_tracks(TrackSet(tracks).states(), 0.015), TrackEstimates.of(ref).rows,
+                          equal_nan=True)
 
 
 def test_a_track_keeps_its_own_copy_of_a_sample():

@@ -172,7 +172,7 @@ def test_the_batched_pairs_match_one_query_at_a_time():
     m_eq (a normal shared between queries once gave every pair the last pair's normal)."""
     from energy_safety_controller.collision import ObstaclePart
     from energy_safety_controller.dynamics import equivalent_mass
-    from energy_safety_controller.tracks import TrackEstimate, TrackState
+    from energy_safety_controller.tracks import TrackEstimate, TrackEstimates, TrackState
     ctrl = SafetyController(Config(CONTROLLER, {**PERSON, "safety.max_pairs": 200}))
     rng = np.random.default_rng(5)
     person = standing_person((0.3, 0.35))
@@ -181,7 +181,8 @@ def test_the_batched_pairs_match_one_query_at_a_time():
         qd = rng.normal(size=7) * 0.5
         kp = person.keypoints(0.0) + rng.normal(size=(11, 3)) * 0.05
         kv = rng.normal(size=(11, 3)) * 0.3
-        est = [TrackEstimate(TrackState.TRACKING, p, v, 0.05, 0.01, False, 0.0, 0.05) for p, v in zip(kp, kv)]
+        est = TrackEstimates.of([TrackEstimate(TrackState.TRACKING, p, v, 0.05, 0.01, False, 0.0, 0.05)
+                                 for p, v in zip(kp, kv)])
         robot = ctrl.robot
         robot.update(q, qd)
         M = robot.mass_matrix(q)
