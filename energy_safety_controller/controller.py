@@ -10,6 +10,7 @@ import numpy as np
 import pinocchio as pin
 
 from .dynamics import CompiledRobotModel, RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along, solve_spd
+from .pair_telemetry import PairTable, PairTelemetry
 from .params import CONTROLLER, Config
 from .failsafe import Outcome, brake_decay
 from .qp import (VERIFY_ENERGY_J, EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, energy_excess,
@@ -36,31 +37,9 @@ def urdf_path(config: Config) -> Path:
 
 
 @dataclass
-class PairTelemetry:
-    frame: str
-    obstacle: str
-    distance_m: float          # NaN while the obstacle is unseen
-    approach_speed_m_s: float
-    equivalent_mass_kg: float
-    indicator_J: float
-    energy_limit_J: float
-    zone: int                  # Zone, or -1 while unseen
-    slack: float               # predicted S_{k+1} − E_limit left at the returned τ [J], ≥ 0
-    track: str = "tracking"    # TrackState of the obstacle at this tick
-    speed_margin_m_s: float = 0.0
-    position_margin_m: float = 0.0
-    index: int = -1                # into SafetyController.pair_names
-    reduced_mass_kg: float = math.nan
-    robot_indicator_J: float = math.nan  # S from the arm's own motion alone
-    robot_share_J: float = math.nan  # S of the robot's share of the approach (safety.robot_share_speed)
-    yielding: bool = False         # the obstacle's own approach exceeds E_limit: the row asks only
-                                   # that the arm's own approach decay as under the brake law
-
-
-@dataclass
 class Telemetry:
     t_s: float
-    pairs: list[PairTelemetry] = field(default_factory=list)
+    pairs: list[PairTelemetry] | PairTable = field(default_factory=list)   # a PairTable in whole-arm mode
     outcome: Outcome = Outcome.SOLVED
     status: str = ""
     iterations: int = 0
@@ -550,8 +529,11 @@ class SafetyController:
         tel.energy_slack_max = float(res.energy_slack[:n_energy].max(initial=0.0))   # [J]; force rows apart
         tel.torque_projection_N_m = res.torque_projection_N_m
         n_with_rows = len(tel.pairs) if tel.pairs_with_rows < 0 else tel.pairs_with_rows
-        for pt, slack in zip(tel.pairs[:n_with_rows], res.energy_slack[:n_with_rows].tolist()):
-            pt.slack = slack
+        if isinstance(tel.pairs, PairTable):
+            tel.pairs.slack[:n_with_rows] = res.energy_slack[:n_with_rows]
+        else:
+            for pt, slack in zip(tel.pairs[:n_with_rows], res.energy_slack[:n_with_rows].tolist()):
+                pt.slack = slack
         self.last_result = res
         self._last_tau = res.tau
 
@@ -638,11 +620,12 @@ class SafetyController:
         robot, cfg = self.robot, self.config
         reach, near = cfg["contact.distance_m"], []
         points = {}
+        tracking = nxt.tracking.tolist()
         for k, (f, j) in enumerate(self._pair_fj):
-            e, ob = nxt[j], self.obstacles[j]
             # far at this state (tel.pairs[k], NaN unseen): not within reach at q̂ either
-            if e.state is not TrackState.TRACKING or not tel.pairs[k].distance_m <= reach + NEAR_MARGIN_M:
+            if not tracking[j] or not tel.pairs[k].distance_m <= reach + NEAR_MARGIN_M:
                 continue
+            e, ob = nxt[j], self.obstacles[j]
             name, fid, off = self.safety_points[f]
             if f not in points:
                 points[f] = robot.point_jacobian(fid, off)
@@ -680,19 +663,15 @@ class SafetyController:
         # telemetry: the pairs that can bind (with a row, then dropped), then those that yield
         # without a row; the others were shown unable to exceed their limit whatever τ
         order = np.concatenate([kept, dropped, np.flatnonzero(pairs.yielding & ~pairs.can_bind)])
-        n_parts, names, part_names = len(self.arm.parts), self.arm.geometry.names, self.arm.part_names
         lp = self.limit_params
         ind = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
         share = ind(pairs.reduced_mass_kg, robot_share_speed(pairs.approach_speed_m_s - pairs.speed_margin_m_s,
                                                             pairs.robot_speed_m_s))
-        cols = (pairs.index, pairs.distance_m, pairs.approach_speed_m_s, pairs.equivalent_mass_kg,
-                pairs.indicator_J, pairs.energy_limit_J, pairs.speed_margin_m_s, pairs.position_margin_m,
-                pairs.reduced_mass_kg, pairs.robot_indicator_J, share, pairs.yielding)
-        zones = zone(pairs.distance_m[order], lp).tolist()
-        for idx, d, v, m, S, E, dv, dp, mu, S_robot, S_share, y, z in zip(*(c[order].tolist() for c in cols), zones):
-            link, part = divmod(idx, n_parts)
-            tel.pairs.append(PairTelemetry(names[link], part_names[part], d, v, m, S, E, z,
-                                           0.0, "tracking", dv, dp, idx, mu, S_robot, S_share, y))
+        values = np.stack((pairs.distance_m, pairs.approach_speed_m_s, pairs.equivalent_mass_kg, pairs.indicator_J,
+                           pairs.energy_limit_J, pairs.speed_margin_m_s, pairs.position_margin_m,
+                           pairs.reduced_mass_kg, pairs.robot_indicator_J, share), axis=1)[order]   # PAIR_VALUES
+        tel.pairs = PairTable(values, pairs.index[order], zone(pairs.distance_m[order], lp), pairs.yielding[order],
+                              tuple(self.arm.geometry.names), tuple(self.arm.part_names))
         yielding = order[pairs.yielding[order]]
         if yielding.size:
             worst = int(yielding[np.argmax(pairs.indicator_J[yielding] - pairs.robot_indicator_J[yielding])])
@@ -769,7 +748,7 @@ class SafetyController:
                 p_hat, Jv = robot.point_jacobian(fid, off)
             for j, (ob, e_now, e) in enumerate(zip(self.obstacles, now[:no], nxt[:no])):
                 if e_now.state is TrackState.UNSEEN:
-                    tel.pairs.append(_unseen_pair(fname, ob.name, e_now, f * no + j))
+                    tel.pairs.append(_unseen_pair(fname, ob.name, e_now.state, f * no + j))
                 else:
                     g_now = pair_geometry(p_now, Jv_now @ qd, e_now.position, ob.radius_m, e_now.velocity)
                     m_now = equivalent_mass(M, Jv_now, g_now.direction)
@@ -795,33 +774,31 @@ class SafetyController:
         enabled = cfg["safety.enabled"]
         obstacles, pts = self.obstacles, self.safety_points
         no = len(obstacles)
-        now, nxt = now[:no], nxt[:no]
-        seen = np.array([e.state is not TrackState.UNSEEN for e in now])
-        live = np.array([enabled and e.state is TrackState.TRACKING for e in nxt], bool)
+        states = now.states()[:no]
+        seen = now.rows[:no, 0] != 0.0                         # not UNSEEN
+        live = nxt.tracking[:no] & enabled
         hat = [robot.point_jacobian(fid, off) for _, fid, off in pts] if live.any() else current
 
         def stacked(points):
             return np.array([p for p, _ in points]), np.array([J for _, J in points])
 
-        def where(estimates, ok):
-            return (np.array([e.position if k else _NOWHERE for e, k in zip(estimates, ok)]).reshape(-1, 3),
-                    np.array([e.velocity if k else _NOWHERE for e, k in zip(estimates, ok)]).reshape(-1, 3))
+        def where(estimates, ok):   # an obstacle not used stands at the origin (its pairs' values unused)
+            return (np.where(ok[:, None], estimates.position[:no], 0.0),
+                    np.where(ok[:, None], estimates.velocity[:no], 0.0))
 
+        dp, dv = nxt.margins[:no, 0], nxt.margins[:no, 1]
         cols, G, a, m, E, _, _ = self.qp.kernels.point_pairs(
             *stacked(current), *stacked(hat), qd, M, M if M_hat is None else M_hat, *where(now, seen),
-            *where(nxt, live), self._radii, np.array([e.speed_margin_m_s for e in nxt]),
-            np.array([e.position_margin_m for e in nxt]), seen, live, self.limit_params,
+            *where(nxt, live), self._radii, dv, dp, seen, live, self.limit_params,
             cfg["safety.indicator"] == "signed")
-        vals = cols.tolist()
+        vals, dp, dv = cols.tolist(), dp.tolist(), dv.tolist()
         for k, (f, j) in enumerate(self._pair_fj):
-            e_now, e = now[j], nxt[j]
             if seen[j]:
                 d, v, m_k, S, E_k, z, S_robot = vals[k]
                 tel.pairs.append(PairTelemetry(pts[f][0], obstacles[j].name, d, v, m_k, S, E_k, int(z), 0.0,
-                                               e_now.state.value, e.speed_margin_m_s, e.position_margin_m,
-                                               k, m_k, S_robot))
+                                               states[j].value, dv[j], dp[j], k, m_k, S_robot))
             else:
-                tel.pairs.append(_unseen_pair(pts[f][0], obstacles[j].name, e_now, k))
+                tel.pairs.append(_unseen_pair(pts[f][0], obstacles[j].name, states[j], k))
         inactive = _INACTIVE_ROW(robot.nv)
         if not live.any():
             return [inactive] * len(self._pair_fj)
@@ -829,12 +806,11 @@ class SafetyController:
         return [EnergyRow(G[k], a[k], m[k], E[k]) if live[j] else inactive for k, j in enumerate(self._pair_obstacle.tolist())]
 
 
-def _unseen_pair(frame: str, obstacle: str, estimate, index: int) -> PairTelemetry:
+def _unseen_pair(frame: str, obstacle: str, state: TrackState, index: int) -> PairTelemetry:
     return PairTelemetry(frame, obstacle, math.nan, math.nan, math.nan, math.nan, math.nan, -1, 0.0,
-                         estimate.state.value, math.inf, math.inf, index)
+                         state.value, math.inf, math.inf, index)
 
 
-_NOWHERE = np.zeros(3)   # stands in for an unseen obstacle's position (its pairs are not used)
 BATCH_MIN_PAIRS = 4      # points mode: from this many pairs on, evaluated all at once
 NEAR_MARGIN_M = 0.05     # points mode: pairs this much beyond contact.distance_m now are not near at q̂
 

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .pair_telemetry import pair_column, pair_labels
+
 NOT_APPLIED = 3   # = bag_io.NOT_APPLIED: the step applied a held torque or the brake, not this tick's answer
 
 
@@ -66,13 +68,14 @@ class RunRecorder:
                             # the tick's status where it was not solved (the reason it names)
                             "status": tel.status if tel is not None and not tel.solved else ""})
         if applied and tel.pairs:
+            pairs = tel.pairs
             self.energy.append({"t_s": np.array([p.t_s]),
-                                "pairs": [f"{x.frame}/{x.obstacle}" for x in tel.pairs],
-                                "yielding": np.array([float(x.yielding) for x in tel.pairs]),
-                                "slack_J": np.array([x.slack for x in tel.pairs]),
-                                "distance_m": np.array([x.distance_m for x in tel.pairs]),   # less the margin
-                                "position_margin_m": np.array([x.position_margin_m for x in tel.pairs]),
-                                "energy_limit_J": np.array([x.energy_limit_J for x in tel.pairs])})
+                                "pairs": pair_labels(pairs),
+                                "yielding": pair_column(pairs, "yielding").astype(float),
+                                "slack_J": pair_column(pairs, "slack").copy(),
+                                "distance_m": pair_column(pairs, "distance_m").copy(),   # less the margin
+                                "position_margin_m": pair_column(pairs, "position_margin_m").copy(),
+                                "energy_limit_J": pair_column(pairs, "energy_limit_J").copy()})
 
     def add_obstacle(self, topic: str, stamp_s: float, position) -> None:
         self.obstacles.append((topic, stamp_s, np.asarray(position, float)))

@@ -292,6 +292,9 @@ class TrackEstimates:
         self.all_tracking = bool(self.tracking.all())
         self.bounds_broken = rows[:, 10] > 0
 
+    def states(self) -> list[TrackState]:
+        return [_STATES[int(c)] for c in self.rows[:, 0].tolist()]
+
     @classmethod
     def of(cls, estimates) -> "TrackEstimates":
         """From TrackEstimate objects, in order."""
