@@ -300,8 +300,13 @@ class LWRPlant:
         pb.stepSimulation(physicsClientId=self.client)
         self.steps += 1
         nl = len(self.link_names)
-        for name, body in self.bodies().items():
-            pts = pb.getContactPoints(self.robot, body, physicsClientId=self.client)
+        bodies = self.bodies()
+        touching = {body: [] for body in bodies.values()}
+        for p in pb.getContactPoints(self.robot, physicsClientId=self.client):   # one query: every body
+            if p[2] in touching:          # as pair queries give them: the arm as body A, in their order
+                touching[p[2]].append(p)
+        for name, body in bodies.items():
+            pts = touching[body]
             self._contacts[name] = float(sum(p[9] for p in pts))
             per_link = np.zeros(nl)
             for p in pts:

@@ -158,3 +158,38 @@ def test_segments_moved_in_one_pass_sit_on_their_keypoints(plant):
     bad[5, 1] = np.nan
     with pytest.raises(ValueError, match=r"\['s5'\]: keypoints must be finite"):
         plant.move_segments(names, a, bad)
+
+
+def test_contacts_per_body_and_link_are_pybullets_own_per_pair_queries(robot, plant):
+    """The plant's contact figures after each step (per body; per body and link; an unseen body's
+    force vectors) equal PyBullet's contact points queried pair by pair (arm, body) after the
+    same step, to the bit: two spheres, an unseen sphere and a capsule pressed on the arm by
+    seeded random torques, bodies in contact and not, several links touched at once."""
+    rng = np.random.default_rng(21)
+    robot.update(Q0, np.zeros(7))
+    tip = robot.frame_kinematics(robot.frame_id("lwr_ee")).position
+    elbow = robot.frame_kinematics(robot.frame_id("lwr_link_4")).position
+    plant.add_obstacle("ball", 0.1, tip - [0.0, 0.0, 0.12])
+    plant.add_obstacle("far", 0.1, tip + [2.0, 0.0, 0.0])
+    plant.add_unseen("hand", 0.06, elbow + [0.0, 0.09, 0.0], 3000.0)
+    plant.add_segment("forearm", 0.05, 0.3)
+    plant.move_segments(["forearm"], (elbow + [0.1, -0.2, -0.1])[None], (tip + [0.0, -0.1, 0.0])[None])
+    nl = len(plant.link_names)
+    s = plant.state()
+    touched = set()
+    for k in range(400):
+        robot.update(s.q, s.qd)
+        s = plant.step(robot.nonlinear_effects(s.q, s.qd) + rng.normal(0.0, 15.0, 7))
+        for name, body in plant.bodies().items():
+            pts = pb.getContactPoints(plant.robot, body, physicsClientId=plant.client)
+            per_link = np.zeros(nl)
+            vec = np.zeros((nl, 3))
+            for p in pts:
+                per_link[p[3] + 1] += p[9]
+                vec[p[3] + 1] += p[9] * np.asarray(p[7])
+            assert np.array_equal(plant.link_contacts[name], per_link), (k, name)
+            assert plant._contacts[name] == float(sum(p[9] for p in pts))
+            if name == "hand":
+                assert np.array_equal(plant.contact_vectors[name], vec)
+            touched |= {(name, int(i)) for i in np.flatnonzero(per_link)}
+    assert {n for n, _ in touched} == {"ball", "hand", "forearm"} and len(touched) >= 4, touched
