@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +67,14 @@ class Telemetry:
     @property
     def solved(self) -> bool:
         return self.outcome is Outcome.SOLVED
+
+    def __reduce__(self):
+        """Pickled as its values in field order, without their names (the robot process sends
+        every period's)."""
+        return Telemetry, tuple(getattr(self, name) for name in _TELEMETRY_FIELDS)
+
+
+_TELEMETRY_FIELDS = tuple(f.name for f in fields(Telemetry))
 
 
 @dataclass

@@ -52,3 +52,29 @@ def test_a_period_and_its_contact_state_survive_the_pipe_exactly(rng):
         assert _same(getattr(c, f), getattr(back, f)), f
     for f in ("active", "reacting", "joint", "link", "loaded_joint", "loaded_link", "method"):
         assert getattr(c, f) == getattr(back, f), f
+
+
+def test_a_tick_telemetry_comes_back_field_for_field(rng):
+    """Telemetry pickles as its values in field order: every field comes back, the pairs (a
+    PairTable), the contact state and the conservative points among them."""
+    import dataclasses
+    from energy_safety_controller.controller import Telemetry
+    from energy_safety_controller.failsafe import Outcome
+    from energy_safety_controller.pair_telemetry import PAIR_VALUES, PairTable
+    c = ContactState(rng.normal(size=7), True, False, 2, "lwr_link_3", 2, "lwr_link_3", rng.normal(size=3),
+                     rng.normal(size=3), "pair", 0.5, math.nan)
+    pairs = PairTable(rng.normal(size=(3, len(PAIR_VALUES))), np.array([0, 4, 9]), np.array([0, 1, 1]),
+                      np.array([False, True, False]), ("a", "b", "c", "d", "e"), ("head", "hand"))
+    tel = Telemetry(0.25, pairs, Outcome.RELAXED, "rows relaxed", 7, 2, 3e-5, 0.1, 0.2, 1.5, 0.01, 0.02, 3, True,
+                    True, False, True, [0.1, 0.2], rng.normal(size=(4, 3)), ["'hand' broke its bound"], "2 pairs",
+                    c, [("a/hand", 140.0)], 2, 1)
+    back = pickle.loads(pickle.dumps(tel, protocol=pickle.HIGHEST_PROTOCOL))
+    assert isinstance(back, Telemetry)
+    for f in dataclasses.fields(Telemetry):
+        a, b = getattr(tel, f.name), getattr(back, f.name)
+        if isinstance(a, np.ndarray):
+            assert _same(a, b), f.name
+        elif isinstance(a, ContactState):
+            assert _same(a.residual_N_m, b.residual_N_m) and a.link == b.link, f.name
+        else:
+            assert a == b, f.name
