@@ -98,6 +98,25 @@ def _saturate(e: np.ndarray, limit: float) -> np.ndarray:
     return e if n <= limit else e * (limit / n)
 
 
+ROTATION_TOLERANCE = 1e-6   # |RᵀR − I| and |det R − 1| allowed in a target rotation
+
+
+def target_pose_problem(position, rotation) -> str | None:
+    """Why a target pose cannot be taken (not a finite 3-vector and a rotation matrix), or None."""
+    try:
+        p, R = np.asarray(position, float), np.asarray(rotation, float)
+    except (TypeError, ValueError) as e:
+        return f"target pose: not numbers ({e})"
+    if p.shape != (3,) or R.shape != (3, 3):
+        return f"target pose: expected a 3-vector and a 3×3 rotation, got shapes {p.shape} and {R.shape}"
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+        return f"target pose: non-finite position {p.tolist()} or rotation"
+    err = max(float(np.abs(R.T @ R - np.eye(3)).max()), abs(float(np.linalg.det(R)) - 1.0))
+    if err > ROTATION_TOLERANCE:
+        return f"target pose: the orientation is not a rotation matrix (off by {err:.3g})"
+    return None
+
+
 def trajectory_from_config(cfg: Config) -> PickAndPlace:
     wps = np.asarray(cfg["trajectory.waypoints_m"], float).reshape(-1, 3)
     rpy = np.asarray(cfg["trajectory.orientations_rpy_rad"], float).reshape(-1, 3)
@@ -300,10 +319,17 @@ class SafetyController:
                 out.append(why)
         return out
 
-    def set_target_pose(self, position, rotation) -> None:
-        """Hold a user-given pose instead of the pick-and-place (None: back to the trajectory)."""
-        self._target_override = None if position is None else (np.asarray(position, float),
-                                                               np.asarray(rotation, float))
+    def set_target_pose(self, position, rotation) -> str | None:
+        """Hold a user-given pose instead of the pick-and-place (None: back to the trajectory).
+        Returns None if taken, else why it was refused (target_pose_problem; fail-safe: the last
+        valid target is kept)."""
+        if position is None:
+            self._target_override = None
+            return None
+        why = target_pose_problem(position, rotation)
+        if why is None:   # copies: the caller may reuse its buffers
+            self._target_override = (np.array(position, float), np.array(rotation, float))
+        return why
 
     # -- the tick -------------------------------------------------------------------------------------
     def compute(self, t: float, q: np.ndarray, qd: np.ndarray,

@@ -92,7 +92,9 @@ class RobotSide:
             move_person(self.plant, self.sim_cfg, kp)
 
     def _target(self, p, R):
-        self.core.set_target_pose(p, R)
+        why = self.core.set_target_pose(p, R)
+        if why is not None:
+            self.warn(f"{why} (fail-safe: the last valid target kept)")
 
     def _config(self, cfg):
         self.core.request_config(cfg.subset(CONTROLLER))          # applied at the start of the next tick

@@ -81,10 +81,13 @@ def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ro
     (atomically) and publishes an obstacle far from where the node started it. Every tick's
     E_limit(d) is that of one set, never a mix (a half-applied config would mix them); both sets
     reach the loop; the obstacle does too, and the plant (the replica, from the recorded samples)
-    measures the distance the controller used."""
+    measures the distance the controller used. The run lasts until every request is answered,
+    then 1 s of robot time more, then SIGINT (60 s at most): under load (another test's worker
+    on the other core) 40 of the 60 answers came within a fixed 14 s run, and the last set was
+    never applied."""
     path = tmp_path / "run.npz"
     proc, log = control_node(tmp_path, "nearby_constrained",
-                             ["loop.duration_s:=14.0", f"loop.plant_log_path:={path}",
+                             ["loop.duration_s:=60.0", f"loop.plant_log_path:={path}",
                               "obstacles.max_speed_m_s:=[2.0]", "obstacles.max_acceleration_m_s2:=[10.0]"])
     node = rclpy.create_node("hammer")
     now = [0.0]
@@ -114,7 +117,10 @@ def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ro
         spin_until(node, lambda: all(f.done() for f in futures), 30.0, step=0.02)
         assert all(f.done() for f in futures), [k for k, f in enumerate(futures) if not f.done()]
         assert all(f.result().result.successful for f in futures), [f.result().result.reason for f in futures]
-        assert proc.wait(timeout=60) == 0, log.read_text()
+        answered = now[0]
+        assert spin_until(node, lambda: now[0] > answered + 1.0, 30.0), "the loop stopped"
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0, log.read_text()
     finally:
         stop(proc)
         node.destroy_node()

@@ -29,6 +29,40 @@ def test_target_pose_topic_path_holds_a_user_pose_measured_in_the_plant():
         plant.close()
 
 
+@pytest.mark.parametrize("bad", ["nan_position", "inf_rotation", "not_a_rotation", "wrong_shape"])
+def test_a_malformed_target_pose_is_refused_with_a_reason_and_the_task_goes_on(bad):
+    """set_target_pose refuses, with a one-line reason, a pose that is not a finite 3-vector and
+    a rotation matrix; the controller keeps its last valid target (here: the trajectory) and its
+    ticks stay solved, measured in the plant. A valid pose handed in a buffer the caller then
+    reuses is kept as it was handed in."""
+    ctrl = SafetyController(Config(CONTROLLER, {**TIP, "safety.enabled": False}))
+    plant = make_plant(Config(SIM), ctrl.config)
+    try:
+        p, R = np.array([0.55, -0.2, 0.4]), pin.rpy.rpyToMatrix(np.pi, 0.0, np.pi)
+        if bad == "nan_position":
+            p[1] = np.nan
+        elif bad == "inf_rotation":
+            R = R.copy(); R[0, 0] = np.inf
+        elif bad == "not_a_rotation":
+            R = 2.0 * R
+        else:
+            p = p[:2]
+        why = ctrl.set_target_pose(p, R)
+        assert isinstance(why, str) and "target pose" in why and "\n" not in why
+        s = plant.state()
+        for _ in range(200):
+            tau, tel = ctrl.compute(s.t_s, s.q, s.qd)
+            assert tel.solved and np.all(np.isfinite(tau)), tel.status
+            s = plant.step(tau)
+        buf_p, buf_R = np.array([0.55, -0.2, 0.4]), pin.rpy.rpyToMatrix(np.pi, 0.0, np.pi)
+        assert ctrl.set_target_pose(buf_p, buf_R) is None
+        buf_p[:] = np.nan                  # the caller's next message, in the same buffer
+        tau, tel = ctrl.compute(s.t_s, s.q, s.qd)
+        assert tel.solved and np.all(np.isfinite(tau))
+    finally:
+        plant.close()
+
+
 def test_a_new_config_applies_whole_at_the_next_tick():
     cfg = Config(CONTROLLER, {**TIP, "obstacles.initial_positions_m": [0.5, 0.0, 0.25]})
     ctrl = SafetyController(cfg)

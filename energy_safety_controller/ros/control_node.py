@@ -25,6 +25,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from .. import realtime
+from ..controller import target_pose_problem
 from ..failsafe import StatusWindow
 from ..params import COMPOSED, runtime_change_refused
 from ..robot_process import make_host
@@ -126,9 +127,10 @@ class ControlNode(Node):
 
     def _on_target(self, msg: PoseStamped):
         p, R = pose_target(msg)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+        why = target_pose_problem(p, R)
+        if why is not None:
             self.rejections["malformed"] += 1
-            self.get_logger().error("target pose: non-finite; ignored", throttle_duration_sec=2.0)
+            self.get_logger().error(f"{why}; ignored (the last valid target kept)", throttle_duration_sec=2.0)
             return
         self.host.send(("target", p, R))
 

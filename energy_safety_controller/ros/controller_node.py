@@ -177,7 +177,9 @@ class ControllerNode(Node):
             self.get_logger().warn(f"{why} (fail-safe: last valid sample kept)", throttle_duration_sec=2.0)
 
     def _on_target(self, msg: PoseStamped):
-        self.core.set_target_pose(*pose_target(msg))
+        why = self.core.set_target_pose(*pose_target(msg))
+        if why is not None:
+            self.get_logger().error(f"{why}; ignored (the last valid target kept)", throttle_duration_sec=2.0)
 
     def _on_joint_state(self, msg: JointState):
         t = stamp_to_s(msg.header.stamp)
