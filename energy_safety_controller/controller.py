@@ -809,7 +809,7 @@ class SafetyController:
         obstacles, pts = self.obstacles, self.safety_points
         no = len(obstacles)
         states = now.states()[:no]
-        seen = now.rows[:no, 0] != 0.0                         # not UNSEEN
+        seen = now.seen()[:no]
         live = nxt.tracking[:no] & enabled
         hat = [robot.point_jacobian(fid, off) for _, fid, off in pts] if live.any() else current
 

@@ -79,8 +79,16 @@ def estimate_margins(b: ObstacleBounds, sample_interval_s: float, horizon_s: flo
     from the velocity at its end; constant-velocity extrapolation over τ adds a_h·τ to the
     velocity error and ∫ a_h(h/2 + s) ds = a_h(hτ/2 + τ²/2) to the position error. Both are capped
     by what the speed bound allows (|v_true − v̂| ≤ v_h + |v̂|). Unknown velocity: δv = v_h.
+    Scalars, or arrays (one per track: `b` holding arrays of v_h and a_h; the same operations).
     """
     v_h, a_h = b.max_speed_m_s, b.max_acceleration_m_s2
+    if isinstance(horizon_s, np.ndarray):
+        tau = np.maximum(horizon_s, 0.0)
+        cap = v_h + speed_estimate_m_s
+        h = sample_interval_s
+        dv = np.where(velocity_known, np.minimum(a_h * (0.5 * h + tau), cap), v_h)
+        dp = np.where(velocity_known, np.minimum(a_h * (0.5 * h * tau + 0.5 * tau * tau), cap * tau), v_h * tau)
+        return dv, dp
     tau = max(horizon_s, 0.0)
     if not velocity_known:
         return v_h, v_h * tau
@@ -262,11 +270,9 @@ def estimate_tracks(S: np.ndarray, t_s: float) -> np.ndarray:
         age = np.maximum(np.where(has, t_s - stamp, 0.0), 0.0)
         stale = has & (age > timeout) & (v_h > 0.0)
         tracking = has & ~stale
-        cap = v_h + speed
-        half_h = 0.5 * h
-        dv = np.where(known, np.minimum(a_h * (half_h + age), cap), v_h) + resid        # estimate_margins
-        dp = np.where(known, np.minimum(a_h * (half_h * age + 0.5 * age * age), cap * age), v_h * age) \
-            + resid * age
+        dv, dp = estimate_margins(ObstacleBounds(v_h, a_h), h, age, known, speed)
+        dv = dv + resid
+        dp = dp + resid * age
         dv_due = np.where(age < h, due, dv)
     out = np.empty((len(S), len(ESTIMATE_COLUMNS)))
     out[:, 0] = np.where(tracking, 1.0, np.where(stale, 2.0, 0.0))
@@ -291,6 +297,10 @@ class TrackEstimates:
         self.margins = rows[:, 7:10]          # δp, δv, δv once the next sample is due
         self.all_tracking = bool(self.tracking.all())
         self.bounds_broken = rows[:, 10] > 0
+
+    def seen(self) -> np.ndarray:
+        """Tracks with a position (tracking or stale, not UNSEEN)."""
+        return self.rows[:, 0] != 0.0
 
     def states(self) -> list[TrackState]:
         return [_STATES[int(c)] for c in self.rows[:, 0].tolist()]
