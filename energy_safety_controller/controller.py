@@ -7,7 +7,6 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from .dynamics import CompiledRobotModel, RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along, solve_spd
 from .pair_telemetry import PairTable, PairTelemetry
@@ -90,12 +89,6 @@ class TickTiming:
     @property
     def total(self) -> float:
         return self.model + self.rows + self.assembly + self.solve + self.telemetry
-
-
-def _saturate(e: np.ndarray, limit: float) -> np.ndarray:
-    """Scale e down to norm `limit`, keeping its direction."""
-    n = math.sqrt(float(e @ e))
-    return e if n <= limit else e * (limit / n)
 
 
 ROTATION_TOLERANCE = 1e-6   # |RᵀR − I| and |det R − 1| allowed in a target rotation
@@ -442,15 +435,10 @@ class SafetyController:
             zero = np.zeros(3)
             ref.position, ref.rotation = p_ref, R_ref
             ref.velocity = ref.acceleration = ref.angular_velocity = ref.angular_acceleration = zero
-        twist = fk.jacobian @ qd
-        e_p = ref.position - fk.position
-        e_o = pin.log3(ref.rotation @ fk.rotation.T)
-        tel.position_error_m = math.sqrt(float(e_p @ e_p))
-        tel.orientation_error_rad = math.sqrt(float(e_o @ e_o))
-        tel.error_saturated = (tel.position_error_m > cfg["task.max_position_error_m"]
-                               or tel.orientation_error_rad > cfg["task.max_orientation_error_rad"])
-        e_p = _saturate(e_p, cfg["task.max_position_error_m"])
-        e_o = _saturate(e_o, cfg["task.max_orientation_error_rad"])
+        kernels, max_p, max_o = self.qp.kernels, cfg["task.max_position_error_m"], cfg["task.max_orientation_error_rad"]
+        e_p, e_o, tel.position_error_m, tel.orientation_error_rad = kernels.task_errors(
+            ref.position, ref.rotation, fk.position, fk.rotation, max_p, max_o)
+        tel.error_saturated = tel.position_error_m > max_p or tel.orientation_error_rad > max_o
         push = self._push_scale(M, fk, e_p, e_o)
         if push < 1.0:
             e_p, e_o, tel.error_saturated = push * e_p, push * e_o, True
@@ -458,20 +446,17 @@ class SafetyController:
         # reference slows to a stop and waits for the arm instead of running away from it, then
         # resumes — time scaling with rate r (first order, TASK_RATE_TAU_S): the reference's
         # velocity scales by r and its acceleration by r².
+        rate = 1.0
         if cfg["task.pause_when_blocked"]:
             target = 0.0 if tel.error_saturated else self._approach_rate(t, fk.position, ref.velocity)
             self.task_rate += (target - self.task_rate) * min(1.0, self.dt / TASK_RATE_TAU_S)
-            if self.task_rate < 1.0:
-                r = self.task_rate
-                ref.velocity, ref.angular_velocity = r * ref.velocity, r * ref.angular_velocity
-                ref.acceleration, ref.angular_acceleration = r * r * ref.acceleration, r * r * ref.angular_acceleration
+            rate = min(self.task_rate, 1.0)
             if target == 1.0 and self.task_rate > 1.0 - 1e-6:
                 self.task_rate = 1.0
         tel.waypoint, tel.dwelling = ref.waypoint, ref.dwelling
-        return np.concatenate([
-            ref.acceleration + cfg["task.kd_position"] * (ref.velocity - twist[:3]) + cfg["task.kp_position"] * e_p,
-            ref.angular_acceleration + cfg["task.kd_orientation"] * (ref.angular_velocity - twist[3:])
-            + cfg["task.kp_orientation"] * e_o])
+        return kernels.task_acceleration(ref.acceleration, ref.velocity, ref.angular_acceleration, ref.angular_velocity,
+                                         fk.jacobian, qd, e_p, e_o, cfg["task.kp_position"], cfg["task.kd_position"],
+                                         cfg["task.kp_orientation"], cfg["task.kd_orientation"], rate)
 
     def _solve(self, t, q, qd, M, b, b_predicted, fk, acc, tau_ref, continuity, posture, tel, t_start):
         """The rows (joint limits one step ahead, energy and force rows at the predicted state)

@@ -28,6 +28,7 @@ from .failsafe import Outcome, brake_torque
 from .relaxation import DAQP_SOLVED, daqp_failure, daqp_solve, relax
 from .safety import (AUTHORITY_M_S, FLOOR_SLACK_M_S, EnergyRow, arm_pairs, max_approach_speed,  # noqa: F401 - EnergyRow is part of the QP API
                      point_pairs, signed_indicator)
+from .task import task_acceleration, task_errors
 from .tracks import estimate_tracks
 
 INF = np.inf
@@ -598,6 +599,8 @@ class Kernels:
     daqp_signed: object                 # as daqp_signed
     arm_pairs: object                   # as safety.arm_pairs
     estimate_tracks: object             # as tracks.estimate_tracks
+    task_errors: object                 # as task.task_errors
+    task_acceleration: object           # as task.task_acceleration
 
 
 def daqp_signed(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows):
@@ -609,12 +612,13 @@ def daqp_signed(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows)
 
 
 PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify, point_pairs, daqp_signed,
-                         arm_pairs, estimate_tracks)
+                         arm_pairs, estimate_tracks, task_errors, task_acceleration)
 
 
 def load_kernels(name: str) -> Kernels:
-    """`python` (this module's functions, the reference) or `compiled` (src/tick_kernels.cpp,
-    the same arithmetic in C++ with Eigen; test_kernels holds them equal)."""
+    """`python` (the Python functions, the reference) or `compiled` (src/tick_kernels.cpp, and
+    src/arm_model.cpp's task kernels: the same arithmetic in C++ with Eigen; test_kernels and
+    test_task hold them equal)."""
     if name == "python":
         return PYTHON_KERNELS
     if name != "compiled":
@@ -625,9 +629,16 @@ def load_kernels(name: str) -> Kernels:
         raise RuntimeError(f"solver.kernels is 'compiled' but the extension energy_safety_controller._tick_kernels "
                            f"is not built ({e}); build the package (make install, colcon build) or set "
                            "solver.kernels: python") from None
+    try:
+        from . import _arm_model as am  # noqa: PLC0415 - the task's kernels
+    except ImportError as e:
+        raise RuntimeError(f"solver.kernels is 'compiled' but the compiled model stage energy_safety_controller._arm_model "
+                           f"is not built ({e}); build the package (make install, colcon build) or set "
+                           "solver.kernels: python") from None
     return Kernels("compiled", partial(_compiled_joint_bounds, ck), partial(_compiled_data_valid, ck),
                    partial(_compiled_assemble, ck), partial(_compiled_verify, ck), partial(_compiled_point_pairs, ck),
-                   partial(_compiled_daqp_signed, ck), partial(_compiled_arm_pairs, ck), ck.estimate_tracks)
+                   partial(_compiled_daqp_signed, ck), partial(_compiled_arm_pairs, ck), ck.estimate_tracks,
+                   am.task_errors, am.task_acceleration)
 
 
 def _compiled_joint_bounds(ck, q, qd, dt, q_lower, q_upper, qd_limit, braking_acceleration):

@@ -13,8 +13,11 @@
 //                         spheres are farther apart than d_max + δp culled first), and for those within
 //                         d_max the witnesses, unit normal and g = J_Cᵀ n (the reference:
 //                         collision.PairQueries and RobotGeometry.normal_jacobians, in whole_arm)
+//   task_errors, task_acceleration   the Cartesian task's pose errors (Pinocchio's log3) and the PD's
+//                         acceleration (the reference: task.py)
 // (LOCAL_WORLD_ALIGNED throughout, as the reference.)
 #include <pinocchio/multibody.hpp>
+#include <pinocchio/spatial.hpp>
 #include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
@@ -346,6 +349,34 @@ class ArmModel {
   std::vector<coal::ComputeDistance> queries_;   // object-major, every part; they keep the shapes by pointer
 };
 
+// task.saturate: e scaled down to norm `limit` (n = |e|), its direction kept
+Eigen::Vector3d saturate(const Eigen::Vector3d& e, double limit, double n) { return n <= limit ? e : Eigen::Vector3d(e * (limit / n)); }
+
+// task.task_errors: (e_p, e_o saturated, |e_p|, |e_o|), e_o = log3(R_ref Rᵀ)
+py::tuple task_errors(const Eigen::Vector3d& p_ref, const Mat3& R_ref, const Eigen::Vector3d& position,
+                      const Mat3& rotation, double max_position_error_m, double max_orientation_error_rad) {
+  const Eigen::Vector3d e_p = p_ref - position;
+  const Eigen::Vector3d e_o = pin::log3(Eigen::Matrix3d(R_ref * rotation.transpose()));
+  const double n_p = std::sqrt(e_p.dot(e_p)), n_o = std::sqrt(e_o.dot(e_o));
+  return py::make_tuple(saturate(e_p, max_position_error_m, n_p), saturate(e_o, max_orientation_error_rad, n_o),
+                        n_p, n_o);
+}
+
+// task.task_acceleration: [r² a_ref + kd (r v_ref − J_v q̇) + kp e_p; the same, angular]
+Eigen::Matrix<double, 6, 1> task_acceleration(const Eigen::Vector3d& a_ref, const Eigen::Vector3d& v_ref,
+                                              const Eigen::Vector3d& dw_ref, const Eigen::Vector3d& w_ref,
+                                              const Eigen::Ref<const RowMat>& jacobian, const CVec& qd,
+                                              const Eigen::Vector3d& e_p, const Eigen::Vector3d& e_o, double kp,
+                                              double kd, double kp_o, double kd_o, double rate) {
+  require(jacobian.rows() == 6 && jacobian.cols() == qd.size(), "task_acceleration: a 6 x nv Jacobian and nv velocities");
+  const Eigen::Matrix<double, 6, 1> twist = jacobian * qd;
+  const double r2 = rate * rate;
+  Eigen::Matrix<double, 6, 1> acc;
+  acc.head<3>() = r2 * a_ref + kd * (rate * v_ref - twist.head<3>()) + kp * e_p;
+  acc.tail<3>() = r2 * dw_ref + kd_o * (rate * w_ref - twist.tail<3>()) + kp_o * e_o;
+  return acc;
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_arm_model, m) {
@@ -374,4 +405,9 @@ PYBIND11_MODULE(_arm_model, m) {
       .def("set_parts", &ArmModel::set_parts, py::arg("radii"), py::arg("capsule"))
       .def("arm_pairs", &ArmModel::arm_pairs, py::arg("live"), py::arg("a"), py::arg("b"), py::arg("position_margins"),
            py::arg("d_max"));
+  m.def("task_errors", &task_errors, py::arg("p_ref"), py::arg("R_ref"), py::arg("position"), py::arg("rotation"),
+        py::arg("max_position_error_m"), py::arg("max_orientation_error_rad"));
+  m.def("task_acceleration", &task_acceleration, py::arg("a_ref"), py::arg("v_ref"), py::arg("dw_ref"),
+        py::arg("w_ref"), py::arg("jacobian"), py::arg("qd"), py::arg("e_p"), py::arg("e_o"), py::arg("kp"),
+        py::arg("kd"), py::arg("kp_o"), py::arg("kd_o"), py::arg("rate"));
 }
