@@ -1,6 +1,7 @@
 """PyBullet stand-in for the LWR4 under pure torque control, fixed step, semi-implicit Euler."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 
@@ -82,6 +83,7 @@ class LWRPlant:
         n = len(self.joints)
         self.torque_limit = np.array([pb.getJointInfo(self.robot, j, physicsClientId=c)[10]
                                       for j in self.joints])
+        self._torque_limits = self.torque_limit.tolist()
         # the URDF's limits (the robot side's own check of a held command; PyBullet's stops are released)
         self.position_lower, self.position_upper, self.velocity_limit = (
             np.array(col, float) for col in zip(*(urdf_limits[j] for j in self.joints)))
@@ -285,18 +287,20 @@ class LWRPlant:
                           self._tau.copy(), self._tau_cmd.copy(), np.array([self._contacts[n] for n in self.bodies()]))
 
     def step(self, tau_cmd) -> PlantState:
-        """Apply clip(τ_cmd) for one step; PyBullet ignores URDF effort limits, so we clip here."""
-        tau_cmd = np.asarray(tau_cmd, float)
-        if tau_cmd.shape != (len(self.joints),) or not np.all(np.isfinite(tau_cmd)):
+        """Apply clip(τ_cmd) for one step; PyBullet ignores URDF effort limits, so we clip here.
+        (On Python floats: numpy's per-call cost on 7 numbers is most of a step's own time.)"""
+        tau_cmd = np.array(tau_cmd, float)
+        values = tau_cmd.tolist() if tau_cmd.shape == (len(self.joints),) else None
+        if values is None or not all(map(math.isfinite, values)):
             raise ValueError(f"torque command must be {len(self.joints)} finite values, got {tau_cmd}")
-        self._tau_cmd = tau_cmd.copy()
-        self._tau = np.clip(tau_cmd, -self.torque_limit, self.torque_limit)
-        tau = self._tau
-        if np.any(self.mismatch.viscous_N_m_s_rad):   # unmodelled: not in the torque reported applied
+        self._tau_cmd = tau_cmd
+        forces = [min(max(x, -lim), lim) for x, lim in zip(values, self._torque_limits)]   # np.clip's values
+        self._tau = np.array(forces)
+        if self.mismatch.viscous_N_m_s_rad.any():   # unmodelled: not in the torque reported applied
             qd = np.array([s[1] for s in pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)])
-            tau = tau - self.mismatch.viscous_N_m_s_rad * qd
+            forces = (self._tau - self.mismatch.viscous_N_m_s_rad * qd).tolist()
         pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL,
-                                     forces=tau.tolist(), physicsClientId=self.client)
+                                     forces=forces, physicsClientId=self.client)
         pb.stepSimulation(physicsClientId=self.client)
         self.steps += 1
         nl = len(self.link_names)
