@@ -219,7 +219,7 @@ def dense(pb, w, dt):
          + w.damping_weight * w.damping_gain * pb.qd)
     if pb.posture_acceleration is not None:
         c = c - w.damping_weight * pb.posture_acceleration
-    rows = StackedRows(pb.energy_rows, n)
+    rows = StackedRows.of(pb.energy_rows, n)
     A = np.vstack([np.eye(n), pb.M, rows.G])
     lo = np.concatenate([pb.joint_lower, -pb.torque_limit - pb.b, np.full(len(rows.a), -np.inf)])
     hi = np.concatenate([pb.joint_upper, pb.torque_limit - pb.b, rows.upper(dt)])

@@ -628,9 +628,12 @@ class SafetyController:
             if not tel.conservative:
                 return StackedRows.concatenate([rows, _inactive_rows(pad + len(extra), robot.nv), force, force_pad])
             return StackedRows.concatenate([rows, _inactive_rows(pad, robot.nv), extra, force, force_pad])
-        rows = self._point_rows(qd, M, M_hat, current, now, nxt, tel) + extra
+        pairs = StackedRows.of(self._point_rows(qd, M, M_hat, current, now, nxt, tel), robot.nv)
         force = self._point_force_rows(qd, M_hat, nxt, tel) if enabled else []
-        return rows + force + [_INACTIVE_ROW(robot.nv)] * (self.n_force_rows - len(force))
+        if not tel.conservative and not force:   # the common tick: the pairs, then rows that bind nothing
+            return StackedRows.concatenate([pairs, _inactive_rows(len(extra) + self.n_force_rows, robot.nv)])
+        return StackedRows.concatenate([pairs, StackedRows.of(extra, robot.nv), StackedRows(force, robot.nv),
+                                        _inactive_rows(self.n_force_rows - len(force), robot.nv)])
 
     def _point_force_rows(self, qd, M_hat, nxt, tel) -> list[EnergyRow]:
         """Points mode: the quasi-static force rows (as _force_rows) of the (point, obstacle) pairs
@@ -653,6 +656,9 @@ class SafetyController:
             if g.distance_m <= reach:
                 near.append((g.distance_m, name, robot.model.frames[fid].parentJoint - 1, Jv.T @ g.direction,
                              g.direction, p_hat, j))
+        if not near:
+            self._perceived = _no_perceived_pairs(robot.nv)
+            return []
         near.sort(key=lambda x: x[0])
         self._perceived = PerceivedPairs(tuple(x[1] for x in near), np.array([x[2] for x in near], int),
                                          np.array([x[3] for x in near]).reshape(-1, robot.nv),
@@ -749,7 +755,7 @@ class SafetyController:
         names = ", ".join(f"'{tel.pairs[k].frame}/{tel.pairs[k].obstacle}' {slack[k]:.3g} J" for k in over[:3])
         return f"; rows relaxed: {names}" + (f" and {over.size - 3} more" if over.size > 3 else "")
 
-    def _point_rows(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow]:
+    def _point_rows(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow] | StackedRows:
         """Points mode (the paper): each safety point against each sphere obstacle (pair k =
         point f, obstacle j: k = f·O + j). With the compiled kernels, or from BATCH_MIN_PAIRS
         pairs on, all pairs at once (_point_rows_batch, the kernels' point_pairs: the same
@@ -787,8 +793,8 @@ class SafetyController:
                                       equivalent_mass(M_hat, Jv, g.direction), E))
         return rows
 
-    def _point_rows_batch(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow]:
-        """_point_rows, every pair at once (the kernels' point_pairs)."""
+    def _point_rows_batch(self, qd, M, M_hat, current, now, nxt, tel) -> StackedRows:
+        """_point_rows, every pair at once (the kernels' point_pairs), stacked."""
         robot, cfg = self.robot, self.config
         enabled = cfg["safety.enabled"]
         obstacles, pts = self.obstacles, self.safety_points
@@ -818,11 +824,11 @@ class SafetyController:
                                                states[j].value, dv[j], dp[j], k, m_k, S_robot))
             else:
                 tel.pairs.append(_unseen_pair(pts[f][0], obstacles[j].name, states[j], k))
-        inactive = _INACTIVE_ROW(robot.nv)
         if not live.any():
-            return [inactive] * len(self._pair_fj)
-        a, m, E = a.tolist(), m.tolist(), E.tolist()
-        return [EnergyRow(G[k], a[k], m[k], E[k]) if live[j] else inactive for k, j in enumerate(self._pair_obstacle.tolist())]
+            return _inactive_rows(len(self._pair_fj), robot.nv)
+        used = live[self._pair_obstacle]      # a pair's row binds while its obstacle is tracked
+        return StackedRows.from_arrays(np.where(used[:, None], G, 0.0), np.where(used, a, 0.0), np.where(used, m, 1.0),
+                                       np.where(used, E, math.inf), ~used)   # the others as _INACTIVE_ROW
 
 
 def _unseen_pair(frame: str, obstacle: str, state: TrackState, index: int) -> PairTelemetry:

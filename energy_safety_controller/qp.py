@@ -161,6 +161,11 @@ class StackedRows:
     def __len__(self) -> int:
         return len(self.a)
 
+    def __iter__(self):
+        """Each row as an EnergyRow of its own (a copy: the stack is not changed through it)."""
+        for g, a, m, E, linear in zip(self.G, self.a.tolist(), self.mass.tolist(), self.E.tolist(), self.linear.tolist()):
+            yield EnergyRow(g.copy(), a, m, E, linear)
+
     def replace(self, E: np.ndarray) -> StackedRows:
         """The same rows with other limits (the other arrays are shared)."""
         out = StackedRows.__new__(StackedRows)

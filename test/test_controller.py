@@ -96,7 +96,7 @@ def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch
     controller.BATCH_MIN_PAIRS on, and always with the compiled kernels: the same rows and
     telemetry as pair by pair, with tracked, unseen and stale obstacles (random states)."""
     import energy_safety_controller.controller as ctl
-    from energy_safety_controller.qp import TorqueQP
+    from energy_safety_controller.qp import StackedRows, TorqueQP
     names = ["a", "b", "c"]
     cfg = Config(CONTROLLER, {"safety.coverage": "points", "safety.frames": ["lwr_ee", "lwr_link_5", "lwr_link_3"],
                               "safety.control_points_m": [0.0, 0.0, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0],
@@ -139,10 +139,10 @@ def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch
                       "speed_margin_m_s", "position_margin_m", "robot_indicator_J"):
                 assert getattr(pb_, f) == pytest.approx(getattr(ps_, f), rel=1e-12, abs=1e-15, nan_ok=True), f
             compared[ps_.track] = compared.get(ps_.track, 0) + 1
-        for rb, rs in zip(rows[id(batch.qp)], rows[id(single.qp)], strict=True):
-            assert np.allclose(rb.g, rs.g, rtol=1e-12, atol=1e-15) and rb.linear == rs.linear
-            for f in ("a", "equivalent_mass_kg", "energy_limit_J"):
-                assert getattr(rb, f) == pytest.approx(getattr(rs, f), rel=1e-12, abs=1e-15), f
+        rb, rs = (StackedRows.of(rows[id(c.qp)], 7) for c in (batch, single))
+        for f in ("G", "a", "mass", "E"):
+            np.testing.assert_allclose(getattr(rb, f), getattr(rs, f), rtol=1e-12, atol=1e-15, err_msg=f)
+        assert np.array_equal(rb.linear, rs.linear) and np.array_equal(rb.active, rs.active)
     assert min(compared.values()) > 100, compared   # every track state was compared
 
 

@@ -59,6 +59,7 @@ def random_problems(robot, rng, n_states, indicator):
         except _Captured:
             pass
         pb = box["pb"]
+        pb.energy_rows = list(pb.energy_rows)   # as EnergyRow objects: the references and the faults below take rows one by one
         pb.task_acceleration = pb.task_acceleration + rng.normal(0, 5.0, 6)
         zone = Zone(ctrl.last_telemetry.pairs[0].zone)
         out.append((pb, box["w"], zone))
@@ -568,3 +569,20 @@ def test_rows_that_conflict_only_at_the_solvers_tolerance_are_relaxed_not_braked
     assert res.outcome is Outcome.RELAXED, res.status
     assert res.energy_slack.max() <= 1e-5
     assert np.all(np.abs(res.tau) <= pb.torque_limit + 1e-9)
+
+
+def test_stacked_rows_give_back_the_rows_they_were_stacked_from_as_copies(rng):
+    rows = [EnergyRow(rng.normal(size=7), float(rng.normal()), float(rng.uniform(0.1, 5.0)),
+                      float(rng.choice([math.inf, rng.uniform(0.0, 1.0)])), bool(rng.random() < 0.5)) for _ in range(9)]
+    stacked = StackedRows.of(rows, 7)
+    back = list(stacked)
+    assert len(back) == len(stacked) == 9
+    for r, b in zip(rows, back):
+        np.testing.assert_array_equal(r.g, b.g)
+        assert (r.a, r.equivalent_mass_kg, r.energy_limit_J, r.linear) == (b.a, b.equivalent_mass_kg, b.energy_limit_J, b.linear)
+    back[0].g[:] = np.nan
+    back[0].a = np.nan
+    assert np.isfinite(stacked.G).all() and np.isfinite(stacked.a).all()   # the stack is its own
+    again = StackedRows.of(back[1:], 7)
+    for name in StackedRows.__slots__:
+        np.testing.assert_array_equal(getattr(again, name), getattr(stacked, name)[1:])
