@@ -159,18 +159,28 @@ def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ro
 
 @pytest.mark.wall_clock
 def test_malformed_inputs_are_refused_in_the_executor_and_never_reach_the_loop(ros, tmp_path):
-    """NaN and infinite points, a foreign frame, a stale stamp: refused with a reason in the executor
-    thread (the node's rejection count), never handed to the loop (its tracks count no rejection),
-    the loop runs on."""
+    """NaN and infinite points, a foreign frame, a stale stamp, and target poses in a foreign frame,
+    with the unset (0, 0, 0, 0) quaternion and with a NaN position: refused with a reason in the
+    executor thread (the node's rejection count), never handed to the loop (its tracks count no
+    rejection, the task never leaves its reference), the loop runs on."""
     from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
     path = tmp_path / "run.npz"
     proc, log = control_node(tmp_path, "nearby_constrained", ["loop.duration_s:=6.0", f"loop.plant_log_path:={path}"])
     node = Listener({"/diagnostics": DiagnosticArray, "/clock": Clock})
     pub = node.create_publisher(PointStamped, "obstacle", 10)
+    targets = node.create_publisher(PoseStamped, "control_node/target_pose", 10)
     try:
         wait_ready(proc, log)
         assert spin_until(node, lambda: len(node.msgs["/clock"]) > 10, 30.0)
         t = node.msgs["/clock"][-1].clock
+        for frame, xyz, w in (("world", (0.0, 0.6, 0.2), 1.0), ("lwr_base_link", (0.0, 0.6, 0.2), 0.0),
+                              ("lwr_base_link", (float("nan"), 0.6, 0.2), 1.0)):
+            m = PoseStamped()         # far from the task's path: were one tracked, the PD error would saturate
+            m.header.frame_id = frame
+            m.pose.position.x, m.pose.position.y, m.pose.position.z = xyz
+            m.pose.orientation.w = w
+            targets.publish(m)
         for xyz, frame, dt in (((float("nan"), 0.0, 0.3), "lwr_base_link", 0.0), ((float("inf"), 0.0, 0.3), "lwr_base_link", 0.0),
                                ((0.6, 1.15, 0.3), "world", 0.0), ((0.6, 1.15, 0.3), "lwr_base_link", 50.0)):
             m = PointStamped()
@@ -186,7 +196,7 @@ def test_malformed_inputs_are_refused_in_the_executor_and_never_reach_the_loop(r
                         return kv
             return None
         assert spin_until(node, lambda: refused() is not None and refused()["inputs rejected"] ==
-                          "{'malformed': 2, 'off_clock_or_frame': 2}", 20.0), refused()
+                          "{'malformed': 5, 'off_clock_or_frame': 2}", 20.0), refused() and refused()["inputs rejected"]
         kv = refused()
         assert "obstacle rejected_nonfinite" not in kv          # the loop's track never saw them
         assert proc.wait(timeout=60) == 0, log.read_text()
@@ -195,8 +205,11 @@ def test_malformed_inputs_are_refused_in_the_executor_and_never_reach_the_loop(r
         node.destroy_node()
     text = log.read_text()
     assert "non-finite sample" in text and "frame 'world' rejected" in text   # the next of each: throttled
+    assert "target pose: frame 'world' rejected" in text
     r = load_run(path)
     assert len(r["t"]) >= 5900 and np.all(np.isfinite(r["q"]))
+    err = np.array([s["position_error_m"] for s in r["solver"]], float)
+    assert np.nanmax(err) < 0.01, np.nanmax(err)    # on its reference (1e-5 m in process): no target was tracked
 
 
 @pytest.mark.wall_clock

@@ -102,3 +102,33 @@ def test_the_observer_residual_and_the_contact_go_out_with_units():
     assert kv["contact_force_N"].startswith("40.1 [+3.0, -40.0, +0.0]")
     assert kv["contact_on_or_beyond_link"] == "lwr_link_3"   # what r shows; contact_link is the estimate
     assert {v.key: v.value for v in contact_values(Telemetry(0.0, contact=ContactState(np.zeros(7))))}["contact"] == "no"
+
+
+def _pose_msg(frame, xyz=(0.5, 0.0, 0.4), wxyz=(1.0, 0.0, 0.0, 0.0)):
+    from geometry_msgs.msg import PoseStamped
+    m = PoseStamped()
+    m.header.frame_id = frame
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = xyz
+    o = m.pose.orientation
+    o.w, o.x, o.y, o.z = wxyz
+    return m
+
+
+def test_a_target_pose_message_is_taken_in_the_base_frame_with_a_unit_quaternion_else_refused():
+    """The frame is the base frame (a target in another frame would be tracked as if it were in it),
+    and the quaternion is unit to QUATERNION_NORM_TOLERANCE (normalised): the unset (0, 0, 0, 0)
+    and a quaternion of another norm are refused with a reason, not normalised into a rotation."""
+    from energy_safety_controller.ros.ros_common import QUATERNION_NORM_TOLERANCE, pose_target
+    h = 2 ** -0.5
+    p, R, why = pose_target(_pose_msg("lwr_base_link", wxyz=(h, 0.0, 0.0, h * (1 + 1e-6))), "lwr_base_link")
+    assert why is None and np.array_equal(p, [0.5, 0.0, 0.4])
+    np.testing.assert_allclose(R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-6)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    for frame, wxyz, says in (("world", (1.0, 0.0, 0.0, 0.0), "frame 'world' rejected"),
+                              ("", (1.0, 0.0, 0.0, 0.0), "frame '' rejected"),
+                              ("lwr_base_link", (0.0, 0.0, 0.0, 0.0), "quaternion norm 0"),
+                              ("lwr_base_link", (2.0, 0.0, 0.0, 0.0), "quaternion norm 2"),
+                              ("lwr_base_link", (1.0 + 3 * QUATERNION_NORM_TOLERANCE, 0.0, 0.0, 0.0), "quaternion norm"),
+                              ("lwr_base_link", (float("nan"), 0.0, 0.0, 1.0), "quaternion norm nan")):
+        p, R, why = pose_target(_pose_msg(frame, wxyz=wxyz), "lwr_base_link")
+        assert p is None and R is None and why is not None and says in why and "\n" not in why, (frame, wxyz, why)

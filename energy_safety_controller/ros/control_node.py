@@ -126,8 +126,8 @@ class ControlNode(Node):
             self.recorder.add_keypoints(cfg["human.topic"], stamp, kp)
 
     def _on_target(self, msg: PoseStamped):
-        p, R = pose_target(msg)
-        why = target_pose_problem(p, R)
+        p, R, why = pose_target(msg, self.startup["base_frame"])
+        why = why or target_pose_problem(p, R)
         if why is not None:
             self.rejections["malformed"] += 1
             self.get_logger().error(f"{why}; ignored (the last valid target kept)", throttle_duration_sec=2.0)

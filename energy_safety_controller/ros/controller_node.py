@@ -177,7 +177,8 @@ class ControllerNode(Node):
             self.get_logger().warn(f"{why} (fail-safe: last valid sample kept)", throttle_duration_sec=2.0)
 
     def _on_target(self, msg: PoseStamped):
-        why = self.core.set_target_pose(*pose_target(msg))
+        p, R, why = pose_target(msg, self.base_frame)
+        why = why or self.core.set_target_pose(p, R)
         if why is not None:
             self.get_logger().error(f"{why}; ignored (the last valid target kept)", throttle_duration_sec=2.0)
 

@@ -1,6 +1,7 @@
 """ROS glue shared by the nodes: schema → declared parameters, message ↔ numpy, QoS."""
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -239,12 +240,24 @@ def keypoint_array(msg) -> np.ndarray:
     return np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses], float).reshape(-1, 3)
 
 
-def pose_target(msg):
-    """(position, rotation matrix) of a PoseStamped; the quaternion normalised."""
+QUATERNION_NORM_TOLERANCE = 1e-3   # a target's |‖q‖ − 1| taken (then normalised); beyond it refused
+
+
+def pose_target(msg, base_frame: str):
+    """(position, rotation matrix, None) of a PoseStamped target in `base_frame`, its quaternion
+    normalised; or (None, None, why): another frame (it would be tracked as if in the base frame),
+    or a quaternion off unit norm by more than QUATERNION_NORM_TOLERANCE (the unset (0, 0, 0, 0)
+    among them: Eigen would turn it into the identity)."""
     import pinocchio as pin  # noqa: PLC0415
+    if msg.header.frame_id != base_frame:
+        return None, None, f"target pose: frame '{msg.header.frame_id}' rejected; publish targets in '{base_frame}'"
     o, p = msg.pose.orientation, msg.pose.position
+    norm = math.sqrt(o.w * o.w + o.x * o.x + o.y * o.y + o.z * o.z)
+    if not abs(norm - 1.0) <= QUATERNION_NORM_TOLERANCE:
+        return None, None, (f"target pose: quaternion norm {norm:.6g}, expected 1 ± {QUATERNION_NORM_TOLERANCE:g} "
+                            "((0, 0, 0, 0) is an unset orientation)")
     R = pin.Quaternion(o.w, o.x, o.y, o.z).normalized().toRotationMatrix()
-    return np.array([p.x, p.y, p.z]), R
+    return np.array([p.x, p.y, p.z]), R, None
 
 
 def s_to_stamp(t: float, msg_stamp) -> None:
