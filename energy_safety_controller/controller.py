@@ -808,8 +808,12 @@ class SafetyController:
             return np.array([p for p, _ in points]), np.array([J for _, J in points])
 
         def where(estimates, ok):   # an obstacle not used stands at the origin (its pairs' values unused)
+            if every:               # the common tick: every obstacle used
+                return estimates.position[:no], estimates.velocity[:no]
             return (np.where(ok[:, None], estimates.position[:no], 0.0),
                     np.where(ok[:, None], estimates.velocity[:no], 0.0))
+
+        every = enabled and nxt.all_tracking   # tracked at t + δt: seen at t too
 
         dp, dv = nxt.margins[:no, 0], nxt.margins[:no, 1]
         cols, G, a, m, E, _, _ = self.qp.kernels.point_pairs(
