@@ -454,8 +454,14 @@ def _clarabel_qp(P, c, A, b, k_eq=0):
                                  [clarabel.NonnegativeConeT(len(b))], s).solve()
     if "Infeasible" in str(sol.status):
         return None
+    if str(sol.status) == "InsufficientProgress":   # stalled short of its tolerances: its x is no verdict
+        raise NoVerdict(f"Clarabel: {sol.status} (residuals {sol.r_prim:.1e}, {sol.r_dual:.1e})")
     assert str(sol.status) in ("Solved", "AlmostSolved"), sol.status
     return np.array(sol.x)
+
+
+class NoVerdict(Exception):
+    """The reference solver stopped without a solution to compare with (as Gurobi's NUMERIC)."""
 
 
 def lexicographic_reference(pb, w):
@@ -502,7 +508,7 @@ def test_relaxed_ticks_match_a_lexicographic_reference_on_random_conflicting_row
     beyond the torque box, some in conflict): the slacks (unique: ½‖s‖² is strictly convex in s)
     and the torque match the stage-by-stage Clarabel reference."""
     qp = {k: TorqueQP(7, k, DT, backend="daqp") for k in range(2, 7)}
-    worst_s, worst_tau, relaxed, conflicts, worse = 0.0, 0.0, 0, 0, -np.inf
+    worst_s, worst_tau, relaxed, conflicts, worse, no_verdict = 0.0, 0.0, 0, 0, -np.inf, 0
     for _ in range(150):
         q = rng.uniform(robot.position_lower * 0.8, robot.position_upper * 0.8)
         qd = rng.uniform(-0.8, 0.8, 7) * robot.velocity_limit
@@ -521,7 +527,11 @@ def test_relaxed_ticks_match_a_lexicographic_reference_on_random_conflicting_row
             assert res.outcome is Outcome.SOLVED, res.status
             continue
         relaxed += 1
-        tau_ref, s_J, s_E = lexicographic_reference(pb, w)
+        try:
+            tau_ref, s_J, s_E = lexicographic_reference(pb, w)
+        except NoVerdict:
+            no_verdict += 1
+            continue
         conflicts += "in conflict" in res.status
         # our slack per row, in m/s, from the returned τ: v' − v_max
         v = np.array([r.a + DT * (r.g @ res.qdd) for r in rows])
@@ -531,9 +541,9 @@ def test_relaxed_ticks_match_a_lexicographic_reference_on_random_conflicting_row
         worst_s = max(worst_s, float(np.max(np.abs(s_ours - s_E))))
         worse = max(worse, float(s_ours @ s_ours - s_E @ s_E))
         worst_tau = max(worst_tau, float(np.max(np.abs(res.tau - tau_ref))))
-    print(f"{relaxed} relaxed ({conflicts} with rows in conflict): max |Δs| {worst_s:.2e} m/s, "
-          f"‖s‖² above the reference's by at most {worse:.2e}, max |Δτ| {worst_tau:.2e} N·m")
-    assert relaxed >= 30 and conflicts >= 3
+    print(f"{relaxed} relaxed ({conflicts} with rows in conflict, {no_verdict} without the reference's verdict): "
+          f"max |Δs| {worst_s:.2e} m/s, ‖s‖² above the reference's by at most {worse:.2e}, max |Δτ| {worst_tau:.2e} N·m")
+    assert relaxed - no_verdict >= 30 and conflicts >= 3 and no_verdict <= 0.05 * relaxed
     # the interior-point reference is accurate to ~1e-7 relative: it leaves up to ~3e-6 m/s on
     # rows whose exact slack is 0, and its ‖s‖² comes out up to ~4e-7 below the exact one (it
     # meets the torque box and the fixed stages to its own tolerance only)
