@@ -308,3 +308,19 @@ def test_unseen_hand_over_dds_lockstep_is_judged_from_its_bag(tmp_path):
     print(m)
     assert m["peak_force_N"] > 100.0 and m["detection_delay_s"] <= 0.010 and m["reaction_same_tick"], m
     assert m["force_over_20N_first_episode_s"] <= 0.15 and m["max_joint_speed_over_limit"] <= 1.06, m
+
+
+def test_a_composed_bringup_runs_the_robot_process_and_leaves_no_temporary_files(tmp_path):
+    """bringup --composed (fast mode): control_node's run to its end, its plant log written, and the
+    composed parameter file it made for control_node removed afterwards (TMPDIR: this test's own)."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    log = tmp_path / "run.npz"
+    r = subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", "nearby_constrained",
+                        "--composed", "--duration", "1.0", "--plant-log", str(log), "--timeout", "120"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=180, env=dict(os.environ, TMPDIR=str(tmp)))
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "[bringup] done" in r.stdout
+    from energy_safety_controller.run_log import load_run
+    assert len(load_run(log)["t"]) >= 990
+    assert not [p.name for p in tmp.iterdir() if p.name.startswith("bringup_")], list(tmp.iterdir())

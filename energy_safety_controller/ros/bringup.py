@@ -75,9 +75,11 @@ def main(argv=None) -> int:
     ctrl = {k: raw.get(k, BY_NAME[k].default) for k in ("obstacles.names", "human.keypoint_count")}
     sim_extra = ["sim.mode:=realtime"] if a.realtime else []
     robot = "control_node" if a.composed else "sim_node"
+    scratch = None          # --composed: control_node's parameter file, removed at the end
     if a.composed:
         import tempfile
-        composed = Path(tempfile.mkdtemp(prefix="bringup_")) / "control_node.yaml"
+        scratch = Path(tempfile.mkdtemp(prefix="bringup_"))
+        composed = scratch / "control_node.yaml"
         composed.write_text(composed_yaml(files))
         composed_extra = [f"loop.mode:={'realtime' if a.realtime else 'fast'}", f"loop.duration_s:={duration}"]
         if a.plant_log is not None:
@@ -177,6 +179,9 @@ def main(argv=None) -> int:
                     failed.append(f"{name} (killed)")
         node.destroy_node()
         rclpy.try_shutdown()
+        if scratch is not None:
+            import shutil
+            shutil.rmtree(scratch, ignore_errors=True)
     status = "interrupted" if interrupted[0] else ("FAILED: " + ", ".join(failed) if failed else "done")
     print(f"[bringup] {status} at sim t = {sim_t[0]:.2f} s", flush=True)
     return 1 if failed else 0
