@@ -628,7 +628,7 @@ class SafetyController:
             if not tel.conservative:
                 return StackedRows.concatenate([rows, _inactive_rows(pad + len(extra), robot.nv), force, force_pad])
             return StackedRows.concatenate([rows, _inactive_rows(pad, robot.nv), extra, force, force_pad])
-        pairs = StackedRows.of(self._point_rows(qd, M, M_hat, current, now, nxt, tel), robot.nv)
+        pairs = self._point_rows(qd, M, M_hat, current, now, nxt, tel)
         force = self._point_force_rows(qd, M_hat, nxt, tel) if enabled else []
         if not tel.conservative and not force:   # the common tick: the pairs, then rows that bind nothing
             return StackedRows.concatenate([pairs, _inactive_rows(len(extra) + self.n_force_rows, robot.nv)])
@@ -755,7 +755,7 @@ class SafetyController:
         names = ", ".join(f"'{tel.pairs[k].frame}/{tel.pairs[k].obstacle}' {slack[k]:.3g} J" for k in over[:3])
         return f"; rows relaxed: {names}" + (f" and {over.size - 3} more" if over.size > 3 else "")
 
-    def _point_rows(self, qd, M, M_hat, current, now, nxt, tel) -> list[EnergyRow] | StackedRows:
+    def _point_rows(self, qd, M, M_hat, current, now, nxt, tel) -> StackedRows:
         """Points mode (the paper): each safety point against each sphere obstacle (pair k =
         point f, obstacle j: k = f·O + j). With the compiled kernels, or from BATCH_MIN_PAIRS
         pairs on, all pairs at once (_point_rows_batch, the kernels' point_pairs: the same
@@ -791,7 +791,7 @@ class SafetyController:
                 E = energy_limit(g.distance_m - e.position_margin_m, self.limit_params)
                 rows.append(EnergyRow(Jv.T @ g.direction, g.approach_speed_m_s + e.speed_margin_m_s,
                                       equivalent_mass(M_hat, Jv, g.direction), E))
-        return rows
+        return StackedRows(rows, robot.nv)
 
     def _point_rows_batch(self, qd, M, M_hat, current, now, nxt, tel) -> StackedRows:
         """_point_rows, every pair at once (the kernels' point_pairs), stacked."""
@@ -807,13 +807,13 @@ class SafetyController:
         def stacked(points):
             return np.array([p for p, _ in points]), np.array([J for _, J in points])
 
+        every = enabled and nxt.all_tracking   # the common tick: every obstacle tracked at t + δt, seen at t
+
         def where(estimates, ok):   # an obstacle not used stands at the origin (its pairs' values unused)
-            if every:               # the common tick: every obstacle used
+            if every:
                 return estimates.position[:no], estimates.velocity[:no]
             return (np.where(ok[:, None], estimates.position[:no], 0.0),
                     np.where(ok[:, None], estimates.velocity[:no], 0.0))
-
-        every = enabled and nxt.all_tracking   # tracked at t + δt: seen at t too
 
         dp, dv = nxt.margins[:no, 0], nxt.margins[:no, 1]
         cols, G, a, m, E, _, _ = self.qp.kernels.point_pairs(

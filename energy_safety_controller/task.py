@@ -10,10 +10,9 @@ import numpy as np
 import pinocchio as pin
 
 
-def saturate(e: np.ndarray, limit: float, norm: float | None = None) -> np.ndarray:
-    """e scaled down to norm `limit`, its direction kept (`norm`: |e| if known)."""
-    n = math.sqrt(float(e @ e)) if norm is None else norm
-    return e if n <= limit else e * (limit / n)
+def saturate(e: np.ndarray, limit: float, norm: float) -> np.ndarray:
+    """e (of norm `norm`) scaled down to norm `limit`, its direction kept."""
+    return e if norm <= limit else e * (limit / norm)
 
 
 def task_errors(p_ref, R_ref, position, rotation, max_position_error_m: float,

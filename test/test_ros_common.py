@@ -132,3 +132,5 @@ def test_a_target_pose_message_is_taken_in_the_base_frame_with_a_unit_quaternion
                               ("lwr_base_link", (float("nan"), 0.0, 0.0, 1.0), "quaternion norm nan")):
         p, R, why = pose_target(_pose_msg(frame, wxyz=wxyz), "lwr_base_link")
         assert p is None and R is None and why is not None and says in why and "\n" not in why, (frame, wxyz, why)
+    p, R, why = pose_target(_pose_msg("lwr_base_link", xyz=(float("nan"), 0.0, 0.4)), "lwr_base_link")
+    assert p is None and R is None and "non-finite position" in why

@@ -25,7 +25,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from .. import realtime
-from ..controller import target_pose_problem
 from ..failsafe import StatusWindow
 from ..params import COMPOSED, runtime_change_refused
 from ..robot_process import make_host
@@ -127,7 +126,6 @@ class ControlNode(Node):
 
     def _on_target(self, msg: PoseStamped):
         p, R, why = pose_target(msg, self.startup["base_frame"])
-        why = why or target_pose_problem(p, R)
         if why is not None:
             self.rejections["malformed"] += 1
             self.get_logger().error(f"{why}; ignored (the last valid target kept)", throttle_duration_sec=2.0)

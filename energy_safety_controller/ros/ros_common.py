@@ -246,9 +246,11 @@ QUATERNION_NORM_TOLERANCE = 1e-3   # a target's |‖q‖ − 1| taken (then norm
 def pose_target(msg, base_frame: str):
     """(position, rotation matrix, None) of a PoseStamped target in `base_frame`, its quaternion
     normalised; or (None, None, why): another frame (it would be tracked as if in the base frame),
-    or a quaternion off unit norm by more than QUATERNION_NORM_TOLERANCE (the unset (0, 0, 0, 0)
-    among them: Eigen would turn it into the identity)."""
-    import pinocchio as pin  # noqa: PLC0415
+    a quaternion off unit norm by more than QUATERNION_NORM_TOLERANCE (the unset (0, 0, 0, 0)
+    among them: Eigen would turn it into the identity), or what controller.target_pose_problem
+    refuses (a non-finite position)."""
+    import pinocchio as pin  # noqa: PLC0415 - the nodes that take no target do not load it
+    from ..controller import target_pose_problem  # noqa: PLC0415 - nor the controller
     if msg.header.frame_id != base_frame:
         return None, None, f"target pose: frame '{msg.header.frame_id}' rejected; publish targets in '{base_frame}'"
     o, p = msg.pose.orientation, msg.pose.position
@@ -256,8 +258,9 @@ def pose_target(msg, base_frame: str):
     if not abs(norm - 1.0) <= QUATERNION_NORM_TOLERANCE:
         return None, None, (f"target pose: quaternion norm {norm:.6g}, expected 1 ± {QUATERNION_NORM_TOLERANCE:g} "
                             "((0, 0, 0, 0) is an unset orientation)")
-    R = pin.Quaternion(o.w, o.x, o.y, o.z).normalized().toRotationMatrix()
-    return np.array([p.x, p.y, p.z]), R, None
+    position, R = np.array([p.x, p.y, p.z]), pin.Quaternion(o.w, o.x, o.y, o.z).normalized().toRotationMatrix()
+    why = target_pose_problem(position, R)        # a NaN or infinite position
+    return (None, None, why) if why else (position, R, None)
 
 
 def s_to_stamp(t: float, msg_stamp) -> None:
