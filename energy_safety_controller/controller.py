@@ -597,8 +597,9 @@ class SafetyController:
         estimate = self.qp.kernels.estimate_tracks
         nxt = self._track_set.estimate(t + dt, estimate)
         now = None if self.whole_arm else self._track_set.estimate(t, estimate)
-        for k in np.flatnonzero(nxt.bounds_broken).tolist():
-            tel.obstacle_faults.append(f"'{self.tracks[k].name}' broke its speed/acceleration bound")
+        if nxt.bounds_broken.any():
+            for k in np.flatnonzero(nxt.bounds_broken).tolist():
+                tel.obstacle_faults.append(f"'{self.tracks[k].name}' broke its speed/acceleration bound")
         tel.conservative = enabled and not nxt.all_tracking
         # the safety points at the current state (robot.update done): point-mode pairs and the
         # conservative rows' telemetry
@@ -619,7 +620,7 @@ class SafetyController:
             else:
                 extra = cartesian_energy_rows(M_hat, np.array(J_hat), qd, cfg["safety.E_safe_J"])
         else:
-            extra = [_INACTIVE_ROW(robot.nv)] * (CONSERVATIVE_ROWS * self.n_conservative)
+            extra = _inactive_rows(CONSERVATIVE_ROWS * self.n_conservative, robot.nv)
         if self.whole_arm:   # stacked: the pairs' rows come as arrays; inactive ones to n_pair_rows
             rows, force = self._arm_rows(qd, M, b, M_hat, nxt, tel) if enabled else \
                 (_inactive_rows(0, robot.nv), _inactive_rows(0, robot.nv))
@@ -796,18 +797,20 @@ class SafetyController:
     def _point_rows_batch(self, qd, M, M_hat, current, now, nxt, tel) -> StackedRows:
         """_point_rows, every pair at once (the kernels' point_pairs), stacked."""
         robot, cfg = self.robot, self.config
-        enabled = cfg["safety.enabled"]
         obstacles, pts = self.obstacles, self.safety_points
         no = len(obstacles)
         states = now.states()[:no]
-        seen = now.seen()[:no]
-        live = nxt.tracking[:no] & enabled
-        hat = [robot.point_jacobian(fid, off) for _, fid, off in pts] if live.any() else current
+        # the common tick: safety on, every obstacle tracked at t + δt (hence seen at t): no masks
+        every = cfg["safety.enabled"] and nxt.all_tracking
+        if every:
+            seen = live = np.ones(no, bool)
+        else:
+            seen, live = now.seen()[:no], nxt.tracking[:no] & cfg["safety.enabled"]
+        any_live = every or bool(live.any())
+        hat = [robot.point_jacobian(fid, off) for _, fid, off in pts] if any_live else current
 
         def stacked(points):
             return np.array([p for p, _ in points]), np.array([J for _, J in points])
-
-        every = enabled and nxt.all_tracking   # the common tick: every obstacle tracked at t + δt, seen at t
 
         def where(estimates, ok):   # an obstacle not used stands at the origin (its pairs' values unused)
             if every:
@@ -822,13 +825,15 @@ class SafetyController:
             cfg["safety.indicator"] == "signed")
         vals, dp, dv = cols.tolist(), dp.tolist(), dv.tolist()
         for k, (f, j) in enumerate(self._pair_fj):
-            if seen[j]:
+            if every or seen[j]:
                 d, v, m_k, S, E_k, z, S_robot = vals[k]
                 tel.pairs.append(PairTelemetry(pts[f][0], obstacles[j].name, d, v, m_k, S, E_k, int(z), 0.0,
                                                states[j].value, dv[j], dp[j], k, m_k, S_robot))
             else:
                 tel.pairs.append(_unseen_pair(pts[f][0], obstacles[j].name, states[j], k))
-        if not live.any():
+        if every:      # every row binds
+            return StackedRows.from_arrays(G, a, m, E, np.zeros(len(a), bool))
+        if not any_live:
             return _inactive_rows(len(self._pair_fj), robot.nv)
         used = live[self._pair_obstacle]      # a pair's row binds while its obstacle is tracked
         return StackedRows.from_arrays(np.where(used[:, None], G, 0.0), np.where(used, a, 0.0), np.where(used, m, 1.0),

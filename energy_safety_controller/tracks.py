@@ -22,6 +22,7 @@ import itertools
 import math
 from dataclasses import dataclass
 from enum import Enum
+from functools import cached_property
 
 import numpy as np
 
@@ -292,11 +293,21 @@ class TrackEstimates:
 
     def __init__(self, rows: np.ndarray):
         self.rows = rows
-        self.tracking = rows[:, 0] == 1.0
         self.position, self.velocity = rows[:, 1:4], rows[:, 4:7]   # NaN position: never seen
         self.margins = rows[:, 7:10]          # δp, δv, δv once the next sample is due
-        self.all_tracking = bool(self.tracking.all())
-        self.bounds_broken = rows[:, 10] > 0
+
+    # made when first read: a tick reads some of them of one estimate, others of the other
+    @cached_property
+    def tracking(self) -> np.ndarray:
+        return self.rows[:, 0] == 1.0
+
+    @cached_property
+    def all_tracking(self) -> bool:
+        return bool(self.tracking.all())
+
+    @cached_property
+    def bounds_broken(self) -> np.ndarray:
+        return self.rows[:, 10] > 0
 
     def seen(self) -> np.ndarray:
         """Tracks with a position (tracking or stale, not UNSEEN)."""
