@@ -348,9 +348,10 @@ def readme_table(res: dict) -> str:
                      f"{w['judge_wall_s']:.0f} s for a {w['seconds']:g} s run: the largest energy excess on a solved "
                      f"tick is {w['max_energy_excess_solved_J']:.2g} J)" if w.get("judge_wall_s") is not None
                      and w.get("max_energy_excess_solved_J") is not None else "")
-                  + ". The tick's arithmetic kernels, its model stage, its task stage and its pairs (points mode and "
-                  "whole arm: coal's distances too) are compiled (`solver.kernels`, (k)); its contact observer, the "
-                  "rows' bookkeeping and the telemetry are still Python, and compiling them is the way to 1 kHz from here."]
+                  + ". The tick's arithmetic kernels, its model stage, its task stage, the observer's step, the "
+                  "conservative rows and its pairs (points mode and whole arm: coal's distances too) are compiled "
+                  "(`solver.kernels`, (k)); the contact monitor, the rows' bookkeeping and the telemetry are still "
+                  "Python, and compiling them is the way to 1 kHz from here."]
         L += settings_text(st, c.get("lock_memory_ab"))
     d = res.get("dds_realtime_held_fraction_by_period_ms", {})
     L += ["", "**(d') The DDS path in real time** (separate sim and controller processes, no recorder): held or "

@@ -216,10 +216,11 @@ class ContactMonitor:
             self.observer = MomentumObserver(gain_1_s, self.dt)
 
     def update(self, t: float, q, M, b, qd, tau_applied, p: ContactParams,
-               perceived: PerceivedPairs | None = None) -> ContactState:
+               perceived: PerceivedPairs | None = None, step=None) -> ContactState:
         """The contact state at this tick (robot.update at the state done: state_terms).
         `tau_applied`: the torque the step into this state applied; `perceived`: the pairs within
-        contact distance (F̂ along the pair's normal where one explains r)."""
+        contact distance (F̂ along the pair's normal where one explains r); `step`: the
+        observer's step (MomentumObserver.update)."""
         self.set_gain(p.gain_1_s)
         if not self.state.reacting:
             x = self.robot.frame_position(self.tip_frame)
@@ -229,7 +230,7 @@ class ContactMonitor:
                 d = x - self.path[-1][1]
                 if float(d @ d) >= PATH_STEP_M * PATH_STEP_M:
                     self.path.append((np.array(q, float), x.copy()))
-        r = self.observer.update(M, b, qd, tau_applied).copy()
+        r = self.observer.update(M, b, qd, tau_applied, step).copy()
         prev = self.state
         s = ContactState(r, force_N=_NAN3, point_m=_NAN3, onset_s=prev.onset_s)
         if not p.enabled:

@@ -8,13 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .dynamics import CompiledRobotModel, RobotModel, cartesian_energy, equivalent_mass, equivalent_mass_along, solve_spd
+from .dynamics import CompiledRobotModel, RobotModel, equivalent_mass, equivalent_mass_along, solve_spd
 from .pair_telemetry import PairTable, PairTelemetry
 from .params import CONTROLLER, Config
 from .failsafe import Outcome, brake_decay
 from .qp import (VERIFY_ENERGY_J, EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, energy_excess,
                  load_kernels)
-from .safety import (EnergyLimitParams, cartesian_energy_row_arrays, cartesian_energy_rows, energy_limit,
+from .safety import (EnergyLimitParams, energy_limit,
                      pair_geometry, robot_share_speed, signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackSet, TrackState
 from .trajectory import PickAndPlace, rpy_to_matrix
@@ -429,7 +429,7 @@ class SafetyController:
         """The Cartesian task: the reference at t_task (or the target pose), the PD on the
         saturated errors (and task.max_push_N), the task acceleration (linear, angular)."""
         cfg = self.config
-        ref = self.trajectory.sample(t_task)
+        ref = self.trajectory.sample(t_task, self.qp.kernels.leg_reference)
         if self._target_override is not None:
             p_ref, R_ref = self._target_override
             zero = np.zeros(3)
@@ -519,7 +519,8 @@ class SafetyController:
         """The observer at this state. Without the plant's torque (tau_applied None), the
         command we sent is taken as applied."""
         applied = tau_applied if tau_applied is not None else self._last_tau
-        return self.contact.update(t, q, M, b, qd, applied, self.contact_params, self._perceived)
+        return self.contact.update(t, q, M, b, qd, applied, self.contact_params, self._perceived,
+                                   self.qp.kernels.observer_step)
 
     def _react(self, t, q, qd, M, b, tel, t_start) -> tuple[np.ndarray, Telemetry]:
         """A reacting tick (from the tick that detects the contact until it has been gone for
@@ -589,7 +590,7 @@ class SafetyController:
         to k+1: the distance is shrunk by the position margin δp and the approach speed grown
         by the speed margin δv (tracks.estimate_margins). An unseen or stale track switches
         on the conservative rows of every safety point instead, and in whole-arm coverage those of
-        every moving object at its point nearest to where the part may be (safety.cartesian_energy_rows).
+        every moving object at its point nearest to where the part may be (safety.cartesian_energy_row_arrays).
         """
         self._perceived = None   # made anew with this tick's rows (none while safety is off)
         robot, dt, cfg = self.robot, self.dt, self.config
@@ -610,15 +611,14 @@ class SafetyController:
         if enabled:
             M_hat = robot.predicted_terms(q_hat)
         if tel.conservative:   # every safety point's (and whole arm: every object's) rows in one call
-            tel.cartesian_energy_J = cartesian_energy(M, np.array([J for _, J in current]), qd).tolist()
+            kernels = self.qp.kernels
+            tel.cartesian_energy_J = kernels.cartesian_energy(M, np.array([J for _, J in current]), qd).tolist()
             J_hat = [robot.point_jacobian(fid, off)[1] for _, fid, off in self.safety_points]
             if self.whole_arm:
                 _, jacobians, tel.conservative_points_m = self.arm.conservative_points(robot, nxt)
-                G, a, E = cartesian_energy_row_arrays(M_hat, np.array(J_hat + list(jacobians)), qd,
-                                                      cfg["safety.E_safe_J"])
-                extra = StackedRows.from_arrays(G, a, np.ones(len(a)), E, np.ones(len(a), bool))
-            else:
-                extra = cartesian_energy_rows(M_hat, np.array(J_hat), qd, cfg["safety.E_safe_J"])
+                J_hat += list(jacobians)
+            G, a, E = kernels.conservative_rows(M_hat, np.array(J_hat), qd, cfg["safety.E_safe_J"])
+            extra = StackedRows.from_arrays(G, a, np.ones(len(a)), E, np.ones(len(a), bool))   # m = 1 kg, linear
         else:
             extra = _inactive_rows(CONSERVATIVE_ROWS * self.n_conservative, robot.nv)
         if self.whole_arm:   # stacked: the pairs' rows come as arrays; inactive ones to n_pair_rows

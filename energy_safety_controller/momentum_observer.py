@@ -45,17 +45,26 @@ class MomentumObserver:
         self.residual = None          # r [N·m]; None before the first state
         self._p0 = self._integral = self._M = self._b = None
 
-    def update(self, M: np.ndarray, b: np.ndarray, qd: np.ndarray, tau_applied: np.ndarray | None) -> np.ndarray:
+    def update(self, M: np.ndarray, b: np.ndarray, qd: np.ndarray, tau_applied: np.ndarray | None,
+               step=None) -> np.ndarray:
         """The residual at this state. `tau_applied`: the torque applied by the step that led here
-        (ignored at the first state, which starts the observer with r = 0)."""
+        (ignored at the first state, which starts the observer with r = 0); `step`: observer_step
+        or its compiled kernel (None: observer_step)."""
         M, b, qd = np.asarray(M, float), np.asarray(b, float), np.asarray(qd, float)
-        p = M @ qd
         if self.residual is None:
-            self._p0, self._integral = p.copy(), np.zeros_like(p)
-            self.residual = np.zeros_like(p)
+            self._p0, self._integral = M @ qd, np.zeros(len(qd))
+            self.residual = np.zeros(len(qd))
         else:
-            tau = np.asarray(tau_applied, float)
-            self._integral += self.dt * (tau - self._b + self.residual) + (M - self._M) @ qd
-            self.residual = self.gain_1_s * (p - self._p0 - self._integral)
+            self._integral, self.residual = (step or observer_step)(
+                M, self._M, self._b, qd, np.asarray(tau_applied, float), self.residual, self._integral, self._p0,
+                self.gain_1_s, self.dt)
         self._M, self._b = M, b
         return self.residual
+
+
+def observer_step(M, M_prev, b_prev, qd, tau, residual, integral, p0, gain_1_s: float, dt: float):
+    """One step of the discrete observer (the module's equations): (I_{k+1}, r_{k+1}) from the
+    state's M and q̇, the previous state's M and b, the torque applied between them, r_k, I_k and
+    p_0 = M_0 q̇_0. The reference of the compiled kernel (tick_kernels.observer_step)."""
+    integral = integral + (dt * (tau - b_prev + residual) + (M - M_prev) @ qd)
+    return integral, gain_1_s * (M @ qd - p0 - integral)

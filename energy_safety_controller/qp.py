@@ -23,13 +23,15 @@ import osqp
 import scipy.sparse as sp
 from scipy.linalg import lapack
 
-from .dynamics import solve_spd
+from .dynamics import cartesian_energy, solve_spd
 from .failsafe import Outcome, brake_torque
+from .momentum_observer import observer_step
 from .relaxation import DAQP_SOLVED, daqp_failure, daqp_solve, relax
-from .safety import (AUTHORITY_M_S, FLOOR_SLACK_M_S, EnergyRow, arm_pairs, max_approach_speed,  # noqa: F401 - EnergyRow is part of the QP API
-                     point_pairs, signed_indicator)
+from .safety import (AUTHORITY_M_S, CONSERVATIVE_SHARE, FLOOR_SLACK_M_S, EnergyRow, arm_pairs,  # noqa: F401 - EnergyRow is part of the QP API
+                     cartesian_energy_row_arrays, max_approach_speed, point_pairs, signed_indicator)
 from .task import task_acceleration, task_errors
 from .tracks import estimate_tracks
+from .trajectory import leg_reference
 
 INF = np.inf
 NOT_POSITIVE_DEFINITE_STATUS = "cost not positive definite"   # statuses of _Formulation.solve and
@@ -606,6 +608,10 @@ class Kernels:
     estimate_tracks: object             # as tracks.estimate_tracks
     task_errors: object                 # as task.task_errors
     task_acceleration: object           # as task.task_acceleration
+    observer_step: object               # as momentum_observer.observer_step
+    leg_reference: object               # as trajectory.leg_reference
+    cartesian_energy: object            # as dynamics.cartesian_energy, K points (K, 3, n)
+    conservative_rows: object           # as safety.cartesian_energy_row_arrays
 
 
 def daqp_signed(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows):
@@ -617,7 +623,8 @@ def daqp_signed(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows)
 
 
 PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify, point_pairs, daqp_signed,
-                         arm_pairs, estimate_tracks, task_errors, task_acceleration)
+                         arm_pairs, estimate_tracks, task_errors, task_acceleration, observer_step, leg_reference,
+                         cartesian_energy, cartesian_energy_row_arrays)
 
 
 def load_kernels(name: str) -> Kernels:
@@ -643,7 +650,8 @@ def load_kernels(name: str) -> Kernels:
     return Kernels("compiled", partial(_compiled_joint_bounds, ck), partial(_compiled_data_valid, ck),
                    partial(_compiled_assemble, ck), partial(_compiled_verify, ck), partial(_compiled_point_pairs, ck),
                    partial(_compiled_daqp_signed, ck), partial(_compiled_arm_pairs, ck), ck.estimate_tracks,
-                   am.task_errors, am.task_acceleration)
+                   am.task_errors, am.task_acceleration, ck.observer_step, am.leg_reference,
+                   partial(_compiled_cartesian_energy, ck), partial(_compiled_conservative_rows, ck))
 
 
 def _compiled_joint_bounds(ck, q, qd, dt, q_lower, q_upper, qd_limit, braking_acceleration):
@@ -693,6 +701,16 @@ def _compiled_point_pairs(ck, p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_n
     return ck.point_pairs(p_now, J_now.reshape(-1, n), p_hat, J_hat.reshape(-1, n), qd, M, M_hat, centre_now,
                           velocity_now, centre_next, velocity_next, radius, speed_margin, position_margin, seen, live,
                           lp.E_safe_J, lp.k_N, lp.d_safe_m, lp.d_max_m, signed)
+
+
+def _compiled_cartesian_energy(ck, M, J_linear, qd):
+    J = np.asarray(J_linear, float)
+    return ck.cartesian_energy(M, J.reshape(-1, J.shape[-1]), qd)
+
+
+def _compiled_conservative_rows(ck, M, J_linear, qd, E_safe_J):
+    J = np.asarray(J_linear, float)
+    return ck.conservative_rows(M, J.reshape(-1, J.shape[-1]), qd, E_safe_J, np.asarray(CONSERVATIVE_SHARE, float))
 
 
 def _compiled_arm_pairs(ck, slots, parts, distance, on_part, normal, G, end_a, end_b, velocity_a, velocity_b,

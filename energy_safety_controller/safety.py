@@ -265,14 +265,6 @@ CONSERVATIVE_ROWS = 6                 # per safety point: |wᵢ| ≤ cᵢ on thr
 CONSERVATIVE_SHARE = (0.78, 0.1, 0.1)
 
 
-def cartesian_energy_rows(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray,
-                          E_safe_J: float) -> list[EnergyRow]:
-    """cartesian_energy_row_arrays as EnergyRow objects: one point (J_linear (3, n)), or K (K, 3, n)."""
-    J = np.asarray(J_linear, float)
-    G, a, E = cartesian_energy_row_arrays(M, J[None] if J.ndim == 2 else J, qd, E_safe_J)
-    return [EnergyRow(g, a_i, 1.0, E_i, linear=True) for g, a_i, E_i in zip(G, a.tolist(), E.tolist())]
-
-
 def cartesian_energy_row_arrays(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray, E_safe_J: float):
     """Linear rows that keep ½ vᵀΛv ≤ E_safe at k+1 at K points (an obstacle unseen: every
     direction counts), J_linear (K, 3, n): (g (6K, n), a (6K,), E (6K,)), with m = 1 kg.

@@ -97,7 +97,8 @@ class PickAndPlace:
             out[at] = p0 + s[at, None] * (self.waypoints[to] - p0)
         return out
 
-    def sample(self, t_s: float) -> CartesianReference:
+    def sample(self, t_s: float, kernel=None) -> CartesianReference:
+        """The reference at t_s; `kernel`: leg_reference or its compiled twin (None: leg_reference)."""
         if self.start_position is None:
             raise RuntimeError("PickAndPlace.start() must be called with the initial pose")
         t = max(0.0, t_s - self.t0)
@@ -113,9 +114,15 @@ class PickAndPlace:
             self._leg_cache = (k, (p0, R0, to, self.waypoints[to] - p0, u, R0 @ u))
         p0, R0, to, dp, u, w_dir = self._leg_cache[1]
         s, ds, dds = quintic(tl / self.T)
-        ds, dds = ds / self.T, dds / self.T ** 2
-        R = R0 @ pin.exp3(s * u)
+        p, v, a, R, w, dw = (kernel or leg_reference)(p0, dp, R0, u, w_dir, s, ds / self.T, dds / self.T ** 2)
         N = len(self.waypoints)
         cycle = (k - 1) // N + (1 if (tl >= self.T and to == 0) else 0) if k >= 1 else 0
-        return CartesianReference(p0 + s * dp, ds * dp, dds * dp, R, ds * w_dir, dds * w_dir,
-                                  to, tl >= self.T, max(cycle, 0))
+        return CartesianReference(p, v, a, R, w, dw, to, tl >= self.T, max(cycle, 0))
+
+
+def leg_reference(p0, dp, R0, u, w_dir, s: float, ds: float, dds: float):
+    """The reference on a leg from p0, R0 along dp (position) and u (body-frame rotation vector;
+    w_dir = R0 u, its world direction) at the path parameter s and its time derivatives ṡ, s̈:
+    position, linear velocity and acceleration, rotation R0·exp3(s u), angular velocity and
+    acceleration. The reference of the compiled kernel (arm_model.cpp's leg_reference)."""
+    return p0 + s * dp, ds * dp, dds * dp, R0 @ pin.exp3(s * u), ds * w_dir, dds * w_dir

@@ -15,6 +15,8 @@
 //                         collision.PairQueries and RobotGeometry.normal_jacobians, in whole_arm)
 //   task_errors, task_acceleration   the Cartesian task's pose errors (Pinocchio's log3) and the PD's
 //                         acceleration (the reference: task.py)
+//   leg_reference         the pick-and-place reference on a leg (Pinocchio's exp3; the reference:
+//                         trajectory.leg_reference)
 // (LOCAL_WORLD_ALIGNED throughout, as the reference.)
 #include <pinocchio/multibody.hpp>
 #include <pinocchio/spatial.hpp>
@@ -362,6 +364,14 @@ py::tuple task_errors(const Eigen::Vector3d& p_ref, const Mat3& R_ref, const Eig
                         n_p, n_o);
 }
 
+// trajectory.leg_reference: (p0 + s dp, ṡ dp, s̈ dp, R0 exp3(s u), ṡ w, s̈ w)
+py::tuple leg_reference(const Eigen::Vector3d& p0, const Eigen::Vector3d& dp, const Mat3& R0, const Eigen::Vector3d& u,
+                        const Eigen::Vector3d& w_dir, double s, double ds, double dds) {
+  const Mat3 R = R0 * pin::exp3(Eigen::Vector3d(s * u));
+  return py::make_tuple(Eigen::Vector3d(p0 + s * dp), Eigen::Vector3d(ds * dp), Eigen::Vector3d(dds * dp), R,
+                        Eigen::Vector3d(ds * w_dir), Eigen::Vector3d(dds * w_dir));
+}
+
 // task.task_acceleration: [r² a_ref + kd (r v_ref − J_v q̇) + kp e_p; the same, angular]
 Eigen::Matrix<double, 6, 1> task_acceleration(const Eigen::Vector3d& a_ref, const Eigen::Vector3d& v_ref,
                                               const Eigen::Vector3d& dw_ref, const Eigen::Vector3d& w_ref,
@@ -405,6 +415,8 @@ PYBIND11_MODULE(_arm_model, m) {
       .def("set_parts", &ArmModel::set_parts, py::arg("radii"), py::arg("capsule"))
       .def("arm_pairs", &ArmModel::arm_pairs, py::arg("live"), py::arg("a"), py::arg("b"), py::arg("position_margins"),
            py::arg("d_max"));
+  m.def("leg_reference", &leg_reference, py::arg("p0"), py::arg("dp"), py::arg("R0"), py::arg("u"), py::arg("w_dir"),
+        py::arg("s"), py::arg("ds"), py::arg("dds"));
   m.def("task_errors", &task_errors, py::arg("p_ref"), py::arg("R_ref"), py::arg("position"), py::arg("rotation"),
         py::arg("max_position_error_m"), py::arg("max_orientation_error_rad"));
   m.def("task_acceleration", &task_acceleration, py::arg("a_ref"), py::arg("v_ref"), py::arg("dw_ref"),

@@ -8,6 +8,9 @@
 //   arm_pairs                  safety.arm_pairs (whole arm: the values of the pairs within d_max)
 //   daqp_signed                qp.daqp_signed (the signed QP by DAQP: bounds, assemble, solve, τ, verify)
 //   estimate_tracks            tracks.estimate_tracks (every track's estimate at one time)
+//   observer_step              momentum_observer.observer_step (the momentum observer's discrete step)
+//   cartesian_energy           dynamics.cartesian_energy (K points' kinetic energy toward the worst direction)
+//   conservative_rows          safety.cartesian_energy_row_arrays (the conservative rows of K points)
 // NaN propagates through min/max as in numpy, so a NaN input gives the same answer in both.
 #include <pybind11/eigen.h>
 #include <pybind11/pybind11.h>
@@ -441,6 +444,74 @@ RowMat estimate_tracks(const CMat& S, double t) {
   return out;
 }
 
+// momentum_observer.observer_step: I' = I + (δt (τ − b_prev + r) + (M − M_prev) q̇), r' = K_O (M q̇ − p0 − I').
+py::tuple observer_step(const CMat& M, const CMat& M_prev, const CVec& b_prev, const CVec& qd, const CVec& tau,
+                        const CVec& residual, const CVec& integral, const CVec& p0, double gain, double dt) {
+  const Eigen::Index n = qd.size();
+  require(M.rows() == n && M.cols() == n && M_prev.rows() == n && M_prev.cols() == n && b_prev.size() == n &&
+              tau.size() == n && residual.size() == n && integral.size() == n && p0.size() == n,
+          "observer_step: every vector needs one entry per joint, M and M_prev n x n");
+  const Vec step = dt * ((tau - b_prev) + residual) + (M - M_prev) * qd;
+  const Vec I = integral + step;
+  const Vec r = gain * ((M * qd - p0) - I);
+  return py::make_tuple(I, r);
+}
+
+// dynamics.cartesian_inertia_sqrt of one point: Λ^½ = U diag(1/√max(k, 1/m_max)) Uᵀ, K = J M⁻¹ Jᵀ = U diag(k) Uᵀ
+Eigen::Matrix3d inertia_sqrt(const Eigen::LLT<Eigen::MatrixXd>& llt, const Eigen::Ref<const RowMat>& J) {
+  const Eigen::MatrixXd X = llt.solve(J.transpose());    // M⁻¹ Jᵀ
+  const Eigen::Matrix3d K = J * X;
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(0.5 * (K + K.transpose()));
+  Eigen::Matrix3d scaled = es.eigenvectors();
+  for (int i = 0; i < 3; ++i) scaled.col(i) /= std::sqrt(nmax(es.eigenvalues()[i], 1.0 / kMaxMassKg));
+  return scaled * es.eigenvectors().transpose();
+}
+
+// dynamics.cartesian_energy: ½‖Λ^½ J q̇‖² per point; J stacks the points' linear Jacobians (3K × n).
+Vec cartesian_energy(const CMat& M, const CMat& J, const CVec& qd) {
+  const Eigen::Index n = qd.size(), K = J.rows() / 3;
+  require(M.rows() == n && M.cols() == n && J.cols() == n && J.rows() == 3 * K,
+          "cartesian_energy: M n x n, J 3K x n, n velocities");
+  const Eigen::LLT<Eigen::MatrixXd> llt = spd_factor(M);
+  Vec E(K);
+  for (Eigen::Index k = 0; k < K; ++k) {
+    const Eigen::Vector3d w = inertia_sqrt(llt, J.middleRows(3 * k, 3)) * (J.middleRows(3 * k, 3) * qd);
+    E[k] = 0.5 * w.dot(w);
+  }
+  return E;
+}
+
+// safety.cartesian_energy_row_arrays: point k's rows 6k … 6k + 5 along ±e₁ (its whitened velocity's
+// direction, else x), ±e₂, ±e₃ (the Householder QR of [e₁ I], as LAPACK's), E = share_i E_safe.
+py::tuple conservative_rows(const CMat& M, const CMat& J, const CVec& qd, double E_safe, const Eigen::Vector3d& share) {
+  const Eigen::Index n = qd.size(), K = J.rows() / 3;
+  require(M.rows() == n && M.cols() == n && J.cols() == n && J.rows() == 3 * K,
+          "conservative_rows: M n x n, J 3K x n, n velocities");
+  const Eigen::LLT<Eigen::MatrixXd> llt = spd_factor(M);
+  RowMat G(6 * K, n);
+  Vec a(6 * K), E(6 * K);
+  for (Eigen::Index k = 0; k < K; ++k) {
+    const RowMat Gk = inertia_sqrt(llt, J.middleRows(3 * k, 3)) * J.middleRows(3 * k, 3);   // w = G q̇
+    const Eigen::Vector3d w0 = Gk * qd;
+    const double speed = std::sqrt(w0.dot(w0));
+    Eigen::Matrix<double, 3, 4> seeds;
+    seeds.col(0) = speed > 1e-9 ? Eigen::Vector3d(w0 / speed) : Eigen::Vector3d::UnitX();
+    seeds.rightCols<3>().setIdentity();
+    const Eigen::HouseholderQR<Eigen::Matrix<double, 3, 4>> qr(seeds);
+    const Eigen::Matrix3d basis = Eigen::Matrix3d(qr.householderQ()).transpose();   // rows e₁, e₂, e₃
+    const RowMat Ge = basis * Gk;
+    const Eigen::Vector3d ae = basis * w0;
+    for (int i = 0; i < 3; ++i) {
+      G.row(6 * k + 2 * i) = Ge.row(i);
+      G.row(6 * k + 2 * i + 1) = -Ge.row(i);
+      a[6 * k + 2 * i] = ae[i];
+      a[6 * k + 2 * i + 1] = -ae[i];
+      E[6 * k + 2 * i] = E[6 * k + 2 * i + 1] = share[i] * E_safe;
+    }
+  }
+  return py::make_tuple(G, a, E);
+}
+
 PYBIND11_MODULE(_tick_kernels, mod) {
   mod.doc() = "The tick's compiled kernels (Eigen); qp.py holds their Python references.";
   // leaked on purpose: a static py::object would be destroyed after the interpreter
@@ -460,6 +531,9 @@ PYBIND11_MODULE(_tick_kernels, mod) {
   mod.def("arm_pairs", &arm_pairs);
   mod.def("daqp_signed", &daqp_signed);
   mod.def("estimate_tracks", &estimate_tracks);
+  mod.def("observer_step", &observer_step);
+  mod.def("cartesian_energy", &cartesian_energy);
+  mod.def("conservative_rows", &conservative_rows);
   mod.attr("EIGEN_VERSION") = std::to_string(EIGEN_WORLD_VERSION) + "." + std::to_string(EIGEN_MAJOR_VERSION) +
                               "." + std::to_string(EIGEN_MINOR_VERSION);
 }

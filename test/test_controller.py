@@ -140,8 +140,13 @@ def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch
                 assert getattr(pb_, f) == pytest.approx(getattr(ps_, f), rel=1e-12, abs=1e-15, nan_ok=True), f
             compared[ps_.track] = compared.get(ps_.track, 0) + 1
         rb, rs = (StackedRows.of(rows[id(c.qp)], 7) for c in (batch, single))
+        cons = np.arange(batch.n_pair_rows, batch.n_pair_rows + ctl.CONSERVATIVE_ROWS * batch.n_conservative)
         for f in ("G", "a", "mass", "E"):
-            np.testing.assert_allclose(getattr(rb, f), getattr(rs, f), rtol=1e-12, atol=1e-15, err_msg=f)
+            x, y = getattr(rb, f), getattr(rs, f)
+            np.testing.assert_allclose(np.delete(x, cons, 0), np.delete(y, cons, 0), rtol=1e-12, atol=1e-15, err_msg=f)
+            # the conservative rows by the compiled kernel: to K's eigenvectors' round-off (test_kernels)
+            scale = 0.0 if kernels == "python" else 1e-8 * max(1.0, float(np.abs(y[cons]).max(initial=0.0)))
+            np.testing.assert_allclose(x[cons], y[cons], rtol=1e-12, atol=1e-15 + scale, err_msg=f)
         assert np.array_equal(rb.linear, rs.linear) and np.array_equal(rb.active, rs.active)
     assert min(compared.values()) > 100, compared   # every track state was compared
 

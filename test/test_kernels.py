@@ -356,3 +356,42 @@ def test_arm_pairs_refuse_a_bad_mass_matrix_and_bad_indices_as_the_reference(rob
     short[2] = short[2][:3]                 # three distances for six pairs
     with pytest.raises(ValueError, match="arm_pairs: inputs of mismatched sizes"):
         CC.arm_pairs(*short, True, 0.99, DT)
+
+
+def test_conservative_rows_and_cartesian_energy_equal_the_reference(robot, rng):
+    """tick_kernels.conservative_rows and cartesian_energy against safety.cartesian_energy_row_arrays
+    and dynamics.cartesian_energy on random states' points, points on the first joints' axes
+    (K = J M⁻¹ Jᵀ singular, Λ^½ capped at √m_max along it) and resting ones among them: to the
+    round-off of K's eigenvectors, by LAPACK or by Eigen, which grows with K's condition number
+    (1e-14 cond(K), at least 1e-13, of the rows' scale), and to 1e-8 of it where K is singular (the
+    capped directions; measured: 1.5e-9 at most over 2000 points). The signs of e₁, e₂, e₃ are
+    LAPACK's in both."""
+    from energy_safety_controller.dynamics import cartesian_energy
+    from energy_safety_controller.safety import cartesian_energy_row_arrays
+    conditioned = singular = 0
+    for trial in range(200):
+        q = rng.uniform(robot.position_lower, robot.position_upper)
+        qd = rng.uniform(-1, 1, 7) * (0.0 if trial % 10 == 0 else 1.0)
+        M = robot.state_terms(q, qd)[0]
+        frames = rng.choice(robot.model.nframes, 1 + trial % 6)
+        J = np.array([robot.point_jacobian(int(f), rng.normal(0, 0.05, 3))[1] for f in frames])
+        worst = max(np.linalg.cond(Jk @ np.linalg.solve(M, Jk.T)) for Jk in J)
+        tol = min(1e-8, max(1e-13, 1e-14 * worst))
+        conditioned, singular = conditioned + (worst < 1e6), singular + (worst >= 1e6)
+        for x, y in zip(CC.conservative_rows(M, J, qd, 0.2), cartesian_energy_row_arrays(M, J, qd, 0.2)):
+            _close(x, y, tol)
+        _close(CC.cartesian_energy(M, J, qd), cartesian_energy(M, J, qd), tol)
+    assert conditioned >= 20 and singular >= 20
+
+
+def test_conservative_rows_refuse_a_bad_mass_matrix_and_mismatched_sizes(robot, rng):
+    J = rng.normal(size=(2, 3, 7))
+    for k in (PY, CC):
+        with pytest.raises(np.linalg.LinAlgError):
+            k.conservative_rows(-np.eye(7), J, np.zeros(7), 0.2)
+        with pytest.raises(np.linalg.LinAlgError):
+            k.cartesian_energy(-np.eye(7), J, np.zeros(7))
+    with pytest.raises(ValueError, match="conservative_rows: M n x n, J 3K x n, n velocities"):
+        CC.conservative_rows(np.eye(7), J, np.zeros(6), 0.2)
+    with pytest.raises(ValueError, match="cartesian_energy: M n x n, J 3K x n, n velocities"):
+        CC.cartesian_energy(np.eye(6), J, np.zeros(7))

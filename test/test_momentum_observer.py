@@ -8,21 +8,24 @@ import pytest
 
 from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.experiments import load_scenario
-from energy_safety_controller.momentum_observer import MomentumObserver, detection_delay_s
+from energy_safety_controller.momentum_observer import MomentumObserver, detection_delay_s, observer_step
+from energy_safety_controller.qp import load_kernels
 from energy_safety_controller.simulation import make_plant
 
 DT = 1e-3
 
 
-def _run(steps, force=None, link="lwr_link_5", gain=50.0, start=0):
+def _run(steps, force=None, link="lwr_link_5", gain=50.0, start=0, kernels="python"):
     """Closed loop (free_motion's controller) on the plant; `force` (N, world frame) pushes the
-    link's origin from step `start` on. Returns residuals, the plant's J_linkᵀF and the observer."""
+    link's origin from step `start` on; the observer's step by `kernels`. Returns residuals, the
+    plant's J_linkᵀF and the observer."""
     scn = load_scenario("free_motion", steps * DT)
     plant = make_plant(scn.sim, scn.controller)
     # the controller only moves the arm here: it detects the applied force but must not react to it
     ctrl = SafetyController(scn.controller.replace({"contact.reaction": "report"}))
     robot = ctrl.robot
     obs = MomentumObserver(gain, DT)
+    step = load_kernels(kernels).observer_step
     li = plant.link_index[link]
     r_all, ext_all = [], []
     s = plant.state()
@@ -30,7 +33,7 @@ def _run(steps, force=None, link="lwr_link_5", gain=50.0, start=0):
     try:
         for k in range(steps):
             M, b = robot.state_terms(s.q, s.qd)
-            r_all.append(obs.update(M, b, s.qd, s.tau_applied if k else None).copy())
+            r_all.append(obs.update(M, b, s.qd, s.tau_applied if k else None, step).copy())
             ext_all.append(ext_prev)
             tau, _ = ctrl.compute(s.t_s, s.q, s.qd)
             ext_prev = np.zeros(len(s.q))
@@ -54,10 +57,11 @@ def test_free_motion_residual_stays_at_zero_when_the_model_is_the_plant():
     assert np.max(np.abs(r)) < 1e-6, np.max(np.abs(r))
 
 
-def test_a_known_force_is_estimated_as_J_transpose_F():
+@pytest.mark.parametrize("kernels", ["python", "compiled"])
+def test_a_known_force_is_estimated_as_J_transpose_F(kernels):
     """20 N on link 5's origin from 0.3 s on: after 5/K_O the residual equals PyBullet's J_linkᵀF
-    of the same step (to the filter's lag), per joint."""
-    r, ext, obs = _run(900, force=(0.0, 20.0, 0.0), start=300)
+    of the same step (to the filter's lag), per joint; with the reference step or the compiled one."""
+    r, ext, obs = _run(900, force=(0.0, 20.0, 0.0), start=300, kernels=kernels)
     settle = 300 + int(5.0 / (obs.gain_1_s * DT))
     err = np.abs(r[settle + 1:] - ext[settle + 1:])
     assert np.max(np.abs(ext[settle:]), axis=None) > 3.0           # the force does load the joints
@@ -84,3 +88,42 @@ def test_a_gain_the_discrete_filter_cannot_hold_is_refused():
     with pytest.raises(ValueError, match="2/δt"):
         MomentumObserver(2500.0, DT)
     assert math.isinf(detection_delay_s(5.0, 4.0, 50.0))
+
+
+def _random_step_inputs(rng, n=7):
+    def spd():
+        A = rng.normal(0.0, 1.0, (n, n))
+        return A @ A.T + n * np.eye(n)
+    return (spd(), spd(), rng.normal(0, 5, n), rng.normal(0, 2, n), rng.normal(0, 50, n), rng.normal(0, 3, n),
+            rng.normal(0, 1, n), rng.normal(0, 1, n), float(rng.uniform(1.0, 1500.0)), 1e-3)
+
+
+def test_the_compiled_step_equals_the_reference_over_a_chain_of_steps():
+    """tick_kernels.observer_step against observer_step: 300 random steps, each from the last
+    one's (I, r), to round-off (the 7 x 7 products' summation order)."""
+    rng = np.random.default_rng(20151001)
+    step = load_kernels("compiled").observer_step
+    args = list(_random_step_inputs(rng))
+    ref = list(args)
+    for _ in range(300):
+        fresh = _random_step_inputs(rng)
+        args[:5] = ref[:5] = fresh[:5]
+        I_c, r_c = step(*args)
+        I_p, r_p = observer_step(*ref)
+        scale = max(1.0, float(np.abs(r_p).max()), float(np.abs(I_p).max()))
+        np.testing.assert_allclose(I_c, I_p, rtol=0.0, atol=1e-12 * scale * ref[8])
+        np.testing.assert_allclose(r_c, r_p, rtol=0.0, atol=1e-12 * scale * ref[8])
+        args[5], args[6], ref[5], ref[6] = r_c, I_c, r_p, I_p
+
+
+def test_the_compiled_step_refuses_mismatched_sizes_and_keeps_nan():
+    step = load_kernels("compiled").observer_step
+    args = list(_random_step_inputs(np.random.default_rng(3)))
+    short = list(args)
+    short[4] = short[4][:6]
+    with pytest.raises(ValueError, match="observer_step: every vector needs one entry per joint"):
+        step(*short)
+    args[4] = args[4].copy()
+    args[4][2] = np.nan                       # a NaN torque: NaN where the reference has it
+    got, ref = step(*args)[1], observer_step(*args)[1]
+    assert np.isnan(got[2]) and np.array_equal(np.isnan(got), np.isnan(ref))

@@ -98,15 +98,18 @@ def test_the_array_forms_are_the_scalar_formulas_pair_by_pair(rng):
             assert v_max[i] == max_approach_speed(float(E[i]), float(m[i]))
 
 
-def test_conservative_rows_of_many_points_in_one_call_are_each_points_rows(robot, rng):
-    """cartesian_energy_row_arrays over K points (one factorisation of M, batched eigh and QR)
-    equals, row by row, each point's rows written out one at a time (Λ^½ from its own eigh, e₁
-    along w, QR for e₂, e₃, ±eᵢ in order), a point that cannot move (e₁ = x) among them; a
-    near-singular point in the batch (its capped direction is ill-conditioned either way) leaves
-    the others' rows as they are alone."""
-    from energy_safety_controller.dynamics import cartesian_energy, cartesian_inertia_sqrt
-    from energy_safety_controller.safety import (CONSERVATIVE_SHARE, cartesian_energy_row_arrays,
-                                                 cartesian_energy_rows)
+@pytest.mark.parametrize("kernels", ["python", "compiled"])
+def test_conservative_rows_of_many_points_in_one_call_are_each_points_rows(robot, rng, kernels):
+    """cartesian_energy_row_arrays over K points (one factorisation of M, batched eigh and QR),
+    and its compiled kernel, equal, row by row, each point's rows written out one at a time (Λ^½
+    from its own eigh, e₁ along w, QR for e₂, e₃, ±eᵢ in order), a point that cannot move (e₁ =
+    x) among them; a near-singular point in the batch (its capped direction is ill-conditioned
+    either way) leaves the others' rows as they are alone. So do the points' energies."""
+    from energy_safety_controller.dynamics import cartesian_inertia_sqrt
+    from energy_safety_controller.qp import load_kernels
+    from energy_safety_controller.safety import CONSERVATIVE_SHARE
+    k_ = load_kernels(kernels)
+    cartesian_energy_row_arrays, cartesian_energy = k_.conservative_rows, k_.cartesian_energy
     for trial in range(10):
         q = rng.uniform(robot.position_lower, robot.position_upper) * 0.9
         M = robot.mass_matrix(q)
@@ -136,7 +139,6 @@ def test_conservative_rows_of_many_points_in_one_call_are_each_points_rows(robot
                     assert a[i] == pytest.approx(sign * float(e @ w0), abs=scale)
                     assert E[i] == share * 0.2
                     i += 1
-            single = cartesian_energy_rows(M, J[k], qd, 0.2)
-            np.testing.assert_allclose(np.array([r.g for r in single]), G[6 * k:6 * k + 6], atol=1e-12)
-            assert all(r.linear and r.equivalent_mass_kg == 1.0 for r in single)
+            single = cartesian_energy_row_arrays(M, J[k][None], qd, 0.2)
+            np.testing.assert_allclose(single[0], G[6 * k:6 * k + 6], atol=1e-12)
             assert cartesian_energy(M, J, qd)[k] == pytest.approx(0.5 * float(w0 @ w0), rel=1e-9, abs=1e-15)

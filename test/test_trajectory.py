@@ -3,7 +3,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from energy_safety_controller.trajectory import PickAndPlace, quintic, rpy_to_matrix
+from energy_safety_controller.qp import load_kernels
+from energy_safety_controller.trajectory import PickAndPlace, leg_reference, quintic, rpy_to_matrix
 
 WPS = np.array([[0.5, -0.4, 0.45], [0.5, -0.4, 0.25], [0.5, 0.4, 0.25], [0.5, 0.4, 0.45]])
 R = [rpy_to_matrix([np.pi, 0, np.pi])] * 4
@@ -21,16 +22,37 @@ def test_quintic_boundary_conditions():
     assert (s, ds, dds) == (1.0, 0.0, 0.0)
 
 
-def test_velocity_and_acceleration_are_derivatives(rng):
+@pytest.mark.parametrize("kernels", ["python", "compiled"])
+def test_velocity_and_acceleration_are_derivatives(rng, kernels):
     tr = make()
     h = 1e-6
+    leg = load_kernels(kernels).leg_reference
     for t in rng.uniform(0.0, 20.0, 200):
-        a, b = tr.sample(t), tr.sample(t + h)
+        a, b = tr.sample(t, leg), tr.sample(t + h, leg)
         assert np.allclose((b.position - a.position) / h, a.velocity, atol=1e-4)
         assert np.allclose((b.velocity - a.velocity) / h, a.acceleration, atol=1e-3)
         w = pin.log3(a.rotation.T @ b.rotation) / h
         assert np.allclose(a.rotation @ w, a.angular_velocity, atol=1e-4)
         assert np.allclose((b.angular_velocity - a.angular_velocity) / h, a.angular_acceleration, atol=1e-3)
+
+
+def test_the_compiled_leg_reference_equals_the_reference(rng):
+    """arm_model's leg_reference against trajectory.leg_reference: random legs (rotations up to
+    near π) and path parameters, and whole samples over two cycles, to round-off."""
+    compiled = load_kernels("compiled").leg_reference
+    for _ in range(300):
+        axis = rng.normal(size=3)
+        u = axis / np.linalg.norm(axis) * rng.uniform(0.0, np.pi - 1e-3)
+        R0 = pin.exp3(rng.normal(size=3))
+        args = (rng.normal(size=3), rng.normal(size=3), R0, u, R0 @ u, *rng.uniform(-1.0, 2.0, 3))
+        for x, y in zip(compiled(*args), leg_reference(*args)):
+            np.testing.assert_allclose(x, y, rtol=0.0, atol=1e-14)
+    tr = make()
+    for t in np.linspace(0.0, 2.0 * tr.cycle_period_s, 2000):
+        a, b = tr.sample(t, compiled), tr.sample(t)
+        for name in ("position", "velocity", "acceleration", "rotation", "angular_velocity", "angular_acceleration"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0.0, atol=1e-14)
+        assert (a.waypoint, a.dwelling, a.cycle) == (b.waypoint, b.dwelling, b.cycle)
 
 
 def test_continuity_across_leg_boundaries():
