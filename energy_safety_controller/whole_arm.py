@@ -16,7 +16,6 @@ from .collision import ObstaclePart, PairQueries, RobotGeometry, compiled_number
 from .dynamics import CompiledRobotModel
 from .qp import PYTHON_KERNELS, Kernels, StackedRows
 from .safety import EnergyLimitParams
-from .tracks import TrackState
 
 
 @dataclass
@@ -157,8 +156,8 @@ class ArmProtection:
         (K, 3) the points in their objects' frames (for a judge on another model's link poses)."""
         g = self.geometry
         g.update(robot)
-        held = [e.position for e in estimates if e.state is not TrackState.TRACKING
-                and e.position is not None and np.all(np.isfinite(e.position))]
+        # the held positions: tracks seen (a finite position) and not TRACKING (stale), as rows
+        held = estimates.position[~estimates.tracking & np.isfinite(estimates.position).all(axis=1)]
         objects = list(range(len(g)))
         C = g.centres.copy()
         best = np.full(len(g), np.inf)
