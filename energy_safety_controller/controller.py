@@ -15,7 +15,7 @@ from .failsafe import Outcome, brake_decay
 from .qp import (VERIFY_ENERGY_J, EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, energy_excess,
                  load_kernels)
 from .safety import (EnergyLimitParams, energy_limit,
-                     pair_geometry, robot_share_speed, signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
+                     pair_geometry, signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackSet, TrackState
 from .trajectory import PickAndPlace, rpy_to_matrix
 from .body_regions import package_file, presets
@@ -689,14 +689,9 @@ class SafetyController:
         # telemetry: the pairs that can bind (with a row, then dropped), then those that yield
         # without a row; the others were shown unable to exceed their limit whatever τ
         order = np.concatenate([kept, dropped, np.flatnonzero(pairs.yielding & ~pairs.can_bind)])
-        lp = self.limit_params
-        ind = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
-        share = ind(pairs.reduced_mass_kg, robot_share_speed(pairs.approach_speed_m_s - pairs.speed_margin_m_s,
-                                                            pairs.robot_speed_m_s))
-        values = np.stack((pairs.distance_m, pairs.approach_speed_m_s, pairs.equivalent_mass_kg, pairs.indicator_J,
-                           pairs.energy_limit_J, pairs.speed_margin_m_s, pairs.position_margin_m,
-                           pairs.reduced_mass_kg, pairs.robot_indicator_J, share), axis=1)[order]   # PAIR_VALUES
-        tel.pairs = PairTable(values, pairs.index[order], zone(pairs.distance_m[order], lp), pairs.yielding[order],
+        values = pairs.telemetry_values(order, signed_indicator if cfg["safety.indicator"] == "signed"
+                                        else unsigned_indicator)   # PAIR_VALUES
+        tel.pairs = PairTable(values, pairs.index[order], zone(values[:, 0], self.limit_params), pairs.yielding[order],
                               tuple(self.arm.geometry.names), tuple(self.arm.part_names))
         yielding = order[pairs.yielding[order]]
         if yielding.size:

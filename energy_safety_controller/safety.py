@@ -29,8 +29,8 @@ class EnergyLimitParams:
 
 def zone(d: float, p: EnergyLimitParams) -> Zone:
     """The zone of distance d (Fig. 3); for an array of d, an int array of Zone values."""
-    if isinstance(d, np.ndarray):
-        return np.where(d <= p.d_safe_m, int(Zone.SAFE), np.where(d <= p.d_max_m, int(Zone.WORKING), int(Zone.FREE)))
+    if isinstance(d, np.ndarray):   # the thresholds below d: 0 SAFE, 1 WORKING, 2 FREE (NaN sorts last: FREE)
+        return np.searchsorted((p.d_safe_m, p.d_max_m), d, side="left")
     if d <= p.d_safe_m:
         return Zone.SAFE
     if d <= p.d_max_m:

@@ -15,7 +15,8 @@ import numpy as np
 from .collision import ObstaclePart, PairQueries, RobotGeometry, compiled_numbers
 from .dynamics import CompiledRobotModel
 from .qp import PYTHON_KERNELS, Kernels, StackedRows
-from .safety import EnergyLimitParams
+from .pair_telemetry import PAIR_VALUES
+from .safety import ARM_PAIR_COLUMNS, EnergyLimitParams, robot_share_speed
 
 
 @dataclass
@@ -53,6 +54,7 @@ class PairBatch:
     position_margin_m: np.ndarray
     normal: np.ndarray | None = None    # (P, 3) unit n, from the link's witness toward the part's
     witness_m: np.ndarray | None = None  # (P, 3) the link's witness point C
+    columns: np.ndarray | None = None    # (P, 11) the values above as safety.ARM_PAIR_COLUMNS
 
     def __len__(self) -> int:
         return len(self.index)
@@ -64,8 +66,16 @@ class PairBatch:
         if batch is None:
             z, f = np.zeros(0), np.zeros(0, bool)
             batch = _EMPTY_BATCHES[nv] = cls(np.zeros(0, int), z, z, z, z, z, z, z, z, z, np.zeros((0, nv)), f, f, f,
-                                             z, z, normal=np.zeros((0, 3)), witness_m=np.zeros((0, 3)))
+                                             z, z, normal=np.zeros((0, 3)), witness_m=np.zeros((0, 3)),
+                                             columns=np.zeros((0, len(ARM_PAIR_COLUMNS))))
         return batch
+
+    def telemetry_values(self, order, indicator) -> np.ndarray:
+        """The pairs `order` (indices) as rows of PAIR_VALUES, the robot's share of S (`indicator`
+        of μ and robot_share_speed) last."""
+        sub = self.columns[order]
+        share = indicator(sub[:, _MU], robot_share_speed(sub[:, _V] - sub[:, _DV], sub[:, _V_ROBOT]))
+        return np.column_stack((sub[:, _TELEMETRY], share))
 
     def rows(self, selected) -> StackedRows:
         """The energy rows of the selected pairs, in their order."""
@@ -137,7 +147,7 @@ class ArmProtection:
             self._e_safe, qd, M_hat, M, b, torque_limit, limits, signed, brake_decay, dt)
         d, v_rel, v_robot, m_eq, mu, S, S_robot, E, row_limit, dv_s, dp_s = cols.T
         return PairBatch(ks * len(self.parts) + parts, d, v_rel, v_robot, m_eq, mu, S, S_robot, E, row_limit, G,
-                         floored, yielding, can_bind, dv_s, dp_s, normal=N, witness_m=C)
+                         floored, yielding, can_bind, dv_s, dp_s, normal=N, witness_m=C, columns=cols)
 
     def _near_pairs(self, robot, live, end_a, end_b, dps, d_max_m):
         """PairQueries.near_pairs, or its compiled pass on a CompiledRobotModel."""
@@ -179,3 +189,6 @@ class ArmProtection:
 
 
 _EMPTY_BATCHES: dict = {}
+_TELEMETRY = [ARM_PAIR_COLUMNS.index(name) for name in PAIR_VALUES[:-1]]   # robot_share_J: computed
+_MU, _V, _DV, _V_ROBOT = (ARM_PAIR_COLUMNS.index(name) for name in ("reduced_mass_kg", "approach_speed_m_s",
+                                                                   "speed_margin_m_s", "robot_speed_m_s"))

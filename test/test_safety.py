@@ -17,6 +17,18 @@ def test_three_zones():
     assert zone(1.51, P) is Zone.FREE
 
 
+def test_the_zones_of_an_array_are_each_distances_zone(rng):
+    """zone on arrays (whole-arm and points-mode telemetry) is the scalar zone of every element:
+    the thresholds themselves, their neighbours, NaN (FREE, as the scalar's comparisons give),
+    ±inf, any shape."""
+    d = np.concatenate([rng.uniform(-0.5, 2.0, 500), [0.8, 1.5, np.nextafter(0.8, 2.0), np.nextafter(1.5, 2.0),
+                                                      np.nextafter(0.8, 0.0), np.nan, np.inf, -np.inf]])
+    z = zone(d, P)
+    assert z.dtype.kind == "i" and z.tolist() == [int(zone(float(x), P)) for x in d]
+    assert np.array_equal(zone(d[:504].reshape(-1, 4), P), z[:504].reshape(-1, 4))
+    assert zone(np.zeros(0), P).shape == (0,)
+
+
 def test_energy_limit_is_flat_then_linear_then_unbounded():
     assert energy_limit(0.0, P) == energy_limit(0.5, P) == 0.01
     assert math.isclose(energy_limit(1.0, P), 0.01 + 0.44 * 0.2)
