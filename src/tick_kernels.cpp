@@ -304,6 +304,8 @@ py::tuple arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<co
   for (Eigen::Index i = 0; i < P; ++i)
     require(slots[i] >= 0 && slots[i] < L && parts[i] >= 0 && parts[i] < np, "arm_pairs: slot or part out of range");
   const Eigen::LLT<Eigen::MatrixXd> llt = spd_factor(M), llt_hat = spd_factor(M_hat);
+  // M̂⁻¹g and M⁻¹g of every pair, one solve each for all of them (columns)
+  const Eigen::MatrixXd Gt = G.transpose(), X_hat = llt_hat.solve(Gt), X = llt.solve(Gt);
   RowMat cols(P, 11);
   BoolVec floored(P), yielding(P), can_bind(P);
   for (Eigen::Index i = 0; i < P; ++i) {
@@ -319,14 +321,14 @@ py::tuple arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<co
     const double d = distance[i] - dp;
     const double e_safe = std::isnan(E_safe_part[part]) ? E_safe : E_safe_part[part];
     const double E = LimitParams{e_safe, k, d_safe, d_max}.limit(d);
-    const Vec g = G.row(i).transpose();
+    const auto g = Gt.col(i);
     const double v_robot = g.dot(qd);
     const double v_rel = v_robot - nrm.dot(v_part) + dv;
-    const double m_eq = equivalent_mass(llt_hat, g);
+    const double m_eq = 1.0 / nmax(g.dot(X_hat.col(i)), 1.0 / kMaxMassKg);   // equivalent_mass
     const double m_h = body_mass[part];
     const double mu = std::isinf(m_h) ? m_eq : 1.0 / (1.0 / m_eq + 1.0 / m_h);
     // the torque box's reach gᵀM⁻¹(τ − b) at q
-    const Vec gM = llt.solve(g);
+    const auto gM = X.col(i);
     const double span = gM.cwiseAbs().dot(torque_limit), drift = gM.dot(b);
     const double v_lo = v_rel + dt * (-span - drift), v_hi = v_rel + dt * (span - drift);
     const double v_max = max_approach_speed(E, mu);
