@@ -691,8 +691,8 @@ class SafetyController:
         order = np.concatenate([kept, dropped, np.flatnonzero(pairs.yielding & ~pairs.can_bind)])
         values = pairs.telemetry_values(order, signed_indicator if cfg["safety.indicator"] == "signed"
                                         else unsigned_indicator)   # PAIR_VALUES
-        tel.pairs = PairTable(values, pairs.index[order], zone(values[:, 0], self.limit_params), pairs.yielding[order],
-                              tuple(self.arm.geometry.names), tuple(self.arm.part_names))
+        tel.pairs = PairTable(values, pairs.index[order], zone(pairs.distance_m[order], self.limit_params),
+                              pairs.yielding[order], tuple(self.arm.geometry.names), tuple(self.arm.part_names))
         yielding = order[pairs.yielding[order]]
         if yielding.size:
             worst = int(yielding[np.argmax(pairs.indicator_J[yielding] - pairs.robot_indicator_J[yielding])])
@@ -820,7 +820,7 @@ class SafetyController:
             cfg["safety.indicator"] == "signed")
         vals, dp, dv = cols.tolist(), dp.tolist(), dv.tolist()
         for k, (f, j) in enumerate(self._pair_fj):
-            if every or seen[j]:
+            if seen[j]:
                 d, v, m_k, S, E_k, z, S_robot = vals[k]
                 tel.pairs.append(PairTelemetry(pts[f][0], obstacles[j].name, d, v, m_k, S, E_k, int(z), 0.0,
                                                states[j].value, dv[j], dp[j], k, m_k, S_robot))

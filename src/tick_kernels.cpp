@@ -211,9 +211,10 @@ inline double max_approach_speed(double E, double m) { return npsign(E) * std::s
 
 constexpr double kMaxMassKg = 1e12;  // dynamics.MAX_MASS_KG
 
-// dynamics.equivalent_mass_along: m_eq = 1 / (gᵀM⁻¹g), at most MAX_MASS_KG (M by its factor)
+// dynamics.equivalent_mass_along: m_eq = 1 / (gᵀM⁻¹g), at most MAX_MASS_KG (from gᵀM⁻¹g, or from g and M's factor)
+inline double equivalent_mass_of(double g_Minv_g) { return 1.0 / nmax(g_Minv_g, 1.0 / kMaxMassKg); }
 inline double equivalent_mass(const Eigen::LLT<Eigen::MatrixXd>& M, const Vec& g) {
-  return 1.0 / nmax(g.dot(M.solve(g)), 1.0 / kMaxMassKg);
+  return equivalent_mass_of(g.dot(M.solve(g)));
 }
 
 // One pair's geometry (safety.pair_geometry, array form): distance to the sphere, unit direction
@@ -324,7 +325,7 @@ py::tuple arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<co
     const auto g = Gt.col(i);
     const double v_robot = g.dot(qd);
     const double v_rel = v_robot - nrm.dot(v_part) + dv;
-    const double m_eq = 1.0 / nmax(g.dot(X_hat.col(i)), 1.0 / kMaxMassKg);   // equivalent_mass
+    const double m_eq = equivalent_mass_of(g.dot(X_hat.col(i)));
     const double m_h = body_mass[part];
     const double mu = std::isinf(m_h) ? m_eq : 1.0 / (1.0 / m_eq + 1.0 / m_h);
     // the torque box's reach gᵀM⁻¹(τ − b) at q
