@@ -36,6 +36,7 @@ SETTINGS_CHANGED = {"process_host": ("off", "loop.host:=thread"), "thread_priori
                     "switch_interval": ("off", "loop.switch_interval_s:=0.005"),
                     "compiled_kernels": ("off", "solver.kernels:=python")}
 LOCK_MEMORY_RUNS = 3   # the loop alone, with and without mlockall, this many runs each, interleaved
+WAKE_SPIN_RUNS = 3     # control_node with loop.wake_spin_s at its default and at 0, this many runs each, interleaved
 
 
 def log(msg):
@@ -189,6 +190,12 @@ def composed_section(seconds: float, short_s: float, dds_s: float, whole_arm_s: 
             log(f"(h) real-time settings: {name} {way}, {short_s} s")
             res["settings"][f"{name}_{way}"] = composed(work, "nearby_constrained", short_s, extra=(override,),
                                                         judge=False)
+        log(f"(h) wake spin at its default and off (loop.wake_spin_s:=0), {WAKE_SPIN_RUNS} × {short_s} s each")
+        res["wake_spin_ab"] = {way: [] for way in ("on", "off")}
+        for _ in range(WAKE_SPIN_RUNS):
+            for way in ("on", "off"):
+                res["wake_spin_ab"][way].append(composed(work, "nearby_constrained", short_s, judge=False, extra=(
+                    () if way == "on" else ("loop.wake_spin_s:=0.0",))))
         log(f"(h) the loop alone, lock_memory on and off, {LOCK_MEMORY_RUNS} × {short_s} s each")
         res["lock_memory_ab"] = {way: [] for way in ("on", "off")}
         for _ in range(LOCK_MEMORY_RUNS):
@@ -291,6 +298,39 @@ def settings_text(st: dict, lock_ab: dict | None) -> list:
     return L
 
 
+def _and(items) -> str:
+    return ", ".join(items[:-1]) + " and " + items[-1] if len(items) > 1 else "".join(items)
+
+
+def wake_spin_text(ab: dict | None) -> list:
+    """What the interleaved runs with and without the wake spin show: medians over the runs."""
+    if not ab or not all(any("periods" in r for r in ab.get(w, [])) for w in ("on", "off")):
+        return []
+    from energy_safety_controller.params import BY_NAME  # noqa: PLC0415
+    spin_us = BY_NAME["loop.wake_spin_s"].default * 1e6
+
+    def med(way, f):
+        return float(np.median([f(r) for r in ab[way] if "periods" in r]))
+    figs = {"update p50": lambda r: r["update_us"]["p50"], "wake-up p99": lambda r: r["wakeup_lateness_us"]["p99"] or 0.0,
+            "cycle p99": lambda r: r["cycle_us"]["p99"]}
+    lower = [k for k, f in figs.items() if med("on", f) < med("off", f)]
+    on_m, off_m = med("on", lambda r: r["missed_fraction"]), med("off", lambda r: r["missed_fraction"])
+    n = min(len(ab["on"]), len(ab["off"]))
+    return ["", f"`loop.wake_spin_s` ({spin_us:.0f} µs: the loop sleeps to that long before each deadline, then "
+            f"polls the clock to it), control_node, {n} interleaved runs each, medians on against off: "
+            + "; ".join(f"{k} {med('on', f):.0f} against {med('off', f):.0f} µs" for k, f in figs.items())
+            + f"; missed periods {100 * on_m:.2f} % against {100 * off_m:.2f} %, runs "
+            + ", ".join(f"{100 * r['missed_fraction']:.2f}" for r in ab["on"] if "periods" in r) + " against "
+            + ", ".join(f"{100 * r['missed_fraction']:.2f}" for r in ab["off"] if "periods" in r) + " %. "
+            + (f"The spin lowers the {_and(lower + ['missed periods'] * (on_m < off_m))}"
+               if lower or on_m < off_m else "The spin lowers none of these figures")
+            + (", not the missed periods" if lower and not on_m < off_m else "")
+            + (". The same update runs faster after polling than after a sleep here (our guess, not measured: "
+               "the VM deschedules a sleeping vCPU and the tick starts cold)" if "update p50" in lower else "")
+            + f". The spin costs up to {spin_us:.0f} µs of each period on one core; the loop still sleeps at least a tenth of every period "
+            "(a SCHED_FIFO thread that never sleeps is throttled by the kernel for milliseconds)."]
+
+
 def readme_table(res: dict) -> str:
     """The Performance section's part for the robot's process, from results.json alone."""
     c = res.get("composed")
@@ -353,6 +393,7 @@ def readme_table(res: dict) -> str:
                   "(`solver.kernels`, (k)); the contact monitor, the rows' bookkeeping and the telemetry are still "
                   "Python, and compiling them is the way to 1 kHz from here."]
         L += settings_text(st, c.get("lock_memory_ab"))
+        L += wake_spin_text(c.get("wake_spin_ab"))
     d = res.get("dds_realtime_held_fraction_by_period_ms", {})
     L += ["", "**(d') The DDS path in real time** (separate sim and controller processes, no recorder): held or "
               "braked steps by period: " + ", ".join(f"{k} ms: {_shown('fraction', v)}" for k, v in d.items()) + ". "

@@ -546,6 +546,8 @@ control_node:
     loop.switch_interval_s: 0.0001
     # where the loop runs: process (a process of its own, spawned by control_node, with an interpreter to itself; inputs and periods cross two pipes) or thread (a thread beside the executor, sharing its GIL: each ROS callback stretches the update it runs beside) [-] (read-only)
     loop.host: "process"
+    # sleep to this long before each period's deadline, then poll the clock to the deadline: the loop's CPU is awake when the period starts (0: sleep to the deadline). Costs this fraction of the period on one core; must be < control_period_s (a loop that never sleeps loses ~5 % of its periods to the kernel's SCHED_FIFO throttling) [s] (read-only)
+    loop.wake_spin_s: 0.0004
     # freeze the objects built at start-up out of the collector and turn automatic collection off; the executor thread collects the young generation once a second instead of the loop at random [-] (read-only)
     loop.gc_freeze: true
     # SCHED_FIFO priority of the loop thread (ros2_control's name; 0: leave it SCHED_OTHER); refused by the OS: one warning, the loop runs on [-] (read-only)

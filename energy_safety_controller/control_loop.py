@@ -12,8 +12,9 @@ implement the same four calls. What the robot cannot know, the obstacles, the co
 `meets_energy_rows(t, q, q̇, τ)`, the rows of the state a held τ would be applied at.
 
 Modes:
-  realtime  absolute deadlines on the monotonic clock (`time.sleep` to the deadline: Python
-            3.11 sleeps with clock_nanosleep on an absolute deadline). The robot does not wait:
+  realtime  absolute deadlines on the monotonic clock (`time.sleep` to `wake_spin_s` before the
+            deadline, Python 3.11's clock_nanosleep on an absolute deadline, then polling the
+            clock to it: the CPU is awake when the period starts). The robot does not wait:
             the clock starts after the first update (its solvers' set-up); from then on, when an
             update finishes after its period, every period that passed without a fresh
             answer is stepped with the held torque for at most `max_hold_steps`, and only while
@@ -37,6 +38,8 @@ import numpy as np
 from .failsafe import brake_torque, holds
 from .packing import pack_vectors, unpack_vectors
 from .qp import joint_acceleration_bounds, joint_bounds_met
+
+MIN_SLEEP_FRACTION = 0.1   # of the period: the least a period with time left sleeps when it spins
 
 
 def keeps_joint_limits(plant, state, tau, braking_acceleration) -> bool:
@@ -167,9 +170,13 @@ class ControlLoop:
     ring buffer for the publishers). `warn(text)` gets the overrun warnings (throttled to 1/s)."""
 
     def __init__(self, robot, controller, max_hold_steps: int, realtime: bool = True,
-                 clock=time.monotonic, sleep=time.sleep, world=None, on_period=None, warn=print):
+                 clock=time.monotonic, sleep=time.sleep, world=None, on_period=None, warn=print,
+                 wake_spin_s: float = 0.0):
         if max_hold_steps < 0:
             raise ValueError(f"max_hold_steps must be >= 0, got {max_hold_steps}")
+        if not wake_spin_s >= 0.0:
+            raise ValueError(f"wake_spin_s must be >= 0 s, got {wake_spin_s}")
+        self.wake_spin_s = float(wake_spin_s)
         self.robot, self.controller = robot, controller
         self.period_s = robot.period_s
         self.max_hold_steps, self.realtime = int(max_hold_steps), realtime
@@ -201,10 +208,7 @@ class ControlLoop:
         while state.t_s < t_end and not (stop and stop()):
             self._take_inputs(state.t_s)     # idle time: before the deadline, not in the period's budget
             if self.realtime:
-                now = self.clock()
-                if now < deadline:
-                    self.sleep(deadline - now)
-                    now = self.clock()
+                now = self._wait(deadline)
                 self.stats.wakeups_s.append(now)
                 self.stats.lateness_s.append(now - deadline)
                 self._wake = now
@@ -213,6 +217,24 @@ class ControlLoop:
             self.busy = False
         self.stats.ended_s = self.clock()
         return self.stats
+
+    def _wait(self, deadline):
+        """Sleep to `wake_spin_s` before `deadline`, then poll the clock to it; the clock on
+        waking. The loop sleeps at least MIN_SLEEP_FRACTION of every period it has time left in
+        (else a slow update plus the spin would keep a SCHED_FIFO thread busy past the kernel's
+        95 %, and it is throttled for milliseconds)."""
+        now = self.clock()
+        left = deadline - now
+        if left <= 0.0:
+            return now
+        spin = min(self.wake_spin_s, left - MIN_SLEEP_FRACTION * self.period_s)
+        if spin <= 0.0:
+            self.sleep(left)
+            return self.clock()
+        self.sleep(left - spin)
+        while (now := self.clock()) < deadline:
+            pass
+        return now
 
     def _take_inputs(self, t_s) -> None:
         """The inputs handed over since the last period, then the world at `t_s`, for the next

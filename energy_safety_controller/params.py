@@ -206,6 +206,7 @@ SCHEMA: list[ParamSpec] = [
     _p("loop.plant_log_path", "string", "", "-", "write every period's state, torque, kind and the tick's telemetry here (.npz) at exit, for judging the run in the plant (empty: none)", L, read_only=True),
     _p("loop.switch_interval_s", "double", 1e-4, "s", "sys.setswitchinterval: how long another Python thread (a ROS callback) may hold the GIL before the loop gets it (Python's default 5e-3 s)", L, range=(1e-6, 0.1), read_only=True),
     _p("loop.host", "string", "process", "-", "where the loop runs: process (a process of its own, spawned by control_node, with an interpreter to itself; inputs and periods cross two pipes) or thread (a thread beside the executor, sharing its GIL: each ROS callback stretches the update it runs beside)", L, choices=("process", "thread"), read_only=True),
+    _p("loop.wake_spin_s", "double", 4e-4, "s", "sleep to this long before each period's deadline, then poll the clock to the deadline: the loop's CPU is awake when the period starts (0: sleep to the deadline). Costs this fraction of the period on one core; must be < control_period_s (a loop that never sleeps loses ~5 % of its periods to the kernel's SCHED_FIFO throttling)", L, range=(0.0, 0.01), read_only=True),
     _p("loop.gc_freeze", "bool", True, "-", "freeze the objects built at start-up out of the collector and turn automatic collection off; the executor thread collects the young generation once a second instead of the loop at random", L, read_only=True),
     _p("thread_priority", "int", 50, "-", "SCHED_FIFO priority of the loop thread (ros2_control's name; 0: leave it SCHED_OTHER); refused by the OS: one warning, the loop runs on", L, range=(0, 99), read_only=True),
     _p("cpu_affinity", "int_array", [], "-", "CPUs the loop thread may run on (ros2_control's name; empty: any)", L, range=(0, 1023), read_only=True),
@@ -403,6 +404,10 @@ def _cross_check(v: dict) -> None:
     for key in ("sim.link_mass_scale", "sim.viscous_friction_N_m_s_rad", "sim.coulomb_friction_N_m"):
         if has("joint_names", key) and v[key] and len(v[key]) != len(v["joint_names"]):
             raise ParameterError(f"{key} needs one value per joint or none")
+    if has("loop.wake_spin_s", "control_period_s") and not v["loop.wake_spin_s"] < v["control_period_s"]:
+        raise ParameterError(f"loop.wake_spin_s ({v['loop.wake_spin_s']} s) must be < control_period_s "
+                             f"({v['control_period_s']} s): a loop that polls the whole period never sleeps, "
+                             "and the kernel's SCHED_FIFO throttling takes ~5 % of its periods")
     if has("contact.observer_gain_1_s", "control_period_s") and \
             not v["contact.observer_gain_1_s"] * v["control_period_s"] < 2.0:
         raise ParameterError(f"contact.observer_gain_1_s ({v['contact.observer_gain_1_s']}) times control_period_s "

@@ -57,7 +57,7 @@ class RobotSide:
         self.warn = warn
         self.loop = ControlLoop(self.robot, self.core, cfg["sim.max_hold_steps"],
                                 realtime=cfg["loop.mode"] == "realtime", on_period=on_period, warn=warn,
-                                world=world)
+                                world=world, wake_spin_s=cfg["loop.wake_spin_s"])
 
     def info(self) -> dict:
         """What the ROS side needs to know of the robot: names, period, bodies, obstacles."""

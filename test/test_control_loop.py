@@ -384,3 +384,55 @@ def test_inputs_are_taken_in_the_idle_time_not_in_the_periods_budget():
     assert loop.stats.overruns == 0, [p.kind for p in periods][:30]
     assert [p.kind for p in periods] == ["commanded"] * len(periods)
     assert seen[:len(computed)] == computed and len(seen) <= len(computed) + 1
+
+
+class PolledClock(VirtualClock):
+    """Each read of the clock takes `read_s`: polling it is what lets time pass while spinning."""
+
+    def __init__(self, read_s):
+        super().__init__()
+        self.read_s, self.sleeps = read_s, []
+
+    def __call__(self):
+        self.t += self.read_s
+        return self.t
+
+    def sleep(self, s):
+        self.sleeps.append(s)
+        self.t += s
+
+
+def test_the_wake_spin_sleeps_short_of_each_deadline_then_polls_to_it():
+    """wake_spin_s = 0.4 ms at 1 kHz, updates of 0.3 ms (0.75 ms every 50th period): each period
+    sleeps to 0.4 ms before its deadline, or, with less time left, still sleeps a tenth of the
+    period before polling (a SCHED_FIFO loop that never sleeps is throttled); every period starts
+    at its deadline (never before it, late only by one clock read), and the arm moves as with
+    plain sleeps."""
+    scn = load_scenario("free_motion", 0.3)
+    runs = {}
+    for spin in (0.0, 4e-4):
+        clock = PolledClock(1e-6)
+        loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=lambda s: None,
+                                     wake_spin_s=spin)
+        stalls = []
+        loop.stall = lambda k: stalls.append(len(clock.sleeps)) or clock.sleep(0.75e-3 if k % 50 == 0 else 0.3e-3)
+        loop.run(0.3)
+        plant.close()
+        late = np.array(loop.stats.lateness_s)
+        assert loop.stats.overruns == 0 and {p.kind for p in periods} == {"commanded"}
+        assert np.all(late >= 0.0) and np.all(late <= 2e-6)
+        sleeps = np.delete(np.array(clock.sleeps), stalls)
+        runs[spin] = np.array([p.q for p in periods])
+        if spin:
+            assert len(sleeps) == len(periods) - 1                   # one sleep a period (the first: at start)
+            assert np.all(sleeps <= 1e-3 - spin + 1e-9)               # woken 0.4 ms early at least, then polling
+            assert np.all(sleeps >= 0.1e-3 - 1e-9)                    # ... and never without a sleep
+            assert np.median(sleeps) <= 1e-3 - 0.3e-3 - spin + 1e-9
+            assert np.sum(sleeps < 0.2e-3) == np.sum([k % 50 == 0 for k in range(1, len(periods))])
+    assert np.array_equal(runs[0.0], runs[4e-4])
+
+
+def test_a_negative_wake_spin_is_refused():
+    scn = load_scenario("free_motion", 0.1)
+    with pytest.raises(ValueError, match="wake_spin_s must be >= 0"):
+        _loop(scn, realtime=True, wake_spin_s=-1e-4)

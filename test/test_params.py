@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from energy_safety_controller.params import (BY_NAME, CONTROLLER, OBSTACLE, SCHEMA, SIM, Config,
+from energy_safety_controller.params import (BY_NAME, COMPOSED, CONTROLLER, OBSTACLE, SCHEMA, SIM, Config,
                                              ParameterError, README_BEGIN, README_END,
                                              config_from_yaml, defaults_yaml, markdown_table,
                                              specs_for)
@@ -156,3 +156,10 @@ def test_contact_and_mismatch_parameters_are_checked_together():
                      "sim.unseen_radii_m": [0.04], "sim.unseen_regions": ["paw"]})
     with pytest.raises(ParameterError, match="sim.coulomb_friction_N_m"):
         Config(SIM, {"sim.coulomb_friction_N_m": [0.5, 0.5]})
+
+
+def test_a_wake_spin_as_long_as_the_period_is_refused_with_the_reason():
+    c = Config(COMPOSED)
+    assert c.replace({"loop.wake_spin_s": 9e-4}, allow_read_only=True)["loop.wake_spin_s"] == 9e-4
+    with pytest.raises(ParameterError, match="loop.wake_spin_s .* must be < control_period_s"):
+        c.replace({"loop.wake_spin_s": 1e-3}, allow_read_only=True)
