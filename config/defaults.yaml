@@ -130,7 +130,7 @@ controller_node:
     trajectory.repeat: true
     # deceleration assumed available to brake before a position limit: the QP's joint rows, and the robot side's check of a held command (a late answer is held only while it keeps the joints within those one-step bounds) [rad/s^2]
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
-    # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
+    # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; a QP it does not solve (infeasible, inaccurate, out of iterations) or solves unpolished is re-solved by DAQP before any row is relaxed) [-]
     solver.backend: "daqp"
     # the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification; with DAQP, the whole QP pass), its model stage (M, b, placements, Jacobians, J̇q̇), and its pairs (points mode: geometry, m_eq, E_limit; whole arm: coal's distances, witnesses and g = J_Cᵀ n): compiled (C++: src/tick_kernels.cpp with Eigen, src/arm_model.cpp with Pinocchio's and coal's C++, built with the package) or python (qp.py, and Pinocchio's Python bindings: the reference they are tested equal to) [-]
     solver.kernels: "compiled"
@@ -454,7 +454,7 @@ control_node:
     trajectory.repeat: true
     # deceleration assumed available to brake before a position limit: the QP's joint rows, and the robot side's check of a held command (a late answer is held only while it keeps the joints within those one-step bounds) [rad/s^2]
     limits.braking_acceleration_rad_s2: [10.0, 10.0, 15.0, 15.0, 30.0, 30.0, 30.0]
-    # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; an unpolished answer is re-solved by DAQP) [-]
+    # QP backend, for the full problem and the task stage of a relaxed tick (its slack stages always use DAQP): daqp (dual active set, exact; the default: faster and exact on make bench) or osqp (ADMM, set up once, warm-started, fixed pattern, polished; a QP it does not solve (infeasible, inaccurate, out of iterations) or solves unpolished is re-solved by DAQP before any row is relaxed) [-]
     solver.backend: "daqp"
     # the tick's arithmetic stages (joint bounds, QP data check, assembly and whitening, verification; with DAQP, the whole QP pass), its model stage (M, b, placements, Jacobians, J̇q̇), and its pairs (points mode: geometry, m_eq, E_limit; whole arm: coal's distances, witnesses and g = J_Cᵀ n): compiled (C++: src/tick_kernels.cpp with Eigen, src/arm_model.cpp with Pinocchio's and coal's C++, built with the package) or python (qp.py, and Pinocchio's Python bindings: the reference they are tested equal to) [-]
     solver.kernels: "compiled"

@@ -511,13 +511,16 @@ class _Formulation:
                 qdd = T @ x
             else:
                 x, info_iter, status = self._osqp(Ad, c, l, u)
-                if x is not None and self._ext.info.status_polish != 1:
-                    # ADMM's answer meets the rows to its tolerance only; polishing (the exact
-                    # active set) failed: the same QP by DAQP, exact, if it solves it
-                    self.unpolished += 1
+                unpolished = x is not None and self._ext.info.status_polish != 1
+                if x is None or unpolished:
+                    # OSQP gave no answer (infeasible, inaccurate, out of iterations: ADMM's
+                    # verdicts, not proofs), or one that meets the rows to its tolerance only
+                    # (polishing, the exact active set, failed): the same QP by DAQP, exact
+                    self.unpolished += unpolished
                     xd, it_d, st_d = self._daqp(c, l, u)
-                    if xd is not None:
-                        x, info_iter, status = np.append(xd, 0.0), info_iter + it_d, f"{status}, unpolished -> {st_d}"
+                    if xd is not None or x is None:
+                        x, info_iter = (None if xd is None else np.append(xd, 0.0)), info_iter + it_d
+                        status = f"{status}{', unpolished' if unpolished else ''} -> {st_d}"
                 self.backend_time_s += time.perf_counter() - t_b
                 iters += info_iter
                 if x is None:

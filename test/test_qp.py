@@ -112,7 +112,50 @@ def clarabel_reference(pb, w, indicator="signed"):
     if str(sol.status) in ("PrimalInfeasible", "AlmostPrimalInfeasible"):
         return None
     assert str(sol.status) in ("Solved", "AlmostSolved"), sol.status
-    return np.array(sol.x)
+    return polished(P, c, G, h, quad, pb, np.array(sol.x), np.array(sol.z)[:len(h)])
+
+
+def polished(P, c, G, h, quad, pb, x, z, tol=1e-9):
+    """The reference polished on an active set of its linear rows: the rows its duals `z` load,
+    or those `x` meets within 1e-7 … 1e-3 (scaled). Their KKT system is solved exactly and kept
+    only where it is a certificate: every row met, every multiplier ≥ 0 and no energy cone
+    active (then it is the optimum of the convex QP); else `x` as it is. An interior-point answer
+    stops at its gap: on a flat objective (λ_min(P) 2.5e-3 against |f| 9e3, seed 11) that leaves τ
+    1.2e-2 N·m from the optimum."""
+    scale = np.maximum(1.0, np.abs(h))
+    n = len(x)
+
+    def cones_met(y, margin):   # ½ m v² ≤ E − margin of every cone
+        return all(0.5 * r.equivalent_mass_kg * (r.a + DT * gM @ (y - pb.b)) ** 2 <= r.energy_limit_J
+                   - margin * max(1.0, abs(r.energy_limit_J)) for r, gM in quad)
+    if not cones_met(x, 1e-7):
+        return x
+    slack = (h - G @ x) / scale
+    for active in [np.flatnonzero(z > 1e-6 * max(1.0, z.max(initial=0.0)))] + \
+            [np.flatnonzero(slack <= t) for t in (1e-7, 1e-5, 1e-3)]:
+        Ga = G[active]
+        K = np.block([[P, Ga.T], [Ga, np.zeros((len(active), len(active)))]])
+        try:
+            sol = np.linalg.solve(K, np.concatenate([-c, h[active]]))
+        except np.linalg.LinAlgError:       # a degenerate active set
+            continue
+        y, lam = sol[:n], sol[n:]
+        if np.all(G @ y - h <= tol * scale) and np.all(lam >= -tol * max(1.0, np.abs(lam).max(initial=0.0))) \
+                and cones_met(y, 0.0):
+            return y
+    return x
+
+
+def test_the_polished_reference_is_the_optimum_or_the_answer_as_it_was():
+    """min ½‖x − (2, 1)‖² s.t. x₀ ≤ 1: the optimum (1, 1). From a point 1e-6 off with its dual on
+    the row, the polish gives the optimum exactly; with that row's sign flipped (x₀ ≥ 1, optimum
+    (2, 1), not at the row) a point near (1, 1) has no certificate there and comes back as it was."""
+    P, c = np.eye(2), -np.array([2.0, 1.0])
+    near = np.array([1.0 - 1e-6, 1.0 + 1e-6])
+    assert np.array_equal(polished(P, c, np.array([[1.0, 0.0]]), np.array([1.0]), [], None, near, np.array([1.0])),
+                          [1.0, 1.0])
+    back = polished(P, c, np.array([[-1.0, 0.0]]), np.array([-1.0]), [], None, near, np.array([1.0]))
+    assert np.array_equal(back, near)
 
 
 GUROBI_PINNED = dict(OutputFlag=0, Threads=1, Method=2, Seed=0, NumericFocus=3, QCPDual=1,
@@ -227,8 +270,8 @@ def gurobi_reference(pb, w, certified=CERTIFIED_N_M):
     return tau if certify(d, pb, tau, mults) <= certified else "uncertified"
 
 
-def _check_against(problems, reference, indicator, tol_tau=1e-3, backend="osqp"):
-    qp = TorqueQP(7, len(problems[0][0].energy_rows), DT, indicator=indicator, backend=backend)
+def _check_against(problems, reference, indicator, tol_tau=1e-3, backend="osqp", max_iter=20000):
+    qp = TorqueQP(7, len(problems[0][0].energy_rows), DT, indicator=indicator, backend=backend, max_iter=max_iter)
     worst, unsolved, compared, infeasible, mislabelled = 0.0, 0, 0, 0, 0
     worst_excess = -np.inf
     for pb, w, _ in problems:
@@ -268,6 +311,20 @@ def test_qp_matches_clarabel_on_1000_random_states(robot, rng, indicator, excess
     assert r["compared"] >= 0.9 * N_STATES
     assert r["worst"] < 1e-3, f"max |τ_osqp − τ_clarabel| = {r['worst']:.3e} N·m"
     assert r["worst_excess"] <= excess_tol, r["worst_excess"]
+
+
+@pytest.mark.parametrize("max_iter", [10, 20000])
+def test_a_qp_osqp_does_not_solve_is_asked_of_daqp_before_any_row_is_relaxed(robot, rng, max_iter):
+    """OSQP capped at 10 iterations ends most ticks unsolved ("maximum iterations reached"); at
+    its default it ends a few "inaccurate" (seed 7: primal infeasible inaccurate, 33.7 N·m from
+    the optimum; seed 11: maximum iterations). A tick whose rows can all be met is still SOLVED,
+    at the reference's τ: the same QP goes to DAQP, exact, before the rows are relaxed."""
+    problems = random_problems(robot, rng, 300, "signed")
+    r = _check_against(problems, lambda pb, w: clarabel_reference(pb, w, "signed"), "signed",
+                       backend="osqp", max_iter=max_iter)
+    assert r["unsolved"] == 0 and r["compared"] >= 250
+    assert r["feasible_not_solved"] == 0, r
+    assert r["worst"] < 1e-3, r
 
 
 def test_unsigned_qp_matches_gurobi_qcqp_side_by_side(robot, rng):
