@@ -124,6 +124,7 @@ from energy_safety_controller import realtime
 from energy_safety_controller.control_loop import ControlLoop, SimulatedRobot
 from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.experiments import load_scenario
+from energy_safety_controller.params import BY_NAME
 from energy_safety_controller.simulation import make_plant
 seconds = float(sys.argv[1])
 scn = load_scenario("nearby_constrained", seconds)
@@ -131,7 +132,8 @@ plant = make_plant(scn.sim, scn.controller)
 kinds = []
 loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"],
                                       scn.controller["limits.braking_acceleration_rad_s2"]), SafetyController(scn.controller),
-                   scn.sim["sim.max_hold_steps"], on_period=lambda p: kinds.append(p.kind), warn=lambda s: None)
+                   scn.sim["sim.max_hold_steps"], on_period=lambda p: kinds.append(p.kind), warn=lambda s: None,
+                   wake_spin_s=BY_NAME["loop.wake_spin_s"].default)
 realtime.set_thread_priority(50)
 realtime.set_switch_interval(1e-4)
 realtime.keep_collector_out(True)
@@ -143,7 +145,7 @@ print(json.dumps({"periods": len(k), "missed_fraction": float(np.mean(k != "comm
                   "update_us": {"mean": s["execution_time_s"]["mean"] * 1e6, "p99": s["execution_time_s"]["p99"] * 1e6},
                   "wakeup_lateness_us": {"p99": s["wakeup_lateness_s"]["p99"] * 1e6,
                                          "max": max(loop.stats.lateness_s) * 1e6},
-                  "lock_memory": sys.argv[2] == "1", "refused": refused}))
+                  "lock_memory": sys.argv[2] == "1", "refused": refused, "wake_spin_s": loop.wake_spin_s}))
 """
 
 
@@ -303,32 +305,33 @@ def _and(items) -> str:
 
 
 def wake_spin_text(ab: dict | None) -> list:
-    """What the interleaved runs with and without the wake spin show: medians over the runs."""
+    """What the interleaved runs with and without the wake spin show: medians over the runs, and
+    the figures the spin lowers in every run (the highest run with it below the lowest without)."""
     if not ab or not all(any("periods" in r for r in ab.get(w, [])) for w in ("on", "off")):
         return []
     from energy_safety_controller.params import BY_NAME  # noqa: PLC0415
     spin_us = BY_NAME["loop.wake_spin_s"].default * 1e6
-
-    def med(way, f):
-        return float(np.median([f(r) for r in ab[way] if "periods" in r]))
+    runs = {w: [r for r in ab[w] if "periods" in r] for w in ("on", "off")}
     figs = {"update p50": lambda r: r["update_us"]["p50"], "wake-up p99": lambda r: r["wakeup_lateness_us"]["p99"] or 0.0,
-            "cycle p99": lambda r: r["cycle_us"]["p99"]}
-    lower = [k for k, f in figs.items() if med("on", f) < med("off", f)]
-    on_m, off_m = med("on", lambda r: r["missed_fraction"]), med("off", lambda r: r["missed_fraction"])
-    n = min(len(ab["on"]), len(ab["off"]))
+            "cycle p99": lambda r: r["cycle_us"]["p99"], "missed periods": lambda r: 100 * r["missed_fraction"]}
+    vals = {k: {w: [f(r) for r in runs[w]] for w in runs} for k, f in figs.items()}
+    clearly = [k for k, v in vals.items() if max(v["on"]) < min(v["off"])]
+    rest = [k for k in figs if k not in clearly]
+
+    def shown(k, xs):
+        return ", ".join(f"{x:.2f}" if k == "missed periods" else f"{x:.0f}" for x in xs)
     return ["", f"`loop.wake_spin_s` ({spin_us:.0f} µs: the loop sleeps to that long before each deadline, then "
-            f"polls the clock to it), control_node, {n} interleaved runs each, medians on against off: "
-            + "; ".join(f"{k} {med('on', f):.0f} against {med('off', f):.0f} µs" for k, f in figs.items())
-            + f"; missed periods {100 * on_m:.2f} % against {100 * off_m:.2f} %, runs "
-            + ", ".join(f"{100 * r['missed_fraction']:.2f}" for r in ab["on"] if "periods" in r) + " against "
-            + ", ".join(f"{100 * r['missed_fraction']:.2f}" for r in ab["off"] if "periods" in r) + " %. "
-            + (f"The spin lowers the {_and(lower + ['missed periods'] * (on_m < off_m))}"
-               if lower or on_m < off_m else "The spin lowers none of these figures")
-            + (", not the missed periods" if lower and not on_m < off_m else "")
+            f"polls the clock to it), control_node, {min(len(runs['on']), len(runs['off']))} interleaved runs "
+            "each, on against off: "
+            + "; ".join(f"{k} {shown(k, v['on'])} against {shown(k, v['off'])} {'%' if k == 'missed periods' else 'µs'}"
+                        for k, v in vals.items()) + ". "
+            + (f"In every run the spin lowers the {_and(clearly)}" if clearly else "No figure is lower in every run with the spin")
+            + (f"; the {_and(rest)} stay within the runs' spread" if rest else "")
             + (". The same update runs faster after polling than after a sleep here (our guess, not measured: "
-               "the VM deschedules a sleeping vCPU and the tick starts cold)" if "update p50" in lower else "")
-            + f". The spin costs up to {spin_us:.0f} µs of each period on one core; the loop still sleeps at least a tenth of every period "
-            "(a SCHED_FIFO thread that never sleeps is throttled by the kernel for milliseconds)."]
+               "the VM deschedules a sleeping vCPU and the tick starts cold)" if "update p50" in clearly else "")
+            + f". The spin costs up to {spin_us:.0f} µs of each period on one core; the loop still sleeps "
+            "at least a tenth of every period (a SCHED_FIFO thread that never sleeps is throttled by the "
+            "kernel for milliseconds)."]
 
 
 def readme_table(res: dict) -> str:
@@ -367,7 +370,9 @@ def readme_table(res: dict) -> str:
         fits = alone["missed_fraction"] <= 1e-3
         st = c.get("settings", {})
         thread = st.get("process_host_off", {}).get("missed_fraction")
-        L += ["", f"Why: the loop alone (the same plant and controller in real time, SCHED_FIFO, no ROS in the "
+        L += ["", "Why: the loop alone (the same plant and controller in real time, SCHED_FIFO"
+                  + (f", a {alone['wake_spin_s'] * 1e6:.0f} µs wake spin" if alone.get("wake_spin_s") else "")
+                  + f", no ROS in the "
                   f"process) misses {100 * alone['missed_fraction']:.2f} % of its periods (update mean "
                   f"{alone['update_us'].get('mean', alone['update_us'].get('p50', 0)):.0f} µs, p99 "
                   f"{alone['update_us']['p99']:.0f} µs, plus the plant's step)"
