@@ -511,7 +511,7 @@ def _clarabel_qp(P, c, A, b, k_eq=0):
                                  [clarabel.NonnegativeConeT(len(b))], s).solve()
     if "Infeasible" in str(sol.status):
         return None
-    if str(sol.status) == "InsufficientProgress":   # stalled short of its tolerances: its x is no verdict
+    if str(sol.status) in ("InsufficientProgress", "NumericalError"):   # stopped short of its tolerances: no verdict
         raise NoVerdict(f"Clarabel: {sol.status} (residuals {sol.r_prim:.1e}, {sol.r_dual:.1e})")
     assert str(sol.status) in ("Solved", "AlmostSolved"), sol.status
     return np.array(sol.x)
@@ -546,6 +546,9 @@ def lexicographic_reference(pb, w):
 
     s_J = stage(box_A, box_b, np.zeros((0, n)), np.zeros(0))   # the box alone is always feasible
     s_J = stage(box_A, box_b, J_A, J_b)
+    if s_J.max(initial=0.0) <= 1e-6 and _solves(np.eye(n), np.zeros(n), np.vstack([box_A, J_A]),
+                                                np.concatenate([box_b, J_b])) is not None:
+        s_J = np.zeros_like(s_J)   # the joint rows are met in the box: an interior point leaves ~5e-7 rad/s
     J_b = J_b + s_J
     impossible = -(np.abs(E_A) @ T) > E_b
     s_E = np.zeros(len(E_b))
@@ -556,16 +559,30 @@ def lexicographic_reference(pb, w):
     else:
         s_E[impossible] = sub
     P, c, _, _, _ = tau_space_problem(dataclasses.replace(pb, energy_rows=[]), w, "signed")
-    tau = _clarabel_qp(P, c, np.vstack([box_A, J_A, E_A]), np.concatenate([box_b, J_b, E_b + s_E]) + 1e-9)
-    return tau, s_J, s_E
+    A, b = np.vstack([box_A, J_A, E_A]), np.concatenate([box_b, J_b, E_b + s_E])
+    tau = _clarabel_qp(P, c, A, b + 1e-9)
+    # the data fixes τ to the test's 1e-3 where 1e-9 more on every bound moves it by less than half
+    # that; a row relaxed to the edge of the torque box can leave a sliver, where it moves τ by 7e-2 (seed 2)
+    wider = _solves(P, c, A, b + 2e-9)
+    determined = wider is not None and np.max(np.abs(wider - tau)) <= 5e-4
+    return tau, s_J, s_E, determined
+
+
+def _solves(P, c, A, b):
+    """_clarabel_qp's x, or None where it finds no solution or stops without one."""
+    try:
+        return _clarabel_qp(P, c, A, b)
+    except (AssertionError, NoVerdict):
+        return None
 
 
 def test_relaxed_ticks_match_a_lexicographic_reference_on_random_conflicting_rows(robot, rng):
     """Random states with 2-6 energy rows at random links, normals and approach speeds (many
     beyond the torque box, some in conflict): the slacks (unique: ½‖s‖² is strictly convex in s)
-    and the torque match the stage-by-stage Clarabel reference."""
+    and the torque match the stage-by-stage Clarabel reference; the torque where the data fixes it
+    (lexicographic_reference: at most a tenth of the relaxed ticks leave a sliver that does not).
     qp = {k: TorqueQP(7, k, DT, backend="daqp") for k in range(2, 7)}
-    worst_s, worst_tau, relaxed, conflicts, worse, no_verdict = 0.0, 0.0, 0, 0, -np.inf, 0
+    worst_s, worst_tau, relaxed, conflicts, worse, no_verdict, undetermined = 0.0, 0.0, 0, 0, -np.inf, 0, 0
     for _ in range(150):
         q = rng.uniform(robot.position_lower * 0.8, robot.position_upper * 0.8)
         qd = rng.uniform(-0.8, 0.8, 7) * robot.velocity_limit
@@ -585,7 +602,7 @@ def test_relaxed_ticks_match_a_lexicographic_reference_on_random_conflicting_row
             continue
         relaxed += 1
         try:
-            tau_ref, s_J, s_E = lexicographic_reference(pb, w)
+            tau_ref, s_J, s_E, determined = lexicographic_reference(pb, w)
         except NoVerdict:
             no_verdict += 1
             continue
@@ -597,10 +614,14 @@ def test_relaxed_ticks_match_a_lexicographic_reference_on_random_conflicting_row
         s_ours = np.maximum(v - vmax, 0.0)
         worst_s = max(worst_s, float(np.max(np.abs(s_ours - s_E))))
         worse = max(worse, float(s_ours @ s_ours - s_E @ s_E))
-        worst_tau = max(worst_tau, float(np.max(np.abs(res.tau - tau_ref))))
-    print(f"{relaxed} relaxed ({conflicts} with rows in conflict, {no_verdict} without the reference's verdict): "
-          f"max |Δs| {worst_s:.2e} m/s, ‖s‖² above the reference's by at most {worse:.2e}, max |Δτ| {worst_tau:.2e} N·m")
+        if determined:
+            worst_tau = max(worst_tau, float(np.max(np.abs(res.tau - tau_ref))))
+        undetermined += not determined
+    print(f"{relaxed} relaxed ({conflicts} with rows in conflict, {no_verdict} without the reference's verdict, "
+          f"{undetermined} with τ not fixed by the data): max |Δs| {worst_s:.2e} m/s, ‖s‖² above the reference's by "
+          f"at most {worse:.2e}, max |Δτ| {worst_tau:.2e} N·m")
     assert relaxed - no_verdict >= 30 and conflicts >= 3 and no_verdict <= 0.05 * relaxed
+    assert undetermined <= 0.1 * relaxed
     # the interior-point reference is accurate to ~1e-7 relative: it leaves up to ~3e-6 m/s on
     # rows whose exact slack is 0, and its ‖s‖² comes out up to ~4e-7 below the exact one (it
     # meets the torque box and the fixed stages to its own tolerance only)
