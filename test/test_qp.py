@@ -580,7 +580,7 @@ def test_relaxed_ticks_match_a_lexicographic_reference_on_random_conflicting_row
     """Random states with 2-6 energy rows at random links, normals and approach speeds (many
     beyond the torque box, some in conflict): the slacks (unique: ½‖s‖² is strictly convex in s)
     and the torque match the stage-by-stage Clarabel reference; the torque where the data fixes it
-    (lexicographic_reference: at most a tenth of the relaxed ticks leave a sliver that does not).
+    (lexicographic_reference: at most a tenth of the relaxed ticks leave a sliver that does not)."""
     qp = {k: TorqueQP(7, k, DT, backend="daqp") for k in range(2, 7)}
     worst_s, worst_tau, relaxed, conflicts, worse, no_verdict, undetermined = 0.0, 0.0, 0, 0, -np.inf, 0, 0
     for _ in range(150):
