@@ -307,11 +307,11 @@ def _and(items) -> str:
 def wake_spin_text(ab: dict | None) -> list:
     """What the interleaved runs with and without the wake spin show: medians over the runs, and
     the figures the spin lowers in every run (the highest run with it below the lowest without)."""
-    if not ab or not all(any("periods" in r for r in ab.get(w, [])) for w in ("on", "off")):
+    runs = {w: [r for r in (ab or {}).get(w, []) if "periods" in r] for w in ("on", "off")}
+    if not all(runs.values()):
         return []
     from energy_safety_controller.params import BY_NAME  # noqa: PLC0415
     spin_us = BY_NAME["loop.wake_spin_s"].default * 1e6
-    runs = {w: [r for r in ab[w] if "periods" in r] for w in ("on", "off")}
     figs = {"update p50": lambda r: r["update_us"]["p50"], "wake-up p99": lambda r: r["wakeup_lateness_us"]["p99"] or 0.0,
             "cycle p99": lambda r: r["cycle_us"]["p99"], "missed periods": lambda r: 100 * r["missed_fraction"]}
     vals = {k: {w: [f(r) for r in runs[w]] for w in runs} for k, f in figs.items()}

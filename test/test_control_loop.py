@@ -401,6 +401,9 @@ class PolledClock(VirtualClock):
         self.sleeps.append(s)
         self.t += s
 
+    def stall(self, s):
+        self.t += s
+
 
 def test_the_wake_spin_sleeps_short_of_each_deadline_then_polls_to_it():
     """wake_spin_s = 0.4 ms at 1 kHz, updates of 0.3 ms (0.75 ms every 50th period): each period
@@ -414,14 +417,13 @@ def test_the_wake_spin_sleeps_short_of_each_deadline_then_polls_to_it():
         clock = PolledClock(1e-6)
         loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=lambda s: None,
                                      wake_spin_s=spin)
-        stalls = []
-        loop.stall = lambda k: stalls.append(len(clock.sleeps)) or clock.sleep(0.75e-3 if k % 50 == 0 else 0.3e-3)
+        loop.stall = lambda k: clock.stall(0.75e-3 if k % 50 == 0 else 0.3e-3)
         loop.run(0.3)
         plant.close()
         late = np.array(loop.stats.lateness_s)
         assert loop.stats.overruns == 0 and {p.kind for p in periods} == {"commanded"}
         assert np.all(late >= 0.0) and np.all(late <= 2e-6)
-        sleeps = np.delete(np.array(clock.sleeps), stalls)
+        sleeps = np.array(clock.sleeps)
         runs[spin] = np.array([p.q for p in periods])
         if spin:
             assert len(sleeps) == len(periods) - 1                   # one sleep a period (the first: at start)
