@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= results
 
-.PHONY: install demo test test-all bench bench-composed bench-kernels bench-compare clean docs
+.PHONY: install demo test test-all bench bench-composed bench-kernels bench-compare bench-setup clean docs
 
 install: $(STAMP)
 
@@ -49,6 +49,11 @@ bench-kernels: install
 bench-composed: install
 	$(BIN)/python bench/bench_composed.py
 	$(BIN)/python bench/bench_perf.py --readme
+
+# the README's set-up times: make test (WHAT=demo: make demo) in a fresh clone of HEAD, timed (HOG=1: with a CPU
+# hog on one core) → bench/results.json and the README's set-up block
+bench-setup: install
+	$(BIN)/python bench/setup_timing.py --what $(or $(WHAT),test) $(if $(HOG),--hog)
 
 # the whole-arm tick of a revision against the work tree, side by side: make bench-compare REV=HEAD~3
 bench-compare: install
