@@ -132,16 +132,15 @@ def identify(robot: RobotModel, residual: np.ndarray, joint: int, link_frames, t
     if n >= WRENCH_JOINTS:
         fid = link_frames[joint]
         J6 = robot.frame_kinematics(fid).jacobian[:, :n]   # LOCAL_WORLD_ALIGNED at the link origin
-        sv = np.linalg.svd(J6, compute_uv=False)
+        w, _, _, sv = np.linalg.lstsq(J6.T, residual[:n], rcond=None)   # sv: J6's singular values
         if sv[-1] > IDENTIFY_RCOND * sv[0]:                # away from a wrist singularity
-            w = np.linalg.lstsq(J6.T, residual[:n], rcond=None)[0]
             F, m, origin = w[:3], w[3:], ends[0][0]
-            f2 = float(F @ F)
+            f2 = float(F.dot(F))
             if f2 < 1e-12:
                 return F, origin, "wrench", joint
-            on_line, u = origin + np.cross(F, m) / f2, F / math.sqrt(f2)
-            gaps = [_segment_to_line(a, b, on_line, u) for (a, _), (b, _) in zip(ends[:-1], ends[1:])]
-            k = int(np.argmin(gaps))
+            on_line, u = origin + _cross3(F, m) / f2, F / math.sqrt(f2)
+            a, b = np.array([e[0] for e in ends[:-1]]), np.array([e[0] for e in ends[1:]])
+            k = int(np.argmin(_segments_to_line(a, b, on_line, u)))
             return F, 0.5 * (ends[k][0] + ends[k + 1][0]), "wrench", joint + k
     scale = 1.0 / np.asarray(threshold, float)
     fits = []
@@ -175,7 +174,7 @@ def identify_perceived(residual: np.ndarray, pairs: PerceivedPairs):
     C, r = −f g with f ≥ 0 (least squares, one unknown per pair), within PERCEIVED_FIT of ‖r‖;
     the best fit wins. None if none does."""
     g = pairs.g
-    gg = np.maximum(np.einsum("ij,ij->i", g, g), 1e-12)
+    gg = np.maximum(np.vecdot(g, g), 1e-12)
     f = -(g @ residual) / gg
     err = np.linalg.norm(residual[None] + f[:, None] * g, axis=1)
     ok = (f > 0.0) & (err <= PERCEIVED_FIT * float(np.linalg.norm(residual)))
@@ -185,10 +184,22 @@ def identify_perceived(residual: np.ndarray, pairs: PerceivedPairs):
     return -f[k] * pairs.normal[k], pairs.witness_m[k].copy(), int(pairs.joints[k]), pairs.links[k]
 
 
-def _segment_to_line(a, b, p, u, samples: int = 11) -> float:
-    """Distance from segment ab to the line through p along unit u (sampled along ab)."""
-    x = a + np.linspace(0.0, 1.0, samples)[:, None] * (b - a) - p
-    return float(np.min(np.linalg.norm(x - np.outer(x @ u, u), axis=1)))
+SEGMENT_SAMPLES = np.linspace(0.0, 1.0, 11)[:, None]   # _segments_to_line's points along each segment
+
+
+def _segments_to_line(a, b, p, u) -> np.ndarray:
+    """Distance from each segment a[k]b[k] ((K, 3) ends) to the line through p along unit u,
+    sampled at SEGMENT_SAMPLES along it: (K,)."""
+    x = a[:, None, :] + SEGMENT_SAMPLES * (b - a)[:, None, :] - p          # (K, S, 3)
+    off = x - (x @ u)[..., None] * u
+    return np.sqrt(np.vecdot(off, off)).min(axis=1)
+
+
+def _cross3(a, b) -> np.ndarray:
+    """a × b of two 3-vectors (np.cross's per-call cost is most of a wrench's identification)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 class ContactMonitor:

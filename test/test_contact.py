@@ -376,3 +376,16 @@ def test_a_radial_push_on_link_3_puts_the_torques_of_a_push_on_link_2_on_every_j
         assert found, "no push on link 2 gives link 3's torques"
     finally:
         plant.close()
+
+
+def test_segment_to_line_distances_for_every_candidate_link_at_once():
+    """The wrench's line of action against each candidate link's segment, all at once: a segment
+    parallel to the line at 0.1 m is 0.1 m from it, one crossing it 0, and a skew one no nearer
+    than the exact skew distance, within the samples' spacing of it."""
+    from energy_safety_controller.contact import _segments_to_line  # noqa: PLC0415
+    p, u = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])            # the line y = 0, z = 1
+    a = np.array([[0.0, 0.1, 1.0], [0.5, -0.2, 1.0], [0.0, 0.3, 0.0]])
+    b = np.array([[1.0, 0.1, 1.0], [0.5, 0.2, 1.0], [0.0, 0.3, 2.0]])     # parallel, crossing, skew
+    d = _segments_to_line(a, b, p, u)
+    assert d[0] == pytest.approx(0.1, abs=1e-15) and d[1] == pytest.approx(0.0, abs=1e-15)
+    assert 0.3 - 1e-15 <= d[2] <= 0.3 + 1e-12      # the sample at the segment's middle lies on z = 1
