@@ -101,6 +101,8 @@ class LWRPlant:
         self.contact_vectors: dict[str, np.ndarray] = {}  # unseen body → (links + 1, 3) force on the arm [N]
         self.mismatch = mismatch or Mismatch()
         self._apply_mismatch()
+        self._viscous = bool(np.any(self.mismatch.viscous_N_m_s_rad))
+        self._bodies: dict[str, int] = {}
         # kept once the masses are final: M(q) of the last q asked, each link's inertial rotation
         self._mass_cache, self._inertial_frames = None, {}
         self.steps = 0
@@ -141,6 +143,7 @@ class LWRPlant:
                           contactDamping=self.contact_damping, collisionMargin=0.0, physicsClientId=c)
         self.unseen[name] = body
         self._contacts[name] = 0.0
+        self._bodies = {**self.obstacles, **self.unseen, **self.segments}
 
     # -- obstacles ----------------------------------------------------------------------------------
     def add_obstacle(self, name: str, radius: float, position, ghost: bool = False) -> None:
@@ -153,6 +156,7 @@ class LWRPlant:
             pb.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
         self.obstacles[name] = body
         self._contacts[name] = 0.0
+        self._bodies = {**self.obstacles, **self.unseen, **self.segments}
 
     def add_segment(self, name: str, radius: float, length: float, ghost: bool = False) -> None:
         """A kinematic capsule (a person's segment) of fixed length, placed by move_segment."""
@@ -169,39 +173,41 @@ class LWRPlant:
             pb.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
         self.segments[name] = body
         self._contacts[name] = 0.0
+        self._bodies = {**self.obstacles, **self.unseen, **self.segments}
 
     def move_segment(self, name: str, a, b) -> None:
         """Centre the capsule between keypoints a and b, its axis along b − a."""
         self.move_segments([name], np.asarray(a, float)[None], np.asarray(b, float)[None])
 
     def move_segments(self, names, a: np.ndarray, b: np.ndarray) -> None:
-        """move_segment for each of `names` with its ends a[i], b[i] ((S, 3) each), the poses in one
-        vector pass: the rotation of z onto u = (b − a)/|b − a| about z × u (about x where u = ±z;
-        z where a = b), by atan2(|z × u|, z·u)."""
+        """move_segment for each of `names` with its ends a[i], b[i] ((S, 3) each): the rotation of
+        z onto u = (b − a)/|b − a| about z × u (about x where u = ±z; z where a = b), by
+        atan2(|z × u|, z·u). On Python floats: numpy's per-call cost on a few 3-vectors is most
+        of a keypoint frame's time."""
         a, b = np.asarray(a, float).reshape(-1, 3), np.asarray(b, float).reshape(-1, 3)
         if len(a) != len(names) or len(b) != len(names):
             raise ValueError(f"move_segments: {len(names)} segments, {len(a)} and {len(b)} end points")
-        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-            bad = [n for n, x, y in zip(names, a, b) if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y)))]
+        ends = list(zip(a.tolist(), b.tolist()))
+        bad = [n for n, (x, y) in zip(names, ends) if not all(map(math.isfinite, x + y))]
+        if bad:
             raise ValueError(f"segments {bad}: keypoints must be finite")
-        u = b - a
-        n = np.sqrt(np.vecdot(u, u))
-        along = n > 1e-12
-        u = np.where(along[:, None], u / np.where(along, n, 1.0)[:, None], [0.0, 0.0, 1.0])
-        axis = np.column_stack([-u[:, 1], u[:, 0], np.zeros(len(u))])   # z × u
-        s = np.sqrt(np.vecdot(axis, axis))
-        turned = s >= 1e-12
-        axis = np.where(turned[:, None], axis / np.where(turned, s, 1.0)[:, None], [1.0, 0.0, 0.0])
-        half = 0.5 * np.arctan2(s, u[:, 2])
-        quat = np.column_stack([axis * np.sin(half)[:, None], np.cos(half)]).tolist()
-        middle = (0.5 * (a + b)).tolist()
         c = self.client
-        for name, m, qt in zip(names, middle, quat):
-            pb.resetBasePositionAndOrientation(self.segments[name], m, qt, physicsClientId=c)
+        for name, ((a0, a1, a2), (b0, b1, b2)) in zip(names, ends):
+            u0, u1, u2 = b0 - a0, b1 - a1, b2 - a2
+            n = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+            u0, u1, u2 = (u0 / n, u1 / n, u2 / n) if n > 1e-12 else (0.0, 0.0, 1.0)
+            x, y = -u1, u0                                   # z × u
+            s = math.sqrt(x * x + y * y + 0.0 * 0.0)
+            x, y, z = (x / s, y / s, 0.0 / s) if s >= 1e-12 else (1.0, 0.0, 0.0)
+            half = 0.5 * math.atan2(s, u2)
+            sh = math.sin(half)
+            pb.resetBasePositionAndOrientation(self.segments[name], [0.5 * (a0 + b0), 0.5 * (a1 + b1), 0.5 * (a2 + b2)],
+                                               [x * sh, y * sh, z * sh, math.cos(half)], physicsClientId=c)
 
     def bodies(self) -> dict[str, int]:
-        """Every body: the obstacle spheres, the unseen bodies, then the person's segments."""
-        return {**self.obstacles, **self.unseen, **self.segments}   # a person sized late: appended
+        """Every body: the obstacle spheres, the unseen bodies, then the person's segments (a person
+        sized late: appended). Kept as the bodies are added; shared: not to be modified."""
+        return self._bodies
 
     def closest_points(self, body_name: str, max_distance_m: float) -> dict:
         """PyBullet's closest points between each robot link and a part, within max_distance_m:
@@ -284,7 +290,7 @@ class LWRPlant:
     def state(self) -> PlantState:
         js = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
         return PlantState(self.t, np.array([s[0] for s in js]), np.array([s[1] for s in js]),
-                          self._tau.copy(), self._tau_cmd.copy(), np.array([self._contacts[n] for n in self.bodies()]))
+                          self._tau.copy(), self._tau_cmd.copy(), np.array([self._contacts[n] for n in self._bodies]))
 
     def step(self, tau_cmd) -> PlantState:
         """Apply clip(τ_cmd) for one step; PyBullet ignores URDF effort limits, so we clip here.
@@ -296,7 +302,7 @@ class LWRPlant:
         self._tau_cmd = tau_cmd
         forces = [min(max(x, -lim), lim) for x, lim in zip(values, self._torque_limits)]   # np.clip's values
         self._tau = np.array(forces)
-        if self.mismatch.viscous_N_m_s_rad.any():   # unmodelled: not in the torque reported applied
+        if self._viscous:   # unmodelled: not in the torque reported applied
             qd = np.array([s[1] for s in pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)])
             forces = (self._tau - self.mismatch.viscous_N_m_s_rad * qd).tolist()
         pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL,
@@ -304,7 +310,7 @@ class LWRPlant:
         pb.stepSimulation(physicsClientId=self.client)
         self.steps += 1
         nl = len(self.link_names)
-        bodies = self.bodies()
+        bodies = self._bodies
         touching = {body: [] for body in bodies.values()}
         for p in pb.getContactPoints(self.robot, physicsClientId=self.client):   # one query: every body
             if p[2] in touching:          # as pair queries give them: the arm as body A, in their order

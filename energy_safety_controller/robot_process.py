@@ -44,7 +44,8 @@ class RobotSide:
     hosts). `cfg`: control_node's Config; `on_period(Period)`, `warn(text)`: the loop's outputs."""
 
     def __init__(self, cfg, on_period, warn, world=None, on_settings=None):
-        from .simulation import make_plant  # noqa: PLC0415 - pybullet prints a banner on import
+        from .simulation import make_plant, move_person  # noqa: PLC0415 - pybullet prints a banner on import
+        self._move_person = move_person
         self.cfg = cfg
         ctrl_cfg, self.sim_cfg = cfg.subset(CONTROLLER), cfg.subset(SIM)
         self.plant = make_plant(self.sim_cfg, ctrl_cfg)
@@ -82,14 +83,14 @@ class RobotSide:
             self.warn(f"{why} (fail-safe: last valid sample kept)")
 
     def _keypoints(self, kp, stamp):
-        from .simulation import add_person, move_person  # noqa: PLC0415
         if not self.person_built and np.all(np.isfinite(kp)):   # the first complete frame builds the person
+            from .simulation import add_person  # noqa: PLC0415
             add_person(self.plant, self.sim_cfg, kp)
             self.person_built = True
         for why in self.core.set_keypoints(kp, stamp):
             self.warn(f"{why} (fail-safe: last valid sample kept)")
         if self.person_built:
-            move_person(self.plant, self.sim_cfg, kp)
+            self._move_person(self.plant, self.sim_cfg, kp)
 
     def _target(self, p, R):
         why = self.core.set_target_pose(p, R)

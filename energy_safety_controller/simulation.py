@@ -1,6 +1,7 @@
 """In-process closed loop: the same SafetyController the ROS node runs, against the PyBullet plant."""
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -136,12 +137,18 @@ def add_person(plant: LWRPlant, sim: Config, keypoints=None) -> None:
 
 
 def move_person(plant: LWRPlant, sim: Config, keypoints) -> None:
-    """Place each capsule on its keypoints; a segment with an occluded (NaN) end stays put."""
-    sk = np.asarray(sim["human.skeleton"], int).reshape(-1, 2)
-    kp = np.asarray(keypoints, float).reshape(-1, 3)
-    a, b = kp[sk[:, 0]], kp[sk[:, 1]]
-    seen = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
-    plant.move_segments([n for n, k in zip(sim["human.segment_names"], seen) if k], a[seen], b[seen])
+    """Place each capsule on its keypoints; a segment with an occluded (NaN) end stays put (on
+    Python lists: a frame's few 3-vectors cost numpy more per call than their arithmetic)."""
+    sk = sim["human.skeleton"]
+    kp = np.asarray(keypoints, float).reshape(-1, 3).tolist()
+    names, a, b = [], [], []
+    for j, name in enumerate(sim["human.segment_names"]):
+        x, y = kp[sk[2 * j]], kp[sk[2 * j + 1]]
+        if all(map(math.isfinite, x + y)):
+            names.append(name)
+            a.append(x)
+            b.append(y)
+    plant.move_segments(names, np.array(a, float).reshape(-1, 3), np.array(b, float).reshape(-1, 3))
 
 
 def log_contact(log: dict, i: int, c) -> None:

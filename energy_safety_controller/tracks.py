@@ -66,12 +66,6 @@ def malformed_sample(name: str, position, stamp_s: float) -> str | None:
     return None
 
 
-def _norm3(v) -> float:
-    """|v| of a 3-vector (np.linalg.norm's per-call cost is most of a track update)."""
-    x, y, z = v.tolist()
-    return math.sqrt(x * x + y * y + z * z)
-
-
 def estimate_margins(b: ObstacleBounds, sample_interval_s: float, horizon_s: float,
                      velocity_known: bool, speed_estimate_m_s: float) -> tuple[float, float]:
     """(δv, δp) at `horizon_s` after the newest sample, for |v| ≤ v_h and |a| ≤ a_h.
@@ -166,29 +160,35 @@ class ObstacleTrack:
             self.measured = True
             self._restart(p, stamp_s, broken=False)
             return None
+        # on Python floats, component by component (numpy's per-call cost on 3-vectors is most of
+        # an update): the same operations as on the vectors, in the same order
         h = stamp_s - self.stamp_s
-        if _norm3(p - self.position) > self.bounds.max_speed_m_s * h + POSITION_TOLERANCE_M:
+        v_h = self.bounds.max_speed_m_s
+        (x, y, z), (x0, y0, z0) = p.tolist(), self.position.tolist()
+        dx, dy, dz = x - x0, y - y0, z - z0
+        if math.sqrt(dx * dx + dy * dy + dz * dz) > v_h * h + POSITION_TOLERANCE_M:
             self.counts["reacquisitions"] += 1
             self._restart(p, stamp_s, broken=True)
             return None
-        v_fd = (p - self.position) / h
+        vx, vy, vz = dx / h, dy / h, dz / h                 # the finite difference
         broken, residual = False, 0.0
         if self.velocity_known:
-            step = v_fd - self.velocity
+            ux, uy, uz = self.velocity.tolist()
+            sx, sy, sz = vx - ux, vy - uy, vz - uz          # its step from the filtered velocity
             allowed = self.bounds.max_acceleration_m_s2 * 0.5 * (self.sample_interval_s + h)
-            n = _norm3(step)
+            n = math.sqrt(sx * sx + sy * sy + sz * sz)
             if n > allowed + POSITION_TOLERANCE_M / h:
-                step *= allowed / n
+                k = allowed / n
+                sx, sy, sz = sx * k, sy * k, sz * k
                 broken, residual = True, n - allowed
                 self.counts["acceleration_limited"] += 1
-            v = self.velocity + step
-        else:
-            v = v_fd
-        speed = _norm3(v)
-        if speed > self.bounds.max_speed_m_s:   # cannot happen after the jump test; kept as a bound
-            v *= self.bounds.max_speed_m_s / speed
+            vx, vy, vz = ux + sx, uy + sy, uz + sz
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if speed > v_h:   # cannot happen after the jump test; kept as a bound
+            k = v_h / speed
+            vx, vy, vz = vx * k, vy * k, vz * k
         self.unconfirmed = max(0, self.unconfirmed - 1)
-        self.position, self.stamp_s, self.velocity = p, float(stamp_s), v
+        self.position, self.stamp_s, self.velocity = p, float(stamp_s), np.array([vx, vy, vz])
         self.velocity_known, self.sample_interval_s = True, h
         self.bounds_broken = broken or self.unconfirmed > 0
         self.velocity_residual_m_s = residual
@@ -207,7 +207,7 @@ class ObstacleTrack:
         """What every estimate until the next sample shares: |v̂| and δv once the next sample is due;
         a new `version` (TrackSet restacks)."""
         self.version = next(_VERSIONS)
-        self.speed_m_s = math.sqrt(float(self.velocity @ self.velocity))
+        self.speed_m_s = math.sqrt(float(self.velocity.dot(self.velocity)))
         self.speed_margin_due_m_s = estimate_margins(self.bounds, self.sample_interval_s, self.sample_interval_s,
                                                      self.velocity_known, self.speed_m_s)[0] \
             + self.velocity_residual_m_s
