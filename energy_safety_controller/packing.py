@@ -9,8 +9,7 @@ import numpy as np
 def pack_vectors(vectors) -> tuple[bytes, tuple]:
     """Vectors (1-D float arrays, or None) as (bytes, lengths); a None has length -1."""
     lengths = tuple(-1 if v is None else len(v) for v in vectors)
-    present = [np.asarray(v, np.float64).ravel() for v in vectors if v is not None]
-    return (np.concatenate(present).tobytes() if present else b""), lengths
+    return b"".join([np.asarray(v, np.float64).tobytes() for v in vectors if v is not None]), lengths
 
 
 def unpack_vectors(data: bytes, lengths: tuple) -> list:
