@@ -78,3 +78,20 @@ def test_bag_recorder_stops_cleanly_on_ctrl_c(tmp_path):
     out, err = p.communicate(timeout=20)
     assert p.returncode == 0 and "Traceback" not in err, err
     assert "wrote" in out and (bag / "metadata.yaml").exists()
+
+
+def test_bringup_warns_when_fast_mode_runs_ahead_of_moving_inputs():
+    """--composed without --realtime: a person (human_node) or a moving obstacle publishes on the
+    /clock control_node publishes, and the loop runs ahead of it; bringup says so. Static
+    obstacles give the same run as in process: no warning."""
+    from energy_safety_controller.ros.bringup import fast_mode_warning  # noqa: PLC0415
+    from energy_safety_controller.params import BY_NAME, CONTROLLER, load_yaml  # noqa: PLC0415
+
+    def warning(*names):
+        files = [CONFIG / "defaults.yaml"] + [CONFIG / f"{n}.yaml" if "/" not in n else ROOT / n for n in names]
+        raw = load_yaml(files, CONTROLLER)
+        return fast_mode_warning(files, {k: raw.get(k, BY_NAME[k].default)
+                                         for k in ("obstacles.names", "human.keypoint_count")})
+    assert warning("nearby_constrained") is None and warning("collision_constrained") is None
+    assert "ahead of human_node" in warning("human_reaches_in")
+    assert "ahead of obstacle_node" in warning("nearby_constrained", "test/moving_obstacle.yaml")

@@ -38,6 +38,21 @@ def node_cmd(module: str, param_files, extra=()) -> list[str]:
     return cmd
 
 
+def fast_mode_warning(files, ctrl: dict) -> str | None:
+    """Why a composed run in fast mode misjudges this scenario's moving inputs (None: it has none):
+    the helper nodes stamp on the /clock control_node publishes, and a loop that does not sleep
+    runs ahead of them."""
+    moving = [name for name, on in (
+        ("obstacle_node", bool(ctrl["obstacles.names"]) and load_yaml(files, "obstacle_node").get("motion", "static") != "static"),
+        ("human_node", bool(ctrl["human.keypoint_count"]))) if on]
+    if not moving:
+        return None
+    return (f"--composed without --realtime steps the robot as fast as it goes, ahead of {' and '.join(moving)} "
+            "(they publish on the /clock it publishes): their samples reach the loop late in robot time, so what "
+            "the arm does near them is not what it would do live; use --realtime, or the DDS lockstep path "
+            "(without --composed)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bringup", description=__doc__)
     ap.add_argument("--scenario", choices=SCENARIOS + HUMAN_SCENARIOS + CONTACT_SCENARIOS, help="scenario (config/NAME.yaml)")
@@ -74,6 +89,8 @@ def main(argv=None) -> int:
     raw = load_yaml(files, CONTROLLER)
     ctrl = {k: raw.get(k, BY_NAME[k].default) for k in ("obstacles.names", "human.keypoint_count")}
     sim_extra = ["sim.mode:=realtime"] if a.realtime else []
+    if a.composed and not a.realtime and not a.no_obstacle_node and (why := fast_mode_warning(files, ctrl)):
+        print(f"[bringup] warning: {why}", flush=True)
     robot = "control_node" if a.composed else "sim_node"
     scratch = None          # --composed: control_node's parameter file, removed at the end
     if a.composed:
