@@ -77,11 +77,12 @@ def _duration(s: float) -> str:
     return f"{m} min {sec} s"
 
 
-def _runs_text(runs: list[dict]) -> str:
-    """The passing runs' times, the machine and dates, and the latest run if it failed."""
+def _runs_text(runs: list[dict], how: str = "make bench-setup") -> str:
+    """The passing runs' times, the machine and dates, and the latest run if it failed; `how`: the
+    command that measures them."""
     ok = [r for r in runs if r["exit_code"] == 0]
     if not runs:
-        return "not measured yet (`make bench-setup`)"
+        return f"not measured yet (`{how}`)"
     parts = []
     if ok:
         times = sorted(r["wall_s"] for r in ok)
@@ -103,9 +104,10 @@ def readme_block(res: dict) -> str:
     return ("```bash\n"
             "make demo   # installs everything into .venv (idempotent `make install`), runs the paper's five "
             "scenarios, human_reaches_in and the contact scenarios; from a fresh clone, install included: "
-            f"{_runs_text(pick('demo', False))}\n"
+            f"{_runs_text(pick('demo', False), 'make bench-setup WHAT=demo')}\n"
             "make test   # the test suite (what CI runs, `.ci/run`); from a fresh clone, install included: "
-            f"{_runs_text(pick('test', False))}; with a CPU hog on one core: {_runs_text(pick('test', True))}\n"
+            f"{_runs_text(pick('test', False))}; with a CPU hog on one core: "
+            f"{_runs_text(pick('test', True), 'make bench-setup HOG=1')}\n"
             "```\n\n"
             f"Measured by `make bench-setup` (bench/setup_timing.py), which times the command in a fresh clone of "
             f"the committed revision; CI's budget for `.ci/run` is {CI_LIMIT_S // 60} min.")

@@ -197,20 +197,24 @@ def test_obstacle_from_another_process_moves_the_sim_body_and_the_controller_rea
 
 @pytest.mark.wall_clock
 def test_watchdog_brakes_the_arm_to_rest_when_the_controller_dies(ros, tmp_path):
+    """SIGKILL the controller while the arm moves fast: the sim brakes under its watchdog, keeps
+    stepping on its own (sim time runs on: 2 s of it after the kill), and the arm is at rest.
+    Judged on sim time, not on a wall-clock window: a loaded machine steps the braking sim
+    slower than real time (a CPU hog's CI run saw 0.1 s of sim time in 4 s of wall)."""
     node = Listener({"/joint_states": JointState, "/sim_node/status": String})
     sim, ctrl = _system("free_motion", tmp_path, sim_params=["sim.command_timeout_s:=0.2"])
+    stamp = (lambda m: m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
     try:
         js = node.msgs["/joint_states"]
         # until the arm moves fast (leg 0, mid-way)
         assert spin_until(node, lambda: js and np.max(np.abs(js[-1].velocity)) > 0.3, 120.0)
         ctrl.kill()
         ctrl.wait()
-        t_kill = time.monotonic()
+        t_kill = stamp(js[-1])
         assert spin_until(node, lambda: any("braking" in m.data for m in node.msgs["/sim_node/status"]), 10.0)
-        spin_until(node, lambda: time.monotonic() - t_kill > 4.0, 6.0)
+        assert spin_until(node, lambda: stamp(js[-1]) >= t_kill + 2.0, 60.0), stamp(js[-1])   # sim time runs on
         last = js[-1]
         assert np.max(np.abs(last.velocity)) < 1e-2, last.velocity  # at rest, not fallen
-        assert last.header.stamp.sec >= 2                           # sim time kept running
     finally:
         stop(ctrl, sim)
         node.destroy_node()
