@@ -99,7 +99,7 @@ def _runs_text(runs: list[dict], how: str = "make bench-setup") -> str:
 
 
 def readme_block(res: dict) -> str:
-    runs = res.get("setup_timing", [])
+    runs = [r for r in res.get("setup_timing", []) if not r.get("invalid")]   # "invalid": why the run does not count
     pick = (lambda what, hog: [r for r in runs if r["what"] == what and r["hog"] == hog])
     return ("```bash\n"
             "make demo   # installs everything into .venv (idempotent `make install`), runs the paper's five "
