@@ -9,6 +9,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -68,7 +69,7 @@ def timed_run(what: str, rev: str, hog: bool, keep: bool = False) -> dict:
         log(f"{what}: kept {work}")
         entry["kept"] = str(work)
     else:
-        subprocess.run(["rm", "-rf", str(work)], check=False)
+        shutil.rmtree(work, ignore_errors=True)
     return entry
 
 

@@ -141,9 +141,7 @@ class LWRPlant:
         body = self._sphere(radius, position, [0.95, 0.75, 0.55, 1.0])
         pb.changeDynamics(body, -1, restitution=0.0, lateralFriction=0.0, contactStiffness=stiffness_N_m,
                           contactDamping=self.contact_damping, collisionMargin=0.0, physicsClientId=c)
-        self.unseen[name] = body
-        self._contacts[name] = 0.0
-        self._bodies = {**self.obstacles, **self.unseen, **self.segments}
+        self._add_body(self.unseen, name, body)
 
     # -- obstacles ----------------------------------------------------------------------------------
     def add_obstacle(self, name: str, radius: float, position, ghost: bool = False) -> None:
@@ -154,9 +152,7 @@ class LWRPlant:
                           contactDamping=self.contact_damping, physicsClientId=c)
         if ghost:
             pb.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
-        self.obstacles[name] = body
-        self._contacts[name] = 0.0
-        self._bodies = {**self.obstacles, **self.unseen, **self.segments}
+        self._add_body(self.obstacles, name, body)
 
     def add_segment(self, name: str, radius: float, length: float, ghost: bool = False) -> None:
         """A kinematic capsule (a person's segment) of fixed length, placed by move_segment."""
@@ -171,9 +167,7 @@ class LWRPlant:
                           contactDamping=self.contact_damping, collisionMargin=0.0, physicsClientId=c)
         if ghost:
             pb.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
-        self.segments[name] = body
-        self._contacts[name] = 0.0
-        self._bodies = {**self.obstacles, **self.unseen, **self.segments}
+        self._add_body(self.segments, name, body)
 
     def move_segment(self, name: str, a, b) -> None:
         """Centre the capsule between keypoints a and b, its axis along b − a."""
@@ -203,6 +197,12 @@ class LWRPlant:
             sh = math.sin(half)
             pb.resetBasePositionAndOrientation(self.segments[name], [0.5 * (a0 + b0), 0.5 * (a1 + b1), 0.5 * (a2 + b2)],
                                                [x * sh, y * sh, z * sh, math.cos(half)], physicsClientId=c)
+
+    def _add_body(self, kind: dict, name: str, body: int) -> None:
+        """A new body in its kind's dict (obstacles, unseen, segments), with no contact yet."""
+        kind[name] = body
+        self._contacts[name] = 0.0
+        self._bodies = {**self.obstacles, **self.unseen, **self.segments}
 
     def bodies(self) -> dict[str, int]:
         """Every body: the obstacle spheres, the unseen bodies, then the person's segments (a person
