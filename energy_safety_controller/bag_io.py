@@ -13,7 +13,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from .controller import trajectory_from_config
 from .failsafe import brake_decay
-from .metrics import pair_energy, rotation_error
+from .metrics import normal_allowance, pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples
 from .params import Config, answered_stamp_ns
 from .run_log import pad_rows
@@ -126,20 +126,23 @@ def read_run(bag: Path) -> dict:
 
 
 def _pair_flags(energy: list, pair_names: list, t: np.ndarray, dt: float):
-    """(yielding, slack) per state and judged pair from the ~/energy telemetry of the tick at
-    t − δt (False and 0 where the tick's telemetry lists no such pair or none was recorded)."""
+    """(yielding, slack, position margin δp) per state and judged pair from the ~/energy
+    telemetry of the tick at t − δt (False, 0 and inf where the tick's telemetry lists no such
+    pair or none was recorded)."""
     index = {n: k for k, n in enumerate(pair_names)}
     by_tick = {round(float(e["t_s"][0]) * 1e9): e for e in energy if len(e.get("t_s", ()))}
-    yielding, slack = np.zeros((len(t), len(pair_names)), bool), np.zeros((len(t), len(pair_names)))
+    shape = (len(t), len(pair_names))
+    yielding, slack, margin = np.zeros(shape, bool), np.zeros(shape), np.full(shape, np.inf)
     for i, ti in enumerate(t):
         e = by_tick.get(round((ti - dt) * 1e9))
         if e is None:
             continue
-        for name, y, s in zip(e["pairs"], e["yielding"], e["slack_J"]):
+        margins = e.get("position_margin_m", np.full(len(e["pairs"]), np.inf))   # bags before it was published
+        for name, y, s, dp in zip(e["pairs"], e["yielding"], e["slack_J"], margins):
             k = index.get(name)
             if k is not None:
-                yielding[i, k], slack[i, k] = y > 0.5, s
-    return yielding, slack
+                yielding[i, k], slack[i, k], margin[i, k] = y > 0.5, s, dp
+    return yielding, slack, margin
 
 
 def fresh_bag(bag: Path, who: str) -> Path:
@@ -257,6 +260,12 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
                                               t, log["tau"], run.get("answers", {}), dt, plant.torque_limit)
         signed = controller["safety.indicator"] == "signed"
         samples = [obstacle_samples(run, topic) for topic in topics]
+        if run.get("energy_telemetry"):   # the ticks' pair flags; the tip's own approach, and as the brake law carries it
+            log["yielding"], log["predicted_excess"], margin = _pair_flags(run["energy_telemetry"],
+                                                                           list(log["pair_names"]), t, dt)
+            log["robot_speed"], log["robot_speed_before"] = np.full((n, npairs), np.nan), np.full((n, npairs), np.nan)
+            log["normal_allowance_m_s"] = np.zeros((n, npairs))
+            log["brake_decay"] = brake_decay(controller["brake.gain_1_s"], dt)
         for i in range(n):
             for j, qj, vj in zip(plant.joints, q[i], qd[i]):
                 pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
@@ -269,13 +278,19 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
                     c, v = np.asarray(init[j] if j < len(init) else [100.0 + 10 * j, 0, 0], float), np.zeros(3)
                 centres.append(c)
                 vels.append(v)
+            consecutive = i > 0 and abs(t[i] - t[i - 1] - dt) <= 1e-6
             for f, probe in enumerate(probes):
                 p, v, _, J, M = probe.measure(q[i], qd[i])
                 for j in range(no):
-                    d, vn, m_eq, S, S_share = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
+                    d, vn, m_eq, S, S_share, nrm = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
                     k = f * no + j
                     log["distance"][i, k], log["indicator"][i, k], log["equivalent_mass"][i, k] = d, S, m_eq
                     log["robot_share"][i, k] = S_share
+                    if "robot_speed" in log and consecutive:
+                        carried = J @ qd[i - 1]   # what the brake law carries into this state
+                        log["robot_speed"][i, k], log["robot_speed_before"][i, k] = nrm @ v, nrm @ carried
+                        log["normal_allowance_m_s"][i, k] = normal_allowance(
+                            margin[i, k], d + radii[j], v - log["brake_decay"] * carried, nrm)
             ref = traj.sample(t[i])
             log["ee_position"][i], log["ee_velocity"][i] = pe, ve
             log["obstacles"][i] = centres
@@ -401,7 +416,7 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
             t, run["tau"][sel][:, order], run.get("answers", {}), dt, plant.torque_limit)
         log["position_error"] = np.array([float(solver.get(round(ti * 1e9), {}).get("position_error_m", np.nan))
                                           for ti in t])
-        log["yielding"], log["predicted_excess"] = _pair_flags(run["energy_telemetry"], judge.pair_names, t, dt)
+        log["yielding"], log["predicted_excess"], _ = _pair_flags(run["energy_telemetry"], judge.pair_names, t, dt)
         lc = run["link_contacts"]
         tail = int(np.sum(run["t"] > t[-1])) if n else 0   # states after the run (shutdown): theirs too
         lc = lc[:len(lc) - tail] if tail else lc

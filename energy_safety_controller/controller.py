@@ -14,7 +14,7 @@ from .params import CONTROLLER, Config
 from .failsafe import Outcome, brake_decay
 from .qp import (VERIFY_ENERGY_J, EnergyRow, QPProblem, QPWeights, StackedRows, TorqueQP, energy_excess,
                  load_kernels)
-from .safety import (EnergyLimitParams, energy_limit,
+from .safety import (AUTHORITY_M_S, EnergyLimitParams, brake_floor, energy_limit,
                      pair_geometry, signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackSet, TrackState
 from .trajectory import PickAndPlace, rpy_to_matrix
@@ -695,11 +695,9 @@ class SafetyController:
                               pairs.yielding[order], tuple(self.arm.geometry.names), tuple(self.arm.part_names))
         yielding = order[pairs.yielding[order]]
         if yielding.size:
-            worst = int(yielding[np.argmax(pairs.indicator_J[yielding] - pairs.robot_indicator_J[yielding])])
-            tel.yielding = (f"{yielding.size} pairs where the obstacle's own approach exceeds E_limit (worst "
-                            f"'{self.pair_names[int(pairs.index[worst])]}', "
-                            f"{pairs.indicator_J[worst] - pairs.robot_indicator_J[worst]:.3g} J of S from it): "
-                            "the arm's own approach decays as under the brake law")
+            tel.yielding = _yielding_text([(int(pairs.index[k]), float(pairs.indicator_J[k]),
+                                            float(pairs.robot_indicator_J[k]), float(pairs.speed_margin_m_s[k]))
+                                           for k in yielding], self.pair_names)
         if len(dropped):
             tel.obstacle_faults.append(f"{len(dropped)} pairs within d_max had no row "
                                        f"(safety.max_pairs = {self.arm.max_pairs})")
@@ -761,9 +759,11 @@ class SafetyController:
             return self._point_rows_batch(qd, M, M_hat, current, now, nxt, tel)
         robot, cfg = self.robot, self.config
         enabled = cfg["safety.enabled"]
-        indicator = signed_indicator if cfg["safety.indicator"] == "signed" else unsigned_indicator
+        signed = cfg["safety.indicator"] == "signed"
+        indicator = signed_indicator if signed else unsigned_indicator
+        decay = brake_decay(cfg["brake.gain_1_s"], self.dt)
         no = len(self.obstacles)
-        rows = []
+        rows, yielding = [], []
         for f, ((fname, fid, off), (p_now, Jv_now)) in enumerate(zip(self.safety_points, current)):
             if enabled:
                 p_hat, Jv = robot.point_jacobian(fid, off)
@@ -783,11 +783,28 @@ class SafetyController:
                 if not enabled or e.state is not TrackState.TRACKING:
                     rows.append(_INACTIVE_ROW(robot.nv))
                     continue
-                g = pair_geometry(p_hat, Jv @ qd, e.position, ob.radius_m, e.velocity)
+                w = Jv @ qd
+                g = pair_geometry(p_hat, w, e.position, ob.radius_m, e.velocity)
                 E = energy_limit(g.distance_m - e.position_margin_m, self.limit_params)
-                rows.append(EnergyRow(Jv.T @ g.direction, g.approach_speed_m_s + e.speed_margin_m_s,
-                                      equivalent_mass(M_hat, Jv, g.direction), E))
+                gq, a = Jv.T @ g.direction, g.approach_speed_m_s + e.speed_margin_m_s
+                m = equivalent_mass(M_hat, Jv, g.direction)
+                span = float(np.abs(solve_spd(M, gq)) @ robot.torque_limit)
+                _, y, limit = brake_floor(m, a, float(np.vecdot(g.direction, w)), e.speed_margin_m_s,
+                                          e.speed_margin_interval_m_s,
+                                          E, self.dt * span > AUTHORITY_M_S, decay, signed)
+                if y:
+                    tel.pairs[-1].yielding = True
+                    yielding.append(len(tel.pairs) - 1)
+                rows.append(EnergyRow(gq, a, m, float(limit)))
+        self._points_yielding(tel, yielding)
         return StackedRows(rows, robot.nv)
+
+    def _points_yielding(self, tel, yielding) -> None:
+        """Points mode: the tick yields where a pair's row took the brake law's floor (`yielding`:
+        indices into tel.pairs), named as the whole arm's are."""
+        if yielding:
+            tel.yielding = _yielding_text([(p.index, p.indicator_J, p.robot_indicator_J, p.speed_margin_m_s)
+                                           for p in (tel.pairs[k] for k in yielding)], self.pair_names)
 
     def _point_rows_batch(self, qd, M, M_hat, current, now, nxt, tel) -> StackedRows:
         """_point_rows, every pair at once (the kernels' point_pairs), stacked."""
@@ -813,19 +830,22 @@ class SafetyController:
             return (np.where(ok[:, None], estimates.position[:no], 0.0),
                     np.where(ok[:, None], estimates.velocity[:no], 0.0))
 
-        dp, dv = nxt.margins[:no, 0], nxt.margins[:no, 1]
-        cols, G, a, m, E, _, _ = self.qp.kernels.point_pairs(
+        dp, dv, due = nxt.margins[:no, 0], nxt.margins[:no, 1], nxt.margins[:no, 2]
+        cols, G, a, m, _, _, _, E, yielding = self.qp.kernels.point_pairs(
             *stacked(current), *stacked(hat), qd, M, M if M_hat is None else M_hat, *where(now, seen),
             *where(nxt, live), self._radii, dv, dp, seen, live, self.limit_params,
-            cfg["safety.indicator"] == "signed")
-        vals, dp, dv = cols.tolist(), dp.tolist(), dv.tolist()
+            cfg["safety.indicator"] == "signed", due, robot.torque_limit, brake_decay(cfg["brake.gain_1_s"], self.dt),
+            self.dt)
+        vals, dp, dv, flags = cols.tolist(), dp.tolist(), dv.tolist(), yielding.tolist()
         for k, (f, j) in enumerate(self._pair_fj):
             if seen[j]:
                 d, v, m_k, S, E_k, z, S_robot = vals[k]
                 tel.pairs.append(PairTelemetry(pts[f][0], obstacles[j].name, d, v, m_k, S, E_k, int(z), 0.0,
-                                               states[j].value, dv[j], dp[j], k, m_k, S_robot))
+                                               states[j].value, dv[j], dp[j], k, m_k, S_robot, yielding=flags[k]))
             else:
                 tel.pairs.append(_unseen_pair(pts[f][0], obstacles[j].name, states[j], k))
+        if yielding.any():
+            self._points_yielding(tel, np.flatnonzero(yielding).tolist())
         if every:      # every row binds
             return StackedRows.from_arrays(G, a, m, E, np.zeros(len(a), bool))
         if not any_live:
@@ -833,6 +853,15 @@ class SafetyController:
         used = live[self._pair_obstacle]      # a pair's row binds while its obstacle is tracked
         return StackedRows.from_arrays(np.where(used[:, None], G, 0.0), np.where(used, a, 0.0), np.where(used, m, 1.0),
                                        np.where(used, E, math.inf), ~used)   # the others as _INACTIVE_ROW
+
+
+def _yielding_text(pairs, pair_names) -> str:
+    """Why a tick yields: its yielding pairs as (index, S, S from the arm's own motion, the track's
+    speed margin δv) tuples, the worst by the S that is not the arm's."""
+    index, S, S_robot, dv = max(pairs, key=lambda p: p[1] - p[2])
+    return (f"{len(pairs)} pairs where the obstacle's own approach, with its track's speed margin, exceeds "
+            f"E_limit (worst '{pair_names[index]}', {S - S_robot:.3g} J of S from it, δv {dv:.3g} m/s): "
+            "the arm's own approach decays as under the brake law")
 
 
 def _unseen_pair(frame: str, obstacle: str, state: TrackState, index: int) -> PairTelemetry:

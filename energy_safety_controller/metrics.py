@@ -14,8 +14,9 @@ TORQUE_TOL = 1e-9
 
 
 def pair_energy(point, point_velocity, J_lin, M, centre, radius, obstacle_velocity, signed=True):
-    """(d, v, m_eq, S, S_share) for a control point and a sphere, from plant quantities; S_share:
-    the indicator of the robot's share of the approach (safety.robot_share_speed)."""
+    """(d, v, m_eq, S, S_share, n) for a control point and a sphere, from plant quantities; S_share:
+    the indicator of the robot's share of the approach (safety.robot_share_speed); n the unit
+    direction from the point to the centre."""
     delta = centre - point
     dist = float(np.linalg.norm(delta))
     n = delta / dist if dist > 1e-12 else np.array([0, 0, 1.0])
@@ -24,7 +25,16 @@ def pair_energy(point, point_velocity, J_lin, M, centre, radius, obstacle_veloci
     m_eq = 1.0 / float(Jn @ solve_spd(M, Jn))
     share = float(robot_share_speed(v, float(n @ point_velocity)))
     ind = signed_indicator if signed else unsigned_indicator
-    return dist - radius, v, m_eq, ind(m_eq, v), ind(m_eq, share)
+    return dist - radius, v, m_eq, ind(m_eq, v), ind(m_eq, share), n
+
+
+def normal_allowance(position_margin_m: float, centre_distance_m: float, velocity_change, n) -> float:
+    """What a yielding row, kept along the normal the controller sees, can leave along the true
+    one n in one tick: the track puts the centre within δp of the truth, so the two normals differ
+    by θ with sin θ ≤ δp/ρ (ρ: the point's distance to the centre), and the step's velocity change
+    Δv = v' − (1 − Kδt) v of the point, across n, leaks through θ (to first order in θ) [m/s]."""
+    across = velocity_change - (n @ velocity_change) * n
+    return min(position_margin_m / max(centre_distance_m, 1e-9), 1.0) * float(np.linalg.norm(across))
 
 
 def pair_energy_limits(d: np.ndarray, limit: EnergyLimitParams, E_safe=None) -> np.ndarray:
@@ -86,6 +96,10 @@ def compute_metrics(log: dict, limit: EnergyLimitParams | None, *, q_lower, q_up
         names = [str(x) for x in log.get("pair_names", [f"pair{k}" for k in range(D.shape[1])])]
         out["max_energy_excess_per_pair_J"] = {
             n: float(max(np.max(judged[:, k]), 0.0)) for k, n in enumerate(names)}
+        if known and "yielding" in log:   # the other outcomes, robot-centred (status_metrics)
+            status, _ = status_metrics(log, limit, log.get("pair_E_safe"))
+            out.update({k: v for k, v in status.items() if k not in out and not k.endswith("_solved_J")
+                        and k != "ticks_in_excess_solved"})
     else:
         out["entry_excess_J"] = None
         out["max_energy_excess_J"] = None
@@ -149,28 +163,9 @@ def whole_arm_metrics(log: dict, limit: EnergyLimitParams, resume_tolerance_m: f
     `resume_tolerance_m` and the reference moves again."""
     t, D, S = log["t"], log["distance"], log["indicator"]
     E_safe = log["pair_E_safe"]
-    E = pair_energy_limits(D, limit, E_safe)
+    out, excess = status_metrics(log, limit, E_safe)
     inside = np.isfinite(D) & (D <= limit.d_max_m)
-    yielding = log.get("yielding", np.zeros(D.shape, bool))
-    slack = log.get("predicted_excess", np.zeros(D.shape))
-    share = log.get("robot_share", log["robot_indicator"])
-    with np.errstate(invalid="ignore"):
-        excess = np.where(inside, S - E, -np.inf)
-        own = np.where(inside, share - E, -np.inf)
-    worst = np.max(excess, axis=1) if excess.size else np.full(len(t), -np.inf)
     outcome = np.asarray(log["outcome"])
-    out = {}
-    for name, code in (("solved", 0), ("yielding", 4), ("relaxed", 1), ("fallback", 2), ("not_applied", 3)):
-        sel = outcome == code
-        # a yielding pair's row only keeps the arm from approaching: judged below, by the arm's share
-        w = np.max(np.where(yielding, -np.inf, excess), axis=1) if name == "yielding" else worst
-        out[f"max_energy_excess_{name}_J"] = float(max(np.max(w[sel]), 0.0)) if sel.any() else None
-        out[f"ticks_in_excess_{name}"] = int(np.sum((w > 1e-4) & sel))
-    # held and braked steps (the robot's, not a tick's answer: bag_io.NOT_APPLIED): S, and the arm's share
-    held = outcome == 3
-    own_worst = np.max(own, axis=1) if own.size else np.full(len(t), -np.inf)
-    out["max_robot_share_excess_not_applied_J"] = float(max(np.max(own_worst[held]), 0.0)) if held.any() else None
-    out.update(judge_robot_share(log, outcome, own, yielding, slack, inside))
     names = [str(x) for x in log["pair_names"]]
     if np.any(outcome == 0) and np.any(np.isfinite(excess[outcome == 0])):
         i, k = np.unravel_index(np.argmax(np.where(outcome[:, None] == 0, excess, -np.inf)), excess.shape)
@@ -206,6 +201,38 @@ def whole_arm_metrics(log: dict, limit: EnergyLimitParams, resume_tolerance_m: f
     return out
 
 
+def status_metrics(log: dict, limit: EnergyLimitParams, E_safe=None,
+                   speed_tol_m_s: float = 1e-4) -> tuple[dict, np.ndarray]:
+    """Every tick by its outcome, from the plant's pair logs (both coverages): the largest
+    S − E_limit and the ticks over 1e-4 J per outcome (a yielding tick's yielding pairs left out:
+    their rows only keep the arm from approaching, judged by judge_robot_share), the arm's share
+    on held and braked steps, then judge_robot_share. Also S − E_limit per tick and pair (−inf
+    beyond d_max)."""
+    t, D, S = log["t"], log["distance"], log["indicator"]
+    E = pair_energy_limits(D, limit, E_safe)
+    inside = np.isfinite(D) & (D <= limit.d_max_m)
+    yielding = log.get("yielding", np.zeros(D.shape, bool))
+    slack = log.get("predicted_excess", np.zeros(D.shape))
+    share = log.get("robot_share", log.get("robot_indicator"))
+    with np.errstate(invalid="ignore"):
+        excess = np.where(inside, S - E, -np.inf)
+        own = np.where(inside, share - E, -np.inf)
+    worst = np.max(excess, axis=1) if excess.size else np.full(len(t), -np.inf)
+    outcome = np.asarray(log["outcome"])
+    out = {}
+    for name, code in (("solved", 0), ("yielding", 4), ("relaxed", 1), ("fallback", 2), ("not_applied", 3)):
+        sel = outcome == code
+        w = np.max(np.where(yielding, -np.inf, excess), axis=1) if name == "yielding" and excess.size else worst
+        out[f"max_energy_excess_{name}_J"] = float(max(np.max(w[sel]), 0.0)) if sel.any() else None
+        out[f"ticks_in_excess_{name}"] = int(np.sum((w > 1e-4) & sel))
+    # held and braked steps (the robot's, not a tick's answer: bag_io.NOT_APPLIED): S, and the arm's share
+    held = outcome == 3
+    own_worst = np.max(own, axis=1) if own.size else np.full(len(t), -np.inf)
+    out["max_robot_share_excess_not_applied_J"] = float(max(np.max(own_worst[held]), 0.0)) if held.any() else None
+    out.update(judge_robot_share(log, outcome, own, yielding, slack, inside, speed_tol_m_s))
+    return out, excess
+
+
 def judge_robot_share(log, outcome, own_excess, yielding, slack, inside, speed_tol_m_s=1e-4) -> dict:
     """Relaxed and yielding ticks, robot-centred, per pair within d_max:
     - a relaxed tick's pair whose row held (predicted slack ≤ 1e-6 J) and that does not yield:
@@ -213,8 +240,9 @@ def judge_robot_share(log, outcome, own_excess, yielding, slack, inside, speed_t
     - a pair whose row was relaxed: counted and named (`relaxed_pairs`);
     - a yielding pair on a yielding tick: the arm's own approach speed (plant) does not grow
       beyond the brake law's decay, v' ≤ max(0, (1 − Kδt) v) + tol, both along the state's normal
-      (v: the same link-fixed point before the step; `yielding_speed_growth_m_s`), and its share
-      of S is shown (`max_robot_share_excess_yielding_J`).
+      (v: the same link-fixed point before the step; `yielding_speed_growth_m_s`), less, where the
+      log has it (points mode), what the track's normal can miss (`normal_allowance_m_s`,
+      normal_allowance); and its share of S is shown (`max_robot_share_excess_yielding_J`).
     `own_excess`: share − E_limit per tick and pair (−inf outside d_max)."""
     rel = outcome == 1
     met = rel[:, None] & (slack <= 1e-6) & ~yielding
@@ -228,7 +256,8 @@ def judge_robot_share(log, outcome, own_excess, yielding, slack, inside, speed_t
     if v is not None and before is not None:
         decay = float(log["brake_decay"])          # failsafe.brake_decay of the run's config
         on = y & (outcome == 4)[:, None] & np.isfinite(before)
-        grow = np.where(on, v - np.maximum(0.0, decay * np.where(on, before, 0.0)), -np.inf)
+        allowance = log.get("normal_allowance_m_s", 0.0)   # points: what the track's normal misses
+        grow = np.where(on, v - np.maximum(0.0, decay * np.where(on, before, 0.0)) - allowance, -np.inf)
         out["yielding_speed_growth_m_s"] = float(max(np.max(grow, initial=-np.inf), 0.0))
         out["yielding_speed_tol_m_s"] = speed_tol_m_s
     return out

@@ -699,11 +699,13 @@ def _compiled_daqp_signed(ck, f: _Formulation, pb: QPProblem, w: QPWeights, rows
 
 
 def _compiled_point_pairs(ck, p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_now, velocity_now, centre_next,
-                          velocity_next, radius, speed_margin, position_margin, seen, live, lp, signed):
+                          velocity_next, radius, speed_margin, position_margin, seen, live, lp, signed,
+                          speed_margin_due, torque_limit, brake_decay, dt):
     n = len(qd)
     return ck.point_pairs(p_now, J_now.reshape(-1, n), p_hat, J_hat.reshape(-1, n), qd, M, M_hat, centre_now,
                           velocity_now, centre_next, velocity_next, radius, speed_margin, position_margin, seen, live,
-                          lp.E_safe_J, lp.k_N, lp.d_safe_m, lp.d_max_m, signed)
+                          lp.E_safe_J, lp.k_N, lp.d_safe_m, lp.d_max_m, signed, speed_margin_due, torque_limit,
+                          brake_decay, dt, FLOOR_SLACK_M_S, AUTHORITY_M_S)
 
 
 def _compiled_cartesian_energy(ck, M, J_linear, qd):

@@ -139,18 +139,21 @@ POINT_PAIR_COLUMNS = ("distance_m", "approach_speed_m_s", "equivalent_mass_kg", 
 
 
 def point_pairs(p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_now, velocity_now, centre_next, velocity_next,
-                radius, speed_margin, position_margin, seen, live, lp: EnergyLimitParams, signed: bool):
+                radius, speed_margin, position_margin, seen, live, lp: EnergyLimitParams, signed: bool,
+                speed_margin_due, torque_limit, brake_decay: float, dt: float):
     """Points mode, every (safety point f, sphere obstacle j) pair at once, k = f·O + j: the
     reference of the compiled kernel (tick_kernels.point_pairs; test_kernels holds them equal).
 
     Points: positions (P, 3) and linear Jacobians (P, 3, n), at the state (p_now, J_now) and at
     q̂ (p_hat, J_hat). Obstacles (O): centres and velocities now and at k+1, radii, the estimate's
     speed and position margins; `seen` (O): not unseen now; `live` (O): a row at q̂ (tracking,
-    safety on). Returns (K, 7) telemetry columns at the state (POINT_PAIR_COLUMNS; zone as a
-    float), then at q̂ the rows' g = J_hatᵀn (K, n), a = v + δv, m_eq(M̂), E_limit(d − δp), and d
-    and n (K, 3). A pair's entries are NaN where its obstacle is not seen (telemetry) or not live
-    (rows)."""
-    from .dynamics import equivalent_mass_along  # noqa: PLC0415 - dynamics imports pinocchio
+    safety on); δv once the next sample is due (O), the torque limits, the brake law's per-tick
+    decay and δt, for the rows an obstacle's own approach can break (brake_floor). Returns (K, 7)
+    telemetry columns at the state (POINT_PAIR_COLUMNS; zone as a float), then at q̂ the rows'
+    g = J_hatᵀn (K, n), a = v + δv, m_eq(M̂), E_limit(d − δp), d and n (K, 3), the row's bound
+    (E_limit, or the brake law's floor) and whether the pair yields. A pair's entries are NaN
+    (yielding: False) where its obstacle is not seen (telemetry) or not live (rows)."""
+    from .dynamics import equivalent_mass_along, solve_spd  # noqa: PLC0415 - dynamics imports pinocchio
     n_obs = len(radius)
     f_of, j_of = np.divmod(np.arange(len(p_now) * n_obs), n_obs)
     indicator = signed_indicator if signed else unsigned_indicator
@@ -166,15 +169,20 @@ def point_pairs(p_now, J_now, p_hat, J_hat, qd, M, M_hat, centre_now, velocity_n
                            energy_limit(g.distance_m, lp), zone(g.distance_m, lp).astype(float),
                            indicator(m, np.vecdot(g.direction, w))])
     tel[~seen[j_of]] = np.nan
-    g, _, G = geometry(p_hat, J_hat, centre_next, velocity_next)
+    g, w, G = geometry(p_hat, J_hat, centre_next, velocity_next)
     m = equivalent_mass_along(M_hat, G)
     a = g.approach_speed_m_s + speed_margin[j_of]
     E = energy_limit(g.distance_m - position_margin[j_of], lp)
     d, n = g.distance_m, g.direction
+    span = np.abs(solve_spd(M, G.T).T) @ torque_limit
+    with np.errstate(invalid="ignore"):    # pairs not live may have infinite margins: overwritten below
+        _, yielding, row_limit = brake_floor(m, a, np.vecdot(g.direction, w), speed_margin[j_of],
+                                             speed_margin_due[j_of], E, dt * span > AUTHORITY_M_S, brake_decay,
+                                             signed)
     off = ~live[j_of]
-    for x in (G, m, a, E, d, n):
+    for x in (G, m, a, E, d, n, row_limit):
         x[off] = np.nan
-    return tel, G, a, m, E, d, n
+    return tel, G, a, m, E, d, n, row_limit, yielding & ~off
 
 
 def witness_velocity(end_a, end_b, velocity_a, velocity_b, witness) -> np.ndarray:
@@ -192,6 +200,29 @@ AUTHORITY_M_S = 1e-6    # below this change of its speed along n in one tick, a 
 ARM_PAIR_COLUMNS = ("distance_m", "approach_speed_m_s", "robot_speed_m_s", "equivalent_mass_kg", "reduced_mass_kg",
                     "indicator_J", "robot_indicator_J", "energy_limit_J", "row_limit_J", "speed_margin_m_s",
                     "position_margin_m")
+
+
+def brake_floor(mu, v_rel, v_robot, speed_margin, speed_margin_due, E, authority, brake_decay: float, signed: bool):
+    """The rows an obstacle's own approach can break (arrays, one per pair): (floored, yielding, row_limit).
+
+    v_rel = v_robot − nᵀv_obstacle + δv is the pair's approach speed, v_robot the arm's own
+    (nᵀ v_C). Where the obstacle's own part of it (own = v_rel − v_robot) alone exceeds v_max —
+    judged with δv once its next sample is due, so that it does not flip with the margin's
+    sawtooth at every sample — no τ can hold S ≤ E_limit: the row is `floored`, and asks no
+    more than the brake law gives, the arm's own approach decaying by `brake_decay` per tick
+    (v_rel' ≤ own + max(0, (1 − Kδt) v_robot)), which one τ meets for every such row at once
+    (no lunge away). Where that floor is looser than E_limit the row takes it and the pair is
+    `yielding`; a link without `authority` along n (no τ moves its point by AUTHORITY_M_S in a
+    tick) is never asked to move, and yields only where the obstacle itself, not its margins,
+    comes on."""
+    ind = signed_indicator if signed else unsigned_indicator
+    v_max = max_approach_speed(E, mu)
+    own = v_rel - v_robot
+    floored = (ind(mu, own - speed_margin + speed_margin_due) > E) | (own > v_max)
+    v_floor = own + np.maximum(0.0, brake_decay * v_robot) + FLOOR_SLACK_M_S
+    loose = floored & (v_floor > v_max)
+    yielding = loose & (authority | (ind(mu, own - speed_margin) > E))
+    return floored, yielding, np.where(loose, signed_indicator(mu, v_floor), E)
 
 
 def arm_pairs(slots, parts, distance, on_part, normal, G, end_a, end_b, velocity_a, velocity_b, position_margin,
@@ -221,16 +252,8 @@ def arm_pairs(slots, parts, distance, on_part, normal, G, end_a, end_b, velocity
     span, drift = np.abs(gM) @ torque_limit, gM @ b
     v_lo, v_hi = v_rel + dt * (-span - drift), v_rel + dt * (span - drift)
     ind = signed_indicator if signed else unsigned_indicator
-    v_max = max_approach_speed(E, mu)
-    own = v_rel - v_robot
-    floored = (ind(mu, own - dv_s + due) > E) | (own > v_max)
-    v_floor = own + np.maximum(0.0, brake_decay * v_robot) + FLOOR_SLACK_M_S
-    # a link without authority along n (no τ moves its witness point by 1 µm/s in a tick) is
-    # never asked to move; it yields only where the part itself, not its margins, comes on
-    authority = dt * span > AUTHORITY_M_S
-    loose = floored & (v_floor > v_max)
-    yielding = loose & (authority | (ind(mu, own - dv_s) > E))
-    row_limit = np.where(loose, signed_indicator(mu, v_floor), E)
+    floored, yielding, row_limit = brake_floor(mu, v_rel, v_robot, dv_s, due, E, dt * span > AUTHORITY_M_S,
+                                               brake_decay, signed)
     can_bind = (ind(mu, v_hi) > row_limit) | (ind(mu, v_lo) > row_limit)
     cols = np.column_stack([d, v_rel, v_robot, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot), E, row_limit, dv_s, dp_s])
     return cols, floored, yielding, can_bind

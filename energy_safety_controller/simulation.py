@@ -15,7 +15,7 @@ from .controller import SafetyController, urdf_path
 from .dynamics import cartesian_energy, equivalent_mass_along
 from .failsafe import Outcome, brake_decay
 from .human_motion import ScriptedPerson
-from .metrics import pair_energy, rotation_error
+from .metrics import normal_allowance, pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
 from .plant import LWRPlant, Mismatch
@@ -345,6 +345,11 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
         log["pair_regions"] = np.array([p.region or "rigid" for _ in judge.links for p in judge.parts])
         log["part_names"] = np.array([p.name for p in judge.parts])
         log["link_names"] = np.array(judge.links)
+    else:   # points: the pairs' yielding flags, and the tip's own approach after each step and as the brake law would carry it
+        log.update(yielding=np.zeros((steps, npairs), bool), robot_speed=np.zeros((steps, npairs)),
+                   robot_speed_before=np.zeros((steps, npairs)), normal_allowance_m_s=np.zeros((steps, npairs)))
+        position_margin = np.zeros(npairs)
+        log["brake_decay"] = brake_decay(scn.controller["brake.gain_1_s"], dt)
     if human is not None:
         log["keypoints"] = np.zeros((steps, len(ctrl.keypoints), 3))
     log["pair_names"] = np.array(pair_names)
@@ -381,6 +386,8 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
             statuses.append((t, tel.outcome.name.lower(), tel.status))
         if judge is None:
             log["predicted_excess"][i] = [p.slack for p in tel.pairs]
+            log["yielding"][i] = [p.yielding for p in tel.pairs]
+            position_margin = [p.position_margin_m for p in tel.pairs]
         else:
             for p in tel.pairs:
                 k = judged[ctrl.pair_names[p.index]]
@@ -412,9 +419,14 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 continue
             for j in range(no):
                 k = f * no + j
-                d, vn, m_eq, S, S_share = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
+                d, vn, m_eq, S, S_share, n = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
                 log["distance"][i, k], log["approach_speed"][i, k] = d, vn
                 log["equivalent_mass"][i, k], log["indicator"][i, k], log["robot_share"][i, k] = m_eq, S, S_share
+                # before: what the brake law carries into this state, J(q') q̇ of the state before
+                carried = J @ before[1]
+                log["robot_speed"][i, k], log["robot_speed_before"][i, k] = n @ v, n @ carried
+                log["normal_allowance_m_s"][i, k] = normal_allowance(
+                    position_margin[k], d + radii[j], v - log["brake_decay"] * carried, n)
         if judge is not None:
             ends = [((centres[j], vels[j]), (centres[j], vels[j])) for j in range(no)]
             if human is not None:

@@ -235,26 +235,48 @@ Pair pair_geometry(const Eigen::Vector3d& p, const Eigen::Vector3d& w, const Eig
   return g;
 }
 
+// safety.brake_floor: a row the obstacle's own approach can break asks no more than the brake law gives.
+struct Floor {
+  bool floored, yielding;
+  double row_limit;
+};
+Floor brake_floor(double mu, double v_rel, double v_robot, double dv, double due, double E, bool authority,
+                  double brake_decay, double floor_slack, bool is_signed) {
+  const double v_max = max_approach_speed(E, mu);
+  const double own = v_rel - v_robot;
+  Floor f;
+  f.floored = indicator(mu, own - dv + due, is_signed) > E || own > v_max;
+  const double v_floor = own + nmax(0.0, brake_decay * v_robot) + floor_slack;
+  const bool loose = f.floored && v_floor > v_max;
+  f.yielding = loose && (authority || indicator(mu, own - dv, is_signed) > E);
+  f.row_limit = loose ? indicator(mu, v_floor, true) : E;
+  return f;
+}
+
 // safety.point_pairs: J_now, J_hat stack the points' linear Jacobians (3P × n).
 py::tuple point_pairs(const CMat& p_now, const CMat& J_now, const CMat& p_hat, const CMat& J_hat, const CVec& qd,
                       const CMat& M, const CMat& M_hat, const CMat& centre_now, const CMat& velocity_now,
                       const CMat& centre_next, const CMat& velocity_next, const CVec& radius,
                       const CVec& speed_margin, const CVec& position_margin, const Eigen::Ref<const BoolVec>& seen,
                       const Eigen::Ref<const BoolVec>& live, double E_safe, double k, double d_safe, double d_max,
-                      bool is_signed) {
+                      bool is_signed, const CVec& speed_margin_due, const CVec& torque_limit, double brake_decay,
+                      double dt, double floor_slack, double authority_min) {
   const Eigen::Index P = p_now.rows(), O = radius.size(), n = qd.size(), K = P * O;
   require(p_now.cols() == 3 && p_hat.rows() == P && p_hat.cols() == 3 && J_now.rows() == 3 * P &&
               J_now.cols() == n && J_hat.rows() == 3 * P && J_hat.cols() == n && M.rows() == n && M.cols() == n &&
               M_hat.rows() == n && M_hat.cols() == n && centre_now.rows() == O && centre_now.cols() == 3 &&
               velocity_now.rows() == O && velocity_now.cols() == 3 && centre_next.rows() == O &&
               centre_next.cols() == 3 && velocity_next.rows() == O && velocity_next.cols() == 3 &&
-              speed_margin.size() == O && position_margin.size() == O && seen.size() == O && live.size() == O,
+              speed_margin.size() == O && position_margin.size() == O && seen.size() == O && live.size() == O &&
+              speed_margin_due.size() == O && torque_limit.size() == n,
           "point_pairs: inputs of mismatched sizes");
   const LimitParams lp{E_safe, k, d_safe, d_max};
   // M⁻¹ and M̂⁻¹ (dynamics.solve_spd, which refuses a matrix that is not positive definite)
   const Eigen::LLT<Eigen::MatrixXd> llt = spd_factor(M), llt_hat = spd_factor(M_hat);
   RowMat tel = RowMat::Constant(K, 7, kNaN), G = RowMat::Constant(K, n, kNaN), dir = RowMat::Constant(K, 3, kNaN);
   Vec a = Vec::Constant(K, kNaN), m = Vec::Constant(K, kNaN), E = Vec::Constant(K, kNaN), d = Vec::Constant(K, kNaN);
+  Vec row_limit = Vec::Constant(K, kNaN);
+  BoolVec yielding = BoolVec::Constant(K, false);
   for (Eigen::Index f = 0; f < P; ++f) {
     const Eigen::Vector3d w_now = J_now.middleRows(3 * f, 3) * qd, w_hat = J_hat.middleRows(3 * f, 3) * qd;
     for (Eigen::Index j = 0; j < O; ++j) {
@@ -277,10 +299,16 @@ py::tuple point_pairs(const CMat& p_now, const CMat& J_now, const CMat& p_hat, c
         E[pk] = lp.limit(g.d - position_margin[j]);
         d[pk] = g.d;
         dir.row(pk) = g.n.transpose();
+        // the torque box's reach |M⁻¹g|ᵀτ_max at q: the point's authority along n
+        const double span = llt.solve(gq).cwiseAbs().dot(torque_limit);
+        const Floor fl = brake_floor(m[pk], a[pk], g.n.dot(w_hat), speed_margin[j], speed_margin_due[j], E[pk],
+                                     dt * span > authority_min, brake_decay, floor_slack, is_signed);
+        row_limit[pk] = fl.row_limit;
+        yielding[pk] = fl.yielding;
       }
     }
   }
-  return py::make_tuple(tel, G, a, m, E, d, dir);
+  return py::make_tuple(tel, G, a, m, E, d, dir, row_limit, yielding);
 }
 
 // safety.arm_pairs: pair i on live slot slots[i] (end points, end velocities, margins δp, δv, δv
@@ -332,14 +360,11 @@ py::tuple arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<co
     const auto gM = X.col(i);
     const double span = gM.cwiseAbs().dot(torque_limit), drift = gM.dot(b);
     const double v_lo = v_rel + dt * (-span - drift), v_hi = v_rel + dt * (span - drift);
-    const double v_max = max_approach_speed(E, mu);
-    const double own = v_rel - v_robot;
-    floored[i] = indicator(mu, own - dv + due, is_signed) > E || own > v_max;
-    const double v_floor = own + nmax(0.0, brake_decay * v_robot) + floor_slack;
-    const bool authority = dt * span > authority_min;
-    const bool loose = floored[i] && v_floor > v_max;
-    yielding[i] = loose && (authority || indicator(mu, own - dv, is_signed) > E);
-    const double row_limit = loose ? indicator(mu, v_floor, true) : E;
+    const Floor fl = brake_floor(mu, v_rel, v_robot, dv, due, E, dt * span > authority_min, brake_decay,
+                                 floor_slack, is_signed);
+    floored[i] = fl.floored;
+    yielding[i] = fl.yielding;
+    const double row_limit = fl.row_limit;
     can_bind[i] = indicator(mu, v_hi, is_signed) > row_limit || indicator(mu, v_lo, is_signed) > row_limit;
     cols.row(i) << d, v_rel, v_robot, m_eq, mu, indicator(mu, v_rel, is_signed), indicator(mu, v_robot, is_signed), E,
         row_limit, dv, dp;

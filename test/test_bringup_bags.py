@@ -128,7 +128,10 @@ def test_bringup_exits_non_zero_when_a_node_dies(tmp_path):
 
 def test_a_moving_obstacle_run_through_ros_is_measured_right_from_its_bag(tmp_path):
     """bringup with obstacle_node in approach mode; the replay interpolates the 100 Hz samples:
-    S stays within E_limit on solved ticks (today's figures showed 12 J where the run kept 0.1 J)."""
+    S stays within E_limit on solved ticks (today's figures showed 12 J where the run kept 0.1 J);
+    the ticks where the obstacle's declared bounds alone exceed E_limit yield, judged from the bag
+    as in process (the other pairs' S, the tip's own approach against the brake law)."""
+    from energy_safety_controller.metrics import status_metrics
     extra = MOVING
     bag = tmp_path / "moving_bag"
     r = subprocess.run([sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario",
@@ -145,11 +148,14 @@ def test_a_moving_obstacle_run_through_ros_is_measured_right_from_its_bag(tmp_pa
     lim = EnergyLimitParams(ctrl["safety.E_safe_J"], ctrl["safety.k_N"], ctrl["safety.d_safe_m"],
                             ctrl["safety.d_max_m"])
     E = np.array([energy_limit(d, lim) for d in log["distance"][:, 0]])
-    solved = log["outcome"] == 0
-    assert solved.sum() > 0.8 * len(solved)
+    solved, yielding = log["outcome"] == 0, log["outcome"] == 4
+    assert (solved | yielding).sum() > 0.8 * len(solved) and solved.sum() > 0.2 * len(solved)
     excess = (log["indicator"][:, 0] - E)[solved]
     assert np.max(excess) <= 1e-4, np.max(excess)
     assert np.max(np.abs(log["indicator"][:, 0])) < 1.0
+    m, _ = status_metrics(log, lim)
+    assert yielding.any() and (m["max_energy_excess_yielding_J"] or 0.0) <= 1e-4
+    assert m["yielding_speed_growth_m_s"] <= m["yielding_speed_tol_m_s"], m
 
 
 def test_ros2lite_bag_info_lists_the_topics(stop_bag):

@@ -182,7 +182,7 @@ def _plant_excess(plant, scn, state) -> float:
         p, v, _, J, M = probe.measure(state.q, state.qd)
         for src, radius in zip(scn.sources(), c["obstacles.radii_m"]):
             centre, velocity = src.measured(state.t_s, plant.dt)
-            d, _, _, S, _ = pair_energy(p, v, J, M, centre, radius, velocity)
+            d, _, _, S, _, _ = pair_energy(p, v, J, M, centre, radius, velocity)
             out.append(S - energy_limit(d, lim))
     return max(out)
 

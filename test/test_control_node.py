@@ -125,6 +125,10 @@ def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ro
         stop(proc)
         node.destroy_node()
     r = load_run(path)
+    # the sets differ only in the working zone: the arm stayed there (an arm thrown off its task,
+    # as the relaxed rows of a never-seen obstacle that may move at 2 m/s once did, leaves it)
+    late = [e["distance_m"][0] for e in r["energy_telemetry"] if e["t_s"][0] > r["obstacles"][0][1]]
+    assert np.mean(np.asarray(late) < 1.5) > 0.9, np.percentile(late, [5, 50, 95])
     seen = set()
     for e in r["energy_telemetry"]:
         d, lim = np.asarray(e["distance_m"]), np.asarray(e["energy_limit_J"])

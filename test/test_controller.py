@@ -116,6 +116,7 @@ def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch
     rng = np.random.default_rng(3)
     lo, hi = batch.robot.position_lower, batch.robot.position_upper
     compared = {"tracking": 0, "unseen": 0, "stale": 0}
+    yielded = 0
     for i in range(300):
         t = 0.001 * (i + 1)
         q = rng.uniform(0.8 * lo, 0.8 * hi)
@@ -130,8 +131,13 @@ def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch
             monkeypatch.setattr(ctl, "BATCH_MIN_PAIRS", threshold)
             out[threshold] = c.compute(t, q, qd)
         (tau_b, tel_b), (tau_s, tel_s) = out[1], out[10 ** 9]
-        # the compiled kernels' whole solve differs by the QP's round-off (test_kernels: 1e-7 N·m)
-        assert np.array_equal(tau_b, tau_s) or np.max(np.abs(tau_b - tau_s)) < (1e-9 if kernels == "python" else 1e-7)
+        # the compiled kernels' whole solve differs by the QP's round-off (test_kernels: 1e-7 N·m);
+        # a floored row's bound by one ulp (the scalar and the array indicator), which a relaxed
+        # tick's least-violation solves carry into τ relative to its scale
+        tol = (1e-9 if kernels == "python" else 1e-7) * max(1.0, float(np.max(np.abs(tau_s))))
+        assert np.array_equal(tau_b, tau_s) or np.max(np.abs(tau_b - tau_s)) < tol, (i, tel_s.status)
+        assert [p.yielding for p in tel_b.pairs] == [p.yielding for p in tel_s.pairs]
+        yielded += sum(p.yielding for p in tel_s.pairs)
         assert tel_b.outcome == tel_s.outcome and tel_b.status == tel_s.status
         for pb_, ps_ in zip(tel_b.pairs, tel_s.pairs, strict=True):
             assert (pb_.frame, pb_.obstacle, pb_.track, pb_.zone, pb_.index) == (ps_.frame, ps_.obstacle, ps_.track, ps_.zone, ps_.index)
@@ -149,6 +155,7 @@ def test_many_pairs_at_once_give_the_pair_by_pair_rows_and_telemetry(monkeypatch
             np.testing.assert_allclose(x[cons], y[cons], rtol=1e-12, atol=1e-15 + scale, err_msg=f)
         assert np.array_equal(rb.linear, rs.linear) and np.array_equal(rb.active, rs.active)
     assert min(compared.values()) > 100, compared   # every track state was compared
+    assert yielded > 10, yielded                    # and floored rows (the obstacles can move at 2 m/s)
 
 
 # -- the measured failures of the safety-core issue, as closed-loop regressions -----------------------
@@ -233,3 +240,38 @@ def test_the_conservative_mode_bounds_the_arms_energy_in_every_direction_in_the_
         assert peak > 0.005            # it moves, as fast as the bound allows
     finally:
         plant.close()
+
+
+def test_in_points_mode_an_obstacle_that_could_outrun_E_limit_yields_and_the_arm_is_not_thrown(tmp_path):
+    """Points mode (the paper's) with a static obstacle whose track allows 2 m/s (the default
+    bound, test/moving_obstacle.yaml's): until its samples shrink the speed margin, its own worst
+    approach (2 m/s at the tip's m_eq) exceeds E_limit, whatever the arm does. Such a row can only
+    ask that the arm not approach (the brake law's floor, as the whole arm's rows do): the ticks
+    yield, none is relaxed, and in the plant no joint is thrown and the tip's own approach never
+    grows beyond the brake law's decay. (The unfloored row was infeasible at rest: the relaxation
+    commanded 176 N·m, and joints 5–7 reached 3.5 rad/s in 3 ms.)"""
+    from energy_safety_controller.experiments import evaluate, load_scenario
+    from energy_safety_controller.failsafe import brake_decay
+    from energy_safety_controller.simulation import run
+    extra = _yaml(tmp_path, "controller_node:\n  ros__parameters:\n"
+                            "    obstacles: {max_speed_m_s: [2.0], max_acceleration_m_s2: [10.0]}\n")
+    scn = load_scenario("nearby_constrained", 0.5, extra_files=[extra])
+    out = run(scn, progress=False)
+    log = out["log"]
+    assert out["ticks_by_status"]["relaxed"] == 0, out["statuses"][:3]
+    assert out["ticks_by_status"]["yielding"] > 0
+    assert np.max(np.abs(log["qd"][:20])) <= 0.05            # from rest, at the task's own pace
+    # the tip's own approach toward the obstacle, in the plant, on yielding ticks
+    centre = np.asarray(scn.controller["obstacles.initial_positions_m"], float)
+    n = centre - log["ee_position"]
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    v = np.vecdot(n, log["ee_velocity"])
+    decay = brake_decay(scn.controller["brake.gain_1_s"], 1e-3)
+    y = np.flatnonzero(log["outcome"][1:] == 4) + 1          # log row i: the state after tick i
+    assert np.max(v[y] - np.maximum(0.0, decay * v[y - 1])) <= 1e-4
+    # and as the scenario judge (metrics.status_metrics) measures every yielding tick and pair
+    m = evaluate(scn, out)
+    assert m["ticks_yielding"] == out["ticks_by_status"]["yielding"]
+    assert m["yielding_speed_growth_m_s"] <= m["yielding_speed_tol_m_s"]
+    assert m["max_energy_excess_yielding_J"] is None or m["max_energy_excess_yielding_J"] <= 1e-4
+    assert m["max_energy_excess_solved_J"] <= 1e-4

@@ -49,6 +49,7 @@ WHOLE_ARM_CASES = int(os.environ.get("FAULT_WHOLE_ARM_CASES", "3"))
 DURATION_S = 3.5
 V_H, A_H = 2.0, 10.0
 EXCESS_TOL_J = 1e-4
+YIELD_GROWTH_POINTS_M_S = 1e-3   # a tick at the torque limits changes the tip's speed by 0.05–0.1 m/s
 PATH = np.array([[0.5, -0.4, 0.45], [0.5, -0.4, 0.25], [0.5, 0.4, 0.25], [0.5, 0.4, 0.45]])
 
 
@@ -181,20 +182,26 @@ def judge(scn: Scenario, out: dict) -> dict:
     yielding = log.get("yielding", np.zeros(D.shape, bool))
     held = ((outcome == int(Outcome.RELAXED)) & ~excluded)[:, None] & (log["predicted_excess"] <= 1e-6) & ~yielding
     share_excess = np.where(inside & held, log["robot_share"] - E, -np.inf)
-    extra = {}
-    if "yielding" in log:       # whole arm: the yielding ticks and pairs as metrics.whole_arm_metrics judges them
-        from energy_safety_controller.metrics import whole_arm_metrics
-        wm = whole_arm_metrics(log, lim)
-        extra = {"excess_yielding_J": wm["max_energy_excess_yielding_J"] or 0.0,
-                 "yielding_speed_growth_m_s": wm["yielding_speed_growth_m_s"],
-                 "yielding_speed_tol_m_s": wm["yielding_speed_tol_m_s"]}
+    # yielding ticks and pairs (both coverages) as metrics.status_metrics judges them, but for the
+    # ticks left out of the solved ones' judgement (a teleport not yet seen, conservative ticks,
+    # judged by ½vᵀΛv above). Points mode: the tip's own approach along the true normal may grow by
+    # what its 30 Hz–1 kHz track's normal misses (measured up to 4e-4 m/s), not by a lunge.
+    from energy_safety_controller.metrics import status_metrics
+    judged = dict(log, outcome=np.where(excluded | cons, -1, outcome))
+    tol = 1e-4 if "arm_cartesian_energy" in log else YIELD_GROWTH_POINTS_M_S
+    wm, _ = status_metrics(judged, lim, log.get("pair_E_safe"), speed_tol_m_s=tol)
+    extra = {"excess_yielding_J": wm["max_energy_excess_yielding_J"] or 0.0,
+             "yielding_speed_growth_m_s": wm["yielding_speed_growth_m_s"],
+             "yielding_speed_tol_m_s": wm["yielding_speed_tol_m_s"],
+             "excess_yielding_share_J": wm["max_robot_share_excess_yielding_J"] or 0.0}
     return {**extra,
             "excess_relaxed_share_J": float(max(np.max(share_excess, initial=-np.inf), 0.0)),
             "relaxed_rows": int(np.sum((outcome == int(Outcome.RELAXED))[:, None] & (log["predicted_excess"] > 1e-6))),"finite": bool(np.all(np.isfinite(q)) and np.all(np.isfinite(qd))),
             "max_velocity_ratio": float(np.max(np.abs(qd) / rob.velocity_limit)),
             "back_within": back_within,
             "excess_solved_J": float(max(np.max(excess[sel], initial=-np.inf), 0.0)),
-            "excess_solved_conservative_J": float(max(np.max(cons_excess[solved & cons], initial=-np.inf), 0.0)),
+            "excess_solved_conservative_J": float(max(np.max(cons_excess[(solved | (outcome == int(Outcome.YIELDING)))
+                                                                     & cons], initial=-np.inf), 0.0)),
             "excess_other_J": float(max(np.max(excess[~solved], initial=-np.inf), 0.0)),
             "counts": out["ticks_by_status"], "conservative_ticks": int(cons.sum()),
             "excluded_ticks": int(excluded.sum()),
@@ -229,16 +236,16 @@ def check_case(k, scn, r):
           f"{r['counts']}, |q̇|/limit {r['max_velocity_ratio']:.3f}, excess solved {r['excess_solved_J']:.2e} J, "
           f"conservative {r['conservative_ticks']} ticks ({r['excess_solved_conservative_J']:.2e} J), "
           f"other {r['excess_other_J']:.2e} J, relaxed ticks' robot share {r['excess_relaxed_share_J']:.2e} J "
-          f"({r['relaxed_rows']} relaxed rows)")
+          f"({r['relaxed_rows']} relaxed rows), yielding excess {r['excess_yielding_J']:.2e} J, share "
+          f"{r['excess_yielding_share_J']:.2e} J, growth {r['yielding_speed_growth_m_s']:.2e} m/s")
     assert r["finite"]
     assert r["max_velocity_ratio"] <= 1.2
     assert r["back_within"], "not back within the joint limits 0.5 s after the obstacles stopped"
     assert r["excess_solved_J"] <= EXCESS_TOL_J
     assert r["excess_solved_conservative_J"] <= EXCESS_TOL_J
     assert r["excess_relaxed_share_J"] <= EXCESS_TOL_J
-    if "excess_yielding_J" in r:
-        assert r["excess_yielding_J"] <= EXCESS_TOL_J
-        assert r["yielding_speed_growth_m_s"] <= r["yielding_speed_tol_m_s"]
+    assert r["excess_yielding_J"] <= EXCESS_TOL_J
+    assert r["yielding_speed_growth_m_s"] <= r["yielding_speed_tol_m_s"]
     assert r["unexplained"] == 0
 
 

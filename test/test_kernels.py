@@ -264,31 +264,46 @@ def _point_pair_inputs(robot, rng, n_points, n_obstacles):
             rng.random(n_obstacles) < 0.8, rng.random(n_obstacles) < 0.7, lp)
 
 
+def _point_floor_inputs(robot, rng, n_obstacles):
+    """point_pairs' inputs after `signed`: δv once the next sample is due, the torque limits, the
+    brake law's per-tick decay and δt."""
+    return rng.uniform(0.0, 0.8, n_obstacles), robot.torque_limit, rng.uniform(0.9, 1.0), DT
+
+
 @pytest.mark.parametrize("signed", [True, False])
 def test_point_pairs_equal_the_reference_with_unseen_and_dead_obstacles(robot, rng, signed):
-    """Every pair's telemetry and energy row, NaN where the obstacle is unseen or not live."""
-    zones = set()
+    """Every pair's telemetry and energy row, NaN where the obstacle is unseen or not live; the
+    rows' bounds and yielding flags (the brake law's floor), each flag seen both ways."""
+    zones, flags, floored = set(), set(), 0
     for trial in range(200):
         args = _point_pair_inputs(robot, rng, 1 + trial % 4, trial % 5)
-        got, ref = CC.point_pairs(*args, signed), PY.point_pairs(*args, signed)
-        assert len(got) == len(ref) == 7
-        for x, y in zip(got, ref):
+        floor = _point_floor_inputs(robot, rng, trial % 5)
+        got, ref = CC.point_pairs(*args, signed, *floor), PY.point_pairs(*args, signed, *floor)
+        assert len(got) == len(ref) == 9
+        for x, y in zip(got[:8], ref[:8]):
             _close(x, y)
+        assert np.array_equal(got[8], ref[8])
         zones |= set(ref[0][:, 5][np.isfinite(ref[0][:, 5])].tolist())
+        flags |= set(ref[8].tolist())
+        floored += int(np.sum(np.isfinite(ref[7]) & (ref[7] != ref[4])))
     assert zones == {0.0, 1.0, 2.0}     # safe, working and free pairs were all compared
+    assert flags == {True, False} and floored > 0
 
 
 def test_point_pairs_refuse_a_bad_mass_matrix_and_mismatched_sizes_as_the_reference(robot, rng):
     args = list(_point_pair_inputs(robot, rng, 2, 3))
+    floor = _point_floor_inputs(robot, rng, 3)
     bad = list(args)
     bad[5] = -np.eye(7)
     for k in (PY, CC):
         with pytest.raises(np.linalg.LinAlgError):
-            k.point_pairs(*bad, True)
+            k.point_pairs(*bad, True, *floor)
     short = list(args)
     short[11] = short[11][:2]           # two radii for three obstacles
     with pytest.raises(ValueError, match="point_pairs: inputs of mismatched sizes"):
-        CC.point_pairs(*short, True)
+        CC.point_pairs(*short, True, *floor)
+    with pytest.raises(ValueError, match="point_pairs: inputs of mismatched sizes"):
+        CC.point_pairs(*args, True, floor[0][:2], *floor[1:])   # two δv due for three obstacles
 
 
 def _arm_pair_inputs(robot, rng, n_pairs, n_slots=5, n_parts=6):

@@ -89,7 +89,11 @@ obstacle_b:
     m = evaluate(scn, out)
     assert set(m["max_energy_excess_per_pair_J"]) == set(log["pair_names"])
     assert m["max_energy_excess_solved_J"] <= 1e-4
-    assert m["ticks_solved"] > 0.9 * 4000 and m["ticks_fallback"] == 0
+    # b's declared bounds (2 m/s, 10 m/s²) let its track's margins alone exceed E_limit at the
+    # wrist (m_eq of the elbow's links): those ticks yield, judged in the plant as such
+    assert m["ticks_solved"] + m["ticks_yielding"] > 0.9 * 4000 and m["ticks_fallback"] == 0
+    assert (m["max_energy_excess_yielding_J"] or 0.0) <= 1e-4
+    assert m["yielding_speed_growth_m_s"] <= m["yielding_speed_tol_m_s"]
     # the wrist pair against b is the one that comes close: it is judged, not only pair 0
     assert np.min(log["distance"][:, 3]) < np.min(log["distance"][:, 0])
 

@@ -20,7 +20,8 @@ from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaPa
                          pose_target, s_to_stamp, sample_stamp, spin_node, stamp_to_s)
 
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
-                 "energy_limit_J", "zone", "slack_J", "robot_indicator_J", "robot_share_J", "yielding", "t_s"]
+                 "energy_limit_J", "zone", "slack_J", "robot_indicator_J", "robot_share_J", "yielding", "t_s",
+                 "position_margin_m"]
 SOLVER_FIELDS = ["t_s", "outcome", "iterations", "linearisations", "solve_time_us", "tick_time_us",
                  "joint_slack_max", "energy_slack_max", "position_error_m", "orientation_error_rad",
                  "contact_active", "contact_joint", "contact_force_N"]   # joint 1-based (0: none), ‖F̂‖ (NaN: none)
@@ -63,7 +64,7 @@ def energy_message(tel, t: float) -> Float64MultiArray:
     """~/energy: one row per pair of the tick at t (ENERGY_FIELDS), the pair names as row label."""
     return multiarray([[p.distance_m, p.approach_speed_m_s, p.equivalent_mass_kg, p.indicator_J,
                         p.energy_limit_J, p.zone, p.slack, p.robot_indicator_J, p.robot_share_J,
-                        float(p.yielding), t] for p in tel.pairs], ENERGY_FIELDS,
+                        float(p.yielding), t, p.position_margin_m] for p in tel.pairs], ENERGY_FIELDS,
                       ";".join(f"{p.frame}/{p.obstacle}" for p in tel.pairs))
 
 
