@@ -24,6 +24,8 @@ DAQP_INFTY = 1e30
 DAQP_FLAGS = {1: "optimal", 2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
               -4: "iteration limit", -5: "non-convex", -6: "initial working set overdetermined"}
 REGULARISATION = 1e-9   # ½ε‖u‖² makes the slack QP strictly convex; it moves s by ~ε
+RETRY_REGULARISATION = 1e-8  # where DAQP calls level 2's hard rows infeasible at ε: it can be wrong
+                             # (TEST_SEED=11: a hard set with 1.3e-4 m/s of room), so ask again
 SLACK_PRIMAL_TOL = 1e-9  # DAQP's primal tolerance in the slack stage (its default, 1e-6, let the
                         # stage's point miss its rows by up to 1e-6 m/s, over the verification's 1e-6 J)
 SLACK_MARGIN = 1e-9     # a relaxed row's bound: v_max + s + margin·max(1, |v_max|), so that the
@@ -51,12 +53,12 @@ def daqp_solve(H, f, A, lower, upper, sense=None, primal_tol=1e-6):
     return x, iters, DAQP_SOLVED
 
 
-def least_violation(hard_A, hard_b, soft_A, soft_b):
-    """(u, s, iterations) of min ½‖s‖² s.t. |u| ≤ 1, hard_A u ≤ hard_b, soft_A u − s ≤ soft_b,
-    s ≥ 0; None if the hard rows conflict."""
+def least_violation(hard_A, hard_b, soft_A, soft_b, regularisation: float = REGULARISATION):
+    """(u, s, iterations) of min ½‖s‖² + ½ε‖u‖² s.t. |u| ≤ 1, hard_A u ≤ hard_b,
+    soft_A u − s ≤ soft_b, s ≥ 0; None if DAQP finds the hard rows in conflict."""
     n = hard_A.shape[1]
     m, h = len(soft_b), len(hard_b)
-    H = np.diag(np.concatenate([np.full(n, REGULARISATION), np.ones(m)]))
+    H = np.diag(np.concatenate([np.full(n, regularisation), np.ones(m)]))
     A = np.zeros((h + m, n + m))
     A[:h, :n], A[h:, :n] = hard_A, soft_A
     A[h:, n:] = -np.eye(m)
@@ -110,8 +112,9 @@ def relax(M_inv, b, torque_limit, dt, joint_lower, joint_upper, G, a, v_max) -> 
     conflicting = False
 
     def impossible_rows_only(b_joint):   # level 2: slacks on the impossible rows, the others exact
-        return least_violation(np.vstack([A_joint, AE[~impossible]]), np.concatenate([b_joint, bE[~impossible]]),
-                               AE[impossible], bE[impossible])
+        args = (np.vstack([A_joint, AE[~impossible]]), np.concatenate([b_joint, bE[~impossible]]),
+                AE[impossible], bE[impossible])
+        return least_violation(*args) or least_violation(*args, regularisation=RETRY_REGULARISATION)
 
     out = impossible_rows_only(b_joint)
     if out is None:    # the joint rows conflict with the torque box, or energy rows with each other

@@ -659,6 +659,25 @@ def test_rows_that_conflict_only_at_the_solvers_tolerance_are_relaxed_not_braked
     assert np.all(np.abs(res.tau) <= pb.torque_limit + 1e-9)
 
 
+def test_rows_that_can_be_met_are_held_when_daqp_misjudges_their_room():
+    """A random tick of the lexicographic test (TEST_SEED=11): 6 rows, 4 beyond the torque box.
+    The 2 others and the joint rows leave 1.3e-4 m/s of room (an LP says so), but DAQP at the
+    slack stage's ε = 1e-9 called them infeasible, and every row got a slack: row 3, which can be
+    met, was relaxed by 4.9e-3 m/s, and the impossible rows' slacks were off the definition's by
+    0.08 m/s. Asked again at 1e-8, the stage holds rows 3 and 4 exactly, as the Clarabel
+    reference of the definition does."""
+    pb, w, rows = _recorded_tick("relaxed_tick_feasible_at_daqp_regularisation")
+    res = TorqueQP(7, len(rows.E), DT, "signed", backend="daqp").solve(pb, w)
+    assert res.outcome is Outcome.RELAXED, res.status
+    assert "in conflict" not in res.status and "4 energy rows (4 beyond the torque box)" in res.status, res.status
+    _, _, s_E, _ = lexicographic_reference(pb, w)
+    v = np.array([r.a + DT * (r.g @ res.qdd) for r in rows])
+    vmax = np.array([math.copysign(math.sqrt(2 * abs(r.energy_limit_J) / r.equivalent_mass_kg), r.energy_limit_J)
+                     for r in rows])
+    assert np.max(np.abs(np.maximum(v - vmax, 0.0) - s_E)) <= 1e-5
+    assert np.all(v[[3, 4]] <= vmax[[3, 4]] + 1e-6)
+
+
 def test_stacked_rows_give_back_the_rows_they_were_stacked_from_as_copies(rng):
     rows = [EnergyRow(rng.normal(size=7), float(rng.normal()), float(rng.uniform(0.1, 5.0)),
                       float(rng.choice([math.inf, rng.uniform(0.0, 1.0)])), bool(rng.random() < 0.5)) for _ in range(9)]
