@@ -196,7 +196,6 @@ class ArmJudge:
                                 for link in self.links for p in self.parts])
         self._body_mass = np.array([p.body_mass_kg for p in self.parts], float)
         self._all_parts = np.arange(len(self.parts))
-        self._last: _MeasuredState | None = None
 
     def conservative_energy(self, q, qd, geometry, local_points) -> np.ndarray:
         """½vᵀΛv [J] in the plant at a point fixed on each of the controller's collision objects
@@ -220,8 +219,9 @@ class ArmJudge:
     def measure(self, q, qd, ends, previous=None, before_for=None):
         """Per pair, one row per JUDGE_FIELDS; `ends[j]` = ((a, v_a), (b, v_b)) of part j.
         Pairs farther than d_max: d = inf, the rest NaN. `previous`: (q, q̇) of the state before,
-        for robot_speed_before — the same link-fixed witness point's velocity then, along this
-        state's normal (what the arm's own approach was, without the part's motion turning n), at
+        for robot_speed_before — the witness point's velocity the brake law would carry into this
+        state, J_C(q) q̇_before, along this state's normal (the arm's own approach without the
+        part's motion turning n, and without the δt·J̇q̇ a state change adds at the same q̇), at
         the pairs `before_for` marks (bool per pair; None: all). The plant must be at q."""
         n_parts = len(self.parts)
         out = np.full((len(JUDGE_FIELDS), len(self.links) * n_parts), np.nan)
@@ -233,8 +233,7 @@ class ArmJudge:
         placements = [pin.SE3(R, o) * lp for R, o, lp in zip(rotations, origins, self.geometry.link_placements)]
         d = self.queries.distances_at(placements, self._all_parts, A, B)
         q = np.asarray(q, float)
-        state, last = _MeasuredState(q.tobytes(), origins, rotations, {}), self._last
-        self._last = state
+        state = _MeasuredState(q.tobytes(), origins, rotations, {})
         ks, js = np.nonzero(d <= self.d_max)
         if not len(ks):
             return out
@@ -251,25 +250,11 @@ class ArmJudge:
         before = np.full(len(pairs), np.nan)
         if previous is not None:
             want = np.ones(len(pairs), bool) if before_for is None else np.asarray(before_for, bool)[pairs]
-            if want.any():
-                before[want] = self._speed_before(last, previous, ks[want], np.einsum(
-                    "pji,pj->pi", rotations[ks[want]], r[want]), N[want])
+            before[want] = Jn[want] @ np.asarray(previous[1], float)
         ind = signed_indicator if self.signed else unsigned_indicator
         out[:, pairs] = (dist, v_rel, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot),
                          ind(mu, robot_share_speed(v_rel, v_robot)), v_robot, before)
         return out
-
-    def _speed_before(self, last, previous, ks, local, N) -> np.ndarray:
-        """n · v at the state before of points fixed on object ks's links (`local`: their offsets
-        from the link origins in the link frames): from the last measured state's poses when it is
-        that state, else one PyBullet point Jacobian per pair."""
-        q0, qd0 = np.asarray(previous[0], float), np.asarray(previous[1], float)
-        if last is None or last.q_key != q0.tobytes():
-            return np.array([float(n @ (self.plant.point_jacobian(self.links[k], q0, p) @ qd0))
-                             for k, p, n in zip(ks.tolist(), local, N)])
-        r0 = np.matvec(last.rotations[ks], local)
-        J0 = shifted_linear_jacobians(np.array([self._jacobian(last, k, q0) for k in ks.tolist()]), r0)
-        return np.vecdot(N, J0 @ qd0)
 
 
 class PlantProbe:

@@ -184,8 +184,9 @@ def judge(scn: Scenario, out: dict) -> dict:
     share_excess = np.where(inside & held, log["robot_share"] - E, -np.inf)
     # yielding ticks and pairs (both coverages) as metrics.status_metrics judges them, but for the
     # ticks left out of the solved ones' judgement (a teleport not yet seen, conservative ticks,
-    # judged by ½vᵀΛv above). Points mode: the tip's own approach along the true normal may grow by
-    # what its 30 Hz–1 kHz track's normal misses (measured up to 4e-4 m/s), not by a lunge.
+    # judged by ½vᵀΛv above). Points mode: the tip's own approach along the true normal may grow,
+    # beyond what the track's normal misses (metrics.normal_allowance), by up to 4.9e-4 m/s
+    # measured (case 16, at the 100 Hz samples' arrivals; cause not established), not by a lunge.
     from energy_safety_controller.metrics import status_metrics
     judged = dict(log, outcome=np.where(excluded | cons, -1, outcome))
     tol = 1e-4 if "arm_cartesian_energy" in log else YIELD_GROWTH_POINTS_M_S

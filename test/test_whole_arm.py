@@ -316,9 +316,9 @@ def test_a_point_obstacle_beside_the_elbow_leaves_almost_no_tick_relaxed_and_eve
 def test_the_plant_side_judge_matches_one_pair_at_a_time():
     """ArmJudge.measure, one coal pass over every (link, part) pair, against each pair on its own:
     PyBullet's closest points pick the pairs (its GJK within 1 mm of coal's), coal's closest
-    points on PyBullet's link pose, PyBullet's point Jacobian now and at the state before, its
-    mass matrix. At random states and a person nearby, with the state before measured first (its
-    poses reused) and not (one Jacobian per pair)."""
+    points on PyBullet's link pose, PyBullet's point Jacobian now (with the state before's q̇ for
+    the speed the brake law carries in), its mass matrix. At random states and a person nearby,
+    with the state before measured first and not."""
     import pybullet as pb
     import pinocchio as pin
     from energy_safety_controller.collision import ObstaclePart
@@ -375,7 +375,7 @@ def test_the_plant_side_judge_matches_one_pair_at_a_time():
                     s = w.part_parameter
                     v_robot = float(g @ qd)
                     v_rel = v_robot - float(w.normal @ ((1 - s) * va + s * vb))
-                    before = float(w.normal @ (plant.point_jacobian(link, q0, local) @ qd0))
+                    before = float(g @ qd0)     # what the brake law carries into q: J_C(q) q̇_before
                     assert out[F["distance"], k] == pytest.approx(w.distance_m, abs=1e-12)
                     # 1/m_eq = gᵀM⁻¹g compared as it is computed (g ≈ 0 near the base: m_eq → ∞)
                     assert 1.0 / out[F["equivalent_mass"], k] == pytest.approx(1.0 / m_eq, rel=1e-9, abs=1e-12)
