@@ -13,7 +13,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from .controller import trajectory_from_config
 from .failsafe import brake_decay
-from .metrics import normal_allowance, pair_energy, rotation_error
+from .metrics import pair_energy, rotation_error, yielding_speeds
 from .obstacle_motion import interpolate_samples
 from .params import Config, answered_stamp_ns
 from .run_log import pad_rows
@@ -260,7 +260,7 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
                                               t, log["tau"], run.get("answers", {}), dt, plant.torque_limit)
         signed = controller["safety.indicator"] == "signed"
         samples = [obstacle_samples(run, topic) for topic in topics]
-        if run.get("energy_telemetry"):   # the ticks' pair flags; the tip's own approach, and as the brake law carries it
+        if run.get("energy_telemetry"):   # the ticks' pair flags; the tip's approach, and as the brake law carries it
             log["yielding"], log["predicted_excess"], margin = _pair_flags(run["energy_telemetry"],
                                                                            list(log["pair_names"]), t, dt)
             log["robot_speed"], log["robot_speed_before"] = np.full((n, npairs), np.nan), np.full((n, npairs), np.nan)
@@ -287,10 +287,8 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
                     log["distance"][i, k], log["indicator"][i, k], log["equivalent_mass"][i, k] = d, S, m_eq
                     log["robot_share"][i, k] = S_share
                     if "robot_speed" in log and consecutive:
-                        carried = J @ qd[i - 1]   # what the brake law carries into this state
-                        log["robot_speed"][i, k], log["robot_speed_before"][i, k] = nrm @ v, nrm @ carried
-                        log["normal_allowance_m_s"][i, k] = normal_allowance(
-                            margin[i, k], d + radii[j], v - log["brake_decay"] * carried, nrm)
+                        log["robot_speed"][i, k], log["robot_speed_before"][i, k], log["normal_allowance_m_s"][i, k] = \
+                            yielding_speeds(v, J, qd[i - 1], nrm, margin[i, k], d + radii[j], log["brake_decay"])
             ref = traj.sample(t[i])
             log["ee_position"][i], log["ee_velocity"][i] = pe, ve
             log["obstacles"][i] = centres

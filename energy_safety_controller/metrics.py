@@ -37,6 +37,16 @@ def normal_allowance(position_margin_m: float, centre_distance_m: float, velocit
     return min(position_margin_m / max(centre_distance_m, 1e-9), 1.0) * float(np.linalg.norm(across))
 
 
+def yielding_speeds(point_velocity, J_lin, qd_before, n, position_margin_m: float, centre_distance_m: float,
+                    brake_decay: float) -> tuple[float, float, float]:
+    """(v', v, allowance) of a point for the yielding judge (judge_robot_share), from plant
+    quantities at the state after a step: its own approach speed nᵀv', the one the brake law
+    carries into this state, nᵀJ(q')q̇_before, and normal_allowance of the step's change."""
+    carried = J_lin @ qd_before
+    return (float(n @ point_velocity), float(n @ carried),
+            normal_allowance(position_margin_m, centre_distance_m, point_velocity - brake_decay * carried, n))
+
+
 def pair_energy_limits(d: np.ndarray, limit: EnergyLimitParams, E_safe=None) -> np.ndarray:
     """E_limit(d) per tick and pair; `E_safe`: one per pair (body regions), else limit's."""
     return energy_limit(np.asarray(d, float), limit, None if E_safe is None else np.asarray(E_safe, float)[None, :])
@@ -98,8 +108,7 @@ def compute_metrics(log: dict, limit: EnergyLimitParams | None, *, q_lower, q_up
             n: float(max(np.max(judged[:, k]), 0.0)) for k, n in enumerate(names)}
         if known and "yielding" in log:   # the other outcomes, robot-centred (status_metrics)
             status, _ = status_metrics(log, limit, log.get("pair_E_safe"))
-            out.update({k: v for k, v in status.items() if k not in out and not k.endswith("_solved_J")
-                        and k != "ticks_in_excess_solved"})
+            out.update({k: v for k, v in status.items() if k not in out})   # solved: judged above
     else:
         out["entry_excess_J"] = None
         out["max_energy_excess_J"] = None

@@ -5,7 +5,6 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -15,7 +14,7 @@ from .controller import SafetyController, urdf_path
 from .dynamics import cartesian_energy, equivalent_mass_along
 from .failsafe import Outcome, brake_decay
 from .human_motion import ScriptedPerson
-from .metrics import normal_allowance, pair_energy, rotation_error
+from .metrics import pair_energy, rotation_error, yielding_speeds
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
 from .plant import LWRPlant, Mismatch
@@ -163,16 +162,6 @@ JUDGE_FIELDS = ("distance", "approach_speed", "equivalent_mass", "reduced_mass",
                 "robot_indicator", "robot_share", "robot_speed", "robot_speed_before")
 
 
-class _MeasuredState(NamedTuple):
-    """A state ArmJudge measured: its q (bytes, to recognise it), PyBullet's link origins and
-    rotations there, and the (6, n) link Jacobians asked for so far (object index → J6)."""
-
-    q_key: bytes
-    origins: np.ndarray
-    rotations: np.ndarray
-    jacobians: dict
-
-
 class ArmJudge:
     """Whole-arm energy of every (link, part) pair measured in the plant, independently of the
     controller: coal's closest points between the arm's collision objects on PyBullet's link
@@ -209,12 +198,6 @@ class ArmJudge:
             out[i] = cartesian_energy(M, self.plant.point_jacobian(link, q, R.T @ (C - origin)), qd)
         return out
 
-    def _jacobian(self, state: _MeasuredState, k: int, q) -> np.ndarray:
-        """PyBullet's (6, n) Jacobian of object k's link origin at `state` (kept with it)."""
-        J6 = state.jacobians.get(k)
-        if J6 is None:
-            J6 = state.jacobians[k] = self.plant.link_jacobian(self.links[k], q)
-        return J6
 
     def measure(self, q, qd, ends, previous=None, before_for=None):
         """Per pair, one row per JUDGE_FIELDS; `ends[j]` = ((a, v_a), (b, v_b)) of part j.
@@ -233,14 +216,14 @@ class ArmJudge:
         placements = [pin.SE3(R, o) * lp for R, o, lp in zip(rotations, origins, self.geometry.link_placements)]
         d = self.queries.distances_at(placements, self._all_parts, A, B)
         q = np.asarray(q, float)
-        state = _MeasuredState(q.tobytes(), origins, rotations, {})
         ks, js = np.nonzero(d <= self.d_max)
         if not len(ks):
             return out
         dist = d[ks, js]
         C, on_part, N = self.queries.witnesses(ks, js, dist)
         r = C - origins[ks]
-        J = shifted_linear_jacobians(np.array([self._jacobian(state, k, q) for k in ks.tolist()]), r)
+        J6 = {k: self.plant.link_jacobian(self.links[k], q) for k in set(ks.tolist())}   # (6, n) per link origin
+        J = shifted_linear_jacobians(np.array([J6[k] for k in ks.tolist()]), r)
         Jn = np.einsum("pi,pin->pn", N, J)
         v_robot = Jn @ qd
         v_rel = v_robot - np.vecdot(N, witness_velocity(A[js], B[js], VA[js], VB[js], on_part))
@@ -330,7 +313,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
         log["pair_regions"] = np.array([p.region or "rigid" for _ in judge.links for p in judge.parts])
         log["part_names"] = np.array([p.name for p in judge.parts])
         log["link_names"] = np.array(judge.links)
-    else:   # points: the pairs' yielding flags, and the tip's own approach after each step and as the brake law would carry it
+    else:   # points: the pairs' yielding flags; the tip's approach after each step, and as the brake law carries it
         log.update(yielding=np.zeros((steps, npairs), bool), robot_speed=np.zeros((steps, npairs)),
                    robot_speed_before=np.zeros((steps, npairs)), normal_allowance_m_s=np.zeros((steps, npairs)))
         position_margin = np.zeros(npairs)
@@ -407,11 +390,8 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 d, vn, m_eq, S, S_share, n = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
                 log["distance"][i, k], log["approach_speed"][i, k] = d, vn
                 log["equivalent_mass"][i, k], log["indicator"][i, k], log["robot_share"][i, k] = m_eq, S, S_share
-                # before: what the brake law carries into this state, J(q') q̇ of the state before
-                carried = J @ before[1]
-                log["robot_speed"][i, k], log["robot_speed_before"][i, k] = n @ v, n @ carried
-                log["normal_allowance_m_s"][i, k] = normal_allowance(
-                    position_margin[k], d + radii[j], v - log["brake_decay"] * carried, n)
+                log["robot_speed"][i, k], log["robot_speed_before"][i, k], log["normal_allowance_m_s"][i, k] = \
+                    yielding_speeds(v, J, before[1], n, position_margin[k], d + radii[j], log["brake_decay"])
         if judge is not None:
             ends = [((centres[j], vels[j]), (centres[j], vels[j])) for j in range(no)]
             if human is not None:

@@ -344,7 +344,7 @@ def test_the_plant_side_judge_matches_one_pair_at_a_time():
             kv = rng.normal(size=(11, 3)) * 0.3
             ends = [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
             move_person(plant, scn.sim, kp)
-            if trial % 2:   # the state before measured first: its poses are reused
+            if trial % 2:   # the state before measured first (the judge keeps nothing of it)
                 for j, x, v in zip(plant.joints, q0, qd0):
                     pb.resetJointState(plant.robot, j, x, v, physicsClientId=plant.client)
                 judge.measure(q0, qd0, ends)
