@@ -674,63 +674,49 @@ class SafetyController:
                 rows.append(EnergyRow(g, -self.dt * F / m, m, 0.0, linear=True))
         return rows
 
-    def _arm_rows(self, qd, M, b, M_hat, nxt, tel) -> StackedRows:
-        """Whole arm: the max_pairs pairs with the least margin (whole_arm.ArmProtection)."""
-        cfg = self.config
-        pairs = self.arm.evaluate(self.robot, M_hat, qd, nxt, self.limit_params,
-                                  cfg["safety.indicator"] == "signed", brake_decay(cfg["brake.gain_1_s"], self.dt),
-                                  M, b, self.robot.torque_limit, self.dt, self.qp.kernels)
-        if not len(pairs):   # nothing within d_max: no rows, no telemetry, no contact to perceive
-            self._perceived = _no_perceived_pairs(self.robot.nv)
+    def _arm_rows(self, qd, M, b, M_hat, nxt, tel) -> tuple[StackedRows, StackedRows]:
+        """Whole arm: the max_pairs pairs with the least margin (whole_arm.ArmProtection), and the
+        quasi-static force rows: each pair within contact.distance_m whose part has a force limit
+        F (its body region's F_qs, or obstacles.max_force_N), nearest first, at most
+        contact.max_force_rows: what the arm can push with along n, m_eq·gᵀq̈ ≤ F (the centripetal
+        J̇q̇ term left out: quasi-static), written as a signed row with E = 0 and a = −δt·F/m_eq,
+        whose bound is exactly gᵀq̈ ≤ F/m_eq."""
+        cfg, nv = self.config, self.robot.nv
+        st = self.arm.evaluate(self.robot, M_hat, qd, nxt, self.limit_params, cfg["safety.indicator"] == "signed",
+                               brake_decay(cfg["brake.gain_1_s"], self.dt), M, b, self.robot.torque_limit, self.dt,
+                               self.qp.kernels, self._part_force_N, cfg["contact.distance_m"], self.n_force_rows)
+        if st is None:   # nothing within d_max: no rows, no telemetry, no contact to perceive
+            self._perceived = _no_perceived_pairs(nv)
             tel.force_rows, tel.pairs_with_rows, tel.dropped_pairs = [], 0, 0
-            return _inactive_rows(0, self.robot.nv), _inactive_rows(0, self.robot.nv)
-        kept, dropped = self.arm.select(pairs)
-        self._perceived = self._perceived_pairs(pairs)
+            return _inactive_rows(0, nv), _inactive_rows(0, nv)
+        self._perceived = self._perceived_pairs(st)
         # telemetry: the pairs that can bind (with a row, then dropped), then those that yield
         # without a row; the others were shown unable to exceed their limit whatever τ
-        order = np.concatenate([kept, dropped, np.flatnonzero(pairs.yielding & ~pairs.can_bind)])
-        values = pairs.telemetry_values(order, signed_indicator if cfg["safety.indicator"] == "signed"
-                                        else unsigned_indicator)   # PAIR_VALUES
-        tel.pairs = PairTable(values, pairs.index[order], zone(pairs.distance_m[order], self.limit_params),
-                              pairs.yielding[order], tuple(self.arm.geometry.names), tuple(self.arm.part_names))
-        yielding = order[pairs.yielding[order]]
-        if yielding.size:
-            tel.yielding = _yielding_text([(int(pairs.index[k]), float(pairs.indicator_J[k]),
-                                            float(pairs.robot_indicator_J[k]), float(pairs.speed_margin_m_s[k]))
-                                           for k in yielding], self.pair_names)
-        if len(dropped):
-            tel.obstacle_faults.append(f"{len(dropped)} pairs within d_max had no row "
+        order = st.order
+        index, yielding = st.index[order], st.yielding[order]
+        tel.pairs = PairTable(st.values, index, st.zone, yielding, tuple(self.arm.geometry.names),
+                              tuple(self.arm.part_names))
+        if yielding.any():
+            c = st.values   # PAIR_VALUES: S, S_robot, δv
+            tel.yielding = _yielding_text([(int(index[r]), float(c[r, 3]), float(c[r, 8]), float(c[r, 5]))
+                                           for r in np.flatnonzero(yielding)], self.pair_names)
+        if st.n_dropped:
+            tel.obstacle_faults.append(f"{st.n_dropped} pairs within d_max had no row "
                                        f"(safety.max_pairs = {self.arm.max_pairs})")
-        tel.pairs_with_rows, tel.dropped_pairs = len(kept), len(dropped)
-        return pairs.rows(kept), self._force_rows(pairs, tel)
+        tel.pairs_with_rows, tel.dropped_pairs = st.n_kept, st.n_dropped
+        tel.force_rows = [(self.pair_names[int(k)], float(F)) for k, F in
+                          zip(st.index[st.force], self._part_force_N[st.part[st.force]])]
+        return st.rows(), st.force_rows(self._part_force_N, self.dt)
 
-    def _perceived_pairs(self, pairs) -> PerceivedPairs:
+    def _perceived_pairs(self, st) -> PerceivedPairs:
         """The pairs within contact.distance_m, for the next tick's contact identification."""
-        near = np.flatnonzero(pairs.distance_m <= self.config["contact.distance_m"])
+        near = st.near
         if not near.size:
-            return _no_perceived_pairs(pairs.g.shape[1])
-        geo, n_parts = self.arm.geometry, len(self.arm.parts)
-        objects = pairs.index[near] // n_parts
+            return _no_perceived_pairs(st.g.shape[1])
+        geo = self.arm.geometry
+        objects = (st.index[near] // len(self.arm.parts)).tolist()
         return PerceivedPairs(tuple(geo.names[k] for k in objects), np.array([geo.joints[k] - 1 for k in objects]),
-                              pairs.g[near], pairs.normal[near], pairs.witness_m[near])
-
-    def _force_rows(self, pairs, tel) -> StackedRows:
-        """Quasi-static force rows: each pair within contact.distance_m whose part has a force
-        limit F (its body region's F_qs, or obstacles.max_force_N), nearest first, at most
-        contact.max_force_rows: what the arm can push with along n, m_eq·gᵀq̈ ≤ F (the centripetal
-        J̇q̇ term left out: quasi-static). Written as a signed row with E = 0 and a = −δt·F/m_eq,
-        whose bound is exactly gᵀq̈ ≤ F/m_eq."""
-        within = pairs.distance_m <= self.config["contact.distance_m"]
-        if not within.any():
-            tel.force_rows = []
-            return _inactive_rows(0, pairs.g.shape[1])
-        F = self._part_force_N[pairs.index % len(self.arm.parts)]
-        near = np.flatnonzero(within & np.isfinite(F))
-        near = near[np.argsort(pairs.distance_m[near], kind="stable")][:self.n_force_rows]
-        tel.force_rows = [(self.pair_names[int(pairs.index[k])], float(F[k])) for k in near]
-        m = pairs.equivalent_mass_kg[near]
-        return StackedRows.from_arrays(pairs.g[near], -self.dt * F[near] / m, m, np.zeros(len(near)),
-                                       np.ones(len(near), bool))
+                              st.g[near], st.normal[near], st.witness_m[near])
 
     def _relaxed_rows(self, res, tel) -> str:
         """The pairs whose rows were relaxed (slack > 1e-6 J), worst first, for the status; and

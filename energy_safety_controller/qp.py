@@ -27,7 +27,7 @@ from .dynamics import cartesian_energy, solve_spd
 from .failsafe import Outcome, brake_torque
 from .momentum_observer import observer_step
 from .relaxation import DAQP_SOLVED, daqp_failure, daqp_solve, relax
-from .safety import (AUTHORITY_M_S, CONSERVATIVE_SHARE, FLOOR_SLACK_M_S, EnergyRow, arm_pairs,  # noqa: F401 - EnergyRow is part of the QP API
+from .safety import (AUTHORITY_M_S, CONSERVATIVE_SHARE, FLOOR_SLACK_M_S, EnergyRow, arm_stage,  # noqa: F401 - EnergyRow is part of the QP API
                      cartesian_energy_row_arrays, max_approach_speed, point_pairs, signed_indicator)
 from .task import task_acceleration, task_errors
 from .tracks import estimate_tracks
@@ -607,7 +607,7 @@ class Kernels:
     verify: object                      # as verify
     point_pairs: object                 # as safety.point_pairs
     daqp_signed: object                 # as daqp_signed
-    arm_pairs: object                   # as safety.arm_pairs
+    arm_stage: object                   # as safety.arm_stage
     estimate_tracks: object             # as tracks.estimate_tracks
     task_errors: object                 # as task.task_errors
     task_acceleration: object           # as task.task_acceleration
@@ -626,7 +626,7 @@ def daqp_signed(f: _Formulation, pb: QPProblem, w: QPWeights, rows: StackedRows)
 
 
 PYTHON_KERNELS = Kernels("python", joint_acceleration_bounds, data_valid, assemble, verify, point_pairs, daqp_signed,
-                         arm_pairs, estimate_tracks, task_errors, task_acceleration, observer_step, leg_reference,
+                         arm_stage, estimate_tracks, task_errors, task_acceleration, observer_step, leg_reference,
                          cartesian_energy, cartesian_energy_row_arrays)
 
 
@@ -652,7 +652,7 @@ def load_kernels(name: str) -> Kernels:
                            "solver.kernels: python") from None
     return Kernels("compiled", partial(_compiled_joint_bounds, ck), partial(_compiled_data_valid, ck),
                    partial(_compiled_assemble, ck), partial(_compiled_verify, ck), partial(_compiled_point_pairs, ck),
-                   partial(_compiled_daqp_signed, ck), partial(_compiled_arm_pairs, ck), ck.estimate_tracks,
+                   partial(_compiled_daqp_signed, ck), partial(_compiled_arm_stage, ck), ck.estimate_tracks,
                    am.task_errors, am.task_acceleration, ck.observer_step, am.leg_reference,
                    partial(_compiled_cartesian_energy, ck), partial(_compiled_conservative_rows, ck))
 
@@ -718,13 +718,15 @@ def _compiled_conservative_rows(ck, M, J_linear, qd, E_safe_J):
     return ck.conservative_rows(M, J.reshape(-1, J.shape[-1]), qd, E_safe_J, np.asarray(CONSERVATIVE_SHARE, float))
 
 
-def _compiled_arm_pairs(ck, slots, parts, distance, on_part, normal, G, end_a, end_b, velocity_a, velocity_b,
+def _compiled_arm_stage(ck, slots, parts, distance, on_part, normal, G, end_a, end_b, velocity_a, velocity_b,
                         position_margin, speed_margin, speed_margin_due, body_mass, E_safe_J, qd, M_hat, M, b,
-                        torque_limit, lp, signed, brake_decay, dt):
-    return ck.arm_pairs(np.asarray(slots, np.int64), np.asarray(parts, np.int64), distance, on_part, normal, G,
+                        torque_limit, lp, signed, brake_decay, dt, part_force_N, contact_distance_m, max_pairs,
+                        max_force_rows):
+    return ck.arm_stage(np.asarray(slots, np.int64), np.asarray(parts, np.int64), distance, on_part, normal, G,
                         end_a, end_b, velocity_a, velocity_b, position_margin, speed_margin, speed_margin_due,
                         body_mass, E_safe_J, qd, M_hat, M, b, torque_limit, lp.E_safe_J, lp.k_N, lp.d_safe_m,
-                        lp.d_max_m, signed, brake_decay, dt, FLOOR_SLACK_M_S, AUTHORITY_M_S)
+                        lp.d_max_m, signed, brake_decay, dt, FLOOR_SLACK_M_S, AUTHORITY_M_S, part_force_N,
+                        contact_distance_m, max_pairs, max_force_rows)
 
 
 def _compiled_verify(ck, pb: QPProblem, tau: np.ndarray, dt: float, signed: bool, stacked: StackedRows | None = None):

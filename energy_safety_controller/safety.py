@@ -7,6 +7,8 @@ from enum import IntEnum
 
 import numpy as np
 
+from .pair_telemetry import PAIR_VALUES
+
 
 class Zone(IntEnum):
     SAFE = 0      # d <= d_safe: E_limit = E_safe
@@ -200,6 +202,9 @@ AUTHORITY_M_S = 1e-6    # below this change of its speed along n in one tick, a 
 ARM_PAIR_COLUMNS = ("distance_m", "approach_speed_m_s", "robot_speed_m_s", "equivalent_mass_kg", "reduced_mass_kg",
                     "indicator_J", "robot_indicator_J", "energy_limit_J", "row_limit_J", "speed_margin_m_s",
                     "position_margin_m")
+# arm_stage's telemetry: the PAIR_VALUES columns but the last, the robot's share of S (computed there)
+assert PAIR_VALUES[-1] == "robot_share_J"
+_PAIR_TELEMETRY = [ARM_PAIR_COLUMNS.index(name) for name in PAIR_VALUES[:-1]]
 
 
 def brake_floor(mu, v_rel, v_robot, speed_margin, speed_margin_due, E, authority, brake_decay: float, signed: bool):
@@ -236,7 +241,7 @@ def arm_pairs(slots, parts, distance, on_part, normal, G, end_a, end_b, velocity
     per part, E_safe NaN: lp.E_safe_J); its coal distance, witness on the part, unit normal n and
     g = J_Cᵀn at q̂. qd; M̂ for m_eq; M, b, the torque limits and δt for the rows no τ can bind;
     `brake_decay` = 1 − K δt of the brake law. Returns the ARM_PAIR_COLUMNS (P, 11), then the
-    masks floored, yielding and can_bind (P,) (whole_arm.PairBatch says what they mean)."""
+    masks floored, yielding and can_bind (P,) (whole_arm.ArmStage says what they mean)."""
     from .dynamics import equivalent_mass_along, solve_spd  # noqa: PLC0415 - dynamics imports pinocchio
     v_part_n = np.vecdot(normal, witness_velocity(end_a[slots], end_b[slots], velocity_a[slots], velocity_b[slots],
                                                   on_part))
@@ -257,6 +262,47 @@ def arm_pairs(slots, parts, distance, on_part, normal, G, end_a, end_b, velocity
     can_bind = (ind(mu, v_hi) > row_limit) | (ind(mu, v_lo) > row_limit)
     cols = np.column_stack([d, v_rel, v_robot, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot), E, row_limit, dv_s, dp_s])
     return cols, floored, yielding, can_bind
+
+
+def arm_stage(slots, parts, distance, on_part, normal, G, end_a, end_b, velocity_a, velocity_b, position_margin,
+              speed_margin, speed_margin_due, body_mass, E_safe_J, qd, M_hat, M, b, torque_limit,
+              lp: EnergyLimitParams, signed: bool, brake_decay: float, dt: float, part_force_N,
+              contact_distance_m: float, max_pairs: int, max_force_rows: int):
+    """Whole arm, the tick's pair stage after the geometry: arm_pairs' values, then which pairs
+    get a row and what the tick reports (the reference of the compiled kernel tick_kernels.arm_stage).
+
+    The arguments up to `dt` are arm_pairs'; `part_force_N` (per part) the force limit F of the
+    force rows (inf: none). Returns arm_pairs' four outputs, then
+    - `order`: the pairs that can bind, the least margin E_limit − S first (the first `n_kept`
+      get the energy rows, at most `max_pairs`; the next `n_dropped` none), then the pairs that
+      yield without a row (they cannot bind);
+    - `values` (len(order), len(PAIR_VALUES)): their telemetry, the robot's share of S last;
+      `zone` (len(order),);
+    - `near`: the pairs within `contact_distance_m` (for contact identification), ascending;
+    - `force`: those of them with a finite F, nearest first, at most `max_force_rows`."""
+    cols, floored, yielding, can_bind = arm_pairs(
+        slots, parts, distance, on_part, normal, G, end_a, end_b, velocity_a, velocity_b, position_margin,
+        speed_margin, speed_margin_due, body_mass, E_safe_J, qd, M_hat, M, b, torque_limit, lp, signed,
+        brake_decay, dt)
+    return (cols, floored, yielding, can_bind, *arm_selection(cols, yielding, can_bind, parts, lp, signed, part_force_N,
+                                                              contact_distance_m, max_pairs, max_force_rows))
+
+
+def arm_selection(cols, yielding, can_bind, parts, lp: EnergyLimitParams, signed: bool, part_force_N,
+                  contact_distance_m: float, max_pairs: int, max_force_rows: int):
+    """arm_stage's selection from arm_pairs' outputs: (order, n_kept, n_dropped, values, zone, near, force)."""
+    d, v_rel, v_robot, _, mu, S, _, E, _, dv, _ = cols.T
+    binding = np.flatnonzero(can_bind)
+    by_margin = binding[np.argsort(E[binding] - S[binding], kind="stable")]
+    n_kept = min(len(by_margin), int(max_pairs))
+    order = np.concatenate([by_margin, np.flatnonzero(yielding & ~can_bind)])
+    ind = signed_indicator if signed else unsigned_indicator
+    share = ind(mu[order], robot_share_speed(v_rel[order] - dv[order], v_robot[order]))
+    values = np.column_stack((cols[order][:, _PAIR_TELEMETRY], share))
+    near = np.flatnonzero(d <= contact_distance_m)
+    force = near[np.isfinite(np.asarray(part_force_N, float)[parts[near]])]
+    force = force[np.argsort(d[force], kind="stable")][:int(max_force_rows)]
+    return order, n_kept, len(by_margin) - n_kept, values, zone(d[order], lp), near, force
 
 
 @dataclass

@@ -15,8 +15,7 @@ import numpy as np
 from .collision import ObstaclePart, PairQueries, RobotGeometry, compiled_numbers
 from .dynamics import CompiledRobotModel
 from .qp import PYTHON_KERNELS, Kernels, StackedRows
-from .pair_telemetry import PAIR_VALUES
-from .safety import ARM_PAIR_COLUMNS, EnergyLimitParams, robot_share_speed
+from .safety import ARM_PAIR_COLUMNS, EnergyLimitParams
 
 
 @dataclass
@@ -32,56 +31,44 @@ class PartSpec:
 
 
 @dataclass
-class PairBatch:
-    """Every (link, part) pair within d_max at the predicted state, as arrays (one row each)."""
+class ArmStage:
+    """The pairs within d_max at the predicted state, and which get rows (safety.arm_stage)."""
 
-    index: np.ndarray          # link · n_parts + part
-    distance_m: np.ndarray     # shrunk by the part's position margin
-    approach_speed_m_s: np.ndarray   # relative, nᵀ(v_C − v_P) + δv
-    robot_speed_m_s: np.ndarray      # the link's own part, nᵀ v_C
-    equivalent_mass_kg: np.ndarray
-    reduced_mass_kg: np.ndarray
-    indicator_J: np.ndarray
-    robot_indicator_J: np.ndarray    # S from the arm's own motion alone
-    energy_limit_J: np.ndarray       # E_limit(d − δp) of the pair's part
-    row_limit_J: np.ndarray          # the row's bound (floored rows: looser, see evaluate)
-    g: np.ndarray                    # (P, n) J_Cᵀ n
-    floored: np.ndarray              # the row only keeps the arm from approaching
-    yielding: np.ndarray             # floored, and the row is looser than E_limit: the arm yields
-                                     # (links without authority along n: only to the part's own approach)
-    can_bind: np.ndarray             # some τ within the torque limits violates the row
-    speed_margin_m_s: np.ndarray
-    position_margin_m: np.ndarray
-    normal: np.ndarray | None = None    # (P, 3) unit n, from the link's witness toward the part's
-    witness_m: np.ndarray | None = None  # (P, 3) the link's witness point C
-    columns: np.ndarray | None = None    # (P, 11) the values above as safety.ARM_PAIR_COLUMNS
+    index: np.ndarray          # (P,) link · n_parts + part
+    part: np.ndarray           # (P,) the part
+    columns: np.ndarray        # (P, 11) safety.ARM_PAIR_COLUMNS
+    g: np.ndarray              # (P, n) J_Cᵀ n
+    normal: np.ndarray         # (P, 3) unit n, from the link's witness toward the part's
+    witness_m: np.ndarray      # (P, 3) the link's witness point C
+    floored: np.ndarray        # the row only keeps the arm from approaching (safety.brake_floor)
+    yielding: np.ndarray       # floored, and the row is looser than E_limit: the arm yields
+    can_bind: np.ndarray       # some τ within the torque limits violates the row
+    order: np.ndarray          # the pairs reported: with a row (n_kept), dropped (n_dropped), then yielding
+    n_kept: int
+    n_dropped: int
+    values: np.ndarray         # (len(order), len(PAIR_VALUES)) their telemetry
+    zone: np.ndarray           # (len(order),)
+    near: np.ndarray           # the pairs within contact.distance_m
+    force: np.ndarray          # those with a force row, nearest first
 
     def __len__(self) -> int:
         return len(self.index)
 
-    @classmethod
-    def empty(cls, nv: int) -> "PairBatch":
-        """No pair (shared: never modified in place)."""
-        batch = _EMPTY_BATCHES.get(nv)
-        if batch is None:
-            z, f = np.zeros(0), np.zeros(0, bool)
-            batch = _EMPTY_BATCHES[nv] = cls(np.zeros(0, int), z, z, z, z, z, z, z, z, z, np.zeros((0, nv)), f, f, f,
-                                             z, z, normal=np.zeros((0, 3)), witness_m=np.zeros((0, 3)),
-                                             columns=np.zeros((0, len(ARM_PAIR_COLUMNS))))
-        return batch
+    def column(self, name: str) -> np.ndarray:
+        """One of safety.ARM_PAIR_COLUMNS for every pair."""
+        return self.columns[:, ARM_PAIR_COLUMNS.index(name)]
 
-    def telemetry_values(self, order, indicator) -> np.ndarray:
-        """The pairs `order` (indices) as rows of PAIR_VALUES, the robot's share of S (`indicator`
-        of μ and robot_share_speed) last."""
-        sub = self.columns[order]
-        share = indicator(sub[:, _MU], robot_share_speed(sub[:, _V] - sub[:, _DV], sub[:, _V_ROBOT]))
-        return np.column_stack((sub[:, _TELEMETRY], share))
+    def rows(self) -> StackedRows:
+        """The energy rows of the kept pairs, least margin first."""
+        kept, c = self.order[:self.n_kept], self.columns
+        return StackedRows.from_arrays(self.g[kept], c[kept, 1], c[kept, 4], c[kept, 8], np.zeros(len(kept), bool))
 
-    def rows(self, selected) -> StackedRows:
-        """The energy rows of the selected pairs, in their order."""
-        return StackedRows.from_arrays(self.g[selected], self.approach_speed_m_s[selected],
-                                       self.reduced_mass_kg[selected], self.row_limit_J[selected],
-                                       np.zeros(len(selected), bool))
+    def force_rows(self, part_force_N: np.ndarray, dt: float) -> StackedRows:
+        """Quasi-static force rows of the `force` pairs (controller._force_rows says what they are)."""
+        k = self.force
+        m = self.columns[k, 3]
+        return StackedRows.from_arrays(self.g[k], -dt * part_force_N[self.part[k]] / m, m, np.zeros(len(k)),
+                                       np.ones(len(k), bool))
 
 
 class ArmProtection:
@@ -103,9 +90,11 @@ class ArmProtection:
         self._compiled = None   # the CompiledRobotModel the shapes were handed to
         self._m_h = np.array([p.body_mass_kg for p in parts], float)
         self._e_safe = np.array([np.nan if p.E_safe_J is None else p.E_safe_J for p in parts], float)
+        self._no_force = np.full(len(parts), np.inf)
 
     def evaluate(self, robot, M_hat, qd, estimates, limits: EnergyLimitParams, signed: bool,
-                 brake_decay: float, M, b, torque_limit, dt: float, kernels: Kernels | None = None) -> PairBatch:
+                 brake_decay: float, M, b, torque_limit, dt: float, kernels: Kernels | None = None,
+                 part_force_N=None, contact_distance_m: float = 0.0, max_force_rows: int = 0) -> ArmStage | None:
         """Every pair within d_max at the predicted state (`robot`: a dynamics.RobotModel whose
         placements and Jacobians are at q̂; a CompiledRobotModel computes the pairs' geometry in
         one compiled call, the reference PairQueries.near_pairs).
@@ -123,9 +112,10 @@ class ArmProtection:
         (no lunge away). Such a pair is `floored`; it is decided with the part's worst approach
         until its next sample is due, so that it does not flip with the margin's sawtooth at
         every sample. Where the floor is looser than E_limit the pair is `yielding`.
-        The pairs' values are `kernels.arm_pairs` (default: the Python reference, safety.arm_pairs).
+        The pairs' values and which get rows are `kernels.arm_stage` (default: the Python
+        reference, safety.arm_stage), with the force limits `part_force_N` (per part; default
+        none) of the pairs within `contact_distance_m`, at most `max_force_rows`. None: no pair.
         """
-        nv = M.shape[0]
         if estimates.all_tracking:
             live, ta, tb = self._all_parts, self._track_a, self._track_b
         else:
@@ -133,21 +123,21 @@ class ArmProtection:
             live = np.flatnonzero(tracking[self._track_a] & tracking[self._track_b])
             ta, tb = self._track_a[live], self._track_b[live]
         if not live.size:
-            return PairBatch.empty(nv)
+            return None
         # per track: position, velocity, then the margins (δp, δv, δv once the next sample is due)
         X, V, margins = estimates.position, estimates.velocity, estimates.margins
         end_a, end_b = X[ta], X[tb]         # the same for a sphere (one track)
         dps, dvs, dues = np.maximum(margins[ta], margins[tb]).T   # a capsule's: the larger of its ends'
         ks, slots, dist, C, on_part, N, G = self._near_pairs(robot, live, end_a, end_b, dps, limits.d_max_m)
         if not len(ks):
-            return PairBatch.empty(nv)
+            return None
         parts = live[slots]
-        cols, floored, yielding, can_bind = (kernels or PYTHON_KERNELS).arm_pairs(
+        force_N = self._no_force if part_force_N is None else part_force_N
+        out = (kernels or PYTHON_KERNELS).arm_stage(
             slots, parts, dist, on_part, N, G, end_a, end_b, V[ta], V[tb], dps, dvs, dues, self._m_h,
-            self._e_safe, qd, M_hat, M, b, torque_limit, limits, signed, brake_decay, dt)
-        d, v_rel, v_robot, m_eq, mu, S, S_robot, E, row_limit, dv_s, dp_s = cols.T
-        return PairBatch(ks * len(self.parts) + parts, d, v_rel, v_robot, m_eq, mu, S, S_robot, E, row_limit, G,
-                         floored, yielding, can_bind, dv_s, dp_s, normal=N, witness_m=C, columns=cols)
+            self._e_safe, qd, M_hat, M, b, torque_limit, limits, signed, brake_decay, dt, force_N,
+            contact_distance_m, self.max_pairs, max_force_rows)
+        return ArmStage(ks * len(self.parts) + parts, parts, out[0], G, N, C, *out[1:])
 
     def _near_pairs(self, robot, live, end_a, end_b, dps, d_max_m):
         """PairQueries.near_pairs, or its compiled pass on a CompiledRobotModel."""
@@ -178,17 +168,3 @@ class ArmProtection:
             C[closer], best[closer] = on_link[closer], d[closer]
         local = np.matvec(np.swapaxes(g.rotations, 1, 2), C - g.centres)
         return C, g.point_jacobians(robot, objects, C), local
-
-    def select(self, batch: PairBatch):
-        """(kept, dropped): indices of the pairs that can bind, the max_pairs with the least
-        margin E_limit − S first."""
-        binding = np.flatnonzero(batch.can_bind)
-        order = binding[np.argsort(batch.energy_limit_J[binding] - batch.indicator_J[binding], kind="stable")]
-        return order[:self.max_pairs], order[self.max_pairs:]
-
-
-
-_EMPTY_BATCHES: dict = {}
-_TELEMETRY = [ARM_PAIR_COLUMNS.index(name) for name in PAIR_VALUES[:-1]]   # robot_share_J: computed
-_MU, _V, _DV, _V_ROBOT = (ARM_PAIR_COLUMNS.index(name) for name in ("reduced_mass_kg", "approach_speed_m_s",
-                                                                   "speed_margin_m_s", "robot_speed_m_s"))

@@ -5,7 +5,7 @@
 //   assemble                   qp._Formulation.assemble (cost, whitening, constraint matrix, bounds)
 //   verify                     qp.verify (the excesses of a torque against the tick's rows)
 //   point_pairs                safety.point_pairs (points mode: every pair's telemetry and energy row)
-//   arm_pairs                  safety.arm_pairs (whole arm: the values of the pairs within d_max)
+//   arm_stage                  safety.arm_stage (whole arm: the values of the pairs within d_max, which get rows)
 //   daqp_signed                qp.daqp_signed (the signed QP by DAQP: bounds, assemble, solve, τ, verify)
 //   estimate_tracks            tracks.estimate_tracks (every track's estimate at one time)
 //   observer_step              momentum_observer.observer_step (the momentum observer's discrete step)
@@ -16,6 +16,8 @@
 #include <pybind11/pybind11.h>
 
 #include <Eigen/Dense>
+#include <algorithm>
+#include <vector>
 #include <chrono>
 #include <cmath>
 #include <cstdint>
@@ -313,14 +315,18 @@ py::tuple point_pairs(const CMat& p_now, const CMat& J_now, const CMat& p_hat, c
 
 // safety.arm_pairs: pair i on live slot slots[i] (end points, end velocities, margins δp, δv, δv
 // due) and part parts[i] (m_H; E_safe, NaN: the global one), with its coal distance, witness on the
-// part, unit normal and g at q̂. Returns the ARM_PAIR_COLUMNS (P × 11), floored, yielding, can_bind.
-py::tuple arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<const IndexVec>& parts,
-                    const CVec& distance, const CMat& on_part, const CMat& normal, const CMat& G, const CMat& end_a,
-                    const CMat& end_b, const CMat& velocity_a, const CMat& velocity_b, const CVec& position_margin,
-                    const CVec& speed_margin, const CVec& speed_margin_due, const CVec& body_mass,
-                    const CVec& E_safe_part, const CVec& qd, const CMat& M_hat, const CMat& M, const CVec& b,
-                    const CVec& torque_limit, double E_safe, double k, double d_safe, double d_max, bool is_signed,
-                    double brake_decay, double dt, double floor_slack, double authority_min) {
+// part, unit normal and g at q̂. Fills the ARM_PAIR_COLUMNS (P × 11), floored, yielding, can_bind.
+struct ArmPairs {
+  RowMat cols;
+  BoolVec floored, yielding, can_bind;
+};
+ArmPairs arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<const IndexVec>& parts,
+                   const CVec& distance, const CMat& on_part, const CMat& normal, const CMat& G, const CMat& end_a,
+                   const CMat& end_b, const CMat& velocity_a, const CMat& velocity_b, const CVec& position_margin,
+                   const CVec& speed_margin, const CVec& speed_margin_due, const CVec& body_mass,
+                   const CVec& E_safe_part, const CVec& qd, const CMat& M_hat, const CMat& M, const CVec& b,
+                   const CVec& torque_limit, const LimitParams& lp, bool is_signed, double brake_decay, double dt,
+                   double floor_slack, double authority_min) {
   const Eigen::Index P = slots.size(), L = end_a.rows(), n = qd.size(), np = body_mass.size();
   require(parts.size() == P && distance.size() == P && on_part.rows() == P && on_part.cols() == 3 &&
               normal.rows() == P && normal.cols() == 3 && G.rows() == P && G.cols() == n && end_a.cols() == 3 &&
@@ -329,14 +335,15 @@ py::tuple arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<co
               speed_margin.size() == L && speed_margin_due.size() == L && E_safe_part.size() == np &&
               M_hat.rows() == n && M_hat.cols() == n && M.rows() == n && M.cols() == n && b.size() == n &&
               torque_limit.size() == n,
-          "arm_pairs: inputs of mismatched sizes");
+          "arm_stage: inputs of mismatched sizes");
   for (Eigen::Index i = 0; i < P; ++i)
-    require(slots[i] >= 0 && slots[i] < L && parts[i] >= 0 && parts[i] < np, "arm_pairs: slot or part out of range");
+    require(slots[i] >= 0 && slots[i] < L && parts[i] >= 0 && parts[i] < np, "arm_stage: slot or part out of range");
   const Eigen::LLT<Eigen::MatrixXd> llt = spd_factor(M), llt_hat = spd_factor(M_hat);
   // M̂⁻¹g and M⁻¹g of every pair, one solve each for all of them (columns)
   const Eigen::MatrixXd Gt = G.transpose(), X_hat = llt_hat.solve(Gt), X = llt.solve(Gt);
-  RowMat cols(P, 11);
-  BoolVec floored(P), yielding(P), can_bind(P);
+  ArmPairs out{RowMat(P, 11), BoolVec(P), BoolVec(P), BoolVec(P)};
+  RowMat& cols = out.cols;
+  BoolVec &floored = out.floored, &yielding = out.yielding, &can_bind = out.can_bind;
   for (Eigen::Index i = 0; i < P; ++i) {
     const Eigen::Index j = slots[i], part = parts[i];
     // the part's witness along its axis a → b: s ∈ [0, 1] (0 for a sphere)
@@ -348,8 +355,8 @@ py::tuple arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<co
     const Eigen::Vector3d nrm = normal.row(i).transpose();
     const double dp = position_margin[j], dv = speed_margin[j], due = speed_margin_due[j];
     const double d = distance[i] - dp;
-    const double e_safe = std::isnan(E_safe_part[part]) ? E_safe : E_safe_part[part];
-    const double E = LimitParams{e_safe, k, d_safe, d_max}.limit(d);
+    const double e_safe = std::isnan(E_safe_part[part]) ? lp.E_safe : E_safe_part[part];
+    const double E = LimitParams{e_safe, lp.k, lp.d_safe, lp.d_max}.limit(d);
     const auto g = Gt.col(i);
     const double v_robot = g.dot(qd);
     const double v_rel = v_robot - nrm.dot(v_part) + dv;
@@ -369,7 +376,65 @@ py::tuple arm_pairs(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<co
     cols.row(i) << d, v_rel, v_robot, m_eq, mu, indicator(mu, v_rel, is_signed), indicator(mu, v_robot, is_signed), E,
         row_limit, dv, dp;
   }
-  return py::make_tuple(cols, floored, yielding, can_bind);
+  return out;
+}
+
+// safety.arm_stage: arm_pairs, then the pairs that can bind by least margin E − S (stable; the
+// first max_pairs get rows), then those that yield without a row; their telemetry (PAIR_VALUES)
+// and zones; the pairs within contact_distance; those with a finite force limit, nearest first.
+py::tuple arm_stage(const Eigen::Ref<const IndexVec>& slots, const Eigen::Ref<const IndexVec>& parts,
+                    const CVec& distance, const CMat& on_part, const CMat& normal, const CMat& G, const CMat& end_a,
+                    const CMat& end_b, const CMat& velocity_a, const CMat& velocity_b, const CVec& position_margin,
+                    const CVec& speed_margin, const CVec& speed_margin_due, const CVec& body_mass,
+                    const CVec& E_safe_part, const CVec& qd, const CMat& M_hat, const CMat& M, const CVec& b,
+                    const CVec& torque_limit, double E_safe, double k, double d_safe, double d_max, bool is_signed,
+                    double brake_decay, double dt, double floor_slack, double authority_min,
+                    const CVec& part_force, double contact_distance, std::int64_t max_pairs,
+                    std::int64_t max_force_rows) {
+  require(part_force.size() == body_mass.size(), "arm_stage: inputs of mismatched sizes");
+  const LimitParams lp{E_safe, k, d_safe, d_max};
+  const ArmPairs pr = arm_pairs(slots, parts, distance, on_part, normal, G, end_a, end_b, velocity_a, velocity_b,
+                                position_margin, speed_margin, speed_margin_due, body_mass, E_safe_part, qd, M_hat,
+                                M, b, torque_limit, lp, is_signed, brake_decay, dt, floor_slack, authority_min);
+  const RowMat& c = pr.cols;   // d, v_rel, v_robot, m_eq, mu, S, S_robot, E, row limit, δv, δp
+  const Eigen::Index P = c.rows();
+  // numpy's stable argsort: NaN keys last
+  auto stable_by = [](std::vector<std::int64_t>& idx, auto key) {
+    std::stable_sort(idx.begin(), idx.end(), [&](std::int64_t x, std::int64_t y) {
+      const double kx = key(x), ky = key(y);
+      return !std::isnan(kx) && (std::isnan(ky) || kx < ky);
+    });
+  };
+  std::vector<std::int64_t> order, near, force;
+  for (Eigen::Index i = 0; i < P; ++i)
+    if (pr.can_bind[i]) order.push_back(i);
+  stable_by(order, [&](std::int64_t i) { return c(i, 7) - c(i, 5); });
+  const std::int64_t n_binding = static_cast<std::int64_t>(order.size());
+  const std::int64_t n_kept = std::min(n_binding, std::max<std::int64_t>(max_pairs, 0));
+  for (Eigen::Index i = 0; i < P; ++i)
+    if (pr.yielding[i] && !pr.can_bind[i]) order.push_back(i);
+  const Eigen::Index K = static_cast<Eigen::Index>(order.size());
+  RowMat values(K, 10);
+  Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> zone(K);
+  for (Eigen::Index r = 0; r < K; ++r) {
+    const Eigen::Index i = order[r];
+    const double mu = c(i, 4), share = nmin(c(i, 1) - c(i, 9), c(i, 2));   // safety.robot_share_speed
+    values.row(r) << c(i, 0), c(i, 1), c(i, 3), c(i, 5), c(i, 7), c(i, 9), c(i, 10), mu, c(i, 6),
+        indicator(mu, share, is_signed);
+    zone[r] = static_cast<std::int64_t>(lp.zone(c(i, 0)));
+  }
+  for (Eigen::Index i = 0; i < P; ++i)
+    if (c(i, 0) <= contact_distance) near.push_back(i);
+  for (const std::int64_t i : near)
+    if (std::isfinite(part_force[parts[i]])) force.push_back(i);
+  stable_by(force, [&](std::int64_t i) { return c(i, 0); });
+  if (static_cast<std::int64_t>(force.size()) > max_force_rows) force.resize(std::max<std::int64_t>(max_force_rows, 0));
+  auto as_array = [](const std::vector<std::int64_t>& v) {
+    return Eigen::Map<const Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1>>(v.data(), static_cast<Eigen::Index>(v.size()))
+        .eval();
+  };
+  return py::make_tuple(pr.cols, pr.floored, pr.yielding, pr.can_bind, as_array(order), n_kept, n_binding - n_kept,
+                        values, zone, as_array(near), as_array(force));
 }
 
 }  // namespace
@@ -556,7 +621,7 @@ PYBIND11_MODULE(_tick_kernels, mod) {
   mod.def("assemble", &assemble);
   mod.def("verify", &verify);
   mod.def("point_pairs", &point_pairs);
-  mod.def("arm_pairs", &arm_pairs);
+  mod.def("arm_stage", &arm_stage);
   mod.def("daqp_signed", &daqp_signed);
   mod.def("estimate_tracks", &estimate_tracks);
   mod.def("observer_step", &observer_step);

@@ -334,43 +334,86 @@ def _arm_pair_inputs(robot, rng, n_pairs, n_slots=5, n_parts=6):
             robot.torque_limit, lp)
 
 
+def _stage_limits(rng, n_parts=6):
+    """arm_stage's selection inputs: force limits (some parts none), a contact distance, the
+    numbers of rows (from none)."""
+    force = np.where(rng.random(n_parts) < 0.5, np.inf, rng.uniform(50.0, 200.0, n_parts))
+    return force, rng.uniform(0.0, 0.4), int(rng.integers(0, 7)), int(rng.integers(0, 4))
+
+
 @pytest.mark.parametrize("signed", [True, False])
-def test_arm_pairs_equal_the_reference(robot, rng, signed):
-    """Whole arm: every pair's values and its floored, yielding and can_bind masks, on random
-    pairs where each mask is seen both ways."""
-    seen = {k: set() for k in ("floored", "yielding", "can_bind")}
+def test_arm_stage_equals_the_reference(robot, rng, signed):
+    """Whole arm: every pair's values, its floored, yielding and can_bind masks, and the selection
+    (the rows by least margin, the dropped pairs, those yielding without a row, their telemetry
+    and zones, the pairs near enough for contact and the force rows) on random pairs where each
+    mask and each kind of selection is seen both ways."""
+    seen = {k: set() for k in ("floored", "yielding", "can_bind", "dropped", "forced", "yield_no_row")}
     for trial in range(300):
         args = _arm_pair_inputs(robot, rng, trial % 12)
         brake = rng.uniform(0.9, 1.0)
-        got = CC.arm_pairs(*args, signed, brake, DT)
-        ref = PY.arm_pairs(*args, signed, brake, DT)
+        limits = _stage_limits(rng)
+        got = CC.arm_stage(*args, signed, brake, DT, *limits)
+        ref = PY.arm_stage(*args, signed, brake, DT, *limits)
         _close(got[0], ref[0], rtol=1e-12)
-        for name, x, y in zip(seen, got[1:], ref[1:]):
+        for name, x, y in zip(("floored", "yielding", "can_bind"), got[1:4], ref[1:4]):
             assert np.array_equal(x, y), name
             seen[name] |= set(y.tolist())
+        order, n_kept, n_dropped, values, zone, near, force = ref[4:]
+        assert np.array_equal(got[4], order) and (got[5], got[6]) == (n_kept, n_dropped)
+        _close(got[7], values, rtol=1e-12)
+        for x, y in zip(got[8:], (zone, near, force)):
+            assert np.array_equal(x, y)
+        assert n_kept <= limits[2] and len(force) <= limits[3]
+        seen["dropped"].add(n_dropped > 0)
+        seen["forced"].add(len(force) > 0)
+        seen["yield_no_row"].add(len(order) > n_kept + n_dropped)
     assert all(v == {True, False} for v in seen.values()), seen
-    args = _arm_pair_inputs(robot, rng, 8)
-    bad = list(PY.arm_pairs(*args, signed, 0.99, DT)[0])
-    assert not np.allclose(np.asarray(bad) * 1.001, CC.arm_pairs(*args, signed, 0.99, DT)[0], rtol=1e-12)
+    args, limits = _arm_pair_inputs(robot, rng, 8), _stage_limits(rng)
+    bad = list(PY.arm_stage(*args, signed, 0.99, DT, *limits)[0])
+    assert not np.allclose(np.asarray(bad) * 1.001, CC.arm_stage(*args, signed, 0.99, DT, *limits)[0], rtol=1e-12)
 
 
-def test_arm_pairs_refuse_a_bad_mass_matrix_and_bad_indices_as_the_reference(robot, rng):
+def test_arm_selection_orders_by_least_margin_and_keeps_the_first_max_pairs():
+    """The selection alone, on values made by hand: pairs 0-2 can bind with margins E − S of 0.3,
+    0.1 and 0.2 J, pair 3 yields without a row; max_pairs 2 keeps pairs 1 and 2 and drops 0.
+    Pairs 0, 2 and 3 are within the contact distance; of the two with a force limit, the
+    nearest (3) gets the one force row."""
+    from energy_safety_controller.safety import EnergyLimitParams, arm_selection
+    cols = np.zeros((4, 11))
+    cols[:, 0] = [0.05, 0.2, 0.02, 0.01]     # d
+    cols[:, 4] = 1.0                         # μ
+    cols[:, 5] = [0.1, 0.3, 0.1, 0.0]        # S
+    cols[:, 7] = [0.4, 0.4, 0.3, 1.0]        # E
+    can_bind, yielding = np.array([True, True, True, False]), np.array([False, False, False, True])
+    order, n_kept, n_dropped, values, zone, near, force = arm_selection(
+        cols, yielding, can_bind, np.array([0, 1, 2, 3]), EnergyLimitParams(0.02, 0.5, 0.03, 0.6), True,
+        np.array([np.inf, 100.0, 100.0, 100.0]), 0.1, 2, 1)
+    assert order.tolist() == [1, 2, 0, 3] and (n_kept, n_dropped) == (2, 1)
+    assert near.tolist() == [0, 2, 3] and force.tolist() == [3]
+    assert zone.tolist() == [1, 0, 1, 0]
+    np.testing.assert_array_equal(values[:, 3], [0.3, 0.1, 0.1, 0.0])   # S, in that order
+
+
+def test_arm_stage_refuses_a_bad_mass_matrix_and_bad_indices_as_the_reference(robot, rng):
     args = list(_arm_pair_inputs(robot, rng, 6))
+    limits = _stage_limits(rng)
     bad = list(args)
     bad[17] = -np.eye(7)
     for k in (PY, CC):
         with pytest.raises(np.linalg.LinAlgError):
-            k.arm_pairs(*bad, True, 0.99, DT)
+            k.arm_stage(*bad, True, 0.99, DT, *limits)
     wrong = list(args)
     wrong[0] = wrong[0] + 5                 # a slot past the live parts
     with pytest.raises(IndexError):
-        PY.arm_pairs(*wrong, True, 0.99, DT)
-    with pytest.raises(ValueError, match="arm_pairs: slot or part out of range"):
-        CC.arm_pairs(*wrong, True, 0.99, DT)
+        PY.arm_stage(*wrong, True, 0.99, DT, *limits)
+    with pytest.raises(ValueError, match="arm_stage: slot or part out of range"):
+        CC.arm_stage(*wrong, True, 0.99, DT, *limits)
     short = list(args)
     short[2] = short[2][:3]                 # three distances for six pairs
-    with pytest.raises(ValueError, match="arm_pairs: inputs of mismatched sizes"):
-        CC.arm_pairs(*short, True, 0.99, DT)
+    with pytest.raises(ValueError, match="arm_stage: inputs of mismatched sizes"):
+        CC.arm_stage(*short, True, 0.99, DT, *limits)
+    with pytest.raises(ValueError, match="arm_stage: inputs of mismatched sizes"):
+        CC.arm_stage(*args, True, 0.99, DT, limits[0][:2], *limits[1:])   # force limits of two parts for six
 
 
 def test_conservative_rows_and_cartesian_energy_equal_the_reference(robot, rng):

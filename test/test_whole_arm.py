@@ -199,11 +199,11 @@ def test_the_batched_pairs_match_one_query_at_a_time():
             w = geo.closest(k, part)
             J = geo.point_jacobian(robot, k, w.on_link)
             np.testing.assert_allclose(batch.g[i], w.normal @ J, atol=1e-12)
-            assert batch.distance_m[i] == pytest.approx(w.distance_m - 0.01, abs=1e-12)
-            assert batch.equivalent_mass_kg[i] == pytest.approx(equivalent_mass(M, J, w.normal), rel=1e-9)
+            assert batch.column("distance_m")[i] == pytest.approx(w.distance_m - 0.01, abs=1e-12)
+            assert batch.column("equivalent_mass_kg")[i] == pytest.approx(equivalent_mass(M, J, w.normal), rel=1e-9)
             s = w.part_parameter
             v_part = (1 - s) * kv[spec.tracks[0]] + s * kv[spec.tracks[1]]
-            assert batch.approach_speed_m_s[i] == pytest.approx(
+            assert batch.column("approach_speed_m_s")[i] == pytest.approx(
                 float(w.normal @ (J @ qd - v_part)) + 0.05, abs=1e-12)
 
 
