@@ -357,7 +357,7 @@ def _arm_states(run: dict, controller: Config, sim: Config, until_s, lo: int, hi
     from .simulation import JUDGE_FIELDS  # noqa: PLC0415
     plant, judge, (stamps, frames), _, (t, q, qd) = _arm_replica(run, controller, sim, until_s)
     try:
-        yielding = run["_yielding"]
+        yielding, margin = run["_yielding"], run["_margin"]
         P = len(judge.pair_names)
         out = {k: np.full((hi - lo, P), np.nan) for k in JUDGE_FIELDS}
         out["distance"][:] = np.inf
@@ -373,7 +373,7 @@ def _arm_states(run: dict, controller: Config, sim: Config, until_s, lo: int, hi
             kp, kv = KP[i - lo], KV[i - lo]
             ends = [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
             previous = (q[i - 1], qd[i - 1]) if i else None
-            for key, row in zip(JUDGE_FIELDS, judge.measure(q[i], qd[i], ends, previous, yielding[i])):
+            for key, row in zip(JUDGE_FIELDS, judge.measure(q[i], qd[i], ends, previous, yielding[i], margin[i])):
                 out[key][i - lo] = row
         return out
     finally:
@@ -414,7 +414,7 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
             t, run["tau"][sel][:, order], run.get("answers", {}), dt, plant.torque_limit)
         log["position_error"] = np.array([float(solver.get(round(ti * 1e9), {}).get("position_error_m", np.nan))
                                           for ti in t])
-        log["yielding"], log["predicted_excess"], _ = _pair_flags(run["energy_telemetry"], judge.pair_names, t, dt)
+        log["yielding"], log["predicted_excess"], margin = _pair_flags(run["energy_telemetry"], judge.pair_names, t, dt)
         lc = run["link_contacts"]
         tail = int(np.sum(run["t"] > t[-1])) if n else 0   # states after the run (shutdown): theirs too
         lc = lc[:len(lc) - tail] if tail else lc
@@ -422,7 +422,7 @@ def arm_log(run: dict, controller: Config, sim: Config, until_s: float | None = 
         bodies = list(plant.bodies())
     finally:
         plant.close()
-    job = dict(run, _yielding=log["yielding"])
+    job = dict(run, _yielding=log["yielding"], _margin=margin)
     bounds = np.linspace(0, n, max(1, int(workers)) + 1).astype(int)
     chunks = [(job, controller, sim, until_s, int(lo), int(hi)) for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
     if len(chunks) > 1:

@@ -28,23 +28,39 @@ def pair_energy(point, point_velocity, J_lin, M, centre, radius, obstacle_veloci
     return dist - radius, v, m_eq, ind(m_eq, v), ind(m_eq, share), n
 
 
-def normal_allowance(position_margin_m: float, centre_distance_m: float, velocity_change, n) -> float:
-    """What a yielding row, kept along the normal the controller sees, can leave along the true
-    one n in one tick: the track puts the centre within δp of the truth, so the two normals differ
-    by θ with sin θ ≤ δp/ρ (ρ: the point's distance to the centre), and the step's velocity change
-    Δv = v' − (1 − Kδt) v of the point, across n, leaks through θ (to first order in θ) [m/s]."""
-    across = velocity_change - (n @ velocity_change) * n
-    return min(position_margin_m / max(centre_distance_m, 1e-9), 1.0) * float(np.linalg.norm(across))
+def normal_allowance(position_margin_m, centre_distance_m, velocity_after, carried, n, brake_decay: float):
+    """What a yielding row, held along the normal n̂ the controller sees, can leave along the true
+    one n in one tick [m/s]. The track puts the centre within δp of the truth, so the normals differ
+    by θ with sin θ ≤ δp/ρ (ρ: the point's distance to the centre, or to a capsule's axis). The
+    row holds n̂ᵀv' ≤ max(0, (1 − Kδt) n̂ᵀv) (v: the velocity carried into the new state); along n
+    that leaves nᵀv' − max(0, (1 − Kδt) nᵀv) ≤ tan θ · (|v'⊥| + (1 − Kδt)|v⊥|) (⊥: across n), and
+    where both normals see the point approach (nᵀv ≥ tan θ |v⊥|: the floor linear along both) the
+    step's change Δv = v' − (1 − Kδt) v alone leaks, tan θ |Δv⊥|; never more than |v'| (|Δv|).
+    One point (vectors (3,): a float) or P of them ((P, 3), δp and ρ scalars or (P,): an array)."""
+    v1, v0, nn = (np.atleast_2d(np.asarray(x, float)) for x in (velocity_after, carried, n))
+
+    def across(x):
+        return np.linalg.norm(x - np.vecdot(nn, x)[:, None] * nn, axis=1)
+    s = np.broadcast_to(np.asarray(position_margin_m, float) / np.maximum(centre_distance_m, 1e-9), len(nn))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tan = np.where(s < 1.0, s / np.sqrt(np.maximum(1.0 - s * s, 0.0)), np.inf)
+    change = v1 - brake_decay * v0
+    with np.errstate(invalid="ignore"):   # tan = inf times nothing across: the caps below decide
+        linear = np.vecdot(nn, v0) >= tan * across(v0)
+        out = np.where(linear, np.minimum(tan * across(change), np.linalg.norm(change, axis=1)),
+                       np.minimum(tan * (across(v1) + brake_decay * across(v0)), np.linalg.norm(v1, axis=1)))
+    out = np.where(s >= 1.0, np.linalg.norm(v1, axis=1), np.where(s == 0.0, 0.0, out))   # any normal; an exact one
+    return float(out[0]) if np.ndim(velocity_after) == 1 else out
 
 
 def yielding_speeds(point_velocity, J_lin, qd_before, n, position_margin_m: float, centre_distance_m: float,
                     brake_decay: float) -> tuple[float, float, float]:
     """(v', v, allowance) of a point for the yielding judge (judge_robot_share), from plant
     quantities at the state after a step: its own approach speed nᵀv', the one the brake law
-    carries into this state, nᵀJ(q')q̇_before, and normal_allowance of the step's change."""
+    carries into this state, nᵀJ(q')q̇_before, and normal_allowance."""
     carried = J_lin @ qd_before
     return (float(n @ point_velocity), float(n @ carried),
-            normal_allowance(position_margin_m, centre_distance_m, point_velocity - brake_decay * carried, n))
+            normal_allowance(position_margin_m, centre_distance_m, point_velocity, carried, n, brake_decay))
 
 
 def pair_energy_limits(d: np.ndarray, limit: EnergyLimitParams, E_safe=None) -> np.ndarray:
@@ -249,9 +265,9 @@ def judge_robot_share(log, outcome, own_excess, yielding, slack, inside, speed_t
     - a pair whose row was relaxed: counted and named (`relaxed_pairs`);
     - a yielding pair on a yielding tick: the arm's own approach speed (plant) does not grow
       beyond the brake law's decay, v' ≤ max(0, (1 − Kδt) v) + tol, both along the state's normal
-      (v: the same link-fixed point before the step; `yielding_speed_growth_m_s`), less, where the
-      log has it (points mode), what the track's normal can miss (`normal_allowance_m_s`,
-      normal_allowance); and its share of S is shown (`max_robot_share_excess_yielding_J`).
+      (v: the same link-fixed point before the step; `yielding_speed_growth_m_s`), less what the
+      track's normal can miss (`normal_allowance_m_s`, normal_allowance; 0 where the log has
+      none); and its share of S is shown (`max_robot_share_excess_yielding_J`).
     `own_excess`: share − E_limit per tick and pair (−inf outside d_max)."""
     rel = outcome == 1
     met = rel[:, None] & (slack <= 1e-6) & ~yielding
@@ -265,7 +281,7 @@ def judge_robot_share(log, outcome, own_excess, yielding, slack, inside, speed_t
     if v is not None and before is not None:
         decay = float(log["brake_decay"])          # failsafe.brake_decay of the run's config
         on = y & (outcome == 4)[:, None] & np.isfinite(before)
-        allowance = log.get("normal_allowance_m_s", 0.0)   # points: what the track's normal misses
+        allowance = log.get("normal_allowance_m_s", 0.0)   # what the track's normal can miss
         grow = np.where(on, v - np.maximum(0.0, decay * np.where(on, before, 0.0)) - allowance, -np.inf)
         out["yielding_speed_growth_m_s"] = float(max(np.max(grow, initial=-np.inf), 0.0))
         out["yielding_speed_tol_m_s"] = speed_tol_m_s

@@ -14,7 +14,7 @@ from .controller import SafetyController, urdf_path
 from .dynamics import cartesian_energy, equivalent_mass_along
 from .failsafe import Outcome, brake_decay
 from .human_motion import ScriptedPerson
-from .metrics import pair_energy, rotation_error, yielding_speeds
+from .metrics import normal_allowance, pair_energy, rotation_error, yielding_speeds
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
 from .plant import LWRPlant, Mismatch
@@ -159,7 +159,7 @@ def log_contact(log: dict, i: int, c) -> None:
 
 
 JUDGE_FIELDS = ("distance", "approach_speed", "equivalent_mass", "reduced_mass", "indicator",
-                "robot_indicator", "robot_share", "robot_speed", "robot_speed_before")
+                "robot_indicator", "robot_share", "robot_speed", "robot_speed_before", "normal_allowance_m_s")
 
 
 class ArmJudge:
@@ -184,7 +184,9 @@ class ArmJudge:
         self.E_safe = np.array([cfg["safety.E_safe_J"] if p.E_safe_J is None else p.E_safe_J
                                 for link in self.links for p in self.parts])
         self._body_mass = np.array([p.body_mass_kg for p in self.parts], float)
+        self._radius = np.array([p.radius_m for p in self.parts], float)
         self._all_parts = np.arange(len(self.parts))
+        self.brake_decay = brake_decay(cfg["brake.gain_1_s"], cfg["control_period_s"])
 
     def conservative_energy(self, q, qd, geometry, local_points) -> np.ndarray:
         """½vᵀΛv [J] in the plant at a point fixed on each of the controller's collision objects
@@ -199,13 +201,15 @@ class ArmJudge:
         return out
 
 
-    def measure(self, q, qd, ends, previous=None, before_for=None):
+    def measure(self, q, qd, ends, previous=None, before_for=None, position_margin=None):
         """Per pair, one row per JUDGE_FIELDS; `ends[j]` = ((a, v_a), (b, v_b)) of part j.
         Pairs farther than d_max: d = inf, the rest NaN. `previous`: (q, q̇) of the state before,
         for robot_speed_before — the witness point's velocity the brake law would carry into this
         state, J_C(q) q̇_before, along this state's normal (the arm's own approach without the
-        part's motion turning n, and without the δt·J̇q̇ a state change adds at the same q̇), at
-        the pairs `before_for` marks (bool per pair; None: all). The plant must be at q."""
+        part's motion turning n, and without the δt·J̇q̇ a state change adds at the same q̇) — and
+        for normal_allowance_m_s (metrics.normal_allowance, with the tick's track margin δp per
+        pair from `position_margin`, inf where none), at the pairs `before_for` marks (bool per
+        pair; None: all). The plant must be at q."""
         n_parts = len(self.parts)
         out = np.full((len(JUDGE_FIELDS), len(self.links) * n_parts), np.nan)
         out[0] = np.inf
@@ -230,13 +234,18 @@ class ArmJudge:
         m_eq = equivalent_mass_along(self.plant.mass_matrix(q), Jn)
         mu = reduced_mass(m_eq, self._body_mass[js])
         pairs = ks * n_parts + js
-        before = np.full(len(pairs), np.nan)
+        before, allowance = np.full(len(pairs), np.nan), np.full(len(pairs), np.nan)
         if previous is not None:
             want = np.ones(len(pairs), bool) if before_for is None else np.asarray(before_for, bool)[pairs]
             before[want] = Jn[want] @ np.asarray(previous[1], float)
+            if want.any():
+                dp = np.full(len(pairs), np.inf) if position_margin is None else np.asarray(position_margin)[pairs]
+                allowance[want] = normal_allowance(dp[want], dist[want] + self._radius[js[want]], J[want] @ qd,
+                                                   J[want] @ np.asarray(previous[1], float), N[want],
+                                                   self.brake_decay)
         ind = signed_indicator if self.signed else unsigned_indicator
         out[:, pairs] = (dist, v_rel, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot),
-                         ind(mu, robot_share_speed(v_rel, v_robot)), v_robot, before)
+                         ind(mu, robot_share_speed(v_rel, v_robot)), v_robot, before, allowance)
         return out
 
 
@@ -357,10 +366,12 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
             log["yielding"][i] = [p.yielding for p in tel.pairs]
             position_margin = [p.position_margin_m for p in tel.pairs]
         else:
+            margin = np.full(npairs, np.inf)
             for p in tel.pairs:
                 k = judged[ctrl.pair_names[p.index]]
                 log["predicted_excess"][i, k] = p.slack
                 log["yielding"][i, k] = p.yielding
+                margin[k] = p.position_margin_m
             log["dropped_pairs"][i] = tel.dropped_pairs
         before = (state.q, state.qd)
         state = plant.step(tau)
@@ -399,7 +410,8 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 log["keypoints"][i] = kp
                 sk = scn.sim["human.skeleton"]
                 ends += [((kp[a], kv[a]), (kp[b], kv[b])) for a, b in zip(sk[::2], sk[1::2])]
-            for key, row in zip(JUDGE_FIELDS, judge.measure(state.q, state.qd, ends, before, log["yielding"][i])):
+            for key, row in zip(JUDGE_FIELDS, judge.measure(state.q, state.qd, ends, before, log["yielding"][i],
+                                                            margin)):
                 log[key][i] = row
             if tel.conservative_points_m is not None:
                 log["arm_cartesian_energy"][i] = judge.conservative_energy(state.q, state.qd, ctrl.arm.geometry,

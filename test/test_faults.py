@@ -49,7 +49,7 @@ WHOLE_ARM_CASES = int(os.environ.get("FAULT_WHOLE_ARM_CASES", "3"))
 DURATION_S = 3.5
 V_H, A_H = 2.0, 10.0
 EXCESS_TOL_J = 1e-4
-YIELD_GROWTH_POINTS_M_S = 1e-3   # a tick at the torque limits changes the tip's speed by 0.05–0.1 m/s
+YIELD_GROWTH_M_S = 1e-4   # a yielding pair's approach beyond the brake law (points: beyond normal_allowance)
 PATH = np.array([[0.5, -0.4, 0.45], [0.5, -0.4, 0.25], [0.5, 0.4, 0.25], [0.5, 0.4, 0.45]])
 
 
@@ -184,13 +184,11 @@ def judge(scn: Scenario, out: dict) -> dict:
     share_excess = np.where(inside & held, log["robot_share"] - E, -np.inf)
     # yielding ticks and pairs (both coverages) as metrics.status_metrics judges them, but for the
     # ticks left out of the solved ones' judgement (a teleport not yet seen, conservative ticks,
-    # judged by ½vᵀΛv above). Points mode: the tip's own approach along the true normal may grow,
-    # beyond what the track's normal misses (metrics.normal_allowance), by up to 4.9e-4 m/s
-    # measured (case 16, at the 100 Hz samples' arrivals; cause not established), not by a lunge.
+    # judged by ½vᵀΛv above). Points mode: the tip's own approach along the true normal, beyond
+    # what the track's normal can leak (metrics.normal_allowance).
     from energy_safety_controller.metrics import status_metrics
     judged = dict(log, outcome=np.where(excluded | cons, -1, outcome))
-    tol = 1e-4 if "arm_cartesian_energy" in log else YIELD_GROWTH_POINTS_M_S
-    wm, _ = status_metrics(judged, lim, log.get("pair_E_safe"), speed_tol_m_s=tol)
+    wm, _ = status_metrics(judged, lim, log.get("pair_E_safe"), speed_tol_m_s=YIELD_GROWTH_M_S)
     extra = {"excess_yielding_J": wm["max_energy_excess_yielding_J"] or 0.0,
              "yielding_speed_growth_m_s": wm["yielding_speed_growth_m_s"],
              "yielding_speed_tol_m_s": wm["yielding_speed_tol_m_s"],
