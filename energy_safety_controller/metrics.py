@@ -53,14 +53,16 @@ def normal_allowance(position_margin_m, centre_distance_m, velocity_after, carri
     return float(out[0]) if np.ndim(velocity_after) == 1 else out
 
 
-def yielding_speeds(point_velocity, J_lin, qd_before, n, position_margin_m: float, centre_distance_m: float,
-                    brake_decay: float) -> tuple[float, float, float]:
+def yielding_speeds(point_velocity, J_lin, qd_before, n, position_margin_m, centre_distance_m, brake_decay: float):
     """(v', v, allowance) of a point for the yielding judge (judge_robot_share), from plant
     quantities at the state after a step: its own approach speed nᵀv', the one the brake law
-    carries into this state, nᵀJ(q')q̇_before, and normal_allowance."""
+    carries into this state, nᵀJ(q')q̇_before, and normal_allowance. One point (J_lin (3, n):
+    floats) or P of them (J_lin (P, 3, n), vectors (P, 3): arrays)."""
     carried = J_lin @ qd_before
-    return (float(n @ point_velocity), float(n @ carried),
-            normal_allowance(position_margin_m, centre_distance_m, point_velocity, carried, n, brake_decay))
+    speeds = np.vecdot(n, point_velocity), np.vecdot(n, carried)
+    if np.ndim(point_velocity) == 1:
+        speeds = tuple(map(float, speeds))
+    return (*speeds, normal_allowance(position_margin_m, centre_distance_m, point_velocity, carried, n, brake_decay))
 
 
 def pair_energy_limits(d: np.ndarray, limit: EnergyLimitParams, E_safe=None) -> np.ndarray:

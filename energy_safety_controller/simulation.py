@@ -14,7 +14,7 @@ from .controller import SafetyController, urdf_path
 from .dynamics import cartesian_energy, equivalent_mass_along
 from .failsafe import Outcome, brake_decay
 from .human_motion import ScriptedPerson
-from .metrics import normal_allowance, pair_energy, rotation_error, yielding_speeds
+from .metrics import pair_energy, rotation_error, yielding_speeds
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
 from .plant import LWRPlant, Mismatch
@@ -200,7 +200,6 @@ class ArmJudge:
             out[i] = cartesian_energy(M, self.plant.point_jacobian(link, q, R.T @ (C - origin)), qd)
         return out
 
-
     def measure(self, q, qd, ends, previous=None, before_for=None, position_margin=None):
         """Per pair, one row per JUDGE_FIELDS; `ends[j]` = ((a, v_a), (b, v_b)) of part j.
         Pairs farther than d_max: d = inf, the rest NaN. `previous`: (q, q̇) of the state before,
@@ -237,12 +236,11 @@ class ArmJudge:
         before, allowance = np.full(len(pairs), np.nan), np.full(len(pairs), np.nan)
         if previous is not None:
             want = np.ones(len(pairs), bool) if before_for is None else np.asarray(before_for, bool)[pairs]
-            before[want] = Jn[want] @ np.asarray(previous[1], float)
             if want.any():
                 dp = np.full(len(pairs), np.inf) if position_margin is None else np.asarray(position_margin)[pairs]
-                allowance[want] = normal_allowance(dp[want], dist[want] + self._radius[js[want]], J[want] @ qd,
-                                                   J[want] @ np.asarray(previous[1], float), N[want],
-                                                   self.brake_decay)
+                _, before[want], allowance[want] = yielding_speeds(
+                    J[want] @ qd, J[want], np.asarray(previous[1], float), N[want], dp[want],
+                    dist[want] + self._radius[js[want]], self.brake_decay)
         ind = signed_indicator if self.signed else unsigned_indicator
         out[:, pairs] = (dist, v_rel, m_eq, mu, ind(mu, v_rel), ind(mu, v_robot),
                          ind(mu, robot_share_speed(v_rel, v_robot)), v_robot, before, allowance)

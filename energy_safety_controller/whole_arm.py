@@ -40,9 +40,7 @@ class ArmStage:
     g: np.ndarray              # (P, n) J_Cᵀ n
     normal: np.ndarray         # (P, 3) unit n, from the link's witness toward the part's
     witness_m: np.ndarray      # (P, 3) the link's witness point C
-    floored: np.ndarray        # the row only keeps the arm from approaching (safety.brake_floor)
-    yielding: np.ndarray       # floored, and the row is looser than E_limit: the arm yields
-    can_bind: np.ndarray       # some τ within the torque limits violates the row
+    yielding: np.ndarray       # the row only asks the brake law's decay, looser than E_limit (safety.brake_floor)
     order: np.ndarray          # the pairs reported: with a row (n_kept), dropped (n_dropped), then yielding
     n_kept: int
     n_dropped: int
@@ -137,7 +135,8 @@ class ArmProtection:
             slots, parts, dist, on_part, N, G, end_a, end_b, V[ta], V[tb], dps, dvs, dues, self._m_h,
             self._e_safe, qd, M_hat, M, b, torque_limit, limits, signed, brake_decay, dt, force_N,
             contact_distance_m, self.max_pairs, max_force_rows)
-        return ArmStage(ks * len(self.parts) + parts, parts, out[0], G, N, C, *out[1:])
+        cols, _, yielding, _, *selection = out   # floored and can_bind: the selection has used them
+        return ArmStage(ks * len(self.parts) + parts, parts, cols, G, N, C, yielding, *selection)
 
     def _near_pairs(self, robot, live, end_a, end_b, dps, d_max_m):
         """PairQueries.near_pairs, or its compiled pass on a CompiledRobotModel."""
