@@ -149,6 +149,87 @@ print(json.dumps({"periods": len(k), "missed_fraction": float(np.mean(k != "comm
 """
 
 
+OVERRUN_RECOVERY = r"""
+import json, sys, time
+import numpy as np
+from energy_safety_controller import realtime
+from energy_safety_controller.control_loop import ControlLoop, SimulatedRobot
+from energy_safety_controller.controller import SafetyController
+from energy_safety_controller.experiments import load_scenario
+from energy_safety_controller.params import BY_NAME
+from energy_safety_controller.simulation import HumanSource, make_plant, move_person
+seconds, first, every, stall_s = (float(a) for a in sys.argv[1:5])
+scn = load_scenario("human_reaches_in", seconds + 1.0)
+human = HumanSource(scn.human)
+plant = make_plant(scn.sim, scn.controller, human.true_keypoints(0.0))
+ctrl = SafetyController(scn.controller)
+def world(t):
+    smp = human.sample(t)
+    if smp is not None:
+        ctrl.set_keypoints(smp[1], smp[0])
+        move_person(plant, scn.sim, smp[1])
+periods = []
+robot = SimulatedRobot(plant, scn.controller["brake.gain_1_s"], scn.controller["limits.braking_acceleration_rad_s2"],
+                       link_contacts=True)
+loop = ControlLoop(robot, ctrl, scn.sim["sim.max_hold_steps"], world=world, warn=lambda s: None,
+                   on_period=lambda p: periods.append((p.kind, p.lateness_s)), wake_spin_s=BY_NAME["loop.wake_spin_s"].default)
+stalled = []
+def stall(k):
+    if k >= first and (k - first) % every == 0:
+        stalled.append(k)
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < stall_s:
+            pass
+loop.stall = stall
+realtime.set_thread_priority(50)
+realtime.set_switch_interval(1e-4)
+realtime.keep_collector_out(True)
+s = loop.run(seconds).summary()
+kinds = np.array([k for k, _ in periods])
+late = np.array([x for _, x in periods])
+after, lost = [], []   # per stall: the periods not answered from it on, and the next answer's wake-up lateness
+for k in stalled:
+    j = k
+    while j < len(kinds) and kinds[j] != "commanded":
+        j += 1
+    lost.append(j - k)
+    if j < len(kinds):
+        after.append(late[j])
+# the held check at the state a tick just answered: the tick's rows taken, and built anew (side by side)
+reused, rebuilt = [], []
+for _ in range(300):
+    world(plant.t)
+    st = robot.read()
+    tau, _ = ctrl.compute(st.t_s, st.q, st.qd, st.tau_applied)
+    t0 = time.perf_counter(); ctrl.meets_energy_rows(st.t_s, st.q, st.qd, tau); t1 = time.perf_counter()
+    ctrl._tick_rows = None
+    ctrl.meets_energy_rows(st.t_s, st.q, st.qd, tau); t2 = time.perf_counter()
+    reused.append(t1 - t0); rebuilt.append(t2 - t1)
+    robot.write(tau)
+print(json.dumps({"stalls": len(stalled), "stall_s": stall_s,
+                  "periods_lost_per_stall": {"p50": float(np.median(lost)), "mean": float(np.mean(lost)),
+                                             "max": int(max(lost))} if lost else None,
+                  "overruns": s["overruns"], "missed_fraction": float(np.mean(kinds != "commanded")),
+                  "lateness_after_catch_up_us": {"p50": float(np.median(after)) * 1e6 if after else None,
+                                                 "p90": float(np.percentile(after, 90)) * 1e6 if after else None},
+                  "held_check_us": {"tick_rows_taken": float(np.median(reused)) * 1e6,
+                                    "rows_built_anew": float(np.median(rebuilt)) * 1e6}}))
+"""
+
+
+def overrun_recovery(seconds: float, first_period: int = 4000, every: int = 150, stall_s: float = 1.15e-3) -> dict:
+    """The loop alone (real time, SCHED_FIFO), human_reaches_in with its scripted person, a busy stall
+    of `stall_s` in the update every `every` periods from `first_period`: how many periods each
+    costs (the run of periods not answered from it: 2 at least, held then braked), the wake-up lateness of the first answered period after
+    the catch-up, and the held check's cost with the late tick's rows and with rows built anew."""
+    r = subprocess.run([sys.executable, "-c", OVERRUN_RECOVERY, str(seconds), str(first_period), str(every),
+                        str(stall_s)], cwd=ROOT, capture_output=True, text=True)
+    try:
+        return json.loads(r.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        return {"returncode": r.returncode, "stderr": r.stderr[-500:]}
+
+
 def loop_alone(seconds: float, lock: bool = False) -> dict:
     """The same loop (plant + controller, real time, SCHED_FIFO) in a process without ROS: what the
     tick and the step leave when no executor shares the GIL (`lock`: with lock_memory)."""
@@ -182,6 +263,8 @@ def composed_section(seconds: float, short_s: float, dds_s: float, whole_arm_s: 
         res["whole_arm"] = composed(work, "human_reaches_in", whole_arm_s, judge="whole_arm")
         log(f"(h) the loop alone (no ROS in the process), nearby_constrained, {short_s} s")
         res["loop_alone"] = loop_alone(short_s)
+        log(f"(h) the catch-up after an overrun: the loop alone, whole arm, stalls from 4 s, {short_s} s")
+        res["overrun_recovery"] = overrun_recovery(short_s)
         log(f"(h) fast mode, nearby_constrained, {short_s} s")
         res["fast"] = composed(work, "nearby_constrained", short_s, realtime=False, judge=False)
         log(f"(h) fast mode, python kernels (solver.kernels: python), nearby_constrained, {short_s} s")
@@ -334,6 +417,21 @@ def wake_spin_text(ab: dict | None) -> list:
             "kernel for milliseconds)."]
 
 
+def overrun_text(o: dict | None) -> list:
+    """The catch-up after an overrun, from overrun_recovery's figures."""
+    if not o or "periods_lost_per_stall" not in o or not o["periods_lost_per_stall"]:
+        return []
+    lost, late, hc = o["periods_lost_per_stall"], o["lateness_after_catch_up_us"], o["held_check_us"]
+    return ["", f"The catch-up after an overrun (the loop alone, whole arm near the person, a "
+                f"{o['stall_s'] * 1e3:.2f} ms stall in {o['stalls']} updates): each cost {lost['p50']:g} periods "
+                f"at the median (mean {lost['mean']:.1f}, at most {lost['max']}; 2 is the least: held, then braked), and "
+                f"the next answer woke {late['p50']:.0f} µs late at the median ({late['p90']:.0f} µs p90). The robot's "
+                "catch-up steps run in the loop's thread, so what they cost delays the next update; the hold's "
+                "check takes the late tick's own rows "
+                f"({hc['tick_rows_taken']:.0f} µs, against {hc['rows_built_anew']:.0f} µs with the rows built anew, "
+                "at the same states in the same run)."]
+
+
 def readme_table(res: dict) -> str:
     """The Performance section's part for the robot's process, from results.json alone."""
     c = res.get("composed")
@@ -399,6 +497,7 @@ def readme_table(res: dict) -> str:
                   "Python, and compiling them is the way to 1 kHz from here."]
         L += settings_text(st, c.get("lock_memory_ab"))
         L += wake_spin_text(c.get("wake_spin_ab"))
+        L += overrun_text(c.get("overrun_recovery"))
     d = res.get("dds_realtime_held_fraction_by_period_ms", {})
     L += ["", "**(d') The DDS path in real time** (separate sim and controller processes, no recorder): held or "
               "braked steps by period: " + ", ".join(f"{k} ms: {_shown('fraction', v)}" for k, v in d.items()) + ". "

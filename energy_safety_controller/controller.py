@@ -214,6 +214,7 @@ class SafetyController:
         self.contact = ContactMonitor(self.robot, self.dt, config["contact.observer_gain_1_s"], self.task_frame)
         self._reacting = False   # the last tick was the contact reaction's: the task is paused
         self._perceived = None   # the pairs within contact distance at the last tick's q̂ (None: no rows made)
+        self._tick_rows = None   # the last tick's rows and what they were built from (meets_energy_rows)
 
     # -- configuration ----------------------------------------------------------------------------
     @staticmethod
@@ -359,22 +360,34 @@ class SafetyController:
 
     def meets_energy_rows(self, t: float, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> bool:
         """Whether τ, applied at (t, q, q̇), meets the energy and force rows this state has, to the
-        verification's tolerance: the rows a tick would build here (the tracks' estimates as they
-        are), no QP. For a robot that holds an answer when the next one is late (control_loop): a
-        held step is verified as a solved tick's answer is. An answer that rode its row
-        (S_{k+1} = E_limit) fails here once the distance has closed. Leaves the next tick as it was."""
+        verification's tolerance (held_energy_excess_J; NaN: not met). For a robot that holds an
+        answer when the next one is late (control_loop): a held step is verified as a solved
+        tick's answer is. An answer that rode its row (S_{k+1} = E_limit) fails here once the
+        distance has closed. Leaves the next tick as it was."""
+        return bool(self.held_energy_excess_J(t, q, qd, tau) <= VERIFY_ENERGY_J)
+
+    def held_energy_excess_J(self, t: float, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> float:
+        """max (S_{k+1} − E_limit) of τ applied at (t, q, q̇) over the rows a tick would build
+        here (the tracks' estimates as they are), no QP; −inf without an active row, +inf before
+        the first tick. At the last tick's own state, with no input since (the check of a held
+        answer when that tick overran), that tick's rows: the same rows, not built twice."""
         q, qd = self._checked_state(q, qd, t)
         if self.config is None:
-            return False
-        M, b = self.robot.state_terms(q, qd)
-        kept = self._perceived
-        try:
-            rows = self._energy_rows(t, q, qd, M, b, Telemetry(t))
-        finally:
-            self._perceived = kept
+            return math.inf
+        last = self._tick_rows
+        if last is not None and last[0] == t and last[1] is self.config and last[2] is self._track_set.states() \
+                and np.array_equal(last[3], q) and np.array_equal(last[4], qd):
+            M, b, rows = last[5:]
+        else:
+            M, b = self.robot.state_terms(q, qd)
+            kept = self._perceived
+            try:
+                rows = self._energy_rows(t, q, qd, M, b, Telemetry(t))
+            finally:
+                self._perceived = kept
         qdd = solve_spd(M, np.clip(np.asarray(tau, float), -self.robot.torque_limit, self.robot.torque_limit) - b)
         excess = energy_excess(rows, qdd, self.dt, self.config["safety.indicator"] == "signed")
-        return not excess.max(initial=-math.inf) > VERIFY_ENERGY_J
+        return float(excess.max(initial=-math.inf))
 
     def holds_into_next_state(self, t: float, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> bool:
         """Whether τ, the answer for (t, q, q̇), may be held one step more: meets_energy_rows at
@@ -470,6 +483,7 @@ class SafetyController:
                                                                  self._braking)
         t_model = time.perf_counter()
         rows = self._energy_rows(t, q, qd, M, b, tel)
+        self._tick_rows = (t, cfg, self._track_set.states(), q.copy(), qd.copy(), M, b, rows)
         pb = QPProblem(M, b_predicted, fk.jacobian, fk.bias_acceleration, acc, qd, lower, upper,
                        robot.torque_limit, rows, cfg["brake.gain_1_s"], tau_ref, continuity, posture)
         t_rows = time.perf_counter()

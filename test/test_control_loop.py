@@ -289,6 +289,77 @@ def test_a_held_command_keeps_the_arms_share_under_every_limit_with_a_person():
     assert m["max_energy_excess_solved_J"] <= 1e-4
 
 
+def test_the_hold_check_after_an_overrun_uses_the_late_ticks_own_rows():
+    """After an overrun, the first missed period holds the last answer only if it meets the energy
+    rows of the state the late tick answered (ControlLoop._holds). The late tick has just built
+    those rows: the check takes them instead of building them again (for the whole arm near a
+    person, as long as a tick's rows, at the moment the loop is already late, and in the same
+    thread as the robot's catch-up steps), and finds what rows built anew find, to the bit.
+    human_reaches_in, 6 s, random overruns on a virtual clock."""
+    duration = 6.0
+    scn = load_scenario("human_reaches_in", duration)
+    human = HumanSource(scn.human)
+    plant = make_plant(scn.sim, scn.controller, human.true_keypoints(0.0))
+    ctrl = SafetyController(scn.controller)
+
+    def world(t):
+        smp = human.sample(t)
+        if smp is not None:
+            ctrl.set_keypoints(smp[1], smp[0])
+            move_person(plant, scn.sim, smp[1])
+
+    builds, checks = [0], []
+    build, check = ctrl._energy_rows, ctrl.meets_energy_rows
+
+    def counted_build(*a):
+        builds[0] += 1
+        return build(*a)
+
+    def spied_check(t, q, qd, tau):
+        before = builds[0]
+        met = check(t, q, qd, tau)
+        if builds[0] == before:   # reused; the same check on rows built anew
+            kept, ctrl._tick_rows = ctrl._tick_rows, None
+            checks.append((ctrl.held_energy_excess_J(t, q, qd, tau), met, check(t, q, qd, tau)))
+            ctrl._tick_rows = kept
+            checks[-1] = (ctrl.held_energy_excess_J(t, q, qd, tau), *checks[-1])
+        else:
+            checks.append(None)
+        return met
+
+    ctrl._energy_rows, ctrl.meets_energy_rows = counted_build, spied_check
+    clock = VirtualClock()
+    stalls = _random_stalls(11, duration)
+    loop = ControlLoop(SimulatedRobot(plant, scn.controller["brake.gain_1_s"],
+                                      scn.controller["limits.braking_acceleration_rad_s2"], link_contacts=True),
+                       ctrl, scn.sim["sim.max_hold_steps"], realtime=True, clock=clock, sleep=clock.sleep,
+                       world=world, warn=lambda s: None)
+    loop.stall = lambda k: clock.sleep(stalls.get(k, 0.0))
+    loop.run(duration)
+    plant.close()
+    assert len(checks) > 300 and loop.stats.held > 100
+    assert all(c is not None for c in checks), f"{sum(c is None for c in checks)} of {len(checks)} checks rebuilt the rows"
+    for reused_excess, fresh_excess, met, met_fresh in checks:
+        assert reused_excess == fresh_excess and met == met_fresh
+    excess = np.array([c[0] for c in checks])
+    near = np.isfinite(excess)          # -inf: no active row (the person beyond d_max)
+    assert near.sum() > 100 and np.ptp(excess[near]) > 0.0
+    assert any(c[2] for c in checks)
+
+
+def test_a_non_finite_torque_never_meets_the_energy_rows():
+    """A NaN in the held torque gives a NaN excess; it must refuse the hold (the brake), not pass."""
+    scn = load_scenario("nearby_constrained", 0.1)
+    ctrl = SafetyController(scn.controller)
+    q = np.asarray(scn.sim["initial_positions_rad"], float)
+    ctrl.compute(0.0, q, np.zeros(7))
+    assert ctrl.meets_energy_rows(0.001, q, np.zeros(7), ctrl.last_result.tau)
+    tau = ctrl.last_result.tau.copy()
+    tau[2] = np.nan
+    assert not ctrl.meets_energy_rows(0.001, q, np.zeros(7), tau)
+    assert not ctrl.meets_energy_rows(0.0, q, np.zeros(7), tau)   # the tick's own state
+
+
 def test_the_hold_check_refuses_a_torque_that_leaves_the_velocity_box_and_keeps_the_brake():
     scn = load_scenario("free_motion", 0.1)
     plant = make_plant(scn.sim, scn.controller)
