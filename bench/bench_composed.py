@@ -37,6 +37,7 @@ SETTINGS_CHANGED = {"process_host": ("off", "loop.host:=thread"), "thread_priori
                     "compiled_kernels": ("off", "solver.kernels:=python")}
 LOCK_MEMORY_RUNS = 3   # the loop alone, with and without mlockall, this many runs each, interleaved
 WAKE_SPIN_RUNS = 3     # control_node with loop.wake_spin_s at its default and at 0, this many runs each, interleaved
+LOOP_CPU_RUNS, LOOP_CPU_S = 4, 30.0   # bringup with the loop's CPU kept for it (--loop-cpu auto) and off, interleaved
 
 
 def log(msg):
@@ -73,12 +74,14 @@ def composed(work: Path, scenario: str, seconds: float, realtime=True, extra=(),
     from energy_safety_controller.run_log import load_run  # noqa: PLC0415
     tag = f"{scenario}_{'rt' if realtime else 'fast'}_{abs(hash((extra, hog))) % 10**6}"
     path = work / f"{tag}.npz"
-    params = []
-    if extra:
+    params = [e for e in extra if e.startswith("--")]          # bringup's own options
+    overrides = [e for e in extra if not e.startswith("--")]   # control_node's parameters
+    if overrides:
         f = work / f"{tag}.yaml"
         f.write_text("control_node:\n  ros__parameters:\n" + "".join(
-            f"    {e.split(':=')[0]}: {e.split(':=')[1]}\n" for e in extra))
-        params = ["--params", str(f)]
+            f"    {e.split(':=')[0]}: {e.split(':=')[1]}\n" for e in overrides))
+        params.append("--params")
+        params.append(str(f))
     cmd = [sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario", scenario, "--composed",
            "--duration", str(seconds), "--plant-log", str(path), "--timeout", str(seconds * 20 + 120), *params]
     if realtime:
@@ -281,6 +284,12 @@ def composed_section(seconds: float, short_s: float, dds_s: float, whole_arm_s: 
             for way in ("on", "off"):
                 res["wake_spin_ab"][way].append(composed(work, "nearby_constrained", short_s, judge=False, extra=(
                     () if way == "on" else ("loop.wake_spin_s:=0.0",))))
+        log(f"(h) the loop's CPU kept for it and not (bringup --loop-cpu off), {LOOP_CPU_RUNS} × {LOOP_CPU_S} s each")
+        res["loop_cpu_ab"] = {way: [] for way in ("on", "off")}
+        for _ in range(LOOP_CPU_RUNS):
+            for way in ("on", "off"):
+                res["loop_cpu_ab"][way].append(composed(work, "nearby_constrained", LOOP_CPU_S, judge=False, extra=(
+                    () if way == "on" else ("--loop-cpu=off",))))
         log(f"(h) the loop alone, lock_memory on and off, {LOCK_MEMORY_RUNS} × {short_s} s each")
         res["lock_memory_ab"] = {way: [] for way in ("on", "off")}
         for _ in range(LOCK_MEMORY_RUNS):
@@ -417,6 +426,27 @@ def wake_spin_text(ab: dict | None) -> list:
             "kernel for milliseconds)."]
 
 
+def loop_cpu_text(ab: dict | None) -> list:
+    """The interleaved runs with the loop's CPU kept for it and without: per run, side by side."""
+    runs = {w: [r for r in (ab or {}).get(w, []) if "periods" in r] for w in ("on", "off")}
+    if not all(runs.values()):
+        return []
+
+    def fig(way):
+        rs = runs[way]
+        missed = ", ".join("%.3f" % (100 * r["missed_fraction"]) for r in rs)
+        longest = ", ".join(str(r["max_consecutive_misses"]) for r in rs)
+        cycle = ", ".join("%.0f" % r["cycle_us"]["p99"] for r in rs)
+        return f"missed {missed} %, longest miss runs {longest}, cycle p99 {cycle} µs"
+    clean = {w: sum(r["missed_fraction"] == 0.0 for r in runs[w]) for w in runs}
+    return ["", f"The loop's CPU kept for it (`bringup --composed --realtime` puts the loop on the last CPU, "
+                f"control_node's `cpu_affinity`, and itself and every node it starts on the others; "
+                f"`--loop-cpu off`: no pinning), nearby_constrained, {len(runs['on'])} interleaved runs of "
+                f"{runs['on'][0]['seconds']:g} s each, kept against not: " + fig("on") + "; against " + fig("off")
+                + f". Runs without a miss: {clean['on']} of {len(runs['on'])} kept, {clean['off']} of "
+                f"{len(runs['off'])} not."]
+
+
 def overrun_text(o: dict | None) -> list:
     """The catch-up after an overrun, from overrun_recovery's figures."""
     if not o or "periods_lost_per_stall" not in o or not o["periods_lost_per_stall"]:
@@ -497,6 +527,7 @@ def readme_table(res: dict) -> str:
                   "Python, and compiling them is the way to 1 kHz from here."]
         L += settings_text(st, c.get("lock_memory_ab"))
         L += wake_spin_text(c.get("wake_spin_ab"))
+        L += loop_cpu_text(c.get("loop_cpu_ab"))
         L += overrun_text(c.get("overrun_recovery"))
     d = res.get("dds_realtime_held_fraction_by_period_ms", {})
     L += ["", "**(d') The DDS path in real time** (separate sim and controller processes, no recorder): held or "

@@ -330,3 +330,67 @@ def test_a_composed_bringup_runs_the_robot_process_and_leaves_no_temporary_files
     from energy_safety_controller.run_log import load_run
     assert len(load_run(log)["t"]) >= 990
     assert not [p.name for p in tmp.iterdir() if p.name.startswith("bringup_")], list(tmp.iterdir())
+
+
+def _descendants(pid: int) -> dict[int, str]:
+    """Every process under `pid` (from /proc), with its command line."""
+    children: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(d.name))
+    out, todo = {}, [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            try:
+                out[c] = (Path("/proc") / str(c) / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            todo.append(c)
+    return out
+
+
+@pytest.mark.wall_clock
+def test_a_realtime_composed_bringup_keeps_a_cpu_for_the_loop(tmp_path):
+    """bringup --composed --realtime: the loop's process on the last CPU (control_node's
+    cpu_affinity), bringup itself and every other process it started on the other CPUs; with
+    --loop-cpu off nothing is pinned. On a single CPU it says why it keeps none."""
+    import time
+    cpus = sorted(os.sched_getaffinity(0))
+    for way in ("auto", "off"):
+        p = subprocess.Popen([sys.executable, "-m", "energy_safety_controller.ros.bringup", "--scenario",
+                              "nearby_constrained", "--composed", "--realtime", "--duration", "4.0", "--timeout", "60",
+                              "--loop-cpu", way], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        seen = {}
+        try:
+            deadline = time.monotonic() + 30.0
+            while time.monotonic() < deadline and p.poll() is None:
+                procs = _descendants(p.pid)
+                loop = [k for k, c in procs.items() if "energy_safety_controller.robot_process" in c]
+                if loop:
+                    time.sleep(1.0)     # past the loop's start-up, where it pins itself
+                    procs = _descendants(p.pid)
+                    seen = {k: (c, sorted(os.sched_getaffinity(k))) for k, c in procs.items()}
+                    seen[p.pid] = ("bringup", sorted(os.sched_getaffinity(p.pid)))
+                    break
+                time.sleep(0.1)
+            out = p.communicate(timeout=90)[0]
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        assert p.returncode == 0, out[-2000:]
+        assert seen, "the loop's process never showed up"
+        loop = {k: a for k, (c, a) in seen.items() if "robot_process" in c}
+        rest = {k: a for k, (c, a) in seen.items() if "robot_process" not in c}
+        assert len(loop) == 1 and len(rest) >= 3, seen   # bringup, control_node, obstacle_node (and more)
+        if way == "off" or len(cpus) < 2:
+            assert all(a == cpus for _, a in seen.values()), seen
+            assert "the loop's CPU is not kept for it" in out
+        else:
+            assert list(loop.values()) == [cpus[-1:]], seen
+            assert all(a == cpus[:-1] for a in rest.values()), seen
+            assert f"[bringup] the loop on CPU {cpus[-1]}" in out

@@ -95,3 +95,25 @@ def test_bringup_warns_when_fast_mode_runs_ahead_of_moving_inputs():
     assert warning("nearby_constrained") is None and warning("collision_constrained") is None
     assert "ahead of human_node" in warning("human_reaches_in")
     assert "ahead of obstacle_node" in warning("nearby_constrained", "test/moving_obstacle.yaml")
+
+
+def test_the_loop_cpu_plan_keeps_a_cpu_for_the_loop_and_the_rest_for_the_nodes():
+    from energy_safety_controller.ros.bringup import loop_cpu_plan
+    assert loop_cpu_plan({0, 1}, "auto", []) == ([1], [0])
+    assert loop_cpu_plan({0, 1, 2, 3}, "auto", []) == ([3], [0, 1, 2])
+    assert loop_cpu_plan({0, 1, 2, 3}, "1", []) == ([1], [0, 2, 3])
+    assert loop_cpu_plan({0, 1, 2, 3}, "auto", [2, 3]) == ([2, 3], [0, 1])   # the params' cpu_affinity wins
+    assert loop_cpu_plan({0, 1}, "off", [1]) == "--loop-cpu off"
+    assert "nothing left" in loop_cpu_plan({0}, "auto", [])
+    with pytest.raises(ValueError, match="not among"):
+        loop_cpu_plan({0, 1}, "5", [])
+
+
+def test_bringup_refuses_a_bad_loop_cpu_before_starting_anything():
+    r = _run(["energy_safety_controller.ros.bringup", "--loop-cpu", "last"])
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "started" not in r.stdout
+    assert "--loop-cpu" in r.stderr and "expected auto, off or a CPU number" in r.stderr
+    r = _run(["energy_safety_controller.ros.bringup", "--scenario", "free_motion", "--composed", "--realtime",
+              "--loop-cpu", "1023"])
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "started" not in r.stdout
+    assert "not among this process's CPUs" in r.stderr

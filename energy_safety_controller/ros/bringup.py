@@ -4,7 +4,8 @@ Each node is a separate process. Progress is printed from /clock. --composed put
 controller into one process, control_node (its loop in the robot's process, as ros2_control_node):
 with --realtime at the period's rate against the wall clock, without it as fast as it can go
 (deterministic); it writes every period to --plant-log for the judge, and its own end (the
-duration reached) ends the run. A node that dies does not take
+duration reached) ends the run. With --composed --realtime the loop's CPU is kept for it
+(--loop-cpu): the loop on one CPU, bringup and every node it starts on the others. A node that dies does not take
 the robot down (launch's default): its death is reported, the others run on — a dead controller
 leaves the sim braking under its watchdog — and with --respawn the controller is started again
 (launch's respawn=True; it takes over from the brake). Only the sim's death ends the run. At the
@@ -53,6 +54,33 @@ def fast_mode_warning(files, ctrl: dict) -> str | None:
             "(without --composed)")
 
 
+def loop_cpu_plan(allowed, requested: str, user_affinity) -> tuple[list[int], list[int]] | str:
+    """--composed --realtime: (the loop's CPUs, every other process's CPUs), or why nothing is pinned.
+    `allowed`: the CPUs bringup may use; `requested`: --loop-cpu (auto: the last of them; off; or a CPU
+    number); `user_affinity`: cpu_affinity as the params files set it (kept for the loop if set)."""
+    allowed = sorted(int(c) for c in allowed)
+    if requested == "off":
+        return "--loop-cpu off"
+    if user_affinity:
+        loop = sorted(int(c) for c in user_affinity)
+    elif requested == "auto":
+        loop = allowed[-1:]
+    else:
+        loop = [int(requested)]
+    if not set(loop) <= set(allowed):
+        raise ValueError(f"--loop-cpu / cpu_affinity {loop}: not among this process's CPUs {allowed}")
+    others = [c for c in allowed if c not in loop]
+    if not others:
+        return f"only CPU(s) {allowed} here: nothing left for the other nodes"
+    return loop, others
+
+
+def _loop_cpu_arg(text: str) -> str:
+    if text in ("auto", "off") or (text.isdigit() and int(text) < 1024):
+        return text
+    raise argparse.ArgumentTypeError(f"expected auto, off or a CPU number, got '{text}'")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bringup", description=__doc__)
     ap.add_argument("--scenario", choices=SCENARIOS + HUMAN_SCENARIOS + CONTACT_SCENARIOS, help="scenario (config/NAME.yaml)")
@@ -69,6 +97,10 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=None, help="wall-clock limit [s]")
     ap.add_argument("--respawn", action="store_true",
                     help="restart the controller when it dies (launch's respawn=True); the exit status stays non-zero")
+    ap.add_argument("--loop-cpu", type=_loop_cpu_arg, default="auto",
+                    help="--composed --realtime: the CPU kept for the 1 kHz loop (control_node's cpu_affinity); "
+                         "bringup and every node it starts run on the others (auto: the last CPU, or the params' "
+                         "cpu_affinity if set; off: no pinning)")
     a = ap.parse_args(argv)
     for f in a.params:
         if not f.is_file():
@@ -101,6 +133,22 @@ def main(argv=None) -> int:
         composed_extra = [f"loop.mode:={'realtime' if a.realtime else 'fast'}", f"loop.duration_s:={duration}"]
         if a.plant_log is not None:
             composed_extra.append(f"loop.plant_log_path:={a.plant_log.resolve()}")
+    if a.composed and a.realtime:   # the loop's CPU kept for it (bringup's children inherit its affinity)
+        user = load_yaml([composed], "control_node").get("cpu_affinity") or []
+        try:
+            plan = loop_cpu_plan(os.sched_getaffinity(0), a.loop_cpu, user)
+        except ValueError as e:
+            import shutil
+            shutil.rmtree(scratch, ignore_errors=True)
+            ap.error(str(e))
+        if isinstance(plan, str):
+            print(f"[bringup] the loop's CPU is not kept for it ({plan})", flush=True)
+        else:
+            loop_cpus, others = plan
+            composed_extra.append(f"cpu_affinity:=[{','.join(map(str, loop_cpus))}]")
+            os.sched_setaffinity(0, others)
+            print(f"[bringup] the loop on CPU {', '.join(map(str, loop_cpus))}, bringup and the other nodes on "
+                  f"CPU {', '.join(map(str, others))} (--loop-cpu off: no pinning)", flush=True)
     procs: dict[str, subprocess.Popen] = {}
     env = dict(os.environ)
 
