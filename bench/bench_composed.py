@@ -160,17 +160,13 @@ from energy_safety_controller.control_loop import ControlLoop, SimulatedRobot
 from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.experiments import load_scenario
 from energy_safety_controller.params import BY_NAME
-from energy_safety_controller.simulation import HumanSource, make_plant, move_person
+from energy_safety_controller.simulation import HumanSource, make_plant, person_world
 seconds, first, every, stall_s = (float(a) for a in sys.argv[1:5])
 scn = load_scenario("human_reaches_in", seconds + 1.0)
 human = HumanSource(scn.human)
 plant = make_plant(scn.sim, scn.controller, human.true_keypoints(0.0))
 ctrl = SafetyController(scn.controller)
-def world(t):
-    smp = human.sample(t)
-    if smp is not None:
-        ctrl.set_keypoints(smp[1], smp[0])
-        move_person(plant, scn.sim, smp[1])
+world = person_world(plant, ctrl, scn.sim, human)
 periods = []
 robot = SimulatedRobot(plant, scn.controller["brake.gain_1_s"], scn.controller["limits.braking_acceleration_rad_s2"],
                        link_contacts=True)
@@ -254,6 +250,15 @@ def dds_by_period(work: Path, seconds: float) -> dict:
     return out
 
 
+def interleaved(rounds: int, run) -> dict:
+    """An A/B: `rounds` rounds of run("on") then run("off"), as {way: [figures, ...]}."""
+    out = {way: [] for way in ("on", "off")}
+    for _ in range(rounds):
+        for way in out:
+            out[way].append(run(way))
+    return out
+
+
 def composed_section(seconds: float, short_s: float, dds_s: float, whole_arm_s: float) -> dict:
     res = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -279,22 +284,13 @@ def composed_section(seconds: float, short_s: float, dds_s: float, whole_arm_s: 
             res["settings"][f"{name}_{way}"] = composed(work, "nearby_constrained", short_s, extra=(override,),
                                                         judge=False)
         log(f"(h) wake spin at its default and off (loop.wake_spin_s:=0), {WAKE_SPIN_RUNS} × {short_s} s each")
-        res["wake_spin_ab"] = {way: [] for way in ("on", "off")}
-        for _ in range(WAKE_SPIN_RUNS):
-            for way in ("on", "off"):
-                res["wake_spin_ab"][way].append(composed(work, "nearby_constrained", short_s, judge=False, extra=(
-                    () if way == "on" else ("loop.wake_spin_s:=0.0",))))
+        res["wake_spin_ab"] = interleaved(WAKE_SPIN_RUNS, lambda way: composed(
+            work, "nearby_constrained", short_s, judge=False, extra=() if way == "on" else ("loop.wake_spin_s:=0.0",)))
         log(f"(h) the loop's CPU kept for it and not (bringup --loop-cpu off), {LOOP_CPU_RUNS} × {LOOP_CPU_S} s each")
-        res["loop_cpu_ab"] = {way: [] for way in ("on", "off")}
-        for _ in range(LOOP_CPU_RUNS):
-            for way in ("on", "off"):
-                res["loop_cpu_ab"][way].append(composed(work, "nearby_constrained", LOOP_CPU_S, judge=False, extra=(
-                    () if way == "on" else ("--loop-cpu=off",))))
+        res["loop_cpu_ab"] = interleaved(LOOP_CPU_RUNS, lambda way: composed(
+            work, "nearby_constrained", LOOP_CPU_S, judge=False, extra=() if way == "on" else ("--loop-cpu=off",)))
         log(f"(h) the loop alone, lock_memory on and off, {LOCK_MEMORY_RUNS} × {short_s} s each")
-        res["lock_memory_ab"] = {way: [] for way in ("on", "off")}
-        for _ in range(LOCK_MEMORY_RUNS):
-            for way in ("on", "off"):
-                res["lock_memory_ab"][way].append(loop_alone(short_s, lock=way == "on"))
+        res["lock_memory_ab"] = interleaved(LOCK_MEMORY_RUNS, lambda way: loop_alone(short_s, lock=way == "on"))
         res["dds_realtime_held_fraction_by_period_ms"] = dds_by_period(work, dds_s)
     return res
 

@@ -135,6 +135,19 @@ def add_person(plant: LWRPlant, sim: Config, keypoints=None) -> None:
         plant.move_segment(name, a, b)
 
 
+def person_world(plant: LWRPlant, controller, sim: Config, human: "HumanSource", on_sample=None):
+    """A ControlLoop `world(t)` for a scripted person: each sample due at t to the controller's
+    keypoint tracks (and `on_sample(stamp, keypoints)`), its pose to the plant's capsules."""
+    def world(t):
+        smp = human.sample(t)
+        if smp is not None:
+            controller.set_keypoints(smp[1], smp[0])
+            if on_sample is not None:
+                on_sample(smp[0], smp[1])
+            move_person(plant, sim, smp[1])
+    return world
+
+
 def move_person(plant: LWRPlant, sim: Config, keypoints) -> None:
     """Place each capsule on its keypoints; a segment with an occluded (NaN) end stays put (on
     Python lists: a frame's few 3-vectors cost numpy more per call than their arithmetic)."""

@@ -14,7 +14,7 @@ from energy_safety_controller.metrics import pair_energy, whole_arm_metrics
 from energy_safety_controller.report import judge_plant_log
 from energy_safety_controller.run_log import RunRecorder
 from energy_safety_controller.safety import EnergyLimitParams, energy_limit
-from energy_safety_controller.simulation import HumanSource, make_plant, move_person, run, safety_probes
+from energy_safety_controller.simulation import HumanSource, make_plant, person_world, run, safety_probes
 
 DURATION_S = 2.0
 
@@ -262,13 +262,7 @@ def test_a_held_command_keeps_the_arms_share_under_every_limit_with_a_person():
     recorder = RunRecorder(plant.joint_names, list(plant.bodies()),
                            [plant.link_names[i] for i in sorted(plant.link_names)])
     topic = scn.controller["human.topic"]
-
-    def world(t):
-        smp = human.sample(t)
-        if smp is not None:
-            ctrl.set_keypoints(smp[1], smp[0])
-            recorder.add_keypoints(topic, smp[0], smp[1])
-            move_person(plant, scn.sim, smp[1])
+    world = person_world(plant, ctrl, scn.sim, human, lambda stamp, kp: recorder.add_keypoints(topic, stamp, kp))
 
     clock = VirtualClock()
     stalls = _random_stalls(11, duration)
@@ -301,13 +295,7 @@ def test_the_hold_check_after_an_overrun_uses_the_late_ticks_own_rows():
     human = HumanSource(scn.human)
     plant = make_plant(scn.sim, scn.controller, human.true_keypoints(0.0))
     ctrl = SafetyController(scn.controller)
-
-    def world(t):
-        smp = human.sample(t)
-        if smp is not None:
-            ctrl.set_keypoints(smp[1], smp[0])
-            move_person(plant, scn.sim, smp[1])
-
+    world = person_world(plant, ctrl, scn.sim, human)
     builds, checks = [0], []
     build, check = ctrl._energy_rows, ctrl.meets_energy_rows
 
