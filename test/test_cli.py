@@ -107,6 +107,9 @@ def test_the_loop_cpu_plan_keeps_a_cpu_for_the_loop_and_the_rest_for_the_nodes()
     assert "nothing left" in loop_cpu_plan({0}, "auto", [])
     with pytest.raises(ValueError, match="not among"):
         loop_cpu_plan({0, 1}, "5", [])
+    with pytest.raises(ValueError, match="disagree"):
+        loop_cpu_plan({0, 1, 2}, "1", [2])
+    assert loop_cpu_plan({0, 1, 2}, "2", [2]) == ([2], [0, 1])
 
 
 def test_bringup_refuses_a_bad_loop_cpu_before_starting_anything():

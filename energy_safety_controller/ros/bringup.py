@@ -63,6 +63,8 @@ def loop_cpu_plan(allowed, requested: str, user_affinity) -> tuple[list[int], li
         return "--loop-cpu off"
     if user_affinity:
         loop = sorted(int(c) for c in user_affinity)
+        if requested != "auto" and loop != [int(requested)]:
+            raise ValueError(f"--loop-cpu {requested} and the params' cpu_affinity {loop} disagree; give one")
     elif requested == "auto":
         loop = allowed[-1:]
     else:
