@@ -507,7 +507,7 @@ def readme_table(res: dict) -> str:
                      f"{100 * thread:.2f} % (the settings rows: 15 s runs)" if thread is not None else "")
                   + f". The whole-arm update (p50 {w.get('update_us', {}).get('p50', 0):.0f} µs, p99 "
                   f"{w.get('update_us', {}).get('p99', 0):.0f} µs) and the step do not always fit 1 ms: "
-                  f"{100 * (w.get('missed_fraction') or 0):.0f} % of its periods are held or braked, in runs of up to "
+                  f"{100 * (w.get('missed_fraction') or 0):.2f} % of its periods are held or braked, in runs of up to "
                   f"{w.get('max_consecutive_misses', 0)} (a stale answer "
                   "never outlives `sim.max_hold_steps`, "
                   "then the brake law; held only while the joints stay within their bounds and the energy rows "
@@ -520,7 +520,14 @@ def readme_table(res: dict) -> str:
                   + ". The tick's arithmetic kernels, its model stage, its task stage, the observer's step, the "
                   "conservative rows and its pairs (points mode and whole arm: coal's distances too) are compiled "
                   "(`solver.kernels`, (k)); the contact monitor, the rows' bookkeeping and the telemetry are still "
-                  "Python, and compiling them is the way to 1 kHz from here."]
+                  "Python, and compiling them is the way to 1 kHz from here."
+                  + (f" Points mode's cycle p99 ({p['cycle_us']['p99']:.0f} µs) is the update's tail (p99 "
+                     f"{p['update_us']['p99']:.0f} µs) plus the plant's read and write (about "
+                     f"{p['cycle_us']['p50'] - p['update_us']['p50']:.0f} µs, the cycle's and the update's medians "
+                     f"apart); the loop alone's update p99 is {alone['update_us']['p99']:.0f} µs: the rest of the "
+                     "tail comes with the ROS processes running beside it (in one 30 s run we looked into, the slow "
+                     "cycles came in bursts, the whole loop slower, the first second's the longest; the nodes' "
+                     "start-up, we think, not shown)." if p.get("cycle_us", {}).get("p99") else "")]
         L += settings_text(st, c.get("lock_memory_ab"))
         L += wake_spin_text(c.get("wake_spin_ab"))
         L += loop_cpu_text(c.get("loop_cpu_ab"))
