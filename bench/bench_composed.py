@@ -219,8 +219,9 @@ print(json.dumps({"stalls": len(stalled), "stall_s": stall_s,
 def overrun_recovery(seconds: float, first_period: int = 4000, every: int = 150, stall_s: float = 1.15e-3) -> dict:
     """The loop alone (real time, SCHED_FIFO), human_reaches_in with its scripted person, a busy stall
     of `stall_s` in the update every `every` periods from `first_period`: how many periods each
-    costs (the run of periods not answered from it: 2 at least, held then braked), the wake-up lateness of the first answered period after
-    the catch-up, and the held check's cost with the late tick's rows and with rows built anew."""
+    costs (the run of periods not answered from it: 2 at least, held then braked), the wake-up
+    lateness of the first answered period after the catch-up, and the held check's cost with the
+    late tick's rows and with rows built anew."""
     r = subprocess.run([sys.executable, "-c", OVERRUN_RECOVERY, str(seconds), str(first_period), str(every),
                         str(stall_s)], cwd=ROOT, capture_output=True, text=True)
     try:

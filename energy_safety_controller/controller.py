@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, fields
+from typing import NamedTuple
 from pathlib import Path
 
 import numpy as np
@@ -89,6 +90,23 @@ class TickTiming:
     @property
     def total(self) -> float:
         return self.model + self.rows + self.assembly + self.solve + self.telemetry
+
+
+class TickRows(NamedTuple):
+    """A tick's energy and force rows and what they were built from (held_energy_excess_J)."""
+
+    t: float
+    config: Config
+    track_states: np.ndarray   # TrackSet.states(): the same object while no track changed
+    q: np.ndarray
+    qd: np.ndarray
+    M: np.ndarray
+    b: np.ndarray
+    rows: StackedRows
+
+    def built_at(self, t, config, track_states, q, qd) -> bool:
+        return (self.t == t and self.config is config and self.track_states is track_states
+                and np.array_equal(self.q, q) and np.array_equal(self.qd, qd))
 
 
 ROTATION_TOLERANCE = 1e-6   # |RᵀR − I| and |det R − 1| allowed in a target rotation
@@ -375,9 +393,8 @@ class SafetyController:
         if self.config is None:
             return math.inf
         last = self._tick_rows
-        if last is not None and last[0] == t and last[1] is self.config and last[2] is self._track_set.states() \
-                and np.array_equal(last[3], q) and np.array_equal(last[4], qd):
-            M, b, rows = last[5:]
+        if last is not None and last.built_at(t, self.config, self._track_set.states(), q, qd):
+            M, b, rows = last.M, last.b, last.rows
         else:
             M, b = self.robot.state_terms(q, qd)
             kept = self._perceived
@@ -483,7 +500,7 @@ class SafetyController:
                                                                  self._braking)
         t_model = time.perf_counter()
         rows = self._energy_rows(t, q, qd, M, b, tel)
-        self._tick_rows = (t, cfg, self._track_set.states(), q.copy(), qd.copy(), M, b, rows)
+        self._tick_rows = TickRows(t, cfg, self._track_set.states(), q.copy(), qd.copy(), M, b, rows)
         pb = QPProblem(M, b_predicted, fk.jacobian, fk.bias_acceleration, acc, qd, lower, upper,
                        robot.torque_limit, rows, cfg["brake.gain_1_s"], tau_ref, continuity, posture)
         t_rows = time.perf_counter()

@@ -307,10 +307,11 @@ def test_the_hold_check_after_an_overrun_uses_the_late_ticks_own_rows():
         before = builds[0]
         met = check(t, q, qd, tau)
         if builds[0] == before:   # reused; the same check on rows built anew
+            reused = ctrl.held_energy_excess_J(t, q, qd, tau)
             kept, ctrl._tick_rows = ctrl._tick_rows, None
-            checks.append((ctrl.held_energy_excess_J(t, q, qd, tau), met, check(t, q, qd, tau)))
+            fresh, met_fresh = ctrl.held_energy_excess_J(t, q, qd, tau), check(t, q, qd, tau)
             ctrl._tick_rows = kept
-            checks[-1] = (ctrl.held_energy_excess_J(t, q, qd, tau), *checks[-1])
+            checks.append((reused, fresh, met, met_fresh))
         else:
             checks.append(None)
         return met
