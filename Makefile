@@ -29,8 +29,8 @@ demo: install
 # the `wall_clock` ones (real time, watchdogs, rates) one at a time.
 # Both phases run; the exit status is the first failure's.
 test: install
-	@rc=0; $(BIN)/python -m pytest -q --durations=8 -m "not slow and not wall_clock" -n 2 --dist loadfile || rc=$$?; \
-	$(BIN)/python -m pytest -q --durations=8 -m "not slow and wall_clock" || rc=$$?; exit $$rc
+	@rc=0; $(BIN)/python -m pytest -q --durations=30 -m "not slow and not wall_clock" -n 2 --dist loadfile || rc=$$?; \
+	$(BIN)/python -m pytest -q --durations=15 -m "not slow and wall_clock" || rc=$$?; exit $$rc
 
 test-all: install
 	@rc=0; $(BIN)/python -m pytest -q -m "not wall_clock" -n 2 --dist loadfile || rc=$$?; \
@@ -56,9 +56,10 @@ bench-setup: install
 	$(BIN)/python bench/setup_timing.py --what $(or $(WHAT),test) $(if $(HOG),--hog)
 
 # the whole-arm tick of a revision against the work tree, side by side: make bench-compare REV=HEAD~3
+# (ARGS: more of bench/compare_revisions.py's options, e.g. ARGS="--occluded-from-s 3 --whole-arm-s 6")
 bench-compare: install
 	@test -n "$(REV)" || { echo "bench-compare: give REV=<git revision>, e.g. make bench-compare REV=HEAD~3"; exit 2; }
-	$(BIN)/python bench/compare_revisions.py $(REV)
+	$(BIN)/python bench/compare_revisions.py $(REV) $(ARGS)
 
 docs: install
 	$(BIN)/python -m energy_safety_controller.params --write-docs

@@ -76,7 +76,13 @@ DAQP = ("daqp", {"sources": sorted(glob("src/daqp/src/*.c")), "include_dirs": ["
                  "cflags": ["-O3", "-fPIC", "-fvisibility=hidden", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math"]})
 
 class BuildExt(build_ext):
-    """build_ext after build_clib (DAQP), whichever command asked for the extensions."""
+    """build_ext after build_clib (DAQP), whichever command asked for the extensions; the two
+    extensions' g++ side by side unless -j says otherwise."""
+
+    def finalize_options(self):
+        super().finalize_options()
+        if self.parallel is None:
+            self.parallel = True
 
     def run(self):
         self.run_command("build_clib")

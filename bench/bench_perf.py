@@ -43,7 +43,7 @@ from energy_safety_controller import controller as ctl  # noqa: E402
 from energy_safety_controller.experiments import load_scenario  # noqa: E402
 from energy_safety_controller.failsafe import Outcome  # noqa: E402
 from energy_safety_controller.params import BY_NAME  # noqa: E402
-from energy_safety_controller.simulation import run  # noqa: E402
+from energy_safety_controller.simulation import HumanSource, run  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "bench"))
 from bench_ros import (DEFAULT_EXECUTOR, OTHER_EXECUTOR, floor_run, lockstep_rate, log, machine,  # noqa: E402,F401
@@ -91,6 +91,7 @@ class _Timer:
 
     def __init__(self):
         self.total, self.sections, self.status, self.pairs = [], [], {o.name.lower(): 0 for o in Outcome}, []
+        self.outcomes = []
 
     def tick(self, c, args):
         t0 = time.perf_counter()
@@ -100,6 +101,7 @@ class _Timer:
         tm = c.last_timing_s
         self.sections.append([getattr(tm, s) * 1e6 for s in SECTIONS])
         self.status[tel.outcome.name.lower()] += 1
+        self.outcomes.append(tel.outcome)
 
     def result(self, select=None) -> dict:
         """Stats of the ticks (`select`: a mask over them, the ticks to report)."""
@@ -114,6 +116,7 @@ class _Timer:
         self.total += other.total
         self.sections += other.sections
         self.pairs += other.pairs
+        self.outcomes += other.outcomes
         for k, v in other.status.items():
             self.status[k] += v
         return self
@@ -416,8 +419,15 @@ def pairs_scaling(base, ticks: int, seed: int) -> dict:
     return out
 
 
-def whole_arm(seconds: float) -> dict:
+def whole_arm(seconds: float, occluded_from_s: float | None = None) -> dict:
+    """(f): the whole-arm tick of human_reaches_in, recorded closed loop, replayed per backend.
+    `occluded_from_s`: the person's keypoints published as NaN from then on (their tracks go
+    stale: conservative rows, relaxed ticks), and the relaxed ticks reported apart."""
     scn = load_scenario("human_reaches_in", seconds)
+    if occluded_from_s is not None:
+        every = range(scn.controller["human.keypoint_count"])
+        scn = dataclasses.replace(scn, human=HumanSource(scn.human, occlude=lambda t: every if t >= occluded_from_s
+                                                         else ()))
     calls, closed = record_inputs(scn)
     lg = closed["log"]
     near = np.any(np.isfinite(lg["distance"]) & (lg["distance"] <= scn.controller["safety.d_max_m"]), axis=1)
@@ -429,7 +439,8 @@ def whole_arm(seconds: float) -> dict:
         timer = _Timer()
         for _ in range(WHOLE_ARM_REPEATS):
             timer.extend(_replay(cfg, calls))
-        out[backend] = {"all": timer.result(), "within_d_max": timer.result(np.tile(near, WHOLE_ARM_REPEATS))}
+        out[backend] = {"all": timer.result(), "within_d_max": timer.result(np.tile(near, WHOLE_ARM_REPEATS)),
+                        "relaxed": timer.result(np.array(timer.outcomes) == Outcome.RELAXED)}
     out["repeats"] = WHOLE_ARM_REPEATS
     return out
 

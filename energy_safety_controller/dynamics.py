@@ -168,6 +168,12 @@ class CompiledRobotModel(RobotModel):
         self._arm.set_collision(**numbers["objects"])
         self._arm.set_parts(**numbers["parts"])
 
+    def conservative_points(self, held: np.ndarray, probe_radius_m: float):
+        """The compiled ArmProtection.conservative_points at the last placements: (K, 3) points,
+        (K, 3, n) linear Jacobians, (K, 3) the points in their objects' frames."""
+        C, J, local = self._arm.conservative_points(held.reshape(-1, 3), probe_radius_m)
+        return C, J.reshape(len(C), 3, -1), local
+
     def arm_pairs(self, live, a, b, position_margins, d_max: float):
         """The compiled PairQueries pass at the last placements (collision.PairQueries.near_pairs)."""
         return self._arm.arm_pairs(live, a, b, position_margins, d_max)

@@ -142,21 +142,28 @@ class ArmProtection:
         """PairQueries.near_pairs, or its compiled pass on a CompiledRobotModel."""
         if not isinstance(robot, CompiledRobotModel):
             return self.queries.near_pairs(robot, live, end_a, end_b, dps, d_max_m)
+        return self._registered(robot).arm_pairs(live.tolist(), end_a, end_b, dps, d_max_m)
+
+    def _registered(self, robot: CompiledRobotModel) -> CompiledRobotModel:
+        """`robot`, with this arm's collision objects and parts handed to it."""
         if self._compiled is not robot:
             robot.register_collision(compiled_numbers(self.geometry, self.shapes))
             self._compiled = robot
-        return robot.arm_pairs(live.tolist(), end_a, end_b, dps, d_max_m)
+        return robot
 
     def conservative_points(self, robot, estimates) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Conservative mode: each moving object's point nearest to where an unseen or stale part
         may be — the nearest of the held positions (last samples) of the tracks not TRACKING, or
         the object's centre while none has a position — and its linear Jacobian, at the state of
         `robot` (a dynamics.RobotModel; placements and joint Jacobians computed). (K, 3) points, (K, 3, n) Jacobians, and
-        (K, 3) the points in their objects' frames (for a judge on another model's link poses)."""
-        g = self.geometry
-        g.update(robot)
+        (K, 3) the points in their objects' frames (for a judge on another model's link poses).
+        On a CompiledRobotModel, its compiled pass (the same coal queries, one call)."""
         # the held positions: tracks seen (a finite position) and not TRACKING (stale), as rows
         held = estimates.position[~estimates.tracking & np.isfinite(estimates.position).all(axis=1)]
+        if isinstance(robot, CompiledRobotModel):
+            return self._registered(robot).conservative_points(held, self._probe.radius_m)
+        g = self.geometry
+        g.update(robot)
         objects = list(range(len(g)))
         C = g.centres.copy()
         best = np.full(len(g), np.inf)

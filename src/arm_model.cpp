@@ -13,6 +13,9 @@
 //                         spheres are farther apart than d_max + δp culled first), and for those within
 //                         d_max the witnesses, unit normal and g = J_Cᵀ n (the reference:
 //                         collision.PairQueries and RobotGeometry.normal_jacobians, in whole_arm)
+//   conservative_points   conservative mode: each object's point nearest to the held positions,
+//                         its linear Jacobian and its place in the object's frame (the reference:
+//                         whole_arm.ArmProtection.conservative_points on RobotGeometry)
 //   task_errors, task_acceleration   the Cartesian task's pose errors (Pinocchio's log3) and the PD's
 //                         acceleration (the reference: task.py)
 //   leg_reference         the pick-and-place reference on a leg (Pinocchio's exp3; the reference:
@@ -34,6 +37,7 @@
 #include <pybind11/stl.h>
 
 #include <cmath>
+#include <limits>
 #include <memory>
 #include <stdexcept>
 #include <string>
@@ -325,6 +329,43 @@ class ArmModel {
     return py::make_tuple(k_out, s_out, d_out, C_out, W_out, N_out, G);
   }
 
+  // conservative mode (whole_arm.ArmProtection.conservative_points): per object k, its point
+  // nearest to the nearest of the held positions (rows of `held`; a sphere of `probe_radius`
+  // each, the first of equals), or its centre without any; at the last placements, as (C (K, 3),
+  // linear Jacobians J_v − [C]× J_ω on the support (K·3, n), C in the object's frame (K, 3))
+  py::tuple conservative_points(const Points& held, double probe_radius) {
+    const long K = static_cast<long>(objects_.size()), H = held.rows();
+    require(probe_radius > 0.0, "the probe's radius must be > 0");
+    const auto probe = std::make_shared<coal::Sphere>(probe_radius);
+    Points C(K, 3), local(K, 3);
+    RowMat J(3 * K, model_.nv);
+    coal::DistanceResult res;
+    for (long k = 0; k < K; ++k) {
+      const auto& o = objects_[k];
+      const pin::SE3 oMg = data_.oMi[o.joint] * o.placement;
+      const coal::Transform3s T(oMg.rotation(), oMg.translation());
+      Eigen::Vector3d c = oMg.translation();
+      double best = std::numeric_limits<double>::infinity();
+      coal::ComputeDistance query(o.link.shape.get(), probe.get());
+      for (long h = 0; h < H; ++h) {
+        res.clear();
+        const double d = query(T, coal::Transform3s(Mat3::Identity(), held.row(h).transpose()), request_, res);
+        if (d < best) {
+          best = d;
+          c = res.nearest_points[0];
+        }
+      }
+      C.row(k) = c;
+      local.row(k) = oMg.rotation().transpose() * (c - oMg.translation());
+      const auto Jv = data_.J.topRows<3>(), Jw = data_.J.bottomRows<3>();
+      for (long r = 0; r < 3; ++r) {   // row r of J_v − [c]× J_ω
+        const long a = (r + 1) % 3, b = (r + 2) % 3;
+        J.row(3 * k + r) = ((Jv.row(r) - (c[a] * Jw.row(b) - c[b] * Jw.row(a))).array() * masks_.row(k).array()).matrix();
+      }
+    }
+    return py::make_tuple(C, J, local);
+  }
+
  private:
   void check(const CVec& x, const char* what) const {
     require(x.size() == model_.nv, std::string(what) + " needs one entry per joint");
@@ -413,6 +454,7 @@ PYBIND11_MODULE(_arm_model, m) {
       .def("set_collision", &ArmModel::set_collision, py::arg("joints"), py::arg("placements"), py::arg("types"),
            py::arg("sizes"), py::arg("support_masks"), py::arg("gjk_tolerance"))
       .def("set_parts", &ArmModel::set_parts, py::arg("radii"), py::arg("capsule"))
+      .def("conservative_points", &ArmModel::conservative_points, py::arg("held"), py::arg("probe_radius"))
       .def("arm_pairs", &ArmModel::arm_pairs, py::arg("live"), py::arg("a"), py::arg("b"), py::arg("position_margins"),
            py::arg("d_max"));
   m.def("leg_reference", &leg_reference, py::arg("p0"), py::arg("dp"), py::arg("R0"), py::arg("u"), py::arg("w_dir"),

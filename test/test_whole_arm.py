@@ -387,3 +387,51 @@ def test_the_plant_side_judge_matches_one_pair_at_a_time():
         assert seen > 30
     finally:
         plant.close()
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_the_compiled_conservative_points_equal_the_reference(seed):
+    """ArmProtection.conservative_points on a CompiledRobotModel (one compiled call, coal's C++)
+    gives the reference's (RobotGeometry's coal queries and Jacobians, Pinocchio's Python
+    bindings) points, Jacobians and points in the objects' frames: with no held position (the
+    centres), several (the nearest wins per link), and one inside a link. A held position 1 mm
+    off fails it."""
+    from energy_safety_controller.dynamics import CompiledRobotModel
+    from energy_safety_controller.tracks import TrackEstimate, TrackEstimates, TrackState
+    ctrl = SafetyController(Config(CONTROLLER, PERSON))
+    arm, robot = ctrl.arm, ctrl.robot
+    compiled = ctrl._models["compiled"]
+    assert isinstance(compiled, CompiledRobotModel) and not isinstance(robot, CompiledRobotModel)
+    rng = np.random.default_rng(40 + seed)
+    states = (TrackState.TRACKING, TrackState.STALE, TrackState.UNSEEN)
+
+    def estimates(kp, which):
+        return TrackEstimates.of([TrackEstimate(states[w], None if states[w] is TrackState.UNSEEN else p,
+                                                np.zeros(3), 0.0, 0.0, False, 0.0) for p, w in zip(kp, which)])
+    held_counts = []
+    for trial in range(12):
+        q = Q0 + rng.normal(size=7) * 0.4
+        qd = rng.normal(size=7)
+        robot.predicted_terms(q)
+        compiled.predicted_terms(q)
+        kp = rng.uniform([-0.7, -0.7, 0.0], [0.7, 0.7, 1.2], size=(11, 3))
+        which = rng.integers(0, 3, size=11)      # per track: tracking, stale (held) or unseen
+        if trial in (0, 4):                        # none held: every track tracking, or unseen
+            which[:] = 0 if trial == 0 else 2
+        if trial == 5:          # a held position inside a link: the point at its centre, penetrating
+            arm.geometry.update(robot)
+            kp[0], which[0] = arm.geometry.centres[2], 1
+        est = estimates(kp, which)
+        held_counts.append(int(np.sum(which == 1)))
+        want, got = arm.conservative_points(robot, est), arm.conservative_points(compiled, est)
+        for w, g in zip(want, got):
+            assert g.shape == w.shape
+            np.testing.assert_allclose(g, w, rtol=0, atol=1e-12)
+    assert 0 in held_counts and max(held_counts) > 2
+    # it can fail: a held position 1 mm off moves some link's point
+    est = estimates(kp, np.ones(11, int))
+    moved = kp.copy()
+    moved[:, 0] += 1e-3
+    near = arm.conservative_points(compiled, est)[0]
+    assert not np.allclose(arm.conservative_points(compiled, estimates(moved, np.ones(11, int)))[0], near,
+                           rtol=0, atol=1e-12)
