@@ -91,7 +91,7 @@ class _Timer:
 
     def __init__(self):
         self.total, self.sections, self.status, self.pairs = [], [], {o.name.lower(): 0 for o in Outcome}, []
-        self.outcomes = []
+        self.outcomes, self.conservative = [], []
 
     def tick(self, c, args):
         t0 = time.perf_counter()
@@ -102,6 +102,7 @@ class _Timer:
         self.sections.append([getattr(tm, s) * 1e6 for s in SECTIONS])
         self.status[tel.outcome.name.lower()] += 1
         self.outcomes.append(tel.outcome)
+        self.conservative.append(tel.conservative)
 
     def result(self, select=None) -> dict:
         """Stats of the ticks (`select`: a mask over them, the ticks to report)."""
@@ -117,6 +118,7 @@ class _Timer:
         self.sections += other.sections
         self.pairs += other.pairs
         self.outcomes += other.outcomes
+        self.conservative += other.conservative
         for k, v in other.status.items():
             self.status[k] += v
         return self
@@ -422,7 +424,7 @@ def pairs_scaling(base, ticks: int, seed: int) -> dict:
 def whole_arm(seconds: float, occluded_from_s: float | None = None) -> dict:
     """(f): the whole-arm tick of human_reaches_in, recorded closed loop, replayed per backend.
     `occluded_from_s`: the person's keypoints published as NaN from then on (their tracks go
-    stale: conservative rows, relaxed ticks), and the relaxed ticks reported apart."""
+    stale: conservative rows); the relaxed and the conservative ticks are reported apart."""
     scn = load_scenario("human_reaches_in", seconds)
     if occluded_from_s is not None:
         every = range(scn.controller["human.keypoint_count"])
@@ -440,7 +442,8 @@ def whole_arm(seconds: float, occluded_from_s: float | None = None) -> dict:
         for _ in range(WHOLE_ARM_REPEATS):
             timer.extend(_replay(cfg, calls))
         out[backend] = {"all": timer.result(), "within_d_max": timer.result(np.tile(near, WHOLE_ARM_REPEATS)),
-                        "relaxed": timer.result(np.array(timer.outcomes) == Outcome.RELAXED)}
+                        "relaxed": timer.result(np.array(timer.outcomes) == Outcome.RELAXED),
+                        "conservative": timer.result(np.array(timer.conservative, bool))}
     out["repeats"] = WHOLE_ARM_REPEATS
     return out
 

@@ -8,7 +8,7 @@ recorded inputs of its own code, so that the machine's drift hits both alike.
 REV (and REV2, if given, instead of the work tree) is checked out into a temporary git worktree
 (removed afterwards) and its compiled kernels are built there; the harness (bench_perf) is the
 work tree's for both. Prints p50 / p99 of the tick within d_max (with --occluded-from-s: of the
-relaxed ticks, the person's tracks stale) per round, DAQP and OSQP, and their ratios work tree / REV.
+ticks in conservative mode, the person's tracks stale) per round, DAQP and OSQP, and their ratios work tree / REV.
 """
 from __future__ import annotations
 
@@ -24,14 +24,17 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-# the work tree's harness (bench_perf) for both, each on its own tree's package (PYTHONPATH)
-PROBE = ("import json, sys; sys.path.insert(0, {bench!r}); import bench_perf as b; "
+# the work tree's harness (bench_perf) for both, each on its own tree's package: imported from the
+# tree first (bench_perf puts the work tree on sys.path; the package's submodules follow its __path__)
+PROBE = ("import json, sys; sys.path.insert(0, {tree!r}); import energy_safety_controller as e; "
+         "assert e.__file__.startswith({tree!r}), e.__file__; sys.path.insert(0, {bench!r}); import bench_perf as b; "
+         "assert b.ctl.__file__.startswith({tree!r}), b.ctl.__file__; "
          "r = b.whole_arm({seconds}, occluded_from_s={occluded}); print('RESULT ' + json.dumps(r))")
 
 
 def one_run(tree: Path, seconds: float, occluded_from_s: float | None = None) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree))
-    probe = PROBE.format(bench=str(ROOT / "bench"), seconds=seconds, occluded=occluded_from_s)
+    probe = PROBE.format(tree=str(tree), bench=str(ROOT / "bench"), seconds=seconds, occluded=occluded_from_s)
     out = subprocess.run([sys.executable, "-c", probe], cwd=tree, env=env, capture_output=True, text=True)
     line = next((x for x in out.stdout.splitlines() if x.startswith("RESULT ")), None)
     if out.returncode != 0 or line is None:
@@ -46,15 +49,15 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=3, help="A/B rounds (default 3)")
     ap.add_argument("--whole-arm-s", type=float, default=10.0, help="simulated seconds of human_reaches_in (default 10)")
     ap.add_argument("--occluded-from-s", type=float, metavar="S",
-                    help="the person's keypoints published as NaN from S on (stale tracks, conservative rows): "
-                         "the relaxed ticks are compared instead of those within d_max")
+                    help="the person's keypoints published as NaN from S on (stale tracks): the ticks in "
+                         "conservative mode are compared instead of those within d_max")
     a = ap.parse_args(argv)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # the worktree is removed on SIGTERM too
     if a.rounds < 1 or a.whole_arm_s <= 0:
         ap.error("--rounds must be ≥ 1 and --whole-arm-s > 0")
     if a.occluded_from_s is not None and not 0.0 <= a.occluded_from_s < a.whole_arm_s:
         ap.error(f"--occluded-from-s must be in [0, --whole-arm-s), got {a.occluded_from_s:g}")
-    ticks = "within_d_max" if a.occluded_from_s is None else "relaxed"
+    ticks = "within_d_max" if a.occluded_from_s is None else "conservative"
     sha = subprocess.run(["git", "rev-parse", "--short", a.rev], cwd=ROOT, capture_output=True, text=True)
     if sha.returncode != 0:
         ap.error(f"unknown revision '{a.rev}'")
@@ -86,7 +89,7 @@ def main(argv=None) -> int:
             for tree in trees:
                 subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, capture_output=True)
     b_name = a.against or "the work tree"
-    which = "within d_max" if ticks == "within_d_max" else f"relaxed (the person occluded from {a.occluded_from_s:g} s)"
+    which = "within d_max" if ticks == "within_d_max" else f"in conservative mode (the person occluded from {a.occluded_from_s:g} s)"
     print(f"whole-arm tick {which} [µs], {sha.stdout.strip()} (A) against {b_name} (B), "
           f"{a.rounds} alternating rounds of {a.whole_arm_s:g} s")
     print("| backend | round | A p50 | A p99 | B p50 | B p99 | B/A p99 |")

@@ -230,7 +230,7 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
         traj = trajectory_from_config(controller)
         for j, qj in zip(plant.joints, q_all[0]):
             pb.resetJointState(plant.robot, j, qj, 0.0, physicsClientId=plant.client)
-        p0, _, R0, _, _ = task.measure(q_all[0], np.zeros(len(order)))
+        p0, _, R0 = task.motion()
         traj.start(p0, R0, t_all[0])
         sel = _in_run(t_all, until_s)
         t, q, qd = t_all[sel], q_all[sel], qd_all[sel]
@@ -269,7 +269,7 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
         for i in range(n):
             for j, qj, vj in zip(plant.joints, q[i], qd[i]):
                 pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
-            pe, ve, Re, _, _ = task.measure(q[i], qd[i])
+            pe, ve, Re = task.motion()
             centres, vels = [], []
             for j in range(no):
                 if len(samples[j][0]):

@@ -267,8 +267,12 @@ class PlantProbe:
         self.plant, self.link = plant, link
         self.offset = np.asarray(offset, float)
 
+    def motion(self):
+        """(position, velocity, link rotation) of the point; the plant at the state."""
+        return self.plant.link_point(self.link, self.offset)
+
     def measure(self, q, qd):
-        p, v, R = self.plant.link_point(self.link, self.offset)
+        p, v, R = self.motion()
         J = self.plant.point_jacobian(self.link, q, self.offset)
         M = self.plant.mass_matrix(q)
         return p, v, R, J, M
@@ -277,6 +281,14 @@ class PlantProbe:
 def safety_probes(plant: LWRPlant, controller: Config) -> list[PlantProbe]:
     offsets = np.asarray(controller["safety.control_points_m"], float).reshape(-1, 3)
     return [PlantProbe(plant, f, offsets[i]) for i, f in enumerate(controller["safety.frames"])]
+
+
+def probe_energies(probes: list[PlantProbe], q, qd):
+    """Each probe's measure at (q, q̇) and its ½vᵀΛv [J], one batched Λ for all (the plant at q)."""
+    measured = [probe.measure(q, qd) for probe in probes]
+    if not measured:
+        return measured, np.zeros(0)
+    return measured, cartesian_energy(measured[0][4], np.array([m[3] for m in measured]), qd)
 
 
 def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
@@ -397,23 +409,24 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 [plant.contact_vectors[n].sum(axis=0) for n in plant.unseen]
             log.setdefault("unseen_link_force", np.zeros((steps, len(plant.unseen), len(plant.link_names))))[i] = \
                 [np.linalg.norm(plant.contact_vectors[n], axis=1) for n in plant.unseen]
-        pe, ve, Re, _, _ = task_probe.measure(state.q, state.qd)
+        pe, ve, Re = task_probe.motion()
         log["ee_position"][i], log["ee_velocity"][i] = pe, ve
         centres, vels = zip(*(src.measured(t1, dt) for src in sources)) if sources else ((), ())
         if no:
             log["obstacles"][i] = centres
-        for f, probe in enumerate(probes):
-            p, v, _, J, M = probe.measure(state.q, state.qd)
-            log["cartesian_energy"][i, f] = cartesian_energy(M, J, state.qd)
-            if judge is not None:
-                continue
-            for j in range(no):
-                k = f * no + j
-                d, vn, m_eq, S, S_share, n = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
-                log["distance"][i, k], log["approach_speed"][i, k] = d, vn
-                log["equivalent_mass"][i, k], log["indicator"][i, k], log["robot_share"][i, k] = m_eq, S, S_share
-                log["robot_speed"][i, k], log["robot_speed_before"][i, k], log["normal_allowance_m_s"][i, k] = \
-                    yielding_speeds(v, J, before[1], n, position_margin[k], d + radii[j], log["brake_decay"])
+        measured, log["cartesian_energy"][i] = probe_energies(probes, state.q, state.qd)
+        if judge is None and npairs:
+            pairs = []   # (v, J, n, ρ) per pair, for one batched yielding judge
+            for f, (p, v, _, J, M) in enumerate(measured):
+                for j in range(no):
+                    k = f * no + j
+                    d, vn, m_eq, S, S_share, n = pair_energy(p, v, J, M, centres[j], radii[j], vels[j], signed)
+                    log["distance"][i, k], log["approach_speed"][i, k] = d, vn
+                    log["equivalent_mass"][i, k], log["indicator"][i, k], log["robot_share"][i, k] = m_eq, S, S_share
+                    pairs.append((v, J, n, d + radii[j]))
+            v, J, n, rho = (np.array(x) for x in zip(*pairs))
+            log["robot_speed"][i], log["robot_speed_before"][i], log["normal_allowance_m_s"][i] = yielding_speeds(
+                v, J, before[1], n, np.asarray(position_margin, float), rho, log["brake_decay"])
         if judge is not None:
             ends = [((centres[j], vels[j]), (centres[j], vels[j])) for j in range(no)]
             if human is not None:

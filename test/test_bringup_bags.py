@@ -84,6 +84,10 @@ def test_plot_bag_draws_the_figure(stop_bag, tmp_path):
 
 
 def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path):
+    """colcon build of a copy of the package: the ament_python layout, the console scripts, the
+    compiled kernels in the install space, and `ros2 run`'s command from there. The kernels are
+    built unoptimised (CFLAGS=-O0, gcc's last -O wins; src/arm_model.cpp: 55 s of g++ against 82 s
+    here); what they compute is make install's optimised build's, tested everywhere else."""
     colcon = Path(sys.executable).parent / "colcon"
     if not colcon.exists():
         pytest.skip("colcon not installed (make install brings it)")
@@ -93,7 +97,7 @@ def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path):
                                                   "*.so"))   # the kernels: built by colcon, not copied
     r = subprocess.run([str(colcon), "build", "--base-paths", str(src), "--build-base", str(tmp_path / "build"),
                         "--install-base", str(tmp_path / "install")], cwd=tmp_path, capture_output=True,
-                       text=True, timeout=600)
+                       text=True, timeout=600, env=dict(os.environ, CFLAGS="-O0"))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     prefix = tmp_path / "install" / "energy_safety_controller"
     assert (prefix / "share/ament_index/resource_index/packages/energy_safety_controller").exists()
@@ -332,6 +336,18 @@ def test_a_composed_bringup_runs_the_robot_process_and_leaves_no_temporary_files
     assert not [p.name for p in tmp.iterdir() if p.name.startswith("bringup_")], list(tmp.iterdir())
 
 
+def _affinities(pid: int) -> dict[int, tuple[str, list[int]]] | None:
+    """{pid: (command line, CPUs)} of bringup (`pid`) and what it started, if the loop's process
+    and at least three others are all there; else None."""
+    try:
+        snap = {k: (c, sorted(os.sched_getaffinity(k))) for k, c in _descendants(pid).items()}
+        snap[pid] = ("bringup", sorted(os.sched_getaffinity(pid)))
+    except OSError:            # one of them ended between the listing and the query
+        return None
+    loops = [k for k, (c, _) in snap.items() if "energy_safety_controller.robot_process" in c]
+    return snap if len(loops) == 1 and len(snap) >= 4 else None
+
+
 def _descendants(pid: int) -> dict[int, str]:
     """Every process under `pid` (from /proc), with its command line."""
     children: dict[int, list[int]] = {}
@@ -366,17 +382,15 @@ def test_a_realtime_composed_bringup_keeps_a_cpu_for_the_loop(tmp_path):
                               "--loop-cpu", way], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         seen = {}
         try:
-            deadline = time.monotonic() + 30.0
+            # every process's affinity, sampled while the loop runs, until bringup ends: the last
+            # sample with the loop and the others, well past the loop's start-up (where it pins
+            # itself: seconds on a slow machine)
+            deadline = time.monotonic() + 60.0
             while time.monotonic() < deadline and p.poll() is None:
-                procs = _descendants(p.pid)
-                loop = [k for k, c in procs.items() if "energy_safety_controller.robot_process" in c]
-                if loop:
-                    time.sleep(1.0)     # past the loop's start-up, where it pins itself
-                    procs = _descendants(p.pid)
-                    seen = {k: (c, sorted(os.sched_getaffinity(k))) for k, c in procs.items()}
-                    seen[p.pid] = ("bringup", sorted(os.sched_getaffinity(p.pid)))
-                    break
-                time.sleep(0.1)
+                snap = _affinities(p.pid)
+                if snap is not None:
+                    seen = snap
+                time.sleep(0.2)
             out = p.communicate(timeout=90)[0]
         finally:
             if p.poll() is None:

@@ -213,7 +213,10 @@ def test_malformed_inputs_are_refused_in_the_executor_and_never_reach_the_loop(r
     r = load_run(path)
     assert len(r["t"]) >= 5900 and np.all(np.isfinite(r["q"]))
     err = np.array([s["position_error_m"] for s in r["solver"]], float)
-    assert np.nanmax(err) < 0.01, np.nanmax(err)    # on its reference (1e-5 m in process): no target was tracked
+    # no target was tracked: one far from the path would put the PD's error (unsaturated) over the
+    # saturation, 0.05 m, at once; on its reference it stays under (1e-5 m in process; about 1e-2 m in
+    # real time where periods are missed and braked, on a slow machine)
+    assert np.nanmax(err) < 0.05, np.nanmax(err)
 
 
 @pytest.mark.wall_clock

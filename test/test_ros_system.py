@@ -660,13 +660,14 @@ def test_ros2lite_echoes_topics_and_gets_and_sets_parameters(ros, tmp_path):
         stop(ctrl, sim)
 
 
-def test_parameter_fuzz_every_invalid_request_is_refused_with_a_reason(ros, tmp_path):
-    """600 random SetParametersAtomically requests (wrong types, out of range, cross-field,
+@pytest.mark.parametrize("seed", [7, pytest.param(8, marks=pytest.mark.slow)])
+def test_parameter_fuzz_every_invalid_request_is_refused_with_a_reason(ros, tmp_path, seed):
+    """300 random SetParametersAtomically requests per seed (wrong types, out of range, cross-field,
     read-only, unknown names, switching safety off, mixes): the node answers each as the schema
     says, refusals carry a reason, the running config is what the accepted ones made it (read
     back and seen in telemetry), and the loop keeps running."""
     from energy_safety_controller.params import CONTROLLER, ParameterError, config_from_yaml, runtime_change_refused
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(seed)
     node = Listener({"/controller_node/energy": Float64MultiArray})
     sim, ctrl = _system("stop_before_obstacle", tmp_path)
     model = config_from_yaml(_files("stop_before_obstacle"), CONTROLLER)
@@ -728,7 +729,7 @@ def test_parameter_fuzz_every_invalid_request_is_refused_with_a_reason(ros, tmp_
         assert spin_until(node, lambda: len(energy) > 20, 60.0)
         atomic = node.create_client(SetParametersAtomically, "/controller_node/set_parameters_atomically")
         accepted = refused = 0
-        for _ in range(600):
+        for _ in range(300):
             k = int(rng.integers(1, 4))
             updates = {str(n): value_for(str(n)) for n in rng.choice(names, size=k, replace=False)}
             want = expected(updates)
@@ -742,7 +743,7 @@ def test_parameter_fuzz_every_invalid_request_is_refused_with_a_reason(ros, tmp_
                 model = want
                 accepted += 1
         print(f"fuzz: {accepted} accepted, {refused} refused")
-        assert accepted >= 30 and refused >= 300
+        assert accepted >= 15 and refused >= 150
         get_srv = node.create_client(GetParameters, "/controller_node/get_parameters")
         numeric = ["safety.E_safe_J", "safety.k_N", "safety.d_safe_m", "safety.d_max_m", "task.kp_position"]
         g = _call(node, get_srv, GetParameters.Request(names=numeric))
