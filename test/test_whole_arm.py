@@ -411,7 +411,6 @@ def test_the_compiled_conservative_points_equal_the_reference(seed):
     held_counts = []
     for trial in range(12):
         q = Q0 + rng.normal(size=7) * 0.4
-        qd = rng.normal(size=7)
         robot.predicted_terms(q)
         compiled.predicted_terms(q)
         kp = rng.uniform([-0.7, -0.7, 0.0], [0.7, 0.7, 1.2], size=(11, 3))
