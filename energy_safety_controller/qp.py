@@ -309,7 +309,7 @@ class TorqueQP:
         if bad is not None:
             return self._fallback(pb, f"invalid QP data ({bad})", 0, 0, t0)
         f = self.formulation
-        tau, iters, passes, status, checked = self._verified_pass(pb, w, rows)
+        tau, iters, passes, status, checked = self._verified_pass(pb, w, rows, self.signed)
         if tau is not None:
             qdd, joint, energy, torque = checked
             if _meets(pb.joint_lower, pb.joint_upper, joint, energy, torque):
@@ -318,15 +318,15 @@ class TorqueQP:
             status = f"{status}, not verified (joint {joint.max():.2e}, energy {energy.max(initial=0):.2e} J)"
         return self._relaxed(pb, w, rows, status, iters, passes, t0)
 
-    def _verified_pass(self, pb: QPProblem, w: QPWeights, rows: StackedRows):
-        """The QP on `pb`'s bounds and `rows`, and the verification of its τ against them (signed
-        rows, or the formulation's indicator): (τ or None, iterations, passes, status, (q̈, joint,
-        energy, torque excess) or None). Signed with DAQP: one pass, verified in the same call."""
+    def _verified_pass(self, pb: QPProblem, w: QPWeights, rows: StackedRows, signed: bool):
+        """The QP on `pb`'s bounds and `rows`, and the verification of its τ against them (`signed`:
+        the signed rows, else the unsigned indicator's): (τ or None, iterations, passes, status,
+        (q̈, joint, energy, torque excess) or None). Signed with DAQP: one pass, verified in the same call."""
         f = self.formulation
-        if self.signed and f.backend == "daqp":
+        if self.signed and f.backend == "daqp":    # its verification is the signed one
             return self.kernels.daqp_signed(f, pb, w, rows)
         tau, iters, passes, status = f.solve(pb, w, rows)
-        return tau, iters, passes, status, None if tau is None else self.kernels.verify(pb, tau, self.dt, self.signed, rows)
+        return tau, iters, passes, status, None if tau is None else self.kernels.verify(pb, tau, self.dt, signed, rows)
 
     def _relaxed(self, pb: QPProblem, w: QPWeights, rows: StackedRows, status, iters, passes, t0) -> QPResult:
         """The rows conflict: each relaxed by its least violation, level by level (relaxation.py),
@@ -346,13 +346,13 @@ class TorqueQP:
         relaxed_rows = rows.replace(E=E)
         relaxed_pb = dataclasses.replace(pb, joint_lower=rel.joint_lower, joint_upper=rel.joint_upper)
         how = rel.describe()
-        tau, it, p2, st2, checked = self._verified_pass(relaxed_pb, w, relaxed_rows)
+        tau, it, p2, st2, checked = self._verified_pass(relaxed_pb, w, relaxed_rows, True)   # relaxed rows: signed
         iters, passes = iters + it, passes + p2
         slack_point = np.clip(rel.u * pb.torque_limit, -pb.torque_limit, pb.torque_limit)
         for k, candidate in enumerate((tau, slack_point)):
             if candidate is None:
                 continue
-            if k or not self.signed:   # the relaxed rows are signed: a pass on another indicator is checked on them
+            if k:
                 checked = self.kernels.verify(relaxed_pb, candidate, self.dt, True, relaxed_rows)
             _, jr, er, tr = checked
             if _meets(rel.joint_lower, rel.joint_upper, jr, er, tr):
