@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import coal
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -339,6 +341,26 @@ class PairQueries:
 
 _SIZES = {"Cylinder": lambda g: (g.radius, g.halfLength, 0.0), "Capsule": lambda g: (g.radius, g.halfLength, 0.0),
           "Sphere": lambda g: (g.radius, 0.0, 0.0), "Box": lambda g: tuple(g.halfSide)}
+
+
+_BALLS = {"Cylinder": lambda g: math.hypot(g.radius, g.halfLength), "Capsule": lambda g: g.radius + g.halfLength,
+          "Sphere": lambda g: g.radius, "Box": lambda g: math.sqrt(float(np.dot(g.halfSide, g.halfSide)))}
+
+
+def bounding_radii(shapes) -> np.ndarray:
+    """(K,) radius of a ball about each coal shape's own origin that holds the shape (coal's
+    primitives are centred there); inf for any other shape (no bound)."""
+    return np.array([_BALLS[type(g).__name__](g) if type(g).__name__ in _BALLS else math.inf for g in shapes])
+
+
+def segment_point_distances(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(K, P) distances of points c (K, 3) to segments a → b (P, 3) (b = a: a point)."""
+    ab = b - a
+    L2 = np.vecdot(ab, ab)
+    ca = c[:, None, :] - a[None]
+    s = np.clip(np.vecdot(ca, ab[None]) / np.where(L2 > 0.0, L2, 1.0), 0.0, 1.0)
+    r = ca - s[..., None] * ab[None]
+    return np.sqrt(np.vecdot(r, r))
 
 
 def compiled_numbers(geometry: RobotGeometry, parts: list[ObstaclePart]) -> dict:

@@ -104,7 +104,7 @@ class LWRPlant:
         self._viscous = bool(np.any(self.mismatch.viscous_N_m_s_rad))
         self._bodies: dict[str, int] = {}
         # kept once the masses are final: M(q) of the last q asked, each link's inertial rotation
-        self._mass_cache, self._inertial_frames = None, {}
+        self._mass_cache, self._inertial_frames, self._inertial_stacks = None, {}, {}
         self.steps = 0
         self._tau_cmd = np.zeros(n)
         self._tau = np.zeros(n)
@@ -185,8 +185,12 @@ class LWRPlant:
         bad = [n for n, (x, y) in zip(names, ends) if not all(map(math.isfinite, x + y))]
         if bad:
             raise ValueError(f"segments {bad}: keypoints must be finite")
-        c = self.client
-        for name, ((a0, a1, a2), (b0, b1, b2)) in zip(names, ends):
+        c, placed = self.client, self._segment_ends
+        for name, end in zip(names, ends):
+            if placed.get(name) == end:   # already there (a person standing still): nothing to reset
+                continue
+            placed[name] = end
+            (a0, a1, a2), (b0, b1, b2) = end
             u0, u1, u2 = b0 - a0, b1 - a1, b2 - a2
             n = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
             u0, u1, u2 = (u0 / n, u1 / n, u2 / n) if n > 1e-12 else (0.0, 0.0, 1.0)
@@ -248,7 +252,11 @@ class LWRPlant:
         getLinkState results: the inertial frame's pose (exact) composed with the URDF's inertial
         offset. getLinkState's own worldLinkFrame is float-rounded, ~1e-7 m and rad."""
         R_com = np.array([pb.getMatrixFromQuaternion(st[1]) for st in states]).reshape(-1, 3, 3)
-        p_in, R_in = (np.array(x) for x in zip(*(self._inertial_frame(i) for i in idx)))
+        key = tuple(idx)
+        stack = self._inertial_stacks.get(key)
+        if stack is None:   # (K, 3), (K, 3, 3), fixed once built
+            stack = self._inertial_stacks[key] = tuple(np.array(x) for x in zip(*(self._inertial_frame(i) for i in idx)))
+        p_in, R_in = stack
         R = R_com @ np.swapaxes(R_in, 1, 2)
         return np.array([st[0] for st in states]) - np.matvec(R, p_in), R
 
@@ -332,16 +340,25 @@ class LWRPlant:
     # -- plant-side measurements (independent of the controller's Pinocchio model) -----------------------
     def link_point(self, link: str, offset=(0.0, 0.0, 0.0)):
         """World position, linear velocity and link rotation of a point of a link (offset in the
-        URDF link frame), from PyBullet. getLinkState's velocity is that of the link's centre of
-        mass, so it is carried to the point: v_p = v_com + ω × (p − p_com)."""
-        i = self.link_index[link]
-        st = pb.getLinkState(self.robot, i, computeLinkVelocity=1, computeForwardKinematics=1,
-                             physicsClientId=self.client)
-        (pos,), (R,) = self._urdf_frames([i], [st])
-        com = np.array(st[0])
-        p = pos + R @ np.asarray(offset, float)
-        (wx, wy, wz), (rx, ry, rz) = st[7], p - com       # ω × r written out: np.cross costs 20 µs
-        return p, np.array(st[6]) + np.array([wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx]), R
+        URDF link frame), from PyBullet: `link_points` for one."""
+        (p,), (v,), (R,) = self.link_points([link], np.asarray(offset, float)[None, :])
+        return p, v, R
+
+    def link_points(self, links, offsets):
+        """World positions (K, 3), linear velocities (K, 3) and link rotations (K, 3, 3) of a point
+        of each link (offsets (K, 3) in the URDF link frames), from one getLinkStates call.
+        getLinkState's velocity is that of the link's centre of mass, so it is carried to the
+        point: v_p = v_com + ω × (p − p_com)."""
+        idx = [self.link_index[n] for n in links]
+        states = pb.getLinkStates(self.robot, idx, computeLinkVelocity=1, computeForwardKinematics=1,
+                                  physicsClientId=self.client)
+        pos, R = self._urdf_frames(idx, states)
+        p = pos + np.matvec(R, np.asarray(offsets, float))
+        com, v_com = (np.array([st[k] for st in states]) for k in (0, 6))
+        # ω × r written out on floats: np.cross costs 20–95 µs here, more than the rest
+        w_r = [(wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx)
+               for (wx, wy, wz), (rx, ry, rz) in zip((st[7] for st in states), (p - com).tolist())]
+        return p, v_com + np.array(w_r), R
 
     def mass_matrix(self, q) -> np.ndarray:
         """M(q) from PyBullet; the last one is kept (several plant-side measures per state ask)."""

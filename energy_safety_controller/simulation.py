@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .collision import shifted_linear_jacobians
+from .collision import segment_point_distances, shifted_linear_jacobians
 from .controller import SafetyController, urdf_path
 from .dynamics import cartesian_energy, equivalent_mass_along
 from .failsafe import Outcome, brake_decay
@@ -42,7 +42,7 @@ class ConfiguredObstacle(ObstacleSource):
 
     def __init__(self, cfg: Config):
         self.cfg = cfg
-        self._last = None
+        self._last = self._bracket = None
 
     def true_position(self, t_s):
         return obstacle_position(self.cfg, t_s)
@@ -58,8 +58,10 @@ class ConfiguredObstacle(ObstacleSource):
         """What a bag of this source shows at t_s: its published samples, interpolated
         (obstacle_motion.interpolate_samples, as the replay does)."""
         t0 = latest_sample_time(self.cfg["rate_hz"], t_s)
-        stamps = np.array([t0, t0 + 1.0 / self.cfg["rate_hz"]])
-        return interpolate_samples(stamps, np.array([self.true_position(x) for x in stamps]), t_s)
+        if self._bracket is None or self._bracket[0] != t0:   # the two samples around t_s, kept while they are
+            stamps = np.array([t0, t0 + 1.0 / self.cfg["rate_hz"]])
+            self._bracket = (t0, stamps, np.array([self.true_position(x) for x in stamps]))
+        return interpolate_samples(self._bracket[1], self._bracket[2], t_s)
 
 
 class HumanSource:
@@ -68,24 +70,26 @@ class HumanSource:
 
     def __init__(self, cfg: Config, occlude=None):
         self.cfg, self.person, self.occlude = cfg, ScriptedPerson(cfg), occlude
-        self._last = None
+        self._last = self._truth = None
 
     def true_keypoints(self, t_s: float) -> np.ndarray:
-        return self.person.keypoints(t_s)
+        if self._truth is None or self._truth[0] != t_s:   # the judge's t is the next step's (one kept)
+            self._truth = (t_s, self.person.keypoints(t_s))
+        return self._truth[1]
 
     def sample(self, t_s: float):
         ts = latest_sample_time(self.cfg["keypoint_rate_hz"], t_s)
         if self._last is not None and ts <= self._last:
             return None
         self._last = ts
-        kp = self.true_keypoints(ts)
+        kp = self.true_keypoints(ts).copy()
         if self.occlude is not None:
             kp[list(self.occlude(ts)), :] = np.nan
         return ts, kp
 
     def measured(self, t_s: float):
         """(positions, velocities) of the keypoints the plant-side judge uses: the true motion."""
-        return self.person.keypoints(t_s), self.person.velocities(t_s)
+        return self.true_keypoints(t_s), self.person.velocities(t_s)
 
 
 @dataclass
@@ -171,6 +175,7 @@ def log_contact(log: dict, i: int, c) -> None:
     log["contact_force_hat"][i] = c.force_N
 
 
+PREFILTER_MARGIN_M = 1e-3   # beyond GJK's tolerance (1e-9 m): a part the bound skips is surely beyond d_max
 JUDGE_FIELDS = ("distance", "approach_speed", "equivalent_mass", "reduced_mass", "indicator",
                 "robot_indicator", "robot_share", "robot_speed", "robot_speed_before", "normal_allowance_m_s")
 
@@ -183,7 +188,7 @@ class ArmJudge:
     (safety.links). Pair order: `pair_names` (object k, part j: k · parts + j)."""
 
     def __init__(self, plant: LWRPlant, ctrl: SafetyController, cfg: Config, signed: bool):
-        from .collision import ObstaclePart, PairQueries, RobotGeometry  # noqa: PLC0415
+        from .collision import ObstaclePart, PairQueries, RobotGeometry, bounding_radii  # noqa: PLC0415
         self.plant, self.signed = plant, signed
         self.geometry = RobotGeometry(ctrl.robot.model, urdf_path(cfg))
         self.links = self.geometry.names
@@ -192,6 +197,9 @@ class ArmJudge:
         # every (object, part) pair in one coal pass; PyBullet's own GJK distances are up to
         # ~0.3 mm off the exact cylinders (1.5e-4 J of E_limit at k = 0.44 N)
         self.queries = PairQueries(self.geometry, self.shapes)
+        # a part farther than d_max + PREFILTER_MARGIN_M from every object's bounding ball is not
+        # queried: its pairs are beyond d_max (d = inf), as coal would have found them
+        self._balls = bounding_radii(self.geometry.shapes)
         self.pair_names = [f"{link}/{p.name}" for link in self.links for p in self.parts]
         self.d_max = cfg["safety.d_max_m"]
         self.E_safe = np.array([cfg["safety.E_safe_J"] if p.E_safe_J is None else p.E_safe_J
@@ -230,12 +238,18 @@ class ArmJudge:
             raise ValueError("ArmJudge.measure: the parts' end points must be finite")
         origins, rotations = self.plant.link_poses(self.links)
         placements = [pin.SE3(R, o) * lp for R, o, lp in zip(rotations, origins, self.geometry.link_placements)]
-        d = self.queries.distances_at(placements, self._all_parts, A, B)
+        lower = segment_point_distances(A, B, np.array([P.translation for P in placements])) - \
+            self._balls[:, None] - self._radius[None, :]      # ≤ every (object, part) distance
+        live = self._all_parts[np.any(lower <= self.d_max + PREFILTER_MARGIN_M, axis=0)]
+        if not len(live):
+            return out
+        d = self.queries.distances_at(placements, live, A[live], B[live])
         q = np.asarray(q, float)
-        ks, js = np.nonzero(d <= self.d_max)
+        ks, slots = np.nonzero(d <= self.d_max)
         if not len(ks):
             return out
-        dist = d[ks, js]
+        js = live[slots]
+        dist = d[ks, slots]
         C, on_part, N = self.queries.witnesses(ks, js, dist)
         r = C - origins[ks]
         J6 = {k: self.plant.link_jacobian(self.links[k], q) for k in set(ks.tolist())}   # (6, n) per link origin
@@ -283,12 +297,22 @@ def safety_probes(plant: LWRPlant, controller: Config) -> list[PlantProbe]:
     return [PlantProbe(plant, f, offsets[i]) for i, f in enumerate(controller["safety.frames"])]
 
 
-def probe_energies(probes: list[PlantProbe], q, qd):
-    """Each probe's measure at (q, q̇) and its ½vᵀΛv [J], one batched Λ for all (the plant at q)."""
-    measured = [probe.measure(q, qd) for probe in probes]
-    if not measured:
-        return measured, np.zeros(0)
-    return measured, cartesian_energy(measured[0][4], np.array([m[3] for m in measured]), qd)
+def probe_motions(probes: list[PlantProbe]) -> list:
+    """Each probe's PlantProbe.motion (p, v, R), from one getLinkStates call for all."""
+    if not probes:
+        return []
+    return list(zip(*probes[0].plant.link_points([p.link for p in probes], [p.offset for p in probes])))
+
+
+def probe_energies(probes: list[PlantProbe], q, qd, motions: list):
+    """Each probe's PlantProbe.measure at (q, q̇) (p, v, R, J, M), its motion given (probe_motions),
+    and its ½vᵀΛv [J], one batched Λ for all (the plant at q)."""
+    if not probes:
+        return [], np.zeros(0)
+    plant = probes[0].plant
+    M = plant.mass_matrix(q)
+    J = np.array([plant.point_jacobian(p.link, q, p.offset) for p in probes])
+    return [(*m, j, M) for m, j in zip(motions, J)], cartesian_energy(M, J, qd)
 
 
 def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
@@ -409,12 +433,12 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 [plant.contact_vectors[n].sum(axis=0) for n in plant.unseen]
             log.setdefault("unseen_link_force", np.zeros((steps, len(plant.unseen), len(plant.link_names))))[i] = \
                 [np.linalg.norm(plant.contact_vectors[n], axis=1) for n in plant.unseen]
-        pe, ve, Re = task_probe.motion()
+        (pe, ve, Re), *motions = probe_motions([task_probe, *probes])
         log["ee_position"][i], log["ee_velocity"][i] = pe, ve
         centres, vels = zip(*(src.measured(t1, dt) for src in sources)) if sources else ((), ())
         if no:
             log["obstacles"][i] = centres
-        measured, log["cartesian_energy"][i] = probe_energies(probes, state.q, state.qd)
+        measured, log["cartesian_energy"][i] = probe_energies(probes, state.q, state.qd, motions)
         if judge is None and npairs:
             pairs = []   # (v, J, n, ρ) per pair, for one batched yielding judge
             for f, (p, v, _, J, M) in enumerate(measured):

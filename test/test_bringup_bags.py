@@ -3,6 +3,7 @@ import os
 import shutil
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import numpy as np
@@ -83,11 +84,16 @@ def test_plot_bag_draws_the_figure(stop_bag, tmp_path):
     assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20000
 
 
-def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path):
+@pytest.mark.parametrize("kernels", ["reused", pytest.param("compiled", marks=pytest.mark.slow)])
+def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path, kernels):
     """colcon build of a copy of the package: the ament_python layout, the console scripts, the
-    compiled kernels in the install space, and `ros2 run`'s command from there. The kernels are
-    built unoptimised (CFLAGS=-O0, gcc's last -O wins; src/arm_model.cpp: 55 s of g++ against 82 s
-    here); what they compute is make install's optimised build's, tested everywhere else."""
+    compiled kernels in the install space, and `ros2 run`'s command from there.
+    - compiled (make test-all): colcon's build compiles the kernels, unoptimised (CFLAGS=-O0, gcc's
+      last -O wins; src/arm_model.cpp: 55 s of g++ against 82 s);
+    - reused (make test): make install's kernels are put in colcon's build space newer than their
+      sources, so that setuptools' build_ext finds them up to date (150 s of a 2-core CI run less);
+      colcon then installs them like any it built.
+    What the kernels compute is make install's optimised build's, tested everywhere else."""
     colcon = Path(sys.executable).parent / "colcon"
     if not colcon.exists():
         pytest.skip("colcon not installed (make install brings it)")
@@ -95,6 +101,14 @@ def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path):
     shutil.copytree(ROOT, src / "energy_safety_controller",
                     ignore=shutil.ignore_patterns(".venv", ".git", "results", "*.egg-info", "build", "install", "log",
                                                   "*.so"))   # the kernels: built by colcon, not copied
+    if kernels == "reused":
+        built = sorted((ROOT / "energy_safety_controller").glob("_*.so"))
+        assert [p.name.split(".")[0] for p in built] == ["_arm_model", "_tick_kernels"], built
+        lib = tmp_path / "build/energy_safety_controller/build" / \
+            f"lib.{sysconfig.get_platform()}-{sys.implementation.cache_tag}" / "energy_safety_controller"
+        lib.mkdir(parents=True)
+        for so in built:
+            shutil.copyfile(so, lib / so.name)   # a new mtime: newer than every source
     r = subprocess.run([str(colcon), "build", "--base-paths", str(src), "--build-base", str(tmp_path / "build"),
                         "--install-base", str(tmp_path / "install")], cwd=tmp_path, capture_output=True,
                        text=True, timeout=600, env=dict(os.environ, CFLAGS="-O0"))
@@ -110,7 +124,10 @@ def test_colcon_build_gives_the_layout_ros2_run_needs(tmp_path):
     assert all(os.access(lib / e, os.X_OK) for e in exes)
     # what `ros2 run energy_safety_controller paper_experiments` runs, from the install space
     site = next((prefix / "lib").glob("python3*/site-packages"))
-    assert list(site.glob("energy_safety_controller/_tick_kernels*.so")), "the compiled kernels were not built"
+    installed = sorted(site.glob("energy_safety_controller/_*.so"))
+    assert [p.name.split(".")[0] for p in installed] == ["_arm_model", "_tick_kernels"], "kernels not installed"
+    same = [p.read_bytes() == (ROOT / "energy_safety_controller" / p.name).read_bytes() for p in installed]
+    assert same == [kernels == "reused"] * 2, same   # reused: make install's; compiled: colcon's own -O0 build
     env = dict(os.environ, PYTHONPATH=str(site), AMENT_PREFIX_PATH=str(prefix))
     r = subprocess.run([str(lib / "paper_experiments"), "--help"], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=120)

@@ -325,3 +325,43 @@ def test_the_compiled_pair_pass_equals_near_pairs(seed):
     # the check can fail: a pair too many past d_max, or g off by 0.1 %
     assert not np.allclose(got[6] * 1.001, want[6], rtol=0, atol=1e-12)
     assert len(compiled.arm_pairs(live.tolist(), a, b, dps, float(np.max(got[2])) - 1e-9)[0]) < len(want[0])
+
+
+def test_a_shapes_bounding_ball_never_exceeds_coals_distance(arm):
+    """bounding_radii and segment_point_distances give a lower bound of every (object, part)
+    distance: ‖C_k − segment‖ − r_k − ρ ≤ coal's distance, at random states, for spheres and
+    capsules near and far (the plant-side judge skips a part only on this bound). A ball 1 mm too
+    small shows as a bound above coal's distance."""
+    from energy_safety_controller.collision import bounding_radii, segment_point_distances
+    robot, geom = arm
+    rng = np.random.default_rng(5)
+    balls = bounding_radii(geom.shapes)
+    assert np.all(np.isfinite(balls)) and np.all(balls > 0)
+    tightest, shrunk_above = np.inf, False
+    for _ in range(40):
+        robot.update(random_q(rng, robot), np.zeros(robot.nv))
+        geom.update(robot)
+        centres = geom.centres.copy()
+        capsule = bool(rng.integers(2))
+        part = ObstaclePart("p", float(rng.uniform(0.02, 0.15)), capsule)
+        a = centres[rng.integers(len(centres))] + rng.normal(0, 0.3, 3)
+        b = a + rng.normal(0, 0.3, 3) if capsule else a
+        part.place(a, b if capsule else None)
+        lower = segment_point_distances(a[None], b[None], centres)[:, 0] - balls - part.radius_m
+        for k in range(len(geom)):
+            d = geom.closest(k, part).distance_m
+            assert lower[k] <= d + 1e-9, (geom.names[k], lower[k], d)
+            tightest = min(tightest, d - lower[k])
+            shrunk_above |= lower[k] + 1e-3 > d + 1e-9
+    assert shrunk_above and tightest < 0.05, tightest   # the bound is tight enough to matter
+
+
+def test_segment_point_distances_against_a_dense_search():
+    from energy_safety_controller.collision import segment_point_distances
+    rng = np.random.default_rng(6)
+    a, b, c = rng.normal(size=(5, 3)), rng.normal(size=(5, 3)), rng.normal(size=(4, 3))
+    b[0] = a[0]                                    # a point
+    s = np.linspace(0.0, 1.0, 20001)
+    dense = np.array([[np.min(np.linalg.norm(a[j] + s[:, None] * (b[j] - a[j]) - ck, axis=1)) for j in range(5)]
+                      for ck in c])
+    np.testing.assert_allclose(segment_point_distances(a, b, c), dense, atol=1e-7)

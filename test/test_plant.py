@@ -193,3 +193,60 @@ def test_contacts_per_body_and_link_are_pybullets_own_per_pair_queries(robot, pl
                 assert np.array_equal(plant.contact_vectors[name], vec)
             touched |= {(name, int(i)) for i in np.flatnonzero(per_link)}
     assert {n for n, _ in touched} == {"ball", "hand", "forearm"} and len(touched) >= 4, touched
+
+
+def test_link_points_in_any_order_are_each_links_own(robot, rng):
+    """link_points (one getLinkStates call, inertial frames kept per link list) gives each link's
+    point as a call for that link alone does, in any order and with a repeated link."""
+    plant = LWRPlant(URDF, robot.joint_names, 1e-3, np.zeros(7))
+    try:
+        links = [f"lwr_link_{i}" for i in range(1, 8)] + ["lwr_ee"]
+        for _ in range(5):
+            q = rng.uniform(robot.position_lower, robot.position_upper)
+            qd = rng.uniform(-1, 1, 7) * robot.velocity_limit
+            for j, x, v in zip(plant.joints, q, qd):
+                pb.resetJointState(plant.robot, j, x, v, physicsClientId=plant.client)
+            order = [links[i] for i in rng.permutation(len(links))] + [links[2]]
+            offsets = rng.uniform(-0.1, 0.1, (len(order), 3))
+            P, V, R = plant.link_points(order, offsets)
+            for i, (link, off) in enumerate(zip(order, offsets)):
+                (p,), (v,), (Ri,) = plant.link_points([link], off[None])
+                assert np.array_equal(P[i], p) and np.array_equal(V[i], v) and np.array_equal(R[i], Ri), link
+                robot.update(q, qd)
+                k = robot.frame_kinematics(robot.frame_id(link), off)
+                assert np.allclose(p, k.position, atol=1e-12) and np.allclose(v, k.jacobian[:3] @ qd, atol=1e-12)
+    finally:
+        plant.close()
+
+
+def test_a_segment_left_where_it_is_is_not_reset_and_moved_ones_follow(plant):
+    """move_segments skips a capsule whose ends have not changed (a person standing still), and
+    every other one still lands on its new keypoints, also when moved back to earlier ones."""
+    rng = np.random.default_rng(12)
+    names = [f"s{i}" for i in range(4)]
+    for n in names:
+        plant.add_segment(n, 0.05, 0.3)
+    a = rng.normal(0, 0.5, (4, 3))
+    b = a + rng.normal(0, 0.3, (4, 3))
+    resets = []
+    real_reset = pb.resetBasePositionAndOrientation
+
+    def counting(body, *args, **kw):
+        resets.append(body)
+        return real_reset(body, *args, **kw)
+
+    pb.resetBasePositionAndOrientation = counting
+    try:
+        plant.move_segments(names, a, b)
+        assert len(resets) == 4
+        moved = b.copy()
+        moved[1] += 0.1
+        plant.move_segments(names, a, moved)             # only s1 changed
+        assert resets[4:] == [plant.segments["s1"]]
+        plant.move_segments(names, a, b)                 # s1 back where it was
+        assert resets[5:] == [plant.segments["s1"]]
+    finally:
+        pb.resetBasePositionAndOrientation = real_reset
+    for i, n in enumerate(names):
+        p, _ = pb.getBasePositionAndOrientation(plant.segments[n], physicsClientId=plant.client)
+        np.testing.assert_allclose(p, 0.5 * (a[i] + b[i]), atol=1e-12)
