@@ -91,7 +91,7 @@ def _runs_text(runs: list[dict], how: str = "make bench-setup") -> str:
         dates = sorted({r["machine"]["date"][:10] for r in ok})
         m = ok[-1]["machine"]
         parts.append(f"{span} ({len(ok)} passing run{'s' if len(ok) > 1 else ''}, {', '.join(dates)}, "
-                     f"{m['cpu']}, {m['cores']} cores; latest: commit {ok[-1]['commit']})")
+                     f"{m['cpu']}, {m['cores']} cores; latest: {_duration(ok[-1]['wall_s'])}, commit {ok[-1]['commit']})")
     last = runs[-1]
     if last["exit_code"] != 0:
         parts.append(f"the latest run (commit {last['commit']}, {last['machine']['date']}) **failed** "

@@ -26,6 +26,6 @@ def test_the_set_up_times_count_passing_runs_and_say_when_the_latest_failed():
                                     "machine": m})
     assert setup_timing._runs_text([]) == "not measured yet (`make bench-setup`)"
     text = setup_timing._runs_text([run(800.4, 0, "a1"), run(700.0, 0, "b2"), run(100.0, 2, "c3")])
-    assert text.startswith("11 min 40 s to 13 min 20 s (2 passing runs, 2026-12-24, AMD EPYC, 2 cores; latest: commit b2)")
+    assert text.startswith("11 min 40 s to 13 min 20 s (2 passing runs, 2026-12-24, AMD EPYC, 2 cores; latest: 11 min 40 s, commit b2)")
     assert "the latest run (commit c3, 2026-12-24 03:00 UTC) **failed** (exit 2)" in text
     assert "failed" not in setup_timing._runs_text([run(100.0, 2, "c3"), run(65.0, 0, "d4")])

@@ -126,17 +126,22 @@ def test_a_links_jacobians_shifted_to_a_point_are_that_points_jacobian(robot, rn
         plant.close()
 
 
+def random_segments(plant, n: int, seed: int):
+    """n capsules s0 … on the plant, and random keypoint pairs (a, b) for them."""
+    rng = np.random.default_rng(seed)
+    names = [f"s{i}" for i in range(n)]
+    for name in names:
+        plant.add_segment(name, 0.05, 0.3)
+    a = rng.normal(0, 0.5, (n, 3))
+    return names, a, a + rng.normal(0, 0.3, (n, 3))
+
+
 def test_segments_moved_in_one_pass_sit_on_their_keypoints(plant):
     """move_segments: each capsule's centre at the middle of a–b and its axis (z) along b − a,
     read back from PyBullet (1e-9); the pose of the axis-angle one segment at a time
     (pb.getQuaternionFromAxisAngle, in single precision: 1e-7); straight up, straight down, a = b, and a non-finite end
     refused with the segment's name."""
-    rng = np.random.default_rng(11)
-    names = [f"s{i}" for i in range(12)]
-    for n in names:
-        plant.add_segment(n, 0.05, 0.3)
-    a = rng.normal(0, 0.5, (12, 3))
-    b = a + rng.normal(0, 0.3, (12, 3))
+    names, a, b = random_segments(plant, 12, 11)
     b[0] = a[0]                                   # a = b: stays upright
     b[1] = a[1] + [0, 0, 0.2]                     # along +z
     b[2] = a[2] - [0, 0, 0.2]                     # along −z
@@ -222,12 +227,7 @@ def test_link_points_in_any_order_are_each_links_own(robot, rng):
 def test_a_segment_left_where_it_is_is_not_reset_and_moved_ones_follow(plant):
     """move_segments skips a capsule whose ends have not changed (a person standing still), and
     every other one still lands on its new keypoints, also when moved back to earlier ones."""
-    rng = np.random.default_rng(12)
-    names = [f"s{i}" for i in range(4)]
-    for n in names:
-        plant.add_segment(n, 0.05, 0.3)
-    a = rng.normal(0, 0.5, (4, 3))
-    b = a + rng.normal(0, 0.3, (4, 3))
+    names, a, b = random_segments(plant, 4, 12)
     resets = []
     real_reset = pb.resetBasePositionAndOrientation
 
