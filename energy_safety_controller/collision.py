@@ -6,11 +6,10 @@ the link to the part, signed distance, and the point Jacobian at the link's witn
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import coal
-import math
-
 import numpy as np
 import pinocchio as pin
 

@@ -103,7 +103,7 @@ class LWRPlant:
         self._apply_mismatch()
         self._viscous = bool(np.any(self.mismatch.viscous_N_m_s_rad))
         self._bodies: dict[str, int] = {}
-        # kept once the masses are final: M(q) of the last q asked, each link's inertial rotation
+        # kept once the masses are final: M(q) of the last q asked, each link's inertial frame (and stacked per link list)
         self._mass_cache, self._inertial_frames, self._inertial_stacks = None, {}, {}
         self.steps = 0
         self._tau_cmd = np.zeros(n)

@@ -285,8 +285,9 @@ class PlantProbe:
         """(position, velocity, link rotation) of the point; the plant at the state."""
         return self.plant.link_point(self.link, self.offset)
 
-    def measure(self, q, qd):
-        p, v, R = self.motion()
+    def measure(self, q, qd, motion=None):
+        """(p, v, R, J, M) at (q, q̇); `motion`: this state's (p, v, R), if already read."""
+        p, v, R = self.motion() if motion is None else motion
         J = self.plant.point_jacobian(self.link, q, self.offset)
         M = self.plant.mass_matrix(q)
         return p, v, R, J, M
@@ -307,12 +308,10 @@ def probe_motions(probes: list[PlantProbe]) -> list:
 def probe_energies(probes: list[PlantProbe], q, qd, motions: list):
     """Each probe's PlantProbe.measure at (q, q̇) (p, v, R, J, M), its motion given (probe_motions),
     and its ½vᵀΛv [J], one batched Λ for all (the plant at q)."""
-    if not probes:
-        return [], np.zeros(0)
-    plant = probes[0].plant
-    M = plant.mass_matrix(q)
-    J = np.array([plant.point_jacobian(p.link, q, p.offset) for p in probes])
-    return [(*m, j, M) for m, j in zip(motions, J)], cartesian_energy(M, J, qd)
+    measured = [probe.measure(q, qd, m) for probe, m in zip(probes, motions)]
+    if not measured:
+        return measured, np.zeros(0)
+    return measured, cartesian_energy(measured[0][4], np.array([m[3] for m in measured]), qd)
 
 
 def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
