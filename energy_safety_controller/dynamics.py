@@ -248,10 +248,20 @@ def equivalent_mass_along(M: np.ndarray, g: np.ndarray):
 def cartesian_inertia_sqrt(M: np.ndarray, J_linear: np.ndarray) -> np.ndarray:
     """Λ^½ with Λ = (J M⁻¹ Jᵀ)⁻¹, the point's Cartesian inertia [√kg]; singular directions capped.
     J_linear (3, n): (3, 3); (K, 3, n), K points: (K, 3, 3), one factorisation of M for all."""
+    return inertia_sqrt(cartesian_mobility(M, J_linear))
+
+
+def cartesian_mobility(M: np.ndarray, J_linear: np.ndarray) -> np.ndarray:
+    """Λ⁻¹ = J M⁻¹ Jᵀ, symmetrised [1/kg]: (3, 3), or (K, 3, 3) for K points, one factorisation of M."""
     J = np.asarray(J_linear, float)
     X = solve_spd(M, J.reshape(-1, J.shape[-1]).T).T.reshape(J.shape)   # rows of (M⁻¹Jᵀ)ᵀ
     K = J @ np.swapaxes(X, -1, -2)
-    k, U = np.linalg.eigh(0.5 * (K + np.swapaxes(K, -1, -2)))
+    return 0.5 * (K + np.swapaxes(K, -1, -2))
+
+
+def inertia_sqrt(mobility: np.ndarray) -> np.ndarray:
+    """Λ^½ from Λ⁻¹ (cartesian_mobility), directions below 1/MAX_MASS_KG capped: any stack (…, 3, 3)."""
+    k, U = np.linalg.eigh(mobility)
     return (U / np.sqrt(np.maximum(k, 1.0 / MAX_MASS_KG))[..., None, :]) @ np.swapaxes(U, -1, -2)
 
 
@@ -259,5 +269,11 @@ def cartesian_energy(M: np.ndarray, J_linear: np.ndarray, qd: np.ndarray):
     """½ vᵀΛv: the point's kinetic energy toward the worst direction, max over n of ½ m_eq(n)(nᵀv)² [J].
     J_linear (3, n): a float; (K, 3, n): one per point (K,)."""
     J = np.asarray(J_linear, float)
-    w = np.matvec(cartesian_inertia_sqrt(M, J), J @ qd)
-    return 0.5 * float(w @ w) if J.ndim == 2 else 0.5 * np.vecdot(w, w)
+    return worst_direction_energy(cartesian_mobility(M, J), J @ qd)
+
+
+def worst_direction_energy(mobility: np.ndarray, v: np.ndarray):
+    """½ vᵀΛv from Λ⁻¹ and the point's velocity v [J]: (3, 3) and (3,): a float; stacks (…, 3, 3)
+    and (…, 3): an array (a run's every state at once)."""
+    w = np.matvec(inertia_sqrt(mobility), v)
+    return 0.5 * float(w @ w) if np.ndim(v) == 1 else 0.5 * np.vecdot(w, w)

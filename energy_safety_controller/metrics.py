@@ -58,7 +58,12 @@ def yielding_speeds(point_velocity, J_lin, qd_before, n, position_margin_m, cent
     quantities at the state after a step: its own approach speed nᵀv', the one the brake law
     carries into this state, nᵀJ(q')q̇_before, and normal_allowance. One point (J_lin (3, n):
     floats) or P of them (J_lin (P, 3, n), vectors (P, 3): arrays)."""
-    carried = J_lin @ qd_before
+    return approach_speeds(point_velocity, J_lin @ qd_before, n, position_margin_m, centre_distance_m, brake_decay)
+
+
+def approach_speeds(point_velocity, carried, n, position_margin_m, centre_distance_m, brake_decay: float):
+    """yielding_speeds with the carried velocity J(q')q̇_before given: one point ((3,) vectors:
+    floats) or any number of them ((P, 3): arrays; a run's every pair and state in one call)."""
     speeds = np.vecdot(n, point_velocity), np.vecdot(n, carried)
     if np.ndim(point_velocity) == 1:
         speeds = tuple(map(float, speeds))

@@ -54,9 +54,13 @@ def interpolate_samples(stamps: np.ndarray, positions: np.ndarray, t_s):
     in-process measurement and the bag replay both use, so that both see the same obstacle.
     t_s a scalar: (3,) each; an array (T,): (T, 3) each, the same numbers per time."""
     t = np.asarray(t_s, float)
-    if t.ndim == 0:
-        p, v = interpolate_samples(stamps, positions, t[None])
-        return p[0], v[0]
+    if t.ndim == 0:   # the same operations on one time, without the arrays' per-call cost
+        k = int(np.searchsorted(stamps, t, side="right"))
+        lo = max(k - 1, 0)
+        if 0 < k < len(stamps):
+            v = (positions[k] - positions[lo]) / (stamps[k] - stamps[lo])
+            return positions[lo] + v * (t - stamps[lo]), v
+        return positions[lo].copy(), np.zeros(positions.shape[1])
     k = np.searchsorted(stamps, t, side="right")
     lo, hi = np.maximum(k - 1, 0), np.minimum(k, len(stamps) - 1)
     inside = ((k > 0) & (k < len(stamps)))[:, None]

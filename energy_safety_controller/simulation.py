@@ -11,10 +11,10 @@ import pinocchio as pin
 
 from .collision import segment_point_distances, shifted_linear_jacobians
 from .controller import SafetyController, urdf_path
-from .dynamics import cartesian_energy, equivalent_mass_along
+from .dynamics import cartesian_energy, cartesian_mobility, equivalent_mass_along, worst_direction_energy
 from .failsafe import Outcome, brake_decay
 from .human_motion import ScriptedPerson
-from .metrics import pair_energy, rotation_error, yielding_speeds
+from .metrics import approach_speeds, pair_energy, rotation_error, yielding_speeds
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
 from .plant import LWRPlant, Mismatch
@@ -305,13 +305,15 @@ def probe_motions(probes: list[PlantProbe]) -> list:
     return list(zip(*probes[0].plant.link_points([p.link for p in probes], [p.offset for p in probes])))
 
 
-def probe_energies(probes: list[PlantProbe], q, qd, motions: list):
+def probe_mobilities(probes: list[PlantProbe], q, qd, motions: list):
     """Each probe's PlantProbe.measure at (q, q̇) (p, v, R, J, M), its motion given (probe_motions),
-    and its ½vᵀΛv [J], one batched Λ for all (the plant at q)."""
+    and what its ½vᵀΛv needs: Λ⁻¹ (K, 3, 3), one factorisation of M for all, and J q̇ (K, 3)
+    (dynamics.worst_direction_energy turns a run's of them into energies at once). The plant at q."""
     measured = [probe.measure(q, qd, m) for probe, m in zip(probes, motions)]
     if not measured:
-        return measured, np.zeros(0)
-    return measured, cartesian_energy(measured[0][4], np.array([m[3] for m in measured]), qd)
+        return measured, np.zeros((0, 3, 3)), np.zeros((0, 3))
+    J = np.array([m[3] for m in measured])
+    return measured, cartesian_mobility(measured[0][4], J), J @ np.asarray(qd, float)
 
 
 def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
@@ -373,10 +375,14 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                    robot_speed_before=np.zeros((steps, npairs)), normal_allowance_m_s=np.zeros((steps, npairs)))
         position_margin = np.zeros(npairs)
         log["brake_decay"] = brake_decay(scn.controller["brake.gain_1_s"], dt)
+        # per state and pair, what approach_speeds judges: v', J q̇_before, n, δp, ρ (one call after the run)
+        approach = {k: np.zeros((steps, npairs, 3)) for k in ("v", "carried", "n")}
+        approach.update(margin=np.zeros((steps, npairs)), rho=np.zeros((steps, npairs)))
     if human is not None:
         log["keypoints"] = np.zeros((steps, len(ctrl.keypoints), 3))
     log["pair_names"] = np.array(pair_names)
     log["body_names"] = np.array(list(plant.bodies()))
+    probe_mobility, probe_velocity = np.zeros((steps, len(probes), 3, 3)), np.zeros((steps, len(probes), 3))
     tick_us = np.zeros(steps)
     statuses = []
     targets = sorted(scn.targets, key=lambda x: x[0])
@@ -437,7 +443,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
         centres, vels = zip(*(src.measured(t1, dt) for src in sources)) if sources else ((), ())
         if no:
             log["obstacles"][i] = centres
-        measured, log["cartesian_energy"][i] = probe_energies(probes, state.q, state.qd, motions)
+        measured, probe_mobility[i], probe_velocity[i] = probe_mobilities(probes, state.q, state.qd, motions)
         if judge is None and npairs:
             pairs = []   # (v, J, n, ρ) per pair, for one batched yielding judge
             for f, (p, v, _, J, M) in enumerate(measured):
@@ -448,8 +454,8 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                     log["equivalent_mass"][i, k], log["indicator"][i, k], log["robot_share"][i, k] = m_eq, S, S_share
                     pairs.append((v, J, n, d + radii[j]))
             v, J, n, rho = (np.array(x) for x in zip(*pairs))
-            log["robot_speed"][i], log["robot_speed_before"][i], log["normal_allowance_m_s"][i] = yielding_speeds(
-                v, J, before[1], n, np.asarray(position_margin, float), rho, log["brake_decay"])
+            approach["v"][i], approach["carried"][i], approach["n"][i] = v, J @ before[1], n
+            approach["margin"][i], approach["rho"][i] = position_margin, rho
         if judge is not None:
             ends = [((centres[j], vels[j]), (centres[j], vels[j])) for j in range(no)]
             if human is not None:
@@ -483,6 +489,13 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                   f"S={np.nanmax(log['indicator'][i], initial=-np.inf):+.4f} J  "
                   f"e_p={log['position_error'][i] * 1e3:.2f} mm", file=sys.stderr, flush=True)
     plant.close()
+    if probes:   # ½vᵀΛv of every probe and state
+        log["cartesian_energy"] = worst_direction_energy(probe_mobility, probe_velocity)
+    if judge is None and npairs:
+        flat = [approach[k].reshape(-1, 3) for k in ("v", "carried", "n")]
+        for key, x in zip(("robot_speed", "robot_speed_before", "normal_allowance_m_s"), approach_speeds(
+                flat[0], flat[1], flat[2], approach["margin"].ravel(), approach["rho"].ravel(), log["brake_decay"])):
+            log[key] = x.reshape(steps, npairs)
     counts = {o.name.lower(): int(np.sum(log["outcome"] == int(o))) for o in Outcome}
     return {"log": log, "tick_us": tick_us, "ticks_by_status": counts, "statuses": statuses,
             "unsolved": counts["fallback"], "rejected_samples": rejected,

@@ -31,6 +31,10 @@ def test_interpolation_at_many_times_is_the_same_numbers_as_at_each():
     for t, p, v in zip(ts, P, V):
         p1, v1 = interpolate_samples(st, ps, float(t))
         assert np.array_equal(p, p1) and np.array_equal(v, v1), t
+    before = ps.copy()
+    held, still = interpolate_samples(st, ps, st[-1] + 1.0)
+    held += 1.0                             # a copy: the samples are not changed through it
+    assert np.array_equal(ps, before) and not np.any(still)
 
 
 def test_the_replay_of_a_moving_obstacle_run_agrees_with_the_in_process_log(tmp_path):
@@ -48,13 +52,24 @@ def test_the_replay_of_a_moving_obstacle_run_agrees_with_the_in_process_log(tmp_
                 "tau": np.vstack([np.zeros(nj), log["tau"]]),
                 "tau_cmd": np.vstack([log["tau_cmd"], np.full(nj, np.nan)]),
                 "contact_force": log["contact_force"], "solver": [],
-                "obstacles": [("/obstacle", ts, obstacle_position(cfg, ts)) for ts in stamps]}
+                "obstacles": [("/obstacle", ts, obstacle_position(cfg, ts)) for ts in stamps],
+                "energy_telemetry": [{"t_s": [ts], "pairs": list(log["pair_names"]), "yielding": [0.0],
+                                      "slack_J": [0.0], "position_margin_m": [0.0]} for ts in recorded_ticks(log)]}
     replay = plant_log(recorded, scn.controller, scn.sim)
     assert replay["indicator"].shape == log["indicator"].shape
     moving = np.linalg.norm(np.diff(log["obstacles"][:, 0], axis=0), axis=1) > 0
     assert moving.sum() > 1000                                  # the obstacle really moves
     assert np.max(np.abs(replay["indicator"] - log["indicator"])) <= 1e-4
     assert np.max(np.abs(replay["distance"] - log["distance"])) <= 1e-6
+    # the yielding judge's approach speeds, every state's own (the replay's v after a reset, not the step's)
+    assert np.max(np.abs(replay["robot_speed_before"][1:] - log["robot_speed_before"][1:])) <= 1e-9
+    assert np.max(np.abs(replay["robot_speed"][1:] - log["robot_speed"][1:])) <= 1e-6
+    assert np.max(np.abs(np.diff(log["robot_speed_before"][:, 0]))) > 1e-6      # a step's shift would show
+
+
+def recorded_ticks(log):
+    """The stamps of the ticks that led to each logged state (the state before)."""
+    return np.concatenate([[0.0], log["t"][:-1]])
 
 
 def test_a_state_after_a_held_or_braked_step_is_not_judged_as_the_ticks_result():

@@ -151,3 +151,23 @@ def test_the_compiled_model_refuses_bad_sizes_frames_joints_and_stale_reads(comp
         ArmModel(**numbers)
     with pytest.raises(RuntimeError, match="keeps no Pinocchio Python data"):
         compiled.data   # noqa: B018 - the read is the test
+
+
+def test_a_runs_cartesian_energies_at_once_equal_each_states_own_to_the_bit(robot, rng):
+    """½vᵀΛv of T states × K points in one worst_direction_energy call (the harness, after a run)
+    equals cartesian_energy state by state, and is the largest ½ m_eq(n)(nᵀv)² over directions."""
+    from energy_safety_controller.dynamics import cartesian_energy, cartesian_mobility, worst_direction_energy
+    frames = ["lwr_ee", "lwr_link_4", "lwr_link_6"]
+    mob, vel, each = [], [], []
+    for _ in range(20):
+        q, qd = random_state(robot, rng)
+        M = robot.predicted_terms(q)
+        J = np.array([robot.point_jacobian(robot.frame_id(f))[1] for f in frames])
+        mob.append(cartesian_mobility(M, J))
+        vel.append(J @ qd)
+        each.append(cartesian_energy(M, J, qd))
+        for k in range(len(frames)):     # no direction carries more than ½vᵀΛv
+            for u in rng.normal(size=(50, 3)):
+                u /= np.linalg.norm(u)
+                assert 0.5 * equivalent_mass(M, J[k], u) * float(u @ vel[-1][k]) ** 2 <= each[-1][k] * (1 + 1e-9)
+    assert np.array_equal(worst_direction_energy(np.array(mob), np.array(vel)), np.array(each))

@@ -58,3 +58,21 @@ def test_a_yielding_row_held_along_the_tracks_normal_stays_within_the_allowance_
         assert speed - max(0.0, decay * before) <= allowance + 1e-15
         switched += (n_seen @ v > 0) != (n @ v > 0)
     assert switched > 50
+
+
+def test_a_runs_approach_speeds_at_once_equal_each_points_own_to_the_bit():
+    """The harness and the replay judge a run's every (state, pair) in one approach_speeds call:
+    the same bits as yielding_speeds point by point, margins zero, small, near ρ and beyond it."""
+    from energy_safety_controller.metrics import approach_speeds, yielding_speeds
+    rng = np.random.default_rng(11)
+    P = 400
+    v, n = rng.normal(size=(P, 3)), rng.normal(size=(P, 3))
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    J, qd = rng.normal(size=(P, 3, 7)), rng.normal(size=(P, 7))
+    rho = rng.uniform(0.05, 1.0, P)
+    margin = np.choose(rng.integers(4, size=P), [np.zeros(P), rng.uniform(0, 0.01, P), 0.99 * rho, 2 * rho])
+    carried = np.array([J[i] @ qd[i] for i in range(P)])
+    batch = approach_speeds(v, carried, n, margin, rho, 0.95)
+    for i in range(P):
+        one = yielding_speeds(v[i], J[i], qd[i], n[i], margin[i], rho[i], 0.95)
+        assert [x[i] for x in batch] == list(one), i

@@ -30,3 +30,4 @@ def test_oscillate_is_a_triangle_wave_between_the_points():
         assert obstacle_position(c, t)[0] == pytest.approx(x)
     xs = [obstacle_position(c, t)[0] for t in np.linspace(0, 8, 801)]
     assert np.max(np.abs(np.diff(xs))) <= 0.5 * 0.01 + 1e-12     # never faster than speed_m_s
+

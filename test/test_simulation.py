@@ -76,3 +76,32 @@ def test_the_judges_bounding_balls_skip_only_parts_beyond_d_max():
         assert compared == 30 and near >= 10 and bitten >= 1, (near, bitten)
     finally:
         plant.close()
+
+
+def test_a_runs_energies_and_approach_speeds_are_each_states_own():
+    """simulation.run turns ½vᵀΛv and the yielding speeds into figures after the loop, every state
+    at once: each state's equal those measured afresh in a replica at that state (PyBullet's J and
+    M at q_i, q̇_i and q̇_(i−1), n toward the logged centre of the moving obstacle), none a step off."""
+    from pathlib import Path
+
+    from energy_safety_controller.dynamics import worst_direction_energy
+    from energy_safety_controller.simulation import probe_mobilities, probe_motions, run, safety_probes
+    scn = load_scenario("nearby_constrained", 0.6, extra_files=[Path(__file__).parent / "moving_obstacle.yaml"])
+    log = run(scn, progress=False)["log"]
+    plant = make_plant(scn.sim, scn.controller)
+    try:
+        probes = safety_probes(plant, scn.controller)
+        for i in (1, 57, 211, 432, 599):
+            q, qd = log["q"][i], log["qd"][i]
+            for j, x, v in zip(plant.joints, q, qd):
+                pb.resetJointState(plant.robot, j, x, v, physicsClientId=plant.client)
+            measured, mobility, velocity = probe_mobilities(probes, q, qd, probe_motions(probes))
+            assert np.allclose(log["cartesian_energy"][i], worst_direction_energy(mobility, velocity), rtol=1e-12, atol=0)
+            p, _, _, J, _ = measured[0]
+            n = (log["obstacles"][i, 0] - p) / np.linalg.norm(log["obstacles"][i, 0] - p)
+            assert abs(log["robot_speed_before"][i, 0] - n @ (J @ log["qd"][i - 1])) <= 1e-12
+            assert abs(log["robot_speed"][i, 0] - n @ (J @ qd)) <= 1e-9       # v after a reset, not the step's
+        step = np.abs(np.diff(log["cartesian_energy"][:, 0])) / log["cartesian_energy"][1:, 0]
+        assert np.min(step[50:]) > 1e-9             # a step's shift would show
+    finally:
+        plant.close()
