@@ -35,15 +35,30 @@ def stop(*procs, timeout=10.0):
 
 
 def spin_until(node, predicate, timeout, step=0.05):
-    """Spin (draining every ready callback, so that 1 kHz topics keep up) until predicate() holds."""
+    """Spin until predicate() holds: each wake-up runs every callback already ready (so that 1 kHz
+    topics keep up), stopping at the first empty wait, then waits again for up to `step` s. (It
+    used to poll 300 empty waits per wake-up: 0.15 s of a core each time, against the nodes under test.)"""
+    from rclpy.executors import ShutdownException, TimeoutException
+    executor = rclpy.get_global_executor()
+    added = node not in executor.get_nodes() and executor.add_node(node) is not False
     t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        rclpy.spin_once(node, timeout_sec=step)
-        for _ in range(300):
-            rclpy.spin_once(node, timeout_sec=0.0)
-        if predicate():
-            return True
-    return False
+    try:
+        while time.monotonic() - t0 < timeout:
+            executor.spin_once(timeout_sec=step)
+            for _ in range(300):
+                try:
+                    handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+                except (TimeoutException, ShutdownException):
+                    break
+                handler()
+                if handler.exception() is not None:
+                    raise handler.exception()
+            if predicate():
+                return True
+        return False
+    finally:
+        if added:
+            executor.remove_node(node)
 
 
 class Listener(Node):

@@ -727,6 +727,10 @@ def test_parameter_fuzz_every_invalid_request_is_refused_with_a_reason(ros, tmp_
     try:
         energy = node.msgs["/controller_node/energy"]
         assert spin_until(node, lambda: len(energy) > 20, 60.0)
+        # the requests through a node of their own: spinning the listener took every tick's message
+        # between answers (90 000 callbacks, most of the test's time)
+        node.destroy_node()
+        node = rclpy.create_node("fuzz_caller")
         atomic = node.create_client(SetParametersAtomically, "/controller_node/set_parameters_atomically")
         accepted = refused = 0
         for _ in range(300):
@@ -748,8 +752,10 @@ def test_parameter_fuzz_every_invalid_request_is_refused_with_a_reason(ros, tmp_
         numeric = ["safety.E_safe_J", "safety.k_N", "safety.d_safe_m", "safety.d_max_m", "task.kp_position"]
         g = _call(node, get_srv, GetParameters.Request(names=numeric))
         assert [v.double_value for v in g.values] == [model[n] for n in numeric]
-        n0 = len(energy)
-        assert spin_until(node, lambda: len(energy) > n0 + 50, 30.0)     # the loop kept running
+        node.destroy_node()
+        node = Listener({"/controller_node/energy": Float64MultiArray})   # a new subscription: ticks after the last change
+        energy = node.msgs["/controller_node/energy"]
+        assert spin_until(node, lambda: len(energy) > 50, 30.0)     # the loop kept running
         lim = EnergyLimitParams(*(model[n] for n in numeric[:4]))
         assert _energy_limit(energy[-1]) == pytest.approx(energy_limit(_field(energy[-1], "distance_m"), lim), abs=1e-12)
         assert sim.poll() is None and ctrl.poll() is None
