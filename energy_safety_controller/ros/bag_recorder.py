@@ -3,7 +3,9 @@
 Each connection carries its message definition (from the Jazzy typestore) and the publishers'
 offered QoS profiles, so `ros2 bag info/play` on a full install reads the bag. Topics that appear
 later are picked up by a 0.2 s discovery poll. On SIGINT/SIGTERM what DDS has already delivered is
-written before the bag is closed.
+written before the bag is closed. It pauses 2 ms between callbacks, and each callback writes what
+else its topic has queued: one wait set serves many messages (waking for each one cost 6 ms of CPU
+per lockstep step, three quarters of it in building wait sets).
 """
 from __future__ import annotations
 
@@ -27,6 +29,10 @@ import importlib
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 DRAIN_IDLE_S = 0.3   # stop: drain until a wait this long finds nothing ...
 DRAIN_MAX_S = 5.0    # ... or at most this long
+# between callbacks: messages gather meanwhile (depth 1000 per topic), and each wait set (three
+# quarters of the recorder's CPU when it woke for every message) serves many; a callback takes
+# what else its topic has queued
+BATCH_PAUSE_S = 0.002
 
 
 def get_message(msgtype: str):
@@ -56,6 +62,7 @@ class Recorder(Node):
         self.writer = Writer(output, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         self.connections, self.subscribed, self.pending, self.counts = {}, {}, {}, {}
+        self.subscriptions_by_topic = {}
         self.discovery = self.create_timer(0.2, self._discover)
         self._discover()
 
@@ -80,8 +87,8 @@ class Recorder(Node):
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE)
                 self.subscribed[topic] = msgtype
                 self.pending[topic] = []
-                self.create_subscription(get_message(msgtype), topic,
-                                         lambda data, t=topic: self._receive(t, data), qos, raw=True)
+                self.subscriptions_by_topic[topic] = self.create_subscription(
+                    get_message(msgtype), topic, lambda data, t=topic: self._receive(t, data), qos, raw=True)
             if topic not in self.connections and infos:
                 offered = [to_bag_qos(i.qos_profile) for i in infos]
                 self.connections[topic] = self.writer.add_connection(
@@ -92,11 +99,19 @@ class Recorder(Node):
                 self.get_logger().info(f"recording {topic} [{self.subscribed[topic]}]")
 
     def _receive(self, topic, data: bytes):
-        stamp = self.get_clock().now().nanoseconds
-        if topic in self.connections:
-            self._write(topic, stamp, data)
-        else:  # a message before discovery has shown us its publisher: keep it for the connection
-            self.pending[topic].append((stamp, data))
+        """One message, then what else the topic has queued, in order, without a wait set each."""
+        sub = self.subscriptions_by_topic[topic]
+        for _ in range(1000):
+            stamp = self.get_clock().now().nanoseconds
+            if topic in self.connections:
+                self._write(topic, stamp, data)
+            else:  # a message before discovery has shown us its publisher: keep it for the connection
+                self.pending[topic].append((stamp, data))
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is None:
+                return
+            data = taken[0]
 
     def _write(self, topic, stamp, data: bytes):
         self.writer.write(self.connections[topic], stamp, data)
@@ -144,6 +159,7 @@ def main(argv=None):
         executor.add_node(node)
         while not stopping and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+            time.sleep(BATCH_PAUSE_S)
         drained = node.drain(executor, DRAIN_IDLE_S, DRAIN_MAX_S)
         print(f"bag_recorder: stop requested; {drained} queued messages written", flush=True)
     except ExternalShutdownException:
