@@ -200,6 +200,8 @@ class ArmJudge:
         # a part farther than d_max + PREFILTER_MARGIN_M from every object's bounding ball is not
         # queried: its pairs are beyond d_max (d = inf), as coal would have found them
         self._balls = bounding_radii(self.geometry.shapes)
+        # the SE3 placements (for coal) only when some part is within reach: the bound needs the centres alone
+        self._object_origins = np.array([lp.translation for lp in self.geometry.link_placements])
         self.pair_names = [f"{link}/{p.name}" for link in self.links for p in self.parts]
         self.d_max = cfg["safety.d_max_m"]
         self.E_safe = np.array([cfg["safety.E_safe_J"] if p.E_safe_J is None else p.E_safe_J
@@ -208,6 +210,11 @@ class ArmJudge:
         self._radius = np.array([p.radius_m for p in self.parts], float)
         self._all_parts = np.arange(len(self.parts))
         self.brake_decay = brake_decay(cfg["brake.gain_1_s"], cfg["control_period_s"])
+
+    def object_centres(self, origins, rotations) -> np.ndarray:
+        """World centres (K, 3) of the collision objects (their bounding balls'), from the links'
+        URDF frames (LWRPlant.link_poses)."""
+        return origins + np.einsum("kij,kj->ki", rotations, self._object_origins)
 
     def conservative_energy(self, q, qd, geometry, local_points) -> np.ndarray:
         """½vᵀΛv [J] in the plant at a point fixed on each of the controller's collision objects
@@ -237,12 +244,12 @@ class ArmJudge:
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
             raise ValueError("ArmJudge.measure: the parts' end points must be finite")
         origins, rotations = self.plant.link_poses(self.links)
-        placements = [pin.SE3(R, o) * lp for R, o, lp in zip(rotations, origins, self.geometry.link_placements)]
-        lower = segment_point_distances(A, B, np.array([P.translation for P in placements])) - \
+        lower = segment_point_distances(A, B, self.object_centres(origins, rotations)) - \
             self._balls[:, None] - self._radius[None, :]      # ≤ every (object, part) distance
         live = self._all_parts[np.any(lower <= self.d_max + PREFILTER_MARGIN_M, axis=0)]
         if not len(live):
             return out
+        placements = [pin.SE3(R, o) * lp for R, o, lp in zip(rotations, origins, self.geometry.link_placements)]
         d = self.queries.distances_at(placements, live, A[live], B[live])
         q = np.asarray(q, float)
         ks, slots = np.nonzero(d <= self.d_max)

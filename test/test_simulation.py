@@ -1,5 +1,6 @@
 """The closed-loop harness's measurements (simulation.py): what it keeps between steps changes no figure."""
 import numpy as np
+import pinocchio as pin
 import pybullet as pb
 
 from energy_safety_controller.controller import SafetyController
@@ -74,6 +75,14 @@ def test_the_judges_bounding_balls_skip_only_parts_beyond_d_max():
             compared += 1
             near += bool(np.any(np.isfinite(every[0])))
         assert compared == 30 and near >= 10 and bitten >= 1, (near, bitten)
+        for trial in range(20):   # the balls' centres: the objects' placements (coal's), at any pose
+            q = Q0 + rng.normal(size=7) * 0.5
+            for j, x in zip(plant.joints, q):
+                pb.resetJointState(plant.robot, j, x, 0.0, physicsClientId=plant.client)
+            origins, rotations = plant.link_poses(judge.links)
+            placed = [(pin.SE3(R, o) * lp).translation for R, o, lp in zip(rotations, origins,
+                                                                          judge.geometry.link_placements)]
+            assert np.allclose(judge.object_centres(origins, rotations), placed, rtol=0, atol=1e-12)
     finally:
         plant.close()
 
