@@ -13,7 +13,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from .controller import trajectory_from_config
 from .failsafe import brake_decay
-from .metrics import approach_speeds, pair_energy, rotation_error
+from .metrics import ApproachRecord, pair_energy, rotation_error
 from .obstacle_motion import interpolate_samples
 from .params import Config, answered_stamp_ns
 from .run_log import pad_rows
@@ -272,9 +272,7 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
                 centre[j], velocity[j] = interpolate_samples(samples[j][0], samples[j][1], t)
             else:
                 centre[j] = init[j] if j < len(init) else [100.0 + 10 * j, 0, 0]
-        judged = np.zeros((n, npairs), bool)   # the yielding judge's states and pairs, and its inputs
-        approach = {k: np.zeros((n, npairs, 3)) for k in ("v", "carried", "n")}
-        approach.update(margin=np.zeros((n, npairs)), rho=np.zeros((n, npairs)))
+        approach = ApproachRecord(n, npairs)   # the yielding judge's inputs, judged after the loop
         for i in range(n):
             for j, qj, vj in zip(plant.joints, q[i], qd[i]):
                 pb.resetJointState(plant.robot, j, qj, vj, physicsClientId=plant.client)
@@ -289,19 +287,15 @@ def plant_log(run: dict, controller: Config, sim: Config, until_s: float | None 
                     log["distance"][i, k], log["indicator"][i, k], log["equivalent_mass"][i, k] = d, S, m_eq
                     log["robot_share"][i, k] = S_share
                     if "robot_speed" in log and consecutive:
-                        judged[i, k] = True
-                        approach["v"][i, k], approach["carried"][i, k], approach["n"][i, k] = v, J @ qd[i - 1], nrm
-                        approach["margin"][i, k], approach["rho"][i, k] = margin[i, k], d + radii[j]
+                        approach.add(i, k, v, J @ qd[i - 1], nrm, margin[i, k], d + radii[j])
             ref = traj.sample(t[i])
             log["ee_position"][i], log["ee_velocity"][i] = pe, ve
             log["obstacles"][i] = centres
             log["reference_position"][i] = ref.position
             log["position_error"][i] = np.linalg.norm(ref.position - pe)
             log["orientation_error"][i] = rotation_error(ref.rotation, Re)
-        if judged.any():
-            for key, x in zip(("robot_speed", "robot_speed_before", "normal_allowance_m_s"), approach_speeds(
-                    *(approach[k][judged] for k in ("v", "carried", "n", "margin", "rho")), log["brake_decay"])):
-                log[key][judged] = x
+        if "robot_speed" in log:
+            approach.judge_into(log, log["brake_decay"])
         return log
     finally:
         plant.close()

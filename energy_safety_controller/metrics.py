@@ -70,6 +70,32 @@ def approach_speeds(point_velocity, carried, n, position_margin_m, centre_distan
     return (*speeds, normal_allowance(position_margin_m, centre_distance_m, point_velocity, carried, n, brake_decay))
 
 
+class ApproachRecord:
+    """What approach_speeds judges, per state and pair (v', J q̇_before, n, δp, ρ), kept while a run
+    or a replay steps through its states, then judged in one call (`judged`: the entries set)."""
+
+    FIELDS = ("robot_speed", "robot_speed_before", "normal_allowance_m_s")
+
+    def __init__(self, states: int, pairs: int):
+        self.v, self.carried, self.n = (np.zeros((states, pairs, 3)) for _ in range(3))
+        self.margin, self.rho = np.zeros((states, pairs)), np.zeros((states, pairs))
+        self.judged = np.zeros((states, pairs), bool)
+
+    def add(self, i, k, point_velocity, carried, n, position_margin_m, centre_distance_m) -> None:
+        """State i, pair(s) k (an index or a slice)."""
+        self.v[i, k], self.carried[i, k], self.n[i, k] = point_velocity, carried, n
+        self.margin[i, k], self.rho[i, k] = position_margin_m, centre_distance_m
+        self.judged[i, k] = True
+
+    def judge_into(self, log: dict, brake_decay: float) -> None:
+        """log[FIELDS] (states, pairs) at the judged entries; the others as they were."""
+        m = self.judged
+        if m.any():
+            for key, x in zip(self.FIELDS, approach_speeds(self.v[m], self.carried[m], self.n[m], self.margin[m],
+                                                           self.rho[m], brake_decay)):
+                log[key][m] = x
+
+
 def pair_energy_limits(d: np.ndarray, limit: EnergyLimitParams, E_safe=None) -> np.ndarray:
     """E_limit(d) per tick and pair; `E_safe`: one per pair (body regions), else limit's."""
     return energy_limit(np.asarray(d, float), limit, None if E_safe is None else np.asarray(E_safe, float)[None, :])

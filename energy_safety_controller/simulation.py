@@ -14,7 +14,7 @@ from .controller import SafetyController, urdf_path
 from .dynamics import cartesian_energy, cartesian_mobility, equivalent_mass_along, worst_direction_energy
 from .failsafe import Outcome, brake_decay
 from .human_motion import ScriptedPerson
-from .metrics import approach_speeds, pair_energy, rotation_error, yielding_speeds
+from .metrics import ApproachRecord, pair_energy, rotation_error, yielding_speeds
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
 from .plant import LWRPlant, Mismatch
@@ -382,9 +382,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                    robot_speed_before=np.zeros((steps, npairs)), normal_allowance_m_s=np.zeros((steps, npairs)))
         position_margin = np.zeros(npairs)
         log["brake_decay"] = brake_decay(scn.controller["brake.gain_1_s"], dt)
-        # per state and pair, what approach_speeds judges: v', J q̇_before, n, δp, ρ (one call after the run)
-        approach = {k: np.zeros((steps, npairs, 3)) for k in ("v", "carried", "n")}
-        approach.update(margin=np.zeros((steps, npairs)), rho=np.zeros((steps, npairs)))
+        approach = ApproachRecord(steps, npairs)   # judged in one call after the run
     if human is not None:
         log["keypoints"] = np.zeros((steps, len(ctrl.keypoints), 3))
     log["pair_names"] = np.array(pair_names)
@@ -461,8 +459,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                     log["equivalent_mass"][i, k], log["indicator"][i, k], log["robot_share"][i, k] = m_eq, S, S_share
                     pairs.append((v, J, n, d + radii[j]))
             v, J, n, rho = (np.array(x) for x in zip(*pairs))
-            approach["v"][i], approach["carried"][i], approach["n"][i] = v, J @ before[1], n
-            approach["margin"][i], approach["rho"][i] = position_margin, rho
+            approach.add(i, slice(None), v, J @ before[1], n, position_margin, rho)
         if judge is not None:
             ends = [((centres[j], vels[j]), (centres[j], vels[j])) for j in range(no)]
             if human is not None:
@@ -498,11 +495,8 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
     plant.close()
     if probes:   # ½vᵀΛv of every probe and state
         log["cartesian_energy"] = worst_direction_energy(probe_mobility, probe_velocity)
-    if judge is None and npairs:
-        flat = [approach[k].reshape(-1, 3) for k in ("v", "carried", "n")]
-        for key, x in zip(("robot_speed", "robot_speed_before", "normal_allowance_m_s"), approach_speeds(
-                flat[0], flat[1], flat[2], approach["margin"].ravel(), approach["rho"].ravel(), log["brake_decay"])):
-            log[key] = x.reshape(steps, npairs)
+    if judge is None:
+        approach.judge_into(log, log["brake_decay"])
     counts = {o.name.lower(): int(np.sum(log["outcome"] == int(o))) for o in Outcome}
     return {"log": log, "tick_us": tick_us, "ticks_by_status": counts, "statuses": statuses,
             "unsolved": counts["fallback"], "rejected_samples": rejected,

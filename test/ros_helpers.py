@@ -40,7 +40,7 @@ def spin_until(node, predicate, timeout, step=0.05):
     used to poll 300 empty waits per wake-up: 0.15 s of a core each time, against the nodes under test.)"""
     from rclpy.executors import ShutdownException, TimeoutException
     executor = rclpy.get_global_executor()
-    added = node not in executor.get_nodes() and executor.add_node(node) is not False
+    added = executor.add_node(node)   # False: it was there already, and stays
     t0 = time.monotonic()
     try:
         while time.monotonic() - t0 < timeout:
