@@ -4,17 +4,20 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= results
+UV_VERSION := 0.13.8
 
 .PHONY: install demo test test-all bench bench-composed bench-kernels bench-compare bench-setup clean docs
 
 install: $(STAMP)
 
+# The requirements go in through uv (from PyPI; parallel downloads, no byte-compiling: 18 s on this 2-core
+# machine against pip's 86 s, the same packages and versions), trusting the system's certificates as pip does.
 # The package is installed in editable mode; its compiled kernels (src/tick_kernels.cpp with the vendored DAQP in
 # src/daqp, src/arm_model.cpp: about 70 s of gcc and g++) are built in place against the venv's pybind11, Eigen and the pin wheel's Pinocchio (no build isolation).
 $(STAMP): requirements.txt setup.py setup.cfg package.xml src/tick_kernels.cpp src/arm_model.cpp $(wildcard src/daqp/src/*.c)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -r requirements.txt
+	$(BIN)/python -m pip install --quiet uv==$(UV_VERSION)
+	$(BIN)/python -m uv pip install --quiet --native-tls --python $(BIN)/python -r requirements.txt
 	@echo "building the tick's compiled kernels and model stage (src/tick_kernels.cpp, src/daqp, src/arm_model.cpp, about 70 s)"
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)

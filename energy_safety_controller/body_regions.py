@@ -8,7 +8,8 @@ from pathlib import Path
 
 import yaml
 
-PACKAGE_DIR = Path(__file__).resolve().parent
+from .configs import PACKAGE_DIR
+
 PRESETS_FILE = "iso_ts_15066.yaml"
 
 

@@ -24,7 +24,6 @@ from .collision import RobotGeometry
 from .whole_arm import ArmProtection, PartSpec
 from .contact import ContactMonitor, ContactParams, ContactState, PerceivedPairs
 
-PACKAGE_DIR = Path(__file__).resolve().parent
 
 
 def default_urdf() -> Path:

@@ -10,29 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller import PACKAGE_DIR
+from .configs import CONTACT_SCENARIOS, HUMAN_SCENARIOS, SCENARIOS, config_dir  # noqa: F401 - re-exported
 from .metrics import NEARBY, compute_metrics
 from .params import CONTROLLER, HUMAN, OBSTACLE, SIM, config_from_yaml, load_yaml
 from .plotting import plot_run
 from .safety import EnergyLimitParams
 from .simulation import Scenario, run
-
-SCENARIOS = ["free_motion", "collision_unconstrained", "nearby_constrained",
-             "collision_constrained", "stop_before_obstacle"]
-HUMAN_SCENARIOS = ["human_reaches_in"]
-CONTACT_SCENARIOS = ["unseen_hand", "clamp"]   # issue 18: contact_experiment
-
-
-def config_dir() -> Path:
-    try:
-        from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
-        d = Path(get_package_share_directory("energy_safety_controller")) / "config"
-        if d.exists():
-            return d
-    except Exception:  # noqa: BLE001 - source tree
-        pass
-    return PACKAGE_DIR.parent / "config"
-
 
 def scenario_files(name: str, cdir: Path | None = None) -> list[Path]:
     cdir = cdir or config_dir()

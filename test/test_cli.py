@@ -41,6 +41,17 @@ def test_bringup_refuses_bad_arguments_before_starting_anything(args):
     assert "error:" in r.stderr
 
 
+def test_bringup_is_a_launcher_that_loads_no_core_and_no_simulator():
+    """bringup starts processes: the controller, the plant and PyBullet are loaded by the nodes it
+    starts, not by the launcher first (each bringup paid a second of CPU for them before)."""
+    heavy = ["energy_safety_controller.controller", "energy_safety_controller.simulation", "pybullet", "pinocchio"]
+    r = subprocess.run([sys.executable, "-c", "import sys, energy_safety_controller.ros.bringup\n"
+                        f"print([m for m in {heavy!r} if m in sys.modules])"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
+
+
 def test_plot_bag_on_a_missing_bag_is_one_line():
     r = _run(["energy_safety_controller.plot_bag", "/nonexistent_bag", "--out", "/tmp/x"])
     assert r.returncode == 2 and "Traceback" not in r.stderr and "no such bag" in r.stderr

@@ -13,7 +13,7 @@ from energy_safety_controller.ros.ros_common import JointOrder, SchemaParameters
 
 @pytest.fixture(scope="module")
 def ros():
-    rclpy.init()
+    rclpy.init(args=["--ros-args", "-p", "human_node:human.keypoint_count:=11"])   # human_node's person
     yield
     rclpy.try_shutdown()
 
@@ -134,3 +134,26 @@ def test_a_target_pose_message_is_taken_in_the_base_frame_with_a_unit_quaternion
         assert p is None and R is None and why is not None and says in why and "\n" not in why, (frame, wxyz, why)
     p, R, why = pose_target(_pose_msg("lwr_base_link", xyz=(float("nan"), 0.0, 0.4)), "lwr_base_link")
     assert p is None and R is None and "non-finite position" in why
+
+
+@pytest.mark.parametrize("node_module", ["controller_node", "sim_node", "obstacle_node", "human_node", "control_node"])
+def test_a_nodes_outputs_put_nothing_in_its_wait_set(ros, node_module):
+    """rclpy gives each publisher two QoS event handlers by default (incompatible QoS, incompatible
+    type: a log line), two waitables that every spin_once adds to its wait set and polls. Our outputs
+    carry none (the subscriber's side reports a mismatch itself); the inputs keep theirs."""
+    import importlib
+    mod = importlib.import_module(f"energy_safety_controller.ros.{node_module}")
+    cls = next(c for c in vars(mod).values() if isinstance(c, type) and issubclass(c, Node) and c is not Node
+               and c.__module__ == mod.__name__)
+    node = cls()
+    try:
+        ours = [p for p in node.publishers if p.topic_name != "/parameter_events"]
+        assert ours, node_module
+        assert all(not p.event_handlers for p in ours), [p.topic_name for p in ours if p.event_handlers]
+        assert all(s.event_handlers for s in node.subscriptions if s.topic_name != "/clock")
+    finally:
+        if hasattr(node, "shutdown"):
+            node.shutdown()
+        if hasattr(node, "plant"):
+            node.plant.close()
+        node.destroy_node()

@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..experiments import CONTACT_SCENARIOS, HUMAN_SCENARIOS, SCENARIOS, config_dir
+from ..configs import CONTACT_SCENARIOS, HUMAN_SCENARIOS, SCENARIOS, config_dir
 from ..params import BY_NAME, CONTROLLER, composed_yaml, load_yaml
 
 

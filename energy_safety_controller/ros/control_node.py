@@ -31,8 +31,8 @@ from ..robot_process import make_host
 from ..run_log import RunRecorder
 from ..tracks import malformed_sample
 from .controller_node import controller_diagnostic, energy_message, external_torque_message, solver_message
-from .ros_common import (OBSTACLE_SUB, RELIABLE, SchemaParameters, keypoint_array, pose_target, s_to_stamp,
-                         sample_stamp, spin_node)
+from .ros_common import (OBSTACLE_SUB, RELIABLE, SchemaParameters, create_output, keypoint_array, pose_target,
+                         s_to_stamp, sample_stamp, spin_node)
 
 STATS_WINDOW = 10_000   # periods behind the /diagnostics statistics (10 s at 1 kHz)
 
@@ -57,12 +57,12 @@ class ControlNode(Node):
         self.window = {k: deque(maxlen=STATS_WINDOW) for k in ("exec_s", "lateness_s", "cycle_s")}
         self.max_backlog = 0
         self.failure = None                   # the robot side's fault, if it failed
-        self.js_pub = self.create_publisher(JointState, "joint_states", RELIABLE)
-        self.clock_pub = self.create_publisher(ClockMsg, "/clock", RELIABLE)
-        self.energy_pub = self.create_publisher(Float64MultiArray, "~/energy", RELIABLE)
-        self.solver_pub = self.create_publisher(Float64MultiArray, "~/solver", RELIABLE)
-        self.external_torque_pub = self.create_publisher(JointState, "~/external_torque", RELIABLE)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.js_pub = create_output(self, JointState, "joint_states", RELIABLE)
+        self.clock_pub = create_output(self, ClockMsg, "/clock", RELIABLE)
+        self.energy_pub = create_output(self, Float64MultiArray, "~/energy", RELIABLE)
+        self.solver_pub = create_output(self, Float64MultiArray, "~/solver", RELIABLE)
+        self.external_torque_pub = create_output(self, JointState, "~/external_torque", RELIABLE)
+        self.diag_pub = create_output(self, DiagnosticArray, "/diagnostics", 10)
         for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
             self.create_subscription(PointStamped, topic,
                                      lambda msg, n=name, tp=topic: self._on_obstacle(n, tp, msg), OBSTACLE_SUB)

@@ -16,8 +16,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..controller import SafetyController
 from ..failsafe import StatusWindow
 from ..params import CONTROLLER, answer_label, hold_label, runtime_change_refused, safety_loosening
-from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaParameters, keypoint_array,
-                         pose_target, s_to_stamp, sample_stamp, spin_node, stamp_to_s)
+from .ros_common import (OBSTACLE_SUB, RELIABLE, STATE_SUB, JointOrder, SchemaParameters, create_output,
+                         keypoint_array, pose_target, s_to_stamp, sample_stamp, spin_node, stamp_to_s)
 
 ENERGY_FIELDS = ["distance_m", "approach_speed_m_s", "equivalent_mass_kg", "indicator_J",
                  "energy_limit_J", "zone", "slack_J", "robot_indicator_J", "robot_share_J", "yielding", "t_s",
@@ -126,12 +126,12 @@ class ControllerNode(Node):
         self.obstacle_rejections = 0
         self.restarts = 0
         self.last_state_wall = None
-        self.cmd_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", RELIABLE)
-        self.energy_pub = self.create_publisher(Float64MultiArray, "~/energy", RELIABLE)
-        self.solver_pub = self.create_publisher(Float64MultiArray, "~/solver", RELIABLE)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.marker_pub = self.create_publisher(MarkerArray, "~/markers", 10)
-        self.external_torque_pub = self.create_publisher(JointState, "~/external_torque", RELIABLE)
+        self.cmd_pub = create_output(self, Float64MultiArray, "effort_controller/commands", RELIABLE)
+        self.energy_pub = create_output(self, Float64MultiArray, "~/energy", RELIABLE)
+        self.solver_pub = create_output(self, Float64MultiArray, "~/solver", RELIABLE)
+        self.diag_pub = create_output(self, DiagnosticArray, "/diagnostics", 10)
+        self.marker_pub = create_output(self, MarkerArray, "~/markers", 10)
+        self.external_torque_pub = create_output(self, JointState, "~/external_torque", RELIABLE)
         self.create_subscription(JointState, "joint_states", self._on_joint_state, STATE_SUB)
         for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
             self.create_subscription(PointStamped, topic,

@@ -6,7 +6,7 @@ from rclpy.node import Node
 
 from ..human_motion import KEYPOINTS, ScriptedPerson
 from ..params import HUMAN
-from .ros_common import spin_node, LATCHED, SchemaParameters
+from .ros_common import LATCHED, SchemaParameters, create_output, spin_node
 
 
 class HumanNode(Node):
@@ -18,7 +18,7 @@ class HumanNode(Node):
             raise ValueError(f"human.keypoint_count is {cfg['human.keypoint_count']}; the scripted person "
                              f"has {len(KEYPOINTS)} keypoints ({', '.join(KEYPOINTS)})")
         self.person = ScriptedPerson(cfg)
-        self.pub = self.create_publisher(PoseArray, cfg["human.topic"], LATCHED)
+        self.pub = create_output(self, PoseArray, cfg["human.topic"], LATCHED)
         self.t0 = None
         self.create_timer(1.0 / cfg["keypoint_rate_hz"], self._tick)  # sim time with use_sim_time
         self.get_logger().info(f"human_node: '{cfg['human.name']}' on '{cfg['human.topic']}' at "

@@ -6,7 +6,7 @@ from rclpy.node import Node
 
 from ..obstacle_motion import obstacle_position
 from ..params import OBSTACLE
-from .ros_common import spin_node, LATCHED, SchemaParameters
+from .ros_common import LATCHED, SchemaParameters, create_output, spin_node
 
 
 class ObstacleNode(Node):
@@ -14,7 +14,7 @@ class ObstacleNode(Node):
         super().__init__("obstacle_node")
         self.params = SchemaParameters(self, OBSTACLE)
         cfg = self.params.config
-        self.pub = self.create_publisher(PointStamped, cfg["topic"], LATCHED)
+        self.pub = create_output(self, PointStamped, cfg["topic"], LATCHED)
         self.t0 = None
         self.create_timer(1.0 / cfg["rate_hz"], self._tick)  # node clock: sim time with use_sim_time
         self.get_logger().info(f"obstacle_node: {cfg['motion']} on '{cfg['topic']}' at {cfg['rate_hz']} Hz")

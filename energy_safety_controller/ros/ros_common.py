@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -33,6 +34,17 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 OBSTACLE_SUB = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                           history=HistoryPolicy.KEEP_LAST, durability=DurabilityPolicy.VOLATILE)
+
+# Our outputs carry no QoS event handlers. rclpy gives each publisher two by default (incompatible
+# QoS, incompatible type: a log line each), two waitables that every spin_once adds to its wait set
+# and polls, and in lockstep the sim and the controller spin several times a step. A subscriber's
+# side reports such a mismatch itself; our subscriptions keep theirs.
+_OUTPUT_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
+
+
+def create_output(node, msg_type, topic: str, qos):
+    """A publisher of the node's outputs (no QoS event handlers, see above)."""
+    return node.create_publisher(msg_type, topic, qos, event_callbacks=_OUTPUT_EVENTS)
 
 
 def descriptor(spec) -> ParameterDescriptor:

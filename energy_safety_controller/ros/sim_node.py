@@ -32,7 +32,8 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from ..control_loop import keeps_joint_limits
 from ..failsafe import brake_torque, holds
 from ..params import CONTROLLER, SIM, Config, holdable_steps
-from .ros_common import OBSTACLE_SUB, RELIABLE, SchemaParameters, answered_step, s_to_stamp, spin_node
+from .ros_common import (OBSTACLE_SUB, RELIABLE, SchemaParameters, answered_step, create_output, s_to_stamp,
+                         spin_node)
 
 LATENCY_WINDOW = 4096      # states remembered for pairing a command with its state's publish time
 LATENCY_SAMPLES = 200_000  # command latencies kept for the /diagnostics percentiles
@@ -65,11 +66,11 @@ class SimNode(Node):
         # command latency: wall time from publishing state k to receiving the command for k
         self._published_wall = np.full(LATENCY_WINDOW, np.nan)
         self.latencies_s = collections.deque(maxlen=LATENCY_SAMPLES)
-        self.js_pub = self.create_publisher(JointState, "joint_states", RELIABLE)
-        self.clock_pub = self.create_publisher(ClockMsg, "/clock", RELIABLE)
-        self.contact_pub = self.create_publisher(Float64MultiArray, "~/contact_forces", RELIABLE)
-        self.bodies_pub = self.create_publisher(PoseArray, "~/obstacles", 10)
-        self.status_pub = self.create_publisher(String, "~/status", 10)
+        self.js_pub = create_output(self, JointState, "joint_states", RELIABLE)
+        self.clock_pub = create_output(self, ClockMsg, "/clock", RELIABLE)
+        self.contact_pub = create_output(self, Float64MultiArray, "~/contact_forces", RELIABLE)
+        self.bodies_pub = create_output(self, PoseArray, "~/obstacles", 10)
+        self.status_pub = create_output(self, String, "~/status", 10)
         self.create_subscription(Float64MultiArray, "effort_controller/commands", self._on_command, RELIABLE)
         for name, topic in zip(cfg["obstacles.names"], cfg["obstacles.topics"]):
             self.create_subscription(PointStamped, topic,
@@ -77,13 +78,13 @@ class SimNode(Node):
         self.person_built = bool(cfg["human.initial_keypoints_m"]) or not cfg["human.keypoint_count"]
         if cfg["human.keypoint_count"]:
             self.create_subscription(PoseArray, cfg["human.topic"], self._on_keypoints, OBSTACLE_SUB)
-            self.link_contact_pub = self.create_publisher(Float64MultiArray, "~/link_contacts", RELIABLE)
+            self.link_contact_pub = create_output(self, Float64MultiArray, "~/link_contacts", RELIABLE)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._announce, clock=wall)
         self.create_timer(0.01, self._watchdog, clock=wall)
         self.create_timer(0.1, self._publish_bodies, clock=wall)
         self.create_timer(0.1, self._check_command_sources, clock=wall)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.diag_pub = create_output(self, DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0, self._publish_diagnostics, clock=wall)
         if self.mode == "realtime":
             self.create_timer(cfg["control_period_s"], self._realtime_tick, clock=wall)
