@@ -128,7 +128,7 @@ from energy_safety_controller.control_loop import ControlLoop, SimulatedRobot
 from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.experiments import load_scenario
 from energy_safety_controller.params import BY_NAME
-from energy_safety_controller.simulation import make_plant
+from energy_safety_controller.plant import make_plant
 seconds = float(sys.argv[1])
 scn = load_scenario("nearby_constrained", seconds)
 plant = make_plant(scn.sim, scn.controller)
@@ -160,7 +160,8 @@ from energy_safety_controller.control_loop import ControlLoop, SimulatedRobot
 from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.experiments import load_scenario
 from energy_safety_controller.params import BY_NAME
-from energy_safety_controller.simulation import HumanSource, make_plant, person_world
+from energy_safety_controller.simulation import HumanSource, person_world
+from energy_safety_controller.plant import make_plant
 seconds, first, every, stall_s = (float(a) for a in sys.argv[1:5])
 scn = load_scenario("human_reaches_in", seconds + 1.0)
 human = HumanSource(scn.human)

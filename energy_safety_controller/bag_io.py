@@ -18,7 +18,8 @@ from .obstacle_motion import interpolate_samples
 from .params import Config, answered_stamp_ns
 from .run_log import pad_rows
 from .safety import EnergyLimitParams
-from .simulation import PlantProbe, make_plant, safety_probes
+from .plant import make_plant
+from .simulation import PlantProbe, safety_probes
 
 NOT_APPLIED = 3   # log outcome: the step applied another torque than this tick's answer (real time:
 #                   the sim held an older command or braked), so the state is not that tick's result

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import yaml
 
-from .configs import PACKAGE_DIR
+from .configs import package_file
 
 PRESETS_FILE = "iso_ts_15066.yaml"
 
@@ -34,20 +34,6 @@ class BodyRegion:
 def transient_energy_limit(force_N: float, spring_constant_N_m: float) -> float:
     """E = F²/(2K): the energy a spring of stiffness K stores at force F [J] (ISO/TS 15066 A.3.2)."""
     return force_N ** 2 / (2.0 * spring_constant_N_m)
-
-
-def package_file(*parts: str) -> Path:
-    """A file of the package: installed share/ (ament) first, else the source tree."""
-    candidates = [PACKAGE_DIR.parent.joinpath(*parts)]
-    try:
-        from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
-        candidates.insert(0, Path(get_package_share_directory("energy_safety_controller")).joinpath(*parts))
-    except Exception:  # noqa: BLE001 - not installed through ament, use the source tree
-        pass
-    for c in candidates:
-        if c.exists():
-            return c
-    raise FileNotFoundError(f"{parts[-1]} not found in {[str(c) for c in candidates]}")
 
 
 def presets_path() -> Path:

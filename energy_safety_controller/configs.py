@@ -1,5 +1,5 @@
-"""Where the package's YAML lives, and the scenarios it holds. Light on purpose: bringup reads it
-before it starts any node."""
+"""Where the package's files live (its YAML, its URDF), and the scenarios it holds. Light on purpose:
+bringup reads it before it starts any node, sim_node before it builds its plant."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -13,12 +13,29 @@ CONTACT_SCENARIOS = ["unseen_hand", "clamp"]   # issue 18: contact_experiment
 
 
 def config_dir() -> Path:
-    """The install space's share/energy_safety_controller/config (colcon), else the source tree's."""
+    """The scenarios' YAML: the install space's share/energy_safety_controller/config (colcon), else the source tree's."""
+    return package_file("config")
+
+
+def package_file(*parts: str) -> Path:
+    """A file of the package: installed share/ (ament) first, else the source tree."""
+    candidates = [PACKAGE_DIR.parent.joinpath(*parts)]
     try:
         from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
-        d = Path(get_package_share_directory("energy_safety_controller")) / "config"
-        if d.exists():
-            return d
-    except Exception:  # noqa: BLE001 - source tree
+        candidates.insert(0, Path(get_package_share_directory("energy_safety_controller")).joinpath(*parts))
+    except Exception:  # noqa: BLE001 - not installed through ament, use the source tree
         pass
-    return PACKAGE_DIR.parent / "config"
+    for c in candidates:
+        if c.exists():
+            return c
+    raise FileNotFoundError(f"{parts[-1]} not found in {[str(c) for c in candidates]}")
+
+
+def default_urdf() -> Path:
+    """The package's LWR4 URDF: installed share/ or the source tree."""
+    return package_file("urdf", "kuka_lwr4.urdf")
+
+
+def urdf_path(config) -> Path:
+    """A configuration's robot_description_path, else the package's LWR4 URDF."""
+    return Path(config["robot_description_path"]) if config["robot_description_path"] else default_urdf()

@@ -216,7 +216,7 @@ def randomised_contacts(n: int, seed: int = 0, settle_s: float = 0.2, press_s: f
     import pybullet as pb  # noqa: PLC0415
 
     from .controller import SafetyController  # noqa: PLC0415
-    from .simulation import make_plant  # noqa: PLC0415
+    from .plant import make_plant  # noqa: PLC0415
 
     rng = np.random.default_rng(seed)
     scn = load_scenario("unseen_hand", 1.0)

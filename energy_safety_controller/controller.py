@@ -5,7 +5,6 @@ import math
 import time
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
-from pathlib import Path
 
 import numpy as np
 
@@ -19,20 +18,12 @@ from .safety import (AUTHORITY_M_S, EnergyLimitParams, brake_floor, energy_limit
                      pair_geometry, signed_indicator, unsigned_indicator, zone, CONSERVATIVE_ROWS)
 from .tracks import ObstacleBounds, ObstacleTrack, TrackSet, TrackState
 from .trajectory import PickAndPlace, rpy_to_matrix
-from .body_regions import package_file, presets
+from .body_regions import presets
 from .collision import RobotGeometry
 from .whole_arm import ArmProtection, PartSpec
 from .contact import ContactMonitor, ContactParams, ContactState, PerceivedPairs
+from .configs import urdf_path
 
-
-
-def default_urdf() -> Path:
-    """The package's LWR4 URDF: installed share/ or the source tree."""
-    return package_file("urdf", "kuka_lwr4.urdf")
-
-
-def urdf_path(config: Config) -> Path:
-    return Path(config["robot_description_path"]) if config["robot_description_path"] else default_urdf()
 
 
 @dataclass

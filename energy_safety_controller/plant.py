@@ -3,10 +3,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 
 import numpy as np
 import pybullet as pb
+
+from .configs import urdf_path
+
+if TYPE_CHECKING:
+    from .params import Config
 
 
 @dataclass(frozen=True)
@@ -401,3 +407,51 @@ class LWRPlant:
             pb.disconnect(physicsClientId=self.client)
         except pb.error:
             pass
+
+
+def make_plant(sim: Config, controller: Config, keypoints=None) -> LWRPlant:
+    """The plant with its obstacle spheres and, if configured, the person's capsules (lengths
+    from `keypoints`, the person's first frame, or else human.initial_keypoints_m)."""
+    plant = LWRPlant(urdf_path(sim), sim["joint_names"], sim["control_period_s"],
+                     sim["initial_positions_rad"], gui=sim["sim.gui"],
+                     contact_stiffness=sim["sim.contact_stiffness_N_m"],
+                     contact_damping=sim["sim.contact_damping_N_s_m"], mismatch=Mismatch.from_config(sim))
+    where = np.asarray(sim["sim.unseen_positions_m"], float).reshape(-1, 3)
+    for name, r, p in zip(sim["sim.unseen_names"], sim["sim.unseen_radii_m"], where):
+        plant.add_unseen(name, r, p, sim["sim.unseen_stiffness_N_m"])
+    init = np.asarray(sim["obstacles.initial_positions_m"], float).reshape(-1, 3)
+    for i, (name, r) in enumerate(zip(sim["obstacles.names"], sim["obstacles.radii_m"])):
+        plant.add_obstacle(name, r, init[i] if i < len(init) else [100.0 + 10 * i, 0.0, 0.0],
+                           ghost=name in sim["sim.ghost_obstacles"])
+    add_person(plant, sim, keypoints)
+    return plant
+
+
+def add_person(plant: LWRPlant, sim: Config, keypoints=None) -> None:
+    sk = sim["human.skeleton"]
+    if not sk or (keypoints is None and not sim["human.initial_keypoints_m"]):
+        return     # no person, or sized later from the first complete keypoint frame
+    kp = np.asarray(keypoints if keypoints is not None else sim["human.initial_keypoints_m"],
+                    float).reshape(-1, 3)
+    if len(kp) != sim["human.keypoint_count"] or not np.all(np.isfinite(kp)):
+        raise ValueError("the sim needs every keypoint once (human.initial_keypoints_m or the first "
+                         "PoseArray) to size the person's capsules")
+    for j, (name, r) in enumerate(zip(sim["human.segment_names"], sim["human.segment_radii_m"])):
+        a, b = kp[sk[2 * j]], kp[sk[2 * j + 1]]
+        plant.add_segment(name, r, float(np.linalg.norm(b - a)), ghost=sim["sim.ghost_human"])
+        plant.move_segment(name, a, b)
+
+
+def move_person(plant: LWRPlant, sim: Config, keypoints) -> None:
+    """Place each capsule on its keypoints; a segment with an occluded (NaN) end stays put (on
+    Python lists: a frame's few 3-vectors cost numpy more per call than their arithmetic)."""
+    sk = sim["human.skeleton"]
+    kp = np.asarray(keypoints, float).reshape(-1, 3).tolist()
+    names, a, b = [], [], []
+    for j, name in enumerate(sim["human.segment_names"]):
+        x, y = kp[sk[2 * j]], kp[sk[2 * j + 1]]
+        if all(map(math.isfinite, x + y)):
+            names.append(name)
+            a.append(x)
+            b.append(y)
+    plant.move_segments(names, np.array(a, float).reshape(-1, 3), np.array(b, float).reshape(-1, 3))

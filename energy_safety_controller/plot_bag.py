@@ -13,7 +13,7 @@ from .experiments import config_dir, limit_params, worst_pair
 from .metrics import NEARBY
 from .params import CONTROLLER, SIM, config_from_yaml
 from .plotting import plot_run
-from .controller import urdf_path
+from .configs import urdf_path
 
 
 def main(argv=None) -> int:

@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .bag_io import fresh_bag, plant_log, read_run
-from .controller import urdf_path
+from .configs import urdf_path
 from .dynamics import RobotModel
 from .failsafe import Outcome
 from .experiments import PAPER, SCENARIOS, TABLE_KEYS, _fmt, config_dir, evaluate, load_scenario, run_scenarios

@@ -44,7 +44,7 @@ class RobotSide:
     hosts). `cfg`: control_node's Config; `on_period(Period)`, `warn(text)`: the loop's outputs."""
 
     def __init__(self, cfg, on_period, warn, world=None, on_settings=None):
-        from .simulation import make_plant, move_person  # noqa: PLC0415 - pybullet prints a banner on import
+        from .plant import make_plant, move_person  # noqa: PLC0415 - pybullet prints a banner on import
         self._move_person = move_person
         self.cfg = cfg
         ctrl_cfg, self.sim_cfg = cfg.subset(CONTROLLER), cfg.subset(SIM)
@@ -84,7 +84,7 @@ class RobotSide:
 
     def _keypoints(self, kp, stamp):
         if not self.person_built and np.all(np.isfinite(kp)):   # the first complete frame builds the person
-            from .simulation import add_person  # noqa: PLC0415
+            from .plant import add_person  # noqa: PLC0415
             add_person(self.plant, self.sim_cfg, kp)
             self.person_built = True
         for why in self.core.set_keypoints(kp, stamp):

@@ -1,7 +1,6 @@
 """In-process closed loop: the same SafetyController the ROS node runs, against the PyBullet plant."""
 from __future__ import annotations
 
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -10,14 +9,15 @@ import numpy as np
 import pinocchio as pin
 
 from .collision import segment_point_distances, shifted_linear_jacobians
-from .controller import SafetyController, urdf_path
+from .configs import urdf_path
+from .controller import SafetyController
 from .dynamics import cartesian_energy, cartesian_mobility, equivalent_mass_along, worst_direction_energy
 from .failsafe import Outcome, brake_decay
 from .human_motion import ScriptedPerson
 from .metrics import ApproachRecord, pair_energy, rotation_error, yielding_speeds
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
 from .params import Config
-from .plant import LWRPlant, Mismatch
+from .plant import LWRPlant, make_plant, move_person
 from .safety import reduced_mass, robot_share_speed, signed_indicator, unsigned_indicator, witness_velocity
 
 
@@ -106,39 +106,6 @@ class Scenario:
         return [o if isinstance(o, ObstacleSource) else ConfiguredObstacle(o) for o in self.obstacles]
 
 
-def make_plant(sim: Config, controller: Config, keypoints=None) -> LWRPlant:
-    """The plant with its obstacle spheres and, if configured, the person's capsules (lengths
-    from `keypoints`, the person's first frame, or else human.initial_keypoints_m)."""
-    plant = LWRPlant(urdf_path(sim), sim["joint_names"], sim["control_period_s"],
-                     sim["initial_positions_rad"], gui=sim["sim.gui"],
-                     contact_stiffness=sim["sim.contact_stiffness_N_m"],
-                     contact_damping=sim["sim.contact_damping_N_s_m"], mismatch=Mismatch.from_config(sim))
-    where = np.asarray(sim["sim.unseen_positions_m"], float).reshape(-1, 3)
-    for name, r, p in zip(sim["sim.unseen_names"], sim["sim.unseen_radii_m"], where):
-        plant.add_unseen(name, r, p, sim["sim.unseen_stiffness_N_m"])
-    init = np.asarray(sim["obstacles.initial_positions_m"], float).reshape(-1, 3)
-    for i, (name, r) in enumerate(zip(sim["obstacles.names"], sim["obstacles.radii_m"])):
-        plant.add_obstacle(name, r, init[i] if i < len(init) else [100.0 + 10 * i, 0.0, 0.0],
-                           ghost=name in sim["sim.ghost_obstacles"])
-    add_person(plant, sim, keypoints)
-    return plant
-
-
-def add_person(plant: LWRPlant, sim: Config, keypoints=None) -> None:
-    sk = sim["human.skeleton"]
-    if not sk or (keypoints is None and not sim["human.initial_keypoints_m"]):
-        return     # no person, or sized later from the first complete keypoint frame
-    kp = np.asarray(keypoints if keypoints is not None else sim["human.initial_keypoints_m"],
-                    float).reshape(-1, 3)
-    if len(kp) != sim["human.keypoint_count"] or not np.all(np.isfinite(kp)):
-        raise ValueError("the sim needs every keypoint once (human.initial_keypoints_m or the first "
-                         "PoseArray) to size the person's capsules")
-    for j, (name, r) in enumerate(zip(sim["human.segment_names"], sim["human.segment_radii_m"])):
-        a, b = kp[sk[2 * j]], kp[sk[2 * j + 1]]
-        plant.add_segment(name, r, float(np.linalg.norm(b - a)), ghost=sim["sim.ghost_human"])
-        plant.move_segment(name, a, b)
-
-
 def person_world(plant: LWRPlant, controller, sim: Config, human: "HumanSource", on_sample=None):
     """A ControlLoop `world(t)` for a scripted person: each sample due at t to the controller's
     keypoint tracks (and `on_sample(stamp, keypoints)`), its pose to the plant's capsules."""
@@ -150,21 +117,6 @@ def person_world(plant: LWRPlant, controller, sim: Config, human: "HumanSource",
                 on_sample(smp[0], smp[1])
             move_person(plant, sim, smp[1])
     return world
-
-
-def move_person(plant: LWRPlant, sim: Config, keypoints) -> None:
-    """Place each capsule on its keypoints; a segment with an occluded (NaN) end stays put (on
-    Python lists: a frame's few 3-vectors cost numpy more per call than their arithmetic)."""
-    sk = sim["human.skeleton"]
-    kp = np.asarray(keypoints, float).reshape(-1, 3).tolist()
-    names, a, b = [], [], []
-    for j, name in enumerate(sim["human.segment_names"]):
-        x, y = kp[sk[2 * j]], kp[sk[2 * j + 1]]
-        if all(map(math.isfinite, x + y)):
-            names.append(name)
-            a.append(x)
-            b.append(y)
-    plant.move_segments(names, np.array(a, float).reshape(-1, 3), np.array(b, float).reshape(-1, 3))
 
 
 def log_contact(log: dict, i: int, c) -> None:

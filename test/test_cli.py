@@ -52,6 +52,17 @@ def test_bringup_is_a_launcher_that_loads_no_core_and_no_simulator():
     assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
 
 
+def test_a_lockstep_sim_node_loads_no_controller_and_no_qp():
+    """The plant's node builds its plant from plant.py alone: the controller, the QP and SciPy
+    are the controller's (they cost each sim's start about a second before)."""
+    heavy = ["energy_safety_controller.controller", "energy_safety_controller.qp", "scipy", "osqp"]
+    code = ("import sys, rclpy\nfrom energy_safety_controller.ros.sim_node import SimNode\nrclpy.init()\n"
+            f"node = SimNode()\nprint([m for m in {heavy!r} if m in sys.modules])\nnode.plant.close()\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
+
+
 def test_plot_bag_on_a_missing_bag_is_one_line():
     r = _run(["energy_safety_controller.plot_bag", "/nonexistent_bag", "--out", "/tmp/x"])
     assert r.returncode == 2 and "Traceback" not in r.stderr and "no such bag" in r.stderr

@@ -6,7 +6,7 @@ import pinocchio as pin
 import pytest
 
 from energy_safety_controller.collision import ObstaclePart, PairQueries, RobotGeometry, place_parts, rotation_z_to
-from energy_safety_controller.controller import default_urdf
+from energy_safety_controller.configs import default_urdf
 from energy_safety_controller.dynamics import RobotModel, equivalent_mass
 from energy_safety_controller.safety import reduced_mass
 

@@ -7,7 +7,7 @@ from energy_safety_controller.body_regions import presets
 from energy_safety_controller.contact import ContactMonitor, ContactParams, isolate
 from energy_safety_controller.contact_experiment import (NO_MISMATCH, false_positives, judge, randomised_contacts,
                                                            run_variant, summarise_cases)
-from energy_safety_controller.controller import default_urdf
+from energy_safety_controller.configs import default_urdf
 from energy_safety_controller.dynamics import RobotModel
 from energy_safety_controller.failsafe import Outcome
 from energy_safety_controller.params import CONTROLLER, LWR_JOINTS, Config

@@ -14,7 +14,8 @@ from energy_safety_controller.metrics import pair_energy, whole_arm_metrics
 from energy_safety_controller.report import judge_plant_log
 from energy_safety_controller.run_log import RunRecorder
 from energy_safety_controller.safety import EnergyLimitParams, energy_limit
-from energy_safety_controller.simulation import HumanSource, make_plant, person_world, run, safety_probes
+from energy_safety_controller.simulation import HumanSource, person_world, run, safety_probes
+from energy_safety_controller.plant import make_plant
 
 DURATION_S = 2.0
 

@@ -5,7 +5,7 @@ import pytest
 
 from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.params import CONTROLLER, SIM, Config
-from energy_safety_controller.simulation import make_plant
+from energy_safety_controller.plant import make_plant
 
 # the paper's controller: the gripper tip against spheres (whole-arm: test_whole_arm.py)
 TIP = {"safety.coverage": "points", "safety.frames": ["lwr_ee"], "safety.control_points_m": [0.0, 0.0, 0.0]}

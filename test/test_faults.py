@@ -347,7 +347,7 @@ def nominal_links():
     [m/s] per tick (where to put a body so that a given link runs into it), and the radii."""
     if not _nominal:
         from energy_safety_controller.collision import RobotGeometry
-        from energy_safety_controller.controller import urdf_path
+        from energy_safety_controller.configs import urdf_path
         scn = _contact_scenario()
         out = run(scn, progress=False)
         robot = out["controller"].robot

@@ -10,7 +10,7 @@ from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.experiments import load_scenario
 from energy_safety_controller.momentum_observer import MomentumObserver, detection_delay_s, observer_step
 from energy_safety_controller.qp import load_kernels
-from energy_safety_controller.simulation import make_plant
+from energy_safety_controller.plant import make_plant
 
 DT = 1e-3
 

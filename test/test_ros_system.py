@@ -238,7 +238,7 @@ def test_the_realtime_sim_holds_a_command_no_longer_than_its_label_allows(ros, t
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import MultiArrayDimension
     from energy_safety_controller.dynamics import RobotModel
-    from energy_safety_controller.controller import default_urdf
+    from energy_safety_controller.configs import default_urdf
     from energy_safety_controller.params import LWR_JOINTS, answer_label, hold_label
     model = RobotModel(default_urdf(), LWR_JOINTS)
     node = Listener({})

@@ -7,7 +7,8 @@ from energy_safety_controller.controller import SafetyController
 from energy_safety_controller.experiments import load_scenario
 from energy_safety_controller.obstacle_motion import interpolate_samples, latest_sample_time
 from energy_safety_controller.params import OBSTACLE, Config
-from energy_safety_controller.simulation import ArmJudge, ConfiguredObstacle, HumanSource, make_plant, move_person
+from energy_safety_controller.simulation import ArmJudge, ConfiguredObstacle, HumanSource
+from energy_safety_controller.plant import make_plant, move_person
 
 Q0 = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
 

@@ -245,9 +245,9 @@ def _plant_energy_nearest(scn, log, held, rows):
     import pinocchio as pin
     import pybullet as pb
     from energy_safety_controller.collision import ObstaclePart, RobotGeometry
-    from energy_safety_controller.controller import urdf_path
+    from energy_safety_controller.configs import urdf_path
     from energy_safety_controller.dynamics import cartesian_energy
-    from energy_safety_controller.simulation import make_plant
+    from energy_safety_controller.plant import make_plant
     plant = make_plant(scn.sim, scn.controller)
     geom = RobotGeometry(SafetyController(scn.controller).robot.model, urdf_path(scn.controller))
     probe = ObstaclePart("held", 1e-6, False)
@@ -323,7 +323,8 @@ def test_the_plant_side_judge_matches_one_pair_at_a_time():
     import pinocchio as pin
     from energy_safety_controller.collision import ObstaclePart
     from energy_safety_controller.experiments import load_scenario
-    from energy_safety_controller.simulation import JUDGE_FIELDS, ArmJudge, make_plant, move_person
+    from energy_safety_controller.simulation import JUDGE_FIELDS, ArmJudge
+    from energy_safety_controller.plant import make_plant, move_person
     scn = load_scenario("human_reaches_in", 1.0)
     person = standing_person((0.3, 0.35))
     rng = np.random.default_rng(11)

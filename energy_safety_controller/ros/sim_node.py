@@ -29,7 +29,6 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
-from ..control_loop import keeps_joint_limits
 from ..failsafe import brake_torque, holds
 from ..params import CONTROLLER, SIM, Config, holdable_steps
 from .ros_common import (OBSTACLE_SUB, RELIABLE, SchemaParameters, answered_step, create_output, s_to_stamp,
@@ -39,12 +38,20 @@ LATENCY_WINDOW = 4096      # states remembered for pairing a command with its st
 LATENCY_SAMPLES = 200_000  # command latencies kept for the /diagnostics percentiles
 
 
+def import_joint_limit_check():
+    """control_loop.keeps_joint_limits, which brings the QP module's imports (SciPy, OSQP, the
+    kernels: about a second): real time holds late commands and imports it at start; lockstep steps
+    on a command or under the brake, never holds, and so does not pay it."""
+    from ..control_loop import keeps_joint_limits  # noqa: PLC0415
+    return keeps_joint_limits
+
+
 class SimNode(Node):
     def __init__(self):
         super().__init__("sim_node")
         self.params = SchemaParameters(self, SIM, self._on_config)
         cfg = self.cfg = self.params.config
-        from ..simulation import make_plant  # noqa: PLC0415 - pybullet prints a banner on import
+        from ..plant import make_plant  # noqa: PLC0415 - pybullet prints a banner on import
         self.plant = make_plant(cfg, Config(CONTROLLER))
         self.n = len(self.plant.joints)
         self.mode = cfg["sim.mode"]
@@ -87,6 +94,7 @@ class SimNode(Node):
         self.diag_pub = create_output(self, DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0, self._publish_diagnostics, clock=wall)
         if self.mode == "realtime":
+            import_joint_limit_check()   # now, not in the first held step
             self.create_timer(cfg["control_period_s"], self._realtime_tick, clock=wall)
         self._publish_state()
         self.get_logger().info(f"sim_node ready ({self.mode}, dt = {self.plant.dt} s)")
@@ -107,7 +115,7 @@ class SimNode(Node):
     def _on_keypoints(self, msg):
         """Move the person's capsules; the first complete frame sizes them (unless
         human.initial_keypoints_m did). A segment with an occluded (NaN) end stays where it was."""
-        from ..simulation import add_person, move_person  # noqa: PLC0415
+        from ..plant import add_person, move_person  # noqa: PLC0415
         if msg.header.frame_id != self.cfg["base_frame"]:
             self.get_logger().error(f"keypoints in frame '{msg.header.frame_id}' ignored; expected "
                                     f"'{self.cfg['base_frame']}'", throttle_duration_sec=2.0)
@@ -207,7 +215,7 @@ class SimNode(Node):
             age = self.plant.steps - self.command_step      # steps since the state it answers
             usable = (not self.braking and self.command is not None and self.command_sources <= 1
                       and holds(age, self.cfg["sim.max_hold_steps"], self.command_hold)
-                      and (age == 0 or keeps_joint_limits(self.plant, self.state, self.command,
+                      and (age == 0 or import_joint_limit_check()(self.plant, self.state, self.command,
                                                           self.cfg["limits.braking_acceleration_rad_s2"])))
             if usable:
                 tau, kind = self.command, ("steps_held" if age else "steps_commanded")
