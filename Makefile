@@ -10,16 +10,20 @@ UV_VERSION := 0.13.8
 
 install: $(STAMP)
 
-# The requirements go in through uv (from PyPI; parallel downloads, no byte-compiling: 18 s on this 2-core
-# machine against pip's 86 s, the same packages and versions), trusting the system's certificates as pip does.
+# The requirements go in through uv (from PyPI, parallel downloads, the same packages and versions as pip's;
+# measured here with an empty cache: 18 s against pip's 86 s), trusting the system's certificates as pip does.
+# Byte-compiled at install as pip does (about 20 s more), and the package too: where PYTHONDONTWRITEBYTECODE
+# is set (these machines) an import compiles nothing for later, and without the compiled files each process
+# took 5 s more to import its libraries.
 # The package is installed in editable mode; its compiled kernels (src/tick_kernels.cpp with the vendored DAQP in
-# src/daqp, src/arm_model.cpp: about 70 s of gcc and g++) are built in place against the venv's pybind11, Eigen and the pin wheel's Pinocchio (no build isolation).
+# src/daqp, src/arm_model.cpp: one to two and a half minutes of gcc and g++ on 2 cores) are built in place against the venv's pybind11, Eigen and the pin wheel's Pinocchio (no build isolation).
 $(STAMP): requirements.txt setup.py setup.cfg package.xml src/tick_kernels.cpp src/arm_model.cpp $(wildcard src/daqp/src/*.c)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet uv==$(UV_VERSION)
-	$(BIN)/python -m uv pip install --quiet --native-tls --python $(BIN)/python -r requirements.txt
-	@echo "building the tick's compiled kernels and model stage (src/tick_kernels.cpp, src/daqp, src/arm_model.cpp, about 70 s)"
+	$(BIN)/python -m uv pip install --quiet --native-tls --compile-bytecode --python $(BIN)/python -r requirements.txt
+	@echo "building the tick's compiled kernels and model stage (src/tick_kernels.cpp, src/daqp, src/arm_model.cpp: 1-3 min)"
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python -m compileall -q energy_safety_controller
 	touch $(STAMP)
 
 demo: install

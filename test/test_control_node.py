@@ -84,10 +84,12 @@ def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ro
     measures the distance the controller used. The run lasts until every request is answered,
     then 1 s of robot time more, then SIGINT (60 s at most): under load (another test's worker
     on the other core) 40 of the 60 answers came within a fixed 14 s run, and the last set was
-    never applied."""
+    never applied. At a 2 ms period: the subject is the hand-over, not the deadline, and where
+    the Python tick takes most of 1 ms (a 2-core machine of this kind) every 1 ms period overran,
+    braked, and no tick was left to judge (make bench (h) measures the 1 kHz loop)."""
     path = tmp_path / "run.npz"
     proc, log = control_node(tmp_path, "nearby_constrained",
-                             ["loop.duration_s:=60.0", f"loop.plant_log_path:={path}",
+                             ["control_period_s:=0.002", "loop.duration_s:=60.0", f"loop.plant_log_path:={path}",
                               "obstacles.max_speed_m_s:=[2.0]", "obstacles.max_acceleration_m_s2:=[10.0]"])
     node = rclpy.create_node("hammer")
     now = [0.0]
@@ -125,6 +127,8 @@ def test_parameters_and_an_obstacle_from_another_process_reach_the_loop_whole(ro
         stop(proc)
         node.destroy_node()
     r = load_run(path)
+    stats = r["loop_stats"]
+    assert stats["commanded"] > 0.5 * stats["periods"], stats    # answers to judge: the loop kept its period
     # the sets differ only in the working zone: the arm stayed there (an arm thrown off its task,
     # as the relaxed rows of a never-seen obstacle that may move at 2 m/s once did, leaves it)
     late = [e["distance_m"][0] for e in r["energy_telemetry"] if e["t_s"][0] > r["obstacles"][0][1]]
