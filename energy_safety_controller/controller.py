@@ -25,7 +25,6 @@ from .contact import ContactMonitor, ContactParams, ContactState, PerceivedPairs
 from .configs import urdf_path
 
 
-
 @dataclass
 class Telemetry:
     t_s: float

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .configs import CONTACT_SCENARIOS, HUMAN_SCENARIOS, SCENARIOS, config_dir  # noqa: F401 - re-exported
+from .configs import CONTACT_SCENARIOS, HUMAN_SCENARIOS, SCENARIOS, config_dir
 from .metrics import NEARBY, compute_metrics
 from .params import CONTROLLER, HUMAN, OBSTACLE, SIM, config_from_yaml, load_yaml
 from .plotting import plot_run

@@ -5,7 +5,6 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-
 import numpy as np
 import pybullet as pb
 

@@ -18,6 +18,7 @@ wall clock) as p50/p99/max over the run.
 from __future__ import annotations
 
 import collections
+import functools
 import time
 
 import numpy as np
@@ -38,10 +39,12 @@ LATENCY_WINDOW = 4096      # states remembered for pairing a command with its st
 LATENCY_SAMPLES = 200_000  # command latencies kept for the /diagnostics percentiles
 
 
+@functools.cache
 def import_joint_limit_check():
     """control_loop.keeps_joint_limits, which brings the QP module's imports (SciPy, OSQP, the
     kernels: about a second): real time holds late commands and imports it at start; lockstep steps
-    on a command or under the brake, never holds, and so does not pay it."""
+    on a command or under the brake, never holds, and so does not pay it. Cached: a held step
+    takes it from here, not from an import statement."""
     from ..control_loop import keeps_joint_limits  # noqa: PLC0415
     return keeps_joint_limits
 
