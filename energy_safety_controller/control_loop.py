@@ -22,12 +22,14 @@ Modes:
             state it is held at (an answer that rode its row would carry S over E_limit as
             the distance closes); then the brake law
             (failsafe.brake_torque, as the sim's watchdog); the late answer is stale and
-            dropped, and the loop skips ahead to the next period (never catching up in bursts).
+            dropped, and the loop skips ahead to the next period with time left for an update
+            (the periods these steps themselves take are stepped too; never catching up in bursts).
             Each overrun is counted and warned about in ros2_control's words.
   fast      no sleeping: as fast as the tick and the step allow, deterministic.
 """
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections import deque
@@ -40,6 +42,7 @@ from .packing import pack_vectors, unpack_vectors
 from .qp import joint_acceleration_bounds, joint_bounds_met
 
 MIN_SLEEP_FRACTION = 0.1   # of the period: the least a period with time left sleeps when it spins
+UPDATE_SAMPLES = 100      # the recent updates a catch-up expects the next one from
 
 
 def keeps_joint_limits(plant, state, tau, braking_acceleration) -> bool:
@@ -266,7 +269,7 @@ class ControlLoop:
             return self._answer(state, tau, tel, exec_s), deadline + self.period_s
         # overrun: the periods since `deadline` passed without a fresh answer; the robot applied
         # what it had. The answer is for a state that is gone: dropped. Skip to the next period.
-        steps = max(2, math.ceil((self.clock() - deadline) / self.period_s))
+        state, steps = self._catch_up(state, deadline, max(2, math.ceil((self.clock() - deadline) / self.period_s)))
         self.stats.overruns += 1
         self.stats.missed_periods += steps - 1
         self.stats.dropped_late_answers += 1
@@ -277,14 +280,38 @@ class ControlLoop:
             self._last_warn = now
             self.warn(f"Overrun detected! The control loop took {exec_s * 1e3:.3f} ms, the period is "
                       f"{self.period_s * 1e3:.3f} ms; missed cycles: {steps - 1}")
-        for _ in range(steps):
-            self._age += 1
-            if self._held is not None and self._holds(state):
-                state = self._write(state, self._held, "held")
-            else:
-                self._held = None          # braked once: not held again
-                state = self._write(state, self.robot.brake(state), "braked")
         return state, deadline + steps * self.period_s
+
+    def _catch_up(self, state, deadline, steps):
+        """Step the `steps` periods from `deadline` that had no fresh answer (held, then braked). Those
+        steps take time of their own here (the simulated robot is stepped in this thread): a period
+        that begins meanwhile, with too little of it left for an update (the recent updates' 90th
+        percentile), gets no answer either and is stepped too, so that the next update starts
+        early enough in its period to meet it; a period is never stepped before it begins (robot
+        time never runs ahead of the clock). While a round does not gain on the clock (a step
+        costing a period or more), the rest is left as lateness. The state after them, and how
+        many periods in all."""
+        period, begun_before = self.period_s, math.inf
+        done = 0
+        while True:
+            for _ in range(steps - done):
+                self._age += 1
+                if self._held is not None and self._holds(state):
+                    state = self._write(state, self._held, "held")
+                else:
+                    self._held = None          # braked once: not held again
+                    state = self._write(state, self.robot.brake(state), "braked")
+            done = steps
+            begun_s = self.clock() - (deadline + steps * period)   # into the next period (≤ 0: not begun)
+            if begun_s <= 0.0 or begun_s + self._expected_update_s() <= period or begun_s >= begun_before:
+                return state, steps
+            begun_before = begun_s
+            steps = max(steps + 1, math.floor((self.clock() - deadline) / period))
+
+    def _expected_update_s(self) -> float:
+        """The 90th percentile of the last UPDATE_SAMPLES updates' run times."""
+        recent = sorted(itertools.islice(reversed(self.stats.exec_s), UPDATE_SAMPLES))
+        return recent[int(0.9 * (len(recent) - 1))] if recent else 0.0
 
     def _holds(self, state) -> bool:
         """The robot holds the last answer one more step while it is young enough

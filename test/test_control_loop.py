@@ -377,10 +377,11 @@ def test_a_negative_hold_is_refused():
 
 class SlowRobot:
     """A robot interface whose every step costs virtual time (a simulated robot stepped by the
-    loop itself, as SimulatedRobot's PyBullet step is): `step_s` per write."""
+    loop itself, as SimulatedRobot's PyBullet step is): `step_s` per write, `check_s` per brake law
+    and per hold check (SimulatedRobot's run on the plant's model)."""
 
-    def __init__(self, robot, clock, step_s):
-        self.robot, self.clock, self.step_s = robot, clock, step_s
+    def __init__(self, robot, clock, step_s, check_s=0.0):
+        self.robot, self.clock, self.step_s, self.check_s = robot, clock, step_s, check_s
         self.period_s = robot.period_s
 
     def read(self):
@@ -391,9 +392,11 @@ class SlowRobot:
         return self.robot.write(tau)
 
     def brake(self, state):
+        self.clock.sleep(self.check_s)
         return self.robot.brake(state)
 
     def keeps_limits(self, state, tau):
+        self.clock.sleep(self.check_s)
         return self.robot.keeps_limits(state, tau)
 
 
@@ -412,8 +415,59 @@ def test_after_an_overrun_the_loop_is_back_on_time_even_when_the_robots_steps_co
     kinds = [p.kind for p in periods]
     assert kinds[:300] == ["commanded"] * 300 and kinds[300] != "commanded"
     assert kinds[305:] == ["commanded"] * (len(kinds) - 305), kinds[300:330]
-    assert loop.stats.overruns == 1
+    # the three periods the late update covered took 1.05 ms to step: the next began 0.15 ms
+    # before they ended, time enough for an update (0.6 ms), which answered it, not stepped too
+    assert loop.stats.overruns == 1 and loop.stats.missed_periods == 2
     assert abs(periods[-1].t_s + plant.dt - clock.t) <= 1.5e-3      # robot time = the virtual wall time
+
+
+def test_a_catch_up_that_outlasts_its_periods_is_not_carried_into_the_next_update():
+    """Every update takes 0.6 ms and a step 0.1 ms, but a step the loop owes after an overrun costs
+    0.7 ms (the hold check or the brake law first, then the step): one 1.2 ms stall, and the two
+    periods it covered take 1.4 ms to step, past the next period's start. Those periods passed
+    without an answer too: they are stepped as well, until the loop is ahead of a deadline, so the
+    next update starts on time (ros2_control: the next period that has not begun). Carried into
+    the next update instead, each late start made the next overrun, for the rest of the run."""
+    scn = load_scenario("free_motion", 1.0)
+    clock = VirtualClock()
+    loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=lambda s: None)
+    loop.robot = SlowRobot(loop.robot, clock, 0.1e-3, check_s=0.6e-3)
+    loop.stall = lambda k: clock.sleep(0.6e-3 + (1.2e-3 if k == 300 else 0.0))
+    loop.run(1.0)
+    plant.close()
+    kinds = [p.kind for p in periods]
+    assert kinds[:300] == ["commanded"] * 300 and kinds[300] != "commanded"
+    assert "commanded" in kinds[300:], f"no period answered after the stall: {loop.stats.overruns} overruns"
+    first = 300 + kinds[300:].index("commanded")
+    assert first <= 315 and kinds[first:] == ["commanded"] * (len(kinds) - first), kinds[300:340]
+    s = loop.stats
+    assert s.overruns == 1 and s.missed_periods == first - 301 and s.max_consecutive_misses == first - 301
+    assert abs(periods[-1].t_s + plant.dt - clock.t) <= 1.5e-3      # robot time = the virtual wall time
+
+
+def test_updates_that_never_fit_their_period_brake_the_robot_in_step_with_the_clock():
+    """Every update takes 1.5 ms at 1 kHz, so none answers its period: held, then braked. The
+    catch-up never steps a period before it has begun (robot time never ahead of the wall
+    clock), however slow the updates it expects, and the run ends."""
+    scn = load_scenario("free_motion", 0.3)
+    clock = VirtualClock()
+    loop, plant, periods = _loop(scn, realtime=True, clock=clock, sleep=clock.sleep, warn=lambda s: None)
+
+    start = []    # (robot time, wall time) at the first answer: the robot's clock starts there
+
+    def on_period(p):
+        if not start:
+            start.append((p.t_s, clock.t))
+        ahead = (p.t_s - start[0][0]) - (clock.t - start[0][1])
+        assert ahead <= 1e-9, f"the period at {p.t_s:.4f} s was stepped {ahead * 1e3:.2f} ms before it began"
+        periods.append(p)
+    loop.on_period = on_period
+    loop.stall = lambda k: clock.sleep(1.5e-3)
+    loop.run(0.3)
+    plant.close()
+    kinds = [p.kind for p in periods]
+    assert kinds[0] == "commanded" and "commanded" not in kinds[1:] and loop.stats.braked > 200
+    assert abs(periods[-1].t_s + plant.dt - clock.t) <= 2.5e-3      # robot time = the virtual wall time
 
 
 def test_inputs_are_taken_in_the_idle_time_not_in_the_periods_budget():
