@@ -641,14 +641,12 @@ class SafetyController:
             extra = StackedRows.from_arrays(G, a, np.ones(len(a)), E, np.ones(len(a), bool))   # m = 1 kg, linear
         else:
             extra = _inactive_rows(CONSERVATIVE_ROWS * self.n_conservative, robot.nv)
-        if self.whole_arm:   # stacked: the pairs' rows come as arrays; inactive ones to n_pair_rows
-            rows, force = self._arm_rows(qd, M, b, M_hat, nxt, tel) if enabled else \
-                (_inactive_rows(0, robot.nv), _inactive_rows(0, robot.nv))
-            pad = self.n_pair_rows - len(rows)
-            force_pad = _inactive_rows(self.n_force_rows - len(force), robot.nv)
-            if not tel.conservative:
-                return StackedRows.concatenate([rows, _inactive_rows(pad + len(extra), robot.nv), force, force_pad])
-            return StackedRows.concatenate([rows, _inactive_rows(pad, robot.nv), extra, force, force_pad])
+        if self.whole_arm:   # one stack: the pairs' rows, inactive to n_pair_rows, the conservative, the force rows
+            rows = _inactive_rows(self.n_rows, robot.nv)
+            if tel.conservative:
+                rows = StackedRows.concatenate([_inactive_rows(self.n_pair_rows, robot.nv), extra,
+                                                _inactive_rows(self.n_force_rows, robot.nv)])
+            return self._arm_rows(qd, M, b, M_hat, nxt, tel, rows) if enabled else rows
         pairs = self._point_rows(qd, M, M_hat, current, now, nxt, tel)
         force = self._point_force_rows(qd, M_hat, nxt, tel) if enabled else []
         if not tel.conservative and not force:   # the common tick: the pairs, then rows that bind nothing
@@ -694,9 +692,10 @@ class SafetyController:
                 rows.append(EnergyRow(g, -self.dt * F / m, m, 0.0, linear=True))
         return rows
 
-    def _arm_rows(self, qd, M, b, M_hat, nxt, tel) -> tuple[StackedRows, StackedRows]:
-        """Whole arm: the max_pairs pairs with the least margin (whole_arm.ArmProtection), and the
-        quasi-static force rows: each pair within contact.distance_m whose part has a force limit
+    def _arm_rows(self, qd, M, b, M_hat, nxt, tel, rows: StackedRows) -> StackedRows:
+        """Whole arm: `rows` (the tick's, inactive but the conservative) with the max_pairs pairs
+        with the least margin (whole_arm.ArmProtection) first, and the quasi-static force rows
+        last: each pair within contact.distance_m whose part has a force limit
         F (its body region's F_qs, or obstacles.max_force_N), nearest first, at most
         contact.max_force_rows: what the arm can push with along n, m_eq·gᵀq̈ ≤ F (the centripetal
         J̇q̇ term left out: quasi-static), written as a signed row with E = 0 and a = −δt·F/m_eq,
@@ -708,7 +707,7 @@ class SafetyController:
         if st is None:   # nothing within d_max: no rows, no telemetry, no contact to perceive
             self._perceived = _no_perceived_pairs(nv)
             tel.force_rows, tel.pairs_with_rows, tel.dropped_pairs = [], 0, 0
-            return _inactive_rows(0, nv), _inactive_rows(0, nv)
+            return rows
         self._perceived = self._perceived_pairs(st)
         # telemetry: the pairs that can bind (with a row, then dropped), then those that yield
         # without a row; the others were shown unable to exceed their limit whatever τ
@@ -726,7 +725,7 @@ class SafetyController:
         tel.pairs_with_rows, tel.dropped_pairs = st.n_kept, st.n_dropped
         tel.force_rows = [(self.pair_names[int(k)], float(F)) for k, F in
                           zip(st.index[st.force], self._part_force_N[st.part[st.force]])]
-        return st.rows(), st.force_rows(self._part_force_N, self.dt)
+        return st.stacked_rows(rows, self.n_force_rows, self._part_force_N, self.dt)
 
     def _perceived_pairs(self, st) -> PerceivedPairs:
         """The pairs within contact.distance_m, for the next tick's contact identification."""

@@ -56,17 +56,21 @@ class ArmStage:
         """One of safety.ARM_PAIR_COLUMNS for every pair."""
         return self.columns[:, ARM_PAIR_COLUMNS.index(name)]
 
-    def rows(self) -> StackedRows:
-        """The energy rows of the kept pairs, least margin first."""
-        kept, c = self.order[:self.n_kept], self.columns
-        return StackedRows.from_arrays(self.g[kept], c[kept, 1], c[kept, 4], c[kept, 8], np.zeros(len(kept), bool))
-
-    def force_rows(self, part_force_N: np.ndarray, dt: float) -> StackedRows:
-        """Quasi-static force rows of the `force` pairs (controller._force_rows says what they are)."""
-        k = self.force
-        m = self.columns[k, 3]
-        return StackedRows.from_arrays(self.g[k], -dt * part_force_N[self.part[k]] / m, m, np.zeros(len(k)),
-                                       np.ones(len(k), bool))
+    def stacked_rows(self, inactive: StackedRows, n_force_rows: int, part_force_N: np.ndarray,
+                     dt: float) -> StackedRows:
+        """`inactive` (a stack of the tick's length, copied) with the kept pairs' energy rows
+        first, least margin first, and the quasi-static force rows of the `force` pairs
+        (controller._arm_rows says what they are) from `n_force_rows` before its end."""
+        G, a, mass, E = inactive.G.copy(), inactive.a.copy(), inactive.mass.copy(), inactive.E.copy()
+        linear = inactive.linear.copy()
+        kept, c, k = self.order[:self.n_kept], self.columns, self.force
+        n, f = len(kept), len(inactive) - n_force_rows
+        kc = c[kept]
+        G[:n], a[:n], mass[:n], E[:n], linear[:n] = self.g[kept], kc[:, 1], kc[:, 4], kc[:, 8], False
+        m = c[k, 3]
+        end = f + len(k)
+        G[f:end], a[f:end], mass[f:end], E[f:end] = self.g[k], -dt * part_force_N[self.part[k]] / m, m, 0.0
+        return StackedRows.from_arrays(G, a, mass, E, linear)
 
 
 class ArmProtection:
