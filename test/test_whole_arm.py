@@ -7,8 +7,10 @@ from energy_safety_controller.failsafe import Outcome
 from energy_safety_controller.human_motion import ScriptedPerson, skeleton_params
 from energy_safety_controller.metrics import whole_arm_metrics
 from energy_safety_controller.params import CONTROLLER, HUMAN, OBSTACLE, SIM, Config, ParameterError
+from energy_safety_controller.qp import StackedRows
 from energy_safety_controller.safety import EnergyLimitParams
 from energy_safety_controller.simulation import ObstacleSource, Scenario, run
+from energy_safety_controller.whole_arm import ArmStage
 
 Q0 = np.array([-0.7, -0.6, 0.0, 1.4, 0.0, -1.1, 0.0])
 PERSON = {**skeleton_params(), "safety.k_N": 0.5, "safety.d_safe_m": 0.1, "safety.d_max_m": 0.6,
@@ -435,3 +437,41 @@ def test_the_compiled_conservative_points_equal_the_reference(seed):
     near = arm.conservative_points(compiled, est)[0]
     assert not np.allclose(arm.conservative_points(compiled, estimates(moved, np.ones(11, int)))[0], near,
                            rtol=0, atol=1e-12)
+
+
+def test_a_stage_writes_its_pair_rows_first_and_its_force_rows_last_into_a_copy_of_the_ticks_stack():
+    """ArmStage.stacked_rows: the kept pairs' rows (least margin first: `order`) at the top, each
+    force pair's row m_eq·gᵀq̈ ≤ F (a = −δt F/m_eq, E = 0, linear) from n_force_rows before the
+    end, every other row as the stack had it (inactive, or a conservative row), and the stack
+    it was given unchanged."""
+    rng = np.random.default_rng(7)
+    n, P, m, n_force = 7, 4, 12, 3
+    cols = rng.uniform(0.5, 2.0, (P, 11))
+    g = rng.normal(size=(P, n))
+    st = ArmStage(index=np.arange(P), part=np.array([0, 1, 1, 0]), columns=cols, g=g, normal=np.zeros((P, 3)),
+                  witness_m=np.zeros((P, 3)), yielding=np.zeros(P, bool), order=np.array([2, 0, 3, 1]), n_kept=2,
+                  n_dropped=1, values=np.zeros((P, 9)), zone=np.zeros(P, int), near=np.array([1, 3]),
+                  force=np.array([3, 1]))
+    conservative = rng.normal(size=(2, n))
+    stack = StackedRows.concatenate([
+        StackedRows.from_arrays(np.zeros((5, n)), np.zeros(5), np.ones(5), np.full(5, np.inf), np.ones(5, bool)),
+        StackedRows.from_arrays(conservative, np.full(2, 0.1), np.ones(2), np.full(2, 0.3), np.ones(2, bool)),
+        StackedRows.from_arrays(np.zeros((5, n)), np.zeros(5), np.ones(5), np.full(5, np.inf), np.ones(5, bool))])
+    before = {k: getattr(stack, k).copy() for k in StackedRows.__slots__}
+    F, dt = np.array([140.0, 65.0]), 1e-3
+    out = st.stacked_rows(stack, n_force, F, dt)
+    assert len(out) == m
+    np.testing.assert_array_equal(out.G[:2], g[[2, 0]])
+    np.testing.assert_array_equal(out.a[:2], cols[[2, 0], 1])
+    np.testing.assert_array_equal(out.mass[:2], cols[[2, 0], 4])
+    np.testing.assert_array_equal(out.E[:2], cols[[2, 0], 8])
+    assert not out.linear[:2].any() and out.active[:2].all()
+    f = m - n_force
+    np.testing.assert_array_equal(out.G[f:f + 2], g[[3, 1]])
+    np.testing.assert_array_equal(out.mass[f:f + 2], cols[[3, 1], 3])
+    np.testing.assert_array_equal(out.a[f:f + 2], -dt * F[[0, 1]] / cols[[3, 1], 3])
+    assert (out.E[f:f + 2] == 0.0).all() and out.linear[f:f + 2].all() and out.active[f:f + 2].all()
+    rest = np.r_[2:f, f + 2:m]
+    for k in StackedRows.__slots__:
+        np.testing.assert_array_equal(getattr(out, k)[rest], before[k][rest])
+        np.testing.assert_array_equal(getattr(stack, k), before[k])
