@@ -1,6 +1,7 @@
 """ROS glue shared by the nodes: schema → declared parameters, message ↔ numpy, QoS."""
 from __future__ import annotations
 
+import gc
 import math
 import os
 from pathlib import Path
@@ -225,6 +226,10 @@ def spin_node(factory, args=None, cleanup=None, schema_node=None, doc="") -> int
             except Exception:  # noqa: BLE001 - already shutting down
                 pass
         rclpy.try_shutdown()
+        # The interpreter's exit collects the whole heap (numpy, pinocchio, DDS bindings) more than
+        # once: 0.2-0.25 s on this 2-core machine, half of Ctrl-C's 0.5 s. Frozen, the heap is left
+        # to reference counts and the OS; the node's own clean-up (the plant log) is done by now.
+        gc.freeze()
     if failed is not None:
         print(f"{prog}: error at shutdown: {type(failed).__name__}: {failed}", file=sys.stderr)
         return 1
