@@ -61,73 +61,76 @@ def _trapezoid_duration(distance: float, speed: float, accel: float) -> float:
     return 2 * t_ramp + (distance - accel * t_ramp ** 2) / (accel * t_ramp)
 
 
-def _slerp(u0: np.ndarray, u1: np.ndarray, s: float) -> np.ndarray:
-    omega = math.acos(max(-1.0, min(1.0, float(u0 @ u1))))
+def _slerp(u0, u1, s: float) -> tuple:
+    """Unit 3-vectors (floats) from u0 to u1 at s ∈ [0, 1]."""
+    omega = math.acos(max(-1.0, min(1.0, u0[0] * u1[0] + u0[1] * u1[1] + u0[2] * u1[2])))
     if omega < 1e-9:
-        return u0.copy()
-    return (math.sin((1 - s) * omega) * u0 + math.sin(s * omega) * u1) / math.sin(omega)
+        return tuple(u0)
+    a, b, c = math.sin((1 - s) * omega), math.sin(s * omega), math.sin(omega)
+    return tuple((a * p + b * q) / c for p, q in zip(u0, u1))
 
 
 class ScriptedPerson:
+    """The script on Python floats (numpy's per-call cost on 3-vectors was most of a keypoint
+    frame's 120 µs; the in-process judge asks for three frames per step)."""
+
     def __init__(self, cfg: Config):
         if cfg.node != HUMAN:
             raise ValueError("ScriptedPerson needs a human_node Config")
         self.cfg = cfg
-        self.start = np.asarray(cfg["script.start_m"], float)
-        self.stand = np.asarray(cfg["script.stand_m"], float)
+        self.start = tuple(float(x) for x in cfg["script.start_m"])
+        self.stand = tuple(float(x) for x in cfg["script.stand_m"])
+        self.reach_target = tuple(float(x) for x in cfg["script.reach_target_m"])
         self.speed = cfg["script.walk_speed_m_s"]
-        self.walk_m = float(np.linalg.norm(self.stand - self.start))
+        self.walk_m = float(np.linalg.norm(np.subtract(self.stand, self.start)))
         self.t_walk = _trapezoid_duration(self.walk_m, self.speed, WALK_ACCELERATION)
-        t = cfg["script.start_delay_s"]
+        self.t_start = t = cfg["script.start_delay_s"]
+        self.t_reach = cfg["script.reach_duration_s"]
         self.t_arrive = t + self.t_walk
-        self.t_reached = self.t_arrive + cfg["script.reach_duration_s"]
+        self.t_reached = self.t_arrive + self.t_reach
         self.t_lower = self.t_reached + cfg["script.hold_s"]
-        self.t_lowered = self.t_lower + cfg["script.reach_duration_s"]
+        self.t_lowered = self.t_lower + self.t_reach
         self.t_gone = self.t_lowered + self.t_walk
 
-    def pelvis_xy(self, t: float) -> np.ndarray:
-        c = self.cfg
+    def pelvis_xy(self, t: float) -> tuple:
+        (x0, y0), (x1, y1) = self.start, self.stand
         if self.walk_m <= 0.0:
-            return self.stand.copy()
-        u = (self.stand - self.start) / self.walk_m
+            return x1, y1
+        ux, uy = (x1 - x0) / self.walk_m, (y1 - y0) / self.walk_m
         if t < self.t_lowered:
-            return self.start + u * _trapezoid(self.walk_m, self.speed, WALK_ACCELERATION,
-                                               t - c["script.start_delay_s"])
-        return self.stand - u * _trapezoid(self.walk_m, self.speed, WALK_ACCELERATION, t - self.t_lowered)
+            s = _trapezoid(self.walk_m, self.speed, WALK_ACCELERATION, t - self.t_start)
+            return x0 + ux * s, y0 + uy * s
+        s = _trapezoid(self.walk_m, self.speed, WALK_ACCELERATION, t - self.t_lowered)
+        return x1 - ux * s, y1 - uy * s
 
     def arm_lift(self, t: float) -> float:
         """0: hanging, 1: reaching (smoothstep in between)."""
-        T = self.cfg["script.reach_duration_s"]
         if t <= self.t_arrive or t >= self.t_lowered:
             return 0.0
         if t < self.t_reached:
-            x = (t - self.t_arrive) / T
+            x = (t - self.t_arrive) / self.t_reach
         elif t < self.t_lower:
             return 1.0
         else:
-            x = 1.0 - (t - self.t_lower) / T
+            x = 1.0 - (t - self.t_lower) / self.t_reach
         return x * x * (3.0 - 2.0 * x)
 
     def keypoints(self, t: float) -> np.ndarray:
         """(11, 3) keypoint positions at time t [m]."""
         x, y = self.pelvis_xy(t)
-        side = np.array([SHOULDER_HALF_WIDTH, 0.0, 0.0])
-        neck = np.array([x, y, NECK_Z])
-        r_sh, l_sh = np.array([x, y, SHOULDER_Z]) + side, np.array([x, y, SHOULDER_Z]) - side
-        down = np.array([0.0, 0.0, -1.0])
-        target = np.asarray(self.cfg["script.reach_target_m"], float) - r_sh
-        nt = float(np.linalg.norm(target))
-        u = _slerp(down, target / nt if nt > 1e-9 else down, self.arm_lift(t))
-        out = [np.array([x, y, PELVIS_Z]), neck, np.array([x, y, HEAD_Z]), r_sh]
-        reach = 0.0
-        for seg in ARM:
-            reach += seg
-            out.append(r_sh + reach * u)
-        out.append(l_sh)
-        reach = 0.0
-        for seg in ARM:
-            reach += seg
-            out.append(l_sh + reach * down)
+        r_sh = (x + SHOULDER_HALF_WIDTH, y + 0.0, SHOULDER_Z + 0.0)
+        l_sh = (x - SHOULDER_HALF_WIDTH, y - 0.0, SHOULDER_Z - 0.0)
+        down = (0.0, 0.0, -1.0)
+        tx, ty, tz = (a - b for a, b in zip(self.reach_target, r_sh))
+        nt = math.sqrt(tx * tx + ty * ty + tz * tz)
+        u = _slerp(down, (tx / nt, ty / nt, tz / nt) if nt > 1e-9 else down, self.arm_lift(t))
+        out = [(x, y, PELVIS_Z), (x, y, NECK_Z), (x, y, HEAD_Z)]
+        for shoulder, direction in ((r_sh, u), (l_sh, down)):   # the right arm reaches, the left hangs
+            out.append(shoulder)
+            reach = 0.0
+            for seg in ARM:
+                reach += seg
+                out.append(tuple(a + reach * b for a, b in zip(shoulder, direction)))
         return np.array(out)
 
     def velocities(self, t: float, h: float = 1e-5) -> np.ndarray:
