@@ -110,6 +110,7 @@ class LWRPlant:
         self._bodies: dict[str, int] = {}
         # kept once the masses are final: M(q) of the last q asked, each link's inertial frame (and stacked per link list)
         self._mass_cache, self._inertial_frames, self._inertial_stacks = None, {}, {}
+        self._jacobian_offsets = {}        # (link index, offset bytes) → calculateJacobian's localPosition
         self.steps = 0
         self._tau_cmd = np.zeros(n)
         self._tau = np.zeros(n)
@@ -369,13 +370,13 @@ class LWRPlant:
         """M(q) from PyBullet; the last one is kept (several plant-side measures per state ask)."""
         key = np.asarray(q, float).tobytes()
         if self._mass_cache is None or self._mass_cache[0] != key:
-            self._mass_cache = (key, np.array(pb.calculateMassMatrix(self.robot, [float(x) for x in q],
+            self._mass_cache = (key, np.array(pb.calculateMassMatrix(self.robot, _floats(q),
                                                                      physicsClientId=self.client)))
         return self._mass_cache[1].copy()
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
-        return np.array(pb.calculateInverseDynamics(self.robot, [float(x) for x in q],
-                                                    [float(x) for x in qd], [float(x) for x in qdd],
+        return np.array(pb.calculateInverseDynamics(self.robot, _floats(q),
+                                                    _floats(qd), _floats(qdd),
                                                     physicsClientId=self.client))
 
     def point_jacobian(self, link: str, q, offset=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -384,11 +385,13 @@ class LWRPlant:
         calculateJacobian's localPosition is taken from the link frame's origin but along the
         axes of the link's inertial frame (found against the model): offset rotated by R_inᵀ."""
         i = self.link_index[link]
-        R_in = self._inertial_frame(i)[1]
-        n = len(self.joints)
-        zeros = [0.0] * n
-        Jl, _ = pb.calculateJacobian(self.robot, i, (R_in.T @ np.asarray(offset, float)).tolist(),
-                                     [float(x) for x in q], zeros, zeros, physicsClientId=self.client)
+        offset = np.asarray(offset, float)
+        key = (i, offset.tobytes())
+        local = self._jacobian_offsets.get(key)
+        if local is None:   # fixed once built
+            local = self._jacobian_offsets[key] = (self._inertial_frame(i)[1].T @ offset).tolist()
+        zeros = [0.0] * len(self.joints)
+        Jl, _ = pb.calculateJacobian(self.robot, i, local, _floats(q), zeros, zeros, physicsClientId=self.client)
         return np.array(Jl)
 
     def link_jacobian(self, link: str, q) -> np.ndarray:
@@ -398,7 +401,7 @@ class LWRPlant:
         n = len(self.joints)
         zeros = [0.0] * n
         Jl, Ja = pb.calculateJacobian(self.robot, self.link_index[link], [0.0, 0.0, 0.0],
-                                      [float(x) for x in q], zeros, zeros, physicsClientId=self.client)
+                                      _floats(q), zeros, zeros, physicsClientId=self.client)
         return np.array(Jl + Ja)
 
     def close(self) -> None:
@@ -406,6 +409,11 @@ class LWRPlant:
             pb.disconnect(physicsClientId=self.client)
         except pb.error:
             pass
+
+
+def _floats(v) -> list:
+    """A vector as the Python floats PyBullet takes (ndarray.tolist: a quarter of a comprehension's cost)."""
+    return np.asarray(v, float).tolist()
 
 
 def make_plant(sim: Config, controller: Config, keypoints=None) -> LWRPlant:
