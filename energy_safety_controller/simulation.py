@@ -192,9 +192,10 @@ class ArmJudge:
         n_parts = len(self.parts)
         out = np.full((len(JUDGE_FIELDS), len(self.links) * n_parts), np.nan)
         out[0] = np.inf
-        (A, VA), (B, VB) = (np.array([[e[m][0] for e in ends], [e[m][1] for e in ends]], float) for m in (0, 1))
-        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        E = np.array([[a, va, b, vb] for (a, va), (b, vb) in ends], float).reshape(-1, 4, 3)
+        if not np.isfinite(E[:, ::2]).all():      # the ends, not their velocities
             raise ValueError("ArmJudge.measure: the parts' end points must be finite")
+        A, VA, B, VB = (E[:, m] for m in range(4))
         origins, rotations = self.plant.link_poses(self.links)
         lower = segment_point_distances(A, B, self.object_centres(origins, rotations)) - \
             self._balls[:, None] - self._radius[None, :]      # ≤ every (object, part) distance
