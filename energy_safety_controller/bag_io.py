@@ -26,7 +26,7 @@ NOT_APPLIED = 3   # log outcome: the step applied another torque than this tick'
 
 
 def _pair_rows(msg) -> dict:
-    """One ~/energy message: its pair names and one array per field (controller_node.ENERGY_FIELDS)."""
+    """One ~/energy message: its pair names and one array per field (telemetry_messages.ENERGY_FIELDS)."""
     dims = msg.layout.dim
     names = [n for n in dims[0].label.split(";") if n]
     fields = dims[1].label.split(",")

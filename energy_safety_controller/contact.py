@@ -6,14 +6,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .dynamics import RobotModel
 from .failsafe import brake_torque
 from .momentum_observer import MomentumObserver
-from .packing import pack_vectors, unpack_vectors
+from .records import ContactState  # noqa: F401 - the tick's contact view, defined where it pickles lightly
 
 RETRACT_KP_1_S2, RETRACT_KD_1_S = 400.0, 40.0   # the back-off's joint-space PD along the path
 PATH_STEP_M = 1e-3                              # the tip's path is remembered at this spacing
@@ -51,55 +51,6 @@ class ContactParams:
                    cfg["contact.reflex_gain"], cfg["contact.retract_m"], cfg["contact.retract_speed_m_s"],
                    cfg["brake.gain_1_s"], cfg["contact.memory_s"], cfg["contact.memory_radius_m"],
                    cfg["contact.approach_speed_m_s"])
-
-
-def _unpickle_contact_state(data, lengths, active, reacting, joint, link, loaded_joint, loaded_link, method,
-                            onset_s, released_s) -> ContactState:
-    residual, force, point = unpack_vectors(data, lengths)
-    return ContactState(residual, active, reacting, joint, link, loaded_joint, loaded_link, force, point, method,
-                        onset_s, released_s)
-
-
-@dataclass
-class ContactState:
-    """One tick's view of contact. `active`: over threshold now or not yet released; `reacting`:
-    the reaction holds (active, or gone for less than release_s)."""
-
-    residual_N_m: np.ndarray
-    active: bool = False
-    reacting: bool = False
-    joint: int = -1              # the joint whose link the contact is estimated on (identify)
-    link: str = ""
-    loaded_joint: int = -1       # isolation: the last joint r shows loaded; the contact is on its link or beyond
-    loaded_link: str = ""
-    force_N: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # F̂ on the arm, base frame
-    point_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))   # where F̂ is taken to act
-    method: str = ""             # "wrench" (r fixes it) or "force at link" (least squares, point assumed)
-    onset_s: float = math.nan    # when this contact was detected
-    released_s: float = math.nan  # when r fell under the release thresholds (NaN: still in contact)
-
-    def __reduce__(self):
-        """Pickled with its vectors packed (packing.py): it rides in every period's telemetry."""
-        data, lengths = pack_vectors((self.residual_N_m, self.force_N, self.point_m))
-        return _unpickle_contact_state, (data, lengths, self.active, self.reacting, self.joint, self.link,
-                                         self.loaded_joint, self.loaded_link, self.method, self.onset_s,
-                                         self.released_s)
-
-    @property
-    def force_norm_N(self) -> float:
-        return float(np.linalg.norm(self.force_N))
-
-    def describe(self, reaction: str) -> str:
-        """One line: what is known (a seen pair, or the last loaded joint) apart from what is estimated."""
-        f = self.force_N
-        state = "in contact" if self.active else f"released {self.released_s:.3f} s, holding"
-        force = f"F̂ = {self.force_norm_N:.1f} N [{f[0]:+.1f}, {f[1]:+.1f}, {f[2]:+.1f}]"
-        if self.method == "perceived pair":
-            where = f"contact at {self.link} (joint {self.joint + 1}, a pair perception sees): {force}"
-        else:
-            where = (f"contact from the joint torques: joint {self.loaded_joint + 1} the last loaded, so on "
-                     f"{self.loaded_link} or beyond; {force} estimated at {self.link} ({self.method})")
-        return f"{where}, {state}; reaction {reaction}"
 
 
 _NAN3 = np.full(3, np.nan)

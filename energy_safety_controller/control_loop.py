@@ -33,13 +33,12 @@ import itertools
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from .failsafe import brake_torque, holds
-from .packing import pack_vectors, unpack_vectors
 from .qp import joint_acceleration_bounds, joint_bounds_met
+from .records import LoopStats, Period  # noqa: F401 - the loop's records, defined where they pickle lightly
 
 MIN_SLEEP_FRACTION = 0.1   # of the period: the least a period with time left sleeps when it spins
 UPDATE_SAMPLES = 100      # the recent updates a catch-up expects the next one from
@@ -88,77 +87,6 @@ class SimulatedRobot:
 
     def keeps_limits(self, state, tau) -> bool:
         return keeps_joint_limits(self.plant, state, tau, self.braking_acceleration)
-
-
-@dataclass
-class Period:
-    """One step of the robot: the state it started from, the torque it applied and why."""
-
-    t_s: float
-    q: np.ndarray
-    qd: np.ndarray
-    tau: np.ndarray
-    kind: str                  # "commanded" (this period's answer), "held", "braked"
-    tau_applied: np.ndarray = None   # what the step that led to this state applied (joint_states effort)
-    contact_force_N: np.ndarray = None
-    link_contacts: dict = None
-    telemetry: object = None   # the tick's Telemetry (commanded periods)
-    exec_s: float = math.nan   # update()'s run time
-    lateness_s: float = math.nan  # wake-up after the period's deadline
-    cycle_s: float = math.nan     # wake-up → torque written (read + update + write), periods answered in time
-
-    def __reduce__(self):
-        """Pickled with its vectors packed (packing.py), the per-body link contacts' among them:
-        the robot process sends every period."""
-        contacts = self.link_contacts
-        bodies = None if contacts is None else tuple(contacts)
-        data, lengths = pack_vectors((self.q, self.qd, self.tau, self.tau_applied, self.contact_force_N,
-                                      *(() if contacts is None else contacts.values())))
-        return _unpickle_period, (data, lengths, self.t_s, self.kind, bodies, self.telemetry,
-                                  self.exec_s, self.lateness_s, self.cycle_s)
-
-
-def _unpickle_period(data, lengths, t_s, kind, bodies, telemetry, exec_s, lateness_s, cycle_s) -> Period:
-    q, qd, tau, tau_applied, contact_force_N, *per_body = unpack_vectors(data, lengths)
-    link_contacts = None if bodies is None else dict(zip(bodies, per_body))
-    return Period(t_s, q, qd, tau, kind, tau_applied, contact_force_N, link_contacts, telemetry, exec_s,
-                  lateness_s, cycle_s)
-
-
-@dataclass
-class LoopStats:
-    """As ros2_control reports them: periodicity, execution time, overruns, consecutive misses."""
-
-    periods: int = 0
-    commanded: int = 0
-    held: int = 0
-    braked: int = 0
-    overruns: int = 0
-    missed_periods: int = 0
-    max_consecutive_misses: int = 0
-    dropped_late_answers: int = 0
-    update_faults: int = 0     # update() raised: that period braked
-    started_s: float = math.nan    # the loop's clock at its first and last period
-    ended_s: float = math.nan
-    exec_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
-    lateness_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
-    wakeups_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
-
-    def summary(self) -> dict:
-        def st(x):
-            a = np.asarray(x, float)
-            if not a.size:
-                return {"mean": None, "std": None, "p99": None, "max": None}
-            return {"mean": float(a.mean()), "std": float(a.std()), "p99": float(np.percentile(a, 99)),
-                    "max": float(a.max())}
-        periodicity = np.diff(np.asarray(self.wakeups_s, float))
-        return {"periods": self.periods, "commanded": self.commanded, "held": self.held, "braked": self.braked,
-                "overruns": self.overruns, "missed_periods": self.missed_periods,
-                "max_consecutive_misses": self.max_consecutive_misses,
-                "dropped_late_answers": self.dropped_late_answers, "update_faults": self.update_faults,
-                "wall_s": self.ended_s - self.started_s,
-                "execution_time_s": st(self.exec_s), "wakeup_lateness_s": st(self.lateness_s),
-                "periodicity_s": st(periodicity)}
 
 
 class ControlLoop:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -22,48 +22,8 @@ from .body_regions import presets
 from .collision import RobotGeometry
 from .whole_arm import ArmProtection, PartSpec
 from .contact import ContactMonitor, ContactParams, ContactState, PerceivedPairs
+from .records import Telemetry  # noqa: F401 - the tick's report, defined where it pickles lightly
 from .configs import urdf_path
-
-
-@dataclass
-class Telemetry:
-    t_s: float
-    pairs: list[PairTelemetry] | PairTable = field(default_factory=list)   # a PairTable in whole-arm mode
-    outcome: Outcome = Outcome.SOLVED
-    status: str = ""
-    iterations: int = 0
-    linearisations: int = 0
-    solve_time_s: float = 0.0
-    joint_slack_max: float = 0.0
-    energy_slack_max: float = 0.0
-    torque_projection_N_m: float = 0.0
-    position_error_m: float = 0.0
-    orientation_error_rad: float = 0.0
-    waypoint: int = 0
-    dwelling: bool = False
-    error_saturated: bool = False  # the PD used a saturated error this tick
-    safety_enabled: bool = True
-    conservative: bool = False     # an obstacle is unseen or stale: ½vᵀΛv ≤ E_safe everywhere
-    cartesian_energy_J: list = field(default_factory=list)  # ½vᵀΛv per safety point, now (conservative mode)
-    conservative_points_m: np.ndarray | None = None  # whole arm, conservative: each object's bounded point, in its frame
-    obstacle_faults: list = field(default_factory=list)     # reasons this tick cannot be SOLVED
-    yielding: str = ""             # why the tick yields (pairs whose obstacle's own approach exceeds E_limit)
-    contact: ContactState | None = None   # the momentum observer's residual and the contact, if any
-    force_rows: list = field(default_factory=list)   # (pair, F [N]) of the quasi-static force rows
-    pairs_with_rows: int = -1      # whole_arm: pairs[:n] have rows (the rest were dropped); -1: all
-    dropped_pairs: int = 0
-
-    @property
-    def solved(self) -> bool:
-        return self.outcome is Outcome.SOLVED
-
-    def __reduce__(self):
-        """Pickled as its values in field order, without their names (the robot process sends
-        every period's)."""
-        return Telemetry, tuple(getattr(self, name) for name in _TELEMETRY_FIELDS)
-
-
-_TELEMETRY_FIELDS = tuple(f.name for f in fields(Telemetry))
 
 
 @dataclass

@@ -1,5 +1,5 @@
-"""Compact pickling for the records the robot process sends every period (control_loop.Period,
-contact.ContactState): their float vectors travel as one bytes object instead of one pickled
+"""Compact pickling for the records the robot process sends every period (records.Period,
+records.ContactState): their float vectors travel as one bytes object instead of one pickled
 ndarray each (numpy's reduce costs a few µs per array). Exact: the float64 bytes are kept."""
 from __future__ import annotations
 

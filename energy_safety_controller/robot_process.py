@@ -30,8 +30,6 @@ from collections import deque
 import numpy as np
 
 from . import realtime
-from .control_loop import ControlLoop, SimulatedRobot
-from .controller import SafetyController
 from .params import CONTROLLER, SIM
 
 _HEADER = struct.Struct("<I")
@@ -44,6 +42,10 @@ class RobotSide:
     hosts). `cfg`: control_node's Config; `on_period(Period)`, `warn(text)`: the loop's outputs."""
 
     def __init__(self, cfg, on_period, warn, world=None, on_settings=None):
+        # the core where the robot is (its own process, or the thread host), never in a ROS side that
+        # only hosts a process: it unpickles records.py's Periods and loads no model, solver or plant
+        from .control_loop import ControlLoop, SimulatedRobot  # noqa: PLC0415
+        from .controller import SafetyController  # noqa: PLC0415
         from .plant import make_plant, move_person  # noqa: PLC0415 - pybullet prints a banner on import
         self._move_person = move_person
         self.cfg = cfg

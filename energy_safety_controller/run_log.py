@@ -40,7 +40,7 @@ class RunRecorder:
         return len(self.t)
 
     def add(self, p) -> None:
-        """One Period (control_loop.Period)."""
+        """One Period (records.Period)."""
         self.t.append(p.t_s)
         self.q.append(p.q)
         self.qd.append(p.qd)

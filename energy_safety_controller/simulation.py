@@ -120,7 +120,7 @@ def person_world(plant: LWRPlant, controller, sim: Config, human: "HumanSource",
 
 
 def log_contact(log: dict, i: int, c) -> None:
-    """The tick's contact view (controller.Telemetry.contact) into row i of a run log."""
+    """The tick's contact view (records.Telemetry.contact) into row i of a run log."""
     log["contact_residual"][i] = c.residual_N_m
     log["contact_active"][i] = c.active
     log["contact_joint"][i] = c.joint

@@ -63,6 +63,44 @@ def test_a_lockstep_sim_node_loads_no_controller_and_no_qp():
     assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
 
 
+def test_control_nodes_ros_side_takes_the_robots_periods_without_loading_the_core(tmp_path):
+    """control_node with the robot in its own process: its ROS side imports and unpickles whole
+    periods (a whole-arm tick's telemetry, its pair table and contact view) with no model, solver
+    or plant loaded (they cost each start a second and each Ctrl-C 0.2 s of teardown before)."""
+    import pickle  # noqa: PLC0415
+
+    import numpy as np  # noqa: PLC0415
+
+    from energy_safety_controller.controller import SafetyController  # noqa: PLC0415
+    from energy_safety_controller.experiments import load_scenario  # noqa: PLC0415
+    from energy_safety_controller.human_motion import ScriptedPerson  # noqa: PLC0415
+    from energy_safety_controller.records import Period  # noqa: PLC0415
+    scn = load_scenario("human_reaches_in", 1.0)
+    ctrl = SafetyController(scn.controller)
+    person = ScriptedPerson(scn.human.cfg if hasattr(scn.human, "cfg") else scn.human)
+    q, qd = np.asarray(scn.sim["initial_positions_rad"], float), np.zeros(7)
+    for k in range(5):   # the person reaching in: pairs within d_max
+        ctrl.set_keypoints(person.keypoints(person.t_reached + 0.01 * k), 0.01 * k)
+        _, tel = ctrl.compute(0.01 * k, q, qd, np.zeros(7))
+    assert len(tel.pairs) > 0 and tel.contact is not None
+    frame = tmp_path / "periods.pickle"
+    frame.write_bytes(pickle.dumps([pickle.dumps([Period(0.04, q, qd, np.zeros(7), "commanded", np.zeros(7),
+                                                         telemetry=tel)])]))
+    heavy = ["energy_safety_controller.controller", "energy_safety_controller.qp",
+             "energy_safety_controller.control_loop", "energy_safety_controller.dynamics", "pinocchio", "pybullet",
+             "scipy", "osqp"]
+    code = ("import pickle, sys\nimport energy_safety_controller.ros.control_node\n"
+            "from energy_safety_controller.robot_process import unpickle_periods\n"
+            f"(p,) = unpickle_periods(pickle.loads(open({str(frame)!r}, 'rb').read()))\n"
+            "print(p.kind, len(p.telemetry.pairs), type(p.telemetry.contact).__name__)\n"
+            f"print([m for m in {heavy!r} if m in sys.modules])\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert lines[-2] == f"commanded {len(tel.pairs)} ContactState", r.stdout
+    assert lines[-1] == "[]", r.stdout
+
+
 def test_plot_bag_on_a_missing_bag_is_one_line():
     r = _run(["energy_safety_controller.plot_bag", "/nonexistent_bag", "--out", "/tmp/x"])
     assert r.returncode == 2 and "Traceback" not in r.stderr and "no such bag" in r.stderr

@@ -89,7 +89,7 @@ def test_the_observer_residual_and_the_contact_go_out_with_units():
     and how it was identified."""
     from energy_safety_controller.contact import ContactState
     from energy_safety_controller.controller import Telemetry
-    from energy_safety_controller.ros.controller_node import contact_values, external_torque_message
+    from energy_safety_controller.ros.telemetry_messages import contact_values, external_torque_message
     r = np.array([0.5, -12.0, 1.0, 3.0, 0.1, 0.0, 0.2])
     tel = Telemetry(1.25, contact=ContactState(r, active=True, reacting=True, joint=3, link="lwr_link_4",
                                                force_N=np.array([3.0, -40.0, 0.0]), method="wrench",

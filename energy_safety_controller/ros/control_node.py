@@ -30,9 +30,9 @@ from ..params import COMPOSED, runtime_change_refused
 from ..robot_process import make_host
 from ..run_log import RunRecorder
 from ..tracks import malformed_sample
-from .controller_node import controller_diagnostic, energy_message, external_torque_message, solver_message
 from .ros_common import (OBSTACLE_SUB, RELIABLE, SchemaParameters, create_output, keypoint_array, pose_target,
                          s_to_stamp, sample_stamp, spin_node)
+from .telemetry_messages import controller_diagnostic, energy_message, external_torque_message, solver_message
 
 STATS_WINDOW = 10_000   # periods behind the /diagnostics statistics (10 s at 1 kHz)
 
