@@ -65,6 +65,8 @@ class ContactState:
 
 @dataclass
 class Telemetry:
+    """One tick's report: its outcome and why, the solver's figures, each pair's values, the contact view."""
+
     t_s: float
     pairs: list[PairTelemetry] | PairTable = field(default_factory=list)   # a PairTable in whole-arm mode
     outcome: Outcome = Outcome.SOLVED
