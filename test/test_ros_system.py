@@ -363,8 +363,9 @@ def test_a_second_command_publisher_cannot_step_the_arm(ros, tmp_path):
         assert spin_until(node, lambda: (rogue.publish(zero) or
                                          any("publishers on effort_controller/commands" in m.data for m in status)), 10.0)
         n0 = len(js)
-        spin_until(node, lambda: rogue.publish(zero) or False, 2.0)
-        assert len(js) > n0 + 200                                    # the controller drives on
+        # the controller drives on while the rogue publishes: 200 more states, at lockstep's pace on this
+        # machine (it took 194 in 2 s under a CPU hog); a loop the rogue stalled never gets there
+        assert spin_until(node, lambda: rogue.publish(zero) or len(js) > n0 + 200, 30.0), len(js) - n0
         assert not any(np.all(np.array(m.effort) == 0.0) for m in js[n0:])   # no zero torque applied
         d = _sim_diag(diags)
         assert d.level == DiagnosticStatus.ERROR and "publishers" in d.message
