@@ -13,7 +13,7 @@ import numpy as np
 from .dynamics import RobotModel
 from .failsafe import brake_torque
 from .momentum_observer import MomentumObserver
-from .records import ContactState  # noqa: F401 - the tick's contact view, defined where it pickles lightly
+from .records import ContactState  # the tick's contact view, defined where it pickles lightly
 
 RETRACT_KP_1_S2, RETRACT_KD_1_S = 400.0, 40.0   # the back-off's joint-space PD along the path
 PATH_STEP_M = 1e-3                              # the tip's path is remembered at this spacing

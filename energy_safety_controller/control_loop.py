@@ -38,7 +38,7 @@ import numpy as np
 
 from .failsafe import brake_torque, holds
 from .qp import joint_acceleration_bounds, joint_bounds_met
-from .records import LoopStats, Period  # noqa: F401 - the loop's records, defined where they pickle lightly
+from .records import LoopStats, Period  # the loop's records, defined where they pickle lightly
 
 MIN_SLEEP_FRACTION = 0.1   # of the period: the least a period with time left sleeps when it spins
 UPDATE_SAMPLES = 100      # the recent updates a catch-up expects the next one from

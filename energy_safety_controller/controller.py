@@ -22,7 +22,7 @@ from .body_regions import presets
 from .collision import RobotGeometry
 from .whole_arm import ArmProtection, PartSpec
 from .contact import ContactMonitor, ContactParams, ContactState, PerceivedPairs
-from .records import Telemetry  # noqa: F401 - the tick's report, defined where it pickles lightly
+from .records import Telemetry  # the tick's report, defined where it pickles lightly
 from .configs import urdf_path
 
 

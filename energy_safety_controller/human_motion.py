@@ -118,8 +118,8 @@ class ScriptedPerson:
     def keypoints(self, t: float) -> np.ndarray:
         """(11, 3) keypoint positions at time t [m]."""
         x, y = self.pelvis_xy(t)
-        r_sh = (x + SHOULDER_HALF_WIDTH, y + 0.0, SHOULDER_Z + 0.0)
-        l_sh = (x - SHOULDER_HALF_WIDTH, y - 0.0, SHOULDER_Z - 0.0)
+        r_sh = (x + SHOULDER_HALF_WIDTH, y, SHOULDER_Z)
+        l_sh = (x - SHOULDER_HALF_WIDTH, y, SHOULDER_Z)
         down = (0.0, 0.0, -1.0)
         tx, ty, tz = (a - b for a, b in zip(self.reach_target, r_sh))
         nt = math.sqrt(tx * tx + ty * ty + tz * tz)

@@ -11,7 +11,7 @@ import numpy as np
 
 from .failsafe import Outcome
 from .packing import pack_vectors, unpack_vectors
-from .pair_telemetry import PairTable, PairTelemetry  # noqa: F401 - Telemetry.pairs' types
+from .pair_telemetry import PairTable, PairTelemetry   # Telemetry.pairs' types
 
 
 def _unpickle_contact_state(data, lengths, active, reacting, joint, link, loaded_joint, loaded_link, method,

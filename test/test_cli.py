@@ -77,7 +77,7 @@ def test_control_nodes_ros_side_takes_the_robots_periods_without_loading_the_cor
     from energy_safety_controller.records import Period  # noqa: PLC0415
     scn = load_scenario("human_reaches_in", 1.0)
     ctrl = SafetyController(scn.controller)
-    person = ScriptedPerson(scn.human.cfg if hasattr(scn.human, "cfg") else scn.human)
+    person = ScriptedPerson(scn.human)
     q, qd = np.asarray(scn.sim["initial_positions_rad"], float), np.zeros(7)
     for k in range(5):   # the person reaching in: pairs within d_max
         ctrl.set_keypoints(person.keypoints(person.t_reached + 0.01 * k), 0.01 * k)
