@@ -274,6 +274,8 @@ class PairQueries:
             self.data.distanceRequests[i] = geometry.request
         self._results = list(self.data.distanceResults)   # live references, read after each pass
         self._part_poses = [self.data.oMg[self._first + j] for j in range(len(parts))]   # written in place
+        self._object_poses = [self.data.oMg[k] for k in range(self._first)]               # (distances_at)
+        self._capsule = np.array([part.capsule for part in parts], bool)
         self._active = None
 
     def _activate(self, live: tuple) -> list[int]:
@@ -305,22 +307,28 @@ class PairQueries:
         pin.updateGeometryPlacements(self.geometry.model, data, self.model, self.data)
         return self._distances(live, a, b)
 
-    def distances_at(self, placements, live, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """`distances` with the objects at given world placements (pin.SE3 each, in object order:
-        another model's link poses, as the plant-side judge places them) instead of a pin.Data's."""
-        for k, M in enumerate(placements):
-            self.data.oMg[k] = M
+    def distances_at(self, rotations, translations, live, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """`distances` with the objects at given world placements (rotations (K, 3, 3), translations
+        (K, 3), in object order: another model's link poses, as the plant-side judge places them)
+        instead of a pin.Data's."""
+        for pose, R_k, t_k in zip(self._object_poses, rotations, translations):
+            pose.rotation, pose.translation = R_k, t_k
         return self._distances(live, a, b)
 
     def _distances(self, live, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         pairs = self._activate(tuple(live.tolist()))
         gm, gd = self.model, self.data
-        R, middle, length = part_poses(a, b)
-        for j, R_j, m_j, L_j in zip(live.tolist(), R, middle, length.tolist()):
-            part, pose = self.parts[j], self._part_poses[j]
-            if part.capsule:
-                part.shape.halfLength = 0.5 * L_j
-            pose.rotation, pose.translation = R_j, m_j
+        capsule = self._capsule[live]
+        if capsule.any():
+            R, middle, length = part_poses(a[capsule], b[capsule])
+            for j, R_j, m_j, L_j in zip(live[capsule].tolist(), R, middle, length.tolist()):
+                self.parts[j].shape.halfLength = 0.5 * L_j
+                pose = self._part_poses[j]
+                pose.rotation, pose.translation = R_j, m_j
+        sphere = ~capsule   # about its centre (part_poses' middle: a where b = a), unrotated
+        for j, m_j in zip(live[sphere].tolist(), 0.5 * (a[sphere] + b[sphere])):
+            pose = self._part_poses[j]
+            pose.rotation, pose.translation = _I3, m_j
         pin.computeDistances(gm, gd)
         res = self._results
         return np.array([res[i].min_distance for i in pairs]).reshape(len(self.geometry), len(live))

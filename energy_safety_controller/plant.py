@@ -111,6 +111,7 @@ class LWRPlant:
         # kept once the masses are final: M(q) of the last q asked, each link's inertial frame (and stacked per link list)
         self._mass_cache, self._inertial_frames, self._inertial_stacks = None, {}, {}
         self._jacobian_offsets = {}        # (link index, offset bytes) → calculateJacobian's localPosition
+        self._chain_numbers = None         # the joints' child links, axes and parents (_chain)
         self.steps = 0
         self._tau_cmd = np.zeros(n)
         self._tau = np.zeros(n)
@@ -394,21 +395,64 @@ class LWRPlant:
         Jl, _ = pb.calculateJacobian(self.robot, i, local, _floats(q), zeros, zeros, physicsClientId=self.client)
         return np.array(Jl)
 
-    def link_jacobian(self, link: str, q) -> np.ndarray:
-        """(6, n) Jacobian of the link frame's origin, linear then angular, world axes, from
-        PyBullet: one call for every point of the link, J_v(o + r) = J_v − [r]× J_ω
-        (collision.shifted_linear_jacobians)."""
-        n = len(self.joints)
-        zeros = [0.0] * n
-        Jl, Ja = pb.calculateJacobian(self.robot, self.link_index[link], [0.0, 0.0, 0.0],
-                                      _floats(q), zeros, zeros, physicsClientId=self.client)
-        return np.array(Jl + Ja)
+    def link_poses_and_joint_axes(self, links):
+        """link_poses of `links` and the arm's joint axes, from one getLinkStates call: (origins
+        (K, 3), rotations (K, 3, 3), a point on each joint's axis (n, 3), its world unit axis (n, 3)),
+        at the plant's state. PyBullet gives an axis in its child link's inertial frame; the child's
+        URDF origin is on it (joint_axis, one joint)."""
+        chain = self._chain()
+        idx = [self.link_index[n] for n in links]
+        states = pb.getLinkStates(self.robot, idx + chain["links"], computeForwardKinematics=1,
+                                  physicsClientId=self.client)
+        origins, R = self._urdf_frames(idx + chain["links"], states)
+        K = len(idx)
+        return origins[:K], R[:K], origins[K:], np.matvec(R[K:], chain["axes"])
+
+    def joint_support(self, links) -> np.ndarray:
+        """(K, n) 1 where the arm's joint moves the link (its own joint and those before it), else 0."""
+        chain = self._chain()
+        out = np.zeros((len(links), len(self.joints)))
+        for k, name in enumerate(links):
+            i = self.link_index[name]
+            while i >= 0:
+                if i in chain["column"]:
+                    out[k, chain["column"][i]] = 1.0
+                i = chain["parent"][i]
+        return out
+
+    def _chain(self) -> dict:
+        """The arm's joints as link_poses_and_joint_axes reads them (fixed once built): their child
+        links, their axes in those links' URDF frames, each link's parent link; revolute joints only."""
+        if self._chain_numbers is None:
+            c, axes, parent = self.client, [], {}
+            for i in range(pb.getNumJoints(self.robot, physicsClientId=c)):
+                parent[i] = pb.getJointInfo(self.robot, i, physicsClientId=c)[16]
+            for j, li in zip(self.joint_names, self.joints):
+                info = pb.getJointInfo(self.robot, li, physicsClientId=c)
+                if info[2] != pb.JOINT_REVOLUTE:
+                    raise ValueError(f"joint {j}: the plant-side Jacobians take revolute joints only")
+                axes.append(self._inertial_frame(li)[1] @ np.array(info[13]))   # inertial → URDF frame
+            self._chain_numbers = {"links": list(self.joints), "axes": np.array(axes), "parent": parent,
+                                   "column": {li: k for k, li in enumerate(self.joints)}}
+        return self._chain_numbers
 
     def close(self) -> None:
         try:
             pb.disconnect(physicsClientId=self.client)
         except pb.error:
             pass
+
+
+def revolute_point_jacobians(joint_origins, joint_axes, support, points) -> np.ndarray:
+    """(P, 3, n) linear Jacobians, world axes, of world points (P, 3), each moved by the joints
+    `support` (P, n) marks (LWRPlant.joint_support): column i = z_i × (p − o_i), joint i revolute
+    about the unit axis z_i through o_i (LWRPlant.link_poses_and_joint_axes). calculateJacobian,
+    one point at a time (LWRPlant.point_jacobian), gives the same."""
+    r = points[:, None, :] - joint_origins[None]          # (P, n, 3)
+    z = joint_axes[None]
+    cross = np.stack([z[..., 1] * r[..., 2] - z[..., 2] * r[..., 1], z[..., 2] * r[..., 0] - z[..., 0] * r[..., 2],
+                      z[..., 0] * r[..., 1] - z[..., 1] * r[..., 0]], axis=1)
+    return cross * support[:, None, :]
 
 
 def _floats(v) -> list:

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .collision import segment_point_distances, shifted_linear_jacobians
+from .collision import segment_point_distances
 from .configs import urdf_path
 from .controller import SafetyController
 from .dynamics import cartesian_energy, cartesian_mobility, equivalent_mass_along, worst_direction_energy
@@ -16,8 +16,9 @@ from .failsafe import Outcome, brake_decay
 from .human_motion import ScriptedPerson
 from .metrics import ApproachRecord, pair_energy, rotation_error, yielding_speeds
 from .obstacle_motion import interpolate_samples, latest_sample_time, obstacle_position
+from .pair_telemetry import pair_column
 from .params import Config
-from .plant import LWRPlant, make_plant, move_person
+from .plant import LWRPlant, make_plant, move_person, revolute_point_jacobians
 from .safety import reduced_mass, robot_share_speed, signed_indicator, unsigned_indicator, witness_velocity
 
 
@@ -154,6 +155,8 @@ class ArmJudge:
         self._balls = bounding_radii(self.geometry.shapes)
         # the SE3 placements (for coal) only when some part is within reach: the bound needs the centres alone
         self._object_origins = np.array([lp.translation for lp in self.geometry.link_placements])
+        self._object_rotations = np.array([lp.rotation for lp in self.geometry.link_placements])
+        self._support = plant.joint_support(self.links)   # (K, n): the joints that move object k's link
         self.pair_names = [f"{link}/{p.name}" for link in self.links for p in self.parts]
         self.d_max = cfg["safety.d_max_m"]
         self.E_safe = np.array([cfg["safety.E_safe_J"] if p.E_safe_J is None else p.E_safe_J
@@ -167,6 +170,11 @@ class ArmJudge:
         """World centres (K, 3) of the collision objects (their bounding balls'), from the links'
         URDF frames (LWRPlant.link_poses)."""
         return origins + np.einsum("kij,kj->ki", rotations, self._object_origins)
+
+    def object_rotations(self, rotations) -> np.ndarray:
+        """World rotations (K, 3, 3) of the collision objects, from their links' (object_centres:
+        the translations)."""
+        return rotations @ self._object_rotations
 
     def conservative_energy(self, q, qd, geometry, local_points) -> np.ndarray:
         """½vᵀΛv [J] in the plant at a point fixed on each of the controller's collision objects
@@ -196,14 +204,14 @@ class ArmJudge:
         if not np.isfinite(E[:, ::2]).all():      # the ends, not their velocities
             raise ValueError("ArmJudge.measure: the parts' end points must be finite")
         A, VA, B, VB = (E[:, m] for m in range(4))
-        origins, rotations = self.plant.link_poses(self.links)
-        lower = segment_point_distances(A, B, self.object_centres(origins, rotations)) - \
+        origins, rotations, joint_origins, joint_axes = self.plant.link_poses_and_joint_axes(self.links)
+        centres = self.object_centres(origins, rotations)
+        lower = segment_point_distances(A, B, centres) - \
             self._balls[:, None] - self._radius[None, :]      # ≤ every (object, part) distance
         live = self._all_parts[np.any(lower <= self.d_max + PREFILTER_MARGIN_M, axis=0)]
         if not len(live):
             return out
-        placements = [pin.SE3(R, o) * lp for R, o, lp in zip(rotations, origins, self.geometry.link_placements)]
-        d = self.queries.distances_at(placements, live, A[live], B[live])
+        d = self.queries.distances_at(self.object_rotations(rotations), centres, live, A[live], B[live])
         q = np.asarray(q, float)
         ks, slots = np.nonzero(d <= self.d_max)
         if not len(ks):
@@ -211,9 +219,7 @@ class ArmJudge:
         js = live[slots]
         dist = d[ks, slots]
         C, on_part, N = self.queries.witnesses(ks, js, dist)
-        r = C - origins[ks]
-        J6 = {k: self.plant.link_jacobian(self.links[k], q) for k in set(ks.tolist())}   # (6, n) per link origin
-        J = shifted_linear_jacobians(np.array([J6[k] for k in ks.tolist()]), r)
+        J = revolute_point_jacobians(joint_origins, joint_axes, self._support[ks], C)
         Jn = np.einsum("pi,pin->pn", N, J)
         v_robot = Jn @ qd
         v_rel = v_robot - np.vecdot(N, witness_velocity(A[js], B[js], VA[js], VB[js], on_part))
@@ -304,6 +310,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
     pair_names = ctrl.pair_names if judge is None else judge.pair_names
     npairs = len(pair_names)
     judged = {n: k for k, n in enumerate(pair_names)}
+    judged_pair = np.array([judged[n] for n in ctrl.pair_names], int)   # the controller's pair → the judge's
     nbodies = len(plant.bodies())
     log = {k: np.zeros((steps, nj)) for k in ("q", "qd", "tau", "tau_cmd")}
     log.update(t=np.zeros(steps), obstacles=np.zeros((steps, no, 3)),
@@ -377,11 +384,11 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
             position_margin = [p.position_margin_m for p in tel.pairs]
         else:
             margin = np.full(npairs, np.inf)
-            for p in tel.pairs:
-                k = judged[ctrl.pair_names[p.index]]
-                log["predicted_excess"][i, k] = p.slack
-                log["yielding"][i, k] = p.yielding
-                margin[k] = p.position_margin_m
+            if len(tel.pairs):
+                k = judged_pair[pair_column(tel.pairs, "index").astype(int)]
+                log["predicted_excess"][i, k] = pair_column(tel.pairs, "slack")
+                log["yielding"][i, k] = pair_column(tel.pairs, "yielding")
+                margin[k] = pair_column(tel.pairs, "position_margin_m")
             log["dropped_pairs"][i] = tel.dropped_pairs
         before = (state.q, state.qd)
         state = plant.step(tau)
@@ -432,7 +439,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
                 if per_link is not None and np.any(per_link):
                     for k, link in enumerate(judge.links):
                         log["pair_contact_force"][i, k * n_parts + j] = per_link[plant.link_index[link] + 1]
-        ref = ctrl.trajectory.sample(t1 - ctrl.paused_s)
+        ref = ctrl.trajectory.sample(t1 - ctrl.paused_s, ctrl.qp.kernels.leg_reference)   # the tick's kernel
         log["reference_position"][i] = ref.position
         log["position_error"][i] = float(np.linalg.norm(ref.position - pe))
         log["orientation_error"][i] = rotation_error(ref.rotation, Re)

@@ -338,10 +338,9 @@ def test_a_radial_push_on_link_3_puts_the_torques_of_a_push_on_link_2_on_every_j
     force range; from the plant's own kinematics (PyBullet), so no rule on r can tell the two
     links apart."""
     import pybullet as pb
-    from energy_safety_controller.collision import shifted_linear_jacobians
+    from energy_safety_controller.plant import revolute_point_jacobians
     plant = LWRPlant(str(default_urdf()), LWR_JOINTS, 1e-3, Q0)
     try:
-        q = plant.state().q
 
         def surface(link, theta, z):
             origin, R = plant.collision_frame(link)
@@ -351,7 +350,8 @@ def test_a_radial_push_on_link_3_puts_the_torques_of_a_push_on_link_2_on_every_j
             return origin + R @ np.array([0.0, 0.0, z * length]) + radius * radial, radial, R[:, 2]
 
         def torque_jacobian(link, point):   # the point's linear Jacobian, from the plant
-            return shifted_linear_jacobians(plant.link_jacobian(link, q), point - plant.link_pose(link)[0])
+            _, _, joint_origins, joint_axes = plant.link_poses_and_joint_axes([link])
+            return revolute_point_jacobians(joint_origins, joint_axes, plant.joint_support([link]), point[None])[0]
 
         a, radial_a, _ = surface("lwr_link_3", 1.0, 0.2)
         tau_a = torque_jacobian("lwr_link_3", a).T @ (-80.0 * radial_a)

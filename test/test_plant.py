@@ -107,21 +107,28 @@ def test_plant_probes_of_every_link_agree_with_the_model_at_random_states(robot,
         plant.close()
 
 
-def test_a_links_jacobians_shifted_to_a_point_are_that_points_jacobian(robot, rng):
-    """plant.link_jacobian (one PyBullet call per link) shifted by collision.shifted_linear_jacobians
-    equals plant.point_jacobian (one call per point) at any point of the link."""
-    from energy_safety_controller.collision import shifted_linear_jacobians
+def test_the_joint_axes_give_every_points_jacobian_as_pybullet_does(robot, rng):
+    """revolute_point_jacobians on link_poses_and_joint_axes (one getLinkStates call for every
+    point) equals plant.point_jacobian (calculateJacobian, one call per point) at points of every
+    link, the fixed lwr_ee included, at random states; a link is moved by its own joint and those
+    before it only."""
+    from energy_safety_controller.plant import revolute_point_jacobians
     plant = LWRPlant(URDF, robot.joint_names, 1e-3, np.zeros(7))
+    links = [f"lwr_link_{i}" for i in range(1, 8)] + ["lwr_ee"]
     try:
+        support = plant.joint_support(links)
+        assert np.array_equal(support, np.tril(np.ones((8, 7)))[[0, 1, 2, 3, 4, 5, 6, 6]])
         for _ in range(10):
-            q = rng.uniform(robot.position_lower, robot.position_upper)
-            for j, x in zip(plant.joints, q):
-                pb.resetJointState(plant.robot, j, x, 0.0, physicsClientId=plant.client)
-            for link in [f"lwr_link_{i}" for i in range(1, 8)] + ["lwr_ee"]:
-                origin, R = plant.link_pose(link)
-                r = R @ rng.uniform(-0.1, 0.1, 3)             # a point of the link, world axes
-                J = shifted_linear_jacobians(plant.link_jacobian(link, q), r)
-                assert np.allclose(J, plant.point_jacobian(link, q, R.T @ r), atol=1e-12), link
+            q, qd = rng.uniform(robot.position_lower, robot.position_upper), rng.normal(size=7)
+            for j, x, v in zip(plant.joints, q, qd):
+                pb.resetJointState(plant.robot, j, x, v, physicsClientId=plant.client)
+            origins, rotations, joint_origins, joint_axes = plant.link_poses_and_joint_axes(links)
+            assert np.allclose(np.linalg.norm(joint_axes, axis=1), 1.0, rtol=0, atol=1e-12)
+            local = rng.uniform(-0.1, 0.1, (len(links), 3))              # a point of each link, its frame
+            points = origins + np.matvec(rotations, local)
+            J = revolute_point_jacobians(joint_origins, joint_axes, support, points)
+            for k, link in enumerate(links):
+                assert np.allclose(J[k], plant.point_jacobian(link, q, local[k]), rtol=0, atol=1e-12), link
     finally:
         plant.close()
 
