@@ -112,6 +112,7 @@ class LWRPlant:
         self._mass_cache, self._inertial_frames, self._inertial_stacks = None, {}, {}
         self._jacobian_offsets = {}        # (link index, offset bytes) → calculateJacobian's localPosition
         self._chain_numbers = None         # the joints' child links, axes and parents (_chain)
+        self._frame_rows = {}              # link_poses_and_joint_axes: links asked → getLinkStates rows
         self.steps = 0
         self._tau_cmd = np.zeros(n)
         self._tau = np.zeros(n)
@@ -332,6 +333,12 @@ class LWRPlant:
                 touching[p[2]].append(p)
         for name, body in bodies.items():
             pts = touching[body]
+            if not pts:   # the common case: nothing touches it
+                self._contacts[name] = 0.0
+                self.link_contacts[name] = np.zeros(nl)
+                if name in self.unseen:
+                    self.contact_vectors[name] = np.zeros((nl, 3))
+                continue
             self._contacts[name] = float(sum(p[9] for p in pts))
             per_link = np.zeros(nl)
             for p in pts:
@@ -401,12 +408,16 @@ class LWRPlant:
         at the plant's state. PyBullet gives an axis in its child link's inertial frame; the child's
         URDF origin is on it (joint_axis, one joint)."""
         chain = self._chain()
-        idx = [self.link_index[n] for n in links]
-        states = pb.getLinkStates(self.robot, idx + chain["links"], computeForwardKinematics=1,
-                                  physicsClientId=self.client)
-        origins, R = self._urdf_frames(idx + chain["links"], states)
-        K = len(idx)
-        return origins[:K], R[:K], origins[K:], np.matvec(R[K:], chain["axes"])
+        key = tuple(self.link_index[n] for n in links)
+        rows = self._frame_rows.get(key)
+        if rows is None:   # each link once: (the links asked, the joints' child links) → rows
+            unique = list(dict.fromkeys(key + tuple(chain["links"])))
+            rows = self._frame_rows[key] = (unique, [unique.index(i) for i in key],
+                                            [unique.index(i) for i in chain["links"]])
+        unique, asked, joints = rows
+        states = pb.getLinkStates(self.robot, unique, computeForwardKinematics=1, physicsClientId=self.client)
+        origins, R = self._urdf_frames(unique, states)
+        return origins[asked], R[asked], origins[joints], np.matvec(R[joints], chain["axes"])
 
     def joint_support(self, links) -> np.ndarray:
         """(K, n) 1 where the arm's joint moves the link (its own joint and those before it), else 0."""

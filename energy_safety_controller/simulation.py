@@ -436,7 +436,7 @@ def run(scn: Scenario, progress: bool = True, gui: bool = False) -> dict:
             n_parts = len(judge.parts)
             for j, part in enumerate(judge.parts):
                 per_link = plant.link_contacts.get(part.name)
-                if per_link is not None and np.any(per_link):
+                if per_link is not None and per_link.any():
                     for k, link in enumerate(judge.links):
                         log["pair_contact_force"][i, k * n_parts + j] = per_link[plant.link_index[link] + 1]
         ref = ctrl.trajectory.sample(t1 - ctrl.paused_s, ctrl.qp.kernels.leg_reference)   # the tick's kernel
