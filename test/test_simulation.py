@@ -81,9 +81,10 @@ def test_the_judges_bounding_balls_skip_only_parts_beyond_d_max():
             for j, x in zip(plant.joints, q):
                 pb.resetJointState(plant.robot, j, x, 0.0, physicsClientId=plant.client)
             origins, rotations = plant.link_poses(judge.links)
-            placed = [(pin.SE3(R, o) * lp).translation for R, o, lp in zip(rotations, origins,
-                                                                          judge.geometry.link_placements)]
-            assert np.allclose(judge.object_centres(origins, rotations), placed, rtol=0, atol=1e-12)
+            placed = [pin.SE3(R, o) * lp for R, o, lp in zip(rotations, origins, judge.geometry.link_placements)]
+            assert np.allclose(judge.object_centres(origins, rotations), [M.translation for M in placed],
+                               rtol=0, atol=1e-12)
+            assert np.allclose(judge.object_rotations(rotations), [M.rotation for M in placed], rtol=0, atol=1e-12)
     finally:
         plant.close()
 
