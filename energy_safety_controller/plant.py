@@ -113,6 +113,7 @@ class LWRPlant:
         self._jacobian_offsets = {}        # (link index, offset bytes) → calculateJacobian's localPosition
         self._chain_numbers = None         # the joints' child links, axes and parents (_chain)
         self._frame_rows = {}              # link_poses_and_joint_axes: links asked → getLinkStates rows
+        self._obstacle_at: dict[str, list] = {}   # move_obstacle: where each sphere was last put
         self.steps = 0
         self._tau_cmd = np.zeros(n)
         self._tau = np.zeros(n)
@@ -287,11 +288,16 @@ class LWRPlant:
         return origin, R @ np.array(pb.getJointInfo(self.robot, li, physicsClientId=c)[13])
 
     def move_obstacle(self, name: str, position) -> None:
-        position = np.asarray(position, float)
-        if position.shape != (3,) or not np.all(np.isfinite(position)):
+        """Put a sphere at `position` (a kinematic body: where it is put, it stays; put again at the
+        same place, PyBullet is not asked)."""
+        p = np.asarray(position, float)
+        values = p.tolist() if p.shape == (3,) else None
+        if values is None or not all(map(math.isfinite, values)):
             raise ValueError(f"obstacle '{name}': position must be 3 finite values, got {position}")
-        pb.resetBasePositionAndOrientation(self.obstacles[name], list(map(float, position)),
-                                           [0, 0, 0, 1], physicsClientId=self.client)
+        if self._obstacle_at.get(name) == values:
+            return
+        pb.resetBasePositionAndOrientation(self.obstacles[name], values, [0, 0, 0, 1], physicsClientId=self.client)
+        self._obstacle_at[name] = values
 
     def obstacle_position(self, name: str) -> np.ndarray:
         return np.array(pb.getBasePositionAndOrientation(self.obstacles[name],

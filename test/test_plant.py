@@ -257,3 +257,29 @@ def test_a_segment_left_where_it_is_is_not_reset_and_moved_ones_follow(plant):
     for i, n in enumerate(names):
         p, _ = pb.getBasePositionAndOrientation(plant.segments[n], physicsClientId=plant.client)
         np.testing.assert_allclose(p, 0.5 * (a[i] + b[i]), atol=1e-12)
+
+
+def test_a_sphere_put_where_it_is_is_not_reset_and_bad_positions_are_refused(plant):
+    """move_obstacle asks PyBullet only when the sphere's place changed (a static obstacle, every
+    step), lands it on every new place, back to an earlier one too, and refuses NaN, inf and
+    anything but 3 values with one line that names the obstacle."""
+    plant.add_obstacle("ball", 0.1, [0.5, 0.0, 0.5])
+    resets = []
+    real_reset = pb.resetBasePositionAndOrientation
+
+    def counting(body, *args, **kw):
+        resets.append(body)
+        return real_reset(body, *args, **kw)
+
+    pb.resetBasePositionAndOrientation = counting
+    try:
+        for p in ([0.5, 0.1, 0.5], [0.5, 0.1, 0.5], np.array([0.5, 0.1, 0.5]), [0.5, 0.2, 0.5], [0.5, 0.1, 0.5]):
+            plant.move_obstacle("ball", p)
+            np.testing.assert_array_equal(plant.obstacle_position("ball"), p)
+        assert len(resets) == 3
+        for bad in ([0.5, np.nan, 0.5], [np.inf, 0.0, 0.0], [0.5, 0.1], [[0.5, 0.1, 0.5]], 0.5):
+            with pytest.raises(ValueError, match="obstacle 'ball': position must be 3 finite values"):
+                plant.move_obstacle("ball", bad)
+        assert len(resets) == 3
+    finally:
+        pb.resetBasePositionAndOrientation = real_reset
