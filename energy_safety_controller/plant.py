@@ -418,8 +418,8 @@ class LWRPlant:
         rows = self._frame_rows.get(key)
         if rows is None:   # each link once: (the links asked, the joints' child links) → rows
             unique = list(dict.fromkeys(key + tuple(chain["links"])))
-            rows = self._frame_rows[key] = (unique, [unique.index(i) for i in key],
-                                            [unique.index(i) for i in chain["links"]])
+            rows = self._frame_rows[key] = (unique, _rows([unique.index(i) for i in key]),
+                                            _rows([unique.index(i) for i in chain["links"]]))
         unique, asked, joints = rows
         states = pb.getLinkStates(self.robot, unique, computeForwardKinematics=1, physicsClientId=self.client)
         origins, R = self._urdf_frames(unique, states)
@@ -470,6 +470,14 @@ def revolute_point_jacobians(joint_origins, joint_axes, support, points) -> np.n
     cross = np.stack([z[..., 1] * r[..., 2] - z[..., 2] * r[..., 1], z[..., 2] * r[..., 0] - z[..., 0] * r[..., 2],
                       z[..., 0] * r[..., 1] - z[..., 1] * r[..., 0]], axis=1)
     return cross * support[:, None, :]
+
+
+def _rows(index: list):
+    """An index list as a slice where it is a run (a view, no copy), else an index array."""
+    start = index[0] if index else 0
+    if index == list(range(start, start + len(index))):
+        return slice(start, start + len(index))
+    return np.array(index, int)
 
 
 def _floats(v) -> list:
