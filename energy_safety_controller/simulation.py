@@ -153,7 +153,7 @@ class ArmJudge:
         # a part farther than d_max + PREFILTER_MARGIN_M from every object's bounding ball is not
         # queried: its pairs are beyond d_max (d = inf), as coal would have found them
         self._balls = bounding_radii(self.geometry.shapes)
-        # the SE3 placements (for coal) only when some part is within reach: the bound needs the centres alone
+        # the objects' placements in their links' frames: world centres (the balls' bound) and rotations (coal's)
         self._object_origins = np.array([lp.translation for lp in self.geometry.link_placements])
         self._object_rotations = np.array([lp.rotation for lp in self.geometry.link_placements])
         self._support = plant.joint_support(self.links)   # (K, n): the joints that move object k's link

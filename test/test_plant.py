@@ -1,4 +1,6 @@
 """The PyBullet plant: pure torque control, semi-implicit Euler, no hidden damping or stops."""
+import contextlib
+
 import numpy as np
 import pybullet as pb
 import pytest
@@ -231,12 +233,10 @@ def test_link_points_in_any_order_are_each_links_own(robot, rng):
         plant.close()
 
 
-def test_a_segment_left_where_it_is_is_not_reset_and_moved_ones_follow(plant):
-    """move_segments skips a capsule whose ends have not changed (a person standing still), and
-    every other one still lands on its new keypoints, also when moved back to earlier ones."""
-    names, a, b = random_segments(plant, 4, 12)
-    resets = []
-    real_reset = pb.resetBasePositionAndOrientation
+@contextlib.contextmanager
+def counted_resets():
+    """The bodies PyBullet is asked to reset (resetBasePositionAndOrientation), in order."""
+    resets, real_reset = [], pb.resetBasePositionAndOrientation
 
     def counting(body, *args, **kw):
         resets.append(body)
@@ -244,6 +244,16 @@ def test_a_segment_left_where_it_is_is_not_reset_and_moved_ones_follow(plant):
 
     pb.resetBasePositionAndOrientation = counting
     try:
+        yield resets
+    finally:
+        pb.resetBasePositionAndOrientation = real_reset
+
+
+def test_a_segment_left_where_it_is_is_not_reset_and_moved_ones_follow(plant):
+    """move_segments skips a capsule whose ends have not changed (a person standing still), and
+    every other one still lands on its new keypoints, also when moved back to earlier ones."""
+    names, a, b = random_segments(plant, 4, 12)
+    with counted_resets() as resets:
         plant.move_segments(names, a, b)
         assert len(resets) == 4
         moved = b.copy()
@@ -252,8 +262,6 @@ def test_a_segment_left_where_it_is_is_not_reset_and_moved_ones_follow(plant):
         assert resets[4:] == [plant.segments["s1"]]
         plant.move_segments(names, a, b)                 # s1 back where it was
         assert resets[5:] == [plant.segments["s1"]]
-    finally:
-        pb.resetBasePositionAndOrientation = real_reset
     for i, n in enumerate(names):
         p, _ = pb.getBasePositionAndOrientation(plant.segments[n], physicsClientId=plant.client)
         np.testing.assert_allclose(p, 0.5 * (a[i] + b[i]), atol=1e-12)
@@ -264,15 +272,7 @@ def test_a_sphere_put_where_it_is_is_not_reset_and_bad_positions_are_refused(pla
     step), lands it on every new place, back to an earlier one too, and refuses NaN, inf and
     anything but 3 values with one line that names the obstacle."""
     plant.add_obstacle("ball", 0.1, [0.5, 0.0, 0.5])
-    resets = []
-    real_reset = pb.resetBasePositionAndOrientation
-
-    def counting(body, *args, **kw):
-        resets.append(body)
-        return real_reset(body, *args, **kw)
-
-    pb.resetBasePositionAndOrientation = counting
-    try:
+    with counted_resets() as resets:
         for p in ([0.5, 0.1, 0.5], [0.5, 0.1, 0.5], np.array([0.5, 0.1, 0.5]), [0.5, 0.2, 0.5], [0.5, 0.1, 0.5]):
             plant.move_obstacle("ball", p)
             np.testing.assert_array_equal(plant.obstacle_position("ball"), p)
@@ -281,5 +281,3 @@ def test_a_sphere_put_where_it_is_is_not_reset_and_bad_positions_are_refused(pla
             with pytest.raises(ValueError, match="obstacle 'ball': position must be 3 finite values"):
                 plant.move_obstacle("ball", bad)
         assert len(resets) == 3
-    finally:
-        pb.resetBasePositionAndOrientation = real_reset
