@@ -676,9 +676,8 @@ class SafetyController:
         tel.pairs = PairTable(st.values, index, st.zone, yielding, tuple(self.arm.geometry.names),
                               tuple(self.arm.part_names))
         if yielding.any():
-            c = st.values   # PAIR_VALUES: S, S_robot, δv
-            tel.yielding = _yielding_text([(int(index[r]), float(c[r, 3]), float(c[r, 8]), float(c[r, 5]))
-                                           for r in np.flatnonzero(yielding)], self.pair_names)
+            c, r = st.values, np.flatnonzero(yielding)   # PAIR_VALUES: S, S_robot, δv
+            tel.yielding = _yielding_text(index[r], c[r, 3], c[r, 8], c[r, 5], self.pair_names)
         if st.n_dropped:
             tel.obstacle_faults.append(f"{st.n_dropped} pairs within d_max had no row "
                                        f"(safety.max_pairs = {self.arm.max_pairs})")
@@ -768,8 +767,10 @@ class SafetyController:
         """Points mode: the tick yields where a pair's row took the brake law's floor (`yielding`:
         indices into tel.pairs), named as the whole arm's are."""
         if yielding:
-            tel.yielding = _yielding_text([(p.index, p.indicator_J, p.robot_indicator_J, p.speed_margin_m_s)
-                                           for p in (tel.pairs[k] for k in yielding)], self.pair_names)
+            pairs = [tel.pairs[k] for k in yielding]
+            tel.yielding = _yielding_text([p.index for p in pairs], [p.indicator_J for p in pairs],
+                                          [p.robot_indicator_J for p in pairs], [p.speed_margin_m_s for p in pairs],
+                                          self.pair_names)
 
     def _point_rows_batch(self, qd, M, M_hat, current, now, nxt, tel) -> StackedRows:
         """_point_rows, every pair at once (the kernels' point_pairs), stacked."""
@@ -820,13 +821,13 @@ class SafetyController:
                                        np.where(used, E, math.inf), ~used)   # the others as _INACTIVE_ROW
 
 
-def _yielding_text(pairs, pair_names) -> str:
-    """Why a tick yields: its yielding pairs as (index, S, S from the arm's own motion, the track's
-    speed margin δv) tuples, the worst by the S that is not the arm's."""
-    index, S, S_robot, dv = max(pairs, key=lambda p: p[1] - p[2])
-    return (f"{len(pairs)} pairs where the obstacle's own approach, with its track's speed margin, exceeds "
-            f"E_limit (worst '{pair_names[index]}', {S - S_robot:.3g} J of S from it, δv {dv:.3g} m/s): "
-            "the arm's own approach decays as under the brake law")
+def _yielding_text(index, S, S_robot, dv, pair_names) -> str:
+    """Why a tick yields: its yielding pairs (per pair: index, S, S from the arm's own motion, the
+    track's speed margin δv), the worst by the S that is not the arm's (the first of equals)."""
+    w = int(np.argmax(np.asarray(S, float) - np.asarray(S_robot, float)))
+    return (f"{len(index)} pairs where the obstacle's own approach, with its track's speed margin, exceeds "
+            f"E_limit (worst '{pair_names[int(index[w])]}', {float(S[w]) - float(S_robot[w]):.3g} J of S from it, "
+            f"δv {float(dv[w]):.3g} m/s): the arm's own approach decays as under the brake law")
 
 
 def _unseen_pair(frame: str, obstacle: str, state: TrackState, index: int) -> PairTelemetry:
