@@ -22,7 +22,6 @@ import itertools
 import math
 from dataclasses import dataclass
 from enum import Enum
-from functools import cached_property
 
 import numpy as np
 
@@ -295,19 +294,11 @@ class TrackEstimates:
         self.rows = rows
         self.position, self.velocity = rows[:, 1:4], rows[:, 4:7]   # NaN position: never seen
         self.margins = rows[:, 7:10]          # δp, δv, δv once the next sample is due
-
-    # made when first read: a tick reads some of them of one estimate, others of the other
-    @cached_property
-    def tracking(self) -> np.ndarray:
-        return self.rows[:, 0] == 1.0
-
-    @cached_property
-    def all_tracking(self) -> bool:
-        return bool(self.tracking.all())
-
-    @cached_property
-    def bounds_broken(self) -> np.ndarray:
-        return self.rows[:, 10] > 0
+        # made at once: functools.cached_property takes a lock on each first read (Python 3.11),
+        # more than these cost
+        self.tracking = rows[:, 0] == 1.0
+        self.all_tracking = bool(self.tracking.all())
+        self.bounds_broken = rows[:, 10] > 0
 
     def seen(self) -> np.ndarray:
         """Tracks with a position (tracking or stale, not UNSEEN)."""
@@ -351,7 +342,7 @@ class TrackSet:
         self._states = np.zeros((0, len(STATE_COLUMNS)))
 
     def states(self) -> np.ndarray:
-        versions = tuple(tr.version for tr in self.tracks)
+        versions = tuple([tr.version for tr in self.tracks])   # a list first: faster than a generator
         if versions != self._versions:
             self._states = np.array([track_state_row(tr) for tr in self.tracks], float).reshape(
                 len(self.tracks), len(STATE_COLUMNS))
