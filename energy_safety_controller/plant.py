@@ -279,13 +279,9 @@ class LWRPlant:
         return np.array(pos), np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
 
     def joint_axis(self, j: int):
-        """(a world point on joint j's axis, its world unit axis), j 0-based. PyBullet gives the axis
-        in the child link's inertial frame, not its URDF frame (link_pose); the URDF origin is on it."""
-        c, li = self.client, self.joints[j]
-        st = pb.getLinkState(self.robot, li, computeForwardKinematics=1, physicsClientId=c)
-        R = np.array(pb.getMatrixFromQuaternion(st[1])).reshape(3, 3)
-        origin = self._urdf_frames([li], [st])[0][0]
-        return origin, R @ np.array(pb.getJointInfo(self.robot, li, physicsClientId=c)[13])
+        """(a world point on joint j's axis, its world unit axis), j 0-based (link_poses_and_joint_axes)."""
+        _, _, origins, axes = self.link_poses_and_joint_axes([])
+        return origins[j], axes[j]
 
     def move_obstacle(self, name: str, position) -> None:
         """Put a sphere at `position` (a kinematic body: where it is put, it stays; put again at the
@@ -339,12 +335,6 @@ class LWRPlant:
                 touching[p[2]].append(p)
         for name, body in bodies.items():
             pts = touching[body]
-            if not pts:   # the common case: nothing touches it
-                self._contacts[name] = 0.0
-                self.link_contacts[name] = np.zeros(nl)
-                if name in self.unseen:
-                    self.contact_vectors[name] = np.zeros((nl, 3))
-                continue
             self._contacts[name] = float(sum(p[9] for p in pts))
             per_link = np.zeros(nl)
             for p in pts:
@@ -412,7 +402,7 @@ class LWRPlant:
         """link_poses of `links` and the arm's joint axes, from one getLinkStates call: (origins
         (K, 3), rotations (K, 3, 3), a point on each joint's axis (n, 3), its world unit axis (n, 3)),
         at the plant's state. PyBullet gives an axis in its child link's inertial frame; the child's
-        URDF origin is on it (joint_axis, one joint)."""
+        URDF origin is on it."""
         chain = self._chain()
         key = tuple(self.link_index[n] for n in links)
         rows = self._frame_rows.get(key)
