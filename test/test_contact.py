@@ -113,10 +113,10 @@ def test_plant_mismatch_payload_and_coulomb_friction():
 @pytest.fixture(scope="module")
 def unseen_hand():
     """unseen_hand: contact off (today's controller) up to 1 s after the hit, and the product
-    default (retract) for the whole scenario: the hit, the back-off, the task resumed into the
+    default (retract) for 10 s of the scenario: the hit, the back-off, the task resumed into the
     hand still there, slowly near the remembered contact, the second touch."""
     return {"off": run_variant("unseen_hand", {"contact.enabled": False}, duration_s=7.6),
-            "default": run_variant("unseen_hand", {})}
+            "default": run_variant("unseen_hand", {}, duration_s=10.0)}   # the second touch: 9.48–9.69 s
 
 
 def test_unseen_hand_today_nothing_notices(unseen_hand):
@@ -165,6 +165,7 @@ def test_a_contact_status_from_the_joints_states_what_r_shows_and_no_more(unseen
     assert checked >= 10, checked
 
 
+@pytest.mark.slow   # 2 × 6.7 s of whole-arm run (the hit at 6.56 s): make test-all; retract and report are in make test
 def test_each_reaction_runs_in_the_tick_of_detection():
     """comply and stop too (contact_experiment runs each in full): detected within 10 ms, their
     torque in that tick, the first episode over 20 N for at most 0.15 s."""

@@ -32,8 +32,8 @@ from energy_safety_controller.simulation import ObstacleSource, Scenario, run
 SEED = int(os.environ.get("FAULT_SEED", "6"))
 CASES = int(os.environ.get("FAULT_CASES", "24"))
 # make test runs the first QUICK_SHARE of each family of cases (every kind of case is among
-# them: the kinds cycle with k); the rest are `slow`, run by make test-all
-QUICK_SHARE = 0.5
+# them: the kinds cycle with k, with period 4 at most); the rest are `slow`, run by make test-all
+QUICK_SHARE = 1 / 3
 
 
 def cases(n: int, share: float = QUICK_SHARE) -> list:
@@ -223,7 +223,7 @@ def test_fault_case_stays_bounded_and_honest(k):
     check_case(k, *case_result(k))
 
 
-@pytest.mark.parametrize("k", range(WHOLE_ARM_CASES))
+@pytest.mark.parametrize("k", cases(WHOLE_ARM_CASES, 2 / 3))
 def test_fault_case_with_whole_arm_coverage_stays_bounded_and_honest(k):
     check_case(k, *case_result(k, "whole_arm"))
 
@@ -292,7 +292,7 @@ def draw_point_case(rng, k):
     return Scenario(f"point{k}", Config(CONTROLLER, params), sim, [src], DURATION_S)
 
 
-@pytest.mark.parametrize("k", cases(POINT_CASES))
+@pytest.mark.parametrize("k", cases(POINT_CASES, 1 / 2))   # k = 0, 1, 2: each placement, still or not, m_h or not
 def test_whole_arm_point_obstacle_case_is_judged_by_the_robot_share_on_every_tick(k):
     from energy_safety_controller.metrics import whole_arm_metrics
     scn = draw_point_case(np.random.default_rng(SEED * 1000 + 500 + k), k)
@@ -439,7 +439,7 @@ def judge_contact(scn, out, body) -> dict:
             "unexplained": sum(1 for _, o, why in out["statuses"] if not why)}
 
 
-@pytest.mark.parametrize("k", cases(CONTACT_CASES, 4 / 6))
+@pytest.mark.parametrize("k", cases(CONTACT_CASES, 1 / 2))  # k = 0, 1, 2: unseen and seen
 def test_contact_case_is_detected_held_under_the_regions_limit_and_never_early(k):
     """Seeded: a link runs into a sphere at the free run's speed there, plant mismatch on. In the
     plant: the state finite and the joints ≤ 1.2× their velocity limit; no detection before the

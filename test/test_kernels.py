@@ -222,8 +222,9 @@ def test_an_unbuilt_compiled_model_stage_is_refused_in_one_line(monkeypatch):
         Config("controller_node", {"solver.kernels": "compiled"})
 
 
-@pytest.mark.parametrize("name, seconds", [("nearby_constrained", 2.5), ("collision_constrained", 2.5),
-                                           ("human_reaches_in", 4.0)])
+@pytest.mark.parametrize("name, seconds", [("nearby_constrained", 2.5), ("human_reaches_in", 4.0),
+                                           # points mode again, nearby_constrained's path: make test-all
+                                           pytest.param("collision_constrained", 2.5, marks=pytest.mark.slow)])
 def test_closed_loop_runs_in_the_plant_are_the_same_with_either_kernels(name, seconds):
     """In process, PyBullet's states: the compiled tick follows the Python tick to 1e-9 rad
     (human_reaches_in: the whole arm, its pairs by coal's C++ against PairQueries, with the

@@ -3,8 +3,10 @@
 from energy_safety_controller.experiments import evaluate, load_scenario
 from energy_safety_controller.simulation import run
 
-DURATIONS = {"free_motion": 8.0, "nearby_constrained": 9.0, "collision_unconstrained": 9.0,
-             "collision_constrained": 9.0, "stop_before_obstacle": 8.0}
+# each past what its test needs (measured): the limits reached by 7 s (free motion), the third
+# waypoint at 9 s, the hits at 6.51 s and 7.73 s, at rest at d_safe by 5 s
+DURATIONS = {"free_motion": 7.2, "nearby_constrained": 9.0, "collision_unconstrained": 7.5,
+             "collision_constrained": 8.3, "stop_before_obstacle": 5.5}
 _cache = {}
 
 

@@ -133,7 +133,7 @@ def elbow_scenario(links):
     sim = Config(SIM, {"obstacles.radii_m": [0.1], "obstacles.initial_positions_m": ELBOW_OBSTACLE,
                        "sim.ghost_obstacles": ["obstacle"]})
     obs = Config(OBSTACLE, {"motion": "static", "start_m": ELBOW_OBSTACLE})
-    return Scenario("elbow", ctrl, sim, [obs], 7.6)
+    return Scenario("elbow", ctrl, sim, [obs], 6.9)   # tip only: the elbow over its limit from 6.13 s, worst at 6.81 s
 
 
 @pytest.fixture(scope="module")
