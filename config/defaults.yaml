@@ -225,7 +225,7 @@ sim_node:
     sim.gui: false
     # wall-clock time without a fresh command before the brake engages [s]
     sim.command_timeout_s: 0.5
-    # real time: /clock publications per second of sim time (the helpers' and the nodes' sim time; each costs every use_sim_time node a wake-up); lockstep publishes /clock with every state [Hz] (read-only)
+    # /clock publications per second of sim time, in lockstep and in real time (the helpers' and the nodes' sim time; each costs every use_sim_time node a wake-up; the controller's tick takes its time from the joint_states stamp) [Hz] (read-only)
     sim.clock_rate_hz: 100.0
     # real time: a command is applied for at most this many steps (a late controller leaves it held, while it keeps the joints within their one-step bounds and, in the robot's process, meets the energy rows of the state it is held at), then the brake until a fresh one [-]
     sim.max_hold_steps: 2

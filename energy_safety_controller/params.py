@@ -165,7 +165,7 @@ SCHEMA: list[ParamSpec] = [
     _p("sim.mode", "string", "lockstep", "-", "lockstep (deterministic handshake) or realtime (wall clock, zero-order hold)", S, choices=("lockstep", "realtime"), read_only=True),
     _p("sim.gui", "bool", False, "-", "open the PyBullet GUI", S, read_only=True),
     _p("sim.command_timeout_s", "double", 0.5, "s", "wall-clock time without a fresh command before the brake engages", S, range=(0.001, 60.0)),
-    _p("sim.clock_rate_hz", "double", 100.0, "Hz", "real time: /clock publications per second of sim time (the helpers' and the nodes' sim time; each costs every use_sim_time node a wake-up); lockstep publishes /clock with every state", S, range=(1.0, 10000.0), read_only=True),
+    _p("sim.clock_rate_hz", "double", 100.0, "Hz", "/clock publications per second of sim time, in lockstep and in real time (the helpers' and the nodes' sim time; each costs every use_sim_time node a wake-up; the controller's tick takes its time from the joint_states stamp)", S, range=(1.0, 10000.0), read_only=True),
     _p("sim.max_hold_steps", "int", 2, "-", "real time: a command is applied for at most this many steps (a late controller leaves it held, while it keeps the joints within their one-step bounds and, in the robot's process, meets the energy rows of the state it is held at), then the brake until a fresh one", S, range=(1, 1000)),
     _p("sim.contact_stiffness_N_m", "double", 5e4, "N/m", "obstacle contact stiffness", S, range=(1.0, 1e9), read_only=True),
     _p("sim.contact_damping_N_s_m", "double", 100.0, "N.s/m", "obstacle contact damping", S, range=(0.0, 1e7), read_only=True),

@@ -1,6 +1,6 @@
 """sim_node: the PyBullet LWR4 plant as a ROS node (lockstep or real-time), with a watchdog brake.
 
-Lockstep handshake: the sim publishes state k (joint_states stamped t_k = k·δt, and /clock) and
+Lockstep handshake: the sim publishes state k (joint_states stamped t_k = k·δt) and
 does not step until the command for state k arrives (the controller labels its command's layout
 with the stamp it answers); it is applied for step k, then state k+1 is published. Commands for
 another state, and second commands, are dropped and counted. With more than one publisher on
@@ -11,8 +11,8 @@ and re-offers its newest state, so that the handover happens in one round trip. 
 0.2 s (the controller answers a given stamp once). Without a fresh command for
 sim.command_timeout_s (wall clock) the sim brakes — gravity compensation plus joint damping, never
 zero torque — and steps in real time, so that sim time does not freeze with a dead controller.
-In real time /clock goes out at sim.clock_rate_hz, not with every state: every use_sim_time node
-wakes for each one. /diagnostics also reports the command latency (state k published → command for k received,
+/clock goes out at sim.clock_rate_hz of sim time, not with every state (in lockstep too): every
+use_sim_time node wakes for each one, and the tick needs none (its time is the state's stamp). /diagnostics also reports the command latency (state k published → command for k received,
 wall clock) as p50/p99/max over the run.
 """
 from __future__ import annotations
@@ -68,7 +68,7 @@ class SimNode(Node):
         self.last_cmd_wall = time.monotonic()
         self.brake_start = None        # (wall time, step) when the lockstep brake began
         self.rt_start = None           # (wall time, step) of the real-time clock
-        self._next_clock_s = -float("inf")   # real time: /clock at sim.clock_rate_hz
+        self._next_clock_s = -float("inf")   # /clock at sim.clock_rate_hz
         self.command_sources = 1       # publishers on the command topic (graph query at 10 Hz)
         self.resync_until = 0.0        # lockstep brake: hold still until then for a returning controller
         self.counts = {"steps": 0, "steps_commanded": 0, "steps_held": 0, "steps_braked": 0,
@@ -246,7 +246,7 @@ class SimNode(Node):
         s_to_stamp(s.t_s, js.header.stamp)
         js.name = self.plant.joint_names
         js.position, js.velocity, js.effort = s.q.tolist(), s.qd.tolist(), s.tau_applied.tolist()
-        if self.mode == "lockstep" or s.t_s >= self._next_clock_s:
+        if s.t_s >= self._next_clock_s:
             clk = ClockMsg()
             s_to_stamp(s.t_s, clk.clock)
             self.clock_pub.publish(clk)
