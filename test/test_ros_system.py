@@ -40,8 +40,11 @@ def _system(scenario, tmp_path, sim_params=(), ctrl_params=()):
 
 
 def test_lockstep_ros_run_equals_the_in_process_run(ros, tmp_path):
+    """Every state of a lockstep run over DDS equals the in-process run's (1e-9 rad); /clock goes
+    out at sim.clock_rate_hz of sim time, not with every state (each wakes every use_sim_time node)."""
+    from rosgraph_msgs.msg import Clock
     duration = 2.2
-    listener = Listener({"/joint_states": JointState})
+    listener = Listener({"/joint_states": JointState, "/clock": Clock})
     files = _files("nearby_constrained")
     sim = node_process("sim_node", files, (), tmp_path)
     ctrl = None
@@ -65,6 +68,9 @@ def test_lockstep_ros_run_equals_the_in_process_run(ros, tmp_path):
     assert compared >= 2000, compared
     assert worst <= 1e-9, f"max |q_ros − q_in_process| = {worst:.3e} rad"
     assert np.max(np.abs(log["q"][-1] - log["q"][0])) > 0.1  # the arm really moved
+    clk = sorted({stamp_to_s(m.clock) for m in listener.msgs["/clock"]})
+    rate_hz = scn.sim["sim.clock_rate_hz"]
+    assert len(clk) > 100 and (len(clk) - 1) / (clk[-1] - clk[0]) <= 1.05 * rate_hz, (len(clk), clk[-1] - clk[0])
 
 
 def _param(name, value):
