@@ -124,7 +124,7 @@ def test_a_held_command_never_carries_a_joint_past_its_limits():
     assert np.all(q >= robot.position_lower - 1e-9) and np.all(q <= robot.position_upper + 1e-9)
 
 
-@pytest.mark.parametrize("seed", [1, 3])
+@pytest.mark.parametrize("seed", [1, pytest.param(3, marks=pytest.mark.slow)])   # seed 3: make test-all
 def test_a_held_command_never_takes_a_pair_over_its_energy_limit(seed):
     """Random overruns (seeded: 1.2–3.5 ms stalls on 10 % of the updates, virtual clock) over 10 s
     of collision_constrained, whose obstacle comes at the arm, judged in the plant (a PyBullet

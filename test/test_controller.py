@@ -166,7 +166,7 @@ def _yaml(tmp_path, text):
     return p
 
 
-@pytest.mark.parametrize("speed", [5.0, 10.0])
+@pytest.mark.parametrize("speed", [pytest.param(5.0, marks=pytest.mark.slow), 10.0])   # 5 m/s: make test-all
 def test_a_fast_obstacle_onto_the_path_leaves_the_plant_bounded_and_the_status_honest(tmp_path, speed):
     """The issue's repro: nearby_constrained, an obstacle walking onto the path at 5 and 10 m/s."""
     from energy_safety_controller.experiments import evaluate, load_scenario

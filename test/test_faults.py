@@ -462,7 +462,7 @@ def test_contact_case_is_detected_held_under_the_regions_limit_and_never_early(k
         assert r["peak_force_N"] <= 2 * HAND_F_QS_N, (info, r)
 
 
-@pytest.mark.parametrize("k", range(FREE_MISMATCH_CASES))
+@pytest.mark.parametrize("k", cases(FREE_MISMATCH_CASES, 1 / 2))
 def test_free_motion_with_a_random_mismatch_detects_nothing(k):
     """Seeded plant mismatch within what the thresholds are tuned for (masses ×0.9–1.1 per link, a
     0–0.5 kg payload, friction up to unseen_hand's), nothing to hit: any detection is false."""

@@ -297,14 +297,31 @@ def _check_against(problems, reference, indicator, tol_tau=1e-3, backend="osqp",
                 worst_excess=worst_excess, feasible_not_solved=mislabelled)
 
 
+_CLARABEL_CASES = {}   # indicator → (problems, Clarabel's τ for each): one set for both backends
+
+
+def clarabel_cases(robot, rng, indicator):
+    """N_STATES random problems of `indicator` and Clarabel's answer to each, made once (the first
+    test's rng: every test's is seeded alike) and checked against by both backends."""
+    if indicator not in _CLARABEL_CASES:
+        problems = random_problems(robot, rng, N_STATES, indicator)
+        for pb, w, _ in problems:    # read-only from here: a solve that wrote into one would raise
+            for obj in (pb, w, *pb.energy_rows):
+                for v in vars(obj).values():
+                    if isinstance(v, np.ndarray):
+                        v.flags.writeable = False
+        _CLARABEL_CASES[indicator] = (problems, [clarabel_reference(pb, w, indicator) for pb, w, _ in problems])
+    return _CLARABEL_CASES[indicator]
+
+
 @pytest.mark.parametrize("backend", ["osqp", "daqp"])
 @pytest.mark.parametrize("indicator,excess_tol", [("signed", 1e-9), ("unsigned", 1e-7)])
 def test_qp_matches_clarabel_on_1000_random_states(robot, rng, indicator, excess_tol, backend):
     """Signed: the same linear-constrained QP. Unsigned: the convex QCQP as a SOCP (eq. 3).
-    Both backends (solver.backend) against the same reference."""
-    problems = random_problems(robot, rng, N_STATES, indicator)
-    r = _check_against(problems, lambda pb, w: clarabel_reference(pb, w, indicator), indicator,
-                       backend=backend)
+    Both backends (solver.backend) against the same reference, solved once."""
+    problems, references = clarabel_cases(robot, rng, indicator)
+    answers = iter(references)     # _check_against asks for them in the problems' order
+    r = _check_against(problems, lambda pb, w: next(answers), indicator, backend=backend)
     print(backend, r)
     assert r["unsolved"] == 0
     assert r["feasible_not_solved"] == 0

@@ -283,7 +283,8 @@ def test_the_realtime_sim_holds_a_command_no_longer_than_its_label_allows(ros, t
 
 
 @pytest.mark.wall_clock
-@pytest.mark.parametrize("period,hog", [(0.004, False), (0.004, True), (0.001, True)])
+@pytest.mark.parametrize("period,hog", [pytest.param(0.004, False, marks=pytest.mark.slow),   # make test-all
+                                        (0.004, True), (0.001, True)])
 def test_realtime_never_runs_away_late_commands_end_in_the_brake(ros, tmp_path, period, hog):
     """Real time, with and without a CPU hog on one core: a command is used at most
     sim.max_hold_steps steps after the state it answers, then the brake; the arm stays within
