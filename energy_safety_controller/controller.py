@@ -767,10 +767,9 @@ class SafetyController:
         """Points mode: the tick yields where a pair's row took the brake law's floor (`yielding`:
         indices into tel.pairs), named as the whole arm's are."""
         if yielding:
-            pairs = [tel.pairs[k] for k in yielding]
-            tel.yielding = _yielding_text([p.index for p in pairs], [p.indicator_J for p in pairs],
-                                          [p.robot_indicator_J for p in pairs], [p.speed_margin_m_s for p in pairs],
-                                          self.pair_names)
+            columns = zip(*[(p.index, p.indicator_J, p.robot_indicator_J, p.speed_margin_m_s)
+                            for p in (tel.pairs[k] for k in yielding)])
+            tel.yielding = _yielding_text(*columns, self.pair_names)
 
     def _point_rows_batch(self, qd, M, M_hat, current, now, nxt, tel) -> StackedRows:
         """_point_rows, every pair at once (the kernels' point_pairs), stacked."""

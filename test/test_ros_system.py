@@ -39,6 +39,12 @@ def _system(scenario, tmp_path, sim_params=(), ctrl_params=()):
     return sim, ctrl
 
 
+def clock_rate(msgs) -> tuple[int, float]:
+    """(the distinct /clock stamps, how many per second of sim time)."""
+    t = sorted({stamp_to_s(m.clock) for m in msgs})
+    return len(t), (len(t) - 1) / (t[-1] - t[0])
+
+
 def test_lockstep_ros_run_equals_the_in_process_run(ros, tmp_path):
     """Every state of a lockstep run over DDS equals the in-process run's (1e-9 rad); /clock goes
     out at sim.clock_rate_hz of sim time, not with every state (each wakes every use_sim_time node)."""
@@ -68,9 +74,8 @@ def test_lockstep_ros_run_equals_the_in_process_run(ros, tmp_path):
     assert compared >= 2000, compared
     assert worst <= 1e-9, f"max |q_ros − q_in_process| = {worst:.3e} rad"
     assert np.max(np.abs(log["q"][-1] - log["q"][0])) > 0.1  # the arm really moved
-    clk = sorted({stamp_to_s(m.clock) for m in listener.msgs["/clock"]})
-    rate_hz = scn.sim["sim.clock_rate_hz"]
-    assert len(clk) > 100 and (len(clk) - 1) / (clk[-1] - clk[0]) <= 1.05 * rate_hz, (len(clk), clk[-1] - clk[0])
+    n, rate = clock_rate(listener.msgs["/clock"])
+    assert n > 100 and rate <= 1.05 * scn.sim["sim.clock_rate_hz"], (n, rate)
 
 
 def _param(name, value):
@@ -342,10 +347,9 @@ def test_at_1_khz_the_controller_answers_the_newest_state_not_a_backlog(ros, tmp
         print(values)
         assert int(values["command_latency_samples"]) > 100
         assert float(values["command_latency_p99_us"]) <= 1e5, values   # ≤ 0.1 s
-        clk = [m.clock.sec + m.clock.nanosec * 1e-9 for m in node.msgs["/clock"]]
-        rate = (len(clk) - 1) / (clk[-1] - clk[0])
+        n, rate = clock_rate(node.msgs["/clock"])
         rate_hz = load_scenario("free_motion").sim["sim.clock_rate_hz"]
-        print(f"/clock: {len(clk)} messages, {rate:.0f} per sim second (sim.clock_rate_hz {rate_hz})")
+        print(f"/clock: {n} messages, {rate:.0f} per sim second (sim.clock_rate_hz {rate_hz})")
         assert 0.5 * rate_hz <= rate <= 1.2 * rate_hz
     finally:
         stop(ctrl, sim)
