@@ -12,17 +12,21 @@ install: $(STAMP)
 
 # The requirements go in through uv (from PyPI, parallel downloads, the same packages and versions as pip's;
 # measured here with an empty cache: 18 s against pip's 86 s), trusting the system's certificates as pip does.
-# Byte-compiled at install as pip does (about 20 s more), and the package too: where PYTHONDONTWRITEBYTECODE
-# is set (these machines) an import compiles nothing for later, and without the compiled files each process
-# took 5 s more to import its libraries.
+# Byte-compiled at install as pip does, and the package too: where PYTHONDONTWRITEBYTECODE is set (these
+# machines) an import compiles nothing for later, and without the compiled files each process took 5 s more
+# to import its libraries. The venv's 5000 files take about 35 s of 2 cores (64 s of CPU): they are compiled
+# at the lowest priority beside the kernels' build, in the core that the shorter of its two g++ leaves idle.
 # The package is installed in editable mode; its compiled kernels (src/tick_kernels.cpp with the vendored DAQP in
 # src/daqp, src/arm_model.cpp: one to two and a half minutes of gcc and g++ on 2 cores) are built in place against the venv's pybind11, Eigen and the pin wheel's Pinocchio (no build isolation).
 $(STAMP): requirements.txt setup.py setup.cfg package.xml src/tick_kernels.cpp src/arm_model.cpp $(wildcard src/daqp/src/*.c)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet uv==$(UV_VERSION)
-	$(BIN)/python -m uv pip install --quiet --native-tls --compile-bytecode --python $(BIN)/python -r requirements.txt
-	@echo "building the tick's compiled kernels and model stage (src/tick_kernels.cpp, src/daqp, src/arm_model.cpp: 1-3 min)"
-	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python -m uv pip install --quiet --native-tls --python $(BIN)/python -r requirements.txt
+	@echo "building the tick's compiled kernels and model stage (src/tick_kernels.cpp, src/daqp, src/arm_model.cpp: 1-3 min), byte-compiling the venv beside it"
+	@nice -n 19 $(BIN)/python -m compileall -q -j 0 "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" \
+		> $(VENV)/compileall.log 2>&1 & compiling=$$!; \
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e . || { kill $$compiling; exit 1; }; \
+	wait $$compiling || echo "byte-compiling the venv: some files did not compile ($(VENV)/compileall.log); they are compiled when imported"
 	$(BIN)/python -m compileall -q energy_safety_controller
 	touch $(STAMP)
 

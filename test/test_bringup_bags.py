@@ -147,6 +147,7 @@ def test_bringup_exits_non_zero_when_a_node_dies(tmp_path):
     assert "controller_node" in r.stdout and "died" in r.stdout
 
 
+@pytest.mark.slow   # 39 s of phase 1: make test-all (test_bag_io replays the same approach in make test)
 def test_a_moving_obstacle_run_through_ros_is_measured_right_from_its_bag(tmp_path):
     """bringup with obstacle_node in approach mode; the replay interpolates the 100 Hz samples:
     S stays within E_limit on solved ticks (today's figures showed 12 J where the run kept 0.1 J);
