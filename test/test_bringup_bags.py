@@ -269,6 +269,10 @@ def _bringup_and_kill_the_controller(tmp_path, respawn: bool, kill_at_s: float =
     return p.returncode, text, read_run(bag), killed
 
 
+# make test-all (24 s of the serial wall-clock phase); in make test: the respawn test below kills the
+# controller through bringup too, test_ros_system's watchdog test brakes the arm to rest, and a node that
+# dies at start is named with a non-zero exit (test_bringup_exits_non_zero_when_a_node_dies)
+@pytest.mark.slow
 @pytest.mark.wall_clock   # the sim brakes against the wall clock
 def test_a_killed_controller_leaves_the_sim_braking_the_arm_to_rest_and_bringup_reports_it(tmp_path):
     """launch's default: a node that dies does not take the robot down. The sim keeps publishing
