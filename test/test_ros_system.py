@@ -842,11 +842,16 @@ def test_an_obstacle_flood_and_duplicated_joint_states_do_not_hurt_the_loop(ros,
 
 
 TORQUE_LIMIT = np.array([176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])   # URDF [N·m]
-PERIOD_S = 0.001   # control_period_s of the scenarios
 # Documented bound (README faults table). Without the takeover ramp (task.takeover_s) the torque
 # stepped by 0.30-0.51 τmax on one joint at the handover (measured): the QP's first answer (its
 # ε‖τ‖² null-space optimum) differs from the brake's gravity hold.
 RESUME_JUMP_SHARE = 0.05
+
+
+def torque_shares(states) -> np.ndarray:
+    """Per pair of consecutive states and joint: the change of the applied torque [τmax]."""
+    effort = np.array([m.effort for m in states])
+    return np.abs(np.diff(effort, axis=0)) / TORQUE_LIMIT
 
 
 @pytest.mark.wall_clock
@@ -864,10 +869,7 @@ def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(
         assert spin_until(node, lambda: any("braking" in m.data for m in status), 10.0)
 
         def at_rest():   # the brake holds a constant torque (a fixed 3 s wait was too short under a CPU hog)
-            if len(js) < 12:
-                return False
-            e = np.array([m.effort for m in js[-11:]])
-            return float(np.max(np.abs(np.diff(e, axis=0)) / TORQUE_LIMIT)) <= 1e-6
+            return len(js) >= 12 and float(np.max(torque_shares(js[-11:]))) <= 1e-6
         assert spin_until(node, at_rest, 60.0)
         n0 = len(js)
         ctrl2 = node_process("controller_node", files, ["use_sim_time:=true"], tmp_path)
@@ -876,18 +878,17 @@ def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(
         # load): the task is judged from the release on, not from a count of states after n0
         n1 = len(js)
 
-        def torque_steps():   # per pair of consecutive states received: the largest joint's change [τmax]
-            effort = np.array([m.effort for m in js[n0 - 10:]])
-            return np.max(np.abs(np.diff(effort, axis=0)) / TORQUE_LIMIT, axis=1)
-
         def handover_and_half_a_second():   # the first torque change comes hundreds of states after
-            s = torque_steps()              # the release (547, 735 seen): not a fixed count after n1
+            s = torque_shares(js[n0 - 10:]).max(axis=1)   # the release (547, 735 seen): not a fixed count after n1
             return len(js) > n1 + 600 and bool(np.any(s > 1e-6)) and len(s) > int(np.argmax(s > 1e-6)) + 500
         assert spin_until(node, handover_and_half_a_second, 60.0), "the new controller never changed the torque"
-        steps = torque_steps()
+        seen = js[n0 - 10:]
+        shares = torque_shares(seen)                 # per pair of states and joint [τmax]
+        steps = shares.max(axis=1)
         # the plant steps between them, from the stamps: 0 a state offered again, 10 the brake's
         # publishes, more where the listener did not get every state
-        gaps = np.diff(np.rint([stamp_to_s(m.header.stamp) / PERIOD_S for m in js[n0 - 10:]]).astype(int))[:len(steps)]
+        period_s = load_scenario("free_motion").sim["control_period_s"]
+        gaps = np.diff(np.rint([stamp_to_s(m.header.stamp) / period_s for m in seen]).astype(int))
         k0 = int(np.argmax(steps > 1e-6))            # the brake at rest holds a constant torque
         assert steps[:k0].max(initial=0.0) <= 1e-6 and k0 > 0
         window, window_gaps = steps[k0:k0 + 500], gaps[k0:k0 + 500]   # the handover and the takeover ramp (0.5 s)
@@ -899,12 +900,11 @@ def test_a_restarted_controller_takes_over_from_the_brake_without_a_torque_jump(
         judged = np.where(per_step, window, 0.0)
         i = int(np.argmax(judged))
         jump = float(judged[i])
-        joint = int(np.argmax(np.abs(np.diff([js[n0 - 10 + k0 + i].effort, js[n0 - 10 + k0 + i + 1].effort], axis=0))
-                              / TORQUE_LIMIT))
+        joint = int(np.argmax(shares[k0 + i]))
         print(f"resume: handover at state {k0}; largest torque step in the next 0.5 s {jump:.2e} of τmax "
               f"(joint {joint + 1}, {i} states after the handover; {per_step.sum()} of 500 pairs consecutive, "
               f"{int(np.sum(window_gaps > 1))} over several steps, largest {window.max():.2e} of τmax)")
-        assert jump <= RESUME_JUMP_SHARE, (f"torque step {jump:.3f} of τmax on joint {joint + 1}, {i} states after "
+        assert jump <= RESUME_JUMP_SHARE, (f"torque step {jump:.2e} of τmax on joint {joint + 1}, {i} states after "
                                            f"the handover; sim statuses {[m.data for m in status]}")
         # and it drives the task again
         assert spin_until(node, lambda: np.max(np.abs([m.velocity for m in js[n1:]])) > 0.1, 60.0)
